@@ -106,6 +106,18 @@ class RunDirectory:
             fcntl.flock(fh.fileno(), fcntl.LOCK_UN)
             fh.close()
 
+    def discard_unstarted(self, *, remove_folder: bool) -> None:
+        """Remove the config and lock of a run whose set-up failed before its first episode.
+
+        Args:
+            remove_folder: Also remove the run folder itself if it is then empty (it was made
+                by this run).
+        """
+        for name in ("config.toml", ".lock"):
+            (self.path / name).unlink(missing_ok=True)
+        if remove_folder and self.path.is_dir() and not any(self.path.iterdir()):
+            self.path.rmdir()
+
     def _remove_partial(self) -> None:
         # A kill during a checkpoint leaves a .tmp folder that was never renamed: discard it.
         if self.ckpt_dir.is_dir():

@@ -259,8 +259,10 @@ def train(
 ) -> Path:
     """Train ``config.algo`` in ``config.out``: checkpoint each episode, evaluate periodically.
 
-    The environment and the algorithm (simulators, backend connections) are built before the
-    run directory is touched, so a run that cannot start leaves nothing on disk.
+    Everything checkable without building is checked first; then the resolved config is
+    written, so a run killed at any later moment (even while the simulators start) resumes.
+    If building the environment or the algorithm fails, what this call wrote is removed again,
+    so a run that cannot start leaves nothing on disk.
 
     Args:
         config: The resolved run config.
@@ -274,56 +276,77 @@ def train(
     """
     check_start(config, resume=resume)
     _set_threads()
-    env = make_env(config)
-    algo = make_algorithm(config, env_spec(env))
-    try:
-        rd = RunDirectory(config.out)
-        with rd.locked():
-            check_start(config, resume=resume)  # again, under the lock
-            latest = rd.load_latest() if resume else None
-            save_config(config, rd.path / "config.toml")
-            rows: list[dict[str, Any]] = []
-            eval_rows: list[dict[str, Any]] = []
-            start = 0
-            if latest is not None:
-                _, ckpt = latest
-                algo.restore(ckpt)
-                runner = ckpt.state["runner"]
-                start, rows, eval_rows = runner["episode"], runner["rows"], runner["eval_rows"]
-            if on_start is not None:
-                on_start(start)
-            for ep in range(start, config.train.episodes):
-                res = run_episode(
-                    env,
-                    algo,
-                    seed=episode_seed(config.seed, ep),
-                    episode=ep,
-                    explore=True,
-                    learn=algo.learns,
-                )
-                rows.append({"episode": ep, **res.metrics})
-                if (ep + 1) % config.train.eval_every == 0 or ep + 1 == config.train.episodes:
-                    more, _ = evaluate_episodes(env, algo, config, after_episode=ep + 1)
-                    eval_rows.extend(more)
-                if (ep + 1) % config.train.checkpoint_every == 0 or ep + 1 == config.train.episodes:
-                    ckpt = algo.checkpoint()
-                    ckpt.state["runner"] = {"episode": ep + 1, "rows": rows, "eval_rows": eval_rows}
-                    rd.save_checkpoint(f"ep-{ep + 1:06d}", ckpt)
-                rd.write_metrics(rows)
-                rd.write_metrics(eval_rows, "eval.csv")
-                if progress is not None:
-                    progress(ep + 1, config.train.episodes, res.metrics)
-            _, trace = evaluate_episodes(
-                env, algo, config, after_episode=config.train.episodes, record_first=True
-            )
-            _save_trace(rd, trace)
-            graph = algo.explain(trace)
-            if graph is not None:
-                write_json_atomic(rd.path / "causal_graph.json", graph)
-    finally:
-        algo.close()
-        env.close()
+    rd = RunDirectory(config.out)
+    folder_existed = rd.path.exists()
+    with rd.locked():
+        check_start(config, resume=resume)  # again, under the lock
+        fresh = not (rd.path / "config.toml").exists()
+        save_config(config, rd.path / "config.toml")
+        try:
+            env = make_env(config)
+            algo = make_algorithm(config, env_spec(env))
+        except Exception:
+            # Not on KeyboardInterrupt/SystemExit: an interrupted start stays resumable.
+            if fresh:
+                rd.discard_unstarted(remove_folder=not folder_existed)
+            raise
+        try:
+            _train_loop(config, rd, env, algo, resume, progress, on_start)
+        finally:
+            algo.close()
+            env.close()
     return rd.path
+
+
+def _train_loop(
+    config: RunConfig,
+    rd: RunDirectory,
+    env: Any,
+    algo: Algorithm,
+    resume: bool,
+    progress: ProgressFn | None,
+    on_start: Callable[[int], None] | None,
+) -> None:
+    """Episodes from the newest checkpoint (or 0) to the end, then the final recorded evaluation."""
+    latest = rd.load_latest() if resume else None
+    rows: list[dict[str, Any]] = []
+    eval_rows: list[dict[str, Any]] = []
+    start = 0
+    if latest is not None:
+        _, ckpt = latest
+        algo.restore(ckpt)
+        runner = ckpt.state["runner"]
+        start, rows, eval_rows = runner["episode"], runner["rows"], runner["eval_rows"]
+    if on_start is not None:
+        on_start(start)
+    for ep in range(start, config.train.episodes):
+        res = run_episode(
+            env,
+            algo,
+            seed=episode_seed(config.seed, ep),
+            episode=ep,
+            explore=True,
+            learn=algo.learns,
+        )
+        rows.append({"episode": ep, **res.metrics})
+        if (ep + 1) % config.train.eval_every == 0 or ep + 1 == config.train.episodes:
+            more, _ = evaluate_episodes(env, algo, config, after_episode=ep + 1)
+            eval_rows.extend(more)
+        if (ep + 1) % config.train.checkpoint_every == 0 or ep + 1 == config.train.episodes:
+            ckpt = algo.checkpoint()
+            ckpt.state["runner"] = {"episode": ep + 1, "rows": rows, "eval_rows": eval_rows}
+            rd.save_checkpoint(f"ep-{ep + 1:06d}", ckpt)
+        rd.write_metrics(rows)
+        rd.write_metrics(eval_rows, "eval.csv")
+        if progress is not None:
+            progress(ep + 1, config.train.episodes, res.metrics)
+    _, trace = evaluate_episodes(
+        env, algo, config, after_episode=config.train.episodes, record_first=True
+    )
+    _save_trace(rd, trace)
+    graph = algo.explain(trace)
+    if graph is not None:
+        write_json_atomic(rd.path / "causal_graph.json", graph)
 
 
 def _save_trace(rd: RunDirectory, trace: dict[str, np.ndarray]) -> None:

@@ -5,6 +5,8 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -58,6 +60,34 @@ def assert_clean_user_error(result: CliResult, *needles: str) -> None:
     assert len(lines) == 1, result.stderr
     for needle in needles:
         assert needle.lower() in lines[0].lower(), (needle, lines[0])
+
+
+def start_cli(*args: str, cwd: Path | None = None) -> subprocess.Popen:
+    """Start the real console script in the background (for kill tests)."""
+    return subprocess.Popen(
+        [str(QNM_HW), *args],
+        cwd=cwd or ROOT,
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+
+
+def kill_when(proc: subprocess.Popen, state: Callable[[], bool], what: str) -> bool:
+    """SIGKILL ``proc`` as soon as ``state()`` holds; False if it exited before that.
+
+    Kill tests wait for a state of the files (never a number of seconds), so they kill at the
+    same point of the run however loaded the machine is. The deadline only bounds a hang.
+    """
+    deadline = time.monotonic() + 900
+    while not state():
+        if proc.poll() is not None:
+            return False
+        assert time.monotonic() < deadline, f"never reached: {what}"
+        time.sleep(0.01)
+    proc.kill()
+    proc.wait(60)
+    return True
 
 
 def pytest_terminal_summary(terminalreporter, exitstatus, config):  # noqa: ARG001

@@ -1,11 +1,7 @@
 """The main job through the real console script on tiny settings."""
 
 import csv
-import os
-import random
-import signal
-import subprocess
-import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -13,7 +9,7 @@ import pytest
 from safetensors.numpy import load_file
 
 from qnm_hw.rundir import RunDirectory
-from tests.conftest import QNM_HW, ROOT, assert_clean_user_error
+from tests.conftest import assert_clean_user_error, kill_when, start_cli
 
 FIGURES = (
     "kl_divergence.png",
@@ -110,14 +106,8 @@ def test_evaluate_bad_run_dir(cli, tmp_path):
     assert_clean_user_error(cli("evaluate", "--run", str(tmp_path)), "not a run directory")
 
 
-def _train(cfg: Path, out: Path) -> subprocess.Popen:
-    return subprocess.Popen(
-        [str(QNM_HW), "train", "--config", str(cfg), "--out", str(out)],
-        cwd=ROOT,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-        stdin=subprocess.DEVNULL,
-    )
+def _ckpt(run: Path, episode: int) -> Callable[[], bool]:
+    return lambda: (run / "checkpoints" / f"ep-{episode:06d}").is_dir()
 
 
 def test_sigkill_then_resume_ends_identical(cli, tiny_config, tmp_path):
@@ -125,36 +115,25 @@ def test_sigkill_then_resume_ends_identical(cli, tiny_config, tmp_path):
     ref = tmp_path / "ref"
     assert cli("train", "--config", str(cfg), "--out", str(ref)).code == 0
     killed = tmp_path / "killed"
-    rng = random.Random(int(os.environ.get("QNM_HW_KILL_SEED", "7")))
-    kills = 0
-    for _ in range(3):  # kill at random moments, several times, then let it finish
-        proc = (
-            _train(cfg, killed)
-            if kills == 0
-            else subprocess.Popen(
-                [str(QNM_HW), "resume", "--run", str(killed)],
-                cwd=ROOT,
-                stdout=subprocess.DEVNULL,
-                stderr=subprocess.DEVNULL,
-                stdin=subprocess.DEVNULL,
-            )
-        )
-        time.sleep(rng.uniform(2.0, 6.0))
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGKILL)
-            kills += 1
-        proc.wait(60)
+    # Kill at states, not times: during start-up (the config just written, the simulators not
+    # yet built), right after the first checkpoint, and mid-way through the third episode.
+    states = [
+        (lambda: (killed / "config.toml").exists(), "config.toml written"),
+        (_ckpt(killed, 1), "first checkpoint"),
+        (_ckpt(killed, 2), "second checkpoint"),
+    ]
+    for i, (state, what) in enumerate(states):
+        args = ("train", "--config", str(cfg), "--out", str(killed))
+        proc = start_cli(*(args if i == 0 else ("resume", "--run", str(killed))))
+        assert kill_when(proc, state, what), f"the run ended before: {what}"
         # Whatever the moment, every file present is complete: CSVs parse, checkpoints verify.
         if (killed / "metrics.csv").exists():
             _rows(killed / "metrics.csv")
         for tag in RunDirectory(killed).checkpoint_tags():
             RunDirectory(killed).verify_checkpoint(tag)
-        if (killed / "config.toml").exists() and proc.returncode == 0:
-            break
-    assert kills >= 1, "the run finished before any kill; lengthen it"
-    if not (killed / "eval.csv").exists() or len(_rows(killed / "metrics.csv")) < 4:
-        r = cli("resume", "--run", str(killed))
-        assert r.code == 0, r.stderr
+        assert (killed / "config.toml").exists()
+    r = cli("resume", "--run", str(killed))
+    assert r.code == 0, r.stderr
     assert _without_wall_clock(_rows(killed / "metrics.csv")) == _without_wall_clock(
         _rows(ref / "metrics.csv")
     )
@@ -166,6 +145,13 @@ def test_sigkill_then_resume_ends_identical(cli, tiny_config, tmp_path):
     assert a.keys() == b.keys()
     for key in a:
         np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+
+
+def test_failed_start_leaves_nothing(cli, tmp_path):
+    out = tmp_path / "new" / "run"
+    r = cli("run", "--neuro", "loihi", "--out", str(out))
+    assert r.code == 2
+    assert not out.exists()
 
 
 @pytest.mark.parametrize(
