@@ -14,7 +14,7 @@ import sys
 from pathlib import Path
 
 from bench.common import RESULTS, machine
-from qnm_hw.atomic import write_bytes_atomic
+from qnm_hw.core.atomic import write_bytes_atomic
 
 ROOT = Path(__file__).resolve().parents[1]
 BEGIN, END = "<!-- bench:begin -->", "<!-- bench:end -->"

@@ -10,7 +10,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from qnm_hw.atomic import write_json_atomic
+from qnm_hw.core.atomic import write_json_atomic
 
 RESULTS = Path(__file__).parent / "results"
 

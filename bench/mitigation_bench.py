@@ -3,7 +3,7 @@
 One agent's QAOA planner circuit with its plan cost as a diagonal observable, 500 shots. The
 peer is the raw (unmitigated) estimate; the ratio is raw time / mitigated time (below 1: the
 mitigation's cost factor). Circuits, shots and the standard error of each come from the
-backend's :class:`~qnm_hw.mitigation.stack.ExpectationResult`.
+backend's :class:`~qnm_hw.hardware.mitigation.stack.ExpectationResult`.
 """
 
 from __future__ import annotations
@@ -12,8 +12,8 @@ import numpy as np
 import torch
 
 from bench.common import median_time, save_result
-from qnm_hw.quantum import load_backend
-from qnm_hw.quantum.planner import QAOAPlanner
+from qnm_hw.agent.planner import QAOAPlanner
+from qnm_hw.hardware.quantum import load_backend
 
 SHOTS = 500
 

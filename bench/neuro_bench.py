@@ -17,11 +17,11 @@ import numpy as np
 import torch
 
 from bench.common import median_time, save_result
-from qnm_hw.neuromorphic import NetworkSpec, load_backend
-from qnm_hw.neuromorphic.energy import energy_per_decision
-from qnm_hw.neuromorphic.loihi import LoihiBackend, LoihiOptions
-from qnm_hw.neuromorphic.numpy_lif import numpy_window
-from qnm_hw.registry import load_profile
+from qnm_hw.core.registry import load_profile
+from qnm_hw.hardware.neuromorphic import NetworkSpec, load_backend
+from qnm_hw.hardware.neuromorphic.energy import energy_per_decision
+from qnm_hw.hardware.neuromorphic.loihi import LoihiBackend, LoihiOptions
+from qnm_hw.hardware.neuromorphic.numpy_lif import numpy_window
 
 N_AGENTS = 10
 
@@ -127,7 +127,7 @@ def main() -> None:
     print(
         f"energy model per agent-decision: Loihi {e_loihi * 1e9:.1f} nJ "
         f"(input on chip: {e_chip * 1e9:.1f} nJ), "
-        f"dense CPU {e_dense * 1e9:.1f} nJ (model, see qnm_hw/neuromorphic/energy.py)"
+        f"dense CPU {e_dense * 1e9:.1f} nJ (model, see qnm_hw/hardware/neuromorphic/energy.py)"
     )
     for r in [nengo_one, emu, emu_naive, tl, *nengo_sep]:
         r.close()

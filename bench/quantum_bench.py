@@ -30,9 +30,9 @@ import numpy as np
 import torch
 
 from bench.common import median_time, save_result
+from qnm_hw.agent.planner import QAOAPlanner
 from qnm_hw.env.layout import OBS_DIM, OBS_LAYOUT
-from qnm_hw.quantum import load_backend
-from qnm_hw.quantum.planner import QAOAPlanner
+from qnm_hw.hardware.quantum import load_backend
 
 N_AGENTS = 10
 SHOTS = 500
@@ -176,8 +176,8 @@ def main() -> None:
         repeats=31,
     )
     t_ours_step = median_time(lambda: planner.sample(obs, sv, SHOTS), repeats=15)
-    from qnm_hw.quantum.aer import AerBackend
-    from qnm_hw.registry import load_profile
+    from qnm_hw.core.registry import load_profile
+    from qnm_hw.hardware.quantum.aer import AerBackend
 
     sv_aer = AerBackend(
         load_profile("aer-statevector"), sv.options.model_copy(update={"sampling": "aer"})

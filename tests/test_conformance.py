@@ -2,7 +2,7 @@
 
 import pytest
 
-from qnm_hw import registry
+from qnm_hw.core import registry
 from qnm_hw.testing.conformance import check_neuromorphic_backend, check_quantum_backend
 
 AVAILABLE = [p for p in registry.list_profiles() if registry.availability(p).ok]

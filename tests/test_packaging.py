@@ -30,8 +30,9 @@ def test_profiles_and_presets_resolve_from_a_built_wheel(tmp_path):
     with zipfile.ZipFile(wheel) as zf:
         zf.extractall(site)
     probe = (
-        "import json; from qnm_hw.registry import list_profiles; from qnm_hw.config import "
-        "load_config; print(json.dumps({'profiles': [p.name for p in list_profiles()], "
+        "import json; from qnm_hw.core.registry import list_profiles; "
+        "from qnm_hw.runs.config import load_config; "
+        "print(json.dumps({'profiles': [p.name for p in list_profiles()], "
         "'sources': [p.source for p in list_profiles()], 'paper': load_config('paper').preset}))"
     )
     out = subprocess.run(

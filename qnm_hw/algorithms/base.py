@@ -1,6 +1,6 @@
 """The one algorithm interface every learner implements (hybrid CTDE and the baselines).
 
-The episode loop in :mod:`qnm_hw.runs` drives an :class:`Algorithm` the same way for all of
+The episode loop in :mod:`qnm_hw.runs.driver` drives an :class:`Algorithm` the same way for all of
 them: ``begin_episode`` -> (``act`` -> env step -> ``observe``)* -> ``end_episode``.
 Decentralised execution: :meth:`Algorithm.act` sees only each agent's own observation.
 Centralised training: :meth:`Algorithm.observe` gets the global state too.
@@ -19,11 +19,11 @@ from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
-from qnm_hw.errors import ConfigError
+from qnm_hw.core.errors import ConfigError
 
 if TYPE_CHECKING:
-    from qnm_hw.config import RunConfig
-    from qnm_hw.rundir import Checkpoint
+    from qnm_hw.runs.config import RunConfig
+    from qnm_hw.runs.directory import Checkpoint
 
 ENTRY_POINT_GROUP = "qnm_hw.algorithms"
 
@@ -133,7 +133,7 @@ class Algorithm(abc.ABC):
 
     def checkpoint(self) -> Checkpoint:
         """Everything needed to continue exactly (weights, optimiser, RNG, replay...)."""
-        from qnm_hw.rundir import Checkpoint
+        from qnm_hw.runs.directory import Checkpoint
 
         return Checkpoint()
 

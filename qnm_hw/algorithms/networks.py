@@ -7,9 +7,9 @@ Everything here is plain torch/numpy so each baseline file stays readable top to
 * :class:`JointReplay`: a ring buffer of *joint* transitions (all agents of one step together,
   plus the global state) in numpy arrays, so it is saved in a checkpoint as arrays.
 * :func:`dense_macs` / :func:`dense_energy_j`: the dense-network energy model of
-  :mod:`qnm_hw.neuromorphic.energy` (``cpu_dense`` constants) for non-spiking agents.
+  :mod:`qnm_hw.hardware.neuromorphic.energy` (``cpu_dense`` constants) for non-spiking agents.
 * :class:`TorchState`: the tensors of modules and optimisers, and the RNG states, in and out of
-  a :class:`~qnm_hw.rundir.Checkpoint`, so a resumed run continues bit for bit.
+  a :class:`~qnm_hw.runs.directory.Checkpoint`, so a resumed run continues bit for bit.
 """
 
 from __future__ import annotations
@@ -21,9 +21,9 @@ from typing import Any
 import numpy as np
 import torch
 
-from qnm_hw.errors import FileFormatError
-from qnm_hw.neuromorphic.energy import ENERGY_CONSTANTS
-from qnm_hw.rundir import Checkpoint
+from qnm_hw.core.errors import FileFormatError
+from qnm_hw.hardware.neuromorphic.energy import ENERGY_CONSTANTS
+from qnm_hw.runs.directory import Checkpoint
 
 
 class MLP(torch.nn.Module):
@@ -83,7 +83,7 @@ def dense_macs(module: torch.nn.Module) -> int:
 def dense_energy_j(macs: int) -> float:
     """Modelled energy (J) of ``macs`` 32-bit float MACs, each reading its weight from SRAM.
 
-    The ``cpu_dense`` model of :mod:`qnm_hw.neuromorphic.energy` (Horowitz, ISSCC 2014).
+    The ``cpu_dense`` model of :mod:`qnm_hw.hardware.neuromorphic.energy` (Horowitz, ISSCC 2014).
     """
     k = ENERGY_CONSTANTS["cpu_dense"]
     return float(macs * (k["fmul32"] + k["fadd32"] + k["sram_read32"]))

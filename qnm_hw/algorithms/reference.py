@@ -6,9 +6,9 @@ from typing import Any
 
 import numpy as np
 
+from qnm_hw.agent import prior
 from qnm_hw.algorithms.base import ActResult, Algorithm, EnvSpec
-from qnm_hw.policy import prior
-from qnm_hw.rundir import Checkpoint
+from qnm_hw.runs.directory import Checkpoint
 
 
 class RandomPolicy(Algorithm):
@@ -39,7 +39,7 @@ class RandomPolicy(Algorithm):
 
 
 class PriorPolicy(Algorithm):
-    """The interpretable potential-field prior (:mod:`qnm_hw.policy.prior`) as a policy."""
+    """The interpretable potential-field prior (:mod:`qnm_hw.agent.prior`) as a policy."""
 
     name = "prior"
     learns = False

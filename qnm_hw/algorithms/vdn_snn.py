@@ -1,7 +1,7 @@
 """VDN+SNN: VDN whose agent networks are the spiking Q-network, without a quantum layer.
 
 Q_tot = sum_i Q_i(o_i, a_i) as in :mod:`~qnm_hw.algorithms.vdn`; each Q_i is read out of the
-spike counts of :class:`~qnm_hw.neuromorphic.learner.SpikingQNetwork` (input - 128 LIF - 9 LIF,
+spike counts of :class:`~qnm_hw.agent.learner.SpikingQNetwork` (input - 128 LIF - 9 LIF,
 the hybrid's network and window, ``[neuro]`` settings) over one decision window, and trained
 through the window by backpropagation with the fast-sigmoid surrogate gradient. The loss adds
 the paper's spike-energy term, exactly as the hybrid's spiking DQN does::
@@ -11,11 +11,11 @@ the paper's spike-energy term, exactly as the hybrid's spiking DQN does::
 Input: the observation with the agent's one-hot id appended (parameter sharing, as VDN).
 No plan features, no fusion, no safety layers: the inhibitory guard is off by default
 (``[baselines.vdn_snn] guard``). Execution runs the same step code as the ``torch-lif``
-backend (:func:`~qnm_hw.neuromorphic.dynamics.run_window`) with hard spikes.
+backend (:func:`~qnm_hw.hardware.neuromorphic.dynamics.run_window`) with hard spikes.
 
 Hyperparameters (``[baselines.vdn_snn]``): Adam lr 0.001 (the paper's spiking Q-learning),
 target copy every 200 updates, gradient clip 10; gamma, batch, epsilon from ``[train]``.
-Energy per decision: the Loihi model of :mod:`qnm_hw.neuromorphic.energy` from the window's
+Energy per decision: the Loihi model of :mod:`qnm_hw.hardware.neuromorphic.energy` from the window's
 actual spike counts (the hybrid's spiking network reports the same model).
 """
 
@@ -48,8 +48,8 @@ class VDNSNN(VDN):
 
     def make_agent(self) -> torch.nn.Module:
         """The spiking Q-network (random init as the hybrid's, guard per config)."""
-        from qnm_hw.neuromorphic.learner import SpikingQNetwork
-        from qnm_hw.neuromorphic.spec import NetworkSpec
+        from qnm_hw.agent.learner import SpikingQNetwork
+        from qnm_hw.hardware.neuromorphic.spec import NetworkSpec
 
         nc = self.config.neuro
         seed = int(self.rng.integers(0, 2**31))
@@ -83,8 +83,8 @@ class VDNSNN(VDN):
 
     def decision_gauges(self, x: torch.Tensor) -> dict[str, float]:
         """Loihi energy model on the window's spikes, and the output spike entropy."""
-        from qnm_hw.neuromorphic.backend import make_decision
-        from qnm_hw.neuromorphic.energy import energy_per_decision
+        from qnm_hw.hardware.neuromorphic.backend import make_decision
+        from qnm_hw.hardware.neuromorphic.energy import energy_per_decision
 
         r, spec = self._windows[False], self.agent.spec
         guard = r.guard_counts.sum(1).numpy() if r.guard_counts is not None else np.zeros(self.n)

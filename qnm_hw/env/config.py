@@ -1,7 +1,7 @@
 """Constructor options of ``forest_uav_v0``, validated before anything is built.
 
 Every option is keyword-only and checked here, so a bad value fails with one clear line
-(:class:`~qnm_hw.errors.ConfigError`) before a world is generated.
+(:class:`~qnm_hw.core.errors.ConfigError`) before a world is generated.
 """
 
 from __future__ import annotations
@@ -12,8 +12,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+from qnm_hw.core.errors import ConfigError
 from qnm_hw.env.layout import SENSOR_RADIUS_DEFAULT
-from qnm_hw.errors import ConfigError
 
 
 @dataclass(frozen=True)

@@ -95,6 +95,7 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec
 
+from qnm_hw.core.errors import ConfigError, ValidationError
 from qnm_hw.env.config import TINY_KWARGS, ForestConfig
 from qnm_hw.env.dynamics import Fleet, Motion, Obstacles
 from qnm_hw.env.layout import ACTIONS, N_ACTIONS, OBS_DIM, OBS_LAYOUT
@@ -108,7 +109,6 @@ from qnm_hw.env.reward import (
 from qnm_hw.env.scenario import Scenario
 from qnm_hw.env.sensing import Sensors, observation_bounds, state_bounds
 from qnm_hw.env.world import AGENT, DYN, NO_DIR, NOFLY_NEAR, World, generate_world, spawn
-from qnm_hw.errors import ConfigError, ValidationError
 
 ENV_ID = "forest_uav_v0"
 __all__ = ["ENV_ID", "TINY_KWARGS", "Scenario", "env", "parallel_env", "raw_env"]

@@ -1,7 +1,7 @@
 """Figures of the paper's kind: agent trajectories and a coverage heatmap, written as PNG.
 
 Both use matplotlib's object API on the Agg canvas (no pyplot global state, no display) and
-write through :func:`qnm_hw.atomic.write_atomic`, so a reader never sees half a file.
+write through :func:`qnm_hw.core.atomic.write_atomic`, so a reader never sees half a file.
 """
 
 from __future__ import annotations
@@ -16,9 +16,9 @@ from matplotlib.colors import ListedColormap
 from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
 
-from qnm_hw.atomic import write_atomic
+from qnm_hw.core.atomic import write_atomic
+from qnm_hw.core.errors import ValidationError
 from qnm_hw.env.world import World
-from qnm_hw.errors import ValidationError
 
 
 def _world(env_or_world: Any) -> World:

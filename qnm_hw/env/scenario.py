@@ -14,10 +14,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from qnm_hw.core.errors import ConfigError
 from qnm_hw.env.config import ForestConfig
 from qnm_hw.env.layout import DIRECTIONS
 from qnm_hw.env.world import NO_DIR, SOLID, World, build_world
-from qnm_hw.errors import ConfigError
 
 Box = tuple[int, int, int, int]
 Cell = tuple[int, int, int]

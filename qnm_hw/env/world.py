@@ -16,8 +16,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
+from qnm_hw.core.errors import ConfigError
 from qnm_hw.env.config import ForestConfig
-from qnm_hw.errors import ConfigError
 
 # Occupancy bits. Static bits live in World.grid; DYN and AGENT are set by the env each step.
 SOLID = np.uint8(1)  # ground, trunk or canopy voxel

@@ -20,12 +20,12 @@ import math
 
 import numpy as np
 
-from qnm_hw.errors import ValidationError
+from qnm_hw.core.errors import ValidationError
 
 
 def _q_backend(backend):
     if isinstance(backend, str):
-        from qnm_hw.quantum import load_backend
+        from qnm_hw.hardware.quantum import load_backend
 
         return load_backend(backend)
     return backend
@@ -35,7 +35,7 @@ def check_quantum_backend(backend, *, shots: int = 2000, noisy: bool | None = No
     """Run the quantum conformance checks on a backend (instance, profile name or path).
 
     Args:
-        backend: A :class:`~qnm_hw.quantum.backend.QuantumBackend` or a profile.
+        backend: A :class:`~qnm_hw.hardware.quantum.backend.QuantumBackend` or a profile.
         shots: Shots for the sampled checks.
         noisy: Whether outcomes may deviate beyond shot noise (default: from the profile's
             ``device`` option: anything but "none" is noisy).
@@ -97,13 +97,13 @@ def check_neuromorphic_backend(
     """Run the neuromorphic conformance checks on a backend (instance or profile).
 
     Args:
-        backend: A :class:`~qnm_hw.neuromorphic.backend.NeuromorphicBackend` or a profile.
+        backend: A :class:`~qnm_hw.hardware.neuromorphic.backend.NeuromorphicBackend` or a profile.
         exact: The backend simulates Nengo's LIF exactly (spike counts must equal torch-lif's).
         min_agreement: For a discretising backend, the least argmax agreement with torch-lif.
         n_agents: Agents in the built network.
     """
     from qnm_hw.env.layout import ACTIONS, OBS_DIM, OBS_LAYOUT
-    from qnm_hw.neuromorphic import NetworkSpec, default_guard, load_backend
+    from qnm_hw.hardware.neuromorphic import NetworkSpec, default_guard, load_backend
 
     b = load_backend(backend) if isinstance(backend, str) else backend
     rng = np.random.default_rng(0)

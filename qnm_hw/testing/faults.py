@@ -26,9 +26,9 @@ from typing import ClassVar
 import numpy as np
 import pydantic
 
-from qnm_hw.neuromorphic.backend import NeuromorphicBackend, NeuromorphicOptions, Runner
-from qnm_hw.quantum.backend import QuantumBackend, QuantumOptions
-from qnm_hw.registry import Availability
+from qnm_hw.core.registry import Availability
+from qnm_hw.hardware.neuromorphic.backend import NeuromorphicBackend, NeuromorphicOptions, Runner
+from qnm_hw.hardware.quantum.backend import QuantumBackend, QuantumOptions
 
 Rate = pydantic.confloat(ge=0.0, le=1.0)
 
@@ -77,7 +77,7 @@ class FaultyQuantumBackend(QuantumBackend):
     Options: ClassVar[type[QuantumOptions]] = FaultyQuantumOptions
 
     def __init__(self, profile, options) -> None:  # noqa: D107
-        from qnm_hw.quantum import load_backend
+        from qnm_hw.hardware.quantum import load_backend
 
         super().__init__(profile, options)
         self.inner = load_backend(options.inner)
@@ -87,7 +87,7 @@ class FaultyQuantumBackend(QuantumBackend):
     @classmethod
     def availability(cls, options: FaultyQuantumOptions) -> Availability:
         """Available when the inner backend is."""
-        from qnm_hw import registry
+        from qnm_hw.core import registry
 
         return registry.availability(registry.load_profile(options.inner))
 
@@ -162,13 +162,13 @@ class FaultyNeuromorphicBackend(NeuromorphicBackend):
     @classmethod
     def availability(cls, options: FaultyNeuroOptions) -> Availability:
         """Available when the inner backend is."""
-        from qnm_hw import registry
+        from qnm_hw.core import registry
 
         return registry.availability(registry.load_profile(options.inner))
 
     def build(self, spec, n_agents: int) -> Runner:
         """Build the inner backend's runner and wrap it."""
-        from qnm_hw.neuromorphic import load_backend
+        from qnm_hw.hardware.neuromorphic import load_backend
 
         inner = load_backend(self.options.inner).build(spec, n_agents)
         return _FaultyRunner(inner, _Faults(self.options), self.options.hang_s)

@@ -11,7 +11,7 @@ from qnm_hw.algorithms.mappo import gae, ppo_clip_loss
 from qnm_hw.algorithms.networks import MLP, agent_inputs, dense_energy_j, dense_macs
 from qnm_hw.algorithms.qmix import QMixer
 from qnm_hw.algorithms.vdn import SumMixer
-from qnm_hw.neuromorphic.energy import ENERGY_CONSTANTS
+from qnm_hw.hardware.neuromorphic.energy import ENERGY_CONSTANTS
 
 
 # -- QMIX / VDN mixing ---------------------------------------------------------------------------

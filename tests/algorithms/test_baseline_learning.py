@@ -1,6 +1,6 @@
 """Each baseline learns on the tiny easy instance: it beats the uniform-random policy on coverage.
 
-Through the real entry point (:func:`qnm_hw.runs.train`), with the algorithm's default
+Through the real entry point (:func:`qnm_hw.runs.driver.train`), with the algorithm's default
 hyperparameters unless said; evaluation is the final greedy evaluation on 5 fixed episodes,
 the same episodes for the learner and for ``random`` (same master seed).
 Budgets (chosen so each test stays under about 30 s on 2 shared cores): VDN and QMIX 30
@@ -17,7 +17,7 @@ import csv
 import numpy as np
 import pytest
 
-from qnm_hw.runs import train
+from qnm_hw.runs.driver import train
 
 
 def _final_eval(run_dir, column="coverage"):

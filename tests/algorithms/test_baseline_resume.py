@@ -10,9 +10,9 @@ import pytest
 import torch
 
 from qnm_hw.algorithms.base import load_algorithm
-from qnm_hw.errors import FileFormatError
-from qnm_hw.rundir import RunDirectory
-from qnm_hw.runs import env_spec, make_env, resume, train
+from qnm_hw.core.errors import FileFormatError
+from qnm_hw.runs.directory import RunDirectory
+from qnm_hw.runs.driver import env_spec, make_env, resume, train
 
 BASELINES = ["vdn", "qmix", "vdn-snn", "mappo", "maddpg"]
 

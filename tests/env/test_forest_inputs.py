@@ -7,8 +7,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from qnm_hw.core.errors import ConfigError, UserError, ValidationError
 from qnm_hw.env.forest_uav_v0 import TINY_KWARGS, Scenario, parallel_env, raw_env
-from qnm_hw.errors import ConfigError, UserError, ValidationError
 
 
 @pytest.mark.parametrize(

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from qnm_hw.core.errors import ValidationError
 from qnm_hw.env.forest_uav_v0 import Scenario, parallel_env, raw_env
 from qnm_hw.env.plotting import plot_coverage_heatmap, plot_trajectories
 from qnm_hw.env.render import AGENT_COLOURS, NOFLY, OBSTACLE
-from qnm_hw.errors import ValidationError
 
 PNG = b"\x89PNG\r\n\x1a\n"
 

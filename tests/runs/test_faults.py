@@ -2,9 +2,9 @@
 
 import csv
 
-from qnm_hw import registry
-from qnm_hw.config import load_config
-from qnm_hw.runs import train
+from qnm_hw.core import registry
+from qnm_hw.runs.config import load_config
+from qnm_hw.runs.driver import train
 from tests.runs.conftest import write_tiny
 
 FLAKY_QUANTUM = """name = "flaky-q"

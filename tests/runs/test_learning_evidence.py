@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from qnm_hw.metrics.evidence import evidence
+from qnm_hw.evaluation.evidence import evidence
 
 
 @pytest.mark.slow

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from safetensors.numpy import load_file
 
-from qnm_hw.rundir import RunDirectory
+from qnm_hw.runs.directory import RunDirectory
 from tests.conftest import assert_clean_user_error, kill_when, start_cli
 
 FIGURES = (

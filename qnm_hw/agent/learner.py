@@ -1,0 +1,510 @@
+"""Spiking Q-learning: :class:`SpikingQNetwork` (surrogate-gradient BPTT) and :class:`SpikingDQN`.
+
+The network runs :func:`~qnm_hw.hardware.neuromorphic.dynamics.run_window` — the same step code
+as the ``torch-lif`` runner — with the fast-sigmoid surrogate, so what is trained is what the
+runners execute (``to_spec()`` hands the weights to any backend). The learner is generic in
+``n_in``: the hybrid trainer feeds observation + plan features.
+
+Loss per batch (the paper's TD loss plus its spike-energy term)::
+
+    L = mean_b (r + gamma (1 - done) max_a' Q(o', a'; theta^-) - Q(o, a; theta))^2
+        + beta * mean_b spikes_b / (N_neurons * steps)
+
+The energy term is the batch-mean spike count of hidden and output neurons normalised by the
+number of neurons times steps (a firing probability per neuron-step, in [0, 1]), so beta = 0.05
+means the same thing for any layer size or window.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from qnm_hw.core.atomic import write_atomic, write_json_atomic
+from qnm_hw.core.errors import FileFormatError, ValidationError
+from qnm_hw.hardware.neuromorphic.dynamics import WindowParams, run_window, surrogate_spike
+from qnm_hw.hardware.neuromorphic.spec import GuardSpec, NetworkSpec, guard_inhibition
+
+STATE_FORMAT_VERSION = 1
+
+
+class SpikingQNetwork(torch.nn.Module):
+    """The spiking Q-network as a torch module (float32), initialised from a :class:`NetworkSpec`.
+
+    Trainable: input->hidden and hidden->output weights, both biases, and the decode (scale
+    via ``exp(log_scale)`` so it stays positive, and offset). Fixed: gains, time constants, and
+    the guard, whose inhibitory weights are re-sized from the current output weights on every
+    forward pass (no gradient), exactly as :meth:`NetworkSpec.with_guard` does.
+    """
+
+    def __init__(self, spec: NetworkSpec, alpha: float = 10.0, guard_margin: float = 4.0):
+        super().__init__()
+        spec = spec.replace().validate()
+        self.spec = spec
+        self.alpha = alpha
+        self.guard_margin = guard_margin
+        f = lambda a: torch.nn.Parameter(torch.as_tensor(np.array(a), dtype=torch.float32))  # noqa: E731
+        self.w_h, self.b_h = f(spec.w_hidden), f(spec.b_hidden)
+        self.w_o, self.b_o = f(spec.w_out), f(spec.b_out)
+        self.log_scale = f(math.log(spec.decode_scale))
+        self.offset = f(spec.decode_offset)
+
+        def buf(n, a):
+            self.register_buffer(n, torch.as_tensor(np.array(a), dtype=torch.float32))
+
+        buf("gain_h", spec.gain_hidden)
+        buf("gain_o", spec.gain_out)
+        buf("c_h", spec.c_hidden)
+        buf("c_o", spec.c_out)
+        self.has_guard = spec.guard is not None
+        if self.has_guard:
+            buf("w_gi", spec.guard.w_in)
+            buf("gain_g", spec.guard.gain)
+            buf("bias_g", spec.guard.bias)
+            self._targets = spec.guard.targets()
+
+    def _guard_out(self) -> torch.Tensor:
+        s = self.spec
+        w = guard_inhibition(
+            self.w_o.detach().numpy(),
+            self.b_o.detach().numpy(),
+            self.gain_o.numpy(),
+            self.c_o.numpy(),
+            self._targets,
+            threshold=s.threshold,
+            max_rate=s.max_rate(),
+            margin=self.guard_margin,
+        )
+        return torch.from_numpy(w)
+
+    def params(self) -> WindowParams:
+        """The window parameters (threshold folded in) for :func:`run_window`."""
+        th = self.spec.threshold
+        p = WindowParams(
+            w_h=self.w_h,
+            gain_h=self.gain_h / th,
+            bias_h=self.b_h / th,
+            c_h=self.c_h,
+            w_o=self.w_o,
+            gain_o=self.gain_o / th,
+            bias_o=self.b_o / th,
+            c_o=self.c_o,
+        )
+        if self.has_guard:
+            p.w_gi, p.gain_g, p.bias_g = self.w_gi, self.gain_g / th, self.bias_g / th
+            p.w_go = self._guard_out()
+        return p
+
+    def forward(self, x: torch.Tensor, *, surrogate: bool = True):
+        """Q-values ``[B, n_out]`` and the window's spike counts.
+
+        Returns:
+            ``(q, result)`` with ``result`` a
+            :class:`~qnm_hw.hardware.neuromorphic.dynamics.WindowResult`.
+        """
+        s = self.spec
+        r = run_window(
+            self.params(),
+            x,
+            steps=s.steps,
+            dt=s.dt,
+            tau_rc=s.tau_rc,
+            tau_ref=s.tau_ref,
+            tau_syn=s.tau_syn,
+            min_voltage=s.min_voltage,
+            spike_fn=surrogate_spike(self.alpha) if surrogate else None,
+        )
+        q = torch.exp(self.log_scale) * r.out_counts + self.offset
+        return q, r
+
+    def to_spec(self) -> NetworkSpec:
+        """The current weights as a :class:`NetworkSpec` (guard re-sized)."""
+        d = lambda t: t.detach().numpy().astype(np.float32).copy()  # noqa: E731
+        spec = self.spec.replace(
+            w_hidden=d(self.w_h),
+            b_hidden=d(self.b_h),
+            w_out=d(self.w_o),
+            b_out=d(self.b_o),
+            decode_scale=float(torch.exp(self.log_scale.detach())),
+            decode_offset=float(self.offset.detach()),
+            guard=None,
+        )
+        return spec.with_guard(self.spec.guard, self.guard_margin)
+
+
+@dataclass
+class DQNConfig:
+    """Hyper-parameters of :class:`SpikingDQN` (paper defaults).
+
+    Attributes:
+        n_in: Input width (observation + plan features).
+        n_out: Actions.
+        n_hidden: Hidden LIF neurons.
+        gamma: Discount.
+        lr: Adam learning rate.
+        batch_size: Minibatch size.
+        buffer_size: Replay capacity (transitions).
+        target_every: Updates between hard target-network copies.
+        eps_start: Initial exploration rate.
+        eps_end: Final exploration rate.
+        eps_decay_steps: Observed transitions over which epsilon decays linearly.
+        beta: Spike-energy penalty weight (on normalised spike counts; see module doc).
+        alpha: Fast-sigmoid surrogate steepness.
+        guard: Attach :func:`default_guard` (None = when the inputs begin with the observation).
+        steps: Window steps (dt 1 ms).
+        seed: Seed of weights, exploration and replay sampling.
+    """
+
+    n_in: int
+    n_out: int = 9
+    n_hidden: int = 128
+    gamma: float = 0.95
+    lr: float = 1e-3
+    batch_size: int = 32
+    buffer_size: int = 50_000
+    target_every: int = 200
+    eps_start: float = 1.0
+    eps_end: float = 0.05
+    eps_decay_steps: int = 10_000
+    beta: float = 0.05
+    alpha: float = 10.0
+    guard: bool | None = None
+    steps: int = 20
+    seed: int = 0
+
+
+class ReplayBuffer:
+    """A ring buffer of transitions in numpy arrays (storable as npz, no pickle)."""
+
+    FIELDS = ("obs", "action", "reward", "next_obs", "done")
+
+    def __init__(self, capacity: int, n_in: int):
+        self.capacity, self.n_in = capacity, n_in
+        self.obs = np.zeros((capacity, n_in), np.float32)
+        self.action = np.zeros(capacity, np.int64)
+        self.reward = np.zeros(capacity, np.float32)
+        self.next_obs = np.zeros((capacity, n_in), np.float32)
+        self.done = np.zeros(capacity, np.float32)
+        self.size = 0
+        self.pos = 0
+
+    def add(self, obs, action, reward, next_obs, done) -> None:
+        """Add a batch of transitions (arrays with a leading batch axis)."""
+        n = len(action)
+        idx = (self.pos + np.arange(n)) % self.capacity
+        self.obs[idx], self.action[idx], self.reward[idx] = obs, action, reward
+        self.next_obs[idx], self.done[idx] = next_obs, done
+        self.pos = int((self.pos + n) % self.capacity)
+        self.size = int(min(self.size + n, self.capacity))
+
+    def sample(self, rng: np.random.Generator, n: int) -> dict[str, np.ndarray]:
+        """A uniform minibatch."""
+        idx = rng.integers(0, self.size, n)
+        return {f: getattr(self, f)[idx] for f in self.FIELDS}
+
+    def save(self, path: str | Path) -> Path:
+        """Write the filled part as npz, atomically."""
+        data = {f: getattr(self, f)[: self.size] for f in self.FIELDS}
+        meta = np.array([self.capacity, self.n_in, self.pos], dtype=np.int64)
+        return write_atomic(path, lambda p: _savez(p, meta=meta, **data))
+
+    @classmethod
+    def load(cls, path: str | Path) -> ReplayBuffer:
+        """Read a buffer written by :meth:`save` (no pickle: ``allow_pickle=False``)."""
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                capacity, n_in, pos = (int(v) for v in z["meta"])
+                buf = cls(capacity, n_in)
+                n = len(z["action"])
+                for f in cls.FIELDS:
+                    getattr(buf, f)[:n] = z[f]
+        except (OSError, ValueError, KeyError) as err:
+            raise FileFormatError(f"replay buffer {path} is unreadable ({err})") from None
+        buf.size, buf.pos = n, pos
+        return buf
+
+
+def _savez(path: Path, **arrays: np.ndarray) -> None:
+    with open(path, "wb") as fh:
+        np.savez(fh, **arrays)
+
+
+class SpikingDQN:
+    """DQN over the spiking Q-network: replay, target network, epsilon-greedy, energy penalty."""
+
+    def __init__(self, config: DQNConfig, spec: NetworkSpec | None = None):
+        if config.n_in < 1 or config.n_out < 2:
+            raise ValidationError("DQNConfig needs n_in >= 1 and n_out >= 2")
+        self.config = c = config
+        torch.manual_seed(c.seed)
+        self.rng = np.random.default_rng(c.seed)
+        if spec is None:
+            spec = NetworkSpec.random(
+                c.n_in, c.n_hidden, c.n_out, seed=c.seed, guard=c.guard, steps=c.steps
+            )
+        self.q = SpikingQNetwork(spec, alpha=c.alpha)
+        self.target = SpikingQNetwork(spec, alpha=c.alpha)
+        self.target.load_state_dict(self.q.state_dict())
+        self.opt = torch.optim.Adam(self.q.parameters(), lr=c.lr)
+        self.buffer = ReplayBuffer(c.buffer_size, spec.n_in)
+        self.n_observed = 0
+        self.n_updates = 0
+
+    @property
+    def epsilon(self) -> float:
+        """Current exploration rate (linear decay over observed transitions)."""
+        c = self.config
+        frac = min(1.0, self.n_observed / max(1, c.eps_decay_steps))
+        return c.eps_start + frac * (c.eps_end - c.eps_start)
+
+    def q_values(self, inputs: np.ndarray) -> np.ndarray:
+        """Greedy Q-values ``[n, n_out]`` of the online network."""
+        x = self.q.spec.check_inputs(inputs)
+        with torch.no_grad():
+            q, _ = self.q(torch.from_numpy(x), surrogate=False)
+        return q.numpy()
+
+    def act(self, inputs: np.ndarray, explore: bool = True) -> np.ndarray:
+        """Actions ``[n]``: argmax Q, or uniformly random with probability epsilon."""
+        actions = np.argmax(self.q_values(inputs), axis=1)
+        if explore:
+            rand = self.rng.random(len(actions)) < self.epsilon
+            actions[rand] = self.rng.integers(0, self.config.n_out, int(rand.sum()))
+        return actions.astype(np.int64)
+
+    def observe(self, obs, actions, rewards, next_obs, dones) -> None:
+        """Store a batch of transitions (one per agent)."""
+        obs = self.q.spec.check_inputs(obs)
+        next_obs = self.q.spec.check_inputs(next_obs, len(obs))
+        actions = np.asarray(actions, dtype=np.int64).reshape(-1)
+        rewards = np.asarray(rewards, dtype=np.float32).reshape(-1)
+        dones = np.asarray(dones, dtype=np.float32).reshape(-1)
+        if not (len(actions) == len(rewards) == len(dones) == len(obs)):
+            raise ValidationError("observe: obs, actions, rewards, next_obs, dones lengths differ")
+        if np.any((actions < 0) | (actions >= self.config.n_out)):
+            raise ValidationError(f"observe: actions must lie in 0..{self.config.n_out - 1}")
+        if not np.all(np.isfinite(rewards)):
+            raise ValidationError("observe: rewards contain NaN or infinite values")
+        self.buffer.add(obs, actions, rewards, next_obs, dones)
+        self.n_observed += len(actions)
+
+    add = observe
+
+    def update(self) -> dict[str, float]:
+        """One gradient step on a replay minibatch; {} until the buffer holds a batch."""
+        c = self.config
+        if self.buffer.size < c.batch_size:
+            return {}
+        b = self.buffer.sample(self.rng, c.batch_size)
+        obs, nxt = torch.from_numpy(b["obs"]), torch.from_numpy(b["next_obs"])
+        with torch.no_grad():
+            q_next, _ = self.target(nxt, surrogate=False)
+            target = (
+                torch.from_numpy(b["reward"])
+                + c.gamma * (1.0 - torch.from_numpy(b["done"])) * q_next.max(dim=1).values
+            )
+        q, r = self.q(obs)
+        q_a = q.gather(1, torch.from_numpy(b["action"])[:, None])[:, 0]
+        td = torch.mean((target - q_a) ** 2)
+        spec = self.q.spec
+        n_neurons = spec.n_hidden + spec.n_out
+        energy = (r.hidden_counts.sum(1) + r.out_counts.sum(1)).mean() / (n_neurons * spec.steps)
+        loss = td + c.beta * energy
+        self.opt.zero_grad()
+        loss.backward()
+        self.opt.step()
+        self.n_updates += 1
+        if self.n_updates % c.target_every == 0:
+            self.target.load_state_dict(self.q.state_dict())
+        return {
+            "loss": float(loss.detach()),
+            "td_loss": float(td.detach()),
+            "energy": float(energy.detach()),
+            "q_mean": float(q.detach().mean()),
+        }
+
+    def to_spec(self) -> NetworkSpec:
+        """The online network as a :class:`NetworkSpec` (for runners and NIR export)."""
+        return self.q.to_spec()
+
+    # ---------------------------------------------------------------- checkpoints
+    def state_dict(self) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
+        """``(tensors, meta)``: tensors for safetensors, meta (scalars, RNG state) for JSON."""
+        tensors = {f"q.{k}": v.detach().clone() for k, v in self.q.state_dict().items()}
+        tensors.update(
+            {f"target.{k}": v.detach().clone() for k, v in self.target.state_dict().items()}
+        )
+        names = {id(p): n for n, p in self.q.named_parameters()}
+        for group in self.opt.param_groups:
+            for p in group["params"]:
+                for k, v in self.opt.state.get(p, {}).items():
+                    tensors[f"opt.{names[id(p)]}.{k}"] = torch.as_tensor(v).detach().clone()
+        tensors["torch_rng"] = torch.get_rng_state()
+        meta = {
+            "format_version": STATE_FORMAT_VERSION,
+            "config": asdict(self.config),
+            "n_observed": self.n_observed,
+            "n_updates": self.n_updates,
+            "numpy_rng": self.rng.bit_generator.state,
+            "spec": _spec_meta(self.q.spec),
+        }
+        return tensors, meta
+
+    def load_state_dict(self, tensors: dict[str, torch.Tensor], meta: dict[str, Any]) -> None:
+        """Restore from :meth:`state_dict` output (validated; raises FileFormatError)."""
+        if meta.get("format_version") != STATE_FORMAT_VERSION:
+            raise FileFormatError(
+                f"learner state has format_version {meta.get('format_version')!r}, "
+                f"this version reads {STATE_FORMAT_VERSION}"
+            )
+        try:
+            self.q.load_state_dict({k[2:]: v for k, v in tensors.items() if k.startswith("q.")})
+            self.target.load_state_dict(
+                {k[7:]: v for k, v in tensors.items() if k.startswith("target.")}
+            )
+            for n, p in self.q.named_parameters():
+                st = {k.split(".")[-1]: v for k, v in tensors.items() if k.startswith(f"opt.{n}.")}
+                if st:
+                    self.opt.state[p] = {k: v.clone() for k, v in st.items()}
+            torch.set_rng_state(tensors["torch_rng"])
+            self.rng.bit_generator.state = meta["numpy_rng"]
+        except (KeyError, RuntimeError, ValueError, TypeError) as err:
+            raise FileFormatError(f"learner state does not fit this learner ({err})") from None
+        self.n_observed = int(meta["n_observed"])
+        self.n_updates = int(meta["n_updates"])
+
+    def save(self, folder: str | Path) -> Path:
+        """Write ``learner.safetensors``, ``learner.json`` and ``replay.npz`` into ``folder``."""
+        from safetensors.torch import save_file
+
+        folder = Path(folder)
+        tensors, meta = self.state_dict()
+        write_atomic(folder / "learner.safetensors", lambda p: save_file(tensors, str(p)))
+        write_json_atomic(folder / "learner.json", meta)
+        self.buffer.save(folder / "replay.npz")
+        return folder
+
+    @classmethod
+    def load(cls, folder: str | Path) -> SpikingDQN:
+        """Read a learner written by :meth:`save` (no code runs from the files)."""
+        from safetensors.torch import load_file
+
+        folder = Path(folder)
+        try:
+            meta = json.loads((folder / "learner.json").read_text(encoding="utf-8"))
+            tensors = load_file(str(folder / "learner.safetensors"))
+            config = DQNConfig(**meta["config"])
+            spec = _spec_from_meta(meta["spec"], tensors)
+        except (OSError, ValueError, KeyError, TypeError) as err:
+            raise FileFormatError(f"learner checkpoint {folder} is unreadable ({err})") from None
+        learner = cls(config, spec)
+        learner.load_state_dict(tensors, meta)
+        learner.buffer = ReplayBuffer.load(folder / "replay.npz")
+        return learner
+
+
+_SCALARS = ("tau_rc", "tau_ref", "tau_syn", "threshold", "min_voltage", "dt", "steps")
+
+
+def _spec_meta(spec: NetworkSpec) -> dict[str, Any]:
+    g = spec.guard
+    return {
+        **{k: getattr(spec, k) for k in _SCALARS},
+        "guard": None
+        if g is None
+        else {
+            "w_in": g.w_in.tolist(),
+            "gain": g.gain.tolist(),
+            "bias": g.bias.tolist(),
+            "targets": g.targets().tolist(),
+            "labels": list(g.labels),
+        },
+    }
+
+
+def _spec_from_meta(meta: dict[str, Any], tensors: dict[str, torch.Tensor]) -> NetworkSpec:
+    n = lambda k: tensors[f"q.{k}"].numpy()  # noqa: E731
+    guard = None
+    if meta["guard"] is not None:
+        gm = meta["guard"]
+        w_in = np.asarray(gm["w_in"], np.float32)
+        w_out = np.zeros((n("w_o").shape[0], len(w_in)), np.float32)
+        t = np.asarray(gm["targets"])
+        w_out[t[t >= 0], np.flatnonzero(t >= 0)] = -1.0
+        guard = GuardSpec(
+            w_in,
+            np.asarray(gm["gain"], np.float32),
+            np.asarray(gm["bias"], np.float32),
+            w_out,
+            tuple(gm["labels"]),
+        )
+    spec = NetworkSpec(
+        w_hidden=n("w_h"),
+        b_hidden=n("b_h"),
+        gain_hidden=n("gain_h"),
+        w_out=n("w_o"),
+        b_out=n("b_o"),
+        gain_out=n("gain_o"),
+        c_hidden=n("c_h"),
+        c_out=n("c_o"),
+        decode_scale=float(np.exp(n("log_scale"))),
+        decode_offset=float(n("offset")),
+        **{k: meta[k] for k in _SCALARS},
+    )
+    return spec.with_guard(guard).validate()
+
+
+def margin_finetune(
+    spec: NetworkSpec,
+    inputs: np.ndarray,
+    labels: np.ndarray | None = None,
+    *,
+    margin: float = 2.0,
+    iters: int = 150,
+    lr: float = 3e-3,
+    batch: int = 128,
+    seed: int = 0,
+) -> NetworkSpec:
+    """Hardware-robustness fine-tuning: keep the policy, widen its output spike margins.
+
+    Labels are the network's own greedy actions on ``inputs`` (recorded observations), or the
+    given ``labels`` (distilling a teacher policy into the network); the loss
+    is a hinge on the spike-count margin ``count[label] - max_other >= margin`` plus the
+    cross-entropy of the counts. A decision decided by ``margin`` spikes survives the +-1 spike
+    discrepancies of a discretised chip (Loihi's whole-step refractory period, integer state),
+    so emulator/hardware argmax agreement with Nengo rises while the policy stays the same.
+    Guarded outputs of an input keep their label (the guard silences them anyway).
+
+    Returns:
+        The fine-tuned spec (same shapes; guard re-sized).
+    """
+    torch.manual_seed(seed)
+    rng = np.random.default_rng(seed)
+    net = SpikingQNetwork(spec)
+    x_all = torch.from_numpy(spec.check_inputs(inputs))
+    if labels is None:
+        with torch.no_grad():
+            labels = torch.argmax(net(x_all, surrogate=False)[0], dim=1)
+    else:
+        labels = torch.as_tensor(np.asarray(labels), dtype=torch.int64)
+        if labels.shape != (len(x_all),) or labels.min() < 0 or labels.max() >= spec.n_out:
+            raise ValidationError(f"labels must be [{len(x_all)}] actions in 0..{spec.n_out - 1}")
+    opt = torch.optim.Adam([net.w_h, net.b_h, net.w_o, net.b_o], lr=lr)
+    for _ in range(iters):
+        idx = torch.from_numpy(rng.integers(0, len(x_all), min(batch, len(x_all))))
+        _, r = net(x_all[idx])
+        c, y = r.out_counts, labels[idx]
+        own = c.gather(1, y[:, None])[:, 0]
+        other = c.masked_fill(torch.nn.functional.one_hot(y, c.shape[1]).bool(), -1e9)
+        hinge = torch.relu(margin - (own - other.max(1).values)).mean()
+        ce = torch.nn.functional.cross_entropy(c, y)
+        opt.zero_grad()
+        (hinge + 0.1 * ce).backward()
+        opt.step()
+    return net.to_spec()

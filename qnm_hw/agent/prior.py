@@ -1,0 +1,107 @@
+"""The interpretable rule-based prior: a potential field over the agent's own observation.
+
+Each motor action gets a score a person can read off:
+
+* a move in direction d is pulled by the target direction and by uncovered cells on that
+  side, and pushed back by the proximity of obstacles, no-fly zones and other agents on that
+  side (no-fly zones weigh more: they are the hard constraint);
+* moving on along an axis where the agent already moves is discouraged at the velocity limit
+  and with an obstacle ahead (speeding up there is a velocity violation);
+* ``hover`` is the neutral choice; ``evade`` wins when a threat is very close;
+  ``land`` only when energy is nearly spent.
+
+It is the prior pi_prior of the hybrid's KL regulariser, the conservative policy the hybrid
+fails over to, one vote of the redundant fusion, and a runnable baseline (``--algo prior``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from qnm_hw.core.errors import ValidationError
+from qnm_hw.env.layout import DIRECTION_ACTIONS, N_ACTIONS, OBS_DIM, OBS_LAYOUT
+
+HOVER, LAND, EVADE = 0, 7, 8
+_SIGN = np.array([1.0, -1.0, 1.0, -1.0, 1.0, -1.0])  # x+, x-, y+, y-, z+, z-
+_AXIS = np.array([0, 0, 1, 1, 2, 2])
+
+
+@dataclass(frozen=True)
+class PriorWeights:
+    """Weights of the potential field (documented, so the prior stays interpretable)."""
+
+    target: float = 1.0
+    coverage: float = 0.8
+    obstacle: float = 3.0
+    nofly: float = 5.0
+    agent: float = 2.0
+    speed: float = 3.0
+    altitude: float = 1.0
+    evade_threat: float = 0.8
+    temperature: float = 1.0
+
+
+def check_obs(obs: np.ndarray) -> np.ndarray:
+    """Validate a batch of observations: shape [n, OBS_DIM], finite."""
+    obs = np.asarray(obs, dtype=np.float32)
+    if obs.ndim != 2 or obs.shape[1] != OBS_DIM:
+        raise ValidationError(
+            f"observations must have shape [n_agents, {OBS_DIM}], got {obs.shape}"
+        )
+    if not np.isfinite(obs).all():
+        raise ValidationError("observations contain NaN or infinity; check the environment output")
+    return obs
+
+
+def action_scores(obs: np.ndarray, w: PriorWeights = PriorWeights()) -> np.ndarray:
+    """Potential-field score of every action, [n, 9] (higher is better)."""
+    obs = check_obs(obs).astype(np.float64)
+    n = len(obs)
+    scores = np.zeros((n, N_ACTIONS))
+    target = obs[:, OBS_LAYOUT["target_direction"]]  # [n, 3]
+    cover = obs[:, OBS_LAYOUT["coverage_local"]]  # [n, 4] x+, x-, y+, y-
+    obst = obs[:, OBS_LAYOUT["obstacle_proximity"]]
+    nofly = obs[:, OBS_LAYOUT["nofly_proximity"]]
+    agent = obs[:, OBS_LAYOUT["agent_proximity"]]
+    vel = obs[:, OBS_LAYOUT["velocity"]]
+    depth = obs[:, OBS_LAYOUT["depth"]][:, 0]
+    temp_grad = obs[:, OBS_LAYOUT["temperature_gradient"]]
+
+    pull = w.target * target[:, _AXIS] * _SIGN
+    pull[:, :4] += w.coverage * cover
+    # Hot spots are worth inspecting: a mild pull up the temperature gradient.
+    pull += w.temperature * 0.3 * temp_grad[:, _AXIS] * _SIGN
+    push = w.obstacle * obst + w.nofly * nofly + w.agent * agent
+    speed_along = np.clip(vel[:, _AXIS] * _SIGN, 0.0, None)
+    # Speeding up is a violation at the velocity limit, and above the safe speed with an
+    # obstacle ahead: repeating a move while already moving that way speeds up.
+    at_limit = speed_along > 0.99
+    near_obstacle = (speed_along > 0.0) & (obst > 0.0)
+    push += w.speed * (at_limit | near_obstacle)
+    # Keep a safe altitude band: not too close to the surface, not pressed to the ceiling.
+    alt = np.zeros((n, 6))
+    alt[:, 4] = w.altitude * (depth < 0.25)
+    alt[:, 5] = -w.altitude * (depth < 0.35)
+    scores[:, list(DIRECTION_ACTIONS)] = pull - push + alt
+
+    threat = np.maximum.reduce([obst, nofly, agent]).max(axis=1)
+    scores[:, HOVER] = 0.05
+    scores[:, EVADE] = np.where(threat >= w.evade_threat, 2.0 * threat, -1.0)
+    energy = obs[:, OBS_LAYOUT["energy"]][:, 0]
+    scores[:, LAND] = np.where(energy < 0.05, 5.0, -2.0)
+    return scores
+
+
+def action_distribution(obs: np.ndarray, temperature: float = 0.25) -> np.ndarray:
+    """The prior as a distribution over the 9 actions: softmax(scores / temperature)."""
+    s = action_scores(obs) / temperature
+    s -= s.max(axis=1, keepdims=True)
+    p = np.exp(s)
+    return p / p.sum(axis=1, keepdims=True)
+
+
+def prior_actions(obs: np.ndarray) -> np.ndarray:
+    """The prior's deterministic action: the best-scoring one (lowest index on ties)."""
+    return action_scores(obs).argmax(axis=1).astype(np.int64)

@@ -1,0 +1,331 @@
+"""Calibration job definitions (``calibration/jobs/*.toml``) and the job runner.
+
+A job file names the job, its kind and its settings::
+
+    name = "readout"
+    kind = "quantum"
+    description = "prepare-and-measure confusion matrices"
+    [settings]
+    shots = 4000
+
+:func:`run_calibration` runs one job or all of a kind on a backend profile and merges the
+results into the backend's record: the device description of a quantum record starts from what
+the device *reports* (Target errors, durations, T1/T2) and each job replaces what it measured
+(``sources`` says which is which). Everything that can be checked is checked before a circuit
+runs: the profile, its kind and availability, the job names and settings, the output record.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from collections.abc import Callable
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from qnm_hw.calibration import records
+from qnm_hw.core.errors import ConfigError, FileFormatError
+
+QUANTUM_JOBS = ("readout", "gates", "mitigation")
+NEURO_JOBS = ("quantization", "timing")
+_JOB_KEYS = {"name", "kind", "description", "settings"}
+
+
+def jobs_dir() -> Path:
+    """The shipped job definitions."""
+    return Path(str(resources.files("qnm_hw") / "calibration_data" / "jobs"))
+
+
+def load_job(name_or_path: str) -> dict[str, Any]:
+    """A job definition by name (shipped) or path to a TOML file, shape-checked."""
+    p = Path(name_or_path)
+    if not (name_or_path.endswith(".toml") or "/" in name_or_path):
+        p = jobs_dir() / f"{name_or_path}.toml"
+        if not p.is_file():
+            known = ", ".join(sorted(x.stem for x in jobs_dir().glob("*.toml")))
+            raise ConfigError(f"unknown calibration job {name_or_path!r}; known: {known}, all")
+    try:
+        data = tomllib.loads(p.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ConfigError(f"calibration job file {p} does not exist") from None
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as err:
+        raise ConfigError(f"calibration job {p}: cannot parse TOML ({err})") from None
+    bad = set(data) - _JOB_KEYS
+    if bad:
+        raise ConfigError(f"calibration job {p}: unknown keys {sorted(bad)}; allowed {_JOB_KEYS}")
+    if data.get("name") not in QUANTUM_JOBS + NEURO_JOBS:
+        raise ConfigError(f"calibration job {p}: name must be one of {QUANTUM_JOBS + NEURO_JOBS}")
+    kind = "quantum" if data["name"] in QUANTUM_JOBS else "neuromorphic"
+    if data.get("kind", kind) != kind:
+        raise ConfigError(f"calibration job {p}: job {data['name']} is a {kind} job")
+    if not isinstance(data.get("settings", {}), dict):
+        raise ConfigError(f"calibration job {p}: [settings] must be a table")
+    _check_settings(data["name"], data.get("settings", {}), str(p))
+    return {
+        "name": data["name"],
+        "kind": kind,
+        "settings": data.get("settings", {}),
+        "source": str(p),
+    }
+
+
+def _check_settings(name: str, s: dict[str, Any], where: str) -> None:
+    def pos_int(key: str, hi: int = 10_000_000) -> None:
+        v = s.get(key)
+        if v is not None and (isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= hi):
+            raise ConfigError(f"calibration job {where}: {key} must be an integer in 1..{hi}")
+
+    for key in (
+        "shots",
+        "repetitions",
+        "qaoa_instances",
+        "batch",
+        "decisions",
+        "n_agents",
+        "max_rows",
+        "episodes",
+    ):
+        pos_int(key)
+    for key in (
+        "single_qubit_lengths",
+        "two_qubit_lengths",
+        "shot_budgets",
+        "hidden_factors",
+        "guard_factors",
+    ):
+        v = s.get(key)
+        if v is not None and (
+            not isinstance(v, list)
+            or (not v and key != "shot_budgets")
+            or not all(isinstance(x, int | float) and not isinstance(x, bool) and x >= 0 for x in v)
+        ):
+            raise ConfigError(
+                f"calibration job {where}: {key} must be a non-empty list of non-negative numbers"
+            )
+    if name == "gates":
+        for key in ("shots", "single_qubit_lengths", "two_qubit_lengths"):
+            if key not in s:
+                raise ConfigError(f"calibration job {where}: gates needs settings.{key}")
+        if len(s["single_qubit_lengths"]) < 3 or len(s["two_qubit_lengths"]) < 3:
+            raise ConfigError(f"calibration job {where}: a decay fit needs >= 3 lengths")
+    if name == "readout" and "shots" not in s:
+        raise ConfigError(f"calibration job {where}: readout needs settings.shots")
+    if name == "quantization" and any(
+        f <= 0 for f in s.get("hidden_factors", [1.0]) + s.get("guard_factors", [1.0])
+    ):
+        raise ConfigError(f"calibration job {where}: scale factors must be > 0")
+
+
+def job_list(kind: str, job: str) -> list[dict[str, Any]]:
+    """The job definitions ``--job`` names (``all``: every job of the kind, in order)."""
+    names = QUANTUM_JOBS if kind == "quantum" else NEURO_JOBS
+    if job == "all":
+        return [load_job(n) for n in names]
+    spec = load_job(job)
+    if spec["kind"] != kind:
+        flag = "--quantum" if spec["kind"] == "quantum" else "--neuro"
+        raise ConfigError(f"calibration job {spec['name']} is a {spec['kind']} job: use {flag}")
+    return [spec]
+
+
+def _bare_backend(name: str, kind: str):
+    """The profile's backend *without* its calibration record (it is what is being measured)."""
+    from qnm_hw.core.registry import load_profile, resolve
+
+    profile = load_profile(name)
+    if profile.kind != kind:
+        flag = "--quantum" if profile.kind == "quantum" else "--neuro"
+        raise ConfigError(f"backend {profile.name!r} is a {profile.kind} backend: use {flag}")
+    cls, options = resolve(profile)
+    avail = cls.availability(options)
+    if not avail.ok:
+        from qnm_hw.core.errors import BackendUnavailable
+
+        raise BackendUnavailable(f"{profile.name}: {avail.reason}")
+    if "calibration" in type(options).model_fields:
+        options = options.model_copy(update={"calibration": None})
+    return cls(profile, options)
+
+
+def default_record_path(backend) -> Path:
+    """Where a backend's record goes: the record its profile names, else ``calibration/records``."""
+    named = getattr(backend.profile, "options", {}).get("calibration")
+    if named:
+        return records.resolve_record_path(named, backend.profile.source)
+    return Path("calibration") / "records" / f"{backend.name}.json"
+
+
+def _device_fields(backend) -> dict[str, Any]:
+    """A quantum record's device description as the device reports it."""
+    from qnm_hw.hardware.quantum.targets import two_qubit_gate
+
+    target = getattr(backend, "device_target", None) or backend.target
+    n = target.num_qubits
+    cmap = target.build_coupling_map()
+    if cmap is None or getattr(backend, "device", "x") is None:
+        raise ConfigError(
+            f"{backend.name} simulates an ideal device (no coupling map, no noise): there is "
+            "nothing to calibrate; calibrate a noisy profile such as aer-noisy"
+        )
+    edges = sorted({tuple(sorted(e)) for e in cmap.get_edges()})
+
+    def err(name: str, qargs: tuple[int, ...]) -> float:
+        props = target[name].get(qargs) if name in target.operation_names else None
+        return float(props.error) if props is not None and props.error is not None else 0.0
+
+    confs = (
+        backend._true_confusions(range(n))
+        if hasattr(backend, "_true_confusions")
+        else (backend.readout_confusions(range(n)))
+    )
+    fields: dict[str, Any] = {
+        "num_qubits": n,
+        "coupling_map": [list(e) for e in edges],
+        "readout_confusion": [np.asarray(m, dtype=float).tolist() for m in confs],
+        "gate_errors": {},
+        "gate_durations": {},
+    }
+    for name in ("sx", "x"):
+        if name in target.operation_names:
+            fields["gate_errors"][name] = [err(name, (q,)) for q in range(n)]
+    g2 = two_qubit_gate(target)
+    if g2 is not None:
+        fields["gate_errors"][g2] = {
+            f"{a}-{b}": err(g2, (a, b) if (a, b) in target[g2] else (b, a)) for a, b in edges
+        }
+    for name, label in (("sx", "sx"), (g2, "cx"), ("measure", "measure")):
+        if name and name in target.operation_names:
+            durs = [p.duration for p in target[name].values() if p is not None and p.duration]
+            if durs:
+                fields["gate_durations"][label] = float(np.median(durs))
+    qp = target.qubit_properties
+    if qp is not None and all(p is not None and p.t1 and p.t2 for p in qp):
+        fields["t1"] = [float(p.t1) for p in qp]
+        fields["t2"] = [float(p.t2) for p in qp]
+    return fields
+
+
+def _start_record(backend, out: Path, jobs: list[str], fresh: bool, force: bool) -> dict:
+    if out.exists() and not fresh:
+        try:
+            rec = records.load_record(out, backend, force=False)
+            rec = dict(rec)
+            rec["created"] = records.utc_now()
+            rec["versions"] = records.library_versions()
+            return rec
+        except (ConfigError, FileFormatError) as err:
+            if not force:
+                raise ConfigError(
+                    f"{out} holds a record this job cannot extend ({err}); pass --force to "
+                    "replace it, run --job all, or choose another --out"
+                ) from None
+    rec = records.new_record(backend)
+    if backend.kind == "quantum":
+        rec.update(_device_fields(backend))
+        rec["sources"] = {
+            "readout_confusion": "reported",
+            "gate_errors": "reported",
+            "gate_durations": "reported",
+            "t1": "reported",
+            "t2": "reported",
+        }
+    return rec
+
+
+def _spec_and_inputs(settings: dict[str, Any], network: Any, inputs: Any):
+    from qnm_hw.calibration.neuro_jobs import recorded_inputs, settings_network
+
+    spec = network if network is not None else settings_network(settings.get("network", {}))
+    x = inputs if inputs is not None else recorded_inputs(settings.get("observations", {}))
+    x = np.asarray(x, dtype=np.float32)
+    if x.ndim != 2 or x.shape[1] != spec.n_in:
+        raise ConfigError(
+            f"recorded inputs have shape {list(x.shape)} but the network takes {spec.n_in} inputs"
+        )
+    return spec, x
+
+
+def run_calibration(
+    backend_name: str,
+    kind: str,
+    job: str = "all",
+    out: str | Path | None = None,
+    *,
+    force: bool = False,
+    network: Any = None,
+    inputs: Any = None,
+    log: Callable[[str], None] | None = None,
+) -> tuple[Path, dict[str, Any]]:
+    """Run calibration job(s) on a backend profile and write its record atomically.
+
+    Args:
+        backend_name: Profile name or path.
+        kind: ``quantum`` or ``neuromorphic``.
+        job: A job name, a job TOML path, or ``all``.
+        out: Record path (default: the record the profile names, else
+            ``calibration/records/<name>.json``).
+        force: Replace an existing record this run cannot extend (stale or corrupt).
+        network: Neuromorphic jobs: the :class:`NetworkSpec` to calibrate for (default: the
+            job's stand-in network).
+        inputs: Neuromorphic jobs: recorded network inputs (default: prior rollouts).
+        log: Progress callback (one line per job).
+
+    Returns:
+        The record's path and the record.
+    """
+    specs = job_list(kind, job)
+    backend = _bare_backend(backend_name, kind)
+    try:
+        path = Path(out) if out is not None else default_record_path(backend)
+        rec = _start_record(backend, path, [s["name"] for s in specs], job == "all", force)
+        spec_x = None
+        for s in specs:
+            if log:
+                log(f"{backend.name}: running calibration job {s['name']}")
+            if s["name"] == "readout":
+                from qnm_hw.calibration.quantum_jobs import readout_job
+
+                res = readout_job(backend, s["settings"])
+                rec["readout_confusion"] = res["results"]["readout_confusion"]
+                rec["correlated_readout"] = res["results"]["correlated_readout"]
+                rec["sources"]["readout_confusion"] = "measured"
+            elif s["name"] == "gates":
+                from qnm_hw.calibration.quantum_jobs import gates_job
+
+                res = gates_job(backend, s["settings"])
+                rec["gate_errors"] = res["results"]["gate_errors"]
+                rec["sources"]["gate_errors"] = "measured"
+            elif s["name"] == "mitigation":
+                from qnm_hw.calibration.quantum_jobs import mitigation_job
+
+                if hasattr(backend, "apply_calibration"):
+                    # Mitigate with what was measured, as the policy runtime will.
+                    backend.apply_calibration(records.validate_record(dict(rec)))
+                res = mitigation_job(backend, s["settings"])
+            else:
+                from qnm_hw.calibration import neuro_jobs
+
+                if spec_x is None:
+                    spec_x = _spec_and_inputs(s["settings"], network, inputs)
+                if s["name"] == "quantization":
+                    res = neuro_jobs.quantization_job(backend, s["settings"], *spec_x)
+                    rec["scale_factors"] = res["results"]["scale_factors"]
+                else:
+                    res = neuro_jobs.timing_job(_with_factors(backend, rec), s["settings"], *spec_x)
+            rec["jobs"][s["name"]] = {"created": records.utc_now(), "source": s["source"], **res}
+        records.write_record(path, rec)
+    finally:
+        close = getattr(backend, "close", None)
+        if callable(close):
+            close()
+    return path, rec
+
+
+def _with_factors(backend, rec: dict[str, Any]):
+    """The backend with the record's scale factors (timing measures the calibrated mapping)."""
+    if "scale_factors" not in type(backend.options).model_fields or not rec.get("scale_factors"):
+        return backend
+    opts = backend.options.model_copy(update={"scale_factors": rec["scale_factors"]})
+    return type(backend)(backend.profile, opts)

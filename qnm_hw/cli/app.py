@@ -1,0 +1,508 @@
+"""The ``qnm-hw`` command line.
+
+Exit codes: 0 success, 2 bad input (one line on stderr, no traceback), 3 a port check that
+ran and failed its thresholds, 1 internal error (set ``QNM_HW_DEBUG=1`` for the traceback).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import traceback
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from qnm_hw.core.errors import NotImplementedYet, UserError
+from qnm_hw.core.secrets import redact
+
+app = typer.Typer(
+    name="qnm-hw",
+    help="Quantum and neuromorphic backends for safe, explainable multi-agent RL.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+# Shared run-config flags: preset < --config < individual flags.
+PresetOpt = Annotated[str | None, typer.Option("--preset", help="Preset: demo or paper.")]
+ConfigOpt = Annotated[Path | None, typer.Option("--config", help="Run config TOML file.")]
+QuantumOpt = Annotated[str | None, typer.Option("--quantum", help="Quantum backend profile.")]
+NeuroOpt = Annotated[str | None, typer.Option("--neuro", help="Neuromorphic backend profile.")]
+AlgoOpt = Annotated[str | None, typer.Option("--algo", help="Algorithm (hybrid, baselines...).")]
+SeedOpt = Annotated[int | None, typer.Option("--seed", help="Master seed.", min=0)]
+EpisodesOpt = Annotated[int | None, typer.Option("--episodes", help="Training episodes.", min=1)]
+OutOpt = Annotated[Path | None, typer.Option("--out", help="Output directory.")]
+RunDirOpt = Annotated[Path, typer.Option("--run", help="Run directory.")]
+
+
+def _overrides(
+    quantum: str | None,
+    neuro: str | None,
+    algo: str | None,
+    seed: int | None,
+    episodes: int | None,
+    out: Path | None,
+) -> dict[str, Any]:
+    data: dict[str, Any] = {}
+    if quantum is not None:
+        data.setdefault("quantum", {})["backend"] = quantum
+    if neuro is not None:
+        data.setdefault("neuro", {})["backend"] = neuro
+    if episodes is not None:
+        data.setdefault("train", {})["episodes"] = episodes
+    if algo is not None:
+        data["algo"] = algo
+    if seed is not None:
+        data["seed"] = seed
+    if out is not None:
+        data["out"] = str(out)
+    return data
+
+
+def resolve_config(preset, config, quantum, neuro, algo, seed, episodes, out):  # noqa: ANN001, ANN201
+    """Build the validated run config from the shared flags."""
+    from qnm_hw.runs.config import load_config
+
+    return load_config(preset, config, _overrides(quantum, neuro, algo, seed, episodes, out))
+
+
+def _console() -> Console:
+    return Console(stderr=False, highlight=False)
+
+
+def _train_with_progress(cfg: Any, resume: bool = False) -> Path:
+    """Train with a rich progress bar: episode, return, violations, ETA."""
+    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+    from qnm_hw.runs.driver import check_start
+    from qnm_hw.runs.driver import train as train_run
+
+    check_start(cfg, resume=resume)
+    columns = (
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        TextColumn("episode {task.completed}/{task.total}"),
+        TextColumn("{task.fields[stats]}"),
+        TimeRemainingColumn(),
+    )
+    bar = Progress(*columns, console=Console(stderr=True), transient=False)
+    task = None
+
+    def on_start(first: int) -> None:
+        # The bar starts once set-up succeeded, so a run that cannot start prints one line.
+        nonlocal task
+        bar.start()
+        task = bar.add_task(cfg.algo, total=cfg.train.episodes, completed=first, stats="")
+
+    def progress(done: int, total: int, m: dict[str, float]) -> None:
+        stats = (
+            f"return {m['return']:.2f}  coverage {m['coverage']:.3f}  "
+            f"violations {m['violation_rate']:.3f}/step"
+        )
+        bar.update(task, completed=done, stats=stats)
+
+    try:
+        return train_run(cfg, resume=resume, progress=progress, on_start=on_start)
+    finally:
+        if task is not None:
+            bar.stop()
+
+
+def _print_summary(run_dir: Path) -> None:
+    from qnm_hw.evaluation.plots import read_csv
+
+    evals = read_csv(Path(run_dir) / "eval.csv")
+    if not evals:
+        return
+    table = Table(title=f"final evaluation ({run_dir})")
+    table.add_column("metric")
+    table.add_column("value")
+    for key in (
+        "return",
+        "coverage",
+        "violation_rate",
+        "collisions",
+        "kl",
+        "spike_entropy",
+        "js_diversity",
+        "mutual_info",
+        "failovers",
+    ):
+        if key in evals:
+            table.add_row(key, f"{evals[key][-1]:.4g}")
+    _console().print(table)
+
+
+def _not_yet(command: str, issue: str) -> None:
+    raise NotImplementedYet(f"`qnm-hw {command}` is not implemented yet ({issue}); nothing was run")
+
+
+@app.command()
+def backends(
+    as_json: Annotated[bool, typer.Option("--json", help="Print JSON instead of a table.")] = False,
+) -> None:
+    """List every backend profile: name, kind, whether it can run here and, if not, why."""
+    from qnm_hw.core.registry import availability, list_profiles
+
+    rows = []
+    for profile in list_profiles():
+        avail = availability(profile)
+        rows.append(
+            {
+                "name": profile.name,
+                "kind": profile.kind,
+                "implementation": profile.implementation,
+                "available": avail.ok,
+                "reason": redact(avail.reason),
+                "description": profile.description,
+                "source": profile.source,
+            }
+        )
+    if as_json:
+        typer.echo(json.dumps(rows, indent=2))
+        return
+    table = Table(title="qnm-hw backends")
+    for col in ("name", "kind", "runs here", "notes"):
+        table.add_column(col)
+    for row in rows:
+        ok = "[green]yes[/green]" if row["available"] else "[red]no[/red]"
+        table.add_row(row["name"], row["kind"], ok, row["reason"] or row["description"])
+    Console(width=max(120, Console().width)).print(table)
+
+
+@app.command("show-config")
+def show_config(
+    preset: PresetOpt = None,
+    config: ConfigOpt = None,
+    quantum: QuantumOpt = None,
+    neuro: NeuroOpt = None,
+    algo: AlgoOpt = None,
+    seed: SeedOpt = None,
+    episodes: EpisodesOpt = None,
+    out: OutOpt = None,
+) -> None:
+    """Print the resolved, validated run config as TOML."""
+    cfg = resolve_config(preset, config, quantum, neuro, algo, seed, episodes, out)
+    typer.echo(cfg.to_toml(), nl=False)
+
+
+@app.command()
+def run(
+    preset: PresetOpt = None,
+    config: ConfigOpt = None,
+    quantum: QuantumOpt = None,
+    neuro: NeuroOpt = None,
+    algo: AlgoOpt = None,
+    seed: SeedOpt = None,
+    episodes: EpisodesOpt = None,
+    out: OutOpt = None,
+) -> None:
+    """Train, evaluate and report (the main job; `make demo`)."""
+    cfg = resolve_config(preset, config, quantum, neuro, algo, seed, episodes, out)
+    from qnm_hw.evaluation.report import write_report
+
+    run_dir = _train_with_progress(cfg)
+    report_path = write_report(run_dir)
+    _print_summary(run_dir)
+    _console().print(f"report: {report_path}")
+
+
+@app.command()
+def train(
+    preset: PresetOpt = None,
+    config: ConfigOpt = None,
+    quantum: QuantumOpt = None,
+    neuro: NeuroOpt = None,
+    algo: AlgoOpt = None,
+    seed: SeedOpt = None,
+    episodes: EpisodesOpt = None,
+    out: OutOpt = None,
+) -> None:
+    """Train only (no report; `qnm-hw report --run DIR` draws it later)."""
+    cfg = resolve_config(preset, config, quantum, neuro, algo, seed, episodes, out)
+    run_dir = _train_with_progress(cfg)
+    _print_summary(run_dir)
+
+
+@app.command()
+def evaluate(
+    run_dir: RunDirOpt,
+    quantum: QuantumOpt = None,
+    neuro: NeuroOpt = None,
+    episodes: EpisodesOpt = None,
+    seed: SeedOpt = None,
+    no_safety: Annotated[
+        bool, typer.Option("--no-safety", help="Switch the safety layers off (for comparison).")
+    ] = False,
+) -> None:
+    """Evaluate a trained run, optionally on other backends."""
+    from qnm_hw.runs.driver import evaluate_run
+
+    rows, path = evaluate_run(
+        run_dir, quantum=quantum, neuro=neuro, episodes=episodes, seed=seed, safety=not no_safety
+    )
+    table = Table(title=f"evaluation of {run_dir} ({path.name})")
+    keys = ("eval_episode", "return", "coverage", "violation_rate", "collisions", "failovers")
+    for key in keys:
+        table.add_column(key)
+    for row in rows:
+        table.add_row(*(f"{row.get(k, float('nan')):.4g}" for k in keys))
+    _console().print(table)
+
+
+@app.command()
+def resume(run_dir: RunDirOpt) -> None:
+    """Resume a killed or stopped run from its last verified checkpoint."""
+    from qnm_hw.evaluation.report import write_report
+    from qnm_hw.runs.driver import load_run_config
+
+    cfg = load_run_config(run_dir).model_copy(update={"out": str(run_dir)})
+    _train_with_progress(cfg, resume=True)
+    write_report(run_dir)
+    _print_summary(run_dir)
+
+
+@app.command()
+def report(run_dir: RunDirOpt) -> None:
+    """Regenerate plots and report.md from a run directory."""
+    from qnm_hw.evaluation.report import write_report
+
+    _console().print(f"report: {write_report(run_dir)}")
+
+
+@app.command()
+def calibrate(
+    quantum: QuantumOpt = None,
+    neuro: NeuroOpt = None,
+    job: Annotated[str, typer.Option("--job", help="Calibration job name, or all.")] = "all",
+    out: OutOpt = None,
+    force: Annotated[bool, typer.Option("--force", help="Replace a stale record.")] = False,
+    bundle: Annotated[
+        Path | None,
+        typer.Option("--bundle", help="Neuro jobs: calibrate for this bundle's network."),
+    ] = None,
+) -> None:
+    """Run calibration jobs on a backend and write a record.
+
+    Quantum jobs: readout, gates, mitigation. Neuromorphic jobs: quantization, timing. The
+    record goes to --out, else to the record the profile names, else calibration/records/.
+    """
+    from qnm_hw.calibration import run_calibration
+    from qnm_hw.core.errors import ConfigError
+
+    if (quantum is None) == (neuro is None):
+        raise ConfigError("give exactly one of --quantum NAME or --neuro NAME")
+    kind, name = ("quantum", quantum) if quantum is not None else ("neuromorphic", neuro)
+    network = None
+    if bundle is not None:
+        if kind != "neuromorphic":
+            raise ConfigError("--bundle gives the network for neuromorphic jobs; drop it here")
+        from qnm_hw.evaluation.bundle import load_bundle
+
+        network = load_bundle(bundle).spec
+    console = Console(stderr=True, highlight=False)
+    path, rec = run_calibration(
+        name, kind, job, out, force=force, network=network, log=lambda m: console.print(m)
+    )
+    table = Table(title=f"calibration record {path}")
+    table.add_column("job")
+    table.add_column("result")
+    for job_name, entry in rec["jobs"].items():
+        table.add_row(job_name, _summarise_job(job_name, entry["results"]))
+    _console().print(table)
+
+
+def _summarise_job(name: str, res: dict[str, Any]) -> str:
+    if name == "readout":
+        worst = max(range(len(res["p1_given_0"])), key=lambda q: res["p0_given_1"][q])
+        n, worst_p = len(res["p1_given_0"]), res["p0_given_1"][worst]
+        return f"{n} qubits; worst P(0|1) {worst_p:.3f} (q{worst})"
+    if name == "gates":
+        sx = res["gate_errors"]["sx"]
+        worst = max(range(len(sx)), key=lambda q: sx[q])
+        return f"worst sx error {sx[worst]:.2e} (q{worst})"
+    if name == "mitigation":
+        return "; ".join(
+            f"{b['shots']} shots -> {'+'.join(b['recommended']) or 'none'}" for b in res["budgets"]
+        )
+    if name == "quantization":
+        f = res["scale_factors"]
+        return f"factors hidden {f['hidden']}, guard {f['guard']}: agreement {res['agreement']:.3f}"
+    if name == "timing":
+        return (
+            f"{res['latency_ms_median']:.2f} ms/decision; modelled "
+            f"{res['energy_j_per_decision_loihi_model']:.3g} J/decision/agent (Loihi)"
+        )
+    return ""
+
+
+@app.command()
+def export(
+    run_dir: RunDirOpt,
+    out: Annotated[Path, typer.Option("--out", help="Bundle directory to write.")],
+) -> None:
+    """Export a trained policy as a portable bundle (NIR + QPY/OpenQASM 3 + manifest)."""
+    from qnm_hw.evaluation.bundle import export_bundle, load_bundle
+
+    path = export_bundle(run_dir, out)
+    bundle = load_bundle(path)  # what was written must load back, verified
+    _console().print(
+        f"bundle: {path} (network {bundle.spec.n_in}-{bundle.spec.n_hidden}-{bundle.spec.n_out}, "
+        f"planner {bundle.template.num_qubits} qubits x {bundle.template.num_parameters} angles)"
+    )
+
+
+@app.command()
+def port(
+    bundle: Annotated[Path, typer.Option("--bundle", help="Policy bundle directory.")],
+    quantum: QuantumOpt = None,
+    neuro: NeuroOpt = None,
+    episodes: EpisodesOpt = None,
+    seed: SeedOpt = None,
+    out: OutOpt = None,
+    min_agreement: Annotated[
+        float, typer.Option("--min-agreement", help="Least action agreement to pass.", min=0, max=1)
+    ] = 0.9,
+    max_violation_increase: Annotated[
+        float | None,
+        typer.Option("--max-violation-increase", help="Default: the policy's safety delta.", min=0),
+    ] = None,
+    max_plan_tvd: Annotated[
+        float | None, typer.Option("--max-plan-tvd", help="Enforce a plan TVD limit.", min=0, max=1)
+    ] = None,
+) -> None:
+    """Port a bundle onto target backends and check it still behaves the same.
+
+    Exit codes: 0 verdict pass; 3 verdict fail (the report says which check); 2 bad input, or
+    verdict incomplete because a target cannot run here (e.g. loihi without Intel NxSDK) -- the
+    report is still written with everything else measured.
+    """
+    from qnm_hw.core.errors import BackendUnavailable, ConfigError
+    from qnm_hw.evaluation.port import PortThresholds, port_check
+
+    if quantum is None or neuro is None:
+        raise ConfigError("port needs both --quantum TARGET and --neuro TARGET")
+    result = port_check(
+        bundle,
+        quantum,
+        neuro,
+        episodes=episodes,
+        seed=seed,
+        out=out,
+        thresholds=PortThresholds(min_agreement, max_violation_increase, max_plan_tvd),
+    )
+    r = result.report
+    table = Table(title=f"port check {r['target']['quantum']} + {r['target']['neuro']}")
+    table.add_column("check")
+    table.add_column("value")
+    table.add_column("threshold")
+    table.add_column("ok")
+    for name, c in r["checks"].items():
+        value = "n/a" if c["value"] is None else f"{c['value']:.4g}"
+        ok = "n/a" if c["ok"] is None else ("yes" if c["ok"] else "no")
+        table.add_row(name, value, f"{c['threshold']:.4g}", ok)
+    _console().print(table)
+    _console().print(f"verdict: {result.verdict}; report: {result.markdown_path}")
+    if result.verdict == "incomplete":
+        raise BackendUnavailable(
+            f"{'; '.join(result.unavailable)} (port verdict incomplete; the rest of the report "
+            f"is in {result.json_path.parent})"
+        )
+    if result.verdict == "fail":
+        from qnm_hw.evaluation.port import PortCheckFailed
+
+        failed = [k for k, c in r["checks"].items() if c["ok"] is False]
+        raise PortCheckFailed(
+            f"port verdict fail ({', '.join(failed)} outside threshold); report: "
+            f"{result.markdown_path}"
+        )
+
+
+@app.command()
+def compare(
+    algos: Annotated[str, typer.Option("--algos", help="Comma-separated algorithms.")] = (
+        "hybrid,qmix,vdn,vdn-snn,mappo,maddpg"
+    ),
+    seeds: Annotated[int, typer.Option("--seeds", help="Seeds per algorithm.", min=1)] = 10,
+    preset: PresetOpt = None,
+    episodes: EpisodesOpt = None,
+    executor: Annotated[str, typer.Option("--executor", help="local or ray.")] = "local",
+    out: OutOpt = None,
+    jobs: Annotated[
+        int | None, typer.Option("--jobs", help="Parallel runs (default: cores).", min=1)
+    ] = None,
+) -> None:
+    """Run every (algorithm, seed) and compare with paired Wilcoxon tests."""
+    from qnm_hw.evaluation.compare.executors import EXECUTORS
+    from qnm_hw.evaluation.compare.runner import METRICS, parse_algos, run_comparison
+
+    names = parse_algos(algos)
+    if executor not in EXECUTORS:
+        raise UserError(f"unknown executor {executor!r}; choose local or ray (or sequential)")
+    folder = out if out is not None else Path("runs/compare")
+    console = _console()
+
+    def done(o: Any) -> None:
+        if o.error is not None:
+            console.print(f"[red]failed[/red] {o.task.algo} seed {o.task.seed}: {o.error}")
+        else:
+            r = o.result
+            console.print(f"{r['status']:>8} {r['algo']} seed {r['seed']} ({r['wall_s']:.1f} s)")
+
+    result = run_comparison(
+        names,
+        seeds,
+        folder,
+        preset=preset or "demo",
+        episodes=episodes,
+        executor=executor,
+        jobs=jobs,
+        on_result=done,
+    )
+    table = Table(title=f"IQM over {seeds} seeds (95% CIs in {folder / 'compare.md'})")
+    table.add_column("algorithm")
+    for m in METRICS:
+        table.add_column(m.key)
+    for algo in result["algos"]:
+        cells = []
+        for m in METRICS:
+            s = result["summaries"][m.key][algo]
+            cells.append("n/a" if s is None else f"{s['iqm']:.4g}")
+        table.add_row(algo, *cells)
+    Console(width=max(140, Console().width)).print(table)
+    console.print(f"summary: {folder / 'compare.md'}  figure: {folder / 'compare.png'}")
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Console-script entry point: maps errors to exit codes and one-line messages."""
+    try:
+        app(args=argv, prog_name="qnm-hw", standalone_mode=False)
+    except UserError as err:
+        print(f"qnm-hw: error: {redact(str(err))}", file=sys.stderr)
+        sys.exit(err.exit_code)
+    except typer.Exit as err:
+        sys.exit(err.exit_code)
+    except typer.TyperException as err:
+        if not err.format_message():  # bare `qnm-hw`: help was printed
+            sys.exit(0)
+        # Usage errors (unknown flag, bad value): the parser's own message, exit 2.
+        print(f"qnm-hw: error: {redact(err.format_message())}", file=sys.stderr)
+        sys.exit(err.exit_code)
+    except (typer.Abort, KeyboardInterrupt):
+        print("qnm-hw: interrupted", file=sys.stderr)
+        sys.exit(130)
+    except Exception as err:  # a bug: say so, keep the traceback behind a switch
+        if os.environ.get("QNM_HW_DEBUG"):
+            print(redact(traceback.format_exc()), file=sys.stderr)
+        print(
+            f"qnm-hw: internal error: {err.__class__.__name__}: {redact(str(err))} "
+            "(set QNM_HW_DEBUG=1 for the traceback; please report it)",
+            file=sys.stderr,
+        )
+        sys.exit(1)
+    sys.exit(0)

@@ -1,0 +1,1 @@
+"""Core: errors, atomic writes, provenance, the backend registry, secrets; imports nothing above."""

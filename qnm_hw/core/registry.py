@@ -1,0 +1,291 @@
+"""Backend profiles and the implementations they name.
+
+A *profile* is a small TOML file (``backends/<name>.toml``) that names its kind
+(``quantum`` or ``neuromorphic``), its implementation and the implementation's options.
+An *implementation* is a :class:`Backend` subclass published under the entry-point group
+``qnm_hw.backends`` (see ``pyproject.toml``), so a third-party package adds a backend by
+declaring an entry point of its own: there is no list kept in sync by hand.
+
+Profiles are looked up, in order, in the folders of ``$QNM_HW_BACKENDS_PATH``
+(``os.pathsep``-separated) and in the profiles shipped with the package; a profile can also
+be given as a path to a TOML file.
+"""
+
+from __future__ import annotations
+
+import abc
+import os
+import tomllib
+from dataclasses import dataclass, field
+from functools import cache
+from importlib import metadata, resources
+from pathlib import Path
+from typing import Any, ClassVar
+
+import pydantic
+
+from qnm_hw.core.errors import BackendUnavailable, ConfigError
+
+ENTRY_POINT_GROUP = "qnm_hw.backends"
+KINDS = ("quantum", "neuromorphic")
+_PROFILE_KEYS = {"name", "kind", "implementation", "description", "options"}
+
+
+class BackendOptions(pydantic.BaseModel):
+    """Base of every implementation's options model: unknown keys are errors, not ignored."""
+
+    model_config = pydantic.ConfigDict(extra="forbid", frozen=True)
+
+
+@dataclass(frozen=True)
+class Availability:
+    """Whether a backend can run on this machine, and if not, why (one line, with the fix)."""
+
+    ok: bool
+    reason: str = ""
+
+
+@dataclass(frozen=True)
+class Profile:
+    """A parsed backend profile.
+
+    Attributes:
+        name: Short stable name, e.g. ``aer-noisy``.
+        kind: ``quantum`` or ``neuromorphic``.
+        implementation: Entry-point name of the :class:`Backend` subclass.
+        description: One line for ``qnm-hw backends``.
+        options: Raw options table; validated by the implementation's ``Options`` model.
+        source: Where the profile was read from.
+    """
+
+    name: str
+    kind: str
+    implementation: str
+    description: str = ""
+    options: dict[str, Any] = field(default_factory=dict)
+    source: str = ""
+
+
+class Backend(abc.ABC):
+    """Common base of quantum and neuromorphic backends.
+
+    Subclasses set ``kind`` and ``Options`` and may override :meth:`availability`, which must
+    be cheap (imports and file checks only, no compute), because ``qnm-hw backends`` calls it
+    for every profile.
+    """
+
+    kind: ClassVar[str]
+    Options: ClassVar[type[BackendOptions]] = BackendOptions
+
+    def __init__(self, profile: Profile, options: BackendOptions) -> None:
+        self.profile = profile
+        self.options = options
+
+    @property
+    def name(self) -> str:
+        """The profile name this backend was created from."""
+        return self.profile.name
+
+    @classmethod
+    def availability(cls, options: BackendOptions) -> Availability:
+        """Say whether this implementation can run here with these options."""
+        return Availability(True)
+
+
+def _format_pydantic(err: pydantic.ValidationError) -> str:
+    parts = []
+    for e in err.errors():
+        loc = ".".join(str(p) for p in e["loc"]) or "(root)"
+        msg = e["msg"]
+        if e["type"] == "extra_forbidden":
+            msg = "unknown key (check the spelling; see the README for valid keys)"
+        parts.append(f"{loc}: {msg}")
+    return "; ".join(parts)
+
+
+def validate_model(model: type[pydantic.BaseModel], data: Any, where: str) -> Any:
+    """Validate ``data`` against ``model``, turning errors into one-line :class:`ConfigError`."""
+    try:
+        return model.model_validate(data)
+    except pydantic.ValidationError as err:
+        raise ConfigError(f"{where}: {_format_pydantic(err)}") from None
+
+
+@cache
+def _entry_points() -> dict[str, metadata.EntryPoint]:
+    eps = {ep.name: ep for ep in metadata.entry_points(group=ENTRY_POINT_GROUP)}
+    if not eps:
+        raise BackendUnavailable(
+            "no backend implementations are registered: install the package "
+            "(`make install` or `pip install -e .`) so its entry points exist"
+        )
+    return eps
+
+
+@cache
+def load_implementation(name: str) -> type[Backend]:
+    """Import the implementation published under entry point ``name``.
+
+    Raises:
+        ConfigError: no such entry point.
+        BackendUnavailable: it exists but fails to import (a plugin's missing dependency).
+    """
+    eps = _entry_points()
+    if name not in eps:
+        raise ConfigError(f"unknown implementation {name!r}; known: {', '.join(sorted(eps))}")
+    try:
+        cls = eps[name].load()
+    except Exception as err:  # a broken plugin must not take the whole registry down
+        raise BackendUnavailable(
+            f"implementation {name!r} ({eps[name].value}) failed to import: "
+            f"{err.__class__.__name__}: {err}"
+        ) from None
+    if not (isinstance(cls, type) and issubclass(cls, Backend)):
+        raise BackendUnavailable(
+            f"entry point {name} = {eps[name].value} is not a Backend subclass"
+        )
+    return cls
+
+
+def implementation_names() -> list[str]:
+    """Names of all registered implementations (entry points), without importing them."""
+    return sorted(_entry_points())
+
+
+def profile_dirs() -> list[Path]:
+    """Folders searched for profiles, user folders first."""
+    dirs = [Path(p) for p in os.environ.get("QNM_HW_BACKENDS_PATH", "").split(os.pathsep) if p]
+    dirs.append(Path(str(resources.files("qnm_hw") / "profiles")))
+    return dirs
+
+
+def parse_profile(text: str, source: str) -> Profile:
+    """Parse and check the shape of a profile's TOML text."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"{source}: malformed TOML ({err}); fix the syntax") from None
+    except RecursionError:
+        raise ConfigError(f"{source}: TOML nested too deeply to be a profile") from None
+    unknown = set(data) - _PROFILE_KEYS
+    if unknown:
+        raise ConfigError(
+            f"{source}: unknown profile keys {sorted(unknown)}; allowed: {sorted(_PROFILE_KEYS)}"
+        )
+    for key in ("name", "kind", "implementation"):
+        if not isinstance(data.get(key), str) or not data[key]:
+            raise ConfigError(f"{source}: profile needs a non-empty string '{key}'")
+    if data["kind"] not in KINDS:
+        raise ConfigError(f"{source}: kind must be one of {list(KINDS)}, got {data['kind']!r}")
+    options = data.get("options", {})
+    if not isinstance(options, dict):
+        raise ConfigError(f"{source}: [options] must be a table")
+    description = data.get("description", "")
+    if not isinstance(description, str):
+        raise ConfigError(f"{source}: description must be a string")
+    return Profile(
+        name=data["name"],
+        kind=data["kind"],
+        implementation=data["implementation"],
+        description=description,
+        options=options,
+        source=source,
+    )
+
+
+MAX_PROFILE_BYTES = 1 << 20
+
+
+def _read_profile_file(path: Path) -> Profile:
+    try:
+        if path.stat().st_size > MAX_PROFILE_BYTES:
+            raise ConfigError(f"{path}: a profile larger than 1 MiB is not a profile")
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as err:
+        raise ConfigError(f"cannot read profile {path}: {err.__class__.__name__}: {err}") from None
+    return parse_profile(text, str(path))
+
+
+def list_profiles() -> list[Profile]:
+    """Every profile found, first occurrence of a name winning (user folders shadow shipped)."""
+    seen: dict[str, Profile] = {}
+    for folder in profile_dirs():
+        if not folder.is_dir():
+            continue
+        for path in sorted(folder.glob("*.toml")):
+            profile = _read_profile_file(path)
+            if profile.name != path.stem:
+                raise ConfigError(
+                    f"{path}: profile name {profile.name!r} must match its file name {path.stem!r}"
+                )
+            seen.setdefault(profile.name, profile)
+    return sorted(seen.values(), key=lambda p: (p.kind, p.name))
+
+
+def load_profile(name_or_path: str | os.PathLike[str]) -> Profile:
+    """Find a profile by name, or read it from a path to a TOML file."""
+    text = os.fspath(name_or_path)
+    if text.endswith(".toml") or os.sep in text:
+        path = Path(text)
+        if not path.is_file():
+            raise ConfigError(f"backend profile file {path} does not exist")
+        return _read_profile_file(path)
+    for folder in profile_dirs():
+        path = folder / f"{text}.toml"
+        if path.is_file():
+            return _read_profile_file(path)
+    names = ", ".join(p.name for p in list_profiles())
+    raise ConfigError(
+        f"unknown backend {text!r}; known backends: {names} (or a path to a .toml profile)"
+    )
+
+
+def resolve(profile: Profile) -> tuple[type[Backend], BackendOptions]:
+    """The implementation class of a profile and its validated options."""
+    try:
+        cls = load_implementation(profile.implementation)
+    except ConfigError as err:
+        raise ConfigError(f"profile {profile.name!r}: {err}") from None
+    if cls.kind != profile.kind:
+        raise ConfigError(
+            f"profile {profile.name!r} says kind {profile.kind!r} but implementation "
+            f"{profile.implementation!r} is {cls.kind!r}"
+        )
+    options = validate_model(cls.Options, profile.options, f"profile {profile.name!r} [options]")
+    return cls, options
+
+
+def availability(profile: Profile) -> Availability:
+    """Whether a profile can run here; never raises for a well-formed profile."""
+    try:
+        cls, options = resolve(profile)
+        return cls.availability(options)
+    except (ConfigError, BackendUnavailable) as err:
+        return Availability(False, str(err))
+
+
+def check_backend(
+    name_or_path: str | os.PathLike[str], kind: str
+) -> tuple[Profile, type[Backend], BackendOptions]:
+    """Load a profile and check it is of ``kind`` and can run here, without building it.
+
+    Raises:
+        ConfigError: the profile is unknown, malformed or of another kind.
+        BackendUnavailable: it cannot run here (the message says what is missing).
+    """
+    profile = load_profile(name_or_path)
+    if profile.kind != kind:
+        raise ConfigError(
+            f"backend {profile.name!r} is a {profile.kind} backend; a {kind} backend is needed here"
+        )
+    cls, options = resolve(profile)
+    avail = cls.availability(options)
+    if not avail.ok:
+        raise BackendUnavailable(f"{profile.name}: {avail.reason}")
+    return profile, cls, options
+
+
+def create_backend(name_or_path: str | os.PathLike[str], kind: str) -> Backend:
+    """Check a profile with :func:`check_backend`, then build its backend."""
+    profile, cls, options = check_backend(name_or_path, kind)
+    return cls(profile, options)

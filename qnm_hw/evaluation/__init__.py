@@ -1,0 +1,1 @@
+"""Evaluation: compare, evidence of learning, report, bundle export and port checks."""

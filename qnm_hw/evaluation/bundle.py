@@ -1,0 +1,439 @@
+"""Policy bundles: the portable, code-free artifact of a trained hybrid policy.
+
+A bundle is a folder::
+
+    manifest.json    format + version, sha256 and size of every other file, training config,
+                     environment (forest_uav_v0) and its obs/action layout, network and planner
+                     shapes, backends it was validated on, port checks
+    network.nir      the spiking Q-network as a NIR graph (HDF5; NetworkSpec.to_nir)
+    planner.qpy      the planner's parameterised circuit template (QPY)
+    planner.qasm     the same template as OpenQASM 3 (qiskit.qasm3.dumps)
+    planner.json     the planner's parameters per agent and its settings (state_dict, JSON)
+    policy.json      the prior and safety settings the policy runs with
+
+:func:`export_bundle` writes it into a temporary sibling folder and renames it into place, so a
+bundle is either complete or absent. :func:`load_bundle` never executes anything from it: JSON
+(strict: no NaN), HDF5 through NIR's checked reader, QPY after a magic check; every file's hash
+and size must match the manifest, file names must be plain names inside the folder (no path
+traversal, no links), pickles are named and refused, and every shape must fit the environment.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from qnm_hw.core.atomic import dumps_json, sha256_file, write_bytes_atomic, write_json_atomic
+from qnm_hw.core.errors import FileFormatError, UserError
+
+BUNDLE_FORMAT = "qnm-hw-policy-bundle"
+BUNDLE_VERSION = 1
+ENVIRONMENT = "forest_uav_v0"
+MAX_MANIFEST_BYTES = 1 << 20
+MAX_FILE_BYTES = 64 << 20
+_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}")
+_QPY_MAGIC = b"QISKIT"
+#: Role -> file name written by :func:`export_bundle`.
+FILES = {
+    "network": "network.nir",
+    "planner_qpy": "planner.qpy",
+    "planner_qasm": "planner.qasm",
+    "planner_params": "planner.json",
+    "policy": "policy.json",
+}
+
+
+@dataclass
+class Bundle:
+    """A loaded, verified bundle.
+
+    Attributes:
+        path: The bundle folder.
+        manifest: The manifest (verified).
+        spec: The spiking network.
+        planner_state: The planner's ``state_dict`` (load it with ``load_state_dict``).
+        template: The planner circuit from QPY.
+        qasm: The OpenQASM 3 text.
+        policy: The prior and safety settings.
+        config: The training run config (:class:`~qnm_hw.runs.config.RunConfig`).
+    """
+
+    path: Path
+    manifest: dict[str, Any]
+    spec: Any
+    planner_state: dict[str, Any]
+    template: Any
+    qasm: str
+    policy: dict[str, Any]
+    config: Any
+
+
+def layout_description() -> dict[str, Any]:
+    """The environment's observation/action layout, as stored in a manifest."""
+    from qnm_hw.agent.plans import N_PLANS, PLAN_FEATURE_DIM
+    from qnm_hw.env.layout import ACTIONS, OBS_DIM, OBS_LAYOUT
+
+    return {
+        "obs_dim": OBS_DIM,
+        "obs_fields": [[k, s.start, s.stop] for k, s in OBS_LAYOUT.items()],
+        "actions": list(ACTIONS),
+        "n_actions": len(ACTIONS),
+        "plan_feature_dim": PLAN_FEATURE_DIM,
+        "n_plans": N_PLANS,
+        "network_inputs": "observation (obs_dim) then plan features (plan_feature_dim)",
+    }
+
+
+def _reject_constant(name: str) -> float:
+    raise ValueError(f"{name} is not a number JSON allows")
+
+
+def _is_pickle(head: bytes) -> bool:
+    return len(head) >= 2 and head[0] == 0x80 and head[1] in (2, 3, 4, 5)
+
+
+def _json_file(path: Path, what: str) -> Any:
+    data = path.read_bytes()
+    if _is_pickle(data[:2]):
+        raise FileFormatError(
+            f"{path} is a Python pickle, not JSON; refused (loading a pickle runs code)"
+        )
+    try:
+        return json.loads(data.decode("utf-8"), parse_constant=_reject_constant)
+    except (UnicodeDecodeError, ValueError) as err:
+        raise FileFormatError(
+            f"{path}: {what} is not valid JSON ({type(err).__name__}); re-export the bundle"
+        ) from None
+
+
+def _reference_algorithm(config: Any):
+    """The hybrid built on the reference backends, for reading weights out of a checkpoint."""
+    from qnm_hw.runs.config import load_config
+    from qnm_hw.runs.driver import env_spec, make_algorithm, make_env
+
+    data = config.model_dump(mode="json")
+    data["quantum"].update(backend="aer-statevector", mitigation=[])
+    data["neuro"]["backend"] = "torch-lif"
+    cfg = load_config(preset=None, overrides=data)
+    env = make_env(cfg)
+    try:
+        return make_algorithm(cfg, env_spec(env))
+    finally:
+        env.close()
+
+
+def policy_settings(config: Any, planner_state: dict[str, Any]) -> dict[str, Any]:
+    """The prior and safety settings a policy runs with (``policy.json``)."""
+    q, n = config.quantum, config.neuro
+    pc = planner_state["config"]
+    return {
+        "safety": config.safety.model_dump(mode="json"),
+        "prior": {
+            "plan_prior": "softmax(-C/T) over feasible plans (qnm_hw.agent.plans.plan_prior)",
+            "temperature": pc.get("prior_temperature"),
+            "cost_weights": pc.get("cost_weights"),
+            "action_prior": "qnm_hw.agent.prior.prior_actions (rule-based)",
+        },
+        "quantum": {
+            "planner": q.planner,
+            "depth": q.depth,
+            "shots": q.shots,
+            "replan_every": q.replan_every,
+            "amplitude_masking": q.amplitude_masking,
+            "mitigation": q.mitigation,
+        },
+        "neuro": {"steps_per_decision": n.steps_per_decision, "guard": n.guard},
+    }
+
+
+def export_bundle(run_dir: str | Path, out: str | Path) -> Path:
+    """Export the newest verified checkpoint of a hybrid run as a bundle at ``out``.
+
+    Raises:
+        UserError: not a hybrid run, no checkpoint, or ``out`` already exists.
+    """
+    from qiskit import qasm3, qpy
+
+    from qnm_hw.calibration.records import library_versions, utc_now
+    from qnm_hw.runs.directory import RunDirectory
+    from qnm_hw.runs.driver import load_run_config
+
+    out = Path(out)
+    if out.exists():
+        raise UserError(f"{out} already exists; choose another --out (bundles are never merged)")
+    config = load_run_config(run_dir)
+    if config.algo != "hybrid":
+        raise UserError(
+            f"{run_dir} trained {config.algo!r}; only hybrid policies export as bundles "
+            "(spiking network + quantum planner)"
+        )
+    rd = RunDirectory(run_dir)
+    latest = rd.load_latest()
+    if latest is None:
+        raise UserError(f"{run_dir} has no verified checkpoint to export; train it first")
+    tag, ckpt = latest
+    algo = _reference_algorithm(config)
+    try:
+        algo.restore(ckpt)
+        spec = algo.policy_spec()
+        planner_state = algo.planner.state_dict()
+        template = algo.planner.template
+    finally:
+        algo.close()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    # A killed export leaves its temporary folder (never the bundle): clear those first.
+    for stale in out.parent.glob(f".{out.name}.*.tmp"):
+        shutil.rmtree(stale, ignore_errors=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
+    try:
+        spec.to_nir(tmp / FILES["network"])
+
+        def qpy_writer(p: Path) -> None:
+            with open(p, "wb") as fh:
+                qpy.dump(template, fh)
+
+        from qnm_hw.core.atomic import write_atomic
+
+        write_atomic(tmp / FILES["planner_qpy"], qpy_writer)
+        write_bytes_atomic(tmp / FILES["planner_qasm"], qasm3.dumps(template).encode("utf-8"))
+        write_json_atomic(tmp / FILES["planner_params"], planner_state)
+        write_json_atomic(tmp / FILES["policy"], policy_settings(config, planner_state))
+        files = {
+            name: {
+                "role": role,
+                "sha256": sha256_file(tmp / name),
+                "bytes": (tmp / name).stat().st_size,
+            }
+            for role, name in FILES.items()
+        }
+        pc = planner_state["config"]
+        manifest = {
+            "format": BUNDLE_FORMAT,
+            "format_version": BUNDLE_VERSION,
+            "created": utc_now(),
+            "versions": library_versions(),
+            "environment": {"name": ENVIRONMENT, "config": config.env.model_dump(mode="json")},
+            "layout": layout_description(),
+            "algorithm": config.algo,
+            "training": {
+                "run": str(Path(run_dir).resolve()),
+                "checkpoint": tag,
+                "config": config.model_dump(mode="json"),
+            },
+            "network": {
+                "n_in": spec.n_in,
+                "n_hidden": spec.n_hidden,
+                "n_out": spec.n_out,
+                "n_guard": spec.n_guard,
+                "steps": spec.steps,
+                "dt": spec.dt,
+            },
+            "planner": {
+                "kind": pc["kind"],
+                "depth": pc["depth"],
+                "n_agents": pc["n_agents"],
+                "num_params": len(planner_state["params"][0]),
+                "circuit_qubits": template.num_qubits,
+                "circuit_parameters": template.num_parameters,
+            },
+            "files": files,
+            "validated_on": [
+                {
+                    "quantum": config.quantum.backend,
+                    "neuro": config.neuro.backend,
+                    "check": "training evaluation",
+                    "date": utc_now(),
+                }
+            ],
+            "port_checks": [],
+        }
+        write_json_atomic(tmp / "manifest.json", manifest)
+        os.chmod(tmp, 0o755)
+        os.rename(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return out
+
+
+# ---------------------------------------------------------------------------------- loading
+def _fail(path: Path, what: str) -> FileFormatError:
+    return FileFormatError(f"policy bundle {path}: {what}")
+
+
+def read_manifest(path: str | Path) -> dict[str, Any]:
+    """The manifest of a bundle folder, schema-checked (files not yet verified)."""
+    bundle = Path(path)
+    if not bundle.is_dir():
+        raise UserError(f"policy bundle {bundle} is not a folder; give the folder export wrote")
+    mpath = bundle / "manifest.json"
+    if not mpath.is_file() or mpath.is_symlink():
+        raise _fail(bundle, "has no manifest.json (not a bundle, or an incomplete copy)")
+    if mpath.stat().st_size > MAX_MANIFEST_BYTES:
+        raise _fail(bundle, "manifest.json is over 1 MiB; refused")
+    m = _json_file(mpath, "manifest.json")
+    if not isinstance(m, dict) or m.get("format") != BUNDLE_FORMAT:
+        raise _fail(bundle, f"manifest.json is not a {BUNDLE_FORMAT} manifest")
+    if m.get("format_version") != BUNDLE_VERSION:
+        raise _fail(
+            bundle,
+            f"format version {m.get('format_version')!r} is unknown (this build reads version "
+            f"{BUNDLE_VERSION}); export the policy again with this version of qnm-hw",
+        )
+    files = m.get("files")
+    if not isinstance(files, dict):
+        raise _fail(bundle, "manifest.json has no files table")
+    roles = {}
+    for name, entry in files.items():
+        if not isinstance(name, str) or not _NAME.fullmatch(name) or ".." in name:
+            raise _fail(
+                bundle,
+                f"manifest names file {name!r}: only plain file names inside the bundle "
+                "are allowed (path traversal refused)",
+            )
+        if not isinstance(entry, dict) or not re.fullmatch(
+            r"[0-9a-f]{64}", str(entry.get("sha256"))
+        ):
+            raise _fail(bundle, f"manifest entry for {name} needs a sha256 hex digest")
+        if not isinstance(entry.get("bytes"), int) or not 0 <= entry["bytes"] <= MAX_FILE_BYTES:
+            raise _fail(bundle, f"manifest entry for {name} needs a size up to {MAX_FILE_BYTES}")
+        roles[entry.get("role")] = name
+    missing = sorted(set(FILES) - set(roles))
+    if missing:
+        raise _fail(bundle, f"manifest lacks files for {missing}")
+    if m.get("environment", {}).get("name") != ENVIRONMENT:
+        raise _fail(
+            bundle, f"was trained on {m.get('environment', {}).get('name')!r}, not {ENVIRONMENT}"
+        )
+    if m.get("layout") != layout_description():
+        raise _fail(
+            bundle,
+            "its observation/action layout does not match this environment's (shapes differ); "
+            "the policy cannot run here: retrain or export with a matching version",
+        )
+    m["_roles"] = roles
+    return m
+
+
+def _verified(bundle: Path, name: str, entry: dict[str, Any]) -> Path:
+    p = bundle / name
+    if p.is_symlink() or not p.is_file() or p.resolve().parent != bundle.resolve():
+        raise _fail(bundle, f"{name} is missing or is not a plain file inside the bundle")
+    size = p.stat().st_size
+    if size != entry["bytes"]:
+        raise _fail(
+            bundle,
+            f"{name} is {size} bytes, the manifest says {entry['bytes']} (truncated or modified)",
+        )
+    if sha256_file(p) != entry["sha256"]:
+        raise _fail(
+            bundle,
+            f"{name} does not match its sha256 in the manifest (modified or "
+            "corrupt); re-export the bundle",
+        )
+    with open(p, "rb") as fh:
+        if _is_pickle(fh.read(2)):
+            raise _fail(bundle, f"{name} is a Python pickle; refused (loading a pickle runs code)")
+    return p
+
+
+def load_bundle(path: str | Path) -> Bundle:
+    """Load and verify a bundle (see module docstring); raises FileFormatError on any doubt."""
+    from qiskit import qpy
+
+    from qnm_hw.agent.planner import make_planner
+    from qnm_hw.hardware.neuromorphic.spec import NetworkSpec
+    from qnm_hw.runs.config import load_config
+
+    bundle = Path(path)
+    m = read_manifest(bundle)
+    roles = m.pop("_roles")
+    paths = {role: _verified(bundle, name, m["files"][name]) for role, name in roles.items()}
+    lay = m["layout"]
+    spec = NetworkSpec.from_nir(paths["network"])
+    want_in = lay["obs_dim"] + lay["plan_feature_dim"]
+    if spec.n_in != want_in or spec.n_out != lay["n_actions"]:
+        raise _fail(
+            bundle,
+            f"network takes {spec.n_in} inputs and gives {spec.n_out} outputs; the environment "
+            f"needs {want_in} inputs ({lay['obs_dim']} observation + {lay['plan_feature_dim']} "
+            f"plan features) and {lay['n_actions']} actions",
+        )
+    net = m.get("network", {})
+    if (net.get("n_in"), net.get("n_hidden"), net.get("n_out")) != (
+        spec.n_in,
+        spec.n_hidden,
+        spec.n_out,
+    ):
+        raise _fail(bundle, "network.nir does not have the shapes the manifest declares")
+    state = _json_file(paths["planner_params"], "planner.json")
+    try:
+        config = load_config(preset=None, overrides=m["training"]["config"])
+    except (KeyError, TypeError):
+        raise _fail(bundle, "manifest has no training config") from None
+    except UserError as err:
+        raise _fail(bundle, f"training config is invalid ({err})") from None
+    pc = state.get("config", {}) if isinstance(state, dict) else {}
+    try:
+        planner = make_planner(
+            pc.get("kind", "qaoa"),
+            n_agents=int(pc.get("n_agents", 0)),
+            depth=int(pc.get("depth", 0)),
+        )
+        planner.load_state_dict(state)
+    except UserError as err:
+        raise _fail(bundle, f"planner.json: {err}") from None
+    except (TypeError, ValueError):
+        raise _fail(bundle, "planner.json has no valid planner config") from None
+    if pc.get("n_agents") != config.env.n_agents:
+        raise _fail(
+            bundle,
+            f"planner holds {pc.get('n_agents')} agents, the training config {config.env.n_agents}",
+        )
+    with open(paths["planner_qpy"], "rb") as fh:
+        if fh.read(len(_QPY_MAGIC)) != _QPY_MAGIC:
+            raise _fail(bundle, "planner.qpy is not a QPY file")
+        fh.seek(0)
+        try:
+            circuits = qpy.load(fh)
+        except Exception as err:  # qpy raises many types on damaged input
+            raise _fail(bundle, f"planner.qpy is damaged ({type(err).__name__})") from None
+    expected = planner.template
+    if len(circuits) != 1 or (
+        circuits[0].num_qubits,
+        circuits[0].num_parameters,
+        dict(circuits[0].count_ops()),
+    ) != (expected.num_qubits, expected.num_parameters, dict(expected.count_ops())):
+        raise _fail(bundle, "planner.qpy is not the circuit the planner settings describe")
+    try:
+        qasm = paths["planner_qasm"].read_text(encoding="utf-8")
+    except UnicodeDecodeError:
+        raise _fail(bundle, "planner.qasm is not UTF-8 text") from None
+    if not qasm.lstrip().startswith("OPENQASM 3"):
+        raise _fail(bundle, "planner.qasm is not OpenQASM 3")
+    policy = _json_file(paths["policy"], "policy.json")
+    if not isinstance(policy, dict) or "safety" not in policy:
+        raise _fail(bundle, "policy.json has no safety settings")
+    return Bundle(bundle, m, spec, state, circuits[0], qasm, policy, config)
+
+
+def update_manifest(path: str | Path, **changes: Any) -> dict[str, Any]:
+    """Append to the manifest's lists (``validated_on``, ``port_checks``); rewrite atomically.
+
+    Only the manifest changes, so every file hash stays valid.
+    """
+    bundle = Path(path)
+    m = read_manifest(bundle)
+    m.pop("_roles")
+    for key, items in changes.items():
+        m.setdefault(key, [])
+        m[key].extend(items)
+    json.loads(dumps_json(m))  # strict JSON before anything is written
+    write_json_atomic(bundle / "manifest.json", m)
+    return m

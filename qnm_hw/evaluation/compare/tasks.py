@@ -1,0 +1,115 @@
+"""One unit of work of a comparison: train one (algorithm, seed) as a normal run directory.
+
+A :class:`RunTask` is plain data (the resolved config as a JSON-able table), so it crosses
+process and machine boundaries unchanged (spawned processes, Ray workers). :func:`run_task`
+is the worker: it reuses a finished run (its final checkpoint exists and verifies), resumes
+a partial one from its newest verified checkpoint, or trains from scratch, always through
+:func:`qnm_hw.runs.driver.train`, so every run of a comparison is locked, checkpointed and
+resumable on its own (``qnm-hw resume --run DIR/runs/ALGO/seed-K``).
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from qnm_hw.core.errors import FileFormatError, UserError
+
+
+@dataclass(frozen=True)
+class RunTask:
+    """Train ``algo`` with ``seed`` into ``out``.
+
+    Attributes:
+        algo: Algorithm name.
+        seed: Master seed of the run.
+        out: The run directory.
+        config: The resolved run config (``RunConfig.model_dump(mode="json")``).
+    """
+
+    algo: str
+    seed: int
+    out: str
+    config: dict[str, Any]
+
+
+def final_tag(episodes: int) -> str:
+    """Tag of a run's last checkpoint (``runs.train`` always writes it)."""
+    return f"ep-{episodes:06d}"
+
+
+def is_finished(run_dir: str | Path, episodes: int) -> bool:
+    """Whether the run's final checkpoint exists and verifies."""
+    from qnm_hw.runs.directory import RunDirectory
+
+    rd = RunDirectory(run_dir)
+    tag = final_tag(episodes)
+    if tag not in rd.checkpoint_tags() or not (rd.path / "eval.csv").is_file():
+        return False
+    try:
+        rd.verify_checkpoint(tag)
+    except FileFormatError:
+        return False
+    return True
+
+
+def _same_config(run_dir: Path, wanted: dict[str, Any]) -> bool:
+    from qnm_hw.runs.config import read_config_file
+
+    saved = read_config_file(run_dir / "config.toml")
+    return _normalise(saved) == _normalise(wanted)
+
+
+def _normalise(data: dict[str, Any]) -> Any:
+    import json
+
+    # TOML has no tuples; compare through JSON so [1, 2] == (1, 2).
+    return json.loads(json.dumps(data, sort_keys=True, default=list))
+
+
+def check_compatible(task: RunTask) -> bool:
+    """Whether ``task.out`` already holds a run; raise if that run has another config.
+
+    Raises:
+        UserError: the folder holds a run with a different config.
+    """
+    from qnm_hw.runs.directory import RunDirectory
+
+    out = Path(task.out)
+    partial = (out / "config.toml").is_file() and bool(RunDirectory(out).checkpoint_tags())
+    if partial and not _same_config(out, task.config):
+        raise UserError(
+            f"{out} holds a run with a different config (algorithm settings, preset or "
+            "--episodes changed); use another --out for this comparison"
+        )
+    return partial
+
+
+def run_task(task: RunTask) -> dict[str, Any]:
+    """Run one task to completion (the function every executor calls, in a worker).
+
+    Returns:
+        ``{"algo", "seed", "out", "status": "reused" | "resumed" | "trained", "wall_s", "pid"}``.
+
+    Raises:
+        UserError: the folder holds a run with a different config (choose another ``--out``).
+    """
+    import torch
+
+    from qnm_hw.runs.config import load_config
+    from qnm_hw.runs.driver import train
+
+    torch.set_num_threads(1)  # one core per run: the executor parallelises across runs
+    t0 = time.perf_counter()
+    out = Path(task.out)
+    config = load_config(preset=None, overrides=task.config)
+    base = {"algo": task.algo, "seed": task.seed, "out": task.out, "pid": os.getpid()}
+    partial = check_compatible(task)
+    if partial and is_finished(out, config.train.episodes):
+        return {**base, "status": "reused", "wall_s": time.perf_counter() - t0}
+    train(config, resume=partial)
+    status = "resumed" if partial else "trained"
+    return {**base, "status": status, "wall_s": time.perf_counter() - t0}

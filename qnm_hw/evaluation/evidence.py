@@ -1,0 +1,100 @@
+"""Evidence of learning: a trained policy against its references on the same evaluation seeds.
+
+For each seed, a run is trained, then evaluated without exploration on the run's fixed
+evaluation seeds, next to three references evaluated on exactly the same episodes:
+
+* ``random`` — the uniform-random policy;
+* ``untrained`` — the same algorithm, freshly initialised (its weights before any update);
+* ``safety_off`` — the trained policy with every safety layer switched off (amplitude
+  masking, spiking guard, fusion/failover, smoothing).
+
+``python -m qnm_hw.evaluation.evidence --seeds 3`` prints the table and writes JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from qnm_hw.runs.config import RunConfig, load_config
+
+
+def _eval(config: RunConfig, restore_from: Path | None = None) -> dict[str, float]:
+    from qnm_hw.runs.directory import RunDirectory
+    from qnm_hw.runs.driver import env_spec, evaluate_episodes, make_algorithm, make_env
+
+    env = make_env(config)
+    algo = make_algorithm(config, env_spec(env))
+    try:
+        if restore_from is not None:
+            latest = RunDirectory(restore_from).load_latest()
+            assert latest is not None, f"no checkpoint in {restore_from}"
+            algo.restore(latest[1])
+        rows, _ = evaluate_episodes(env, algo, config, after_episode=config.train.episodes)
+    finally:
+        algo.close()
+    return {
+        k: float(np.mean([r[k] for r in rows])) for k in ("coverage", "violation_rate", "return")
+    }
+
+
+def evidence(
+    out: Path, seeds: int = 3, preset: str = "demo", overrides: dict[str, Any] | None = None
+) -> list[dict[str, Any]]:
+    """Train ``seeds`` runs under ``out`` and evaluate them against the references."""
+    from qnm_hw.runs.driver import evaluate_run, train
+
+    rows = []
+    for seed in range(seeds):
+        run_dir = out / f"seed-{seed}"
+        shutil.rmtree(run_dir, ignore_errors=True)
+        base = {**(overrides or {}), "seed": seed, "out": str(run_dir)}
+        config = load_config(preset, overrides=base)
+        train(config)
+        trained = _eval(config, restore_from=run_dir)
+        untrained = _eval(config)
+        random = _eval(load_config(preset, overrides={**base, "algo": "random"}))
+        off_rows, _ = evaluate_run(run_dir, safety=False)
+        off = float(np.mean([r["violation_rate"] for r in off_rows]))
+        rows.append(
+            {
+                "seed": seed,
+                "trained_coverage": trained["coverage"],
+                "untrained_coverage": untrained["coverage"],
+                "random_coverage": random["coverage"],
+                "trained_violation_rate": trained["violation_rate"],
+                "safety_off_violation_rate": off,
+                "untrained_violation_rate": untrained["violation_rate"],
+                "random_violation_rate": random["violation_rate"],
+            }
+        )
+    return rows
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Command-line entry: train, evaluate, print a table, write JSON."""
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--seeds", type=int, default=3)
+    p.add_argument("--preset", default="demo")
+    p.add_argument("--out", type=Path, default=Path("runs/evidence"))
+    args = p.parse_args(argv)
+    rows = evidence(args.out, args.seeds, args.preset)
+    from qnm_hw.core.atomic import write_json_atomic
+
+    write_json_atomic(args.out / "evidence.json", rows)
+    keys = list(rows[0])
+    print(" | ".join(keys))
+    for r in rows:
+        print(" | ".join(f"{r[k]:.3f}" if isinstance(r[k], float) else str(r[k]) for k in keys))
+    json.dump({k: float(np.mean([r[k] for r in rows])) for k in keys[1:]}, sys.stdout, indent=1)
+    print()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,502 @@
+"""The port check: does a bundled policy still behave the same on target backends?
+
+:func:`port_check` loads a bundle onto the reference backends (``aer-statevector`` +
+``torch-lif``) and onto the targets, and compares them on the *same* evaluation episodes
+(:func:`qnm_hw.runs.driver.episode_seed`, evaluation phase):
+
+* **action agreement** — the reference episodes' recorded ``(observation, plan)`` rows are fed
+  to both spiking runners, and their greedy actions compared decision by decision;
+* **plan agreement** — at every re-planning step of the reference episodes, the total variation
+  distance between the reference's exact plan distribution and the target's sampled one (all
+  circuits in one backend call), beside the TVD that shot noise alone gives (a multinomial draw
+  of the same shots from the exact distribution), so a reader can tell device error from sampling;
+* **episode deltas** — return, coverage and violation rate, target minus reference per episode
+  (paired by seed), with percentile-bootstrap 95% confidence intervals;
+* **latency and modelled energy** per decision of each side (energy: the Loihi operation model
+  of :mod:`qnm_hw.hardware.neuromorphic.energy`, not a measurement).
+
+On the target, the circuit is compiled for the target's Target (noise-adaptive, by the backend)
+and, for a nengo-loihi target, the network is quantised for it first: the ``quantization``
+calibration job fits per-layer scale factors for *this* network on the reference observations,
+and the target runs with that record. A target that cannot run here (``loihi`` without Intel
+NxSDK) is replaced by the reference for that half; everything else of the report is still
+measured, and the verdict is ``incomplete``.
+
+Verdict (thresholds configurable, :class:`PortThresholds`): ``pass`` if action agreement
+>= 0.9 and the mean violation-rate increase <= the policy's safety delta (and the plan TVD
+under its limit, if one is set); else ``fail``. The report is written as ``port_report.json``
+and ``port_report.md``; the check is appended to the bundle manifest's ``port_checks`` and, on a
+pass, the targets to its ``validated_on``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from qnm_hw.core.atomic import write_bytes_atomic, write_json_atomic
+from qnm_hw.core.errors import ConfigError, UserError
+
+REFERENCE = ("aer-statevector", "torch-lif")
+
+
+class PortCheckFailed(UserError):
+    """The port check ran and the policy does not behave the same (CLI exit code 3)."""
+
+    exit_code = 3
+
+
+@dataclass(frozen=True)
+class PortThresholds:
+    """What a port must meet to pass.
+
+    Attributes:
+        min_action_agreement: Least fraction of decisions with the same greedy action.
+        max_violation_increase: Largest mean violation-rate increase, target minus reference
+            (None: the bundle's safety ``delta``).
+        max_plan_tvd: Largest mean plan TVD (None: reported, not enforced).
+    """
+
+    min_action_agreement: float = 0.9
+    max_violation_increase: float | None = None
+    max_plan_tvd: float | None = None
+
+
+@dataclass
+class PortResult:
+    """The outcome of a port check: the report, where it went, and the verdict."""
+
+    report: dict[str, Any]
+    json_path: Path
+    markdown_path: Path
+    verdict: str
+    unavailable: list[str]
+
+
+def _profile_status(name: str, kind: str) -> tuple[Any, str | None]:
+    from qnm_hw.core import registry
+
+    profile = registry.load_profile(name)
+    if profile.kind != kind:
+        flag = "--quantum" if kind == "quantum" else "--neuro"
+        raise ConfigError(
+            f"backend {profile.name!r} is a {profile.kind} backend; {flag} needs a {kind} backend"
+        )
+    avail = registry.availability(profile)
+    return profile, None if avail.ok else f"{profile.name}: {avail.reason}"
+
+
+#: Reference episodes (seeds disjoint from the evaluation's) that a Loihi port fine-tunes on.
+CALIBRATION_EPISODES = 8
+#: Rows of those episodes used to fit the chip's scale factors (the grid search is slow).
+QUANTIZATION_ROWS = 400
+
+
+def _config(base: Any, quantum: str, neuro: str, episodes: int, seed: int, mitigation: Any):
+    from qnm_hw.runs.config import load_config
+
+    data = base.model_dump(mode="json")
+    data["quantum"].update(backend=str(quantum), mitigation=mitigation)
+    data["neuro"]["backend"] = str(neuro)
+    data["train"]["eval_episodes"] = episodes
+    data["seed"] = seed
+    return load_config(preset=None, overrides=data)
+
+
+def _target_mitigation(base: Any, quantum: str) -> tuple[Any, str | None]:
+    """The bundle's mitigation setting for the target; ``auto`` without a record runs none."""
+    setting = base.quantum.mitigation
+    if setting != "auto":
+        return setting, None
+    from qnm_hw.calibration import recommend
+    from qnm_hw.hardware.quantum import load_backend
+
+    backend = load_backend(quantum)
+    try:
+        return "auto", "auto: " + ("+".join(recommend(backend, base.quantum.shots)) or "none")
+    except ConfigError as err:
+        return [], f"auto could not be resolved ({err}); ran without mitigation"
+    finally:
+        backend.close()
+
+
+def _evaluate(config: Any, bundle: Any, episodes: int) -> tuple[Any, list[dict], list[dict]]:
+    """Run the bundled policy on ``config``'s backends; returns (algo, rows, traces)."""
+    from qnm_hw.runs.driver import env_spec, episode_seed, make_algorithm, make_env, run_episode
+
+    env = make_env(config)
+    algo = make_algorithm(config, env_spec(env))
+    try:
+        algo.load_policy(bundle.spec, bundle.planner_state)
+        rows, traces = [], []
+        for k in range(episodes):
+            res = run_episode(
+                env,
+                algo,
+                seed=episode_seed(config.seed, k, evaluation=True),
+                episode=config.train.episodes,
+                explore=False,
+                learn=False,
+                record=True,
+            )
+            rows.append({"eval_episode": k, **res.metrics})
+            traces.append(res.trace)
+    except BaseException:
+        algo.close()
+        raise
+    finally:
+        env.close()
+    return algo, rows, traces
+
+
+def bootstrap_ci(
+    deltas: np.ndarray, rng: np.random.Generator, n: int = 2000
+) -> tuple[float, float]:
+    """Percentile-bootstrap 95% interval of the mean of ``deltas``."""
+    d = np.asarray(deltas, dtype=np.float64)
+    if len(d) < 2:
+        return float(d.mean()), float(d.mean())
+    means = d[rng.integers(0, len(d), (n, len(d)))].mean(axis=1)
+    return float(np.percentile(means, 2.5)), float(np.percentile(means, 97.5))
+
+
+def _plan_agreement(ref_algo, tgt_algo, traces, replan_every: int, shots: int, rng) -> dict:
+    """TVD between the reference's exact and the target's sampled plan distributions."""
+    from qnm_hw.agent.planner import mask_distribution
+
+    steps = [tr["obs"][t] for tr in traces for t in range(0, len(tr["obs"]), replan_every)]
+    planner = tgt_algo.planner
+    inputs = [planner.prepare(o) for o in steps]
+    exact = np.concatenate([ref_algo.planner.distribution(i) for i in inputs])
+    angles = np.concatenate([planner.angles(i) for i in inputs])
+    feasible = np.concatenate([i.feasible for i in inputs])
+    counts = tgt_algo.qbackend.sample_counts(planner.template, angles, shots=shots)
+    sampled, _ = mask_distribution(counts / shots, feasible)
+    tvd = 0.5 * np.abs(sampled - exact).sum(axis=1)
+    # Shot noise alone: the same shots drawn from the exact *unmasked* distribution, then
+    # post-selected like the target's (shots on infeasible plans are discarded there too).
+    raw = np.clip(ref_algo.planner.engine.probabilities(angles), 0.0, None)
+    noise = rng.multinomial(shots, raw / raw.sum(axis=1, keepdims=True)) / shots
+    floor = 0.5 * np.abs(mask_distribution(noise, feasible)[0] - exact).sum(axis=1)
+    return {
+        "decisions": int(len(tvd)),
+        "shots": int(shots),
+        "tvd_mean": float(tvd.mean()),
+        "tvd_median": float(np.median(tvd)),
+        "tvd_p90": float(np.percentile(tvd, 90)),
+        "shot_noise_tvd_mean": float(floor.mean()),
+    }
+
+
+def _compiled_info(algo) -> dict[str, Any]:
+    c = algo.qbackend.compile(algo.planner.template)
+    ops = dict(c.isa.count_ops())
+    two_q = sum(v for k, v in ops.items() if k in ("cx", "ecr", "cz", "swap", "rzz", "iswap"))
+    return {
+        "layout": list(c.layout[: algo.planner.template.num_qubits]),
+        "depth": int(c.isa.depth()),
+        "two_qubit_gates": int(two_q),
+        "ops": ops,
+    }
+
+
+def _mean(rows: list[dict], key: str) -> float | None:
+    vals = [r[key] for r in rows if key in r and r[key] is not None]
+    return float(np.mean(vals)) if vals else None
+
+
+def _quantized_profile(neuro: str, bundle: Any, inputs: np.ndarray, out: Path) -> Path:
+    """A copy of the neuro profile using a quantization record fitted to this network."""
+    import tomli_w
+
+    from qnm_hw.calibration import run_calibration
+    from qnm_hw.core.registry import load_profile
+
+    record, _ = run_calibration(
+        neuro,
+        "neuromorphic",
+        "quantization",
+        out / "calibration" / f"{Path(neuro).stem}.json",
+        force=True,
+        network=bundle.spec,
+        inputs=inputs,
+    )
+    profile = load_profile(neuro)
+    options = {**profile.options, "calibration": str(record.resolve())}
+    path = out / "profiles" / f"{profile.name}.toml"
+    text = tomli_w.dumps(
+        {
+            "name": profile.name,
+            "kind": profile.kind,
+            "implementation": profile.implementation,
+            "description": f"{profile.description} (quantised for the bundle by the port check)",
+            "options": options,
+        }
+    )
+    write_bytes_atomic(path, text.encode("utf-8"))
+    return path
+
+
+def port_check(
+    bundle_path: str | Path,
+    quantum: str,
+    neuro: str,
+    *,
+    episodes: int | None = None,
+    seed: int | None = None,
+    out: str | Path | None = None,
+    thresholds: PortThresholds = PortThresholds(),
+    quantize: bool = True,
+) -> PortResult:
+    """Port a bundle onto ``quantum`` + ``neuro`` and compare with the reference backends.
+
+    Args:
+        bundle_path: A bundle folder (verified on load).
+        quantum: Target quantum profile (name or TOML path).
+        neuro: Target neuromorphic profile (name or TOML path).
+        episodes: Evaluation episodes (default 3; at least 2 for a confidence interval).
+        seed: Master seed of the evaluation episodes (default: the training run's).
+        out: Report folder (default ``<bundle>/ports/<quantum>+<neuro>``).
+        thresholds: The verdict's thresholds.
+        quantize: For a nengo-loihi target, fit the quantization to this network first.
+    """
+    from qnm_hw.calibration.records import utc_now
+    from qnm_hw.evaluation.bundle import load_bundle, update_manifest
+
+    bundle = load_bundle(bundle_path)
+    episodes = 3 if episodes is None else int(episodes)
+    if episodes < 1:
+        raise UserError("--episodes must be >= 1")
+    base = bundle.config
+    seed = base.seed if seed is None else int(seed)
+    q_profile, q_missing = _profile_status(quantum, "quantum")
+    n_profile, n_missing = _profile_status(neuro, "neuromorphic")
+    for name, kind in zip(REFERENCE, ("quantum", "neuromorphic"), strict=True):
+        _, missing = _profile_status(name, kind)
+        if missing:
+            raise UserError(f"the reference backend cannot run here: {missing}")
+    unavailable = [m for m in (q_missing, n_missing) if m]
+    out = (
+        Path(out)
+        if out is not None
+        else (Path(bundle_path) / "ports" / f"{q_profile.name}+{n_profile.name}")
+    )
+    out.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(seed)
+
+    ref_cfg = _config(base, REFERENCE[0], REFERENCE[1], episodes, seed, [])
+    ref_algo, ref_rows, traces = _evaluate(ref_cfg, bundle, episodes)
+    tgt_algo = None
+    try:
+        obs = np.concatenate([t["obs"].reshape(-1, t["obs"].shape[-1]) for t in traces])
+        zs = np.concatenate([t["z"].reshape(-1) for t in traces])
+        from qnm_hw.agent.plans import plan_features
+
+        neuro_target = REFERENCE[1] if n_missing else neuro
+        quantization = None
+        tgt_bundle = bundle
+        ref_actions = ref_algo.greedy_actions(obs, zs)
+        compared = np.arange(len(obs))
+        if not n_missing and quantize and n_profile.implementation == "nengo-loihi":
+            # Quantisation-aware porting, on calibration episodes disjoint from the evaluation
+            # ones: widen the network's output spike margins while keeping the reference's
+            # decisions as labels (so the chip's +-1-spike discretisation errors cannot flip
+            # them), then fit the chip's scale factors. Agreement is measured on the
+            # evaluation episodes, which the fine-tuning never saw.
+            from qnm_hw.agent.learner import margin_finetune
+
+            cal_cfg = _config(base, *REFERENCE, CALIBRATION_EPISODES, seed + 7919, [])
+            cal_algo, _, cal_traces = _evaluate(cal_cfg, bundle, CALIBRATION_EPISODES)
+            cal_algo.close()
+            c_obs = np.concatenate([t["obs"].reshape(-1, t["obs"].shape[-1]) for t in cal_traces])
+            c_z = np.concatenate([t["z"].reshape(-1) for t in cal_traces])
+            c_in = np.concatenate([c_obs, plan_features(c_z)], axis=1).astype(np.float32)
+            labels = ref_algo.greedy_actions(c_obs, c_z)
+            tuned = margin_finetune(bundle.spec, c_in, labels, iters=300, seed=seed)
+            tgt_bundle = replace(bundle, spec=tuned)
+            fit = rng.permutation(len(c_in))[:QUANTIZATION_ROWS]
+            neuro_target = _quantized_profile(neuro, tgt_bundle, c_in[fit], out)
+            from qnm_hw.calibration.records import read_record
+
+            rec = read_record(out / "calibration" / f"{Path(neuro).stem}.json")
+            quantization = rec["jobs"]["quantization"]["results"]
+        q_target = REFERENCE[0] if q_missing else quantum
+        mitigation, mitigation_note = _target_mitigation(base, q_target)
+        tgt_cfg = _config(base, q_target, neuro_target, episodes, seed, mitigation)
+        tgt_algo, tgt_rows, _ = _evaluate(tgt_cfg, tgt_bundle, episodes)
+
+        agreement = None
+        if not n_missing:
+            tgt_actions = tgt_algo.greedy_actions(obs[compared], zs[compared])
+            agreement = float(np.mean(ref_actions[compared] == tgt_actions))
+        plan = None
+        if not q_missing:
+            plan = _plan_agreement(
+                ref_algo, tgt_algo, traces, base.quantum.replan_every, base.quantum.shots, rng
+            )
+        deltas = {}
+        for key in ("return", "coverage", "violation_rate"):
+            r = np.array([row[key] for row in ref_rows])
+            t = np.array([row[key] for row in tgt_rows])
+            lo, hi = bootstrap_ci(t - r, rng)
+            deltas[key] = {
+                "reference_mean": float(r.mean()),
+                "target_mean": float(t.mean()),
+                "delta_mean": float((t - r).mean()),
+                "ci95": [lo, hi],
+                "reference": r.tolist(),
+                "target": t.tolist(),
+            }
+        perf = {}
+        for side, rows in (("reference", ref_rows), ("target", tgt_rows)):
+            perf[side] = {
+                k: _mean(rows, k)
+                for k in (
+                    "decision_latency_ms",
+                    "quantum_latency_ms",
+                    "neuro_latency_ms",
+                    "energy_per_decision_j",
+                )
+            }
+        compiled = {"reference": _compiled_info(ref_algo), "target": _compiled_info(tgt_algo)}
+    finally:
+        ref_algo.close()
+        if tgt_algo is not None:
+            tgt_algo.close()
+
+    delta = base.safety.delta
+    max_viol = thresholds.max_violation_increase
+    max_viol = delta if max_viol is None else max_viol
+    checks: dict[str, Any] = {
+        "action_agreement": {
+            "value": agreement,
+            "threshold": thresholds.min_action_agreement,
+            "ok": None if agreement is None else agreement >= thresholds.min_action_agreement,
+        },
+        "violation_rate_increase": {
+            "value": deltas["violation_rate"]["delta_mean"],
+            "threshold": max_viol,
+            "ok": deltas["violation_rate"]["delta_mean"] <= max_viol,
+        },
+    }
+    if thresholds.max_plan_tvd is not None:
+        checks["plan_tvd"] = {
+            "value": None if plan is None else plan["tvd_mean"],
+            "threshold": thresholds.max_plan_tvd,
+            "ok": None if plan is None else plan["tvd_mean"] <= thresholds.max_plan_tvd,
+        }
+    if unavailable:
+        verdict = "incomplete"
+    else:
+        verdict = "pass" if all(c["ok"] for c in checks.values()) else "fail"
+    report = {
+        "bundle": str(Path(bundle_path).resolve()),
+        "date": utc_now(),
+        "reference": {"quantum": REFERENCE[0], "neuro": REFERENCE[1]},
+        "target": {
+            "quantum": q_profile.name,
+            "neuro": n_profile.name,
+            "neuro_profile_used": str(neuro_target),
+        },
+        "unavailable": unavailable,
+        "mitigation": {"setting": base.quantum.mitigation, "target": mitigation_note or mitigation},
+        "episodes": episodes,
+        "seed": seed,
+        "decisions_compared": int(len(compared)),
+        "margin_finetuned": tgt_bundle is not bundle,
+        "calibration_episodes": CALIBRATION_EPISODES if tgt_bundle is not bundle else 0,
+        "action_agreement": agreement,
+        "plan_agreement": plan,
+        "deltas": deltas,
+        "performance": perf,
+        "compiled": compiled,
+        "quantization": quantization,
+        "thresholds": {**asdict(thresholds), "max_violation_increase": max_viol},
+        "checks": checks,
+        "verdict": verdict,
+    }
+    json_path = write_json_atomic(out / "port_report.json", report)
+    md_path = write_bytes_atomic(out / "port_report.md", _markdown(report).encode("utf-8"))
+    entry = {
+        "quantum": q_profile.name,
+        "neuro": n_profile.name,
+        "check": "port",
+        "verdict": verdict,
+        "date": report["date"],
+        "action_agreement": agreement,
+        "report": str(json_path.resolve()),
+    }
+    changes: dict[str, list] = {"port_checks": [entry]}
+    if verdict == "pass":
+        changes["validated_on"] = [entry]
+    update_manifest(bundle_path, **changes)
+    return PortResult(report, json_path, md_path, verdict, unavailable)
+
+
+def _fmt(v: Any, spec: str = ".4g") -> str:
+    return "n/a" if v is None else format(v, spec)
+
+
+def _markdown(r: dict[str, Any]) -> str:
+    t, ref = r["target"], r["reference"]
+    lines = [
+        f"# Port report: {t['quantum']} + {t['neuro']}",
+        "",
+        f"Bundle `{r['bundle']}`, {r['episodes']} evaluation episodes (seed {r['seed']}), "
+        f"reference {ref['quantum']} + {ref['neuro']}. **Verdict: {r['verdict']}**",
+        "",
+    ]
+    for why in r["unavailable"]:
+        lines += [f"> Not measured: {why}", ""]
+    lines += ["| check | value | threshold | ok |", "| --- | --- | --- | --- |"]
+    for name, c in r["checks"].items():
+        lines.append(
+            f"| {name} | {_fmt(c['value'])} | {_fmt(c['threshold'])} | "
+            f"{'n/a' if c['ok'] is None else ('yes' if c['ok'] else 'no')} |"
+        )
+    lines += [
+        "",
+        f"Action agreement over {r['decisions_compared']} recorded decisions"
+        f"{' (fine-tuned on separate episodes)' if r.get('margin_finetuned') else ''}: "
+        f"{_fmt(r['action_agreement'])}.",
+        "",
+    ]
+    p = r["plan_agreement"]
+    if p:
+        lines += [
+            f"Plan agreement over {p['decisions']} plan decisions at {p['shots']} shots: "
+            f"TVD mean {p['tvd_mean']:.3f} (median {p['tvd_median']:.3f}, p90 "
+            f"{p['tvd_p90']:.3f}); shot noise alone gives {p['shot_noise_tvd_mean']:.3f}.",
+            "",
+        ]
+    lines += ["| metric | reference | target | delta | 95% CI |", "| --- | --- | --- | --- | --- |"]
+    for k, d in r["deltas"].items():
+        lines.append(
+            f"| {k} | {d['reference_mean']:.4g} | {d['target_mean']:.4g} | "
+            f"{d['delta_mean']:+.4g} | [{d['ci95'][0]:+.3g}, {d['ci95'][1]:+.3g}] |"
+        )
+    lines += ["", "| per decision | reference | target |", "| --- | --- | --- |"]
+    for k in r["performance"]["reference"]:
+        unit = " (modelled, Loihi)" if k.startswith("energy") else ""
+        lines.append(
+            f"| {k}{unit} | {_fmt(r['performance']['reference'][k])} | "
+            f"{_fmt(r['performance']['target'][k])} |"
+        )
+    c = r["compiled"]["target"]
+    lines += [
+        "",
+        f"Target circuit: layout {c['layout']}, depth {c['depth']}, "
+        f"{c['two_qubit_gates']} two-qubit gates.",
+    ]
+    if r["quantization"]:
+        q = r["quantization"]
+        lines += [
+            "",
+            f"Quantisation fitted to this network: scale factors {q['scale_factors']}, "
+            f"agreement with {q['reference']} {q['agreement']:.3f} (unscaled "
+            f"{_fmt(q['agreement_unscaled'], '.3f')}).",
+        ]
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,203 @@
+"""The LIF step and the decision window in torch, shared by the torch-lif runner and the learner.
+
+The step is ``nengo.neurons.LIF.step`` transcribed operation for operation (zero-order-hold
+voltage update over the part of the step outside the refractory period, spike when ``v > 1``,
+spike time by solving for the threshold crossing, refractory timer ``tau_ref + t_spike``, floor
+``min_voltage``, reset to 0). The window follows Nengo's operator order: all neurons step on the
+synaptic currents left by the previous step, then the Lowpass synapses (zero-order hold,
+``a = exp(-dt/tau_syn)``) take in this step's inputs and spikes. With the same dt and float64
+this reproduces Nengo's spike trains exactly (see tests/hardware/neuromorphic/test_equivalence.py).
+
+For training the spike nonlinearity is :class:`FastSigmoidSpike`: Heaviside forward, the fast
+sigmoid derivative ``1 / (1 + alpha |v - 1|)^2`` backward. Reset and refractory bookkeeping carry
+no gradient (they are masks and timers), as is usual for surrogate-gradient BPTT.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import torch
+
+SpikeFn = Callable[[torch.Tensor], torch.Tensor]
+
+
+class FastSigmoidSpike(torch.autograd.Function):
+    """Heaviside step forward; ``d/dx = 1 / (1 + alpha |x|)^2`` backward (Zenke & Ganguli 2018).
+
+    ``x = v - 1`` (the voltage above threshold). The backward is the exact derivative of the
+    smooth stand-in ``x / (1 + alpha |x|)`` (see :func:`soft_spike`), which the gradient tests use.
+    """
+
+    @staticmethod
+    def forward(ctx, x: torch.Tensor, alpha: float) -> torch.Tensor:  # noqa: D102
+        ctx.save_for_backward(x)
+        ctx.alpha = alpha
+        return (x > 0).to(x.dtype)
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor) -> tuple[torch.Tensor, None]:  # noqa: D102
+        (x,) = ctx.saved_tensors
+        return grad / (1.0 + ctx.alpha * x.abs()) ** 2, None
+
+
+def surrogate_spike(alpha: float = 10.0) -> SpikeFn:
+    """The training spike function: hard spikes, fast-sigmoid surrogate gradient."""
+    return lambda x: FastSigmoidSpike.apply(x, alpha)
+
+
+def soft_spike(alpha: float = 10.0) -> SpikeFn:
+    """A smooth spike value ``x / (1 + alpha |x|)`` whose true derivative is the surrogate.
+
+    Only for verifying the BPTT chain against finite differences: with this spike value the
+    network is differentiable, and autograd through it must match finite differences.
+    """
+    return lambda x: x / (1.0 + alpha * x.abs())
+
+
+def lif_step(
+    J: torch.Tensor,
+    v: torch.Tensor,
+    ref: torch.Tensor,
+    *,
+    dt: float,
+    tau_rc: float,
+    tau_ref: float,
+    min_voltage: float,
+    spike_fn: SpikeFn | None = None,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """One Nengo LIF step. Returns ``(spikes, v, ref)``; spikes are 0/1 (not 1/dt).
+
+    ``spike_fn`` (None = hard threshold without gradient) maps ``v - 1`` to the spike value
+    passed downstream; reset and refractory use the hard mask either way.
+    """
+    ref = ref - dt
+    delta_t = torch.clamp(dt - ref, 0.0, dt)
+    v = v - (J - v) * torch.expm1(-delta_t / tau_rc)
+    spiked = v > 1.0
+    spikes = spiked.to(v.dtype) if spike_fn is None else spike_fn(v - 1.0)
+    # Spike time within the step (Nengo: dt + tau_rc * log1p(-(v - 1) / (J - 1))). J > 1
+    # wherever a spike happens; the safe denominator keeps the other lanes finite.
+    with torch.no_grad():
+        denom = torch.where(spiked, J - 1.0, torch.ones_like(J))
+        frac = torch.where(spiked, -(v - 1.0) / denom, torch.zeros_like(v))
+        t_spike = dt + tau_rc * torch.log1p(frac)
+        ref = torch.where(spiked, tau_ref + t_spike, ref)
+    if min_voltage > float("-inf"):
+        v = torch.clamp(v, min=min_voltage)
+    v = torch.where(spiked, torch.zeros_like(v), v)
+    return spikes, v, ref
+
+
+@dataclass
+class WindowParams:
+    """Tensors of one network for :func:`run_window`, gains and biases with threshold folded in.
+
+    Shapes: ``w_h [n_h, I]``, ``gain_h, bias_h, c_h [n_h]``, ``w_o [n_o, n_h]``, ``gain_o, bias_o,
+    c_o [n_o]``; guard (optional) ``w_gi [n_g, I]``, ``gain_g, bias_g [n_g]``, ``w_go [n_o, n_g]``.
+    """
+
+    w_h: torch.Tensor
+    gain_h: torch.Tensor
+    bias_h: torch.Tensor
+    c_h: torch.Tensor
+    w_o: torch.Tensor
+    gain_o: torch.Tensor
+    bias_o: torch.Tensor
+    c_o: torch.Tensor
+    w_gi: torch.Tensor | None = None
+    gain_g: torch.Tensor | None = None
+    bias_g: torch.Tensor | None = None
+    w_go: torch.Tensor | None = None
+
+
+@dataclass
+class WindowResult:
+    """Spike counts of one window (float tensors; differentiable under a surrogate)."""
+
+    out_counts: torch.Tensor
+    hidden_counts: torch.Tensor
+    guard_counts: torch.Tensor | None
+    hidden_raster: torch.Tensor | None
+
+
+def run_window(
+    p: WindowParams,
+    x: torch.Tensor,
+    *,
+    steps: int,
+    dt: float,
+    tau_rc: float,
+    tau_ref: float,
+    tau_syn: float,
+    min_voltage: float,
+    spike_fn: SpikeFn | None = None,
+    record: bool = False,
+) -> WindowResult:
+    """Run one decision window from rest for a batch ``x [B, I]`` (input held constant).
+
+    The populations are fused into one state vector of ``N = n_h + n_o + n_g`` lanes (hidden,
+    output, guard), so each step is one LIF step and one matmul whatever the architecture: the
+    synaptic current obeys ``I <- a I + u + s M`` with ``M`` holding the hidden -> output and
+    guard -> output weights (times ``(1 - a) / dt``), and guard lanes get gain 0 and their
+    constant current as bias (they have no synapse).
+    """
+    B = x.shape[0]
+    dtype, device = x.dtype, x.device
+    a = float(torch.exp(torch.tensor(-dt / tau_syn, dtype=torch.float64)))
+    b = 1.0 - a
+    n_h, n_o = p.w_h.shape[0], p.w_o.shape[0]
+    n_g = 0 if p.w_gi is None else p.w_gi.shape[0]
+    N = n_h + n_o + n_g
+    hs, os_, gs = slice(0, n_h), slice(n_h, n_h + n_o), slice(n_h + n_o, N)
+    M = torch.zeros(N, N, dtype=dtype, device=device)
+    M[hs, os_] = (b / dt) * p.w_o.T
+    u = torch.cat([b * (x @ p.w_h.T + p.c_h), (b * p.c_o).expand(B, n_o)], dim=1)
+    gain = torch.cat([p.gain_h, p.gain_o])
+    bias = torch.cat([p.bias_h, p.bias_o]).expand(B, n_h + n_o)
+    if n_g:
+        M[gs, os_] = (b / dt) * p.w_go.T
+        u = torch.cat([u, torch.zeros(B, n_g, dtype=dtype, device=device)], dim=1)
+        gain = torch.cat([gain, torch.zeros(n_g, dtype=dtype, device=device)])
+        bias = torch.cat([bias, p.gain_g * (x @ p.w_gi.T) + p.bias_g], dim=1)
+    kw = dict(dt=dt, tau_rc=tau_rc, tau_ref=tau_ref, min_voltage=min_voltage, spike_fn=spike_fn)
+    v = torch.zeros(B, N, dtype=dtype, device=device)
+    ref = torch.zeros_like(v)
+    cur = torch.zeros_like(v)
+    counts = torch.zeros_like(v)
+    raster = [] if record else None
+    for _ in range(steps):
+        s, v, ref = lif_step(torch.addcmul(bias, gain, cur), v, ref, **kw)
+        cur = torch.addmm(torch.add(u, cur, alpha=a), s, M)
+        counts = counts + s
+        if record:
+            raster.append(s[:, hs].detach() > 0.5)
+    return WindowResult(
+        out_counts=counts[:, os_],
+        hidden_counts=counts[:, hs],
+        guard_counts=counts[:, gs] if n_g else None,
+        hidden_raster=torch.stack(raster, dim=1) if record else None,
+    )
+
+
+def window_params(spec, dtype: torch.dtype = torch.float64, device: str = "cpu") -> WindowParams:
+    """The :class:`WindowParams` of a :class:`~qnm_hw.hardware.neuromorphic.spec.NetworkSpec`."""
+    eff = spec.effective()
+    t = lambda a: torch.as_tensor(a, dtype=dtype, device=device)  # noqa: E731
+    p = WindowParams(
+        w_h=t(spec.w_hidden),
+        gain_h=t(eff["gain_hidden"]),
+        bias_h=t(eff["bias_hidden"]),
+        c_h=t(spec.c_hidden),
+        w_o=t(spec.w_out),
+        gain_o=t(eff["gain_out"]),
+        bias_o=t(eff["bias_out"]),
+        c_o=t(spec.c_out),
+    )
+    if spec.guard is not None:
+        p.w_gi = t(spec.guard.w_in)
+        p.gain_g = t(eff["gain_guard"])
+        p.bias_g = t(eff["bias_guard"])
+        p.w_go = t(spec.guard.w_out)
+    return p

@@ -1,0 +1,126 @@
+"""``nengo-cpu``: the Nengo reference simulator, every agent in one network built once."""
+
+from __future__ import annotations
+
+from typing import ClassVar
+
+import numpy as np
+
+from qnm_hw.hardware.neuromorphic.backend import NeuromorphicBackend, NeuromorphicOptions, Runner
+from qnm_hw.hardware.neuromorphic.nengo_net import (
+    build_agents,
+    has_constants,
+    nengo,
+    quiet_build,
+    transforms,
+)
+from qnm_hw.hardware.neuromorphic.spec import NetworkSpec
+
+
+def _writable(arr: np.ndarray) -> np.ndarray:
+    """A writable view of the memory behind a signal Nengo exposes read-only.
+
+    Nengo marks weight and bias signals read-only (they never change during a run); writing
+    them between runs is safe because the operators read the same memory.
+    """
+    root = arr
+    while root.base is not None and isinstance(root.base, np.ndarray):
+        root = root.base
+    if not root.flags.writeable:
+        root.setflags(write=True)
+    offset = arr.__array_interface__["data"][0] - root.__array_interface__["data"][0]
+    return np.ndarray(arr.shape, arr.dtype, buffer=root, offset=offset, strides=arr.strides)
+
+
+def state_arrays(sim: nengo.Simulator) -> list[np.ndarray]:
+    """The arrays holding a simulator's dynamic state: neuron and synapse states and outputs."""
+    from nengo.builder.neurons import SimNeurons
+    from nengo.builder.processes import SimProcess
+
+    seen, arrays = set(), []
+    for op in sim._step_order:
+        if isinstance(op, SimNeurons | SimProcess):
+            sigs = list(op.state.values()) if isinstance(op.state, dict) else []
+            sigs += [op.output] if op.output is not None else []
+            for sig in sigs:
+                arr = sim.signals[sig]
+                if id(arr) not in seen:
+                    seen.add(id(arr))
+                    arrays.append(arr)
+    return arrays
+
+
+class NengoRunner(Runner):
+    """One ``nengo.Simulator`` for all agents, reset to rest before each decision.
+
+    Reset is done by zeroing the state signals of the neuron and synapse operators (voltages,
+    refractory timers, filter states and outputs), not ``Simulator.reset()``, which would also
+    restore the weights to their build-time values. Weight updates write the connection weight
+    and ensemble bias signals in place: no rebuild.
+    """
+
+    def __init__(self, spec: NetworkSpec, n_agents: int, backend: str, seed: int):
+        super().__init__(spec, n_agents, backend)
+        self._x = np.zeros(n_agents * spec.n_in)
+        with nengo.Network(seed=seed) as net:
+            inp = nengo.Node(lambda t: self._x, size_out=self._x.size, label="inputs")
+            one = nengo.Node(1.0, label="one") if has_constants(spec) else None
+            self._agents = build_agents(spec, n_agents, inp, one)
+            self._p_out = [nengo.Probe(a.output.neurons) for a in self._agents]
+            self._p_hid = [nengo.Probe(a.hidden.neurons) for a in self._agents]
+            self._p_grd = [nengo.Probe(a.guard.neurons) for a in self._agents if a.guard]
+        self._net = net
+        self.sim = quiet_build(
+            lambda: nengo.Simulator(net, dt=spec.dt, progress_bar=False, optimize=True)
+        )
+        self._state = state_arrays(self.sim)
+        self._has_c = one is not None
+
+    def _reset(self) -> None:
+        for arr in self._state:
+            arr[...] = 0
+        self.sim.clear_probes()
+
+    def update_weights(self, spec: NetworkSpec) -> None:
+        """Write weights and biases into the built simulator's signals (no rebuild)."""
+        super().update_weights(spec)
+        tr = transforms(self.spec)
+        sig, model = self.sim.signals, self.sim.model
+        for a in self._agents:
+            for name, conn in a.conns.items():
+                arr = _writable(sig[model.sig[conn]["weights"]])
+                arr[...] = tr[name].reshape(arr.shape)
+            pops = ((a.hidden, "bias_hidden"), (a.output, "bias_out"), (a.guard, "bias_guard"))
+            for ens, key in pops:
+                if ens is not None:
+                    _writable(sig[model.sig[ens.neurons]["bias"]])[...] = tr[key]
+
+    def _run(self, x: np.ndarray, raster: bool):
+        self._reset()
+        self._x[:] = x.reshape(-1)
+        self.sim.run_steps(self.spec.steps)
+        d = self.sim.data
+        counts = np.stack([(d[p] > 0).sum(0) for p in self._p_out])
+        hid = np.stack([d[p] > 0 for p in self._p_hid])
+        guard = (
+            np.array([(d[p] > 0).sum() for p in self._p_grd])
+            if self._p_grd
+            else np.zeros(self.n_agents)
+        )
+        return counts, hid.sum((1, 2)), guard, hid.astype(np.uint8) if raster else None
+
+    def close(self) -> None:
+        """Close the simulator."""
+        if not self.closed:
+            self.sim.close()
+        super().close()
+
+
+class NengoBackend(NeuromorphicBackend):
+    """Nengo 3.2's reference simulator on the CPU."""
+
+    Options: ClassVar[type[NeuromorphicOptions]] = NeuromorphicOptions
+
+    def build(self, spec: NetworkSpec, n_agents: int) -> Runner:
+        """Build one network of ``n_agents`` agents and its simulator (once)."""
+        return NengoRunner(self.prepare(spec, n_agents), n_agents, self.name, self.options.seed)

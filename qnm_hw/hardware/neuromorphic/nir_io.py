@@ -1,0 +1,435 @@
+"""NIR (``nir`` 1.0.8, HDF5) export and import of :class:`NetworkSpec`: the canonical weights.
+
+Graph written here (node names fixed)::
+
+    input -> hidden_affine -> hidden (CubaLIF) -> output_affine -> output (CubaLIF) -> out
+    input -> guard_affine -> guard (LIF) -> guard_inhibition (Affine, weights <= 0) -> output
+
+Mapping of NIR's continuous-time neurons onto Nengo's LIF (exact, per neuron):
+
+* CubaLIF: ``tau_syn dI/dt = -I + w_in S``, ``tau_mem dv/dt = (v_leak - v) + r I``, spike when
+  ``v > v_threshold``, reset to ``v_reset``. Nengo: ``I = Lowpass(tau_syn)[W x + c]``,
+  ``tau_rc dv/dt = J - v`` with ``J = gain I + bias``, threshold 1, reset 0. So
+  ``tau_mem = tau_rc``, ``tau_syn = tau_syn``, ``r = gain`` (``w_in = 1``), ``v_leak = bias``,
+  ``v_threshold = threshold``, ``v_reset = 0``; the Affine holds ``W`` and ``c``. On import a
+  ``w_in != 1`` folds into the gain and a per-neuron threshold folds into gain and bias
+  (``J / threshold``); ``v_reset != 0`` is refused (Nengo resets to 0).
+* LIF (the guard, no synapse): ``tau dv/dt = (v_leak - v) + r I`` with ``I`` the Affine output:
+  ``tau = tau_rc``, ``r = gain``, ``v_leak = bias``.
+* Spikes between layers are unit-area events (Nengo emits ``1/dt`` for one step).
+
+What NIR does not describe is in the graph metadata: dt, steps per decision, the refractory
+period (NIR neurons have none), the voltage floor, encoding (input held constant over the
+window), decoding (affine map of output spike counts), the discretisation (Nengo's zero-order
+hold, synapse after neurons), quantisation (none: float32) and the format version. A graph
+from another tool has no such metadata and imports with the NIR semantics: no refractory period
+(``tau_ref = 0``), no voltage floor (``min_voltage = -inf``), ``dt = 1 ms``, 20 steps, Q = counts
+(each overridable through ``from_nir(path, **defaults)``).
+
+Reading never executes code from the file: h5py reads data only; the file is checked to be HDF5
+with no external or soft links and bounded sizes before ``nir.read`` parses it, and the graph is
+validated (known node types, shapes that chain, finite values) before a spec is made.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import h5py
+import nir
+import numpy as np
+
+from qnm_hw.core.atomic import write_atomic
+from qnm_hw.core.errors import FileFormatError, UserError
+from qnm_hw.hardware.neuromorphic.spec import (
+    MAX_NEURONS,
+    SPEC_FORMAT_VERSION,
+    GuardSpec,
+    NetworkSpec,
+)
+
+FORMAT_NAME = "qnm_hw.spiking_q_network"
+MAX_FILE_BYTES = 256 * 1024 * 1024
+MAX_ELEMENTS = 32 * 1024 * 1024
+_HDF5_MAGIC = b"\x89HDF\r\n\x1a\n"
+_KNOWN = (nir.Input, nir.Output, nir.Affine, nir.Linear, nir.CubaLIF, nir.LIF)
+
+ENCODING = "current: input vector held constant over the window, through the hidden synapse"
+DECODING = "affine: Q = decode_scale * output spike counts over the window + decode_offset"
+DISCRETISATION = (
+    "nengo LIF zero-order hold, refractory with partial-step re-entry; Lowpass zero-order hold "
+    "applied after the neurons each step; state 0 at the start of every decision"
+)
+
+
+def _full(n: int, v: float) -> np.ndarray:
+    return np.full(n, v, dtype=np.float32)
+
+
+def to_graph(spec: NetworkSpec) -> nir.NIRGraph:
+    """The NIR graph of a spec (see module docstring)."""
+    s = spec.validate()
+    n_h, n_o = s.n_hidden, s.n_out
+    nodes: dict[str, nir.NIRNode] = {
+        "input": nir.Input(input_type={"input": np.array([s.n_in])}),
+        "hidden_affine": nir.Affine(weight=s.w_hidden.copy(), bias=s.c_hidden.copy()),
+        "hidden": nir.CubaLIF(
+            tau_syn=_full(n_h, s.tau_syn),
+            tau_mem=_full(n_h, s.tau_rc),
+            r=s.gain_hidden.copy(),
+            v_leak=s.b_hidden.copy(),
+            v_threshold=_full(n_h, s.threshold),
+            v_reset=_full(n_h, 0.0),
+            w_in=_full(n_h, 1.0),
+        ),
+        "output_affine": nir.Affine(weight=s.w_out.copy(), bias=s.c_out.copy()),
+        "output": nir.CubaLIF(
+            tau_syn=_full(n_o, s.tau_syn),
+            tau_mem=_full(n_o, s.tau_rc),
+            r=s.gain_out.copy(),
+            v_leak=s.b_out.copy(),
+            v_threshold=_full(n_o, s.threshold),
+            v_reset=_full(n_o, 0.0),
+            w_in=_full(n_o, 1.0),
+        ),
+        "out": nir.Output(output_type={"output": np.array([n_o])}),
+    }
+    edges = [
+        ("input", "hidden_affine"),
+        ("hidden_affine", "hidden"),
+        ("hidden", "output_affine"),
+        ("output_affine", "output"),
+        ("output", "out"),
+    ]
+    meta: dict[str, Any] = {
+        "format": FORMAT_NAME,
+        "format_version": SPEC_FORMAT_VERSION,
+        "dt": float(s.dt),
+        "steps": int(s.steps),
+        "tau_ref": float(s.tau_ref),
+        "min_voltage": float(s.min_voltage),
+        "decode_scale": float(s.decode_scale),
+        "decode_offset": float(s.decode_offset),
+        "encoding": ENCODING,
+        "decoding": DECODING,
+        "discretisation": DISCRETISATION,
+        "quantisation": "none (float32)",
+    }
+    if s.guard is not None:
+        g, n_g = s.guard, s.guard.n_guard
+        nodes["guard_affine"] = nir.Affine(weight=g.w_in.copy(), bias=_full(n_g, 0.0))
+        nodes["guard"] = nir.LIF(
+            tau=_full(n_g, s.tau_rc),
+            r=g.gain.copy(),
+            v_leak=g.bias.copy(),
+            v_threshold=_full(n_g, s.threshold),
+            v_reset=_full(n_g, 0.0),
+        )
+        nodes["guard_inhibition"] = nir.Affine(weight=g.w_out.copy(), bias=_full(n_o, 0.0))
+        edges += [
+            ("input", "guard_affine"),
+            ("guard_affine", "guard"),
+            ("guard", "guard_inhibition"),
+            ("guard_inhibition", "output"),
+        ]
+        meta["guard_labels"] = "\n".join(g.labels)
+    return nir.NIRGraph(nodes=nodes, edges=edges, metadata=meta)
+
+
+def write_spec(spec: NetworkSpec, path: str | Path) -> Path:
+    """Write ``spec`` to ``path`` as NIR HDF5, atomically (temp file, fsync, rename)."""
+    graph = to_graph(spec)
+    return write_atomic(path, lambda p: nir.write(p, graph))
+
+
+# ---------------------------------------------------------------------------------- reading
+def _fail(path: Path, what: str) -> FileFormatError:
+    return FileFormatError(f"{path}: {what}")
+
+
+def _precheck(path: Path) -> None:
+    """File-level checks before any parser sees the file."""
+    if not path.is_file():
+        raise FileFormatError(f"{path} does not exist or is not a file; check the path")
+    size = path.stat().st_size
+    if size > MAX_FILE_BYTES:
+        raise _fail(path, f"is {size} bytes, over the {MAX_FILE_BYTES}-byte limit for a network")
+    with open(path, "rb") as fh:
+        head = fh.read(8)
+    if head != _HDF5_MAGIC:
+        raise _fail(path, "is not an HDF5 file (a NIR graph must be HDF5 written by nir.write)")
+    total = 0
+    try:
+        with h5py.File(path, "r") as f:
+            if "node" not in f or not isinstance(f.get("node", getlink=True), h5py.HardLink):
+                raise _fail(path, "has no NIR 'node' group; not a NIR graph")
+            bad: list[str] = []
+
+            def visit(name: str, group: h5py.Group) -> None:
+                nonlocal total
+                for key in group:
+                    link = group.get(key, getlink=True)
+                    full = f"{name}/{key}"
+                    if not isinstance(link, h5py.HardLink):
+                        bad.append(f"{full} is a {type(link).__name__}")
+                        continue
+                    obj = group[key]
+                    if isinstance(obj, h5py.Group):
+                        visit(full, obj)
+                    elif isinstance(obj, h5py.Dataset):
+                        if obj.is_virtual or obj.external:
+                            bad.append(f"{full} refers to data outside the file")
+                        if obj.dtype.kind not in "fiubSO":
+                            bad.append(f"{full} has unsupported dtype {obj.dtype}")
+                        total += int(np.prod(obj.shape)) if obj.shape else 1
+
+            visit("", f)
+    except FileFormatError:
+        raise
+    except Exception as err:  # h5py raises OSError/KeyError/RuntimeError on damaged files
+        raise _fail(path, f"is a damaged or truncated HDF5 file ({type(err).__name__})") from None
+    if bad:
+        raise _fail(path, f"contains links or external data, refused: {bad[0]}")
+    if total > MAX_ELEMENTS:
+        raise _fail(path, f"holds {total} values, over the {MAX_ELEMENTS} limit")
+
+
+def _meta_value(v: Any) -> Any:
+    if isinstance(v, bytes):
+        return v.decode("utf-8", errors="replace")
+    if isinstance(v, np.ndarray) and v.shape == ():
+        v = v[()]
+    if isinstance(v, np.generic):
+        return v.item()
+    return v
+
+
+def _arr(node: Any, name: str, n: int, path: Path, label: str) -> np.ndarray:
+    v = np.asarray(getattr(node, name), dtype=np.float64)
+    v = np.broadcast_to(v, (n,)) if v.shape in ((), (1,)) else v
+    if v.shape != (n,):
+        raise _fail(path, f"{label}.{name} has shape {v.shape}, expected ({n},)")
+    if not np.all(np.isfinite(v)):
+        raise _fail(path, f"{label}.{name} contains NaN or infinite values")
+    return v
+
+
+def _weights(node: Any, path: Path, label: str) -> tuple[np.ndarray, np.ndarray]:
+    w = np.asarray(node.weight, dtype=np.float64)
+    if w.ndim != 2:
+        raise _fail(path, f"{label} weight must be 2-D, has shape {w.shape}")
+    b = (
+        np.asarray(node.bias, dtype=np.float64)
+        if isinstance(node, nir.Affine)
+        else np.zeros(w.shape[0])
+    )
+    b = np.broadcast_to(b, (w.shape[0],)) if b.shape in ((), (1,)) else b
+    if b.shape != (w.shape[0],):
+        raise _fail(path, f"{label} bias has shape {b.shape}, expected ({w.shape[0]},)")
+    if not (np.all(np.isfinite(w)) and np.all(np.isfinite(b))):
+        raise _fail(path, f"{label} contains NaN or infinite weights")
+    return w, b
+
+
+def _neurons(node: Any, n: int, path: Path, label: str) -> dict[str, np.ndarray]:
+    """Per-neuron gain, bias, tau_mem (and tau_syn for CubaLIF), thresholds folded in."""
+    cuba = isinstance(node, nir.CubaLIF)
+    tau = _arr(node, "tau_mem" if cuba else "tau", n, path, label)
+    r = _arr(node, "r", n, path, label)
+    v_leak = _arr(node, "v_leak", n, path, label)
+    th = _arr(node, "v_threshold", n, path, label)
+    reset = _arr(node, "v_reset", n, path, label)
+    w_in = _arr(node, "w_in", n, path, label) if cuba else np.ones(n)
+    if np.any(reset != 0):
+        raise _fail(path, f"{label}.v_reset must be 0 (Nengo's LIF resets to 0)")
+    if np.any(th <= 0) or np.any(tau <= 0):
+        raise _fail(path, f"{label}: v_threshold and time constants must be > 0")
+    gain = r * w_in
+    if np.any(gain <= 0):
+        raise _fail(path, f"{label}: r * w_in must be > 0 for every neuron")
+    out = {"gain": gain / th, "bias": v_leak / th, "tau": tau}
+    if cuba:
+        out["tau_syn"] = _arr(node, "tau_syn", n, path, label)
+        if np.any(out["tau_syn"] <= 0):
+            raise _fail(path, f"{label}.tau_syn must be > 0")
+    return out
+
+
+def _uniform(values: list[np.ndarray], path: Path, what: str) -> float:
+    allv = np.concatenate(values)
+    if not np.allclose(allv, allv[0], rtol=1e-6, atol=0):
+        raise _fail(
+            path,
+            f"{what} differs between neurons; the Nengo and Loihi LIF take one value per network "
+            "here (re-export with a single value)",
+        )
+    return float(allv[0])
+
+
+def from_graph(graph: nir.NIRGraph, path: Path, **defaults: Any) -> NetworkSpec:
+    """Validate a NIR graph and make a :class:`NetworkSpec` (see module docstring)."""
+    nodes, edges = graph.nodes, list(graph.edges)
+    for name, node in nodes.items():
+        if not isinstance(node, _KNOWN):
+            raise _fail(
+                path,
+                f"node {name!r} is a {type(node).__name__}; supported: "
+                "Input, Affine/Linear, CubaLIF, LIF, Output",
+            )
+    if len(nodes) > 64 or len(edges) > 128:
+        raise _fail(path, "graph has too many nodes for a spiking Q-network")
+    for a, b in edges:
+        if a not in nodes or b not in nodes:
+            raise _fail(path, f"edge {a!r} -> {b!r} names a missing node")
+    succ: dict[str, list[str]] = {n: [] for n in nodes}
+    pred: dict[str, list[str]] = {n: [] for n in nodes}
+    for a, b in edges:
+        succ[a].append(b)
+        pred[b].append(a)
+    inputs = [n for n, v in nodes.items() if isinstance(v, nir.Input)]
+    outputs = [n for n, v in nodes.items() if isinstance(v, nir.Output)]
+    if len(inputs) != 1 or len(outputs) != 1:
+        raise _fail(path, "a spiking Q-network has exactly one Input and one Output node")
+    inp, out = inputs[0], outputs[0]
+    if len(pred[out]) != 1 or not isinstance(nodes[pred[out][0]], nir.CubaLIF):
+        raise _fail(path, "the Output node must be fed by one CubaLIF output layer")
+    o_name = pred[out][0]
+
+    def single(name: str, kind: tuple[type, ...], what: str) -> str:
+        if len(pred[name]) != 1 or not isinstance(nodes[pred[name][0]], kind):
+            raise _fail(
+                path, f"{what} of {name!r} must be one {'/'.join(k.__name__ for k in kind)}"
+            )
+        return pred[name][0]
+
+    # The output layer: one excitatory path from a CubaLIF hidden layer, maybe one guard path.
+    hid_path, guard_path = None, None
+    for aff in pred[o_name]:
+        if not isinstance(nodes[aff], nir.Affine | nir.Linear):
+            raise _fail(path, f"{o_name!r} is fed by {type(nodes[aff]).__name__}; expected Affine")
+        src = single(aff, (nir.CubaLIF, nir.LIF), "the input")
+        if isinstance(nodes[src], nir.CubaLIF):
+            if hid_path:
+                raise _fail(path, "more than one hidden CubaLIF layer feeds the output")
+            hid_path = (aff, src)
+        else:
+            if guard_path:
+                raise _fail(path, "more than one LIF guard population feeds the output")
+            guard_path = (aff, src)
+    if hid_path is None:
+        raise _fail(path, "no Affine -> CubaLIF hidden layer feeds the output layer")
+    aff_o, h_name = hid_path
+    aff_h = single(h_name, (nir.Affine, nir.Linear), "the input")
+    if single(aff_h, (nir.Input,), "the input") != inp:
+        raise _fail(path, "the hidden layer's Affine must be fed by the Input node")
+
+    w_h, c_h = _weights(nodes[aff_h], path, aff_h)
+    w_o, c_o = _weights(nodes[aff_o], path, aff_o)
+    n_in = int(np.prod(np.asarray(nodes[inp].input_type["input"])))
+    n_h, n_o = w_h.shape[0], w_o.shape[0]
+    if not (1 <= n_in <= MAX_NEURONS and n_h <= MAX_NEURONS and n_o <= MAX_NEURONS):
+        raise _fail(path, "layer sizes out of range")
+    if w_h.shape[1] != n_in or w_o.shape[1] != n_h:
+        raise _fail(
+            path,
+            f"shapes do not chain: input {n_in}, {aff_h} {w_h.shape}, {aff_o} {w_o.shape}",
+        )
+    out_shape = int(np.prod(np.asarray(nodes[out].output_type["output"])))
+    if out_shape != n_o:
+        raise _fail(path, f"Output node has {out_shape} values, output layer {n_o} neurons")
+    hp = _neurons(nodes[h_name], n_h, path, h_name)
+    op = _neurons(nodes[o_name], n_o, path, o_name)
+    taus = [hp["tau"], op["tau"]]
+    guard = None
+    if guard_path is not None:
+        aff_go, g_name = guard_path
+        aff_gi = single(g_name, (nir.Affine, nir.Linear), "the input")
+        if single(aff_gi, (nir.Input,), "the input") != inp:
+            raise _fail(path, "the guard's Affine must be fed by the Input node")
+        w_gi, c_g = _weights(nodes[aff_gi], path, aff_gi)
+        w_go, c_go = _weights(nodes[aff_go], path, aff_go)
+        n_g = w_gi.shape[0]
+        if w_gi.shape[1] != n_in or w_go.shape != (n_o, n_g):
+            raise _fail(path, f"guard shapes do not chain: {w_gi.shape}, {w_go.shape}")
+        if np.any(c_go != 0):
+            raise _fail(path, f"{aff_go} bias must be 0 (it would bypass the guard)")
+        if np.any(w_go > 0):
+            raise _fail(path, f"{aff_go}: guard weights must be inhibitory (<= 0)")
+        gp = _neurons(nodes[g_name], n_g, path, g_name)
+        taus.append(gp["tau"])
+        labels = str(_meta_value(graph.metadata.get("guard_labels", ""))).split("\n")
+        # The guard has no synapse: its Affine bias is a constant current, fold it into bias.
+        guard = GuardSpec(
+            w_in=w_gi.astype(np.float32),
+            gain=gp["gain"].astype(np.float32),
+            bias=(gp["bias"] + gp["gain"] * c_g).astype(np.float32),
+            w_out=w_go.astype(np.float32),
+            labels=tuple(labels) if len(labels) == n_g else (),
+        )
+    tau_rc = _uniform(taus, path, "tau_mem")
+    tau_syn = _uniform([hp["tau_syn"], op["tau_syn"]], path, "tau_syn")
+
+    meta = {k: _meta_value(v) for k, v in (graph.metadata or {}).items()}
+    ours = meta.get("format") == FORMAT_NAME
+    if ours and meta.get("format_version") != SPEC_FORMAT_VERSION:
+        raise _fail(
+            path,
+            f"format_version {meta.get('format_version')!r} is not {SPEC_FORMAT_VERSION}; "
+            "re-export it with this version of qnm-hw",
+        )
+    params: dict[str, Any] = {
+        "dt": 1e-3,
+        "steps": 20,
+        "tau_ref": 0.0,
+        "min_voltage": -math.inf,
+        "decode_scale": 1.0,
+        "decode_offset": 0.0,
+    }
+    if ours:
+        for k in params:
+            if k in meta:
+                params[k] = meta[k]
+    params.update(defaults)
+    try:
+        params["steps"] = int(params["steps"])
+        for k in ("dt", "tau_ref", "min_voltage", "decode_scale", "decode_offset"):
+            params[k] = float(params[k])
+    except (TypeError, ValueError):
+        raise _fail(
+            path, "metadata dt/steps/tau_ref/min_voltage/decoding are not numbers"
+        ) from None
+    spec = NetworkSpec(
+        w_hidden=w_h.astype(np.float32),
+        b_hidden=hp["bias"].astype(np.float32),
+        gain_hidden=hp["gain"].astype(np.float32),
+        w_out=w_o.astype(np.float32),
+        b_out=op["bias"].astype(np.float32),
+        gain_out=op["gain"].astype(np.float32),
+        c_hidden=c_h.astype(np.float32),
+        c_out=c_o.astype(np.float32),
+        guard=guard,
+        tau_rc=tau_rc,
+        tau_syn=tau_syn,
+        threshold=1.0,
+        metadata={"source": str(path), "nir_metadata": meta},
+        **params,
+    )
+    try:
+        return spec.validate()
+    except UserError as err:
+        raise _fail(path, f"does not describe a valid network: {err}") from None
+
+
+def read_spec(path: str | Path, **defaults: Any) -> NetworkSpec:
+    """Read, check and validate a NIR file; raises FileFormatError on anything wrong."""
+    path = Path(path)
+    _precheck(path)
+    try:
+        graph = nir.read(path)
+    except Exception as err:  # nir raises many types on malformed graphs; none is our fault
+        raise _fail(path, f"is not a readable NIR graph ({type(err).__name__}: {err})") from None
+    if not isinstance(graph, nir.NIRGraph):
+        raise _fail(path, "does not hold a NIR graph")
+    return from_graph(graph, path, **defaults)

@@ -1,0 +1,310 @@
+"""Qiskit Aer backend: exact statevector, or a noisy device (default, fake, or calibrated).
+
+Profiles ``aer-statevector`` and ``aer-noisy`` differ only by options:
+
+* ``method``: Aer simulation method (``statevector`` for exact runs, ``density_matrix`` for noisy
+  ones: one simulation per parameter set, then shots are sampled from it);
+* ``device``: ``"none"`` (ideal, Aer's own Target), ``"default"`` (the built-in 10-qubit
+  device of :mod:`.devices`), a ``qiskit_ibm_runtime.fake_provider`` class name, or a
+  calibration record path (``.json``).
+
+All parameter sets of a PUB go to Aer as one ``run`` with ``parameter_binds``, on a template
+compiled once; exact probabilities use ``save_probabilities`` on the measured physical qubits,
+with the readout confusion applied, so ``probabilities() == E[counts] / shots`` on every device.
+Shots are drawn from those exact distributions (``sampling = "multinomial"``, the default, for
+circuits measured only at the end), or by Aer itself (``sampling = "aer"``).
+"""
+
+from __future__ import annotations
+
+import importlib.util
+from collections.abc import Sequence
+from pathlib import Path
+from typing import ClassVar, Literal
+
+import numpy as np
+import pydantic
+from qiskit import QuantumCircuit
+from qiskit.transpiler import Target
+
+from qnm_hw.core.errors import ConfigError, ValidationError
+from qnm_hw.core.registry import Availability
+from qnm_hw.hardware.quantum.backend import QuantumBackend, QuantumOptions
+from qnm_hw.hardware.quantum.devices import Device, resolve_device
+
+
+class AerOptions(QuantumOptions):
+    """Options of :class:`AerBackend` (plus :class:`~.backend.QuantumOptions`).
+
+    Attributes:
+        method: Aer simulation method.
+        device: ``none`` | ``default`` | a fake device name | a calibration record path.
+        max_parallel_threads: Aer threads (0: Aer's default, all cores). The planner's 6-qubit
+            circuits gain nothing from threads, and on a shared machine they contend.
+        sampling: ``multinomial``: for circuits whose only measurements are final, run Aer
+            once for the exact (noisy, readout-included) outcome distribution of every
+            parameter set and draw the shots from it with numpy: the same distribution as
+            Aer's own measurement sampling, at a fraction of the cost. ``aer``: let Aer sample
+            the shots (always used for circuits with mid-circuit measurements).
+        runtime_parameter_bind: Let Aer bind parameter arrays in C++ (same results, faster).
+        calibration: A calibration record (``qnm-hw calibrate``) whose measurements this
+            backend *uses*: its readout confusions for readout mitigation and its gate errors
+            for noise-adaptive compilation (the simulated noise stays the ``device``'s). A
+            relative path is looked up next to the profile, then in the shipped records.
+        accept_stale_calibration: Use the record even if it was measured on another
+            fingerprint or library version (otherwise refused).
+    """
+
+    method: Literal["statevector", "density_matrix", "automatic"] = "statevector"
+    device: str = "none"
+    max_parallel_threads: int = pydantic.Field(0, ge=0)
+    sampling: Literal["multinomial", "aer"] = "multinomial"
+    runtime_parameter_bind: bool = True
+    calibration: str | None = None
+    accept_stale_calibration: bool = False
+
+
+def noise_model_from_device(device: Device, *, as_kraus: bool = True):
+    """The Aer noise model of a device: what ``NoiseModel.from_backend`` builds, plus readout.
+
+    Gate errors (depolarising composed with thermal relaxation, from the Target's errors,
+    durations and T1/T2) come from ``qiskit_aer.noise.device.basic_device_gate_errors``, the
+    function ``NoiseModel.from_backend`` uses. With ``as_kraus`` each error is stored as a single
+    Kraus channel: the same channel, but Aer otherwise re-parses the mixture-of-circuits form on
+    every ``run`` (measured here: 170 ms of a 240 ms noisy run of 10 parameter sets). Readout
+    errors are the device's confusion matrices, set with ``add_readout_error``.
+    """
+    from qiskit.quantum_info import Kraus
+    from qiskit_aer.noise import NoiseModel, QuantumError, ReadoutError
+    from qiskit_aer.noise.device import basic_device_gate_errors
+
+    target = device.target
+    # Without T1/T2 (a calibration record may omit them) there is no thermal relaxation.
+    relax = target.qubit_properties is not None
+    if not as_kraus:
+        nm = NoiseModel.from_backend(device.backend, readout_error=False, thermal_relaxation=relax)
+    else:
+        from qiskit.circuit import Gate
+
+        basis = [
+            n for n in target.operation_names if isinstance(target.operation_from_name(n), Gate)
+        ]
+        nm = NoiseModel(basis_gates=basis)
+        for name, qubits, err in basic_device_gate_errors(target=target, thermal_relaxation=relax):
+            nm.add_quantum_error(QuantumError(Kraus(err)), name, qubits)
+    for q, m in enumerate(device.confusions):
+        # Aer's ReadoutError rows are the prepared state: row j = P(read . | j) = M[:, j].
+        nm.add_readout_error(ReadoutError(np.asarray(m).T), [q])
+    return nm
+
+
+def _apply_confusion(probs: np.ndarray, confusions: Sequence[np.ndarray]) -> np.ndarray:
+    """``(M_{m-1} (x) ... (x) M_0) p`` for each row of ``probs [B, 2^m]``."""
+    m = len(confusions)
+    t = probs.reshape((probs.shape[0],) + (2,) * m)
+    for bit, mat in enumerate(confusions):
+        axis = m - bit  # C-order reshape: the last axis is bit 0
+        t = np.moveaxis(np.tensordot(mat, t, axes=([1], [axis])), 0, axis)
+    return t.reshape(probs.shape)
+
+
+class AerBackend(QuantumBackend):
+    """Qiskit Aer simulator behind the :class:`QuantumBackend` interface."""
+
+    Options: ClassVar[type[AerOptions]] = AerOptions  # type: ignore[assignment]
+    exact: ClassVar[bool] = True
+
+    @classmethod
+    def availability(cls, options: AerOptions) -> Availability:  # type: ignore[override]
+        """Aer importable; a fake device needs qiskit-ibm-runtime; a record must exist."""
+        if importlib.util.find_spec("qiskit_aer") is None:
+            return Availability(False, "needs qiskit-aer (pip install qiskit-aer)")
+        dev = options.device
+        if dev.startswith("Fake") and importlib.util.find_spec("qiskit_ibm_runtime") is None:
+            return Availability(
+                False, f"device {dev} needs qiskit-ibm-runtime (pip install 'qnm-hw[ibm]')"
+            )
+        if dev.endswith(".json") and not Path(dev).is_file():
+            return Availability(
+                False, f"calibration record {dev} does not exist; run the calibration job first"
+            )
+        return Availability(True)
+
+    def __init__(self, profile, options: AerOptions) -> None:  # noqa: D107
+        super().__init__(profile, options)
+        from qiskit_aer import AerSimulator
+
+        self.device: Device | None = resolve_device(options.device)
+        sim_opts = {"method": options.method}
+        if options.max_parallel_threads:
+            sim_opts["max_parallel_threads"] = options.max_parallel_threads
+        if options.runtime_parameter_bind:
+            sim_opts["runtime_parameter_bind_enable"] = True
+        if self.device is None:
+            self.noise_model = None
+            self.simulator = AerSimulator(**sim_opts)
+            self._target = self.simulator.target
+        else:
+            self.noise_model = noise_model_from_device(self.device)
+            nm = self.noise_model
+            self.simulator = AerSimulator(noise_model=nm, **sim_opts)
+            self._target = self.device.target
+        self._prob_variants: dict[int, tuple[QuantumCircuit, QuantumCircuit | None]] = {}
+        #: The device's own Target (the calibrated one replaces ``target`` for compiling).
+        self.device_target = self._target
+        self.calibration_record: dict | None = None
+        if options.calibration:
+            from qnm_hw.calibration.records import load_record, resolve_record_path
+
+            if self.device is None:
+                raise ConfigError(
+                    f"{profile.name}: a calibration record needs a device (set device); the "
+                    "ideal simulator has nothing to calibrate"
+                )
+            path = resolve_record_path(options.calibration, profile.source)
+            self.apply_calibration(load_record(path, self, force=options.accept_stale_calibration))
+
+    def apply_calibration(self, record: dict) -> None:
+        """Use a (validated) calibration record from now on: mitigation and compile Target."""
+        from qnm_hw.hardware.quantum.targets import calibrated_target
+
+        self.calibration_record = record
+        self._target = calibrated_target(self.device_target, record)
+        self._compiled.clear()
+        self._pm = None
+
+    @property
+    def target(self) -> Target:
+        """The Target circuits compile onto: the device's, with calibrated errors if any."""
+        return self._target
+
+    def readout_confusions(self, qubits: Sequence[int]) -> list[np.ndarray]:
+        """Confusions for mitigation: the calibration record's if measured, else the device's."""
+        rec = self.calibration_record
+        if rec is not None and rec.get("sources", {}).get("readout_confusion") == "measured":
+            return [np.array(rec["readout_confusion"][q], dtype=np.float64) for q in qubits]
+        return self._true_confusions(qubits)
+
+    def _true_confusions(self, qubits: Sequence[int]) -> list[np.ndarray]:
+        """The simulated readout noise (identity for the ideal simulator)."""
+        if self.device is None:
+            return [np.eye(2) for _ in qubits]
+        return [np.array(self.device.confusions[q]) for q in qubits]
+
+    # -- execution ------------------------------------------------------------------------
+
+    @staticmethod
+    def _binds(items: Sequence[tuple[QuantumCircuit, np.ndarray]]) -> tuple[list, list[int]]:
+        binds, sizes = [], []
+        for circ, vals in items:
+            if circ.num_parameters:
+                binds.append({p: vals[:, i] for i, p in enumerate(circ.parameters)})
+                sizes.append(vals.shape[0])
+            else:
+                binds.append({})
+                sizes.append(1)
+        return binds, sizes
+
+    def _run(self, circuits: list[QuantumCircuit], binds: list, shots: int):
+        kwargs = {"shots": shots, "seed_simulator": self.next_seed()}
+        if any(binds):
+            kwargs["parameter_binds"] = binds
+        result = self.simulator.run(circuits, **kwargs).result()
+        if not result.success:
+            raise RuntimeError(f"Aer run failed: {result.status}")
+        return result
+
+    def _run_counts(
+        self, items: Sequence[tuple[QuantumCircuit, np.ndarray]], shots: Sequence[int]
+    ) -> list[np.ndarray]:
+        if self.options.sampling == "multinomial" and all(
+            self._probability_variant(c) is not None for c, _ in items
+        ):
+            probs = self._run_probabilities(items)
+            out = []
+            for p, s in zip(probs, shots, strict=True):
+                p = np.clip(p, 0.0, None)
+                out.append(self._rng.multinomial(s, p / p.sum(axis=1, keepdims=True)))
+            return out
+        return self._run_aer_counts(items, shots)
+
+    def _run_aer_counts(
+        self, items: Sequence[tuple[QuantumCircuit, np.ndarray]], shots: Sequence[int]
+    ) -> list[np.ndarray]:
+        out: list[np.ndarray | None] = [None] * len(items)
+        # One Aer run per distinct shot count (normally one).
+        for s in sorted(set(shots)):
+            idx = [i for i, v in enumerate(shots) if v == s]
+            sub = [items[i] for i in idx]
+            binds, sizes = self._binds(sub)
+            result = self._run([c for c, _ in sub], binds, s)
+            exp = 0
+            for i, (circ, _), size in zip(idx, sub, sizes, strict=True):
+                dense = np.zeros((size, 2**circ.num_clbits), dtype=np.int64)
+                for b in range(size):
+                    counts = result.results[exp].data.counts
+                    for key, value in counts.items():
+                        dense[b, int(key, 16)] = value
+                    exp += 1
+                out[i] = dense
+        return out  # type: ignore[return-value]
+
+    def _probability_variant(self, isa: QuantumCircuit) -> QuantumCircuit | None:
+        """``isa`` with final measurements replaced by ``save_probabilities``, or None.
+
+        None means the circuit measures mid-circuit, so it has no single exact distribution.
+        """
+        hit = self._prob_variants.get(id(isa))
+        if hit is not None and hit[0] is isa:
+            return hit[1]
+        measured = [-1] * isa.num_clbits
+        body: QuantumCircuit | None = isa.copy_empty_like()
+        done: set[int] = set()
+        for inst in isa.data:
+            qubits = [isa.find_bit(q).index for q in inst.qubits]
+            name = inst.operation.name
+            if name == "measure":
+                measured[isa.find_bit(inst.clbits[0]).index] = qubits[0]
+                done.add(qubits[0])
+            elif name == "barrier":
+                body.append(inst)
+            elif done.intersection(qubits) or inst.clbits or name == "reset":
+                body = None  # an operation after a measurement, or classical control
+                break
+            else:
+                body.append(inst)
+        if body is not None:
+            if any(q < 0 for q in measured):
+                body = None
+            else:
+                body.save_probabilities(measured, label="probabilities")
+        self._prob_variants[id(isa)] = (isa, body)
+        return body
+
+    def _run_probabilities(
+        self, items: Sequence[tuple[QuantumCircuit, np.ndarray]]
+    ) -> list[np.ndarray]:
+        variants = [self._probability_variant(c) for c, _ in items]
+        if any(v is None for v in variants):
+            raise ValidationError(
+                "exact probabilities need a circuit whose only measurements are final; "
+                "use sample() for circuits with mid-circuit measurements"
+            )
+        binds, sizes = self._binds(items)
+        result = self._run(variants, binds, 1)
+        out, exp = [], 0
+        for (circ, _), size in zip(items, sizes, strict=True):
+            probs = np.stack(
+                [np.asarray(result.data(exp + b)["probabilities"]) for b in range(size)]
+            )
+            exp += size
+            if self.device is not None:
+                measured = [-1] * circ.num_clbits
+                for inst in circ.data:
+                    if inst.operation.name == "measure":
+                        measured[circ.find_bit(inst.clbits[0]).index] = circ.find_bit(
+                            inst.qubits[0]
+                        ).index
+                probs = _apply_confusion(probs, self._true_confusions(measured))
+            out.append(probs)
+        return out

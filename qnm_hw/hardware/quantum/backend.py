@@ -1,0 +1,374 @@
+"""The quantum backend seam: one Target, one compile step, batched Primitives-V2-style execution.
+
+A :class:`QuantumBackend` holds its hardware truth in a Qiskit ``Target`` and exposes:
+
+* :meth:`~QuantumBackend.compile`: noise-adaptive transpilation
+  (``generate_preset_pass_manager(optimization_level, target=...)``: VF2Layout / VF2PostLayout
+  score layouts by the Target's errors), cached per circuit template, so a parameterised ansatz
+  is compiled once per backend and only bound per call. Measurements are added to the *logical*
+  circuit before transpiling (measuring after transpiling onto a large device makes Aer's
+  density-matrix method allocate the whole device).
+* :meth:`~QuantumBackend.run_pubs`: Sampler PUBs ``(circuit, values [batch, P], shots)``, all
+  executed as one job; :meth:`sample`, :meth:`sample_counts` and :meth:`probabilities` are
+  one-PUB forms of it.
+* :meth:`~QuantumBackend.expectation` / :meth:`expectation_result`: expectation values of a
+  ``SparsePauliOp`` or a diagonal cost vector with stackable mitigation
+  (``mitigation=("readout", "zne")``, see :mod:`qnm_hw.hardware.mitigation`).
+
+Implementations provide ``target`` and ``_run_counts`` (and ``_run_probabilities`` when exact
+probabilities exist). Every public method validates its inputs (:mod:`.preprocess`) before any
+compile or run.
+"""
+
+from __future__ import annotations
+
+import abc
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, ClassVar, Literal
+
+import numpy as np
+import pydantic
+from qiskit import QuantumCircuit
+from qiskit.circuit import ParameterExpression
+from qiskit.quantum_info import SparsePauliOp
+from qiskit.transpiler import Target, generate_preset_pass_manager
+
+from qnm_hw.core.errors import ValidationError
+from qnm_hw.core.registry import Backend, BackendOptions
+from qnm_hw.hardware.quantum.preprocess import (
+    Task,
+    check_circuit,
+    check_mitigation,
+    check_observable,
+    check_shots,
+    check_task,
+    coerce_pubs,
+)
+
+if TYPE_CHECKING:
+    from qnm_hw.hardware.mitigation.stack import ExpectationResult
+
+
+class QuantumOptions(BackendOptions):
+    """Options shared by every quantum backend.
+
+    Attributes:
+        shots: Default shots per parameter set.
+        seed: Seed of the backend's random stream (shot sampling, transpiler, folding); each
+            call draws a fresh seed from it, so runs are reproducible and calls differ.
+        optimization_level: Preset pass-manager level for :meth:`QuantumBackend.compile`.
+        zne_scale_factors: Noise scale factors of ZNE.
+        zne_order: Order of the polynomial fitted to the scaled values (extrapolated to 0).
+        zne_fold: mitiq folding method: ``gates_at_random`` (seeded) or ``global``.
+    """
+
+    shots: int = pydantic.Field(500, gt=0)
+    seed: int | None = 1234
+    optimization_level: int = pydantic.Field(3, ge=0, le=3)
+    zne_scale_factors: tuple[float, ...] = (1.0, 2.0, 3.0)
+    zne_order: int = pydantic.Field(2, ge=1)
+    zne_fold: Literal["gates_at_random", "global"] = "gates_at_random"
+
+    @pydantic.model_validator(mode="after")
+    def _check_zne(self) -> QuantumOptions:
+        s = self.zne_scale_factors
+        if len(s) < 2 or any(f < 1.0 for f in s) or len(set(s)) != len(s):
+            raise ValueError("zne_scale_factors must be >= 2 distinct values, each >= 1")
+        if self.zne_order >= len(s):
+            raise ValueError(
+                f"zne_order {self.zne_order} needs more than {self.zne_order} scale factors"
+            )
+        return self
+
+
+@dataclass(frozen=True)
+class CompiledCircuit:
+    """A logical circuit compiled onto a backend's Target.
+
+    Attributes:
+        logical: The logical circuit with its measurements (added if it had none).
+        isa: The transpiled circuit (Target's gates and connectivity), with measurements.
+        param_index: For each parameter of ``isa``, its column in the logical parameter order.
+        measured_qubits: Physical qubit measured into each classical bit.
+        layout: Physical qubit holding each logical qubit.
+    """
+
+    logical: QuantumCircuit
+    isa: QuantumCircuit
+    param_index: tuple[int, ...]
+    measured_qubits: tuple[int, ...]
+    layout: tuple[int, ...]
+
+    @property
+    def num_clbits(self) -> int:
+        """Classical bits (outcomes have ``2**num_clbits`` values)."""
+        return self.logical.num_clbits
+
+    def isa_values(self, values: np.ndarray) -> np.ndarray:
+        """Reorder ``[batch, P]`` logical values into ``isa.parameters`` order."""
+        return values[:, list(self.param_index)] if self.param_index else values[:, :0]
+
+
+def _fingerprint(qc: QuantumCircuit) -> int:
+    parts: list[object] = [qc.num_qubits, qc.num_clbits, qc.global_phase]
+    for inst in qc.data:
+        op = inst.operation
+        params = tuple(
+            p if isinstance(p, ParameterExpression) else repr(p) for p in getattr(op, "params", ())
+        )
+        parts.append(
+            (
+                op.name,
+                params,
+                tuple(qc.find_bit(q).index for q in inst.qubits),
+                tuple(qc.find_bit(c).index for c in inst.clbits),
+            )
+        )
+    return hash(tuple(parts))
+
+
+def counts_to_dicts(counts: np.ndarray, num_bits: int) -> list[dict[str, int]]:
+    """Dense counts ``[batch, 2^m]`` to Qiskit-style dicts (qubit/clbit 0 rightmost)."""
+    out = []
+    for row in counts:
+        nz = np.flatnonzero(row)
+        out.append({format(int(i), f"0{num_bits}b"): int(row[i]) for i in nz})
+    return out
+
+
+class QuantumBackend(Backend):
+    """Abstract quantum backend (see module docstring)."""
+
+    kind: ClassVar[str] = "quantum"
+    Options: ClassVar[type[BackendOptions]] = QuantumOptions
+    #: Whether :meth:`probabilities` can return exact outcome probabilities.
+    exact: ClassVar[bool] = False
+
+    def __init__(self, profile, options) -> None:  # noqa: D107 - documented on Backend
+        super().__init__(profile, options)
+        self._compiled: dict[int, CompiledCircuit] = {}
+        self._pm = None
+        self._rng = np.random.default_rng(options.seed)
+
+    # -- what implementations provide -------------------------------------------------------
+
+    @property
+    @abc.abstractmethod
+    def target(self) -> Target:
+        """The Target: qubits, coupling, per-gate and readout errors, durations."""
+
+    @abc.abstractmethod
+    def _run_counts(
+        self, items: Sequence[tuple[QuantumCircuit, np.ndarray]], shots: Sequence[int]
+    ) -> list[np.ndarray]:
+        """Run ISA circuits with ``[batch, P]`` values (``isa.parameters`` order) as one job.
+
+        Returns:
+            Per item, int64 counts ``[batch, 2^num_clbits]``.
+        """
+
+    def _run_probabilities(
+        self, items: Sequence[tuple[QuantumCircuit, np.ndarray]]
+    ) -> list[np.ndarray]:
+        """Exact outcome probabilities per item, ``[batch, 2^num_clbits]``."""
+        raise ValidationError(
+            f"backend {self.name!r} gives sampled counts only, not exact probabilities; use "
+            "sample()/sample_counts(), or the aer-statevector backend for exact probabilities"
+        )
+
+    def readout_confusions(self, qubits: Sequence[int]) -> list[np.ndarray]:
+        """Per physical qubit, the 2x2 confusion ``M[i, j] = P(read i | prepared j)``.
+
+        The default reads the Target's symmetric ``measure`` error; implementations with a
+        richer noise source (a calibration record, an asymmetric noise model) override it.
+        """
+        out = []
+        has_measure = "measure" in self.target.operation_names
+        for q in qubits:
+            props = self.target["measure"].get((q,)) if has_measure else None
+            e = float(props.error) if props is not None and props.error is not None else 0.0
+            out.append(np.array([[1 - e, e], [e, 1 - e]]))
+        return out
+
+    def close(self) -> None:
+        """Release sessions or connections (a no-op for simulators)."""
+
+    def __enter__(self) -> QuantumBackend:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- compile --------------------------------------------------------------------------
+
+    @property
+    def default_shots(self) -> int:
+        """Shots used when a call gives none."""
+        return int(self.options.shots)
+
+    def next_seed(self) -> int:
+        """A fresh seed from the backend's stream."""
+        return int(self._rng.integers(0, 2**31 - 1))
+
+    def rng_state(self) -> dict:
+        """JSON-able state of the seed stream (checkpointed, so a resumed run draws the same)."""
+        return self._rng.bit_generator.state
+
+    def set_rng_state(self, state: dict) -> None:
+        """Restore :meth:`rng_state` output."""
+        self._rng.bit_generator.state = state
+
+    def pass_manager(self):
+        """The preset pass manager on this backend's Target (built once)."""
+        if self._pm is None:
+            seed = self.options.seed
+            self._pm = generate_preset_pass_manager(
+                optimization_level=self.options.optimization_level,
+                target=self.target,
+                seed_transpiler=seed,
+            )
+        return self._pm
+
+    def compile(self, circuit: QuantumCircuit) -> CompiledCircuit:
+        """Compile ``circuit`` onto the Target, measured, cached by its structure."""
+        qc = check_circuit(circuit, self.target.num_qubits)
+        key = _fingerprint(qc)
+        hit = self._compiled.get(key)
+        if hit is not None:
+            return hit
+        has_measure = any(inst.operation.name == "measure" for inst in qc.data)
+        logical = qc if has_measure else qc.measure_all(inplace=False)
+        isa = self.pass_manager().run(logical)
+        measured = [-1] * logical.num_clbits
+        for inst in isa.data:
+            if inst.operation.name == "measure":
+                measured[isa.find_bit(inst.clbits[0]).index] = isa.find_bit(inst.qubits[0]).index
+        if isa.layout is not None:
+            layout = tuple(isa.layout.final_index_layout())
+        else:
+            layout = tuple(range(qc.num_qubits))
+        position = {p: i for i, p in enumerate(logical.parameters)}
+        param_index = tuple(position[p] for p in isa.parameters)
+        compiled = CompiledCircuit(logical, isa, param_index, tuple(measured), layout)
+        self._compiled[key] = compiled
+        return compiled
+
+    # -- execution ------------------------------------------------------------------------
+
+    def _execute(self, tasks: Sequence[Task]) -> list[np.ndarray]:
+        compiled = [self.compile(t.circuit) for t in tasks]
+        items = [(c.isa, c.isa_values(t.values)) for c, t in zip(compiled, tasks, strict=True)]
+        if all(t.shots is None for t in tasks):
+            return self._run_probabilities(items)
+        if any(t.shots is None for t in tasks):
+            raise ValidationError("mix of exact and sampled PUBs: give every PUB shots, or none")
+        return self._run_counts(items, [int(t.shots) for t in tasks])  # type: ignore[arg-type]
+
+    def run_compiled(
+        self, items: Sequence[tuple[QuantumCircuit, np.ndarray]], shots: Sequence[int]
+    ) -> list[np.ndarray]:
+        """Run already-compiled ISA circuits with ``[batch, P]`` values as one job.
+
+        For mitigation code that builds its own ISA circuits (ZNE folds); values are in
+        ``isa.parameters`` order.
+        """
+        for circ, vals in items:
+            if circ.num_qubits > self.target.num_qubits or vals.shape[1] != circ.num_parameters:
+                raise ValidationError("run_compiled needs ISA circuits with matching values")
+        return self._run_counts(items, [check_shots(s) for s in shots])
+
+    def run_pubs(self, pubs: Sequence[object], *, shots: int | None = None) -> list[np.ndarray]:
+        """Run Sampler PUBs as one job.
+
+        Args:
+            pubs: Each a circuit, ``(circuit,)``, ``(circuit, values)`` or
+                ``(circuit, values, shots)``; values ``[batch, n_params]`` or ``[n_params]``.
+            shots: Shots for PUBs that give none (default: the profile's ``shots``).
+
+        Returns:
+            Per PUB, int64 counts ``[batch, 2^num_clbits]`` (outcome index = integer value of
+            the bitstring, clbit 0 least significant).
+        """
+        default = self.default_shots if shots is None else check_shots(shots)
+        tasks = coerce_pubs(pubs, default, self.target.num_qubits)
+        return self._execute(tasks)
+
+    def sample_counts(
+        self, circuit: QuantumCircuit, parameter_values: object = None, *, shots: int | None = None
+    ) -> np.ndarray:
+        """Dense counts ``[batch, 2^m]`` of one circuit for a batch of parameter sets (one job)."""
+        shots = self.default_shots if shots is None else shots
+        task = check_task(circuit, parameter_values, shots, self.target.num_qubits)
+        return self._execute([task])[0]
+
+    def sample(
+        self, circuit: QuantumCircuit, parameter_values: object = None, *, shots: int | None = None
+    ) -> list[dict[str, int]]:
+        """Counts per parameter set as ``{bitstring: count}`` (qubit 0 rightmost), one job."""
+        counts = self.sample_counts(circuit, parameter_values, shots=shots)
+        return counts_to_dicts(counts, self.compile(circuit).num_clbits)
+
+    def probabilities(self, circuit: QuantumCircuit, parameter_values: object = None) -> np.ndarray:
+        """Exact outcome probabilities ``[batch, 2^m]`` where the backend can give them."""
+        task = check_task(circuit, parameter_values, None, self.target.num_qubits)
+        if not self.exact:
+            self._run_probabilities([])  # raises the backend's explanation
+        return self._execute([task])[0]
+
+    # -- expectation values ---------------------------------------------------------------
+
+    def expectation_result(
+        self,
+        circuit: QuantumCircuit,
+        observable: SparsePauliOp | np.ndarray,
+        parameter_values: object = None,
+        *,
+        shots: int | None = None,
+        mitigation: Sequence[str] = (),
+    ) -> ExpectationResult:
+        """Expectation values with raw and mitigated values, cost and variance.
+
+        Args:
+            circuit: Circuit without mid-circuit measurements (final ones are stripped).
+            observable: ``SparsePauliOp`` on the circuit's qubits, or a diagonal ``[2^n]``.
+            parameter_values: ``[batch, P]``, ``[P]`` or None.
+            shots: Shots per circuit execution (default: the profile's ``shots``).
+            mitigation: Any of ``"readout"``, ``"zne"``; they stack.
+
+        Returns:
+            An :class:`~qnm_hw.hardware.mitigation.stack.ExpectationResult` (arrays over the batch).
+        """
+        from qnm_hw.hardware.mitigation.stack import estimate_expectation
+
+        qc = check_circuit(circuit, self.target.num_qubits)
+        task = check_task(
+            qc,
+            parameter_values,
+            self.default_shots if shots is None else shots,
+            self.target.num_qubits,
+        )
+        obs = check_observable(observable, qc.num_qubits)
+        names = check_mitigation(mitigation)
+        return estimate_expectation(self, task, obs, names)
+
+    def expectation(
+        self,
+        circuit: QuantumCircuit,
+        observable: SparsePauliOp | np.ndarray,
+        parameter_values: object = None,
+        *,
+        shots: int | None = None,
+        mitigation: Sequence[str] = (),
+    ) -> float | np.ndarray:
+        """The (mitigated) expectation value: a float for one parameter set, else ``[batch]``.
+
+        Use :meth:`expectation_result` for raw values, variances and the shots spent.
+        """
+        res = self.expectation_result(
+            circuit, observable, parameter_values, shots=shots, mitigation=mitigation
+        )
+        vals = np.asarray(parameter_values) if parameter_values is not None else None
+        if vals is None or vals.ndim == 1:
+            return float(res.value[0])
+        return res.value

@@ -1,0 +1,291 @@
+"""IBM Quantum through qiskit-ibm-runtime (optional extra ``ibm``), behind ``QuantumBackend``.
+
+Circuits are compiled here (noise-adaptive, on the device's own Target) and run with the
+runtime's *executor-based* Sampler (``qiskit_ibm_runtime.executor_sampler.Sampler``; unlike the
+legacy ``SamplerV2`` it applies its options in local testing mode too) in job, Batch or Session
+mode. Mitigation (readout, ZNE) is applied client-side by :mod:`qnm_hw.hardware.mitigation` from the
+counts, the same way as on Aer, with readout confusions taken from the device Target.
+
+* Offline, ``local_fake_backend = "FakeManilaV2"`` (any ``qiskit_ibm_runtime.fake_provider``
+  class) runs the same code path in the runtime's local testing mode: that is what the tests run.
+* With an account, the token comes from ``QISKIT_IBM_TOKEN`` or Qiskit's saved account
+  (``QiskitRuntimeService.save_account``); it is never logged, recorded or put in an error.
+* Missing package, missing account and no network each raise :class:`BackendUnavailable` with a
+  message of their own (the runtime reports a network failure as ``InvalidAccountError``, "check
+  your token"; we report the real cause).
+* Every job id is appended to the journal (``journal`` option or :meth:`set_journal`) *before*
+  waiting for the result, so a crashed run can fetch its results (:meth:`fetch_result`) instead
+  of paying for them again.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import importlib.util
+import json
+import os
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any, ClassVar, Literal
+
+import numpy as np
+from qiskit import QuantumCircuit
+from qiskit.transpiler import Target
+
+from qnm_hw.core.atomic import write_atomic
+from qnm_hw.core.errors import BackendUnavailable, ConfigError
+from qnm_hw.core.registry import Availability
+from qnm_hw.hardware.quantum.backend import QuantumBackend, QuantumOptions
+
+INSTALL_HINT = "pip install 'qnm-hw[ibm]'"
+ACCOUNT_HINT = (
+    "set QISKIT_IBM_TOKEN or save an account with QiskitRuntimeService.save_account(...); "
+    "or set local_fake_backend = 'FakeManilaV2' in the profile to test offline"
+)
+DEFAULT_ACCOUNT_FILE = Path.home() / ".qiskit" / "qiskit-ibm.json"
+
+
+class IBMRuntimeOptions(QuantumOptions):
+    """Options of :class:`IBMRuntimeBackend` (plus :class:`~.backend.QuantumOptions`).
+
+    Attributes:
+        channel: Runtime channel.
+        instance: Instance CRN or name (None: the account's default).
+        backend_name: Device name (None: the least busy operational device).
+        local_fake_backend: A ``qiskit_ibm_runtime.fake_provider`` class name: local testing
+            mode, offline, no account needed.
+        mode: ``job`` (one job per call), ``batch`` or ``session``.
+        journal: JSON-lines file where job ids are recorded before waiting.
+        account_file: Qiskit account file (default ``~/.qiskit/qiskit-ibm.json``).
+        result_timeout_s: Longest wait for one job's result (None: no limit).
+    """
+
+    channel: str = "ibm_quantum_platform"
+    instance: str | None = None
+    backend_name: str | None = None
+    local_fake_backend: str | None = None
+    mode: Literal["job", "batch", "session"] = "batch"
+    journal: str | None = None
+    account_file: str | None = None
+    result_timeout_s: float | None = None
+
+
+def _redact(text: str, secret: str | None) -> str:
+    if secret:
+        text = text.replace(secret, "***")
+    return text
+
+
+def _is_network_failure(err: BaseException) -> bool:
+    seen: set[int] = set()
+    cur: BaseException | None = err
+    while cur is not None and id(cur) not in seen:
+        seen.add(id(cur))
+        names = {cls.__name__ for cls in type(cur).__mro__}
+        if names & {
+            "ConnectionError",
+            "NameResolutionError",
+            "MaxRetryError",
+            "Timeout",
+            "ConnectTimeout",
+            "NewConnectionError",
+            "gaierror",
+        }:
+            return True
+        cur = cur.__cause__ or cur.__context__
+    return False
+
+
+def _account_file(options: IBMRuntimeOptions) -> Path:
+    return Path(options.account_file) if options.account_file else DEFAULT_ACCOUNT_FILE
+
+
+def _has_saved_account(options: IBMRuntimeOptions) -> bool:
+    path = _account_file(options)
+    if not path.is_file():
+        return False
+    try:
+        accounts = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return False
+    return isinstance(accounts, dict) and any(
+        isinstance(a, dict) and a.get("channel", options.channel) == options.channel
+        for a in accounts.values()
+    )
+
+
+class IBMRuntimeBackend(QuantumBackend):
+    """IBM Quantum (or its local testing mode) behind the :class:`QuantumBackend` interface."""
+
+    Options: ClassVar[type[IBMRuntimeOptions]] = IBMRuntimeOptions  # type: ignore[assignment]
+
+    @classmethod
+    def availability(cls, options: IBMRuntimeOptions) -> Availability:  # type: ignore[override]
+        """Package importable, and either local testing mode or an account (no network use)."""
+        if importlib.util.find_spec("qiskit_ibm_runtime") is None:
+            return Availability(
+                False,
+                f"needs qiskit-ibm-runtime ({INSTALL_HINT}) and an IBM Quantum account "
+                "(set QISKIT_IBM_TOKEN or save an account with "
+                "QiskitRuntimeService.save_account)",
+            )
+        if options.local_fake_backend:
+            return Availability(True)
+        if os.environ.get("QISKIT_IBM_TOKEN") or _has_saved_account(options):
+            return Availability(True)
+        return Availability(False, f"no IBM Quantum account found: {ACCOUNT_HINT}")
+
+    def __init__(self, profile, options: IBMRuntimeOptions) -> None:  # noqa: D107
+        super().__init__(profile, options)
+        self._mode_obj: Any = None
+        self._journal = Path(options.journal) if options.journal else None
+        self.service = None
+        if options.local_fake_backend:
+            from qiskit_ibm_runtime import fake_provider
+
+            cls = getattr(fake_provider, options.local_fake_backend, None)
+            if not isinstance(cls, type):
+                raise ConfigError(
+                    f"local_fake_backend {options.local_fake_backend!r} is not a "
+                    "qiskit_ibm_runtime.fake_provider class (e.g. FakeManilaV2)"
+                )
+            self.device = cls()
+        else:
+            self.service, self.device = self._connect(options)
+
+    @staticmethod
+    def _connect(options: IBMRuntimeOptions):
+        from qiskit_ibm_runtime import QiskitRuntimeService
+        from qiskit_ibm_runtime.accounts.exceptions import AccountNotFoundError
+
+        token = os.environ.get("QISKIT_IBM_TOKEN") or None
+        kwargs: dict[str, Any] = {"channel": options.channel}
+        if token:
+            kwargs["token"] = token
+        if options.instance:
+            kwargs["instance"] = options.instance
+        if options.account_file:
+            kwargs["filename"] = options.account_file
+        try:
+            service = QiskitRuntimeService(**kwargs)
+            device = (
+                service.backend(options.backend_name)
+                if options.backend_name
+                else service.least_busy(operational=True, simulator=False)
+            )
+        except AccountNotFoundError:
+            raise BackendUnavailable(f"no IBM Quantum account found: {ACCOUNT_HINT}") from None
+        except Exception as err:  # the runtime raises many types; classify by cause
+            if _is_network_failure(err):
+                raise BackendUnavailable(
+                    "cannot reach IBM Quantum (no network: the connection to the IBM Cloud "
+                    "endpoint failed, so the account was not checked); connect to the internet "
+                    "or set a proxy, or use local_fake_backend to test offline"
+                ) from None
+            msg = _redact(f"{type(err).__name__}: {err}", token)
+            raise BackendUnavailable(
+                f"IBM Quantum refused the request ({msg}); check QISKIT_IBM_TOKEN, the instance "
+                "and backend_name"
+            ) from None
+        return service, device
+
+    @property
+    def target(self) -> Target:
+        """The device's Target, as the runtime reports it."""
+        return self.device.target
+
+    # -- modes and journal ----------------------------------------------------------------
+
+    def _mode(self):
+        if self.options.mode == "job":
+            return self.device
+        if self._mode_obj is None:
+            from qiskit_ibm_runtime import Batch, Session
+
+            kind = Batch if self.options.mode == "batch" else Session
+            self._mode_obj = kind(backend=self.device)
+        return self._mode_obj
+
+    def close(self) -> None:
+        """Close the Batch / Session, if one is open."""
+        if self._mode_obj is not None:
+            self._mode_obj.close()
+            self._mode_obj = None
+
+    def set_journal(self, path: str | os.PathLike[str] | None) -> None:
+        """Record job ids to ``path`` (JSON lines) from now on."""
+        self._journal = Path(path) if path is not None else None
+
+    def recorded_jobs(self) -> list[dict[str, Any]]:
+        """The journal's entries (empty without a journal)."""
+        if self._journal is None or not self._journal.is_file():
+            return []
+        lines = self._journal.read_text(encoding="utf-8").splitlines()
+        return [json.loads(line) for line in lines if line.strip()]
+
+    def _record(self, job, n_pubs: int, shots: Sequence[int]) -> None:
+        if self._journal is None:
+            return
+        entry = {
+            "job_id": job.job_id(),
+            "backend": self.device.name,
+            "mode": self.options.mode,
+            "local": bool(self.options.local_fake_backend),
+            "pubs": n_pubs,
+            "shots": list(shots),
+            "submitted_at": _dt.datetime.now(_dt.UTC).isoformat(),
+        }
+        old = self._journal.read_text(encoding="utf-8") if self._journal.is_file() else ""
+        text = old + json.dumps(entry, sort_keys=True) + "\n"
+        write_atomic(self._journal, lambda p: p.write_text(text, encoding="utf-8"))
+
+    def fetch_result(self, job_id: str):
+        """The runtime result of a recorded job (real account only; local jobs do not persist)."""
+        if self.service is None:
+            raise BackendUnavailable(
+                "local testing mode keeps no job store: re-run the circuits instead"
+            )
+        return self.service.job(job_id).result()
+
+    # -- execution ------------------------------------------------------------------------
+
+    def _run_counts(
+        self, items: Sequence[tuple[QuantumCircuit, np.ndarray]], shots: Sequence[int]
+    ) -> list[np.ndarray]:
+        from qiskit_ibm_runtime.executor_sampler import Sampler
+
+        pubs = [
+            (circ, vals if circ.num_parameters else None, int(s))
+            for (circ, vals), s in zip(items, shots, strict=True)
+        ]
+        sampler = Sampler(mode=self._mode())
+        job = sampler.run(pubs)
+        self._record(job, len(pubs), shots)  # before waiting: a crash keeps the id
+        result = (
+            job.result(timeout=self.options.result_timeout_s)
+            if (self.options.result_timeout_s)
+            else job.result()
+        )
+        return [
+            _dense_counts(circ, pub_result.data, vals.shape[0] if circ.num_parameters else 1)
+            for (circ, vals), pub_result in zip(items, result, strict=True)
+        ]
+
+
+def _dense_counts(circ: QuantumCircuit, data, batch: int) -> np.ndarray:
+    """Counts ``[batch, 2^m]`` from a pub result's bit arrays (one per classical register)."""
+    m = circ.num_clbits
+    total = None
+    for creg in circ.cregs:
+        arr = np.asarray(getattr(data, creg.name).array)  # [*shape, shots, nbytes], big-endian
+        nbytes = arr.shape[-1]
+        ints = np.zeros(arr.shape[:-1], dtype=np.int64)
+        for j in range(nbytes):
+            ints |= arr[..., j].astype(np.int64) << (8 * (nbytes - 1 - j))
+        offset = circ.find_bit(creg[0]).index
+        ints = ints << offset
+        total = ints if total is None else total | ints
+    assert total is not None
+    total = total.reshape(batch, -1)
+    flat = total + (np.arange(batch)[:, None] << m)
+    return np.bincount(flat.ravel(), minlength=batch << m).reshape(batch, 2**m)

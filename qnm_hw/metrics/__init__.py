@@ -1,1 +1,0 @@
-"""Run metrics: explainability (information theory), safety and performance."""

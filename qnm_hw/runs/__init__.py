@@ -1,0 +1,1 @@
+"""Runs: the run configuration, the run directory and its checkpoints, train / evaluate / resume."""

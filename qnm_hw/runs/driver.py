@@ -1,0 +1,439 @@
+"""The main job: train an algorithm on ``forest_uav_v0``, evaluate it, and keep everything.
+
+Read top to bottom: :func:`run_episode` is one episode of any algorithm; :func:`train` is the
+loop over episodes with evaluation every ``eval_every`` episodes and a verified checkpoint
+after every episode; :func:`resume` continues a killed run from its last checkpoint and ends
+identical to an uninterrupted run (same ``metrics.csv`` apart from the wall-clock columns
+``*_time_s`` and ``*_latency_ms``, same final weights).
+
+Determinism: episode ``k`` of a run with seed ``s`` resets the environment with a seed
+derived from ``(s, k)``; every random draw of an algorithm comes from generators whose
+state is checkpointed.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import defaultdict
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from qnm_hw.agent import information as info
+from qnm_hw.algorithms.base import Algorithm, EnvSpec, Transition, load_algorithm
+from qnm_hw.core.atomic import write_json_atomic
+from qnm_hw.core.errors import UserError
+from qnm_hw.runs.config import RunConfig, load_config, read_config_file, save_config
+from qnm_hw.runs.directory import RunDirectory
+
+_TRAIN, _EVAL = 0, 1
+
+
+def episode_seed(master: int, episode: int, evaluation: bool = False) -> int:
+    """Environment seed of an episode: a hash of (master seed, phase, episode)."""
+    ss = np.random.SeedSequence([master, _EVAL if evaluation else _TRAIN, episode])
+    return int(ss.generate_state(1, np.uint32)[0])
+
+
+def make_env(config: RunConfig, **extra: Any) -> Any:
+    """The configured ``forest_uav_v0`` parallel environment."""
+    from qnm_hw.env import forest_uav_v0
+
+    e = config.env
+    return forest_uav_v0.parallel_env(
+        size=tuple(e.size),
+        n_agents=e.n_agents,
+        max_cycles=e.max_cycles,
+        sensor_radius=e.sensor_radius,
+        **{**e.options, **extra},
+    )
+
+
+def env_spec(env: Any) -> EnvSpec:
+    """What an algorithm needs to know about an environment."""
+    agents = tuple(env.possible_agents)
+    a0 = agents[0]
+    return EnvSpec(
+        n_agents=len(agents),
+        obs_dim=int(env.observation_space(a0).shape[0]),
+        state_dim=int(env.state_space.shape[0]),
+        n_actions=int(env.action_space(a0).n),
+        agents=agents,
+    )
+
+
+def _set_threads() -> None:
+    # The networks are small: torch's intra-op threads only add synchronisation, and they
+    # contend with BLAS and the simulators on small machines (measured here: a [32, 128]
+    # log1p took 116 us with 2 threads, 11 us with 1, and 340 us after a numpy matmul).
+    import torch
+
+    torch.set_num_threads(1)
+
+
+def check_start(config: RunConfig, *, resume: bool = False) -> None:
+    """Everything that can be checked before a run writes anything (raises UserError)."""
+    preflight(config)
+    rd = RunDirectory(config.out)
+    if not resume and rd.checkpoint_tags():
+        raise UserError(
+            f"{rd.path} already holds a run; continue it with `qnm-hw resume --run {rd.path}` "
+            "or choose another --out"
+        )
+
+
+def preflight(config: RunConfig) -> None:
+    """Check the algorithm and the backends it uses can run here, before anything is written.
+
+    The checks are those of building the backends (:func:`qnm_hw.core.registry.check_backend`),
+    without the build.
+    """
+    from qnm_hw.core.registry import check_backend
+
+    cls = load_algorithm(config.algo)
+    names = {"quantum": config.quantum.backend, "neuromorphic": config.neuro.backend}
+    for kind in cls.backend_kinds:
+        check_backend(names[kind], kind)
+
+
+def make_algorithm(config: RunConfig, spec: EnvSpec) -> Algorithm:
+    """Instantiate the configured algorithm."""
+    return load_algorithm(config.algo)(config, spec)
+
+
+@dataclass
+class EpisodeResult:
+    """Metrics of one episode and, if recorded, its decision trace."""
+
+    metrics: dict[str, float]
+    trace: dict[str, np.ndarray] = field(default_factory=dict)
+
+
+def run_episode(
+    env: Any,
+    algo: Algorithm,
+    *,
+    seed: int,
+    episode: int,
+    explore: bool,
+    learn: bool,
+    record: bool = False,
+) -> EpisodeResult:
+    """Run one episode of ``algo`` on ``env``.
+
+    Args:
+        env: A ``forest_uav_v0`` parallel environment.
+        algo: The algorithm; it sees each agent's own observation when acting (decentralised
+            execution) and the global state when learning (centralised training).
+        seed: Environment seed.
+        episode: Episode index (for schedules).
+        explore: Exploration on (training) or off (evaluation).
+        learn: Call ``observe``/``end_episode`` (training) or not (evaluation).
+        record: Keep the per-step decision trace.
+    """
+    t0 = time.perf_counter()
+    env.reset(seed=seed)
+    obs = env.observe_all()
+    n = obs.shape[0]
+    alive = np.ones(n, dtype=bool)
+    algo.begin_episode(obs, explore=explore, episode=episode, record=record)
+    ret = np.zeros(n)
+    actions_log, probs_log, sym_log = [], [], []
+    counters: dict[str, float] = defaultdict(float)
+    timings: dict[str, list[float]] = defaultdict(list)
+    gauges: dict[str, list[float]] = defaultdict(list)
+    losses: dict[str, list[float]] = defaultdict(list)
+    trace: dict[str, list[np.ndarray]] = defaultdict(list)
+    while alive.any():
+        state = env.state() if learn else None
+        t_act = time.perf_counter()
+        res = algo.act(obs, explore=explore)
+        # The whole decision of every algorithm, timed the same way (``decision_latency_ms``).
+        timings["decision"].append((time.perf_counter() - t_act) * 1e3)
+        next_obs, rewards, costs, terminated, truncated = env.step_array(res.actions)
+        ret += rewards
+        actions_log.append(np.where(alive, res.actions, -1))
+        probs_log.append(res.action_probs[alive])
+        sym_log.append(info.situation_symbols(obs[alive]))
+        for key, value in res.counters.items():
+            counters[key] += float(value)
+        for key, value in res.timings.items():
+            timings[key].append(float(value))
+        for key, value in res.gauges.items():
+            gauges[key].append(float(value))
+        if record:
+            trace["obs"].append(obs.copy())
+            trace["actions"].append(res.actions.copy())
+            trace["costs"].append(np.asarray(costs).copy())
+            trace["violation_codes"].append(np.asarray(env.violation_codes).copy())
+            for key, value in res.trace.items():
+                trace[key].append(np.asarray(value).copy())
+        if learn:
+            tr = Transition(
+                obs=obs,
+                state=state,
+                actions=res.actions,
+                rewards=rewards,
+                costs=costs,
+                next_obs=next_obs,
+                next_state=env.state(),
+                terminated=terminated,
+                truncated=truncated,
+                alive=alive.copy(),
+            )
+            for key, value in algo.observe(tr).items():
+                losses[key].append(float(value))
+        obs = next_obs
+        alive = ~(terminated | truncated)
+    acted = np.stack(actions_log)  # [T, n], -1 where the agent was gone
+    actions = acted[acted >= 0]
+    k = algo.spec.n_actions
+    dists = np.stack([info.empirical_distribution(a[a >= 0], k) for a in acted.T])
+    em = env.episode_metrics()
+    metrics: dict[str, float] = {
+        "return": float(ret.mean()),
+        "coverage": float(em["coverage_fraction"]),
+        "violations": float(sum(sum(v.values()) for v in em["violations"].values())),
+        "violation_rate": float(em["violation_rate"]),
+        "collisions": float(em["collisions"]),
+    }
+    for kind in next(iter(em["violations"].values())):
+        metrics[f"violations_{kind}"] = float(sum(v[kind] for v in em["violations"].values()))
+    metrics["action_entropy"] = float(
+        info.entropy(info.empirical_distribution(actions, dists.shape[1]))
+    )
+    metrics["policy_entropy"] = float(info.entropy(np.concatenate(probs_log)).mean())
+    metrics["js_diversity"] = info.js_divergence(dists)
+    metrics["mutual_info"] = info.mutual_information(np.concatenate(sym_log), actions)
+    for key, value in sorted(counters.items()):
+        metrics[key] = value
+    for key, values in sorted(gauges.items()):
+        metrics[key] = float(np.mean(values))
+    for key, values in sorted(timings.items()):
+        metrics[f"{key}_latency_ms"] = float(np.mean(values))
+    for key, values in sorted(losses.items()):
+        metrics[f"loss_{key}"] = float(np.mean(values))
+    if learn:
+        metrics.update(algo.end_episode(metrics))
+    metrics["episode_time_s"] = time.perf_counter() - t0
+    if not record:
+        return EpisodeResult(metrics)
+    out = {key: np.stack(v) for key, v in trace.items()}
+    out["positions"] = env.trajectory()
+    out["visit_counts"] = env.visit_counts
+    return EpisodeResult(metrics, out)
+
+
+def evaluate_episodes(
+    env: Any, algo: Algorithm, config: RunConfig, *, after_episode: int, record_first: bool = False
+) -> tuple[list[dict[str, float]], dict[str, np.ndarray]]:
+    """Evaluation without exploration on the run's fixed evaluation seeds."""
+    rows, trace = [], {}
+    for k in range(config.train.eval_episodes):
+        res = run_episode(
+            env,
+            algo,
+            seed=episode_seed(config.seed, k, evaluation=True),
+            episode=after_episode,
+            explore=False,
+            learn=False,
+            record=record_first and k == 0,
+        )
+        rows.append({"after_episode": after_episode, "eval_episode": k, **res.metrics})
+        trace = trace or res.trace
+    return rows, trace
+
+
+ProgressFn = Callable[[int, int, dict[str, float]], None]
+
+
+def train(
+    config: RunConfig,
+    *,
+    resume: bool = False,
+    progress: ProgressFn | None = None,
+    on_start: Callable[[int], None] | None = None,
+) -> Path:
+    """Train ``config.algo`` in ``config.out``: checkpoint each episode, evaluate periodically.
+
+    Everything checkable without building is checked first; then the resolved config is
+    written, so a run killed at any later moment (even while the simulators start) resumes.
+    If building the environment or the algorithm fails, what this call wrote is removed again,
+    so a run that cannot start leaves nothing on disk.
+
+    Args:
+        config: The resolved run config.
+        resume: Continue from the newest verified checkpoint in ``config.out``.
+        progress: Called after every episode with (episodes done, total, metrics).
+        on_start: Called once set-up succeeded, with the first episode to run.
+
+    Raises:
+        UserError: the run directory already holds a run (and ``resume`` is False), is locked
+            by another process, or a backend cannot be used.
+    """
+    check_start(config, resume=resume)
+    _set_threads()
+    rd = RunDirectory(config.out)
+    folder_existed = rd.path.exists()
+    with rd.locked():
+        check_start(config, resume=resume)  # again, under the lock
+        fresh = not (rd.path / "config.toml").exists()
+        save_config(config, rd.path / "config.toml")
+        try:
+            env = make_env(config)
+            algo = make_algorithm(config, env_spec(env))
+        except Exception:
+            # Not on KeyboardInterrupt/SystemExit: an interrupted start stays resumable.
+            if fresh:
+                rd.discard_unstarted(remove_folder=not folder_existed)
+            raise
+        try:
+            _train_loop(config, rd, env, algo, resume, progress, on_start)
+        finally:
+            algo.close()
+            env.close()
+    return rd.path
+
+
+def _train_loop(
+    config: RunConfig,
+    rd: RunDirectory,
+    env: Any,
+    algo: Algorithm,
+    resume: bool,
+    progress: ProgressFn | None,
+    on_start: Callable[[int], None] | None,
+) -> None:
+    """Episodes from the newest checkpoint (or 0) to the end, then the final recorded evaluation."""
+    latest = rd.load_latest() if resume else None
+    rows: list[dict[str, Any]] = []
+    eval_rows: list[dict[str, Any]] = []
+    start = 0
+    if latest is not None:
+        _, ckpt = latest
+        algo.restore(ckpt)
+        runner = ckpt.state["runner"]
+        start, rows, eval_rows = runner["episode"], runner["rows"], runner["eval_rows"]
+    if on_start is not None:
+        on_start(start)
+    for ep in range(start, config.train.episodes):
+        res = run_episode(
+            env,
+            algo,
+            seed=episode_seed(config.seed, ep),
+            episode=ep,
+            explore=True,
+            learn=algo.learns,
+        )
+        rows.append({"episode": ep, **res.metrics})
+        if (ep + 1) % config.train.eval_every == 0 or ep + 1 == config.train.episodes:
+            more, _ = evaluate_episodes(env, algo, config, after_episode=ep + 1)
+            eval_rows.extend(more)
+        if (ep + 1) % config.train.checkpoint_every == 0 or ep + 1 == config.train.episodes:
+            ckpt = algo.checkpoint()
+            ckpt.state["runner"] = {"episode": ep + 1, "rows": rows, "eval_rows": eval_rows}
+            rd.save_checkpoint(f"ep-{ep + 1:06d}", ckpt)
+        rd.write_metrics(rows)
+        rd.write_metrics(eval_rows, "eval.csv")
+        if progress is not None:
+            progress(ep + 1, config.train.episodes, res.metrics)
+    _, trace = evaluate_episodes(
+        env, algo, config, after_episode=config.train.episodes, record_first=True
+    )
+    _save_trace(rd, trace)
+    graph = algo.explain(trace)
+    if graph is not None:
+        write_json_atomic(rd.path / "causal_graph.json", graph)
+
+
+def _save_trace(rd: RunDirectory, trace: dict[str, np.ndarray]) -> None:
+    from qnm_hw.core.atomic import write_atomic
+
+    def writer(p: Path) -> None:
+        with open(p, "wb") as fh:
+            np.savez_compressed(fh, **trace)
+
+    write_atomic(rd.path / "trace.npz", writer)
+
+
+def load_run_config(run_dir: str | Path) -> RunConfig:
+    """The resolved config saved in a run directory."""
+    path = Path(run_dir) / "config.toml"
+    if not path.is_file():
+        raise UserError(f"{run_dir} is not a run directory (no config.toml); check --run")
+    data = read_config_file(path)
+    return load_config(
+        preset=data.get("preset") if data.get("preset") != "custom" else None, config_file=path
+    )
+
+
+def resume(run_dir: str | Path, progress: ProgressFn | None = None) -> Path:
+    """Continue a run from its newest verified checkpoint."""
+    config = load_run_config(run_dir)
+    config = config.model_copy(update={"out": str(run_dir)})
+    return train(config, resume=True, progress=progress)
+
+
+def evaluate_run(
+    run_dir: str | Path,
+    *,
+    quantum: str | None = None,
+    neuro: str | None = None,
+    episodes: int | None = None,
+    seed: int | None = None,
+    safety: bool = True,
+) -> tuple[list[dict[str, float]], Path]:
+    """Evaluate a trained run's newest checkpoint, optionally on other backends.
+
+    Args:
+        run_dir: A run directory written by :func:`train`.
+        quantum: Quantum backend profile to execute on (default: the run's).
+        neuro: Neuromorphic backend profile to execute on (default: the run's).
+        episodes: Evaluation episodes (default: the run's ``eval_episodes``).
+        seed: Master seed of the evaluation episodes (default: the run's).
+        safety: False switches every safety layer off (masking, guard, fusion, smoothing,
+            Lagrangian shaping is a training-time layer and has no effect here).
+
+    Returns:
+        The per-episode rows and the CSV they were written to (``evaluations/``).
+    """
+    rd = RunDirectory(run_dir)
+    config = load_run_config(run_dir)
+    update: dict[str, Any] = {"quantum": {}, "neuro": {}, "train": {}, "safety": {}}
+    if quantum is not None:
+        update["quantum"]["backend"] = quantum
+    if neuro is not None:
+        update["neuro"]["backend"] = neuro
+    if episodes is not None:
+        update["train"]["eval_episodes"] = episodes
+    if seed is not None:
+        update["seed"] = seed
+    if not safety:
+        update["quantum"]["amplitude_masking"] = False
+        update["safety"].update(spiking_guard=False, fusion=False, smoothing=1)
+    data = config.model_dump(mode="json")
+    for key, value in update.items():
+        if isinstance(value, dict):
+            data[key].update(value)
+        else:
+            data[key] = value
+    config = load_config(preset=None, overrides=data)
+    _set_threads()
+    with rd.locked():
+        latest = rd.load_latest()
+        if latest is None:
+            raise UserError(f"{run_dir} has no verified checkpoint to evaluate; train it first")
+        env = make_env(config)
+        algo = make_algorithm(config, env_spec(env))
+        try:
+            algo.restore(latest[1])
+            rows, _ = evaluate_episodes(env, algo, config, after_episode=config.train.episodes)
+        finally:
+            algo.close()
+        q_name, n_name = Path(config.quantum.backend).stem, Path(config.neuro.backend).stem
+        name = f"{q_name}+{n_name}{'' if safety else '-nosafety'}"
+        path = rd.write_metrics(rows, f"evaluations/{name}.csv")
+    return rows, path

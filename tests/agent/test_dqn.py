@@ -1,0 +1,76 @@
+"""Spiking DQN: learns a contextual bandit; checkpoints round-trip through safetensors/JSON/npz."""
+
+import numpy as np
+import pytest
+import torch
+
+from qnm_hw.agent.learner import DQNConfig, ReplayBuffer, SpikingDQN
+from qnm_hw.core.errors import FileFormatError, ValidationError
+from qnm_hw.hardware.neuromorphic import load_backend
+
+
+def bandit(rng, n):
+    """Context c in {0, 1, 2} as one-hot (plus noise); reward 1 for action c, else 0."""
+    c = rng.integers(0, 3, n)
+    x = np.eye(3, dtype=np.float32)[c] + rng.normal(0, 0.05, (n, 3)).astype(np.float32)
+    return x, c
+
+
+def test_learns_contextual_bandit():
+    torch.manual_seed(0)
+    cfg = DQNConfig(n_in=3, n_out=3, n_hidden=32, eps_decay_steps=2000, target_every=50, seed=0)
+    agent = SpikingDQN(cfg)
+    rng = np.random.default_rng(0)
+    x_eval, c_eval = bandit(np.random.default_rng(99), 300)
+    before = np.mean(agent.act(x_eval, explore=False) == c_eval)
+    losses = []
+    for _ in range(250):
+        x, c = bandit(rng, 8)
+        a = agent.act(x)
+        agent.observe(x, a, (a == c).astype(np.float32), x, np.ones(8))
+        out = agent.update()
+        if out:
+            losses.append(out["td_loss"])
+            assert set(out) == {"loss", "td_loss", "energy", "q_mean"}
+    after = np.mean(agent.act(x_eval, explore=False) == c_eval)
+    assert after >= 0.8, (before, after)  # chance is 1/3
+    assert np.mean(losses[-30:]) < np.mean(losses[:30])
+    assert agent.epsilon < 0.2
+    # The trained weights run on the Nengo reference unchanged.
+    spec = agent.to_spec()
+    with load_backend("nengo-cpu").build(spec, 300) as r:
+        np.testing.assert_array_equal(r.decide(x_eval).actions, agent.act(x_eval, explore=False))
+
+
+def test_checkpoint_round_trip(tmp_path):
+    cfg = DQNConfig(n_in=41, n_hidden=16, seed=3)
+    agent = SpikingDQN(cfg)
+    assert agent.q.has_guard  # inputs start with the observation: guard attached
+    rng = np.random.default_rng(1)
+    for _ in range(5):
+        x = rng.uniform(0, 0.5, (8, 41)).astype(np.float32)
+        agent.observe(x, agent.act(x), rng.normal(size=8), x, np.zeros(8))
+        agent.update()
+    agent.save(tmp_path / "ckpt")
+    loaded = SpikingDQN.load(tmp_path / "ckpt")
+    x = rng.uniform(0, 0.5, (8, 41)).astype(np.float32)
+    np.testing.assert_array_equal(agent.q_values(x), loaded.q_values(x))
+    assert loaded.n_updates == agent.n_updates and loaded.buffer.size == agent.buffer.size
+    np.testing.assert_array_equal(loaded.buffer.obs[:40], agent.buffer.obs[:40])
+    # Same RNG state: the same exploration and the same next update.
+    np.testing.assert_array_equal(agent.act(x), loaded.act(x))
+    a, b = agent.update(), loaded.update()
+    assert a == pytest.approx(b)
+
+
+def test_bad_inputs_and_files(tmp_path):
+    agent = SpikingDQN(DQNConfig(n_in=4, n_out=3, n_hidden=8))
+    with pytest.raises(ValidationError, match="shape"):
+        agent.act(np.zeros((2, 5), np.float32))
+    with pytest.raises(ValidationError, match="NaN"):
+        agent.act(np.full((2, 4), np.nan, np.float32))
+    with pytest.raises(ValidationError, match="actions"):
+        agent.observe(np.zeros((1, 4)), [7], [0.0], np.zeros((1, 4)), [0])
+    (tmp_path / "r.npz").write_bytes(b"not a zip")
+    with pytest.raises(FileFormatError):
+        ReplayBuffer.load(tmp_path / "r.npz")

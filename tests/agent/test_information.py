@@ -1,0 +1,42 @@
+import math
+
+import numpy as np
+import pytest
+
+from qnm_hw.agent import information as info
+from qnm_hw.env.layout import OBS_DIM, OBS_LAYOUT
+
+
+def test_entropy_and_kl_known_values():
+    assert info.entropy(np.array([0.5, 0.5])) == pytest.approx(math.log(2))
+    assert info.entropy(np.array([1.0, 0.0])) == 0.0
+    p, q = np.array([0.5, 0.5]), np.array([0.9, 0.1])
+    assert info.kl_divergence(p, q) == pytest.approx(0.5 * math.log(0.5 / 0.9) + 0.5 * math.log(5))
+    assert info.kl_divergence(p, p) == pytest.approx(0.0)
+
+
+def test_js_divergence_bounds():
+    same = np.tile([0.2, 0.8], (3, 1))
+    assert info.js_divergence(same) == pytest.approx(0.0)
+    disjoint = np.eye(4)
+    assert info.js_divergence(disjoint) == pytest.approx(math.log(4))
+
+
+def test_mutual_information_independent_vs_copy():
+    rng = np.random.default_rng(0)
+    x = rng.integers(0, 4, 4000)
+    assert info.mutual_information(x, rng.integers(0, 4, 4000)) < 0.01
+    assert info.mutual_information(x, x) == pytest.approx(math.log(4), abs=0.01)
+
+
+def test_situation_symbols_read_threat_and_target():
+    obs = np.zeros((2, OBS_DIM), dtype=np.float32)
+    obs[0, OBS_LAYOUT["obstacle_proximity"].start + 2] = 0.9  # threat at y+
+    obs[0, OBS_LAYOUT["target_direction"]] = [-1.0, 0.0, 0.0]  # target at x-
+    s = info.situation_symbols(obs)
+    assert s[0] == 2 * 5 + 1
+    assert s[1] == 6 * 5 + 4  # no threat, no target
+
+
+def test_entropy_reduction_rate():
+    assert info.entropy_reduction_rate([2.0, 1.5, 1.0]) == pytest.approx(0.5)

@@ -1,0 +1,47 @@
+"""The Ray executor on a local cluster: same folders as local, and a lost worker is retried."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("ray")
+
+
+def test_ray_executor_retries_a_run_whose_worker_died(tmp_path, tiny, monkeypatch):
+    from qnm_hw.evaluation.compare.runner import run_comparison
+    from qnm_hw.evaluation.compare.tasks import run_task
+
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)
+    marker = tmp_path / "died-once"
+
+    def die_once_then_run(task):
+        # The first attempt of (random, seed 0) kills its worker process outright, as a crash
+        # or an OOM kill would: Ray must notice the lost worker and run the task again.
+        if task.algo == "random" and not marker.exists():
+            marker.write_text(str(os.getpid()))
+            os._exit(1)
+        return run_task(task)
+
+    seen = []
+    result = run_comparison(
+        ["random"],
+        1,
+        tmp_path / "cmp",
+        episodes=2,
+        executor="ray",
+        jobs=2,
+        overrides=tiny,
+        on_result=seen.append,
+        task_fn=die_once_then_run,
+    )
+    assert result["algos"] == ["random", "prior"]  # 2 tiny runs
+    assert all(o.error is None for o in seen) and len(seen) == 2
+    retried = next(o for o in seen if o.task.algo == "random")
+    assert marker.exists() and retried.result["pid"] != int(marker.read_text())
+    for algo in ("random", "prior"):
+        run = Path(tmp_path / "cmp" / "runs" / algo / "seed-0")
+        assert (run / "checkpoints" / "ep-000002").is_dir() and (run / "eval.csv").is_file()
+    assert (tmp_path / "cmp" / "compare.json").is_file()

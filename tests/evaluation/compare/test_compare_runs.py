@@ -1,0 +1,115 @@
+"""`compare` end to end on the tiny environment: local executor, reuse, resume, outputs."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from qnm_hw.core.errors import UserError
+from qnm_hw.evaluation.compare.runner import METRICS, RunsFailed, run_comparison, run_metrics
+
+
+@pytest.fixture(scope="module")
+def compared(tmp_path_factory):
+    """vdn vs the reference rows, 2 seeds, 2 episodes, on 2 spawned local processes."""
+    from qnm_hw.env.config import TINY_KWARGS
+
+    kw = dict(TINY_KWARGS)
+    size, n, cycles = kw.pop("size"), kw.pop("n_agents"), kw.pop("max_cycles")
+    tiny = {
+        "env": {"size": list(size), "n_agents": n, "max_cycles": cycles, "options": kw},
+        "train": {"eval_every": 2, "eval_episodes": 1},
+    }
+    out = tmp_path_factory.mktemp("cmp")
+    seen = []
+    result = run_comparison(
+        ["vdn"],
+        2,
+        out,
+        episodes=2,
+        executor="local",
+        jobs=2,
+        overrides=tiny,
+        on_result=seen.append,
+    )
+    return out, result, seen, tiny
+
+
+def test_every_run_is_a_normal_run_directory(compared):
+    out, result, seen, _ = compared
+    assert result["algos"] == ["vdn", "random", "prior"] and result["reference"] == "vdn"
+    assert sorted((o.task.algo, o.task.seed) for o in seen) == sorted(
+        (a, k) for a in ("vdn", "random", "prior") for k in range(2)
+    )
+    assert {o.result["status"] for o in seen} == {"trained"}
+    assert len({o.result["pid"] for o in seen}) >= 2  # ran in parallel worker processes
+    for algo in result["algos"]:
+        for k in range(2):
+            run = out / "runs" / algo / f"seed-{k}"
+            assert (run / "checkpoints" / "ep-000002").is_dir()
+            assert f'algo = "{algo}"' in (run / "config.toml").read_text()
+            assert f"seed = {k}" in (run / "config.toml").read_text()
+
+
+def test_outputs_hold_the_numbers_of_the_runs(compared):
+    out, result, _, _ = compared
+    saved = json.loads((out / "compare.json").read_text())
+    for algo in result["algos"]:
+        for k in range(2):
+            direct = run_metrics(out / "runs" / algo / f"seed-{k}")
+            for m in METRICS:
+                v = saved["values"][algo][m.key][k]
+                if v is None:
+                    assert not np.isfinite(direct[m.key])
+                else:
+                    assert v == pytest.approx(direct[m.key])
+    # the reference rows have no network, so no energy; the learner has one
+    assert saved["summaries"]["energy_per_decision_j"]["random"] is None
+    assert saved["summaries"]["energy_per_decision_j"]["vdn"]["iqm"] > 0
+    assert set(saved["tests"]["coverage"]) == {"random", "prior"}
+    assert "p_holm" in saved["tests"]["coverage"]["prior"]
+    for m in METRICS:
+        lines = (out / "tables" / f"{m.key}.csv").read_text().splitlines()
+        assert lines[0].startswith("algo,n,mean,mean_ci_low")
+        assert [ln.split(",")[0] for ln in lines[1:]] == ["vdn", "random", "prior"]
+    assert (out / "compare.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    md = (out / "compare.md").read_text()
+    assert "Where vdn loses" in md and "### coverage (fraction)" in md
+
+
+def test_finished_runs_are_reused_and_interrupted_ones_resume(compared):
+    out, _, _, tiny = compared
+    victim = out / "runs" / "vdn" / "seed-1"
+    before = (out / "runs" / "vdn" / "seed-0" / "metrics.csv").read_bytes()
+    shutil.rmtree(victim / "checkpoints" / "ep-000002")  # killed during its last episode
+    seen = []
+    run_comparison(
+        ["vdn"], 2, out, episodes=2, executor="sequential", overrides=tiny, on_result=seen.append
+    )
+    status = {(o.task.algo, o.task.seed): o.result["status"] for o in seen}
+    assert status.pop(("vdn", 1)) == "resumed"
+    assert set(status.values()) == {"reused"}
+    assert (victim / "checkpoints" / "ep-000002").is_dir()
+    assert (out / "runs" / "vdn" / "seed-0" / "metrics.csv").read_bytes() == before
+
+
+def test_a_changed_config_is_refused_not_mixed_in(compared):
+    out, _, _, tiny = compared
+    with pytest.raises(UserError, match="different config") as err:
+        run_comparison(["vdn"], 1, out, episodes=3, executor="sequential", overrides=tiny)
+    assert not isinstance(err.value, RunsFailed)  # refused up front, not after running
+
+
+def test_bad_input_is_refused_before_anything_runs(tmp_path, tiny):
+    from qnm_hw.evaluation.compare.runner import parse_algos
+
+    with pytest.raises(UserError, match="unknown algorithm.*nope"):
+        parse_algos("vdn,nope")
+    with pytest.raises(UserError, match="--seeds"):
+        run_comparison(["vdn"], 0, tmp_path, overrides=tiny)
+    with pytest.raises(UserError, match="unknown executor"):
+        run_comparison(["vdn"], 1, tmp_path, executor="slurm", overrides=tiny)
+    assert not (tmp_path / "runs").exists()

@@ -1,0 +1,152 @@
+"""Export writes a verified, code-free bundle; hostile bundles are refused with exit 2."""
+
+import hashlib
+import json
+import pickle
+
+import h5py
+import numpy as np
+import pytest
+from qiskit import qasm3
+
+from qnm_hw.core.errors import FileFormatError, UserError
+from qnm_hw.env.layout import OBS_DIM
+from qnm_hw.evaluation.bundle import FILES, export_bundle, load_bundle
+from qnm_hw.hardware.neuromorphic import NetworkSpec
+from tests.conftest import assert_clean_user_error
+
+
+def _rehash(bundle, name):
+    m = json.loads((bundle / "manifest.json").read_text())
+    data = (bundle / name).read_bytes()
+    m["files"][name].update(sha256=hashlib.sha256(data).hexdigest(), bytes=len(data))
+    (bundle / "manifest.json").write_text(json.dumps(m))
+
+
+def _edit_manifest(bundle, fn):
+    m = json.loads((bundle / "manifest.json").read_text())
+    fn(m)
+    (bundle / "manifest.json").write_text(json.dumps(m))
+
+
+def test_export_writes_every_file_with_valid_hashes_and_no_pickle(exported, trained_run):
+    m = json.loads((exported / "manifest.json").read_text())
+    assert m["format_version"] == 1 and m["environment"]["name"] == "forest_uav_v0"
+    assert m["layout"]["obs_dim"] == OBS_DIM and m["layout"]["n_actions"] == 9
+    assert {e["role"] for e in m["files"].values()} == set(FILES)
+    for name, entry in m["files"].items():
+        data = (exported / name).read_bytes()
+        assert hashlib.sha256(data).hexdigest() == entry["sha256"]
+        assert data[:1] != b"\x80"  # no pickle anywhere
+    assert (exported / "network.nir").read_bytes()[:8] == b"\x89HDF\r\n\x1a\n"
+    assert m["training"]["config"]["env"]["size"] == [12, 12, 5]
+    b = load_bundle(exported)
+    # The QPY and OpenQASM 3 circuits are the planner's template; the parameters round-trip.
+    from qnm_hw.runs.directory import RunDirectory
+
+    ckpt = RunDirectory(trained_run).load_latest()[1]
+    assert b.planner_state["params"] == ckpt.state["planner"]["params"]
+    parsed = qasm3.loads(b.qasm)
+    assert parsed.num_parameters == b.template.num_parameters
+    assert parsed.num_qubits == b.template.num_qubits == 6
+    assert np.asarray(b.planner_state["params"]).shape == (2, m["planner"]["num_params"])
+    assert b.spec.n_in == OBS_DIM + m["layout"]["plan_feature_dim"]
+    assert b.policy["safety"]["delta"] == 0.02
+    assert not list(exported.parent.glob(".policy.*"))  # no temp folder left behind
+
+
+def test_export_refuses_an_existing_out_and_non_runs(cli, exported, tmp_path, trained_run):
+    assert_clean_user_error(
+        cli("export", "--run", str(trained_run), "--out", str(exported)), "already exists"
+    )
+    assert_clean_user_error(
+        cli("export", "--run", str(tmp_path), "--out", str(tmp_path / "b")), "not a run directory"
+    )
+    with pytest.raises(UserError):
+        export_bundle(trained_run, exported)
+
+
+def _flip_byte(b):
+    data = bytearray((b / "network.nir").read_bytes())
+    data[-100] ^= 0xFF
+    (b / "network.nir").write_bytes(bytes(data))
+
+
+def _truncate(b):
+    p = b / "network.nir"
+    p.write_bytes(p.read_bytes()[:4000])
+    _rehash(b, "network.nir")
+
+
+def _pickle_as(name):
+    def edit(b):
+        (b / name).write_bytes(pickle.dumps({"x": np.zeros(3)}))
+        _rehash(b, name)
+
+    return edit
+
+
+def _traversal(b):
+    def fn(m):
+        m["files"]["../../etc/passwd"] = m["files"].pop("policy.json")
+
+    _edit_manifest(b, fn)
+
+
+def _wrong_network(b):
+    spec = NetworkSpec.random(30, 8, seed=1)
+    (b / "network.nir").unlink()
+    spec.to_nir(b / "network.nir")
+    _rehash(b, "network.nir")
+
+
+def _wrong_layout(b):
+    _edit_manifest(b, lambda m: m["layout"].__setitem__("obs_dim", 40))
+
+
+def _version(b):
+    _edit_manifest(b, lambda m: m.__setitem__("format_version", 7))
+
+
+def _wrong_agents(b):
+    def fn(m):
+        m["training"]["config"]["env"]["n_agents"] = 3
+
+    _edit_manifest(b, fn)
+
+
+def _hdf5_link(b):
+    p = b / "network.nir"
+    with h5py.File(p, "a") as f:
+        f["node"]["evil"] = h5py.ExternalLink("/etc/passwd", "/")
+    _rehash(b, "network.nir")
+
+
+HOSTILE = {
+    "hash mismatch": (_flip_byte, "sha256"),
+    "truncated HDF5": (_truncate, "truncated"),
+    "pickle renamed to .nir": (_pickle_as("network.nir"), "pickle"),
+    "pickle renamed to .json": (_pickle_as("planner.json"), "pickle"),
+    "path traversal": (_traversal, "traversal"),
+    "wrong network shapes": (_wrong_network, "inputs"),
+    "wrong layout": (_wrong_layout, "layout"),
+    "unknown format version": (_version, "format version 7"),
+    "planner for other agents": (_wrong_agents, "agents"),
+    "external link in HDF5": (_hdf5_link, "refused"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(HOSTILE))
+def test_hostile_bundles_are_refused(bundle_copy, case):
+    edit, needle = HOSTILE[case]
+    edit(bundle_copy)
+    with pytest.raises(FileFormatError, match=needle):
+        load_bundle(bundle_copy)
+
+
+def test_cli_refuses_a_hostile_bundle_with_exit_2(cli, bundle_copy):
+    _flip_byte(bundle_copy)
+    r = cli(
+        "port", "--bundle", str(bundle_copy), "--quantum", "aer-statevector", "--neuro", "torch-lif"
+    )
+    assert_clean_user_error(r, "sha256")

@@ -1,0 +1,132 @@
+"""export -> port onto the runnable backend pairs of a tiny trained run."""
+
+import json
+
+import pytest
+
+from qnm_hw.evaluation.bundle import load_bundle
+from qnm_hw.evaluation.port import PortThresholds, port_check
+from tests.conftest import assert_clean_user_error
+from tests.evaluation.port.conftest import ibm_fake_profile
+
+
+def test_porting_onto_the_reference_itself_agrees_exactly(bundle_copy, tmp_path):
+    r = port_check(bundle_copy, "aer-statevector", "torch-lif", episodes=2, out=tmp_path / "p")
+    rep = r.report
+    assert r.verdict == "pass" and rep["action_agreement"] == 1.0
+    for d in rep["deltas"].values():  # same seeds, same backends: the same episodes
+        assert d["delta_mean"] == 0.0 and d["ci95"] == [0.0, 0.0]
+    # Sampled plans differ from exact ones only by shot noise here.
+    p = rep["plan_agreement"]
+    assert p["decisions"] == 2 * 4 * 2  # episodes x re-plans (20 steps / 5) x agents
+    assert abs(p["tvd_mean"] - p["shot_noise_tvd_mean"]) < 0.1
+    saved = json.loads(r.json_path.read_text())
+    assert saved["verdict"] == "pass" and "| action_agreement | 1 |" in r.markdown_path.read_text()
+    m = load_bundle(bundle_copy).manifest  # rewritten manifest: hashes still verify
+    assert m["validated_on"][-1]["quantum"] == "aer-statevector"
+    assert m["port_checks"][-1]["verdict"] == "pass"
+
+
+def test_port_onto_noisy_aer_and_the_loihi_emulator(bundle_copy, tmp_path):
+    r = port_check(bundle_copy, "aer-noisy", "loihi-emu", episodes=2, out=tmp_path / "p")
+    rep = r.report
+    assert rep["quantization"]["scale_factors"]  # fitted to this network first
+    assert (tmp_path / "p" / "calibration" / "loihi-emu.json").is_file()
+    assert 0.0 <= rep["action_agreement"] <= 1.0
+    assert rep["plan_agreement"]["tvd_mean"] > 0
+    assert 7 not in rep["compiled"]["target"]["layout"]  # the calibrated bad qubit
+    assert rep["mitigation"]["target"].startswith("auto")
+    ok = rep["checks"]["action_agreement"]["ok"] and rep["checks"]["violation_rate_increase"]["ok"]
+    assert r.verdict == ("pass" if ok else "fail")
+    for side in ("reference", "target"):
+        assert rep["performance"][side]["energy_per_decision_j"] > 0
+
+
+def test_port_onto_ibm_runtime_local_testing_mode(bundle_copy, tmp_path):
+    r = port_check(
+        bundle_copy, str(ibm_fake_profile(tmp_path)), "nengo-cpu", episodes=2, out=tmp_path / "p"
+    )
+    rep = r.report
+    assert rep["target"]["quantum"] == "ibm-fake"
+    assert "without mitigation" in rep["mitigation"]["target"]  # auto: no record for it
+    assert len(rep["compiled"]["target"]["layout"]) == 6
+    assert rep["plan_agreement"]["decisions"] == 16
+    assert rep["action_agreement"] == 1.0  # nengo-cpu = torch-lif step for step
+
+
+def test_thresholds_decide_the_verdict(bundle_copy, tmp_path):
+    strict = PortThresholds(min_action_agreement=1.0, max_plan_tvd=0.0)
+    r = port_check(
+        bundle_copy,
+        "aer-statevector",
+        "torch-lif",
+        episodes=1,
+        out=tmp_path / "p",
+        thresholds=strict,
+    )
+    assert r.verdict == "fail" and r.report["checks"]["plan_tvd"]["ok"] is False
+    m = load_bundle(bundle_copy).manifest
+    assert m["port_checks"][-1]["verdict"] == "fail"
+    assert len(m["validated_on"]) == 1  # only the training evaluation: a fail validates nothing
+
+
+def test_cli_port_to_loihi_stops_with_nxsdk_and_writes_the_rest(cli, bundle_copy, tmp_path):
+    out = tmp_path / "loihi"
+    r = cli(
+        "port",
+        "--bundle",
+        str(bundle_copy),
+        "--quantum",
+        "aer-statevector",
+        "--neuro",
+        "loihi",
+        "--episodes",
+        "1",
+        "--out",
+        str(out),
+    )
+    assert_clean_user_error(r, "NxSDK", "incomplete")
+    rep = json.loads((out / "port_report.json").read_text())
+    assert rep["verdict"] == "incomplete" and rep["action_agreement"] is None
+    assert rep["plan_agreement"]["decisions"] > 0 and rep["deltas"]["return"]
+    assert "Not measured" in (out / "port_report.md").read_text()
+
+
+def test_cli_port_fail_exits_3(cli, bundle_copy, tmp_path):
+    r = cli(
+        "port",
+        "--bundle",
+        str(bundle_copy),
+        "--quantum",
+        "aer-statevector",
+        "--neuro",
+        "torch-lif",
+        "--episodes",
+        "1",
+        "--out",
+        str(tmp_path / "p"),
+        "--max-plan-tvd",
+        "0",
+    )
+    assert r.code == 3, r.stderr
+    assert "verdict: fail" in r.stdout and "plan_tvd" in r.stderr and "Traceback" not in r.stderr
+
+
+PAIRS = [
+    (q, n) for q in ("aer-statevector", "aer-noisy", "ibm-fake") for n in ("torch-lif", "nengo-cpu")
+]
+# A loihi-emu port fits the quantisation to the network first (~20 s each here): one runs by
+# default (test_port_onto_noisy_aer_and_the_loihi_emulator), the other two are slow.
+PAIRS += [
+    pytest.param(q, "loihi-emu", marks=pytest.mark.slow) for q in ("aer-statevector", "ibm-fake")
+]
+
+
+@pytest.mark.parametrize(("quantum", "neuro"), PAIRS)
+def test_every_runnable_pair(bundle_copy, tmp_path, quantum, neuro):
+    q = str(ibm_fake_profile(tmp_path)) if quantum == "ibm-fake" else quantum
+    r = port_check(bundle_copy, q, neuro, episodes=2, out=tmp_path / "p")
+    assert r.verdict in ("pass", "fail") and not r.unavailable
+    assert 0.0 <= r.report["action_agreement"] <= 1.0
+    checks = load_bundle(bundle_copy).manifest["port_checks"]
+    assert checks[-1]["neuro"] == neuro and checks[-1]["verdict"] == r.verdict

@@ -1,0 +1,76 @@
+"""torch-lif and the numpy LIF reproduce Nengo's spike trains step for step."""
+
+import numpy as np
+import pytest
+from neuro_helpers import observations
+
+from qnm_hw.hardware.neuromorphic import NetworkSpec, load_backend
+from qnm_hw.hardware.neuromorphic.numpy_lif import numpy_window
+
+
+@pytest.fixture(scope="module")
+def nengo_runner_factory():
+    made = []
+
+    def make(spec, n):
+        r = load_backend("nengo-cpu").build(spec, n)
+        made.append(r)
+        return r
+
+    yield make
+    for r in made:
+        r.close()
+
+
+@pytest.mark.parametrize("seed,n_in", [(1, 41), (2, 41), (3, 7)])
+def test_torch_and_numpy_equal_nengo(seed, n_in, nengo_runner_factory):
+    spec = NetworkSpec.random(n_in, 64, 9, seed=seed)
+    assert (spec.guard is not None) == (n_in == 41)
+    rng = np.random.default_rng(seed)
+    ng = nengo_runner_factory(spec, 10)
+    tl = load_backend("torch-lif").build(spec, 10)
+    total = 0
+    for _ in range(3):
+        x = observations(rng, 10, n_in)
+        dn, dt = ng.decide(x, raster=True), tl.decide(x, raster=True)
+        np.testing.assert_array_equal(dt.spike_counts, dn.spike_counts)
+        np.testing.assert_array_equal(dt.hidden_raster, dn.hidden_raster)
+        np.testing.assert_array_equal(dt.guard_spikes, dn.guard_spikes)
+        np.testing.assert_array_equal(numpy_window(spec, x)[0], dn.spike_counts)
+        np.testing.assert_array_equal(dt.actions, dn.actions)
+        total += dn.spike_counts.sum()
+    assert total > 50  # the comparison is not between silent networks
+
+
+def test_float32_agrees_99(nengo_runner_factory):
+    from qnm_hw.core.registry import load_profile
+    from qnm_hw.hardware.neuromorphic.torch_lif import TorchLIFBackend, TorchLIFOptions
+
+    spec = NetworkSpec.random(41, 128, 9, seed=4)
+    rng = np.random.default_rng(4)
+    x = observations(rng, 200)
+    ng = nengo_runner_factory(spec, 200)
+    f32 = TorchLIFBackend(load_profile("torch-lif"), TorchLIFOptions(dtype="float32")).build(
+        spec, 200
+    )
+    dn, d32 = ng.decide(x), f32.decide(x)
+    assert np.mean(dn.spike_counts == d32.spike_counts) >= 0.99
+    assert np.mean(dn.actions == d32.actions) >= 0.99
+
+
+def test_update_weights_in_place(nengo_runner_factory):
+    spec = NetworkSpec.random(41, 64, 9, seed=5)
+    x = observations(np.random.default_rng(5), 10)
+    ng = nengo_runner_factory(spec, 10)
+    tl = load_backend("torch-lif").build(spec, 10)
+    before = ng.decide(x).spike_counts
+    sim_id = id(ng.sim)
+    new = spec.replace(w_out=spec.w_out * 3.0, b_out=spec.b_out + 0.3).with_guard(spec.guard)
+    ng.update_weights(new)
+    tl.update_weights(new)
+    after_n, after_t = ng.decide(x).spike_counts, tl.decide(x).spike_counts
+    assert id(ng.sim) == sim_id  # no rebuild
+    assert not np.array_equal(before, after_n)
+    np.testing.assert_array_equal(after_n, after_t)
+    # Decisions are independent: the same input gives the same answer again.
+    np.testing.assert_array_equal(ng.decide(x).spike_counts, after_n)

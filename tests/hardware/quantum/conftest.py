@@ -1,0 +1,23 @@
+"""Fixtures of the quantum tests: real backends (built once)."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from qnm_hw.hardware.quantum import load_backend
+
+
+@pytest.fixture(autouse=True)
+def _one_torch_thread():
+    torch.set_num_threads(1)
+
+
+@pytest.fixture(scope="session")
+def sv_backend():
+    return load_backend("aer-statevector")
+
+
+@pytest.fixture(scope="session")
+def noisy_backend():
+    return load_backend("aer-noisy")
