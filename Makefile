@@ -17,10 +17,10 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
-# runs/demo is the demo's own folder: each `make demo` starts it afresh.
+# runs/demo is the demo's own folder: each `make demo` replaces the run there (--replace removes
+# only the files a run writes, so evaluations/ and other runs stay).
 demo: $(STAMP)
-	rm -rf runs/demo
-	$(BIN)/qnm-hw run --preset demo --out runs/demo
+	$(BIN)/qnm-hw run --preset demo --out runs/demo --replace
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q -m "not slow" -p no:cacheprovider

@@ -9,7 +9,7 @@ from tests.conftest import ROOT
 
 
 def test_profiles_and_presets_resolve_from_a_built_wheel(tmp_path):
-    subprocess.run(
+    build = subprocess.run(
         [
             sys.executable,
             "-m",
@@ -18,14 +18,20 @@ def test_profiles_and_presets_resolve_from_a_built_wheel(tmp_path):
             str(ROOT),
             "--no-deps",
             "--no-build-isolation",
-            "-q",
+            "-v",  # shows the build backend's warnings
             "-w",
             str(tmp_path),
         ],
         check=True,
         capture_output=True,
+        text=True,
     )
+    # The licence is an SPDX expression, so setuptools has nothing to deprecate at install.
+    assert "deprecated" not in build.stdout + build.stderr
     (wheel,) = tmp_path.glob("qnm_hw-*.whl")
+    with zipfile.ZipFile(wheel) as zf:
+        (meta,) = [n for n in zf.namelist() if n.endswith(".dist-info/METADATA")]
+        assert "License-Expression: Apache-2.0" in zf.read(meta).decode()
     site = tmp_path / "site"
     with zipfile.ZipFile(wheel) as zf:
         zf.extractall(site)

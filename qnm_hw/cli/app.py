@@ -26,7 +26,32 @@ app = typer.Typer(
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
+    # Click's own help layout: typer's rich panels print a type placeholder after every flag
+    # (``--help <bool>``) and cut long flag names at 80 columns; click's wraps them instead.
+    rich_markup_mode=None,
+    context_settings={"max_content_width": 110},
 )
+
+
+def _version(value: bool) -> None:
+    if value:
+        from importlib.metadata import version
+
+        typer.echo(f"qnm-hw {version('qnm-hw')}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    version: Annotated[
+        bool,
+        typer.Option(
+            "--version", callback=_version, is_eager=True, help="Print the version and exit."
+        ),
+    ] = False,
+) -> None:
+    """Quantum and neuromorphic backends for safe, explainable multi-agent RL."""
+
 
 # Shared run-config flags: preset < --config < individual flags.
 PresetOpt = Annotated[str | None, typer.Option("--preset", help="Preset: demo or paper.")]
@@ -36,7 +61,19 @@ NeuroOpt = Annotated[str | None, typer.Option("--neuro", help="Neuromorphic back
 AlgoOpt = Annotated[str | None, typer.Option("--algo", help="Algorithm (hybrid, baselines...).")]
 SeedOpt = Annotated[int | None, typer.Option("--seed", help="Master seed.", min=0)]
 EpisodesOpt = Annotated[int | None, typer.Option("--episodes", help="Training episodes.", min=1)]
-OutOpt = Annotated[Path | None, typer.Option("--out", help="Output directory.")]
+EvalEpisodesOpt = Annotated[
+    int | None,
+    typer.Option(
+        "--episodes", help="Evaluation episodes (default: the run's eval_episodes).", min=1
+    ),
+]
+OutOpt = Annotated[
+    Path | None,
+    typer.Option(
+        "--out",
+        help="Run directory (default: runs/ALGO-QUANTUM-NEURO-sSEED-UTCTIME, printed at start).",
+    ),
+]
 RunDirOpt = Annotated[Path, typer.Option("--run", help="Run directory.")]
 
 
@@ -75,42 +112,64 @@ def _console() -> Console:
     return Console(stderr=False, highlight=False)
 
 
-def _train_with_progress(cfg: Any, resume: bool = False) -> Path:
-    """Train with a rich progress bar: episode, return, violations, ETA."""
-    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+def _stats(m: dict[str, float]) -> str:
+    if "return" not in m:
+        return ""
+    return (
+        f"return {m['return']:.2f}  coverage {m['coverage']:.3f}  "
+        f"violations {m['violation_rate']:.3f}/step"
+    )
 
-    from qnm_hw.runs.driver import check_start
+
+_RUN_UNITS = {"training": "episode", "evaluation": "episode", "reporting": "figure group"}
+
+
+def _train_with_progress(
+    cfg: Any,
+    resume: bool = False,
+    replace: bool = False,
+    checkpoint: str | None = None,
+    report: bool = False,
+) -> Path:
+    """Train with labelled progress (training, evaluation, then reporting if ``report``)."""
+    from qnm_hw.cli.progress import PhasedProgress, Reporter
+    from qnm_hw.evaluation.report import write_report
+    from qnm_hw.runs.driver import check_start, with_run_dir
     from qnm_hw.runs.driver import train as train_run
 
-    check_start(cfg, resume=resume)
-    columns = (
-        TextColumn("[bold]{task.description}"),
-        BarColumn(),
-        TextColumn("episode {task.completed}/{task.total}"),
-        TextColumn("{task.fields[stats]}"),
-        TimeRemainingColumn(),
-    )
-    bar = Progress(*columns, console=Console(stderr=True), transient=False)
-    task = None
+    cfg = with_run_dir(cfg)
+    check_start(cfg, resume=resume, replace=replace, checkpoint=checkpoint)
+    reporter = Reporter()
+    reporter.line(f"run folder: {cfg.out}")
+    progress = PhasedProgress(reporter, _RUN_UNITS, _stats)
 
     def on_start(first: int) -> None:
-        # The bar starts once set-up succeeded, so a run that cannot start prints one line.
-        nonlocal task
-        bar.start()
-        task = bar.add_task(cfg.algo, total=cfg.train.episodes, completed=first, stats="")
-
-    def progress(done: int, total: int, m: dict[str, float]) -> None:
-        stats = (
-            f"return {m['return']:.2f}  coverage {m['coverage']:.3f}  "
-            f"violations {m['violation_rate']:.3f}/step"
-        )
-        bar.update(task, completed=done, stats=stats)
+        # Progress starts once set-up succeeded, so a run that cannot start prints one line.
+        total = cfg.train.episodes
+        if resume and first >= total:
+            reporter.line(
+                f"{cfg.out} had already finished ({total}/{total} episodes); "
+                "nothing left to train, redoing its final evaluation and report"
+            )
+        elif resume:
+            reporter.line(f"resuming {cfg.out} after episode {first} of {total}")
 
     try:
-        return train_run(cfg, resume=resume, progress=progress, on_start=on_start)
+        run_dir = train_run(
+            cfg,
+            resume=resume,
+            replace=replace,
+            checkpoint=checkpoint,
+            progress=progress,
+            on_start=on_start,
+        )
+        if report:
+            path = write_report(run_dir, progress)
+            progress.close()
+            _console().print(f"report: {path}")
     finally:
-        if task is not None:
-            bar.stop()
+        progress.close()
+    return run_dir
 
 
 def _print_summary(run_dir: Path) -> None:
@@ -119,7 +178,10 @@ def _print_summary(run_dir: Path) -> None:
     evals = read_csv(Path(run_dir) / "eval.csv")
     if not evals:
         return
-    table = Table(title=f"final evaluation ({run_dir})")
+    # The final evaluation is every row after the last training episode; show their mean.
+    final = evals["after_episode"] == evals["after_episode"][-1]
+    n = int(final.sum())
+    table = Table(title=f"final evaluation, mean of {n} episode{'s' if n > 1 else ''}")
     table.add_column("metric")
     table.add_column("value")
     for key in (
@@ -134,8 +196,9 @@ def _print_summary(run_dir: Path) -> None:
         "failovers",
     ):
         if key in evals:
-            table.add_row(key, f"{evals[key][-1]:.4g}")
+            table.add_row(key, f"{evals[key][final].mean():.4g}")
     _console().print(table)
+    _console().print(f"run folder: {run_dir}")
 
 
 def _not_yet(command: str, issue: str) -> None:
@@ -191,6 +254,16 @@ def show_config(
     typer.echo(cfg.to_toml(), nl=False)
 
 
+ReplaceOpt = Annotated[
+    bool,
+    typer.Option(
+        "--replace",
+        help="Start afresh in --out: remove the previous run's own files (config, metrics, "
+        "checkpoints, trace, figures, report); keep everything else there.",
+    ),
+]
+
+
 @app.command()
 def run(
     preset: PresetOpt = None,
@@ -201,15 +274,12 @@ def run(
     seed: SeedOpt = None,
     episodes: EpisodesOpt = None,
     out: OutOpt = None,
+    replace: ReplaceOpt = False,
 ) -> None:
     """Train, evaluate and report (the main job; `make demo`)."""
     cfg = resolve_config(preset, config, quantum, neuro, algo, seed, episodes, out)
-    from qnm_hw.evaluation.report import write_report
-
-    run_dir = _train_with_progress(cfg)
-    report_path = write_report(run_dir)
+    run_dir = _train_with_progress(cfg, replace=replace, report=True)
     _print_summary(run_dir)
-    _console().print(f"report: {report_path}")
 
 
 @app.command()
@@ -222,10 +292,11 @@ def train(
     seed: SeedOpt = None,
     episodes: EpisodesOpt = None,
     out: OutOpt = None,
+    replace: ReplaceOpt = False,
 ) -> None:
     """Train only (no report; `qnm-hw report --run DIR` draws it later)."""
     cfg = resolve_config(preset, config, quantum, neuro, algo, seed, episodes, out)
-    run_dir = _train_with_progress(cfg)
+    run_dir = _train_with_progress(cfg, replace=replace)
     _print_summary(run_dir)
 
 
@@ -234,7 +305,7 @@ def evaluate(
     run_dir: RunDirOpt,
     quantum: QuantumOpt = None,
     neuro: NeuroOpt = None,
-    episodes: EpisodesOpt = None,
+    episodes: EvalEpisodesOpt = None,
     seed: SeedOpt = None,
     no_safety: Annotated[
         bool, typer.Option("--no-safety", help="Switch the safety layers off (for comparison).")
@@ -256,14 +327,22 @@ def evaluate(
 
 
 @app.command()
-def resume(run_dir: RunDirOpt) -> None:
+def resume(
+    run_dir: RunDirOpt,
+    checkpoint: Annotated[
+        str | None,
+        typer.Option(
+            "--checkpoint",
+            help="Continue from this checkpoint tag (e.g. ep-000005; see RUN/checkpoints/) "
+            "instead of the newest; the newer checkpoints are removed.",
+        ),
+    ] = None,
+) -> None:
     """Resume a killed or stopped run from its last verified checkpoint."""
-    from qnm_hw.evaluation.report import write_report
     from qnm_hw.runs.driver import load_run_config
 
     cfg = load_run_config(run_dir).model_copy(update={"out": str(run_dir)})
-    _train_with_progress(cfg, resume=True)
-    write_report(run_dir)
+    _train_with_progress(cfg, resume=True, checkpoint=checkpoint, report=True)
     _print_summary(run_dir)
 
 
@@ -280,7 +359,10 @@ def calibrate(
     quantum: QuantumOpt = None,
     neuro: NeuroOpt = None,
     job: Annotated[str, typer.Option("--job", help="Calibration job name, or all.")] = "all",
-    out: OutOpt = None,
+    out: Annotated[
+        Path | None,
+        typer.Option("--out", help="Record file to write (JSON; default: the profile's record)."),
+    ] = None,
     force: Annotated[bool, typer.Option("--force", help="Replace a stale record.")] = False,
     bundle: Annotated[
         Path | None,
@@ -362,9 +444,14 @@ def port(
     bundle: Annotated[Path, typer.Option("--bundle", help="Policy bundle directory.")],
     quantum: QuantumOpt = None,
     neuro: NeuroOpt = None,
-    episodes: EpisodesOpt = None,
+    episodes: Annotated[
+        int | None, typer.Option("--episodes", help="Evaluation episodes (default 3).", min=1)
+    ] = None,
     seed: SeedOpt = None,
-    out: OutOpt = None,
+    out: Annotated[
+        Path | None,
+        typer.Option("--out", help="Report folder (default: BUNDLE/ports/QUANTUM+NEURO)."),
+    ] = None,
     min_agreement: Annotated[
         float, typer.Option("--min-agreement", help="Least action agreement to pass.", min=0, max=1)
     ] = 0.9,
@@ -431,8 +518,12 @@ def compare(
     seeds: Annotated[int, typer.Option("--seeds", help="Seeds per algorithm.", min=1)] = 10,
     preset: PresetOpt = None,
     episodes: EpisodesOpt = None,
-    executor: Annotated[str, typer.Option("--executor", help="local or ray.")] = "local",
-    out: OutOpt = None,
+    executor: Annotated[
+        str, typer.Option("--executor", help="local, ray or sequential.")
+    ] = "local",
+    out: Annotated[
+        Path | None, typer.Option("--out", help="Comparison folder (default: runs/compare).")
+    ] = None,
     jobs: Annotated[
         int | None, typer.Option("--jobs", help="Parallel runs (default: cores).", min=1)
     ] = None,

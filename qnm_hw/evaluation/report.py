@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -44,8 +45,22 @@ def _fmt(v: float) -> str:
     return f"{v:.4g}"
 
 
-def make_figures(run_dir: Path, config: Any) -> list[tuple[str, str]]:
+ReportProgress = Callable[[str, int, int, dict[str, float]], None]
+"""(``reporting``, figure groups drawn, groups in all, {}): at the start and after each group."""
+
+_GROUPS = 3  # figure groups: training curves, the trace's figures, the causal graph
+
+
+def make_figures(
+    run_dir: Path, config: Any, progress: ReportProgress | None = None
+) -> list[tuple[str, str]]:
     """Draw every figure the run's files allow; returns (file, caption) pairs."""
+
+    def step(done: int) -> None:
+        if progress is not None:
+            progress("reporting", done, _GROUPS, {})
+
+    step(0)
     out = run_dir / FIGURES
     train = plots.read_csv(run_dir / "metrics.csv")
     evals = plots.read_csv(run_dir / "eval.csv")
@@ -108,17 +123,20 @@ def make_figures(run_dir: Path, config: Any) -> list[tuple[str, str]]:
             path=out / "coverage.png",
         )
         figs.append(("coverage.png", "Coverage fraction per training episode"))
+    step(1)
     trace_path = run_dir / "trace.npz"
     if trace_path.is_file():
         with np.load(trace_path, allow_pickle=False) as tr:
             trace = {k: tr[k] for k in tr.files}
         figs += _trace_figures(trace, config, out)
+    step(2)
     graph = run_dir / "causal_graph.json"
     if graph.is_file():
         from qnm_hw.evaluation.causal import plot_causal_graph
 
         plot_causal_graph(json.loads(graph.read_text()), out / "causal_graph.png")
         figs.append(("causal_graph.png", "Causal decision graph from counterfactual interventions"))
+    step(3)
     return figs
 
 
@@ -150,13 +168,13 @@ def _trace_figures(trace: dict[str, np.ndarray], config: Any, out: Path) -> list
     return figs
 
 
-def write_report(run_dir: str | Path) -> Path:
+def write_report(run_dir: str | Path, progress: ReportProgress | None = None) -> Path:
     """Regenerate every figure and ``report.md`` of a run directory."""
     from qnm_hw.runs.driver import load_run_config
 
     run_dir = Path(run_dir)
     config = load_run_config(run_dir)
-    figs = make_figures(run_dir, config)
+    figs = make_figures(run_dir, config, progress)
     evals = plots.read_csv(run_dir / "eval.csv")
     train = plots.read_csv(run_dir / "metrics.csv")
     lines = [

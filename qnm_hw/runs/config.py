@@ -152,6 +152,8 @@ class TrainConfig(_Section):
         eval_every: Evaluate without exploration every k episodes.
         eval_episodes: Episodes per evaluation.
         checkpoint_every: Episodes between checkpoints.
+        keep_checkpoints: Newest checkpoints kept on disk (older ones are removed); two, so a
+            kill while the newest is written still leaves a verified one.
     """
 
     episodes: PosInt = 200
@@ -163,6 +165,7 @@ class TrainConfig(_Section):
     eval_every: PosInt = 10
     eval_episodes: PosInt = 1
     checkpoint_every: PosInt = 1
+    keep_checkpoints: Annotated[int, Field(ge=1, le=100_000)] = 2
 
 
 class SafetyConfig(_Section):
@@ -322,7 +325,8 @@ class RunConfig(_Section):
         preset: The preset this config started from.
         algo: Algorithm name (``hybrid``, ``prior``, ``random``, baselines...).
         seed: Master seed: environment, networks, sampling.
-        out: Run directory.
+        out: Run directory; unset, a run picks a fresh ``runs/ALGO-QUANTUM-NEURO-sSEED-TIME``
+            (:func:`qnm_hw.runs.with_run_dir`), so a second run never collides with the first.
     """
 
     preset: Literal["demo", "paper", "custom"] = "custom"
@@ -330,7 +334,7 @@ class RunConfig(_Section):
         "hybrid"
     )
     seed: Annotated[int, Field(ge=0, le=2**32 - 1)] = 0
-    out: str = "runs/latest"
+    out: str | None = None
     env: EnvConfig = Field(default_factory=EnvConfig)
     quantum: QuantumConfig = Field(default_factory=QuantumConfig)
     neuro: NeuroConfig = Field(default_factory=NeuroConfig)
@@ -340,7 +344,8 @@ class RunConfig(_Section):
 
     def to_toml(self) -> str:
         """The resolved config as TOML text (loads back to an equal config)."""
-        return tomli_w.dumps(self.model_dump(mode="json"))
+        # TOML has no null: an unset ``out`` is left out and loads back unset.
+        return tomli_w.dumps(self.model_dump(mode="json", exclude_none=True))
 
 
 def _merge(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:

@@ -118,6 +118,28 @@ class RunDirectory:
         if remove_folder and self.path.is_dir() and not any(self.path.iterdir()):
             self.path.rmdir()
 
+    # What a run writes into its folder; :meth:`clear_run` removes exactly these.
+    RUN_FILES = (
+        "config.toml",
+        "metrics.csv",
+        "eval.csv",
+        "trace.npz",
+        "causal_graph.json",
+        "report.md",
+    )
+    RUN_FOLDERS = ("checkpoints", "figures", "tensorboard")
+
+    def clear_run(self) -> None:
+        """Remove the run's own files (call under :meth:`locked`); leave everything else.
+
+        ``evaluations/`` and any file a user put in the folder stay, so replacing a run (``make
+        demo``) never deletes what the run did not write.
+        """
+        for name in self.RUN_FILES:
+            (self.path / name).unlink(missing_ok=True)
+        for name in self.RUN_FOLDERS:
+            shutil.rmtree(self.path / name, ignore_errors=True)
+
     def _remove_partial(self) -> None:
         # A kill during a checkpoint leaves a .tmp folder that was never renamed: discard it.
         if self.ckpt_dir.is_dir():
@@ -208,6 +230,27 @@ class RunDirectory:
         except (OSError, ValueError) as err:
             raise FileFormatError(f"checkpoint {folder}: {err.__class__.__name__}: {err}") from None
         return Checkpoint(tensors=tensors, arrays=arrays, state=state)
+
+    def check_tag(self, tag: str) -> list[str]:
+        """The checkpoint tags, oldest first, if ``tag`` is one of them; else UserError."""
+        tags = self.checkpoint_tags()
+        if tag not in tags:
+            have = ", ".join(tags) or "none"
+            raise UserError(f"{self.path} has no checkpoint {tag!r}; it has: {have}")
+        return tags
+
+    def rewind_to(self, tag: str) -> tuple[str, Checkpoint]:
+        """Load checkpoint ``tag`` and remove the newer ones (call under :meth:`locked`).
+
+        Raises:
+            UserError: no such checkpoint (the message lists the ones there are).
+        """
+        tags = self.check_tag(tag)
+        ckpt = self.load_checkpoint(tag)
+        for newer in tags[tags.index(tag) + 1 :]:
+            shutil.rmtree(self.ckpt_dir / newer, ignore_errors=True)
+        write_bytes_atomic(self.ckpt_dir / "LATEST", tag.encode("utf-8"))
+        return tag, ckpt
 
     def load_latest(self) -> tuple[str, Checkpoint] | None:
         """The newest checkpoint that verifies (LATEST first, then older ones), or None."""

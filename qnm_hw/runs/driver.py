@@ -27,7 +27,7 @@ from qnm_hw.algorithms.base import Algorithm, EnvSpec, Transition, load_algorith
 from qnm_hw.core.atomic import write_json_atomic
 from qnm_hw.core.errors import UserError
 from qnm_hw.runs.config import RunConfig, load_config, read_config_file, save_config
-from qnm_hw.runs.directory import RunDirectory
+from qnm_hw.runs.directory import Checkpoint, RunDirectory
 
 _TRAIN, _EVAL = 0, 1
 
@@ -74,14 +74,36 @@ def _set_threads() -> None:
     torch.set_num_threads(1)
 
 
-def check_start(config: RunConfig, *, resume: bool = False) -> None:
+def with_run_dir(config: RunConfig) -> RunConfig:
+    """``config`` with its run directory set: its own ``out``, else a fresh name.
+
+    The fresh name says what ran and when, ``runs/ALGO-QUANTUM-NEURO-sSEED-YYYYmmddTHHMMSSZ``
+    (UTC), so runs with other settings, or the same settings later, never collide.
+    """
+    if config.out is not None:
+        return config
+    stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
+    quantum, neuro = Path(config.quantum.backend).stem, Path(config.neuro.backend).stem
+    name = f"{config.algo}-{quantum}-{neuro}-s{config.seed}-{stamp}"
+    return config.model_copy(update={"out": str(Path("runs") / name)})
+
+
+def check_start(
+    config: RunConfig,
+    *,
+    resume: bool = False,
+    replace: bool = False,
+    checkpoint: str | None = None,
+) -> None:
     """Everything that can be checked before a run writes anything (raises UserError)."""
     preflight(config)
-    rd = RunDirectory(config.out)
-    if not resume and rd.checkpoint_tags():
+    rd = RunDirectory(with_run_dir(config).out)
+    if checkpoint is not None:
+        rd.check_tag(checkpoint)
+    if not resume and not replace and rd.checkpoint_tags():
         raise UserError(
-            f"{rd.path} already holds a run; continue it with `qnm-hw resume --run {rd.path}` "
-            "or choose another --out"
+            f"{rd.path} already holds a run; continue it with `qnm-hw resume --run {rd.path}`, "
+            "start it afresh with --replace, or choose another --out"
         )
 
 
@@ -227,12 +249,32 @@ def run_episode(
     return EpisodeResult(metrics, out)
 
 
+ProgressFn = Callable[[str, int, int, dict[str, float]], None]
+"""Progress of a phase: (phase, steps done, steps in the phase, metrics).
+
+Called once when the phase starts (with the steps done before, and empty metrics), then after
+each step with that step's metrics.
+
+Phases: ``training`` (one step per episode) and ``evaluation`` (one per episode of the final,
+recorded evaluation).
+"""
+
+
 def evaluate_episodes(
-    env: Any, algo: Algorithm, config: RunConfig, *, after_episode: int, record_first: bool = False
+    env: Any,
+    algo: Algorithm,
+    config: RunConfig,
+    *,
+    after_episode: int,
+    record_first: bool = False,
+    progress: ProgressFn | None = None,
 ) -> tuple[list[dict[str, float]], dict[str, np.ndarray]]:
     """Evaluation without exploration on the run's fixed evaluation seeds."""
     rows, trace = [], {}
-    for k in range(config.train.eval_episodes):
+    total = config.train.eval_episodes
+    if progress is not None:
+        progress("evaluation", 0, total, {})
+    for k in range(total):
         res = run_episode(
             env,
             algo,
@@ -244,16 +286,17 @@ def evaluate_episodes(
         )
         rows.append({"after_episode": after_episode, "eval_episode": k, **res.metrics})
         trace = trace or res.trace
+        if progress is not None:
+            progress("evaluation", k + 1, total, res.metrics)
     return rows, trace
-
-
-ProgressFn = Callable[[int, int, dict[str, float]], None]
 
 
 def train(
     config: RunConfig,
     *,
     resume: bool = False,
+    replace: bool = False,
+    checkpoint: str | None = None,
     progress: ProgressFn | None = None,
     on_start: Callable[[int], None] | None = None,
 ) -> Path:
@@ -267,19 +310,31 @@ def train(
     Args:
         config: The resolved run config.
         resume: Continue from the newest verified checkpoint in ``config.out``.
-        progress: Called after every episode with (episodes done, total, metrics).
+        replace: Start afresh in ``config.out``: the previous run's own files go (config,
+            metrics, checkpoints, trace, figures, report); anything else there stays
+            (``evaluations/``, a user's notes).
+        checkpoint: With ``resume``, continue from this checkpoint tag (``ep-000005``) instead
+            of the newest; the later checkpoints belong to the abandoned continuation and are
+            removed.
+        progress: Called after every step of each phase (:data:`ProgressFn`).
         on_start: Called once set-up succeeded, with the first episode to run.
 
     Raises:
         UserError: the run directory already holds a run (and ``resume`` is False), is locked
             by another process, or a backend cannot be used.
     """
-    check_start(config, resume=resume)
+    config = with_run_dir(config)
+    if checkpoint is not None and not resume:
+        raise UserError("a checkpoint to start from is for resuming; use `qnm-hw resume`")
+    check_start(config, resume=resume, replace=replace, checkpoint=checkpoint)
     _set_threads()
     rd = RunDirectory(config.out)
     folder_existed = rd.path.exists()
     with rd.locked():
-        check_start(config, resume=resume)  # again, under the lock
+        check_start(config, resume=resume, replace=replace)  # again, under the lock
+        if replace and not resume:
+            rd.clear_run()
+        start_from = rd.rewind_to(checkpoint) if checkpoint is not None else None
         fresh = not (rd.path / "config.toml").exists()
         save_config(config, rd.path / "config.toml")
         try:
@@ -291,7 +346,8 @@ def train(
                 rd.discard_unstarted(remove_folder=not folder_existed)
             raise
         try:
-            _train_loop(config, rd, env, algo, resume, progress, on_start)
+            latest = start_from or (rd.load_latest() if resume else None)
+            _train_loop(config, rd, env, algo, latest, progress, on_start)
         finally:
             algo.close()
             env.close()
@@ -303,12 +359,11 @@ def _train_loop(
     rd: RunDirectory,
     env: Any,
     algo: Algorithm,
-    resume: bool,
+    latest: tuple[str, Checkpoint] | None,
     progress: ProgressFn | None,
     on_start: Callable[[int], None] | None,
 ) -> None:
-    """Episodes from the newest checkpoint (or 0) to the end, then the final recorded evaluation."""
-    latest = rd.load_latest() if resume else None
+    """Episodes from checkpoint ``latest`` (or 0) to the end, then the final recorded evaluation."""
     rows: list[dict[str, Any]] = []
     eval_rows: list[dict[str, Any]] = []
     start = 0
@@ -316,9 +371,14 @@ def _train_loop(
         _, ckpt = latest
         algo.restore(ckpt)
         runner = ckpt.state["runner"]
-        start, rows, eval_rows = runner["episode"], runner["rows"], runner["eval_rows"]
+        start = runner["episode"]
+        # Checkpoint state is JSON with sorted keys: put the columns back in their first order.
+        rows = _in_order(runner["rows"], runner.get("columns", []))
+        eval_rows = _in_order(runner["eval_rows"], runner.get("eval_columns", []))
     if on_start is not None:
         on_start(start)
+    if progress is not None and start < config.train.episodes:
+        progress("training", start, config.train.episodes, {})
     for ep in range(start, config.train.episodes):
         res = run_episode(
             env,
@@ -334,19 +394,36 @@ def _train_loop(
             eval_rows.extend(more)
         if (ep + 1) % config.train.checkpoint_every == 0 or ep + 1 == config.train.episodes:
             ckpt = algo.checkpoint()
-            ckpt.state["runner"] = {"episode": ep + 1, "rows": rows, "eval_rows": eval_rows}
-            rd.save_checkpoint(f"ep-{ep + 1:06d}", ckpt)
+            ckpt.state["runner"] = {
+                "episode": ep + 1,
+                "rows": rows,
+                "eval_rows": eval_rows,
+                "columns": _columns(rows),
+                "eval_columns": _columns(eval_rows),
+            }
+            rd.save_checkpoint(f"ep-{ep + 1:06d}", ckpt, keep=config.train.keep_checkpoints)
         rd.write_metrics(rows)
         rd.write_metrics(eval_rows, "eval.csv")
         if progress is not None:
-            progress(ep + 1, config.train.episodes, res.metrics)
+            progress("training", ep + 1, config.train.episodes, res.metrics)
     _, trace = evaluate_episodes(
-        env, algo, config, after_episode=config.train.episodes, record_first=True
+        env, algo, config, after_episode=config.train.episodes, record_first=True, progress=progress
     )
     _save_trace(rd, trace)
     graph = algo.explain(trace)
     if graph is not None:
         write_json_atomic(rd.path / "causal_graph.json", graph)
+
+
+def _columns(rows: list[dict[str, Any]]) -> list[str]:
+    """The rows' keys in first-seen order (the order of the CSV's columns)."""
+    return list(dict.fromkeys(k for row in rows for k in row))
+
+
+def _in_order(rows: list[dict[str, Any]], columns: list[str]) -> list[dict[str, Any]]:
+    """Each row with its keys in ``columns``' order (keys not listed keep theirs, after)."""
+    rank = {k: i for i, k in enumerate(columns)}
+    return [dict(sorted(row.items(), key=lambda kv: rank.get(kv[0], len(rank)))) for row in rows]
 
 
 def _save_trace(rd: RunDirectory, trace: dict[str, np.ndarray]) -> None:
@@ -370,11 +447,13 @@ def load_run_config(run_dir: str | Path) -> RunConfig:
     )
 
 
-def resume(run_dir: str | Path, progress: ProgressFn | None = None) -> Path:
-    """Continue a run from its newest verified checkpoint."""
+def resume(
+    run_dir: str | Path, progress: ProgressFn | None = None, checkpoint: str | None = None
+) -> Path:
+    """Continue a run from its newest verified checkpoint (or the one tagged ``checkpoint``)."""
     config = load_run_config(run_dir)
     config = config.model_copy(update={"out": str(run_dir)})
-    return train(config, resume=True, progress=progress)
+    return train(config, resume=True, progress=progress, checkpoint=checkpoint)
 
 
 def evaluate_run(
