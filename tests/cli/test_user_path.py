@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.conftest import assert_clean_user_error
+from tests.conftest import ROOT, assert_clean_user_error
 
 COMMANDS = (
     "backends",
@@ -162,6 +162,6 @@ def test_replace_removes_only_the_runs_own_files(cli, tiny, tmp_path):
 
 
 def test_make_demo_replaces_its_own_run():
-    makefile = (Path(__file__).resolve().parents[1] / "Makefile").read_text()
+    makefile = (ROOT / "Makefile").read_text()
     demo = makefile[makefile.index("\ndemo:") :].split("\n\n")[0]
     assert "rm -rf" not in demo and "--out runs/demo --replace" in demo
