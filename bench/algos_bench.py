@@ -28,10 +28,10 @@ from pathlib import Path
 import torch
 
 from bench.common import save_result
+from qnm_hw.core.config import load_config
 from qnm_hw.core.errors import UserError
 from qnm_hw.evaluation.compare.executors import make_executor
 from qnm_hw.evaluation.compare.tasks import RunTask, run_task
-from qnm_hw.runs.config import load_config
 
 ALGOS = ("random", "prior", "qmix", "vdn", "vdn-snn", "mappo", "maddpg", "hybrid")
 

@@ -17,6 +17,7 @@ import numpy as np
 import torch
 
 from bench.common import median_time, save_result
+from qnm_hw.agent.guard import guard_for
 from qnm_hw.core.registry import load_profile
 from qnm_hw.hardware.neuromorphic import NetworkSpec, load_backend
 from qnm_hw.hardware.neuromorphic.energy import energy_per_decision
@@ -35,7 +36,7 @@ def _timed_build(make):
 def main() -> None:
     torch.set_num_threads(1)
     warnings.simplefilter("ignore")  # nengo-loihi build diagnostics; not part of the timing
-    spec = NetworkSpec.random(41, 128, 9, seed=0)
+    spec = NetworkSpec.random(41, 128, 9, seed=0, guard=guard_for(41, 9))
     rng = np.random.default_rng(0)
     x = rng.uniform(-1, 1, (N_AGENTS, 41)).astype(np.float32)
     x[:, 9:27] = rng.uniform(0, 0.55, (N_AGENTS, 18))

@@ -8,8 +8,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from qnm_hw.core import registry
+from qnm_hw.core.config import load_config
 from qnm_hw.core.errors import UserError
-from qnm_hw.runs.config import load_config
 from tests.conftest import assert_clean_user_error
 from tests.fuzz_mutations import FUZZ_CASES
 

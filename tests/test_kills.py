@@ -5,8 +5,8 @@ import signal
 import subprocess
 import time
 
-from qnm_hw.calibration import load_record
 from qnm_hw.evaluation.bundle import load_bundle
+from qnm_hw.hardware.records import load_record
 from tests.conftest import QNM_HW, ROOT, kill_when, start_cli
 from tests.runs.conftest import write_tiny
 

@@ -37,7 +37,7 @@ def test_profiles_and_presets_resolve_from_a_built_wheel(tmp_path):
         zf.extractall(site)
     probe = (
         "import json; from qnm_hw.core.registry import list_profiles; "
-        "from qnm_hw.runs.config import load_config; "
+        "from qnm_hw.core.config import load_config; "
         "print(json.dumps({'profiles': [p.name for p in list_profiles()], "
         "'sources': [p.source for p in list_profiles()], 'paper': load_config('paper').preset}))"
     )

@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from qnm_hw.env.layout import OBS_LAYOUT
+
 _EPS = 1e-12
 
 
@@ -75,8 +77,6 @@ def situation_symbols(obs: np.ndarray, threat_level: float = 0.5) -> np.ndarray:
     direction of the strongest nearby threat (obstacle, no-fly zone or agent; 6 directions or
     none) x the dominant horizontal direction to the target (4 directions or none).
     """
-    from qnm_hw.env.layout import OBS_LAYOUT
-
     obs = np.asarray(obs, dtype=np.float64)
     threat = np.maximum.reduce(
         [

@@ -25,7 +25,9 @@ from typing import Any
 
 import numpy as np
 import torch
+from safetensors.torch import load_file, save_file
 
+from qnm_hw.agent.guard import guard_for
 from qnm_hw.core.atomic import write_atomic, write_json_atomic
 from qnm_hw.core.errors import FileFormatError, ValidationError
 from qnm_hw.hardware.neuromorphic.dynamics import WindowParams, run_window, surrogate_spike
@@ -246,7 +248,12 @@ class SpikingDQN:
         self.rng = np.random.default_rng(c.seed)
         if spec is None:
             spec = NetworkSpec.random(
-                c.n_in, c.n_hidden, c.n_out, seed=c.seed, guard=c.guard, steps=c.steps
+                c.n_in,
+                c.n_hidden,
+                c.n_out,
+                seed=c.seed,
+                guard=guard_for(c.n_in, c.n_out, c.guard),
+                steps=c.steps,
             )
         self.q = SpikingQNetwork(spec, alpha=c.alpha)
         self.target = SpikingQNetwork(spec, alpha=c.alpha)
@@ -381,8 +388,6 @@ class SpikingDQN:
 
     def save(self, folder: str | Path) -> Path:
         """Write ``learner.safetensors``, ``learner.json`` and ``replay.npz`` into ``folder``."""
-        from safetensors.torch import save_file
-
         folder = Path(folder)
         tensors, meta = self.state_dict()
         write_atomic(folder / "learner.safetensors", lambda p: save_file(tensors, str(p)))
@@ -393,8 +398,6 @@ class SpikingDQN:
     @classmethod
     def load(cls, folder: str | Path) -> SpikingDQN:
         """Read a learner written by :meth:`save` (no code runs from the files)."""
-        from safetensors.torch import load_file
-
         folder = Path(folder)
         try:
             meta = json.loads((folder / "learner.json").read_text(encoding="utf-8"))

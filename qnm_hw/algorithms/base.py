@@ -19,11 +19,12 @@ from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
+from qnm_hw.core.checkpoint import Checkpoint
 from qnm_hw.core.errors import ConfigError
 
 if TYPE_CHECKING:
-    from qnm_hw.runs.config import RunConfig
-    from qnm_hw.runs.directory import Checkpoint
+    from qnm_hw.core.checkpoint import Checkpoint
+    from qnm_hw.core.config import RunConfig
 
 ENTRY_POINT_GROUP = "qnm_hw.algorithms"
 
@@ -133,8 +134,6 @@ class Algorithm(abc.ABC):
 
     def checkpoint(self) -> Checkpoint:
         """Everything needed to continue exactly (weights, optimiser, RNG, replay...)."""
-        from qnm_hw.runs.directory import Checkpoint
-
         return Checkpoint()
 
     def restore(self, ckpt: Checkpoint) -> None:  # noqa: B027

@@ -44,11 +44,28 @@ import numpy as np
 import torch
 
 from qnm_hw.agent import prior as prior_policy
+from qnm_hw.agent.causal import causal_graph
 from qnm_hw.agent.information import entropy, kl_divergence
+from qnm_hw.agent.learner import DQNConfig, ReplayBuffer, SpikingDQN, SpikingQNetwork
+from qnm_hw.agent.planner import make_planner
+from qnm_hw.agent.plans import (
+    N_PLANS,
+    PLAN_ALT_TARGET,
+    PLAN_CAUTION,
+    PLAN_FEATURE_DIM,
+    PLAN_HEADING,
+    plan_costs,
+    plan_features,
+    plan_prior,
+)
 from qnm_hw.agent.reliability import BackendCaller
 from qnm_hw.algorithms.base import ActResult, Algorithm, EnvSpec, Transition
+from qnm_hw.calibration import recommend
+from qnm_hw.core.checkpoint import Checkpoint
 from qnm_hw.env.layout import N_ACTIONS, OBS_LAYOUT
-from qnm_hw.runs.directory import Checkpoint
+from qnm_hw.hardware import neuromorphic, quantum
+from qnm_hw.hardware.mitigation.readout import ReadoutMitigator
+from qnm_hw.hardware.neuromorphic.energy import energy_per_decision
 
 #: Bits of the per-agent intervention code in the decision trace.
 INTERVENTION_BITS = {
@@ -69,8 +86,6 @@ def plan_actions(z: np.ndarray, obs: np.ndarray) -> np.ndarray:
     A diagonal heading suggests the move along its first axis (E/NE -> x+, N/NW -> y+, ...);
     a cautious plan with a threat in reach suggests ``evade``.
     """
-    from qnm_hw.agent.plans import PLAN_ALT_TARGET, PLAN_CAUTION, PLAN_HEADING
-
     height = obs[:, OBS_LAYOUT["position"]][:, 2]
     alt_err = PLAN_ALT_TARGET[z] - height
     act = _HEADING_ACTIONS[PLAN_HEADING[z]]
@@ -89,10 +104,6 @@ class HybridCTDE(Algorithm):
 
     def __init__(self, config: Any, spec: EnvSpec) -> None:
         super().__init__(config, spec)
-        from qnm_hw.agent.learner import DQNConfig, SpikingDQN
-        from qnm_hw.agent.planner import make_planner
-        from qnm_hw.agent.plans import PLAN_FEATURE_DIM
-        from qnm_hw.hardware import neuromorphic, quantum
 
         q, nc, s, t = config.quantum, config.neuro, config.safety, config.train
         self.n = spec.n_agents
@@ -136,8 +147,6 @@ class HybridCTDE(Algorithm):
         self.mitigation = self._mitigation_plan()
         self._mitigate = None
         if "readout" in self.mitigation:
-            from qnm_hw.hardware.mitigation.readout import ReadoutMitigator
-
             compiled = self.qbackend.compile(self.planner.template)
             self._mitigate = ReadoutMitigator.from_backend(self.qbackend, compiled).apply
         self.lagrange = 0.0
@@ -163,8 +172,6 @@ class HybridCTDE(Algorithm):
         """
         setting = self.config.quantum.mitigation
         if setting == "auto":
-            from qnm_hw.calibration import recommend
-
             setting = recommend(self.qbackend, self.config.quantum.shots)
         return tuple(m for m in setting if m == "readout")
 
@@ -200,7 +207,6 @@ class HybridCTDE(Algorithm):
             counters: This step's counters, updated in place.
         """
         cfg = self.config
-        from qnm_hw.agent.plans import N_PLANS
 
         outcome = self.caller.call(
             lambda: self.planner.sample(
@@ -232,9 +238,6 @@ class HybridCTDE(Algorithm):
 
     def act(self, obs: np.ndarray, *, explore: bool) -> ActResult:
         """Plan (every k steps), run the spiking network, smooth, fuse, explore."""
-        from qnm_hw.agent.plans import plan_costs, plan_features, plan_prior
-        from qnm_hw.hardware.neuromorphic.energy import energy_per_decision
-
         cfg, s = self.config, self.config.safety
         counters: dict[str, float] = {k: 0.0 for k in _COUNTERS}
         timings: dict[str, float] = {}
@@ -315,8 +318,6 @@ class HybridCTDE(Algorithm):
     # -- learning (centralised) --------------------------------------------------------------
     def observe(self, tr: Transition) -> dict[str, float]:
         """Store the step in replay (Lagrangian-shaped reward) and run the DQN updates."""
-        from qnm_hw.agent.plans import plan_features
-
         alive = tr.alive
         shaped = tr.rewards - self.lagrange * tr.costs
         self._seg_return += np.where(alive, shaped, 0.0)
@@ -348,8 +349,6 @@ class HybridCTDE(Algorithm):
 
     def end_episode(self, episode_metrics: dict[str, float]) -> dict[str, float]:
         """Planner gradient steps on the episode's plan segments; the Lagrange update."""
-        from qnm_hw.agent.plans import plan_costs
-
         self._close_segment()
         s = self.config.safety
         rate = self._ep_cost / max(self._ep_agent_steps, 1)
@@ -415,12 +414,8 @@ class HybridCTDE(Algorithm):
                 exactly (tests/neuromorphic), so this is exact for nengo-cpu and torch-lif and
                 fast; it is *not* the Loihi emulator's answer, so porting checks use the backend.
         """
-        from qnm_hw.agent.plans import plan_features
-
         x = np.concatenate([obs, plan_features(z)], axis=1).astype(np.float32)
         if twin:
-            from qnm_hw.agent.learner import SpikingQNetwork
-
             with torch.no_grad():
                 q, _ = SpikingQNetwork(self.runner.spec)(torch.from_numpy(x), surrogate=False)
             return q.numpy().argmax(axis=1).astype(np.int64)
@@ -446,14 +441,12 @@ class HybridCTDE(Algorithm):
         return out
 
     def explain(self, trace: dict[str, np.ndarray]) -> dict[str, Any] | None:
-        """The causal decision graph of a recorded episode (see :mod:`qnm_hw.evaluation.causal`).
+        """The causal decision graph of a recorded episode (see :mod:`qnm_hw.agent.causal`).
 
         Motor decisions are computed on the torch twin of the executed network (equal to Nengo
         spike for spike; for the Loihi emulator it explains the trained network, not the
         chip's discretisation).
         """
-        from qnm_hw.evaluation.causal import causal_graph
-
         stride = max(1, trace["obs"].shape[0] * self.n // 256)  # at most ~256 samples
         obs = trace["obs"][::stride].reshape(-1, trace["obs"].shape[-1])  # rows cycle agents
         z = trace["z"][::stride].reshape(-1)
@@ -484,8 +477,6 @@ class HybridCTDE(Algorithm):
 
     def restore(self, ckpt: Checkpoint) -> None:
         """Inverse of :meth:`checkpoint`; the rollout simulator gets the restored weights."""
-        from qnm_hw.agent.learner import ReplayBuffer
-
         self.dqn.load_state_dict(ckpt.tensors, ckpt.state["dqn"])
         capacity, n_in, pos = (int(v) for v in ckpt.arrays["replay_meta"])
         buf = ReplayBuffer(capacity, n_in)

@@ -49,7 +49,7 @@ from qnm_hw.algorithms.networks import (
     seeded_torch,
     soft_update,
 )
-from qnm_hw.runs.directory import Checkpoint
+from qnm_hw.core.checkpoint import Checkpoint
 
 
 def gumbel_noise(rng: np.random.Generator, shape: tuple[int, ...]) -> torch.Tensor:

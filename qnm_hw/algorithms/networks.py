@@ -9,7 +9,7 @@ Everything here is plain torch/numpy so each baseline file stays readable top to
 * :func:`dense_macs` / :func:`dense_energy_j`: the dense-network energy model of
   :mod:`qnm_hw.hardware.neuromorphic.energy` (``cpu_dense`` constants) for non-spiking agents.
 * :class:`TorchState`: the tensors of modules and optimisers, and the RNG states, in and out of
-  a :class:`~qnm_hw.runs.directory.Checkpoint`, so a resumed run continues bit for bit.
+  a :class:`~qnm_hw.core.checkpoint.Checkpoint`, so a resumed run continues bit for bit.
 """
 
 from __future__ import annotations
@@ -21,9 +21,9 @@ from typing import Any
 import numpy as np
 import torch
 
+from qnm_hw.core.checkpoint import Checkpoint
 from qnm_hw.core.errors import FileFormatError
 from qnm_hw.hardware.neuromorphic.energy import ENERGY_CONSTANTS
-from qnm_hw.runs.directory import Checkpoint
 
 
 class MLP(torch.nn.Module):

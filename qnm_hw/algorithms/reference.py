@@ -8,7 +8,7 @@ import numpy as np
 
 from qnm_hw.agent import prior
 from qnm_hw.algorithms.base import ActResult, Algorithm, EnvSpec
-from qnm_hw.runs.directory import Checkpoint
+from qnm_hw.core.checkpoint import Checkpoint
 
 
 class RandomPolicy(Algorithm):

@@ -49,7 +49,7 @@ from qnm_hw.algorithms.networks import (
     save_learner,
     seeded_torch,
 )
-from qnm_hw.runs.directory import Checkpoint
+from qnm_hw.core.checkpoint import Checkpoint
 
 
 class VDN(Algorithm):

@@ -27,7 +27,12 @@ from typing import Any
 import numpy as np
 import torch
 
+from qnm_hw.agent.guard import guard_for
+from qnm_hw.agent.learner import SpikingQNetwork
 from qnm_hw.algorithms.vdn import VDN
+from qnm_hw.hardware.neuromorphic.backend import make_decision
+from qnm_hw.hardware.neuromorphic.energy import energy_per_decision
+from qnm_hw.hardware.neuromorphic.spec import NetworkSpec
 
 
 class VDNSNN(VDN):
@@ -48,9 +53,6 @@ class VDNSNN(VDN):
 
     def make_agent(self) -> torch.nn.Module:
         """The spiking Q-network (random init as the hybrid's, guard per config)."""
-        from qnm_hw.agent.learner import SpikingQNetwork
-        from qnm_hw.hardware.neuromorphic.spec import NetworkSpec
-
         nc = self.config.neuro
         seed = int(self.rng.integers(0, 2**31))
         spec = NetworkSpec.random(
@@ -58,7 +60,7 @@ class VDNSNN(VDN):
             nc.n_hidden,
             self.spec.n_actions,
             seed=seed,
-            guard=self.hp.guard,
+            guard=guard_for(self.n_in, self.spec.n_actions, self.hp.guard),
             steps=nc.steps_per_decision,
         )
         return SpikingQNetwork(spec, alpha=nc.surrogate_alpha)
@@ -83,9 +85,6 @@ class VDNSNN(VDN):
 
     def decision_gauges(self, x: torch.Tensor) -> dict[str, float]:
         """Loihi energy model on the window's spikes, and the output spike entropy."""
-        from qnm_hw.hardware.neuromorphic.backend import make_decision
-        from qnm_hw.hardware.neuromorphic.energy import energy_per_decision
-
         r, spec = self._windows[False], self.agent.spec
         guard = r.guard_counts.sum(1).numpy() if r.guard_counts is not None else np.zeros(self.n)
         dec = make_decision(

@@ -1,33 +1,15 @@
-"""Calibration jobs and records.
+"""Calibration jobs over the hardware base APIs.
 
 * :func:`run_calibration` — run ``readout`` / ``gates`` / ``mitigation`` (quantum) or
   ``quantization`` / ``timing`` (neuromorphic) on a backend profile; write its record.
-* :func:`load_record`, :func:`read_record`, :func:`validate_record` — records are validated on
-  every load and refused when stale (:mod:`.records`).
-* :func:`calibrated_target` — the device Target with measured errors (noise-adaptive layout).
 * :func:`recommend` — the mitigation strategy a record recommends for a shot budget.
+
+The record format itself (validated on every load, refused when stale) is what the hardware
+reads, so it lives below this layer, in :mod:`qnm_hw.hardware.records`; the calibrated Target
+is :func:`qnm_hw.hardware.quantum.targets.calibrated_target`.
 """
 
 from qnm_hw.calibration.jobs import run_calibration
 from qnm_hw.calibration.recommend import recommend
-from qnm_hw.calibration.records import (
-    fingerprint,
-    load_record,
-    read_record,
-    staleness,
-    validate_record,
-    write_record,
-)
-from qnm_hw.hardware.quantum.targets import calibrated_target
 
-__all__ = [
-    "calibrated_target",
-    "fingerprint",
-    "load_record",
-    "read_record",
-    "recommend",
-    "run_calibration",
-    "staleness",
-    "validate_record",
-    "write_record",
-]
+__all__ = ["recommend", "run_calibration"]

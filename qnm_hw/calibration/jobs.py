@@ -21,12 +21,18 @@ import tomllib
 from collections.abc import Callable
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
-from qnm_hw.calibration import records
-from qnm_hw.core.errors import ConfigError, FileFormatError
+from qnm_hw.calibration import neuro_jobs
+from qnm_hw.calibration.quantum_jobs import gates_job, mitigation_job, readout_job
+from qnm_hw.core.errors import BackendUnavailable, ConfigError, FileFormatError
+from qnm_hw.core.provenance import library_versions, utc_now
+from qnm_hw.core.registry import load_profile, resolve
+from qnm_hw.hardware import records
+from qnm_hw.hardware.neuromorphic.spec import NetworkSpec
+from qnm_hw.hardware.quantum.targets import two_qubit_gate
 
 QUANTUM_JOBS = ("readout", "gates", "mitigation")
 NEURO_JOBS = ("quantization", "timing")
@@ -132,8 +138,6 @@ def job_list(kind: str, job: str) -> list[dict[str, Any]]:
 
 def _bare_backend(name: str, kind: str):
     """The profile's backend *without* its calibration record (it is what is being measured)."""
-    from qnm_hw.core.registry import load_profile, resolve
-
     profile = load_profile(name)
     if profile.kind != kind:
         flag = "--quantum" if profile.kind == "quantum" else "--neuro"
@@ -141,8 +145,6 @@ def _bare_backend(name: str, kind: str):
     cls, options = resolve(profile)
     avail = cls.availability(options)
     if not avail.ok:
-        from qnm_hw.core.errors import BackendUnavailable
-
         raise BackendUnavailable(f"{profile.name}: {avail.reason}")
     if "calibration" in type(options).model_fields:
         options = options.model_copy(update={"calibration": None})
@@ -159,8 +161,6 @@ def default_record_path(backend) -> Path:
 
 def _device_fields(backend) -> dict[str, Any]:
     """A quantum record's device description as the device reports it."""
-    from qnm_hw.hardware.quantum.targets import two_qubit_gate
-
     target = getattr(backend, "device_target", None) or backend.target
     n = target.num_qubits
     cmap = target.build_coupling_map()
@@ -212,8 +212,8 @@ def _start_record(backend, out: Path, jobs: list[str], fresh: bool, force: bool)
         try:
             rec = records.load_record(out, backend, force=False)
             rec = dict(rec)
-            rec["created"] = records.utc_now()
-            rec["versions"] = records.library_versions()
+            rec["created"] = utc_now()
+            rec["versions"] = library_versions()
             return rec
         except (ConfigError, FileFormatError) as err:
             if not force:
@@ -234,11 +234,32 @@ def _start_record(backend, out: Path, jobs: list[str], fresh: bool, force: bool)
     return rec
 
 
-def _spec_and_inputs(settings: dict[str, Any], network: Any, inputs: Any):
-    from qnm_hw.calibration.neuro_jobs import recorded_inputs, settings_network
+class Workload(Protocol):
+    """Where a neuromorphic job's network and inputs come from when the caller gives none.
 
-    spec = network if network is not None else settings_network(settings.get("network", {}))
-    x = inputs if inputs is not None else recorded_inputs(settings.get("observations", {}))
+    Calibration knows nothing of the forest or the agent; the default workload (prior rollouts
+    and a stand-in network, :class:`qnm_hw.agent.workload.PriorRollouts`) is handed in.
+    """
+
+    def network(self, settings: dict[str, Any]) -> NetworkSpec:
+        """The network to calibrate for, from the job's ``network`` settings."""
+        ...
+
+    def inputs(self, settings: dict[str, Any]) -> np.ndarray:
+        """Recorded network inputs, from the job's ``observations`` settings."""
+        ...
+
+
+def _spec_and_inputs(
+    settings: dict[str, Any], network: Any, inputs: Any, workload: Workload | None
+) -> tuple[NetworkSpec, np.ndarray]:
+    if (network is None or inputs is None) and workload is None:
+        raise ConfigError(
+            "a neuromorphic calibration job needs a network and its inputs: pass network= and "
+            "inputs=, or a workload= that makes them (qnm_hw.agent.workload.PriorRollouts)"
+        )
+    spec = network if network is not None else workload.network(settings.get("network", {}))
+    x = inputs if inputs is not None else workload.inputs(settings.get("observations", {}))
     x = np.asarray(x, dtype=np.float32)
     if x.ndim != 2 or x.shape[1] != spec.n_in:
         raise ConfigError(
@@ -256,6 +277,7 @@ def run_calibration(
     force: bool = False,
     network: Any = None,
     inputs: Any = None,
+    workload: Workload | None = None,
     log: Callable[[str], None] | None = None,
 ) -> tuple[Path, dict[str, Any]]:
     """Run calibration job(s) on a backend profile and write its record atomically.
@@ -267,9 +289,11 @@ def run_calibration(
         out: Record path (default: the record the profile names, else
             ``calibration/records/<name>.json``).
         force: Replace an existing record this run cannot extend (stale or corrupt).
-        network: Neuromorphic jobs: the :class:`NetworkSpec` to calibrate for (default: the
-            job's stand-in network).
-        inputs: Neuromorphic jobs: recorded network inputs (default: prior rollouts).
+        network: Neuromorphic jobs: the :class:`NetworkSpec` to calibrate for (default: from
+            ``workload``).
+        inputs: Neuromorphic jobs: recorded network inputs (default: from ``workload``).
+        workload: Neuromorphic jobs: makes the network and inputs not given (the command line
+            passes :class:`qnm_hw.agent.workload.PriorRollouts`).
         log: Progress callback (one line per job).
 
     Returns:
@@ -285,36 +309,28 @@ def run_calibration(
             if log:
                 log(f"{backend.name}: running calibration job {s['name']}")
             if s["name"] == "readout":
-                from qnm_hw.calibration.quantum_jobs import readout_job
-
                 res = readout_job(backend, s["settings"])
                 rec["readout_confusion"] = res["results"]["readout_confusion"]
                 rec["correlated_readout"] = res["results"]["correlated_readout"]
                 rec["sources"]["readout_confusion"] = "measured"
             elif s["name"] == "gates":
-                from qnm_hw.calibration.quantum_jobs import gates_job
-
                 res = gates_job(backend, s["settings"])
                 rec["gate_errors"] = res["results"]["gate_errors"]
                 rec["sources"]["gate_errors"] = "measured"
             elif s["name"] == "mitigation":
-                from qnm_hw.calibration.quantum_jobs import mitigation_job
-
                 if hasattr(backend, "apply_calibration"):
                     # Mitigate with what was measured, as the policy runtime will.
                     backend.apply_calibration(records.validate_record(dict(rec)))
                 res = mitigation_job(backend, s["settings"])
             else:
-                from qnm_hw.calibration import neuro_jobs
-
                 if spec_x is None:
-                    spec_x = _spec_and_inputs(s["settings"], network, inputs)
+                    spec_x = _spec_and_inputs(s["settings"], network, inputs, workload)
                 if s["name"] == "quantization":
                     res = neuro_jobs.quantization_job(backend, s["settings"], *spec_x)
                     rec["scale_factors"] = res["results"]["scale_factors"]
                 else:
                     res = neuro_jobs.timing_job(_with_factors(backend, rec), s["settings"], *spec_x)
-            rec["jobs"][s["name"]] = {"created": records.utc_now(), "source": s["source"], **res}
+            rec["jobs"][s["name"]] = {"created": utc_now(), "source": s["source"], **res}
         records.write_record(path, rec)
     finally:
         close = getattr(backend, "close", None)

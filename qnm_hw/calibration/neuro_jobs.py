@@ -1,8 +1,9 @@
 """Neuromorphic calibration jobs: ``quantization`` and ``timing``.
 
-Both run a network on *recorded observations*: rollouts of the rule-based prior in
-``forest_uav_v0`` (or the observations of a port check), each row the network's input
-``[observation, plan features]`` with the prior's plan, as the hybrid policy feeds it.
+Both run a network on recorded inputs, handed in by the caller: the network to calibrate
+for and a batch of its inputs. Calibration knows nothing of the forest or the agent; the
+command line takes the default workload (prior rollouts in ``forest_uav_v0``, a stand-in
+network) from :mod:`qnm_hw.agent.workload`, a port check its own policy and observations.
 
 * ``quantization`` (nengo-loihi profiles) — the Loihi mapping discretises each bias-driven
   layer against the largest current it may see (``scale_factors`` x the per-neuron bound, see
@@ -26,49 +27,9 @@ from typing import Any
 import numpy as np
 
 from qnm_hw.core.errors import ConfigError
+from qnm_hw.hardware.neuromorphic import load_backend
+from qnm_hw.hardware.neuromorphic.energy import energy_per_decision
 from qnm_hw.hardware.neuromorphic.spec import NetworkSpec
-
-
-def recorded_inputs(settings: dict[str, Any]) -> np.ndarray:
-    """Network inputs ``[rows, OBS_DIM + PLAN_FEATURE_DIM]`` from prior-policy rollouts."""
-    from qnm_hw.agent.plans import plan_costs, plan_features, plan_prior
-    from qnm_hw.agent.prior import prior_actions
-    from qnm_hw.env import forest_uav_v0
-
-    env = forest_uav_v0.parallel_env(
-        size=tuple(settings.get("size", (20, 20, 6))),
-        n_agents=int(settings.get("n_agents", 4)),
-        max_cycles=int(settings.get("max_cycles", 50)),
-    )
-    rows = []
-    for ep in range(int(settings.get("episodes", 1))):
-        env.reset(seed=int(settings.get("seed", 0)) + ep)
-        obs = env.observe_all()
-        alive = np.ones(obs.shape[0], dtype=bool)
-        while alive.any():
-            z = plan_prior(*plan_costs(obs)).argmax(axis=1)
-            rows.append(np.concatenate([obs, plan_features(z)], axis=1)[alive])
-            obs, _, _, term, trunc = env.step_array(prior_actions(obs))
-            alive = ~(term | trunc)
-    env.close()
-    x = np.concatenate(rows).astype(np.float32)
-    limit = int(settings.get("max_rows", 400))
-    if len(x) > limit:  # an even spread over the episodes, not just the first steps
-        x = x[np.linspace(0, len(x) - 1, limit).astype(int)]
-    return x
-
-
-def settings_network(settings: dict[str, Any]) -> NetworkSpec:
-    """The job's stand-in network (when no policy is given): demo-sized, seeded, with guard."""
-    from qnm_hw.agent.plans import PLAN_FEATURE_DIM
-    from qnm_hw.env.layout import OBS_DIM
-
-    return NetworkSpec.random(
-        OBS_DIM + PLAN_FEATURE_DIM,
-        int(settings.get("n_hidden", 128)),
-        seed=int(settings.get("seed", 0)),
-        steps=int(settings.get("steps", 20)),
-    )
 
 
 def network_digest(spec: NetworkSpec) -> str:
@@ -99,8 +60,6 @@ def quantization_job(
     backend, settings: dict[str, Any], spec: NetworkSpec, inputs: np.ndarray
 ) -> dict[str, Any]:
     """Grid search of per-layer scale factors for action agreement; see module docstring."""
-    from qnm_hw.hardware.neuromorphic import load_backend
-
     if backend.profile.implementation != "nengo-loihi":
         raise ConfigError(
             f"the quantization job applies to nengo-loihi profiles (loihi-emu, loihi), not "
@@ -158,8 +117,6 @@ def timing_job(
     backend, settings: dict[str, Any], spec: NetworkSpec, inputs: np.ndarray
 ) -> dict[str, Any]:
     """Latency per decision and modelled energy per decision for the profile."""
-    from qnm_hw.hardware.neuromorphic.energy import energy_per_decision
-
     n_agents = int(settings.get("n_agents", 4))
     decisions = int(settings.get("decisions", 50))
     t0 = time.perf_counter()

@@ -34,8 +34,10 @@ import numpy as np
 from qiskit import QuantumCircuit
 from qiskit.circuit import Parameter
 from qiskit.quantum_info import SparsePauliOp, Statevector
+from scipy.optimize import curve_fit
 
 from qnm_hw.core.errors import ConfigError
+from qnm_hw.hardware.quantum.ansatz import qaoa_ansatz
 from qnm_hw.hardware.quantum.targets import two_qubit_gate
 
 STRATEGIES: dict[str, tuple[str, ...]] = {
@@ -118,7 +120,6 @@ def readout_job(backend, settings: dict[str, Any]) -> dict[str, Any]:
 # ------------------------------------------------------------------------------------- gates
 def fit_decay(lengths: np.ndarray, p: np.ndarray, d: int) -> dict[str, float]:
     """Fit ``p(m) = A lambda^m + B``; the error per gate ``(d-1)(1-lambda)/d`` and its stderr."""
-    from scipy.optimize import curve_fit
 
     def model(m, a, lam, b):
         return a * lam**m + b
@@ -253,7 +254,6 @@ def known_answer_circuits(settings: dict[str, Any]) -> list[dict[str, Any]]:
                     "exact": float(np.cos(phi)),
                 }
             )
-    from qnm_hw.hardware.quantum.ansatz import qaoa_ansatz
 
     nq = int(settings.get("qaoa_qubits", 4))
     template = qaoa_ansatz(nq, 1).template

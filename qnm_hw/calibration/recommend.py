@@ -6,8 +6,8 @@ import math
 from pathlib import Path
 from typing import Any
 
-from qnm_hw.calibration.records import read_record, validate_record
 from qnm_hw.core.errors import ConfigError
+from qnm_hw.hardware.records import read_record, validate_record
 
 
 def _record_of(record_or_backend: Any) -> tuple[dict[str, Any], Any]:

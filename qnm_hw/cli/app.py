@@ -2,6 +2,10 @@
 
 Exit codes: 0 success, 2 bad input (one line on stderr, no traceback), 3 a port check that
 ran and failed its thresholds, 1 internal error (set ``QNM_HW_DEBUG=1`` for the traceback).
+
+Each command imports the layer it drives (runs, evaluation, calibration) when it runs, not at
+start-up: those pull in torch, Qiskit and Nengo (about 6 s of imports on this machine against
+0.5 s for this module), which ``--help``, ``backends`` and a bad-input error should not pay.
 """
 
 from __future__ import annotations
@@ -10,6 +14,7 @@ import json
 import os
 import sys
 import traceback
+from importlib.metadata import version
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -17,7 +22,10 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from qnm_hw.core.errors import NotImplementedYet, UserError
+from qnm_hw.cli.progress import PhasedProgress, Reporter
+from qnm_hw.core.config import load_config
+from qnm_hw.core.errors import BackendUnavailable, ConfigError, NotImplementedYet, UserError
+from qnm_hw.core.registry import availability, list_profiles
 from qnm_hw.core.secrets import redact
 
 app = typer.Typer(
@@ -35,8 +43,6 @@ app = typer.Typer(
 
 def _version(value: bool) -> None:
     if value:
-        from importlib.metadata import version
-
         typer.echo(f"qnm-hw {version('qnm-hw')}")
         raise typer.Exit()
 
@@ -103,8 +109,6 @@ def _overrides(
 
 def resolve_config(preset, config, quantum, neuro, algo, seed, episodes, out):  # noqa: ANN001, ANN201
     """Build the validated run config from the shared flags."""
-    from qnm_hw.runs.config import load_config
-
     return load_config(preset, config, _overrides(quantum, neuro, algo, seed, episodes, out))
 
 
@@ -132,7 +136,6 @@ def _train_with_progress(
     report: bool = False,
 ) -> Path:
     """Train with labelled progress (training, evaluation, then reporting if ``report``)."""
-    from qnm_hw.cli.progress import PhasedProgress, Reporter
     from qnm_hw.evaluation.report import write_report
     from qnm_hw.runs.driver import check_start, with_run_dir
     from qnm_hw.runs.driver import train as train_run
@@ -210,8 +213,6 @@ def backends(
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON instead of a table.")] = False,
 ) -> None:
     """List every backend profile: name, kind, whether it can run here and, if not, why."""
-    from qnm_hw.core.registry import availability, list_profiles
-
     rows = []
     for profile in list_profiles():
         avail = availability(profile)
@@ -374,8 +375,8 @@ def calibrate(
     Quantum jobs: readout, gates, mitigation. Neuromorphic jobs: quantization, timing. The
     record goes to --out, else to the record the profile names, else calibration/records/.
     """
+    from qnm_hw.agent.workload import PriorRollouts
     from qnm_hw.calibration import run_calibration
-    from qnm_hw.core.errors import ConfigError
 
     if (quantum is None) == (neuro is None):
         raise ConfigError("give exactly one of --quantum NAME or --neuro NAME")
@@ -389,7 +390,14 @@ def calibrate(
         network = load_bundle(bundle).spec
     console = Console(stderr=True, highlight=False)
     path, rec = run_calibration(
-        name, kind, job, out, force=force, network=network, log=lambda m: console.print(m)
+        name,
+        kind,
+        job,
+        out,
+        force=force,
+        network=network,
+        workload=PriorRollouts(),
+        log=lambda m: console.print(m),
     )
     table = Table(title=f"calibration record {path}")
     table.add_column("job")
@@ -469,7 +477,6 @@ def port(
     verdict incomplete because a target cannot run here (e.g. loihi without Intel NxSDK) -- the
     report is still written with everything else measured.
     """
-    from qnm_hw.core.errors import BackendUnavailable, ConfigError
     from qnm_hw.evaluation.port import PortThresholds, port_check
 
     if quantum is None or neuro is None:

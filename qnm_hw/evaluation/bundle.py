@@ -5,7 +5,7 @@ A bundle is a folder::
     manifest.json    format + version, sha256 and size of every other file, training config,
                      environment (forest_uav_v0) and its obs/action layout, network and planner
                      shapes, backends it was validated on, port checks
-    network.nir      the spiking Q-network as a NIR graph (HDF5; NetworkSpec.to_nir)
+    network.nir      the spiking Q-network as a NIR graph (HDF5; nir_io.write_spec)
     planner.qpy      the planner's parameterised circuit template (QPY)
     planner.qasm     the same template as OpenQASM 3 (qiskit.qasm3.dumps)
     planner.json     the planner's parameters per agent and its settings (state_dict, JSON)
@@ -29,8 +29,24 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from qnm_hw.core.atomic import dumps_json, sha256_file, write_bytes_atomic, write_json_atomic
+from qiskit import qasm3, qpy
+
+from qnm_hw.agent.planner import make_planner
+from qnm_hw.agent.plans import N_PLANS, PLAN_FEATURE_DIM
+from qnm_hw.core.atomic import (
+    dumps_json,
+    sha256_file,
+    write_atomic,
+    write_bytes_atomic,
+    write_json_atomic,
+)
+from qnm_hw.core.config import load_config
 from qnm_hw.core.errors import FileFormatError, UserError
+from qnm_hw.core.provenance import library_versions, utc_now
+from qnm_hw.env.layout import ACTIONS, OBS_DIM, OBS_LAYOUT
+from qnm_hw.hardware.neuromorphic.nir_io import read_spec, write_spec
+from qnm_hw.runs.directory import RunDirectory
+from qnm_hw.runs.driver import env_spec, load_run_config, make_algorithm, make_env
 
 BUNDLE_FORMAT = "qnm-hw-policy-bundle"
 BUNDLE_VERSION = 1
@@ -61,7 +77,7 @@ class Bundle:
         template: The planner circuit from QPY.
         qasm: The OpenQASM 3 text.
         policy: The prior and safety settings.
-        config: The training run config (:class:`~qnm_hw.runs.config.RunConfig`).
+        config: The training run config (:class:`~qnm_hw.core.config.RunConfig`).
     """
 
     path: Path
@@ -76,9 +92,6 @@ class Bundle:
 
 def layout_description() -> dict[str, Any]:
     """The environment's observation/action layout, as stored in a manifest."""
-    from qnm_hw.agent.plans import N_PLANS, PLAN_FEATURE_DIM
-    from qnm_hw.env.layout import ACTIONS, OBS_DIM, OBS_LAYOUT
-
     return {
         "obs_dim": OBS_DIM,
         "obs_fields": [[k, s.start, s.stop] for k, s in OBS_LAYOUT.items()],
@@ -114,9 +127,6 @@ def _json_file(path: Path, what: str) -> Any:
 
 def _reference_algorithm(config: Any):
     """The hybrid built on the reference backends, for reading weights out of a checkpoint."""
-    from qnm_hw.runs.config import load_config
-    from qnm_hw.runs.driver import env_spec, make_algorithm, make_env
-
     data = config.model_dump(mode="json")
     data["quantum"].update(backend="aer-statevector", mitigation=[])
     data["neuro"]["backend"] = "torch-lif"
@@ -158,12 +168,6 @@ def export_bundle(run_dir: str | Path, out: str | Path) -> Path:
     Raises:
         UserError: not a hybrid run, no checkpoint, or ``out`` already exists.
     """
-    from qiskit import qasm3, qpy
-
-    from qnm_hw.calibration.records import library_versions, utc_now
-    from qnm_hw.runs.directory import RunDirectory
-    from qnm_hw.runs.driver import load_run_config
-
     out = Path(out)
     if out.exists():
         raise UserError(f"{out} already exists; choose another --out (bundles are never merged)")
@@ -192,13 +196,11 @@ def export_bundle(run_dir: str | Path, out: str | Path) -> Path:
         shutil.rmtree(stale, ignore_errors=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
     try:
-        spec.to_nir(tmp / FILES["network"])
+        write_spec(spec, tmp / FILES["network"])
 
         def qpy_writer(p: Path) -> None:
             with open(p, "wb") as fh:
                 qpy.dump(template, fh)
-
-        from qnm_hw.core.atomic import write_atomic
 
         write_atomic(tmp / FILES["planner_qpy"], qpy_writer)
         write_bytes_atomic(tmp / FILES["planner_qasm"], qasm3.dumps(template).encode("utf-8"))
@@ -345,18 +347,12 @@ def _verified(bundle: Path, name: str, entry: dict[str, Any]) -> Path:
 
 def load_bundle(path: str | Path) -> Bundle:
     """Load and verify a bundle (see module docstring); raises FileFormatError on any doubt."""
-    from qiskit import qpy
-
-    from qnm_hw.agent.planner import make_planner
-    from qnm_hw.hardware.neuromorphic.spec import NetworkSpec
-    from qnm_hw.runs.config import load_config
-
     bundle = Path(path)
     m = read_manifest(bundle)
     roles = m.pop("_roles")
     paths = {role: _verified(bundle, name, m["files"][name]) for role, name in roles.items()}
     lay = m["layout"]
-    spec = NetworkSpec.from_nir(paths["network"])
+    spec = read_spec(paths["network"])
     want_in = lay["obs_dim"] + lay["plan_feature_dim"]
     if spec.n_in != want_in or spec.n_out != lay["n_actions"]:
         raise _fail(

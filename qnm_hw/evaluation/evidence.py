@@ -22,13 +22,20 @@ from typing import Any
 
 import numpy as np
 
-from qnm_hw.runs.config import RunConfig, load_config
+from qnm_hw.core.atomic import write_json_atomic
+from qnm_hw.core.config import RunConfig, load_config
+from qnm_hw.runs.directory import RunDirectory
+from qnm_hw.runs.driver import (
+    env_spec,
+    evaluate_episodes,
+    evaluate_run,
+    make_algorithm,
+    make_env,
+    train,
+)
 
 
 def _eval(config: RunConfig, restore_from: Path | None = None) -> dict[str, float]:
-    from qnm_hw.runs.directory import RunDirectory
-    from qnm_hw.runs.driver import env_spec, evaluate_episodes, make_algorithm, make_env
-
     env = make_env(config)
     algo = make_algorithm(config, env_spec(env))
     try:
@@ -48,8 +55,6 @@ def evidence(
     out: Path, seeds: int = 3, preset: str = "demo", overrides: dict[str, Any] | None = None
 ) -> list[dict[str, Any]]:
     """Train ``seeds`` runs under ``out`` and evaluate them against the references."""
-    from qnm_hw.runs.driver import evaluate_run, train
-
     rows = []
     for seed in range(seeds):
         run_dir = out / f"seed-{seed}"
@@ -85,7 +90,6 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--out", type=Path, default=Path("runs/evidence"))
     args = p.parse_args(argv)
     rows = evidence(args.out, args.seeds, args.preset)
-    from qnm_hw.core.atomic import write_json_atomic
 
     write_json_atomic(args.out / "evidence.json", rows)
     keys = list(rows[0])

@@ -82,3 +82,41 @@ def spike_raster(raster: np.ndarray, dt: float, path: str | os.PathLike[str], ti
     ax.set_ylabel("hidden neuron")
     ax.set_title(title)
     return save_figure(fig, path)
+
+
+def plot_causal_graph(graph: dict[str, Any], path: str | os.PathLike[str]) -> Path:
+    """Draw causes on the left, z in the middle, a on the right; edge width = weight."""
+    causes = [n for n in graph["nodes"] if n not in ("z", "a")]
+    pos = {name: (0.0, 1.0 - i / max(1, len(causes) - 1)) for i, name in enumerate(causes)}
+    pos["z"], pos["a"] = (1.0, 0.75), (2.0, 0.5)
+    wmax = max([e["weight"] for e in graph["edges"]] + [1e-9])
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for e in graph["edges"]:
+        (x0, y0), (x1, y1) = pos[e["source"]], pos[e["target"]]
+        w = e["weight"] / wmax
+        ax.annotate(
+            "",
+            xy=(x1, y1),
+            xytext=(x0, y0),
+            arrowprops={
+                "arrowstyle": "->",
+                "lw": 0.3 + 4 * w,
+                "alpha": 0.25 + 0.75 * w,
+                "color": "tab:red" if e["target"] == "a" else "tab:blue",
+            },
+        )
+    for name, (x, y) in pos.items():
+        ax.text(
+            x,
+            y,
+            name,
+            ha="center",
+            va="center",
+            fontsize=8,
+            bbox={"boxstyle": "round", "fc": "white", "ec": "gray"},
+        )
+    ax.set_xlim(-0.5, 2.4)
+    ax.set_ylim(-0.1, 1.1)
+    ax.axis("off")
+    ax.set_title("Causal decision graph (edge width = effect of intervention)")
+    return save_figure(fig, path)

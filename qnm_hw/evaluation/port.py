@@ -36,9 +36,22 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import tomli_w
 
+from qnm_hw.agent.learner import margin_finetune
+from qnm_hw.agent.planner import mask_distribution
+from qnm_hw.agent.plans import plan_features
+from qnm_hw.calibration import recommend, run_calibration
+from qnm_hw.core import registry
 from qnm_hw.core.atomic import write_bytes_atomic, write_json_atomic
+from qnm_hw.core.config import load_config
 from qnm_hw.core.errors import ConfigError, UserError
+from qnm_hw.core.provenance import utc_now
+from qnm_hw.core.registry import load_profile
+from qnm_hw.evaluation.bundle import load_bundle, update_manifest
+from qnm_hw.hardware.quantum import load_backend
+from qnm_hw.hardware.records import read_record
+from qnm_hw.runs.driver import env_spec, episode_seed, make_algorithm, make_env, run_episode
 
 REFERENCE = ("aer-statevector", "torch-lif")
 
@@ -77,8 +90,6 @@ class PortResult:
 
 
 def _profile_status(name: str, kind: str) -> tuple[Any, str | None]:
-    from qnm_hw.core import registry
-
     profile = registry.load_profile(name)
     if profile.kind != kind:
         flag = "--quantum" if kind == "quantum" else "--neuro"
@@ -96,8 +107,6 @@ QUANTIZATION_ROWS = 400
 
 
 def _config(base: Any, quantum: str, neuro: str, episodes: int, seed: int, mitigation: Any):
-    from qnm_hw.runs.config import load_config
-
     data = base.model_dump(mode="json")
     data["quantum"].update(backend=str(quantum), mitigation=mitigation)
     data["neuro"]["backend"] = str(neuro)
@@ -111,8 +120,6 @@ def _target_mitigation(base: Any, quantum: str) -> tuple[Any, str | None]:
     setting = base.quantum.mitigation
     if setting != "auto":
         return setting, None
-    from qnm_hw.calibration import recommend
-    from qnm_hw.hardware.quantum import load_backend
 
     backend = load_backend(quantum)
     try:
@@ -125,8 +132,6 @@ def _target_mitigation(base: Any, quantum: str) -> tuple[Any, str | None]:
 
 def _evaluate(config: Any, bundle: Any, episodes: int) -> tuple[Any, list[dict], list[dict]]:
     """Run the bundled policy on ``config``'s backends; returns (algo, rows, traces)."""
-    from qnm_hw.runs.driver import env_spec, episode_seed, make_algorithm, make_env, run_episode
-
     env = make_env(config)
     algo = make_algorithm(config, env_spec(env))
     try:
@@ -165,8 +170,6 @@ def bootstrap_ci(
 
 def _plan_agreement(ref_algo, tgt_algo, traces, replan_every: int, shots: int, rng) -> dict:
     """TVD between the reference's exact and the target's sampled plan distributions."""
-    from qnm_hw.agent.planner import mask_distribution
-
     steps = [tr["obs"][t] for tr in traces for t in range(0, len(tr["obs"]), replan_every)]
     planner = tgt_algo.planner
     inputs = [planner.prepare(o) for o in steps]
@@ -210,11 +213,6 @@ def _mean(rows: list[dict], key: str) -> float | None:
 
 def _quantized_profile(neuro: str, bundle: Any, inputs: np.ndarray, out: Path) -> Path:
     """A copy of the neuro profile using a quantization record fitted to this network."""
-    import tomli_w
-
-    from qnm_hw.calibration import run_calibration
-    from qnm_hw.core.registry import load_profile
-
     record, _ = run_calibration(
         neuro,
         "neuromorphic",
@@ -263,9 +261,6 @@ def port_check(
         thresholds: The verdict's thresholds.
         quantize: For a nengo-loihi target, fit the quantization to this network first.
     """
-    from qnm_hw.calibration.records import utc_now
-    from qnm_hw.evaluation.bundle import load_bundle, update_manifest
-
     bundle = load_bundle(bundle_path)
     episodes = 3 if episodes is None else int(episodes)
     if episodes < 1:
@@ -293,7 +288,6 @@ def port_check(
     try:
         obs = np.concatenate([t["obs"].reshape(-1, t["obs"].shape[-1]) for t in traces])
         zs = np.concatenate([t["z"].reshape(-1) for t in traces])
-        from qnm_hw.agent.plans import plan_features
 
         neuro_target = REFERENCE[1] if n_missing else neuro
         quantization = None
@@ -306,7 +300,6 @@ def port_check(
             # decisions as labels (so the chip's +-1-spike discretisation errors cannot flip
             # them), then fit the chip's scale factors. Agreement is measured on the
             # evaluation episodes, which the fine-tuning never saw.
-            from qnm_hw.agent.learner import margin_finetune
 
             cal_cfg = _config(base, *REFERENCE, CALIBRATION_EPISODES, seed + 7919, [])
             cal_algo, _, cal_traces = _evaluate(cal_cfg, bundle, CALIBRATION_EPISODES)
@@ -319,7 +312,6 @@ def port_check(
             tgt_bundle = replace(bundle, spec=tuned)
             fit = rng.permutation(len(c_in))[:QUANTIZATION_ROWS]
             neuro_target = _quantized_profile(neuro, tgt_bundle, c_in[fit], out)
-            from qnm_hw.calibration.records import read_record
 
             rec = read_record(out / "calibration" / f"{Path(neuro).stem}.json")
             quantization = rec["jobs"]["quantization"]["results"]

@@ -10,8 +10,12 @@ from typing import Any
 
 import numpy as np
 
+from qnm_hw.agent.information import entropy_reduction_rate
 from qnm_hw.core.atomic import write_bytes_atomic
+from qnm_hw.env import plotting
 from qnm_hw.evaluation import plots
+from qnm_hw.evaluation.plots import plot_causal_graph
+from qnm_hw.runs.driver import episode_seed, load_run_config, make_env
 
 FIGURES = "figures"
 SUMMARY_KEYS = (
@@ -132,8 +136,6 @@ def make_figures(
     step(2)
     graph = run_dir / "causal_graph.json"
     if graph.is_file():
-        from qnm_hw.evaluation.causal import plot_causal_graph
-
         plot_causal_graph(json.loads(graph.read_text()), out / "causal_graph.png")
         figs.append(("causal_graph.png", "Causal decision graph from counterfactual interventions"))
     step(3)
@@ -141,9 +143,6 @@ def make_figures(
 
 
 def _trace_figures(trace: dict[str, np.ndarray], config: Any, out: Path) -> list[tuple[str, str]]:
-    from qnm_hw.env import plotting
-    from qnm_hw.runs.driver import episode_seed, make_env
-
     figs = []
     env = make_env(config)
     env.reset(seed=episode_seed(config.seed, 0, evaluation=True))
@@ -170,8 +169,6 @@ def _trace_figures(trace: dict[str, np.ndarray], config: Any, out: Path) -> list
 
 def write_report(run_dir: str | Path, progress: ReportProgress | None = None) -> Path:
     """Regenerate every figure and ``report.md`` of a run directory."""
-    from qnm_hw.runs.driver import load_run_config
-
     run_dir = Path(run_dir)
     config = load_run_config(run_dir)
     figs = make_figures(run_dir, config, progress)
@@ -199,8 +196,6 @@ def write_report(run_dir: str | Path, progress: ReportProgress | None = None) ->
         lines.append(f"| {label} | {_fmt(first)} | {_fmt(last)} | {_fmt(final)} |")
     lines += ["", f"Safety threshold delta = {config.safety.delta} violations per agent-step."]
     if "action_entropy" in train and len(train["action_entropy"]) > 1:
-        from qnm_hw.agent.information import entropy_reduction_rate
-
         rate = entropy_reduction_rate(train["action_entropy"])
         lines.append(f"Action-entropy reduction rate over training: {_fmt(rate)}.")
     lines.append("")

@@ -27,13 +27,14 @@ import os
 import shutil
 from collections.abc import Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from safetensors.torch import load_file, save_file
 
 from qnm_hw.core.atomic import _fsync_dir, dumps_json, sha256_file, write_atomic, write_bytes_atomic
+from qnm_hw.core.checkpoint import Checkpoint
 from qnm_hw.core.errors import FileFormatError, UserError
 
 CHECKPOINT_FORMAT = 1
@@ -42,21 +43,6 @@ _FILES = ("tensors.safetensors", "arrays.npz", "state.json")
 
 class RunLocked(UserError):
     """Another process is writing this run directory."""
-
-
-@dataclass
-class Checkpoint:
-    """Everything needed to continue a run exactly.
-
-    Attributes:
-        tensors: Network weights and optimiser tensors (torch), saved as safetensors.
-        arrays: Numpy arrays (replay buffer...), saved as npz without pickle.
-        state: JSON-able counters, RNG states, multipliers, metric history.
-    """
-
-    tensors: dict[str, Any] = field(default_factory=dict)
-    arrays: dict[str, np.ndarray] = field(default_factory=dict)
-    state: dict[str, Any] = field(default_factory=dict)
 
 
 def _write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
@@ -166,8 +152,6 @@ class RunDirectory:
     # -- checkpoints -----------------------------------------------------------------------
     def save_checkpoint(self, tag: str, ckpt: Checkpoint, keep: int = 2) -> Path:
         """Write a complete, verified checkpoint and point ``LATEST`` at it."""
-        from safetensors.torch import save_file
-
         self.ckpt_dir.mkdir(parents=True, exist_ok=True)
         final = self.ckpt_dir / tag
         tmp = self.ckpt_dir / f"{tag}.tmp-{os.getpid()}"
@@ -219,8 +203,6 @@ class RunDirectory:
 
     def load_checkpoint(self, tag: str) -> Checkpoint:
         """Load one checkpoint after verifying it."""
-        from safetensors.torch import load_file
-
         self.verify_checkpoint(tag)
         folder = self.ckpt_dir / tag
         try:

@@ -21,13 +21,17 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 
 from qnm_hw.agent import information as info
 from qnm_hw.algorithms.base import Algorithm, EnvSpec, Transition, load_algorithm
-from qnm_hw.core.atomic import write_json_atomic
+from qnm_hw.core.atomic import write_atomic, write_json_atomic
+from qnm_hw.core.checkpoint import Checkpoint
+from qnm_hw.core.config import RunConfig, load_config, read_config_file, save_config
 from qnm_hw.core.errors import UserError
-from qnm_hw.runs.config import RunConfig, load_config, read_config_file, save_config
-from qnm_hw.runs.directory import Checkpoint, RunDirectory
+from qnm_hw.core.registry import check_backend
+from qnm_hw.env import forest_uav_v0
+from qnm_hw.runs.directory import RunDirectory
 
 _TRAIN, _EVAL = 0, 1
 
@@ -40,8 +44,6 @@ def episode_seed(master: int, episode: int, evaluation: bool = False) -> int:
 
 def make_env(config: RunConfig, **extra: Any) -> Any:
     """The configured ``forest_uav_v0`` parallel environment."""
-    from qnm_hw.env import forest_uav_v0
-
     e = config.env
     return forest_uav_v0.parallel_env(
         size=tuple(e.size),
@@ -69,7 +71,6 @@ def _set_threads() -> None:
     # The networks are small: torch's intra-op threads only add synchronisation, and they
     # contend with BLAS and the simulators on small machines (measured here: a [32, 128]
     # log1p took 116 us with 2 threads, 11 us with 1, and 340 us after a numpy matmul).
-    import torch
 
     torch.set_num_threads(1)
 
@@ -113,8 +114,6 @@ def preflight(config: RunConfig) -> None:
     The checks are those of building the backends (:func:`qnm_hw.core.registry.check_backend`),
     without the build.
     """
-    from qnm_hw.core.registry import check_backend
-
     cls = load_algorithm(config.algo)
     names = {"quantum": config.quantum.backend, "neuromorphic": config.neuro.backend}
     for kind in cls.backend_kinds:
@@ -427,8 +426,6 @@ def _in_order(rows: list[dict[str, Any]], columns: list[str]) -> list[dict[str, 
 
 
 def _save_trace(rd: RunDirectory, trace: dict[str, np.ndarray]) -> None:
-    from qnm_hw.core.atomic import write_atomic
-
     def writer(p: Path) -> None:
         with open(p, "wb") as fh:
             np.savez_compressed(fh, **trace)

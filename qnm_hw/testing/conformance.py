@@ -19,15 +19,19 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from qiskit import QuantumCircuit
+from qiskit.circuit import Parameter
 
+from qnm_hw.agent.guard import default_guard
 from qnm_hw.core.errors import ValidationError
+from qnm_hw.env.layout import ACTIONS, OBS_DIM, OBS_LAYOUT
+from qnm_hw.hardware import neuromorphic, quantum
+from qnm_hw.hardware.neuromorphic import NetworkSpec
 
 
 def _q_backend(backend):
     if isinstance(backend, str):
-        from qnm_hw.hardware.quantum import load_backend
-
-        return load_backend(backend)
+        return quantum.load_backend(backend)
     return backend
 
 
@@ -40,9 +44,6 @@ def check_quantum_backend(backend, *, shots: int = 2000, noisy: bool | None = No
         noisy: Whether outcomes may deviate beyond shot noise (default: from the profile's
             ``device`` option: anything but "none" is noisy).
     """
-    from qiskit import QuantumCircuit
-    from qiskit.circuit import Parameter
-
     b = _q_backend(backend)
     if noisy is None:
         noisy = getattr(b.options, "device", "none") not in (None, "none")
@@ -102,14 +103,11 @@ def check_neuromorphic_backend(
         min_agreement: For a discretising backend, the least argmax agreement with torch-lif.
         n_agents: Agents in the built network.
     """
-    from qnm_hw.env.layout import ACTIONS, OBS_DIM, OBS_LAYOUT
-    from qnm_hw.hardware.neuromorphic import NetworkSpec, default_guard, load_backend
-
-    b = load_backend(backend) if isinstance(backend, str) else backend
+    b = neuromorphic.load_backend(backend) if isinstance(backend, str) else backend
     rng = np.random.default_rng(0)
-    spec = NetworkSpec.random(OBS_DIM, 32, 9, seed=3, guard=False)
+    spec = NetworkSpec.random(OBS_DIM, 32, 9, seed=3)
     x = rng.uniform(0.0, 1.0, (n_agents, OBS_DIM)).astype(np.float32)
-    with load_backend("torch-lif").build(spec, n_agents) as ref_runner:
+    with neuromorphic.load_backend("torch-lif").build(spec, n_agents) as ref_runner:
         ref = ref_runner.decide(x)
     with b.build(spec, n_agents) as runner:
         d = runner.decide(x, raster=True)

@@ -26,7 +26,9 @@ from typing import ClassVar
 import numpy as np
 import pydantic
 
+from qnm_hw.core import registry
 from qnm_hw.core.registry import Availability
+from qnm_hw.hardware import neuromorphic, quantum
 from qnm_hw.hardware.neuromorphic.backend import NeuromorphicBackend, NeuromorphicOptions, Runner
 from qnm_hw.hardware.quantum.backend import QuantumBackend, QuantumOptions
 
@@ -77,18 +79,14 @@ class FaultyQuantumBackend(QuantumBackend):
     Options: ClassVar[type[QuantumOptions]] = FaultyQuantumOptions
 
     def __init__(self, profile, options) -> None:  # noqa: D107
-        from qnm_hw.hardware.quantum import load_backend
-
         super().__init__(profile, options)
-        self.inner = load_backend(options.inner)
+        self.inner = quantum.load_backend(options.inner)
         self.exact = self.inner.exact
         self.faults = _Faults(options)
 
     @classmethod
     def availability(cls, options: FaultyQuantumOptions) -> Availability:
         """Available when the inner backend is."""
-        from qnm_hw.core import registry
-
         return registry.availability(registry.load_profile(options.inner))
 
     @property
@@ -162,13 +160,9 @@ class FaultyNeuromorphicBackend(NeuromorphicBackend):
     @classmethod
     def availability(cls, options: FaultyNeuroOptions) -> Availability:
         """Available when the inner backend is."""
-        from qnm_hw.core import registry
-
         return registry.availability(registry.load_profile(options.inner))
 
     def build(self, spec, n_agents: int) -> Runner:
         """Build the inner backend's runner and wrap it."""
-        from qnm_hw.hardware.neuromorphic import load_backend
-
-        inner = load_backend(self.options.inner).build(spec, n_agents)
+        inner = neuromorphic.load_backend(self.options.inner).build(spec, n_agents)
         return _FaultyRunner(inner, _Faults(self.options), self.options.hang_s)

@@ -7,8 +7,8 @@ from typing import Any
 import pytest
 import torch
 
+from qnm_hw.core.config import RunConfig, load_config
 from qnm_hw.env.config import TINY_KWARGS
-from qnm_hw.runs.config import RunConfig, load_config
 
 
 @pytest.fixture(autouse=True)

@@ -3,11 +3,12 @@
 import numpy as np
 import pytest
 
-from qnm_hw.calibration import read_record, run_calibration
-from qnm_hw.calibration.neuro_jobs import recorded_inputs
-from qnm_hw.calibration.records import shipped_records_dir
+from qnm_hw.agent.guard import guard_for
+from qnm_hw.agent.workload import recorded_inputs
+from qnm_hw.calibration import run_calibration
 from qnm_hw.core.errors import BackendUnavailable, ConfigError
 from qnm_hw.hardware.neuromorphic import NetworkSpec, load_backend
+from qnm_hw.hardware.records import read_record, shipped_records_dir
 from tests.calibration.conftest import write_job, write_profile
 
 
@@ -16,7 +17,9 @@ def small():
     inputs = recorded_inputs(
         {"size": [12, 12, 5], "n_agents": 2, "max_cycles": 10, "episodes": 1, "max_rows": 40}
     )
-    return NetworkSpec.random(inputs.shape[1], 24, seed=3, steps=10), inputs
+    return NetworkSpec.random(
+        inputs.shape[1], 24, 9, seed=3, steps=10, guard=guard_for(inputs.shape[1], 9)
+    ), inputs
 
 
 def test_quantization_picks_the_best_grid_point_and_the_emulator_loads_it(small, tmp_path):

@@ -7,12 +7,13 @@ import pytest
 from qiskit import QuantumCircuit
 from qiskit.transpiler import generate_preset_pass_manager
 
-from qnm_hw.calibration import calibrated_target, load_record, recommend, run_calibration
-from qnm_hw.calibration.records import shipped_records_dir
+from qnm_hw.calibration import recommend, run_calibration
 from qnm_hw.core.errors import ConfigError
 from qnm_hw.hardware.mitigation import ReadoutMitigator
 from qnm_hw.hardware.quantum import load_backend
 from qnm_hw.hardware.quantum.devices import BAD_EDGE, BAD_QUBIT, default_device
+from qnm_hw.hardware.quantum.targets import calibrated_target
+from qnm_hw.hardware.records import load_record, shipped_records_dir
 from tests.calibration.conftest import write_job, write_profile
 
 

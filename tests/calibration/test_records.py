@@ -5,10 +5,15 @@ import json
 
 import pytest
 
-from qnm_hw.calibration import load_record, read_record, validate_record
-from qnm_hw.calibration.records import MAX_RECORD_BYTES, shipped_records_dir
 from qnm_hw.core.errors import ConfigError, FileFormatError
 from qnm_hw.hardware.quantum import load_backend
+from qnm_hw.hardware.records import (
+    MAX_RECORD_BYTES,
+    load_record,
+    read_record,
+    shipped_records_dir,
+    validate_record,
+)
 from tests.conftest import assert_clean_user_error
 
 SHIPPED = shipped_records_dir() / "aer-noisy.json"

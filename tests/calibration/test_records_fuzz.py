@@ -5,8 +5,8 @@ import math
 
 from hypothesis import HealthCheck, given, settings
 
-from qnm_hw.calibration import read_record, validate_record
 from qnm_hw.core.errors import UserError
+from qnm_hw.hardware.records import read_record, validate_record
 from tests.conftest import ROOT
 from tests.fuzz_mutations import FUZZ_CASES, mutated
 

@@ -5,8 +5,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from qnm_hw.core.config import RunConfig, load_config
 from qnm_hw.core.errors import ConfigError
-from qnm_hw.runs.config import RunConfig, load_config
 
 
 def test_paper_preset_has_every_setting_of_the_paper():

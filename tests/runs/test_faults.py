@@ -3,7 +3,7 @@
 import csv
 
 from qnm_hw.core import registry
-from qnm_hw.runs.config import load_config
+from qnm_hw.core.config import load_config
 from qnm_hw.runs.driver import train
 from tests.runs.conftest import write_tiny
 

@@ -5,8 +5,9 @@ import numpy as np
 import pytest
 import torch
 
+from qnm_hw.core.checkpoint import Checkpoint
 from qnm_hw.core.errors import FileFormatError
-from qnm_hw.runs.directory import Checkpoint, RunDirectory, RunLocked
+from qnm_hw.runs.directory import RunDirectory, RunLocked
 
 
 def _ckpt(v: float) -> Checkpoint:

@@ -30,6 +30,8 @@ from dataclasses import dataclass
 from multiprocessing import get_context
 from typing import Any, ClassVar
 
+import torch
+
 from qnm_hw.core.errors import BackendUnavailable, UserError
 
 EXECUTORS = ("sequential", "local", "ray")
@@ -95,7 +97,6 @@ def _init_worker() -> None:
     # Set before torch is imported in this fresh (spawned) process, so it takes effect.
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     os.environ.setdefault("MKL_NUM_THREADS", "1")
-    import torch
 
     torch.set_num_threads(1)
 
@@ -164,7 +165,7 @@ class RayExecutor(Executor):
 
     def _connect(self) -> bool:
         """Connect or start a cluster; True when this call started it (and must stop it)."""
-        import ray
+        import ray  # optional [ray] extra
 
         if ray.is_initialized():
             return False
@@ -187,8 +188,8 @@ class RayExecutor(Executor):
         self, fn: TaskFn, tasks: Sequence[Any], on_result: ResultFn | None = None
     ) -> list[Outcome]:
         """Submit every task, then collect them as they finish."""
-        import ray
-        from ray.exceptions import RayError, RayTaskError
+        import ray  # optional [ray] extra
+        from ray.exceptions import RayError, RayTaskError  # optional [ray] extra
 
         started = self._connect()
         try:

@@ -13,16 +13,11 @@ from typing import Any
 
 import numpy as np
 
+from qnm_hw.evaluation.plots import plt, save_figure
+
 
 def comparison_figure(result: dict[str, Any], path: str | Path) -> Path:
     """Draw ``result`` (:func:`~qnm_hw.evaluation.compare.runner.analyse` output) as a PNG."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from qnm_hw.evaluation.plots import save_figure
-
     metrics, algos, ref = result["metrics"], result["algos"], result["reference"]
     cols = min(4, len(metrics))
     rows = math.ceil(len(metrics) / cols)

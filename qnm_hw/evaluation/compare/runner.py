@@ -29,9 +29,13 @@ from typing import Any
 
 import numpy as np
 
+from qnm_hw.agent.information import entropy_reduction_rate
+from qnm_hw.algorithms.base import algorithm_names
 from qnm_hw.core.atomic import write_bytes_atomic, write_json_atomic
+from qnm_hw.core.config import load_config
 from qnm_hw.core.errors import UserError
 from qnm_hw.evaluation.compare.executors import EXECUTORS, Outcome, make_executor
+from qnm_hw.evaluation.compare.figure import comparison_figure
 from qnm_hw.evaluation.compare.statistics import holm, summarize, wilcoxon_paired
 from qnm_hw.evaluation.compare.tasks import RunTask, check_compatible, run_task
 
@@ -89,8 +93,6 @@ def parse_algos(text: str) -> list[str]:
     Raises:
         UserError: an empty list or an unknown name (the message lists the known ones).
     """
-    from qnm_hw.algorithms.base import algorithm_names
-
     names = [a.strip() for a in text.split(",") if a.strip()]
     if not names:
         raise UserError("--algos is empty; give a comma-separated list such as hybrid,qmix,vdn")
@@ -132,8 +134,6 @@ def plan_tasks(
     Raises:
         UserError: bad seeds or any config error, before anything runs.
     """
-    from qnm_hw.runs.config import load_config
-
     if not 1 <= seeds <= MAX_SEEDS:
         raise UserError(f"--seeds must be between 1 and {MAX_SEEDS}, got {seeds}")
     rows = list(dict.fromkeys([*algos, *REFERENCE_ROWS]))
@@ -222,8 +222,6 @@ def _num(value: str | None) -> float:
 
 def run_metrics(run_dir: str | Path) -> dict[str, float]:
     """The compared metrics of one finished run (NaN where the algorithm has no such value)."""
-    from qnm_hw.agent.information import entropy_reduction_rate
-
     run_dir = Path(run_dir)
     evals = _read_rows(run_dir / "eval.csv")
     last = max(int(_num(r["after_episode"])) for r in evals)
@@ -271,8 +269,6 @@ def analyse(
         bootstrap_reps: Bootstrap resamples per interval.
         bootstrap_seed: Seed of the bootstrap (so the CIs are reproducible).
     """
-    from qnm_hw.evaluation.compare.figure import comparison_figure
-
     out = Path(out)
     values = collect(out, algos, seeds)
     summaries: dict[str, dict[str, Any]] = {}

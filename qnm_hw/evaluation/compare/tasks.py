@@ -10,13 +10,19 @@ resumable on its own (``qnm-hw resume --run DIR/runs/ALGO/seed-K``).
 
 from __future__ import annotations
 
+import json
 import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import torch
+
+from qnm_hw.core.config import load_config, read_config_file
 from qnm_hw.core.errors import FileFormatError, UserError
+from qnm_hw.runs.directory import RunDirectory
+from qnm_hw.runs.driver import train
 
 
 @dataclass(frozen=True)
@@ -43,8 +49,6 @@ def final_tag(episodes: int) -> str:
 
 def is_finished(run_dir: str | Path, episodes: int) -> bool:
     """Whether the run's final checkpoint exists and verifies."""
-    from qnm_hw.runs.directory import RunDirectory
-
     rd = RunDirectory(run_dir)
     tag = final_tag(episodes)
     if tag not in rd.checkpoint_tags() or not (rd.path / "eval.csv").is_file():
@@ -57,14 +61,11 @@ def is_finished(run_dir: str | Path, episodes: int) -> bool:
 
 
 def _same_config(run_dir: Path, wanted: dict[str, Any]) -> bool:
-    from qnm_hw.runs.config import read_config_file
-
     saved = read_config_file(run_dir / "config.toml")
     return _normalise(saved) == _normalise(wanted)
 
 
 def _normalise(data: dict[str, Any]) -> Any:
-    import json
 
     # TOML has no tuples; compare through JSON so [1, 2] == (1, 2).
     return json.loads(json.dumps(data, sort_keys=True, default=list))
@@ -76,8 +77,6 @@ def check_compatible(task: RunTask) -> bool:
     Raises:
         UserError: the folder holds a run with a different config.
     """
-    from qnm_hw.runs.directory import RunDirectory
-
     out = Path(task.out)
     partial = (out / "config.toml").is_file() and bool(RunDirectory(out).checkpoint_tags())
     if partial and not _same_config(out, task.config):
@@ -97,11 +96,6 @@ def run_task(task: RunTask) -> dict[str, Any]:
     Raises:
         UserError: the folder holds a run with a different config (choose another ``--out``).
     """
-    import torch
-
-    from qnm_hw.runs.config import load_config
-    from qnm_hw.runs.driver import train
-
     torch.set_num_threads(1)  # one core per run: the executor parallelises across runs
     t0 = time.perf_counter()
     out = Path(task.out)

@@ -54,7 +54,7 @@ def extrapolation_weights(scale_factors: Sequence[float], order: int) -> np.ndar
 
 def extrapolate(scale_factors: Sequence[float], values: np.ndarray, order: int) -> np.ndarray:
     """Zero-noise values ``[B]`` from ``values [B, S]`` (mitiq's ``PolyFactory.extrapolate``)."""
-    from mitiq.zne.inference import PolyFactory
+    from mitiq.zne.inference import PolyFactory  # mitiq imports Cirq (~2 s); only ZNE needs it
 
     vals = np.atleast_2d(np.asarray(values, dtype=np.float64))
     return np.array(
@@ -74,7 +74,10 @@ def split_measurements(isa: QuantumCircuit) -> tuple[QuantumCircuit, list[int]]:
 
 def fold(body: QuantumCircuit, scale: float, method: str, seed: int) -> QuantumCircuit:
     """Fold a measurement-free circuit by ``scale`` with mitiq (returns a Qiskit circuit)."""
-    from mitiq.zne.scaling import fold_gates_at_random, fold_global
+    from mitiq.zne.scaling import (
+        fold_gates_at_random,
+        fold_global,
+    )  # mitiq imports Cirq (~2 s); only ZNE needs it
 
     if method == "gates_at_random":
         return fold_gates_at_random(body, scale, seed=seed)

@@ -1,9 +1,9 @@
 """Neuromorphic module: one spiking Q-network description, many simulators, NIR export.
 
-* :class:`NetworkSpec` (``spec.py``) — the network every backend runs; :func:`default_guard`.
+* :class:`NetworkSpec` (``spec.py``) — the network every backend runs, with its guard
+  population (:class:`GuardSpec`; the forest guard is built in :mod:`qnm_hw.agent.guard`).
 * :func:`load_backend` — a neuromorphic backend by profile name (``torch-lif``, ``nengo-cpu``,
   ``loihi-emu``, ``loihi``) or path; ``backend.build(spec, n_agents).decide(inputs)``.
-* ``learner.py`` — :class:`SpikingQNetwork` and :class:`SpikingDQN` (surrogate-gradient BPTT).
 * ``nir_io.py`` — NIR export/import; ``energy.py`` — energy-per-decision model.
 """
 
@@ -11,8 +11,9 @@ from __future__ import annotations
 
 import os
 
+from qnm_hw.core.registry import create_backend
 from qnm_hw.hardware.neuromorphic.backend import Decision, NeuromorphicBackend, Runner
-from qnm_hw.hardware.neuromorphic.spec import GuardSpec, NetworkSpec, default_guard
+from qnm_hw.hardware.neuromorphic.spec import GuardSpec, NetworkSpec
 
 
 def load_backend(name_or_path: str | os.PathLike[str]) -> NeuromorphicBackend:
@@ -22,8 +23,6 @@ def load_backend(name_or_path: str | os.PathLike[str]) -> NeuromorphicBackend:
         ConfigError: unknown or malformed profile, or not a neuromorphic one.
         BackendUnavailable: it cannot run here (the message names what is missing).
     """
-    from qnm_hw.core.registry import create_backend
-
     backend = create_backend(name_or_path, "neuromorphic")
     assert isinstance(backend, NeuromorphicBackend)
     return backend
@@ -35,6 +34,5 @@ __all__ = [
     "NetworkSpec",
     "NeuromorphicBackend",
     "Runner",
-    "default_guard",
     "load_backend",
 ]

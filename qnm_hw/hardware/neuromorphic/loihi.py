@@ -45,12 +45,16 @@ from typing import ClassVar, Literal
 
 import numpy as np
 import pydantic
+from nengo_loihi.builder.discretize import BIAS_MAN_MAX, BIAS_MAX
+from nengo_loihi.neurons import loihi_lif_rates
 
 from qnm_hw.core.errors import ConfigError, FileFormatError
 from qnm_hw.core.registry import Availability
 from qnm_hw.hardware.neuromorphic.backend import NeuromorphicBackend, NeuromorphicOptions, Runner
+from qnm_hw.hardware.neuromorphic.nengo_cpu import state_arrays
 from qnm_hw.hardware.neuromorphic.nengo_net import lif_type, nengo, quiet_import
 from qnm_hw.hardware.neuromorphic.spec import NetworkSpec
+from qnm_hw.hardware.records import load_record, resolve_record_path
 
 
 class LoihiOptions(NeuromorphicOptions):
@@ -114,8 +118,6 @@ def _load_scales(opts: LoihiOptions) -> dict[str, float]:
 
 def loihi_rate(J: np.ndarray, tau_rc: float, tau_ref: float, dt: float) -> np.ndarray:
     """Loihi LIF rate for constant current J (nengo_loihi's own rate model of its chip)."""
-    from nengo_loihi.neurons import loihi_lif_rates
-
     J = np.asarray(J, dtype=np.float64)
     return loihi_lif_rates(nengo.LIF(tau_rc=tau_rc, tau_ref=tau_ref), J, 1.0, 0.0, dt)
 
@@ -283,8 +285,6 @@ class LoihiRunner(Runner):
         if bias_mode:
             self._index_compartments()
         elif "host" in self.sim.sims:
-            from qnm_hw.hardware.neuromorphic.nengo_cpu import state_arrays
-
             self._host_state = state_arrays(self.sim.sims["host"])
         else:
             self._host_state = []
@@ -320,8 +320,6 @@ class LoihiRunner(Runner):
     @staticmethod
     def _to_bias(values: np.ndarray) -> np.ndarray:
         """Real bias (already times b_scale) -> Loihi integer bias (12-bit mantissa, exp)."""
-        from nengo_loihi.builder.discretize import BIAS_MAN_MAX, BIAS_MAX
-
         v = np.clip(np.round(values), -BIAS_MAX, BIAS_MAX)
         r = np.maximum(np.abs(v) / BIAS_MAN_MAX, 1)
         exp = np.ceil(np.log2(r))
@@ -412,7 +410,6 @@ class LoihiBackend(NeuromorphicBackend):
         opts = self.options
         if not opts.calibration:
             return opts
-        from qnm_hw.calibration.records import load_record, resolve_record_path
 
         path = resolve_record_path(opts.calibration, self.profile.source)
         rec = load_record(path, self, force=opts.accept_stale_calibration)

@@ -5,6 +5,8 @@ from __future__ import annotations
 from typing import ClassVar
 
 import numpy as np
+from nengo.builder.neurons import SimNeurons
+from nengo.builder.processes import SimProcess
 
 from qnm_hw.hardware.neuromorphic.backend import NeuromorphicBackend, NeuromorphicOptions, Runner
 from qnm_hw.hardware.neuromorphic.nengo_net import (
@@ -34,9 +36,6 @@ def _writable(arr: np.ndarray) -> np.ndarray:
 
 def state_arrays(sim: nengo.Simulator) -> list[np.ndarray]:
     """The arrays holding a simulator's dynamic state: neuron and synapse states and outputs."""
-    from nengo.builder.neurons import SimNeurons
-    from nengo.builder.processes import SimProcess
-
     seen, arrays = set(), []
     for op in sim._step_order:
         if isinstance(op, SimNeurons | SimProcess):

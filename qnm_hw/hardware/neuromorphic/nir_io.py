@@ -24,7 +24,7 @@ window), decoding (affine map of output spike counts), the discretisation (Nengo
 hold, synapse after neurons), quantisation (none: float32) and the format version. A graph
 from another tool has no such metadata and imports with the NIR semantics: no refractory period
 (``tau_ref = 0``), no voltage floor (``min_voltage = -inf``), ``dt = 1 ms``, 20 steps, Q = counts
-(each overridable through ``from_nir(path, **defaults)``).
+(each overridable through ``read_spec(path, **defaults)``).
 
 Reading never executes code from the file: h5py reads data only; the file is checked to be HDF5
 with no external or soft links and bounded sizes before ``nir.read`` parses it, and the graph is

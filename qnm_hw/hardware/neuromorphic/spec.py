@@ -36,13 +36,11 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from qnm_hw.core.errors import ValidationError
-from qnm_hw.env.layout import DIRECTION_ACTIONS, DIRECTIONS, N_ACTIONS, OBS_DIM, OBS_LAYOUT
 
 #: Bump when the meaning of a field changes; stored in exported NIR files.
 SPEC_FORMAT_VERSION = 1
@@ -101,72 +99,6 @@ class GuardSpec:
         return GuardSpec(
             self.w_in.copy(), self.gain.copy(), self.bias.copy(), self.w_out.copy(), self.labels
         )
-
-
-def default_guard(
-    n_in: int,
-    n_out: int = N_ACTIONS,
-    *,
-    proximity_threshold: float = 0.6,
-    velocity_threshold: float = 0.9,
-    gain: float = 1000.0,
-) -> GuardSpec:
-    """The guard for inputs that begin with the ``forest_uav_v0`` observation (OBS_LAYOUT).
-
-    Eighteen guard neurons: for each direction ``k`` of DIRECTIONS, one driven by
-    ``obstacle_proximity[k]``, one by ``nofly_proximity[k]`` and one by the velocity component
-    along that direction (``+v`` for x+/y+/z+, ``-v`` for x-/y-/z-); each inhibits the output of
-    action ``DIRECTION_ACTIONS[k]``. A neuron fires when its input exceeds its threshold:
-    ``J = gain * (u - threshold) + 1``. Proximity is ``1 - d/(r+1)``, so the default 0.6 blocks a
-    move into an adjacent cell (d = 1) for sensor radius r >= 2; the velocity threshold 0.9 blocks
-    accelerating further at 90% of v_max. With gain 1000 a neuron fires in the first step once its
-    input is 0.02 above threshold, before any hidden-layer spike can reach the output.
-
-    The inhibitory weights here are placeholders (-1); :meth:`NetworkSpec.with_guard` sizes them
-    to the output weights they must overpower.
-
-    Args:
-        n_in: Input width; the first OBS_DIM inputs must be the observation.
-        n_out: Output width (the 9 actions of ACTIONS).
-        proximity_threshold: Proximity above which a move in that direction is blocked.
-        velocity_threshold: Normalised velocity above which accelerating further is blocked.
-        gain: Guard neuron gain (steepness of the threshold).
-
-    Raises:
-        ValidationError: ``n_in < OBS_DIM`` or ``n_out`` too small for the direction actions.
-    """
-    if n_in < OBS_DIM:
-        raise ValidationError(
-            f"default_guard needs inputs that start with the {OBS_DIM}-wide observation "
-            f"(OBS_LAYOUT), got n_in={n_in}; pass guard=None for other inputs"
-        )
-    if n_out <= max(DIRECTION_ACTIONS):
-        raise ValidationError(f"default_guard needs n_out > {max(DIRECTION_ACTIONS)}, got {n_out}")
-    if not (0.0 < proximity_threshold < 1.0 and 0.0 < velocity_threshold < 1.0):
-        raise ValidationError("guard thresholds must lie in (0, 1)")
-    obst = OBS_LAYOUT["obstacle_proximity"].start
-    nofly = OBS_LAYOUT["nofly_proximity"].start
-    vel = OBS_LAYOUT["velocity"].start
-    rows, thresholds, targets, labels = [], [], [], []
-    for k, name in enumerate(DIRECTIONS):
-        for source, index, sign, thr in (
-            ("obstacle", obst + k, 1.0, proximity_threshold),
-            ("nofly", nofly + k, 1.0, proximity_threshold),
-            # DIRECTIONS alternate +/- per axis: x+, x-, y+, y-, z+, z-.
-            ("velocity", vel + k // 2, 1.0 if k % 2 == 0 else -1.0, velocity_threshold),
-        ):
-            row = np.zeros(n_in, dtype=np.float32)
-            row[index] = sign
-            rows.append(row)
-            thresholds.append(thr)
-            targets.append(DIRECTION_ACTIONS[k])
-            labels.append(f"{source}:{name}")
-    n_guard = len(rows)
-    g = np.full(n_guard, gain, dtype=np.float32)
-    bias = (1.0 - g * np.asarray(thresholds, dtype=np.float32)).astype(np.float32)
-    w_out = np.zeros((n_out, n_guard), dtype=np.float32)
-    w_out[np.asarray(targets), np.arange(n_guard)] = -1.0
-    return GuardSpec(np.stack(rows), g, bias, w_out, tuple(labels))
 
 
 def guard_inhibition(
@@ -280,11 +212,11 @@ class NetworkSpec:
     def random(
         cls,
         n_in: int,
-        n_hidden: int = 128,
-        n_out: int = N_ACTIONS,
+        n_hidden: int,
+        n_out: int,
         seed: int = 0,
         *,
-        guard: bool | None = None,
+        guard: GuardSpec | None = None,
         **params: Any,
     ) -> NetworkSpec:
         """A random network whose neurons fire at useful rates for inputs in [-1, 1].
@@ -294,8 +226,7 @@ class NetworkSpec:
             n_hidden: Hidden layer size.
             n_out: Output layer size.
             seed: RNG seed.
-            guard: Attach :func:`default_guard`; None = when the inputs start with the
-                observation (``n_in >= OBS_DIM`` and ``n_out == N_ACTIONS``).
+            guard: A guard to attach (:meth:`with_guard` sizes its inhibition); None = none.
             **params: Other fields (tau_rc, dt, steps, ...).
         """
         rng = np.random.default_rng(seed)
@@ -309,8 +240,7 @@ class NetworkSpec:
             gain_out=np.full(n_out, 1.0, dtype=f),
             **params,
         )
-        use_guard = (n_in >= OBS_DIM and n_out == N_ACTIONS) if guard is None else guard
-        return spec.with_guard(default_guard(n_in, n_out)) if use_guard else spec
+        return spec.with_guard(guard) if guard is not None else spec
 
     def replace(self, **changes: Any) -> NetworkSpec:
         """A copy with some fields replaced (arrays are copied, never shared)."""
@@ -456,15 +386,3 @@ class NetworkSpec:
         return x
 
     # ----------------------------------------------------------------------------- files
-    def to_nir(self, path: str | Path) -> Path:
-        """Write this network as a NIR graph (HDF5), atomically. See :mod:`nir_io`."""
-        from qnm_hw.hardware.neuromorphic.nir_io import write_spec
-
-        return write_spec(self, path)
-
-    @classmethod
-    def from_nir(cls, path: str | Path, **defaults: Any) -> NetworkSpec:
-        """Read and validate a NIR graph written here or by another tool. See :mod:`nir_io`."""
-        from qnm_hw.hardware.neuromorphic.nir_io import read_spec
-
-        return read_spec(path, **defaults)

@@ -25,12 +25,19 @@ from typing import ClassVar, Literal
 import numpy as np
 import pydantic
 from qiskit import QuantumCircuit
+from qiskit.circuit import Gate
+from qiskit.quantum_info import Kraus
 from qiskit.transpiler import Target
+from qiskit_aer import AerSimulator
+from qiskit_aer.noise import NoiseModel, QuantumError, ReadoutError
+from qiskit_aer.noise.device import basic_device_gate_errors
 
 from qnm_hw.core.errors import ConfigError, ValidationError
 from qnm_hw.core.registry import Availability
 from qnm_hw.hardware.quantum.backend import QuantumBackend, QuantumOptions
 from qnm_hw.hardware.quantum.devices import Device, resolve_device
+from qnm_hw.hardware.quantum.targets import calibrated_target
+from qnm_hw.hardware.records import load_record, resolve_record_path
 
 
 class AerOptions(QuantumOptions):
@@ -74,18 +81,12 @@ def noise_model_from_device(device: Device, *, as_kraus: bool = True):
     every ``run`` (measured here: 170 ms of a 240 ms noisy run of 10 parameter sets). Readout
     errors are the device's confusion matrices, set with ``add_readout_error``.
     """
-    from qiskit.quantum_info import Kraus
-    from qiskit_aer.noise import NoiseModel, QuantumError, ReadoutError
-    from qiskit_aer.noise.device import basic_device_gate_errors
-
     target = device.target
     # Without T1/T2 (a calibration record may omit them) there is no thermal relaxation.
     relax = target.qubit_properties is not None
     if not as_kraus:
         nm = NoiseModel.from_backend(device.backend, readout_error=False, thermal_relaxation=relax)
     else:
-        from qiskit.circuit import Gate
-
         basis = [
             n for n in target.operation_names if isinstance(target.operation_from_name(n), Gate)
         ]
@@ -132,7 +133,6 @@ class AerBackend(QuantumBackend):
 
     def __init__(self, profile, options: AerOptions) -> None:  # noqa: D107
         super().__init__(profile, options)
-        from qiskit_aer import AerSimulator
 
         self.device: Device | None = resolve_device(options.device)
         sim_opts = {"method": options.method}
@@ -154,8 +154,6 @@ class AerBackend(QuantumBackend):
         self.device_target = self._target
         self.calibration_record: dict | None = None
         if options.calibration:
-            from qnm_hw.calibration.records import load_record, resolve_record_path
-
             if self.device is None:
                 raise ConfigError(
                     f"{profile.name}: a calibration record needs a device (set device); the "
@@ -166,8 +164,6 @@ class AerBackend(QuantumBackend):
 
     def apply_calibration(self, record: dict) -> None:
         """Use a (validated) calibration record from now on: mitigation and compile Target."""
-        from qnm_hw.hardware.quantum.targets import calibrated_target
-
         self.calibration_record = record
         self._target = calibrated_target(self.device_target, record)
         self._compiled.clear()

@@ -36,6 +36,7 @@ from qiskit.transpiler import Target, generate_preset_pass_manager
 
 from qnm_hw.core.errors import ValidationError
 from qnm_hw.core.registry import Backend, BackendOptions
+from qnm_hw.hardware.mitigation.stack import estimate_expectation
 from qnm_hw.hardware.quantum.preprocess import (
     Task,
     check_circuit,
@@ -339,8 +340,6 @@ class QuantumBackend(Backend):
         Returns:
             An :class:`~qnm_hw.hardware.mitigation.stack.ExpectationResult` (arrays over the batch).
         """
-        from qnm_hw.hardware.mitigation.stack import estimate_expectation
-
         qc = check_circuit(circuit, self.target.num_qubits)
         task = check_task(
             qc,

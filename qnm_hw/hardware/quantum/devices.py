@@ -171,7 +171,7 @@ def default_device(seed: int = DEFAULT_SEED) -> Device:
 def fake_device(name: str) -> Device:
     """A ``qiskit_ibm_runtime.fake_provider`` device by class name, e.g. ``FakeGuadalupeV2``."""
     try:
-        from qiskit_ibm_runtime import fake_provider
+        from qiskit_ibm_runtime import fake_provider  # optional [ibm] extra
     except ImportError:
         raise ConfigError(
             f"device {name!r} needs qiskit-ibm-runtime (pip install 'qnm-hw[ibm]')"

@@ -141,7 +141,7 @@ class IBMRuntimeBackend(QuantumBackend):
         self._journal = Path(options.journal) if options.journal else None
         self.service = None
         if options.local_fake_backend:
-            from qiskit_ibm_runtime import fake_provider
+            from qiskit_ibm_runtime import fake_provider  # optional [ibm] extra
 
             cls = getattr(fake_provider, options.local_fake_backend, None)
             if not isinstance(cls, type):
@@ -155,8 +155,10 @@ class IBMRuntimeBackend(QuantumBackend):
 
     @staticmethod
     def _connect(options: IBMRuntimeOptions):
-        from qiskit_ibm_runtime import QiskitRuntimeService
-        from qiskit_ibm_runtime.accounts.exceptions import AccountNotFoundError
+        from qiskit_ibm_runtime import QiskitRuntimeService  # optional [ibm] extra
+        from qiskit_ibm_runtime.accounts.exceptions import (
+            AccountNotFoundError,
+        )  # optional [ibm] extra
 
         token = os.environ.get("QISKIT_IBM_TOKEN") or None
         kwargs: dict[str, Any] = {"channel": options.channel}
@@ -200,7 +202,7 @@ class IBMRuntimeBackend(QuantumBackend):
         if self.options.mode == "job":
             return self.device
         if self._mode_obj is None:
-            from qiskit_ibm_runtime import Batch, Session
+            from qiskit_ibm_runtime import Batch, Session  # optional [ibm] extra
 
             kind = Batch if self.options.mode == "batch" else Session
             self._mode_obj = kind(backend=self.device)
@@ -252,7 +254,7 @@ class IBMRuntimeBackend(QuantumBackend):
     def _run_counts(
         self, items: Sequence[tuple[QuantumCircuit, np.ndarray]], shots: Sequence[int]
     ) -> list[np.ndarray]:
-        from qiskit_ibm_runtime.executor_sampler import Sampler
+        from qiskit_ibm_runtime.executor_sampler import Sampler  # optional [ibm] extra
 
         pubs = [
             (circ, vals if circ.num_parameters else None, int(s))

@@ -7,7 +7,7 @@ import shutil
 import pytest
 import torch
 
-from qnm_hw.runs.config import load_config
+from qnm_hw.core.config import load_config
 from tests.runs.conftest import write_tiny
 
 

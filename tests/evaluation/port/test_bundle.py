@@ -13,6 +13,7 @@ from qnm_hw.core.errors import FileFormatError, UserError
 from qnm_hw.env.layout import OBS_DIM
 from qnm_hw.evaluation.bundle import FILES, export_bundle, load_bundle
 from qnm_hw.hardware.neuromorphic import NetworkSpec
+from qnm_hw.hardware.neuromorphic.nir_io import write_spec
 from tests.conftest import assert_clean_user_error
 
 
@@ -94,9 +95,9 @@ def _traversal(b):
 
 
 def _wrong_network(b):
-    spec = NetworkSpec.random(30, 8, seed=1)
+    spec = NetworkSpec.random(30, 8, 9, seed=1)
     (b / "network.nir").unlink()
-    spec.to_nir(b / "network.nir")
+    write_spec(spec, b / "network.nir")
     _rehash(b, "network.nir")
 
 

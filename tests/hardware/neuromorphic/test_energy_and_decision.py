@@ -22,7 +22,7 @@ def test_decision_fields_known_answer():
 
 
 def test_energy_known_answer():
-    spec = NetworkSpec.random(3, 4, 2, seed=0, guard=False)
+    spec = NetworkSpec.random(3, 4, 2, seed=0)
     d = make_decision(spec, np.array([[3, 1]]), np.array([10]), np.array([0]), t0=0.0)
     c = ENERGY_CONSTANTS["loihi"]
     k = ENERGY_CONSTANTS["cpu_dense"]

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 from neuro_helpers import observations
 
+from qnm_hw.agent.guard import guard_for
 from qnm_hw.hardware.neuromorphic import NetworkSpec, load_backend
 from qnm_hw.hardware.neuromorphic.numpy_lif import numpy_window
 
@@ -24,7 +25,7 @@ def nengo_runner_factory():
 
 @pytest.mark.parametrize("seed,n_in", [(1, 41), (2, 41), (3, 7)])
 def test_torch_and_numpy_equal_nengo(seed, n_in, nengo_runner_factory):
-    spec = NetworkSpec.random(n_in, 64, 9, seed=seed)
+    spec = NetworkSpec.random(n_in, 64, 9, seed=seed, guard=guard_for(n_in, 9))
     assert (spec.guard is not None) == (n_in == 41)
     rng = np.random.default_rng(seed)
     ng = nengo_runner_factory(spec, 10)
@@ -46,7 +47,7 @@ def test_float32_agrees_99(nengo_runner_factory):
     from qnm_hw.core.registry import load_profile
     from qnm_hw.hardware.neuromorphic.torch_lif import TorchLIFBackend, TorchLIFOptions
 
-    spec = NetworkSpec.random(41, 128, 9, seed=4)
+    spec = NetworkSpec.random(41, 128, 9, seed=4, guard=guard_for(41, 9))
     rng = np.random.default_rng(4)
     x = observations(rng, 200)
     ng = nengo_runner_factory(spec, 200)
@@ -59,7 +60,7 @@ def test_float32_agrees_99(nengo_runner_factory):
 
 
 def test_update_weights_in_place(nengo_runner_factory):
-    spec = NetworkSpec.random(41, 64, 9, seed=5)
+    spec = NetworkSpec.random(41, 64, 9, seed=5, guard=guard_for(41, 9))
     x = observations(np.random.default_rng(5), 10)
     ng = nengo_runner_factory(spec, 10)
     tl = load_backend("torch-lif").build(spec, 10)

@@ -4,15 +4,16 @@ import numpy as np
 import pytest
 from neuro_helpers import observations
 
+from qnm_hw.agent.guard import default_guard
 from qnm_hw.env.layout import ACTIONS, DIRECTION_ACTIONS, DIRECTIONS, OBS_LAYOUT
-from qnm_hw.hardware.neuromorphic import NetworkSpec, default_guard, load_backend
+from qnm_hw.hardware.neuromorphic import NetworkSpec, load_backend
 
 XP = ACTIONS.index("x+")
 
 
 def tempting_spec():
     """A network that picks x+ most of the time when unguarded."""
-    spec = NetworkSpec.random(41, 64, 9, seed=11, guard=False)
+    spec = NetworkSpec.random(41, 64, 9, seed=11)
     w_out = spec.w_out.copy()
     w_out[XP] = np.abs(w_out[XP]) * 2.0
     b_out = spec.b_out.copy()

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 from neuro_helpers import observations, teacher
 
+from qnm_hw.agent.guard import guard_for
 from qnm_hw.agent.learner import margin_finetune
 from qnm_hw.core.errors import BackendUnavailable, ConfigError
 from qnm_hw.core.registry import load_profile
@@ -18,7 +19,11 @@ def trained():
     rng = np.random.default_rng(7)
     train, test = observations(rng, 512), observations(rng, 200)
     spec = margin_finetune(
-        NetworkSpec.random(41, 128, 9, seed=1), train, teacher(train), iters=250, margin=3.0
+        NetworkSpec.random(41, 128, 9, seed=1, guard=guard_for(41, 9)),
+        train,
+        teacher(train),
+        iters=250,
+        margin=3.0,
     )
     return spec, test
 
@@ -48,7 +53,7 @@ def test_mapping_beats_naive(trained):
 
 
 def test_emulator_is_discretised_and_reused():
-    spec = NetworkSpec.random(41, 32, 9, seed=2)
+    spec = NetworkSpec.random(41, 32, 9, seed=2, guard=guard_for(41, 9))
     with load_backend("loihi-emu").build(spec, 3) as r:
         assert r.sim.sims["emulator"].block_info.dtype == np.int32  # integer Loihi state
         x = observations(np.random.default_rng(0), 3)

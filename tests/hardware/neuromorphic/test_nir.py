@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 from neuro_helpers import observations
 
+from qnm_hw.agent.guard import guard_for
 from qnm_hw.core.errors import FileFormatError
 from qnm_hw.hardware.neuromorphic import NetworkSpec, load_backend
-from qnm_hw.hardware.neuromorphic.nir_io import to_graph
+from qnm_hw.hardware.neuromorphic.nir_io import read_spec, to_graph, write_spec
 
 
 def _node_arrays(node):
@@ -18,8 +19,10 @@ def _node_arrays(node):
 
 
 def test_round_trip_through_nir_read(tmp_path):
-    spec = NetworkSpec.random(41, 32, 9, seed=1, decode_scale=0.5, decode_offset=-1.0)
-    path = spec.to_nir(tmp_path / "net.nir")
+    spec = NetworkSpec.random(
+        41, 32, 9, seed=1, decode_scale=0.5, decode_offset=-1.0, guard=guard_for(41, 9)
+    )
+    path = write_spec(spec, tmp_path / "net.nir")
     written = to_graph(spec)
     graph = nir.read(path)
     assert set(graph.nodes) == set(written.nodes)
@@ -32,7 +35,7 @@ def test_round_trip_through_nir_read(tmp_path):
             np.testing.assert_array_equal(np.asarray(a[k]), np.asarray(b[k]), err_msg=f"{name}.{k}")
     assert graph.metadata == written.metadata
     assert graph.metadata["format_version"] == 1 and graph.metadata["steps"] == 20
-    back = NetworkSpec.from_nir(path)
+    back = read_spec(path)
     for f in ("w_hidden", "b_hidden", "gain_hidden", "w_out", "b_out", "gain_out"):
         np.testing.assert_array_equal(getattr(back, f), getattr(spec, f))
     np.testing.assert_array_equal(back.guard.w_out, spec.guard.w_out)
@@ -83,7 +86,7 @@ def test_foreign_graph_runs_on_every_backend(tmp_path):
     rng = np.random.default_rng(0)
     path = tmp_path / "foreign.nir"
     nir.write(path, foreign_graph(rng))
-    spec = NetworkSpec.from_nir(path)
+    spec = read_spec(path)
     # NIR semantics: no refractory period, no voltage floor; w_in and threshold folded into gain.
     assert spec.tau_ref == 0.0 and spec.min_voltage == -np.inf and spec.guard is None
     np.testing.assert_allclose(spec.gain_hidden, 3.0 * 1.5 / 1.2, rtol=1e-6)
@@ -98,7 +101,7 @@ def test_foreign_graph_runs_on_every_backend(tmp_path):
 
 
 def _write_graph(tmp_path, mutate):
-    spec = NetworkSpec.random(41, 8, 9, seed=2)
+    spec = NetworkSpec.random(41, 8, 9, seed=2, guard=guard_for(41, 9))
     g = to_graph(spec)
     mutate(g)
     path = tmp_path / "bad.nir"
@@ -110,16 +113,18 @@ def test_rejects_pickle_renamed(tmp_path):
     path = tmp_path / "evil.nir"
     path.write_bytes(pickle.dumps({"weights": [1, 2, 3]}))
     with pytest.raises(FileFormatError, match="not an HDF5"):
-        NetworkSpec.from_nir(path)
+        read_spec(path)
 
 
 def test_rejects_truncated(tmp_path):
-    good = NetworkSpec.random(41, 32, 9, seed=1).to_nir(tmp_path / "good.nir")
+    good = write_spec(
+        NetworkSpec.random(41, 32, 9, seed=1, guard=guard_for(41, 9)), tmp_path / "good.nir"
+    )
     data = good.read_bytes()
     path = tmp_path / "cut.nir"
     path.write_bytes(data[: len(data) // 2])
     with pytest.raises(FileFormatError):
-        NetworkSpec.from_nir(path)
+        read_spec(path)
 
 
 def test_rejects_nan_weights(tmp_path):
@@ -127,18 +132,18 @@ def test_rejects_nan_weights(tmp_path):
         g.nodes["output_affine"].weight[0, 0] = np.nan
 
     with pytest.raises(FileFormatError, match="NaN"):
-        NetworkSpec.from_nir(_write_graph(tmp_path, nan))
+        read_spec(_write_graph(tmp_path, nan))
 
 
 def test_rejects_wrong_shapes(tmp_path):
     path = tmp_path / "shape.nir"
-    g = to_graph(NetworkSpec.random(41, 8, 9, seed=2, guard=False))
+    g = to_graph(NetworkSpec.random(41, 8, 9, seed=2))
     g.nodes["output_affine"] = nir.Affine(np.zeros((9, 7), np.float32), np.zeros(9, np.float32))
     nir.write(
         path, nir.NIRGraph(nodes=g.nodes, edges=g.edges, metadata=g.metadata, type_check=False)
     )
     with pytest.raises(FileFormatError):
-        NetworkSpec.from_nir(path)
+        read_spec(path)
 
 
 def test_rejects_unknown_node_and_external_link(tmp_path):
@@ -146,12 +151,14 @@ def test_rejects_unknown_node_and_external_link(tmp_path):
         g.nodes["hidden_affine"] = nir.Scale(scale=np.ones(41, np.float32))
 
     with pytest.raises(FileFormatError):
-        NetworkSpec.from_nir(_write_graph(tmp_path, conv))
-    path = NetworkSpec.random(41, 8, 9, seed=1).to_nir(tmp_path / "link.nir")
+        read_spec(_write_graph(tmp_path, conv))
+    path = write_spec(
+        NetworkSpec.random(41, 8, 9, seed=1, guard=guard_for(41, 9)), tmp_path / "link.nir"
+    )
     with h5py.File(path, "a") as f:
         f["node"]["secret"] = h5py.ExternalLink("/etc/passwd", "/")
     with pytest.raises(FileFormatError, match="ExternalLink"):
-        NetworkSpec.from_nir(path)
+        read_spec(path)
 
 
 def test_rejects_nonzero_reset_and_missing_file(tmp_path):
@@ -159,6 +166,6 @@ def test_rejects_nonzero_reset_and_missing_file(tmp_path):
         g.nodes["hidden"].v_reset[:] = 0.5
 
     with pytest.raises(FileFormatError, match="v_reset"):
-        NetworkSpec.from_nir(_write_graph(tmp_path, reset))
+        read_spec(_write_graph(tmp_path, reset))
     with pytest.raises(FileFormatError, match="does not exist"):
-        NetworkSpec.from_nir(tmp_path / "nope.nir")
+        read_spec(tmp_path / "nope.nir")

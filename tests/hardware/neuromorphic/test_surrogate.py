@@ -15,6 +15,7 @@ What is verified, precisely:
 import numpy as np
 import torch
 
+from qnm_hw.agent.guard import guard_for
 from qnm_hw.hardware.neuromorphic import NetworkSpec
 from qnm_hw.hardware.neuromorphic.dynamics import (
     FastSigmoidSpike,
@@ -58,7 +59,7 @@ def _loss(p, x, spec, spike_fn):
 
 
 def test_bptt_matches_finite_differences():
-    spec = NetworkSpec.random(41, 6, 9, seed=3, steps=8, tau_ref=0.0)
+    spec = NetworkSpec.random(41, 6, 9, seed=3, steps=8, tau_ref=0.0, guard=guard_for(41, 9))
     x = torch.from_numpy(np.random.default_rng(0).uniform(0, 1, (2, 41)))
     p = window_params(spec, torch.float64)
     params = {"w_h": p.w_h, "bias_h": p.bias_h, "w_o": p.w_o, "bias_o": p.bias_o}
@@ -89,7 +90,7 @@ def test_bptt_matches_finite_differences():
 def test_hard_spike_one_step_analytic():
     # One step, no synaptic input yet: v = J (1 - exp(-dt/tau_rc)) with J = bias; d spike/d bias
     # = surrogate(v - 1) * (1 - exp(-dt/tau_rc)).
-    spec = NetworkSpec.random(3, 4, 2, seed=0, steps=1, guard=False)
+    spec = NetworkSpec.random(3, 4, 2, seed=0, steps=1)
     p = window_params(spec, torch.float64)
     p.bias_h = torch.tensor([10.0, 25.0, 30.0, 5.0], dtype=torch.float64, requires_grad=True)
     r = run_window(

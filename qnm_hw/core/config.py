@@ -22,6 +22,7 @@ import pydantic
 import tomli_w
 from pydantic import Field
 
+from qnm_hw.core.atomic import write_bytes_atomic
 from qnm_hw.core.errors import ConfigError
 from qnm_hw.core.registry import validate_model
 
@@ -421,6 +422,4 @@ def load_config(
 
 def save_config(config: RunConfig, path: str | os.PathLike[str]) -> Path:
     """Write the resolved config atomically as TOML."""
-    from qnm_hw.core.atomic import write_bytes_atomic
-
     return write_bytes_atomic(path, config.to_toml().encode("utf-8"))

@@ -30,17 +30,17 @@ to 1, qubit indices in range, edges in the coupling map).
 
 from __future__ import annotations
 
-import datetime as _dt
 import hashlib
 import json
 import math
 import re
-from importlib import metadata, resources
+from importlib import resources
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from qnm_hw.core.atomic import dumps_json, write_json_atomic
 from qnm_hw.core.errors import ConfigError, FileFormatError
+from qnm_hw.core.provenance import library_versions, utc_now
 
 if TYPE_CHECKING:
     from qnm_hw.core.registry import Backend
@@ -81,16 +81,6 @@ VERSION_PACKAGES: dict[str, tuple[str, ...]] = {
     "nengo": ("nengo",),
     "torch-lif": ("torch",),
 }
-_ALL_PACKAGES = (
-    "qnm-hw",
-    "numpy",
-    "qiskit",
-    "qiskit-aer",
-    "qiskit-ibm-runtime",
-    "nengo",
-    "nengo-loihi",
-    "torch",
-)
 
 
 def shipped_records_dir() -> Path:
@@ -98,24 +88,8 @@ def shipped_records_dir() -> Path:
     return Path(str(resources.files("qnm_hw") / "calibration_data" / "records"))
 
 
-def library_versions() -> dict[str, str]:
-    """Installed versions of the packages a record may depend on."""
-    out = {}
-    for name in _ALL_PACKAGES:
-        try:
-            out[name] = metadata.version(name)
-        except metadata.PackageNotFoundError:
-            continue
-    return out
-
-
 def _major_minor(v: str) -> str:
     return ".".join(v.split("+")[0].split(".")[:2])
-
-
-def utc_now() -> str:
-    """ISO-8601 UTC timestamp, seconds precision."""
-    return _dt.datetime.now(_dt.UTC).replace(microsecond=0).isoformat()
 
 
 # ----------------------------------------------------------------------------- fingerprint

@@ -1,0 +1,95 @@
+"""The forest guard: which observation inputs silence which motor actions.
+
+The spiking network's guard population (:class:`~qnm_hw.hardware.neuromorphic.spec.GuardSpec`)
+is hardware: a few LIF neurons driven directly by inputs, each inhibiting one output. *Which*
+inputs and outputs is the agent's knowledge of the forest (its observation layout and action
+set), so it is built here and handed to the network (``NetworkSpec.random(..., guard=...)`` or
+:meth:`~qnm_hw.hardware.neuromorphic.spec.NetworkSpec.with_guard`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from qnm_hw.core.errors import ValidationError
+from qnm_hw.env.layout import DIRECTION_ACTIONS, DIRECTIONS, N_ACTIONS, OBS_DIM, OBS_LAYOUT
+from qnm_hw.hardware.neuromorphic.spec import GuardSpec
+
+
+def guard_for(n_in: int, n_out: int, attach: bool | None = None) -> GuardSpec | None:
+    """The forest guard for a network of this shape, or None.
+
+    Args:
+        n_in: Input width.
+        n_out: Output width.
+        attach: True/False to force; None = when the inputs start with the observation and
+            the outputs are the actions (``n_in >= OBS_DIM`` and ``n_out == N_ACTIONS``).
+    """
+    use = (n_in >= OBS_DIM and n_out == N_ACTIONS) if attach is None else attach
+    return default_guard(n_in, n_out) if use else None
+
+
+def default_guard(
+    n_in: int,
+    n_out: int = N_ACTIONS,
+    *,
+    proximity_threshold: float = 0.6,
+    velocity_threshold: float = 0.9,
+    gain: float = 1000.0,
+) -> GuardSpec:
+    """The guard for inputs that begin with the ``forest_uav_v0`` observation (OBS_LAYOUT).
+
+    Eighteen guard neurons: for each direction ``k`` of DIRECTIONS, one driven by
+    ``obstacle_proximity[k]``, one by ``nofly_proximity[k]`` and one by the velocity component
+    along that direction (``+v`` for x+/y+/z+, ``-v`` for x-/y-/z-); each inhibits the output of
+    action ``DIRECTION_ACTIONS[k]``. A neuron fires when its input exceeds its threshold:
+    ``J = gain * (u - threshold) + 1``. Proximity is ``1 - d/(r+1)``, so the default 0.6 blocks a
+    move into an adjacent cell (d = 1) for sensor radius r >= 2; the velocity threshold 0.9 blocks
+    accelerating further at 90% of v_max. With gain 1000 a neuron fires in the first step once its
+    input is 0.02 above threshold, before any hidden-layer spike can reach the output.
+
+    The inhibitory weights here are placeholders (-1); :meth:`NetworkSpec.with_guard` sizes them
+    to the output weights they must overpower.
+
+    Args:
+        n_in: Input width; the first OBS_DIM inputs must be the observation.
+        n_out: Output width (the 9 actions of ACTIONS).
+        proximity_threshold: Proximity above which a move in that direction is blocked.
+        velocity_threshold: Normalised velocity above which accelerating further is blocked.
+        gain: Guard neuron gain (steepness of the threshold).
+
+    Raises:
+        ValidationError: ``n_in < OBS_DIM`` or ``n_out`` too small for the direction actions.
+    """
+    if n_in < OBS_DIM:
+        raise ValidationError(
+            f"default_guard needs inputs that start with the {OBS_DIM}-wide observation "
+            f"(OBS_LAYOUT), got n_in={n_in}; pass guard=None for other inputs"
+        )
+    if n_out <= max(DIRECTION_ACTIONS):
+        raise ValidationError(f"default_guard needs n_out > {max(DIRECTION_ACTIONS)}, got {n_out}")
+    if not (0.0 < proximity_threshold < 1.0 and 0.0 < velocity_threshold < 1.0):
+        raise ValidationError("guard thresholds must lie in (0, 1)")
+    obst = OBS_LAYOUT["obstacle_proximity"].start
+    nofly = OBS_LAYOUT["nofly_proximity"].start
+    vel = OBS_LAYOUT["velocity"].start
+    rows, thresholds, targets, labels = [], [], [], []
+    for k, name in enumerate(DIRECTIONS):
+        for source, index, sign, thr in (
+            ("obstacle", obst + k, 1.0, proximity_threshold),
+            ("nofly", nofly + k, 1.0, proximity_threshold),
+            # DIRECTIONS alternate +/- per axis: x+, x-, y+, y-, z+, z-.
+            ("velocity", vel + k // 2, 1.0 if k % 2 == 0 else -1.0, velocity_threshold),
+        ):
+            row = np.zeros(n_in, dtype=np.float32)
+            row[index] = sign
+            rows.append(row)
+            thresholds.append(thr)
+            targets.append(DIRECTION_ACTIONS[k])
+            labels.append(f"{source}:{name}")
+    n_guard = len(rows)
+    g = np.full(n_guard, gain, dtype=np.float32)
+    bias = (1.0 - g * np.asarray(thresholds, dtype=np.float32)).astype(np.float32)
+    w_out = np.zeros((n_out, n_guard), dtype=np.float32)
+    w_out[np.asarray(targets), np.arange(n_guard)] = -1.0
+    return GuardSpec(np.stack(rows), g, bias, w_out, tuple(labels))
