@@ -8,8 +8,15 @@ from qnm_hw.testing.conformance import check_neuromorphic_backend, check_quantum
 AVAILABLE = [p for p in registry.list_profiles() if registry.availability(p).ok]
 
 
+# ibm-local is the ibm-runtime implementation on a 133-qubit fake device (~40 s here): the
+# default suite checks that implementation on a 7-qubit one below, and ibm-local runs as slow.
 @pytest.mark.parametrize(
-    "name", [p.name for p in AVAILABLE if p.kind == "quantum" and p.name != "ibm-runtime"]
+    "name",
+    [
+        pytest.param(p.name, marks=pytest.mark.slow) if p.name == "ibm-local" else p.name
+        for p in AVAILABLE
+        if p.kind == "quantum" and p.name != "ibm-runtime"
+    ],
 )
 def test_quantum_backend_conforms(name):
     check_quantum_backend(name)

@@ -279,6 +279,7 @@ def run_calibration(
     inputs: Any = None,
     workload: Workload | None = None,
     log: Callable[[str], None] | None = None,
+    progress: Callable[[str, int, int, dict[str, Any]], None] | None = None,
 ) -> tuple[Path, dict[str, Any]]:
     """Run calibration job(s) on a backend profile and write its record atomically.
 
@@ -295,6 +296,8 @@ def run_calibration(
         workload: Neuromorphic jobs: makes the network and inputs not given (the command line
             passes :class:`qnm_hw.agent.workload.PriorRollouts`).
         log: Progress callback (one line per job).
+        progress: ``(phase, jobs done, jobs, {"job": name of the next job})`` before the first
+            job and after each (:data:`qnm_hw.runs.driver.ProgressFn`'s shape).
 
     Returns:
         The record's path and the record.
@@ -305,7 +308,9 @@ def run_calibration(
         path = Path(out) if out is not None else default_record_path(backend)
         rec = _start_record(backend, path, [s["name"] for s in specs], job == "all", force)
         spec_x = None
-        for s in specs:
+        if progress is not None:
+            progress("calibration jobs", 0, len(specs), {"job": specs[0]["name"]})
+        for done, s in enumerate(specs, start=1):
             if log:
                 log(f"{backend.name}: running calibration job {s['name']}")
             if s["name"] == "readout":
@@ -331,6 +336,9 @@ def run_calibration(
                 else:
                     res = neuro_jobs.timing_job(_with_factors(backend, rec), s["settings"], *spec_x)
             rec["jobs"][s["name"]] = {"created": utc_now(), "source": s["source"], **res}
+            if progress is not None:
+                following = specs[done]["name"] if done < len(specs) else None
+                progress("calibration jobs", done, len(specs), {"job": following})
         records.write_record(path, rec)
     finally:
         close = getattr(backend, "close", None)

@@ -113,7 +113,8 @@ def resolve_config(preset, config, quantum, neuro, algo, seed, episodes, out):  
 
 
 def _console() -> Console:
-    return Console(stderr=False, highlight=False)
+    # soft_wrap: a long path printed off a terminal stays on one line, whole for copying.
+    return Console(stderr=False, highlight=False, soft_wrap=True)
 
 
 def _stats(m: dict[str, float]) -> str:
@@ -231,12 +232,27 @@ def backends(
         typer.echo(json.dumps(rows, indent=2))
         return
     table = Table(title="qnm-hw backends")
-    for col in ("name", "kind", "runs here", "notes"):
+    for col in ("name", "kind", "runs here", "profile file", "notes"):
         table.add_column(col)
     for row in rows:
         ok = "[green]yes[/green]" if row["available"] else "[red]no[/red]"
-        table.add_row(row["name"], row["kind"], ok, row["reason"] or row["description"])
-    Console(width=max(120, Console().width)).print(table)
+        file = _profile_file(row["source"])
+        table.add_row(row["name"], row["kind"], ok, file, row["reason"] or row["description"])
+    Console(width=max(140, Console().width)).print(table)
+
+
+def _profile_file(source: str) -> str:
+    """Where a profile was read from: ``shipped/NAME.toml``, or a path (relative when under .)."""
+    from importlib import resources
+
+    path = Path(source)
+    shipped = Path(str(resources.files("qnm_hw") / "profiles"))
+    if path.parent == shipped:
+        return f"shipped/{path.name}"
+    try:
+        return str(path.resolve().relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(path)
 
 
 @app.command("show-config")
@@ -388,17 +404,23 @@ def calibrate(
         from qnm_hw.evaluation.bundle import load_bundle
 
         network = load_bundle(bundle).spec
-    console = Console(stderr=True, highlight=False)
-    path, rec = run_calibration(
-        name,
-        kind,
-        job,
-        out,
-        force=force,
-        network=network,
-        workload=PriorRollouts(),
-        log=lambda m: console.print(m),
+    reporter = Reporter()
+    progress = PhasedProgress(
+        reporter, {}, lambda m: f"next: {m['job']}" if m.get("job") else "all done"
     )
+    try:
+        path, rec = run_calibration(
+            name,
+            kind,
+            job,
+            out,
+            force=force,
+            network=network,
+            workload=PriorRollouts(),
+            progress=progress,
+        )
+    finally:
+        progress.close()
     table = Table(title=f"calibration record {path}")
     table.add_column("job")
     table.add_column("result")
@@ -481,15 +503,20 @@ def port(
 
     if quantum is None or neuro is None:
         raise ConfigError("port needs both --quantum TARGET and --neuro TARGET")
-    result = port_check(
-        bundle,
-        quantum,
-        neuro,
-        episodes=episodes,
-        seed=seed,
-        out=out,
-        thresholds=PortThresholds(min_agreement, max_violation_increase, max_plan_tvd),
-    )
+    progress = PhasedProgress(Reporter(), {}, _stats)
+    try:
+        result = port_check(
+            bundle,
+            quantum,
+            neuro,
+            episodes=episodes,
+            seed=seed,
+            out=out,
+            thresholds=PortThresholds(min_agreement, max_violation_increase, max_plan_tvd),
+            progress=progress,
+        )
+    finally:
+        progress.close()
     r = result.report
     table = Table(title=f"port check {r['target']['quantum']} + {r['target']['neuro']}")
     table.add_column("check")
@@ -544,24 +571,40 @@ def compare(
         raise UserError(f"unknown executor {executor!r}; choose local or ray (or sequential)")
     folder = out if out is not None else Path("runs/compare")
     console = _console()
+    reporter = Reporter()
+    overall: list[Any] = []  # the phase context and the phase, once the runs are planned
+    finished = 0
+
+    def planned(tasks: list[Any]) -> None:
+        cm = reporter.phase("comparison", len(tasks), "run")
+        overall.extend((cm, cm.__enter__()))
 
     def done(o: Any) -> None:
+        nonlocal finished
+        finished += 1
         if o.error is not None:
-            console.print(f"[red]failed[/red] {o.task.algo} seed {o.task.seed}: {o.error}")
+            reporter.line(f"failed {o.task.algo} seed {o.task.seed}: {o.error}")
+            stats = f"last: {o.task.algo} seed {o.task.seed} failed"
         else:
             r = o.result
-            console.print(f"{r['status']:>8} {r['algo']} seed {r['seed']} ({r['wall_s']:.1f} s)")
+            stats = f"last: {r['algo']} seed {r['seed']} {r['status']} ({r['wall_s']:.1f} s)"
+        overall[1].update(finished, stats)
 
-    result = run_comparison(
-        names,
-        seeds,
-        folder,
-        preset=preset or "demo",
-        episodes=episodes,
-        executor=executor,
-        jobs=jobs,
-        on_result=done,
-    )
+    try:
+        result = run_comparison(
+            names,
+            seeds,
+            folder,
+            preset=preset or "demo",
+            episodes=episodes,
+            executor=executor,
+            jobs=jobs,
+            on_result=done,
+            on_plan=planned,
+        )
+    finally:
+        if overall:
+            overall[0].__exit__(None, None, None)
     table = Table(title=f"IQM over {seeds} seeds (95% CIs in {folder / 'compare.md'})")
     table.add_column("algorithm")
     for m in METRICS:

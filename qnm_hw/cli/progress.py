@@ -125,7 +125,9 @@ class PhasedProgress:
 
     Args:
         reporter: Where the phases are drawn.
-        units: What one step of each phase is (``{"training": "episode"}``; default "step").
+        units: What one step of each phase is (``{"training": "episode"}``); default: the
+            phase name's last word in the singular (``target episodes`` -> ``episode``), or
+            ``step``.
         stats: Turns a step's metrics into the text shown beside the count.
     """
 
@@ -144,7 +146,8 @@ class PhasedProgress:
             # The first call of a phase comes before its first step (``done`` steps were
             # finished earlier, e.g. before a resume): it opens the phase and starts its clock.
             self.close()
-            cm = self.reporter.phase(name, total, self.units.get(name, "step"), done=done)
+            unit = self.units.get(name, name.split()[-1].rstrip("s") if " " in name else "step")
+            cm = self.reporter.phase(name, total, unit, done=done)
             self._open = (name, cm, cm.__enter__())
             return
         self._open[2].update(done, self.stats(metrics))

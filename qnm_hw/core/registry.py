@@ -20,7 +20,8 @@ from dataclasses import dataclass, field
 from functools import cache
 from importlib import metadata, resources
 from pathlib import Path
-from typing import Any, ClassVar
+from types import UnionType
+from typing import Annotated, Any, ClassVar, Literal, Union, get_args, get_origin
 
 import pydantic
 
@@ -92,15 +93,56 @@ class Backend(abc.ABC):
         return Availability(True)
 
 
-def _format_pydantic(err: pydantic.ValidationError) -> str:
-    parts = []
+def _describe(annotation: Any) -> str:
+    """What a type annotation accepts, in words.
+
+    ``list[Literal['a', 'b']] | Literal['c']`` reads ``a list of 'a'/'b' or 'c'``.
+    """
+    origin, args = get_origin(annotation), get_args(annotation)
+    if origin is Annotated:
+        return _describe(args[0])
+    if origin in (Union, UnionType):
+        return " or ".join(_describe(a) for a in args if a is not type(None))
+    if origin is Literal:
+        return "/".join(repr(a) for a in args)
+    if origin in (list, tuple):
+        return f"a list of {_describe(args[0])}" if args else "a list"
+    return getattr(annotation, "__name__", str(annotation))
+
+
+def _field_of(model: Any, loc: tuple[Any, ...]) -> tuple[list[str], Any]:
+    """The field path of an error location and that field's annotation.
+
+    The rest of ``loc`` (after the field) is a list index or, inside a union, the tag pydantic
+    gives the member it tried (``list[literal['readout','zne']]``).
+    """
+    path: list[str] = []
+    annotation: Any = None
+    for part in loc:
+        fields = getattr(model, "model_fields", None) if isinstance(model, type) else None
+        if not fields or part not in fields:
+            break
+        path.append(str(part))
+        annotation = fields[part].annotation
+        model = annotation
+    return path, annotation
+
+
+def _format_pydantic(err: pydantic.ValidationError, model: Any = None) -> str:
+    parts: dict[str, str] = {}
     for e in err.errors():
         loc = ".".join(str(p) for p in e["loc"]) or "(root)"
         msg = e["msg"]
         if e["type"] == "extra_forbidden":
             msg = "unknown key (check the spelling; see the README for valid keys)"
-        parts.append(f"{loc}: {msg}")
-    return "; ".join(parts)
+        path, annotation = _field_of(model, tuple(e["loc"]))
+        if get_origin(annotation) in (Union, UnionType) and len(path) < len(e["loc"]):
+            # One error per union member reads as noise ("should be a valid list; should be
+            # 'auto'"): say once what the field accepts, and what it got.
+            loc = ".".join(path)
+            msg = f"must be {_describe(annotation)}; got {e['input']!r}"
+        parts.setdefault(loc, f"{loc}: {msg}")
+    return "; ".join(parts.values())
 
 
 def validate_model(model: type[pydantic.BaseModel], data: Any, where: str) -> Any:
@@ -108,7 +150,7 @@ def validate_model(model: type[pydantic.BaseModel], data: Any, where: str) -> An
     try:
         return model.model_validate(data)
     except pydantic.ValidationError as err:
-        raise ConfigError(f"{where}: {_format_pydantic(err)}") from None
+        raise ConfigError(f"{where}: {_format_pydantic(err, model)}") from None
 
 
 @cache

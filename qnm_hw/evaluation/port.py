@@ -31,6 +31,7 @@ pass, the targets to its ``validated_on``.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -130,13 +131,25 @@ def _target_mitigation(base: Any, quantum: str) -> tuple[Any, str | None]:
         backend.close()
 
 
-def _evaluate(config: Any, bundle: Any, episodes: int) -> tuple[Any, list[dict], list[dict]]:
+ProgressFn = Callable[[str, int, int, dict[str, Any]], None]
+"""(phase, steps done, steps in the phase, metrics), as :data:`qnm_hw.runs.driver.ProgressFn`.
+
+Phases: ``reference episodes``, ``calibration episodes`` and ``quantisation fit`` (Loihi targets
+only), ``target episodes``.
+"""
+
+
+def _evaluate(
+    config: Any, bundle: Any, episodes: int, progress: ProgressFn | None = None, phase: str = ""
+) -> tuple[Any, list[dict], list[dict]]:
     """Run the bundled policy on ``config``'s backends; returns (algo, rows, traces)."""
     env = make_env(config)
     algo = make_algorithm(config, env_spec(env))
     try:
         algo.load_policy(bundle.spec, bundle.planner_state)
         rows, traces = [], []
+        if progress is not None:
+            progress(phase, 0, episodes, {})
         for k in range(episodes):
             res = run_episode(
                 env,
@@ -149,6 +162,8 @@ def _evaluate(config: Any, bundle: Any, episodes: int) -> tuple[Any, list[dict],
             )
             rows.append({"eval_episode": k, **res.metrics})
             traces.append(res.trace)
+            if progress is not None:
+                progress(phase, k + 1, episodes, res.metrics)
     except BaseException:
         algo.close()
         raise
@@ -248,6 +263,7 @@ def port_check(
     out: str | Path | None = None,
     thresholds: PortThresholds = PortThresholds(),
     quantize: bool = True,
+    progress: ProgressFn | None = None,
 ) -> PortResult:
     """Port a bundle onto ``quantum`` + ``neuro`` and compare with the reference backends.
 
@@ -260,6 +276,13 @@ def port_check(
         out: Report folder (default ``<bundle>/ports/<quantum>+<neuro>``).
         thresholds: The verdict's thresholds.
         quantize: For a nengo-loihi target, fit the quantization to this network first.
+        progress: Called at the start and after each step of each phase (:data:`ProgressFn`).
+
+    What could not be measured reads None (``n/a``), never the reference's figure: with the
+    quantum target missing, the plan agreement and the target's quantum latency; with the
+    neuromorphic one missing, the action agreement and the target's spiking latency and
+    energy; with either missing, the episode deltas and the decision latency (the episodes
+    ran with the reference in that half).
     """
     bundle = load_bundle(bundle_path)
     episodes = 3 if episodes is None else int(episodes)
@@ -283,7 +306,9 @@ def port_check(
     rng = np.random.default_rng(seed)
 
     ref_cfg = _config(base, REFERENCE[0], REFERENCE[1], episodes, seed, [])
-    ref_algo, ref_rows, traces = _evaluate(ref_cfg, bundle, episodes)
+    ref_algo, ref_rows, traces = _evaluate(
+        ref_cfg, bundle, episodes, progress, "reference episodes"
+    )
     tgt_algo = None
     try:
         obs = np.concatenate([t["obs"].reshape(-1, t["obs"].shape[-1]) for t in traces])
@@ -302,23 +327,33 @@ def port_check(
             # evaluation episodes, which the fine-tuning never saw.
 
             cal_cfg = _config(base, *REFERENCE, CALIBRATION_EPISODES, seed + 7919, [])
-            cal_algo, _, cal_traces = _evaluate(cal_cfg, bundle, CALIBRATION_EPISODES)
+            cal_algo, _, cal_traces = _evaluate(
+                cal_cfg, bundle, CALIBRATION_EPISODES, progress, "calibration episodes"
+            )
             cal_algo.close()
             c_obs = np.concatenate([t["obs"].reshape(-1, t["obs"].shape[-1]) for t in cal_traces])
             c_z = np.concatenate([t["z"].reshape(-1) for t in cal_traces])
             c_in = np.concatenate([c_obs, plan_features(c_z)], axis=1).astype(np.float32)
             labels = ref_algo.greedy_actions(c_obs, c_z)
+            if progress is not None:
+                progress("quantisation fit", 0, 2, {})
             tuned = margin_finetune(bundle.spec, c_in, labels, iters=300, seed=seed)
             tgt_bundle = replace(bundle, spec=tuned)
+            if progress is not None:
+                progress("quantisation fit", 1, 2, {})
             fit = rng.permutation(len(c_in))[:QUANTIZATION_ROWS]
             neuro_target = _quantized_profile(neuro, tgt_bundle, c_in[fit], out)
+            if progress is not None:
+                progress("quantisation fit", 2, 2, {})
 
             rec = read_record(out / "calibration" / f"{Path(neuro).stem}.json")
             quantization = rec["jobs"]["quantization"]["results"]
         q_target = REFERENCE[0] if q_missing else quantum
         mitigation, mitigation_note = _target_mitigation(base, q_target)
         tgt_cfg = _config(base, q_target, neuro_target, episodes, seed, mitigation)
-        tgt_algo, tgt_rows, _ = _evaluate(tgt_cfg, tgt_bundle, episodes)
+        tgt_algo, tgt_rows, _ = _evaluate(
+            tgt_cfg, tgt_bundle, episodes, progress, "target episodes"
+        )
 
         agreement = None
         if not n_missing:
@@ -329,31 +364,19 @@ def port_check(
             plan = _plan_agreement(
                 ref_algo, tgt_algo, traces, base.quantum.replan_every, base.quantum.shots, rng
             )
-        deltas = {}
-        for key in ("return", "coverage", "violation_rate"):
-            r = np.array([row[key] for row in ref_rows])
-            t = np.array([row[key] for row in tgt_rows])
-            lo, hi = bootstrap_ci(t - r, rng)
-            deltas[key] = {
-                "reference_mean": float(r.mean()),
-                "target_mean": float(t.mean()),
-                "delta_mean": float((t - r).mean()),
-                "ci95": [lo, hi],
-                "reference": r.tolist(),
-                "target": t.tolist(),
-            }
-        perf = {}
-        for side, rows in (("reference", ref_rows), ("target", tgt_rows)):
-            perf[side] = {
-                k: _mean(rows, k)
-                for k in (
-                    "decision_latency_ms",
-                    "quantum_latency_ms",
-                    "neuro_latency_ms",
-                    "energy_per_decision_j",
-                )
-            }
-        compiled = {"reference": _compiled_info(ref_algo), "target": _compiled_info(tgt_algo)}
+        deltas = _deltas(ref_rows, None if unavailable else tgt_rows, rng)
+        perf = {"reference": _performance(ref_rows), "target": _performance(tgt_rows)}
+        # The halves that ran on the reference instead are not the target's: n/a.
+        unmeasured = {"decision_latency_ms"} if unavailable else set()
+        if q_missing:
+            unmeasured |= {"quantum_latency_ms"}
+        if n_missing:
+            unmeasured |= {"neuro_latency_ms", "energy_per_decision_j"}
+        perf["target"].update(dict.fromkeys(unmeasured))
+        compiled = {
+            "reference": _compiled_info(ref_algo),
+            "target": None if q_missing else _compiled_info(tgt_algo),
+        }
     finally:
         ref_algo.close()
         if tgt_algo is not None:
@@ -371,7 +394,9 @@ def port_check(
         "violation_rate_increase": {
             "value": deltas["violation_rate"]["delta_mean"],
             "threshold": max_viol,
-            "ok": deltas["violation_rate"]["delta_mean"] <= max_viol,
+            "ok": None
+            if deltas["violation_rate"]["delta_mean"] is None
+            else deltas["violation_rate"]["delta_mean"] <= max_viol,
         },
     }
     if thresholds.max_plan_tvd is not None:
@@ -397,6 +422,7 @@ def port_check(
         "mitigation": {"setting": base.quantum.mitigation, "target": mitigation_note or mitigation},
         "episodes": episodes,
         "seed": seed,
+        "replan_every": base.quantum.replan_every,
         "decisions_compared": int(len(compared)),
         "margin_finetuned": tgt_bundle is not bundle,
         "calibration_episodes": CALIBRATION_EPISODES if tgt_bundle is not bundle else 0,
@@ -428,6 +454,43 @@ def port_check(
     return PortResult(report, json_path, md_path, verdict, unavailable)
 
 
+_PERFORMANCE = (
+    "decision_latency_ms",
+    "quantum_latency_ms",
+    "neuro_latency_ms",
+    "energy_per_decision_j",
+)
+
+
+def _performance(rows: list[dict]) -> dict[str, float | None]:
+    """Mean latency per decision (and per planning call) and modelled energy of one side."""
+    return {k: _mean(rows, k) for k in _PERFORMANCE}
+
+
+def _deltas(ref_rows: list[dict], tgt_rows: list[dict] | None, rng: Any) -> dict[str, Any]:
+    """Target minus reference per episode (paired by seed), with bootstrap CIs.
+
+    ``tgt_rows`` None: the target did not run whole, so every target figure is None.
+    """
+    deltas = {}
+    for key in ("return", "coverage", "violation_rate"):
+        r = np.array([row[key] for row in ref_rows])
+        entry: dict[str, Any] = {"reference_mean": float(r.mean()), "reference": r.tolist()}
+        if tgt_rows is None:
+            entry.update(target_mean=None, delta_mean=None, ci95=[None, None], target=None)
+        else:
+            t = np.array([row[key] for row in tgt_rows])
+            lo, hi = bootstrap_ci(t - r, rng)
+            entry.update(
+                target_mean=float(t.mean()),
+                delta_mean=float((t - r).mean()),
+                ci95=[lo, hi],
+                target=t.tolist(),
+            )
+        deltas[key] = entry
+    return deltas
+
+
 def _fmt(v: Any, spec: str = ".4g") -> str:
     return "n/a" if v is None else format(v, spec)
 
@@ -451,11 +514,19 @@ def _markdown(r: dict[str, Any]) -> str:
         )
     lines += [
         "",
-        f"Action agreement over {r['decisions_compared']} recorded decisions"
-        f"{' (fine-tuned on separate episodes)' if r.get('margin_finetuned') else ''}: "
+        f"Action agreement over {r['decisions_compared']} recorded decisions: "
         f"{_fmt(r['action_agreement'])}.",
         "",
     ]
+    if r.get("margin_finetuned"):
+        lines += [
+            f"Before the Loihi port the network was fine-tuned for wide output spike margins "
+            f"on {r['calibration_episodes']} separate calibration episodes (seeds disjoint from "
+            "the evaluation episodes above), with the reference network's own decisions as "
+            "labels, so the chip's spike-count rounding cannot flip them; the agreement above is "
+            "measured on the evaluation episodes, which the fine-tuning never saw.",
+            "",
+        ]
     p = r["plan_agreement"]
     if p:
         lines += [
@@ -466,9 +537,10 @@ def _markdown(r: dict[str, Any]) -> str:
         ]
     lines += ["| metric | reference | target | delta | 95% CI |", "| --- | --- | --- | --- | --- |"]
     for k, d in r["deltas"].items():
+        lo, hi = d["ci95"]
         lines.append(
-            f"| {k} | {d['reference_mean']:.4g} | {d['target_mean']:.4g} | "
-            f"{d['delta_mean']:+.4g} | [{d['ci95'][0]:+.3g}, {d['ci95'][1]:+.3g}] |"
+            f"| {k} | {d['reference_mean']:.4g} | {_fmt(d['target_mean'])} | "
+            f"{_fmt(d['delta_mean'], '+.4g')} | [{_fmt(lo, '+.3g')}, {_fmt(hi, '+.3g')}] |"
         )
     lines += ["", "| per decision | reference | target |", "| --- | --- | --- |"]
     for k in r["performance"]["reference"]:
@@ -477,12 +549,19 @@ def _markdown(r: dict[str, Any]) -> str:
             f"| {k}{unit} | {_fmt(r['performance']['reference'][k])} | "
             f"{_fmt(r['performance']['target'][k])} |"
         )
-    c = r["compiled"]["target"]
+    k = r.get("replan_every", 1)
     lines += [
         "",
-        f"Target circuit: layout {c['layout']}, depth {c['depth']}, "
-        f"{c['two_qubit_gates']} two-qubit gates.",
+        f"`quantum_latency_ms` is per planning call; the planner runs every {k} steps, so the "
+        f"decision latency (every step) carries it once in {k} steps and can be below it.",
     ]
+    c = r["compiled"]["target"]
+    if c is not None:
+        lines += [
+            "",
+            f"Target circuit: layout {c['layout']}, depth {c['depth']}, "
+            f"{c['two_qubit_gates']} two-qubit gates.",
+        ]
     if r["quantization"]:
         q = r["quantization"]
         lines += [

@@ -44,6 +44,8 @@ SUMMARY_KEYS = (
 def _fmt(v: float) -> str:
     if v is None or (isinstance(v, float) and math.isnan(v)):
         return "n/a"
+    if float(v).is_integer() and abs(v) < 1e15:
+        return str(int(v))  # counts (shots, collisions) as integers, never 2e+04
     if v != 0 and (abs(v) < 1e-3 or abs(v) >= 1e5):
         return f"{v:.3e}"
     return f"{v:.4g}"

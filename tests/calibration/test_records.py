@@ -108,6 +108,9 @@ def test_cli_writes_a_record(cli, tmp_path, known_device):
     job = write_job(tmp_path, "readout", shots=500)
     r = cli("calibrate", "--quantum", str(profile), "--job", str(job), "--out", str(out))
     assert r.code == 0, r.stderr
+    # Off a terminal: a start line and one line per finished job, with elapsed time and ETA.
+    assert "calibration jobs: 1 job(s) to go" in r.stderr
+    assert "calibration jobs: job 1/1  all done  (elapsed" in r.stderr and "ETA" in r.stderr
     rec = read_record(out)
     assert rec["backend"] == "known" and rec["sources"]["readout_confusion"] == "measured"
     assert len(rec["fingerprint"]) == 64 and rec["versions"]["qiskit"]

@@ -165,3 +165,28 @@ def test_make_demo_replaces_its_own_run():
     makefile = (ROOT / "Makefile").read_text()
     demo = makefile[makefile.index("\ndemo:") :].split("\n\n")[0]
     assert "rm -rf" not in demo and "--out runs/demo --replace" in demo
+
+
+def test_a_union_setting_says_what_it_accepts_in_one_line(cli, tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[quantum]\nmitigation = "none"\n')
+    r = cli("show-config", "--config", str(bad))
+    assert_clean_user_error(r, "quantum.mitigation: must be a list of 'readout'/'zne' or 'auto'")
+    assert "got 'none'" in r.stderr
+    # pydantic's per-member wording does not leak.
+    assert "valid list" not in r.stderr and "literal[" not in r.stderr.lower()
+
+
+def test_backends_says_which_profile_file_it_loaded(cli, tmp_path):
+    user = tmp_path / "profiles"
+    user.mkdir()
+    (user / "aer-noisy.toml").write_text(
+        'name = "aer-noisy"\nkind = "quantum"\nimplementation = "aer"\n'
+        'description = "my own aer-noisy"\n[options]\nmethod = "statevector"\n'
+    )
+    r = cli("backends", cwd=tmp_path, env={"QNM_HW_BACKENDS_PATH": str(user), "COLUMNS": "200"})
+    assert r.code == 0, r.stderr
+    rows = {ln.split()[1]: ln for ln in r.stdout.splitlines() if ln.startswith("│")}
+    assert "profiles/aer-noisy.toml" in rows["aer-noisy"]  # the user's file shadows
+    assert "shipped/aer-statevector.toml" in rows["aer-statevector"]
+    assert "shipped/ibm-local.toml" in rows["ibm-local"]

@@ -162,6 +162,7 @@ def run_comparison(
     overrides: dict[str, Any] | None = None,
     on_result: Callable[[Outcome], None] | None = None,
     task_fn: Callable[[RunTask], dict[str, Any]] = run_task,
+    on_plan: Callable[[list[RunTask]], None] | None = None,
 ) -> dict[str, Any]:
     """Run (or reuse) every run of the comparison, then :func:`analyse` it.
 
@@ -177,6 +178,8 @@ def run_comparison(
         overrides: Config table applied to every run.
         on_result: Called as each run finishes.
         task_fn: The worker function (tests wrap :func:`run_task`).
+        on_plan: Called with every run's task once they are checked, before the first runs
+            (the command line sizes its overall progress bar with it).
 
     Returns:
         The comparison's numbers (also written to ``compare.json``).
@@ -191,6 +194,8 @@ def run_comparison(
     ex = make_executor(executor, jobs)
     for task in tasks:  # a folder holding other runs is refused before anything runs
         check_compatible(task)
+    if on_plan is not None:
+        on_plan(tasks)
     outcomes = ex.map(task_fn, tasks, on_result)
     failed = [o for o in outcomes if o.error is not None]
     if failed:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 
 import pytest
 
@@ -49,6 +50,10 @@ def test_compare_command_runs_and_reports(cli, tmp_path):
     )
     assert res.code == 0, res.stderr
     assert "compare.md" in res.stdout
+    # Off a terminal, the overall progress is one line per finished run, with a labelled ETA.
+    assert "comparison: 4 run(s) to go" in res.stderr
+    for k in range(1, 5):
+        assert re.search(rf"^comparison: run {k}/4  last: .* \(elapsed .*ETA", res.stderr, re.M)
     data = json.loads((out / "compare.json").read_text())
     assert data["algos"] == ["random", "prior"] and data["seeds"] == 2
     assert sorted(p.name for p in (out / "runs").iterdir()) == ["prior", "random"]

@@ -1,12 +1,12 @@
 """export -> port onto the runnable backend pairs of a tiny trained run."""
 
 import json
+import re
 
 import pytest
 
 from qnm_hw.evaluation.bundle import load_bundle
 from qnm_hw.evaluation.port import PortThresholds, port_check
-from tests.conftest import assert_clean_user_error
 from tests.evaluation.port.conftest import ibm_fake_profile
 
 
@@ -85,11 +85,29 @@ def test_cli_port_to_loihi_stops_with_nxsdk_and_writes_the_rest(cli, bundle_copy
         "--out",
         str(out),
     )
-    assert_clean_user_error(r, "NxSDK", "incomplete")
+    assert r.code == 2 and "Traceback" not in r.stderr
+    # Progress lines first (stderr is a pipe here), then the one-line reason.
+    assert re.search(r"^reference episodes: episode 1/1 .*ETA", r.stderr, re.M), r.stderr
+    assert re.search(r"^target episodes: episode 1/1 .*ETA", r.stderr, re.M), r.stderr
+    last = r.stderr.strip().splitlines()[-1]
+    assert last.startswith("qnm-hw: error:") and "NxSDK" in last and "incomplete" in last
     rep = json.loads((out / "port_report.json").read_text())
     assert rep["verdict"] == "incomplete" and rep["action_agreement"] is None
     assert rep["plan_agreement"]["decisions"] > 0 and rep["deltas"]["return"]
-    assert "Not measured" in (out / "port_report.md").read_text()
+    # The episodes ran with the reference network in the neuromorphic half: nothing of the
+    # target's behaviour or spiking cost was measured, so none of it is reported as a number.
+    viol = rep["checks"]["violation_rate_increase"]
+    assert viol["value"] is None and viol["ok"] is None
+    for d in rep["deltas"].values():
+        assert d["target_mean"] is None and d["delta_mean"] is None and d["ci95"] == [None, None]
+    target = rep["performance"]["target"]
+    assert target["neuro_latency_ms"] is None and target["energy_per_decision_j"] is None
+    assert target["decision_latency_ms"] is None
+    assert target["quantum_latency_ms"] > 0  # the quantum target ran
+    md = (out / "port_report.md").read_text()
+    assert "Not measured" in md and "+0 [" not in md and "| n/a | n/a | [n/a, n/a] |" in md
+    assert re.search(r"violation_rate_increase[│ ]+n/a[│ ]+\S+[│ ]+n/a", r.stdout), r.stdout
+    assert "planner runs every 5 steps" in md
 
 
 def test_cli_port_fail_exits_3(cli, bundle_copy, tmp_path):
