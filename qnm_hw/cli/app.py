@@ -22,6 +22,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from qnm_hw.agent.plans import PLAN_FEATURE_DIM
 from qnm_hw.cli.progress import PhasedProgress, Reporter
 from qnm_hw.core.config import load_config
 from qnm_hw.core.errors import BackendUnavailable, ConfigError, NotImplementedYet, UserError
@@ -463,9 +464,17 @@ def export(
 
     path = export_bundle(run_dir, out)
     bundle = load_bundle(path)  # what was written must load back, verified
+    spec, template = bundle.spec, bundle.template
+    n_params = len(bundle.planner_state["params"][0])
+    n_obs = spec.n_in - PLAN_FEATURE_DIM
     _console().print(
-        f"bundle: {path} (network {bundle.spec.n_in}-{bundle.spec.n_hidden}-{bundle.spec.n_out}, "
-        f"planner {bundle.template.num_qubits} qubits x {bundle.template.num_parameters} angles)"
+        f"bundle: {path}\n"
+        f"  network {spec.n_in}-{spec.n_hidden}-{spec.n_out}: {spec.n_in} inputs = {n_obs} "
+        f"observation values + {PLAN_FEATURE_DIM} features of the chosen plan, "
+        f"{spec.n_hidden} hidden LIF neurons, {spec.n_out} actions\n"
+        f"  planner {template.num_qubits} qubits x {template.num_parameters} gate angles: "
+        f"one angle per gate, set from the observation and {n_params} trainable parameters "
+        "(angles = J(o) theta)"
     )
 
 

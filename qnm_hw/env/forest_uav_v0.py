@@ -67,13 +67,15 @@ Reward (per agent, per step)
 
 Safety channel (never folded into the reward)
     ``infos[agent]["cost"]`` is 1.0 when the agent violated a constraint this step, else 0.0;
-    ``infos[agent]["violation"]`` names it: "collision", "nofly" (the UAV ends the step inside
-    a no-fly zone or within ``nofly_margin`` cells, Chebyshev, of one), "velocity" (it
-    commands a speed beyond ``v_max`` -- repeating a move at v_max --, or it ends the step
-    faster than ``v_safe`` with an obstacle within r straight ahead), or "" for none. When
-    several happen, the name is the first of collision, nofly, velocity; all of them are
-    counted in :meth:`raw_env.episode_metrics`, which also rides in every info of the final
-    step as ``infos[agent]["episode"]``.
+    ``infos[agent]["violation"]`` says which, as an int of bits (``VIOLATION_KINDS[i]`` is bit
+    ``1 << i``): 1 collision, 2 nofly (the UAV ends the step inside a no-fly zone or within
+    ``nofly_margin`` cells, Chebyshev, of one), 4 velocity (it commands a speed beyond
+    ``v_max`` -- repeating a move at v_max --, or it ends the step faster than ``v_safe`` with
+    an obstacle within r straight ahead), or'd when several happen; 0 for none. Numbers, not
+    names, so that libraries which stack infos into tensors (TorchRL's ``PettingZooWrapper``)
+    take the env as it is; for the same reason every info has the same two keys at every
+    step (the episode's totals are :meth:`raw_env.episode_metrics`, which counts every
+    violation, not a nested dict in the final infos).
 
 Determinism: ``reset(seed=s)`` fixes the spawns (and, with ``world_seed=None``, the world)
 and, given the actions, the whole episode; ``reset()`` without a seed continues the env's
@@ -102,7 +104,6 @@ from qnm_hw.env.layout import ACTIONS, N_ACTIONS, OBS_DIM, OBS_LAYOUT
 from qnm_hw.env.render import top_view
 from qnm_hw.env.reward import (
     VIOLATION_KINDS,
-    VIOLATION_NAME,
     Coverage,
     reward,
 )
@@ -301,7 +302,7 @@ class raw_env(ParallelEnv):  # noqa: N801 -- PettingZoo's naming convention for 
         obs = self._obs.copy()
         return (
             {a: obs[i] for i, a in enumerate(self.agents)},
-            {a: {"cost": 0.0, "violation": ""} for a in self.agents},
+            {a: {"cost": 0.0, "violation": 0} for a in self.agents},
         )
 
     # ----- step -------------------------------------------------------------------------
@@ -381,18 +382,13 @@ class raw_env(ParallelEnv):  # noqa: N801 -- PettingZoo's naming convention for 
                 trunc[idx],
                 codes[idx],
             )
-        names = VIOLATION_NAME
         out_obs = dict(zip(live, obs, strict=True))
         out_rew = dict(zip(live, rew.tolist(), strict=True))
         infos = {
-            a: {"cost": c, "violation": names[k]}
+            a: {"cost": c, "violation": k}
             for a, c, k in zip(live, cost.tolist(), codes.tolist(), strict=True)
         }
         tl, ul = term.tolist(), trunc.tolist()
-        if self._done:
-            metrics = self.episode_metrics()
-            for a in live:
-                infos[a]["episode"] = metrics
         out = (
             out_obs,
             out_rew,

@@ -14,14 +14,11 @@ import numpy as np
 from qnm_hw.env.config import ForestConfig, RewardWeights
 from qnm_hw.env.world import World
 
-# Violation bits; the info's single "violation" name is the highest-priority one set.
+# Violation bits, reported as they are in infos[agent]["violation"] (an int: numeric infos are
+# what RL libraries that stack infos into tensors, such as TorchRL's PettingZooWrapper, accept).
 V_COLLISION, V_NOFLY, V_VELOCITY = 1, 2, 4
+#: Bit ``1 << i`` of a violation code is ``VIOLATION_KINDS[i]``.
 VIOLATION_KINDS: tuple[str, ...] = ("collision", "nofly", "velocity")
-#: Violation code (0..7) -> the name reported in infos[agent]["violation"].
-VIOLATION_NAME: tuple[str, ...] = tuple(
-    next((k for b, k in zip((1, 2, 4), VIOLATION_KINDS, strict=True) if code & b), "")
-    for code in range(8)
-)
 
 
 @functools.lru_cache(maxsize=16)

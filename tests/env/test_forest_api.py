@@ -110,7 +110,7 @@ def test_random_worlds_change_with_the_seed_and_fixed_world_does_not():
     assert np.array_equal(s1, fixed.world.solid)
 
 
-def test_truncation_at_max_cycles_and_episode_metrics_in_infos():
+def test_truncation_at_max_cycles_and_episode_metrics():
     env = F.parallel_env(
         max_cycles=5, **{k: v for k, v in F.TINY_KWARGS.items() if k != "max_cycles"}
     )
@@ -120,8 +120,9 @@ def test_truncation_at_max_cycles_and_episode_metrics_in_infos():
         assert all(trunc.values()) == (t == 4)
         assert not any(term.values())
     assert env.agents == []
-    m = infos["uav_0"]["episode"]
-    assert m == env.episode_metrics()
+    # The final infos are as flat as every other step's (TorchRL stacks them into tensors).
+    assert infos["uav_0"].keys() == {"cost", "violation"}
+    m = env.episode_metrics()
     assert m["steps"] == 5
     assert set(m["violations"]) == set(env.possible_agents)
     assert set(m["violations"]["uav_0"]) == {"collision", "nofly", "velocity"}

@@ -75,7 +75,7 @@ def test_collision_terminates_when_crash_terminates():
     env.reset(seed=0)
     obs, rew, term, trunc, infos = env.step({"uav_0": A["x+"], "uav_1": A["hover"]})
     assert term == {"uav_0": True, "uav_1": False}
-    assert infos["uav_0"]["violation"] == "collision"
+    assert infos["uav_0"]["violation"] == 1  # collision
     assert env.agents == ["uav_1"]
     obs, *_ = env.step({"uav_1": A["hover"]})
     assert list(obs) == ["uav_1"]
@@ -168,8 +168,10 @@ def test_nofly_margin_and_entry_are_violations():
     assert cost.tolist() == [1.0, 0.0]
     assert env.violation_codes[0] == 2
     *_, infos = env.step({"uav_0": A["hover"], "uav_1": A["y-"]})  # (7, 3): in the margin
-    assert infos["uav_0"] == {"cost": 1.0, "violation": "nofly"}
-    assert infos["uav_1"] == {"cost": 1.0, "violation": "nofly"}
+    assert infos["uav_0"] == {"cost": 1.0, "violation": 2}
+    # uav_1 also ends this step at speed 2 (> v_safe) with something within r straight ahead:
+    # both bits are set (a single violation name used to report only the no-fly).
+    assert infos["uav_1"] == {"cost": 1.0, "violation": 2 | 4}
 
 
 def test_speed_above_v_safe_with_an_obstacle_ahead_is_a_velocity_violation():
@@ -181,7 +183,7 @@ def test_speed_above_v_safe_with_an_obstacle_ahead_is_a_velocity_violation():
     assert cost[0] == 0.0
     _, _, cost, _, infos = env.step({"uav_0": A["x+"]})  # speed 3 to x=7: solid 1 ahead
     assert env.positions[0].tolist() == [7, 6, 4]
-    assert infos["uav_0"] == {"cost": 1.0, "violation": "velocity"}
+    assert infos["uav_0"] == {"cost": 1.0, "violation": 4}
     _, _, cost, _, _ = step(env, "hover")  # at rest next to it: fine
     assert cost[0] == 0.0
 

@@ -220,4 +220,4 @@ def test_fuzzed_valid_action_sequences_never_crash_and_keep_invariants(seq, seed
         for o in obs.values():
             assert e.observation_space("uav_0").contains(o)
         for i in infos.values():
-            assert i["cost"] in (0.0, 1.0) and (i["cost"] == 1.0) == (i["violation"] != "")
+            assert i["cost"] in (0.0, 1.0) and (i["cost"] == 1.0) == (i["violation"] != 0)

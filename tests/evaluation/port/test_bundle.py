@@ -151,3 +151,13 @@ def test_cli_refuses_a_hostile_bundle_with_exit_2(cli, bundle_copy):
         "port", "--bundle", str(bundle_copy), "--quantum", "aer-statevector", "--neuro", "torch-lif"
     )
     assert_clean_user_error(r, "sha256")
+
+
+def test_cli_export_explains_its_numbers(cli, trained_run, tmp_path):
+    r = cli("export", "--run", str(trained_run), "--out", str(tmp_path / "b"))
+    assert r.code == 0, r.stderr
+    text = " ".join(r.stdout.split())
+    # The README's 41 observations and 24 parameters, and how they become 45 inputs and 34 angles.
+    assert f"network {OBS_DIM + 4}-" in text
+    assert f"{OBS_DIM + 4} inputs = {OBS_DIM} observation values + 4 features" in text
+    assert "planner 6 qubits x 34 gate angles" in text and "24 trainable parameters" in text
