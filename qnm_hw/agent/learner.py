@@ -17,21 +17,17 @@ means the same thing for any layer size or window.
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import asdict, dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
-from safetensors.torch import load_file, save_file
 
 from qnm_hw.agent.guard import guard_for
-from qnm_hw.core.atomic import write_atomic, write_json_atomic
 from qnm_hw.core.errors import FileFormatError, ValidationError
 from qnm_hw.hardware.neuromorphic.dynamics import WindowParams, run_window, surrogate_spike
-from qnm_hw.hardware.neuromorphic.spec import GuardSpec, NetworkSpec, guard_inhibition
+from qnm_hw.hardware.neuromorphic.spec import NetworkSpec, guard_inhibition
 
 STATE_FORMAT_VERSION = 1
 
@@ -210,31 +206,22 @@ class ReplayBuffer:
         idx = rng.integers(0, self.size, n)
         return {f: getattr(self, f)[idx] for f in self.FIELDS}
 
-    def save(self, path: str | Path) -> Path:
-        """Write the filled part as npz, atomically."""
-        data = {f: getattr(self, f)[: self.size] for f in self.FIELDS}
-        meta = np.array([self.capacity, self.n_in, self.pos], dtype=np.int64)
-        return write_atomic(path, lambda p: _savez(p, meta=meta, **data))
+    def to_arrays(self, prefix: str = "replay_") -> dict[str, np.ndarray]:
+        """The filled part as named arrays (for a run-directory checkpoint)."""
+        arrays = {f"{prefix}{f}": getattr(self, f)[: self.size] for f in self.FIELDS}
+        arrays[f"{prefix}meta"] = np.array([self.capacity, self.n_in, self.pos], dtype=np.int64)
+        return arrays
 
     @classmethod
-    def load(cls, path: str | Path) -> ReplayBuffer:
-        """Read a buffer written by :meth:`save` (no pickle: ``allow_pickle=False``)."""
-        try:
-            with np.load(path, allow_pickle=False) as z:
-                capacity, n_in, pos = (int(v) for v in z["meta"])
-                buf = cls(capacity, n_in)
-                n = len(z["action"])
-                for f in cls.FIELDS:
-                    getattr(buf, f)[:n] = z[f]
-        except (OSError, ValueError, KeyError) as err:
-            raise FileFormatError(f"replay buffer {path} is unreadable ({err})") from None
-        buf.size, buf.pos = n, pos
+    def from_arrays(cls, arrays: dict[str, np.ndarray], prefix: str = "replay_") -> ReplayBuffer:
+        """Inverse of :meth:`to_arrays`."""
+        capacity, n_in, pos = (int(v) for v in arrays[f"{prefix}meta"])
+        buf = cls(capacity, n_in)
+        size = len(arrays[f"{prefix}action"])
+        for f in cls.FIELDS:
+            getattr(buf, f)[:size] = arrays[f"{prefix}{f}"]
+        buf.size, buf.pos = size, pos
         return buf
-
-
-def _savez(path: Path, **arrays: np.ndarray) -> None:
-    with open(path, "wb") as fh:
-        np.savez(fh, **arrays)
 
 
 class SpikingDQN:
@@ -359,7 +346,6 @@ class SpikingDQN:
             "n_observed": self.n_observed,
             "n_updates": self.n_updates,
             "numpy_rng": self.rng.bit_generator.state,
-            "spec": _spec_meta(self.q.spec),
         }
         return tensors, meta
 
@@ -385,82 +371,6 @@ class SpikingDQN:
             raise FileFormatError(f"learner state does not fit this learner ({err})") from None
         self.n_observed = int(meta["n_observed"])
         self.n_updates = int(meta["n_updates"])
-
-    def save(self, folder: str | Path) -> Path:
-        """Write ``learner.safetensors``, ``learner.json`` and ``replay.npz`` into ``folder``."""
-        folder = Path(folder)
-        tensors, meta = self.state_dict()
-        write_atomic(folder / "learner.safetensors", lambda p: save_file(tensors, str(p)))
-        write_json_atomic(folder / "learner.json", meta)
-        self.buffer.save(folder / "replay.npz")
-        return folder
-
-    @classmethod
-    def load(cls, folder: str | Path) -> SpikingDQN:
-        """Read a learner written by :meth:`save` (no code runs from the files)."""
-        folder = Path(folder)
-        try:
-            meta = json.loads((folder / "learner.json").read_text(encoding="utf-8"))
-            tensors = load_file(str(folder / "learner.safetensors"))
-            config = DQNConfig(**meta["config"])
-            spec = _spec_from_meta(meta["spec"], tensors)
-        except (OSError, ValueError, KeyError, TypeError) as err:
-            raise FileFormatError(f"learner checkpoint {folder} is unreadable ({err})") from None
-        learner = cls(config, spec)
-        learner.load_state_dict(tensors, meta)
-        learner.buffer = ReplayBuffer.load(folder / "replay.npz")
-        return learner
-
-
-_SCALARS = ("tau_rc", "tau_ref", "tau_syn", "threshold", "min_voltage", "dt", "steps")
-
-
-def _spec_meta(spec: NetworkSpec) -> dict[str, Any]:
-    g = spec.guard
-    return {
-        **{k: getattr(spec, k) for k in _SCALARS},
-        "guard": None
-        if g is None
-        else {
-            "w_in": g.w_in.tolist(),
-            "gain": g.gain.tolist(),
-            "bias": g.bias.tolist(),
-            "targets": g.targets().tolist(),
-            "labels": list(g.labels),
-        },
-    }
-
-
-def _spec_from_meta(meta: dict[str, Any], tensors: dict[str, torch.Tensor]) -> NetworkSpec:
-    n = lambda k: tensors[f"q.{k}"].numpy()  # noqa: E731
-    guard = None
-    if meta["guard"] is not None:
-        gm = meta["guard"]
-        w_in = np.asarray(gm["w_in"], np.float32)
-        w_out = np.zeros((n("w_o").shape[0], len(w_in)), np.float32)
-        t = np.asarray(gm["targets"])
-        w_out[t[t >= 0], np.flatnonzero(t >= 0)] = -1.0
-        guard = GuardSpec(
-            w_in,
-            np.asarray(gm["gain"], np.float32),
-            np.asarray(gm["bias"], np.float32),
-            w_out,
-            tuple(gm["labels"]),
-        )
-    spec = NetworkSpec(
-        w_hidden=n("w_h"),
-        b_hidden=n("b_h"),
-        gain_hidden=n("gain_h"),
-        w_out=n("w_o"),
-        b_out=n("b_o"),
-        gain_out=n("gain_o"),
-        c_hidden=n("c_h"),
-        c_out=n("c_o"),
-        decode_scale=float(np.exp(n("log_scale"))),
-        decode_offset=float(n("offset")),
-        **{k: meta[k] for k in _SCALARS},
-    )
-    return spec.with_guard(guard).validate()
 
 
 def margin_finetune(

@@ -65,7 +65,9 @@ from qnm_hw.core.checkpoint import Checkpoint
 from qnm_hw.env.layout import N_ACTIONS, OBS_LAYOUT
 from qnm_hw.hardware import neuromorphic, quantum
 from qnm_hw.hardware.mitigation.readout import ReadoutMitigator
+from qnm_hw.hardware.neuromorphic import Runner
 from qnm_hw.hardware.neuromorphic.energy import energy_per_decision
+from qnm_hw.hardware.quantum import QuantumBackend
 
 #: Bits of the per-agent intervention code in the decision trace.
 INTERVENTION_BITS = {
@@ -107,7 +109,9 @@ class HybridCTDE(Algorithm):
 
         q, nc, s, t = config.quantum, config.neuro, config.safety, config.train
         self.n = spec.n_agents
-        self.qbackend = quantum.load_backend(q.backend)
+        self.qcall: BackendCaller[QuantumBackend] = BackendCaller(
+            lambda _old: quantum.load_backend(q.backend), on_fresh=self._prepare_quantum
+        )
         self.planner = make_planner(
             q.planner,
             n_agents=self.n,
@@ -142,13 +146,12 @@ class HybridCTDE(Algorithm):
             )
         )
         self.nbackend = neuromorphic.load_backend(nc.backend)
-        self.runner = self.nbackend.build(self._exec_spec(), self.n)
-        self.caller = BackendCaller()
+        # A fresh runner (after a hung call) runs the network the abandoned one ran.
+        self.ncall: BackendCaller[Runner] = BackendCaller(
+            lambda old: self.nbackend.build(self._exec_spec() if old is None else old.spec, self.n)
+        )
         self.mitigation = self._mitigation_plan()
-        self._mitigate = None
-        if "readout" in self.mitigation:
-            compiled = self.qbackend.compile(self.planner.template)
-            self._mitigate = ReadoutMitigator.from_backend(self.qbackend, compiled).apply
+        self._prepare_quantum(self.qbackend)
         self.lagrange = 0.0
         self.baseline = 0.0  # running mean of plan-segment returns (advantage baseline)
         self.step_in_episode = 0
@@ -161,6 +164,23 @@ class HybridCTDE(Algorithm):
         self._ep_agent_steps = 0
         self.record_raster = False
         self._stale = False
+
+    @property
+    def qbackend(self) -> QuantumBackend:
+        """The quantum backend calls go to now (a fresh one after a hung call)."""
+        return self.qcall.resource
+
+    @property
+    def runner(self) -> Runner:
+        """The spiking runner decisions go to now (a fresh one after a hung call)."""
+        return self.ncall.resource
+
+    def _prepare_quantum(self, backend: QuantumBackend) -> None:
+        """What is derived from the quantum backend: the readout mitigator, if used."""
+        self._mitigate = None
+        if "readout" in self.mitigation:
+            compiled = backend.compile(self.planner.template)
+            self._mitigate = ReadoutMitigator.from_backend(backend, compiled).apply
 
     def _mitigation_plan(self) -> tuple[str, ...]:
         """Mitigation applied to sampled plan distributions.
@@ -208,9 +228,9 @@ class HybridCTDE(Algorithm):
         """
         cfg = self.config
 
-        outcome = self.caller.call(
-            lambda: self.planner.sample(
-                inp, self.qbackend, cfg.quantum.shots, mitigate=self._mitigate
+        outcome = self.qcall.call(
+            lambda backend: self.planner.sample(
+                inp, backend, cfg.quantum.shots, mitigate=self._mitigate
             ),
             retries=cfg.safety.retries,
             timeout_s=cfg.safety.timeout_s,
@@ -255,8 +275,8 @@ class HybridCTDE(Algorithm):
             code |= plan_code
             self._seg_obs = obs.copy()
         inputs = np.concatenate([obs, plan_features(self._z)], axis=1).astype(np.float32)
-        outcome = self.caller.call(
-            lambda: self.runner.decide(inputs, raster=self.record_raster),
+        outcome = self.ncall.call(
+            lambda runner: runner.decide(inputs, raster=self.record_raster),
             retries=s.retries,
             timeout_s=s.timeout_s,
         )
@@ -395,8 +415,7 @@ class HybridCTDE(Algorithm):
         self.planner.load_state_dict(planner_state)
         if not self.config.safety.spiking_guard:
             spec = spec.replace(guard=None)
-        self.runner.close()
-        self.runner = self.nbackend.build(spec, self.n)
+        self.ncall.replace(self.nbackend.build(spec, self.n))
 
     def policy_spec(self) -> Any:
         """The trained spiking network as a :class:`~qnm_hw.hardware.neuromorphic.NetworkSpec`."""
@@ -463,9 +482,7 @@ class HybridCTDE(Algorithm):
     def checkpoint(self) -> Checkpoint:
         """Weights, optimiser, replay, planner parameters, multiplier and every RNG state."""
         tensors, meta = self.dqn.state_dict()
-        buf = self.dqn.buffer
-        arrays = {f"replay_{f}": getattr(buf, f)[: buf.size] for f in buf.FIELDS}
-        arrays["replay_meta"] = np.array([buf.capacity, buf.n_in, buf.pos], dtype=np.int64)
+        arrays = self.dqn.buffer.to_arrays()
         state = {
             "dqn": meta,
             "planner": self.planner.state_dict(),
@@ -478,13 +495,7 @@ class HybridCTDE(Algorithm):
     def restore(self, ckpt: Checkpoint) -> None:
         """Inverse of :meth:`checkpoint`; the rollout simulator gets the restored weights."""
         self.dqn.load_state_dict(ckpt.tensors, ckpt.state["dqn"])
-        capacity, n_in, pos = (int(v) for v in ckpt.arrays["replay_meta"])
-        buf = ReplayBuffer(capacity, n_in)
-        size = len(ckpt.arrays["replay_action"])
-        for f in buf.FIELDS:
-            getattr(buf, f)[:size] = ckpt.arrays[f"replay_{f}"]
-        buf.size, buf.pos = size, pos
-        self.dqn.buffer = buf
+        self.dqn.buffer = ReplayBuffer.from_arrays(ckpt.arrays)
         self.planner.load_state_dict(ckpt.state["planner"])
         self.qbackend.set_rng_state(ckpt.state["quantum_backend_rng"])
         self.lagrange = float(ckpt.state["lagrange"])
@@ -493,9 +504,8 @@ class HybridCTDE(Algorithm):
 
     def close(self) -> None:
         """Close the simulators and the backend worker."""
-        self.caller.close()
-        self.runner.close()
-        self.qbackend.close()
+        self.ncall.close()
+        self.qcall.close()
 
 
 _COUNTERS = (

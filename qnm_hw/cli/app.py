@@ -25,7 +25,7 @@ from rich.table import Table
 from qnm_hw.agent.plans import PLAN_FEATURE_DIM
 from qnm_hw.cli.progress import PhasedProgress, Reporter
 from qnm_hw.core.config import load_config
-from qnm_hw.core.errors import BackendUnavailable, ConfigError, NotImplementedYet, UserError
+from qnm_hw.core.errors import BackendUnavailable, ConfigError, UserError
 from qnm_hw.core.registry import availability, list_profiles
 from qnm_hw.core.secrets import redact
 
@@ -204,10 +204,6 @@ def _print_summary(run_dir: Path) -> None:
             table.add_row(key, f"{evals[key][final].mean():.4g}")
     _console().print(table)
     _console().print(f"run folder: {run_dir}")
-
-
-def _not_yet(command: str, issue: str) -> None:
-    raise NotImplementedYet(f"`qnm-hw {command}` is not implemented yet ({issue}); nothing was run")
 
 
 @app.command()

@@ -32,7 +32,3 @@ class FileFormatError(UserError):
 
 class ValidationError(UserError, ValueError):
     """An argument has the wrong shape, type or value (e.g. NaN observations, shots <= 0)."""
-
-
-class NotImplementedYet(UserError):
-    """A declared CLI command whose implementation has not landed yet."""

@@ -5,8 +5,10 @@ import pytest
 import torch
 
 from qnm_hw.agent.learner import DQNConfig, ReplayBuffer, SpikingDQN
+from qnm_hw.core.checkpoint import Checkpoint
 from qnm_hw.core.errors import FileFormatError, ValidationError
 from qnm_hw.hardware.neuromorphic import load_backend
+from qnm_hw.runs.directory import RunDirectory
 
 
 def bandit(rng, n):
@@ -51,8 +53,16 @@ def test_checkpoint_round_trip(tmp_path):
         x = rng.uniform(0, 0.5, (8, 41)).astype(np.float32)
         agent.observe(x, agent.act(x), rng.normal(size=8), x, np.zeros(8))
         agent.update()
-    agent.save(tmp_path / "ckpt")
-    loaded = SpikingDQN.load(tmp_path / "ckpt")
+    # Through the run directory, as the hybrid checkpoints it: safetensors, npz, JSON.
+    tensors, meta = agent.state_dict()
+    rd = RunDirectory(tmp_path / "run")
+    ckpt = Checkpoint(tensors=tensors, arrays=agent.buffer.to_arrays(), state={"dqn": meta})
+    with rd.locked():
+        rd.save_checkpoint("t", ckpt)
+        back = rd.load_checkpoint("t")
+    loaded = SpikingDQN(cfg)
+    loaded.load_state_dict(back.tensors, back.state["dqn"])
+    loaded.buffer = ReplayBuffer.from_arrays(back.arrays)
     x = rng.uniform(0, 0.5, (8, 41)).astype(np.float32)
     np.testing.assert_array_equal(agent.q_values(x), loaded.q_values(x))
     assert loaded.n_updates == agent.n_updates and loaded.buffer.size == agent.buffer.size
@@ -71,6 +81,9 @@ def test_bad_inputs_and_files(tmp_path):
         agent.act(np.full((2, 4), np.nan, np.float32))
     with pytest.raises(ValidationError, match="actions"):
         agent.observe(np.zeros((1, 4)), [7], [0.0], np.zeros((1, 4)), [0])
-    (tmp_path / "r.npz").write_bytes(b"not a zip")
-    with pytest.raises(FileFormatError):
-        ReplayBuffer.load(tmp_path / "r.npz")
+    tensors, meta = agent.state_dict()
+    with pytest.raises(FileFormatError, match="format_version"):
+        agent.load_state_dict(tensors, {**meta, "format_version": 99})
+    other = SpikingDQN(DQNConfig(n_in=5, n_out=3, n_hidden=8))
+    with pytest.raises(FileFormatError, match="does not fit"):
+        other.load_state_dict(tensors, meta)

@@ -13,9 +13,9 @@ counts, the same way as on Aer, with readout confusions taken from the device Ta
 * Missing package, missing account and no network each raise :class:`BackendUnavailable` with a
   message of their own (the runtime reports a network failure as ``InvalidAccountError``, "check
   your token"; we report the real cause).
-* Every job id is appended to the journal (``journal`` option or :meth:`set_journal`) *before*
-  waiting for the result, so a crashed run can fetch its results (:meth:`fetch_result`) instead
-  of paying for them again.
+* Every job id is appended to the journal (``journal`` option) *before* waiting for the
+  result, so the jobs of a crashed run can be found (:meth:`recorded_jobs`) in the account's
+  job list instead of paid for again.
 """
 
 from __future__ import annotations
@@ -214,10 +214,6 @@ class IBMRuntimeBackend(QuantumBackend):
             self._mode_obj.close()
             self._mode_obj = None
 
-    def set_journal(self, path: str | os.PathLike[str] | None) -> None:
-        """Record job ids to ``path`` (JSON lines) from now on."""
-        self._journal = Path(path) if path is not None else None
-
     def recorded_jobs(self) -> list[dict[str, Any]]:
         """The journal's entries (empty without a journal)."""
         if self._journal is None or not self._journal.is_file():
@@ -240,14 +236,6 @@ class IBMRuntimeBackend(QuantumBackend):
         old = self._journal.read_text(encoding="utf-8") if self._journal.is_file() else ""
         text = old + json.dumps(entry, sort_keys=True) + "\n"
         write_atomic(self._journal, lambda p: p.write_text(text, encoding="utf-8"))
-
-    def fetch_result(self, job_id: str):
-        """The runtime result of a recorded job (real account only; local jobs do not persist)."""
-        if self.service is None:
-            raise BackendUnavailable(
-                "local testing mode keeps no job store: re-run the circuits instead"
-            )
-        return self.service.job(job_id).result()
 
     # -- execution ------------------------------------------------------------------------
 
