@@ -34,6 +34,7 @@ validated (known node types, shapes that chain, finite values) before a spec is 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -268,9 +269,29 @@ def _uniform(values: list[np.ndarray], path: Path, what: str) -> float:
     return float(allv[0])
 
 
-def from_graph(graph: nir.NIRGraph, path: Path, **defaults: Any) -> NetworkSpec:
-    """Validate a NIR graph and make a :class:`NetworkSpec` (see module docstring)."""
-    nodes, edges = graph.nodes, list(graph.edges)
+@dataclass
+class _Topology:
+    """The checked shape of a spiking Q-network graph: which node is which layer."""
+
+    nodes: dict[str, Any]
+    pred: dict[str, list[str]]
+    inp: str
+    out: str
+    output: str  # the output CubaLIF layer
+    hidden: tuple[str, str]  # (Affine into the output, hidden CubaLIF)
+    guard: tuple[str, str] | None  # (Affine into the output, guard LIF)
+
+    def single(self, name: str, kind: tuple[type, ...], what: str, path: Path) -> str:
+        """The one predecessor of ``name``, which must be of ``kind``."""
+        pred = self.pred[name]
+        if len(pred) != 1 or not isinstance(self.nodes[pred[0]], kind):
+            raise _fail(
+                path, f"{what} of {name!r} must be one {'/'.join(k.__name__ for k in kind)}"
+            )
+        return pred[0]
+
+
+def _check_nodes(nodes: dict[str, Any], edges: list, path: Path) -> None:
     for name, node in nodes.items():
         if not isinstance(node, _KNOWN):
             raise _fail(
@@ -283,10 +304,14 @@ def from_graph(graph: nir.NIRGraph, path: Path, **defaults: Any) -> NetworkSpec:
     for a, b in edges:
         if a not in nodes or b not in nodes:
             raise _fail(path, f"edge {a!r} -> {b!r} names a missing node")
-    succ: dict[str, list[str]] = {n: [] for n in nodes}
+
+
+def _topology(graph: nir.NIRGraph, path: Path) -> _Topology:
+    """Input -> Affine -> CubaLIF hidden -> Affine -> CubaLIF output -> Output, maybe a guard."""
+    nodes, edges = graph.nodes, list(graph.edges)
+    _check_nodes(nodes, edges, path)
     pred: dict[str, list[str]] = {n: [] for n in nodes}
     for a, b in edges:
-        succ[a].append(b)
         pred[b].append(a)
     inputs = [n for n, v in nodes.items() if isinstance(v, nir.Input)]
     outputs = [n for n, v in nodes.items() if isinstance(v, nir.Output)]
@@ -296,81 +321,61 @@ def from_graph(graph: nir.NIRGraph, path: Path, **defaults: Any) -> NetworkSpec:
     if len(pred[out]) != 1 or not isinstance(nodes[pred[out][0]], nir.CubaLIF):
         raise _fail(path, "the Output node must be fed by one CubaLIF output layer")
     o_name = pred[out][0]
-
-    def single(name: str, kind: tuple[type, ...], what: str) -> str:
-        if len(pred[name]) != 1 or not isinstance(nodes[pred[name][0]], kind):
-            raise _fail(
-                path, f"{what} of {name!r} must be one {'/'.join(k.__name__ for k in kind)}"
-            )
-        return pred[name][0]
-
+    topo = _Topology(nodes, pred, inp, out, o_name, ("", ""), None)
     # The output layer: one excitatory path from a CubaLIF hidden layer, maybe one guard path.
-    hid_path, guard_path = None, None
+    hid_path = None
     for aff in pred[o_name]:
         if not isinstance(nodes[aff], nir.Affine | nir.Linear):
             raise _fail(path, f"{o_name!r} is fed by {type(nodes[aff]).__name__}; expected Affine")
-        src = single(aff, (nir.CubaLIF, nir.LIF), "the input")
+        src = topo.single(aff, (nir.CubaLIF, nir.LIF), "the input", path)
         if isinstance(nodes[src], nir.CubaLIF):
             if hid_path:
                 raise _fail(path, "more than one hidden CubaLIF layer feeds the output")
             hid_path = (aff, src)
         else:
-            if guard_path:
+            if topo.guard:
                 raise _fail(path, "more than one LIF guard population feeds the output")
-            guard_path = (aff, src)
+            topo.guard = (aff, src)
     if hid_path is None:
         raise _fail(path, "no Affine -> CubaLIF hidden layer feeds the output layer")
-    aff_o, h_name = hid_path
-    aff_h = single(h_name, (nir.Affine, nir.Linear), "the input")
-    if single(aff_h, (nir.Input,), "the input") != inp:
-        raise _fail(path, "the hidden layer's Affine must be fed by the Input node")
+    topo.hidden = hid_path
+    return topo
 
-    w_h, c_h = _weights(nodes[aff_h], path, aff_h)
-    w_o, c_o = _weights(nodes[aff_o], path, aff_o)
-    n_in = int(np.prod(np.asarray(nodes[inp].input_type["input"])))
-    n_h, n_o = w_h.shape[0], w_o.shape[0]
-    if not (1 <= n_in <= MAX_NEURONS and n_h <= MAX_NEURONS and n_o <= MAX_NEURONS):
-        raise _fail(path, "layer sizes out of range")
-    if w_h.shape[1] != n_in or w_o.shape[1] != n_h:
-        raise _fail(
-            path,
-            f"shapes do not chain: input {n_in}, {aff_h} {w_h.shape}, {aff_o} {w_o.shape}",
-        )
-    out_shape = int(np.prod(np.asarray(nodes[out].output_type["output"])))
-    if out_shape != n_o:
-        raise _fail(path, f"Output node has {out_shape} values, output layer {n_o} neurons")
-    hp = _neurons(nodes[h_name], n_h, path, h_name)
-    op = _neurons(nodes[o_name], n_o, path, o_name)
-    taus = [hp["tau"], op["tau"]]
-    guard = None
-    if guard_path is not None:
-        aff_go, g_name = guard_path
-        aff_gi = single(g_name, (nir.Affine, nir.Linear), "the input")
-        if single(aff_gi, (nir.Input,), "the input") != inp:
-            raise _fail(path, "the guard's Affine must be fed by the Input node")
-        w_gi, c_g = _weights(nodes[aff_gi], path, aff_gi)
-        w_go, c_go = _weights(nodes[aff_go], path, aff_go)
-        n_g = w_gi.shape[0]
-        if w_gi.shape[1] != n_in or w_go.shape != (n_o, n_g):
-            raise _fail(path, f"guard shapes do not chain: {w_gi.shape}, {w_go.shape}")
-        if np.any(c_go != 0):
-            raise _fail(path, f"{aff_go} bias must be 0 (it would bypass the guard)")
-        if np.any(w_go > 0):
-            raise _fail(path, f"{aff_go}: guard weights must be inhibitory (<= 0)")
-        gp = _neurons(nodes[g_name], n_g, path, g_name)
-        taus.append(gp["tau"])
-        labels = str(_meta_value(graph.metadata.get("guard_labels", ""))).split("\n")
-        # The guard has no synapse: its Affine bias is a constant current, fold it into bias.
-        guard = GuardSpec(
-            w_in=w_gi.astype(np.float32),
-            gain=gp["gain"].astype(np.float32),
-            bias=(gp["bias"] + gp["gain"] * c_g).astype(np.float32),
-            w_out=w_go.astype(np.float32),
-            labels=tuple(labels) if len(labels) == n_g else (),
-        )
-    tau_rc = _uniform(taus, path, "tau_mem")
-    tau_syn = _uniform([hp["tau_syn"], op["tau_syn"]], path, "tau_syn")
 
+def _guard(
+    topo: _Topology, graph: nir.NIRGraph, path: Path, n_in: int, n_o: int
+) -> tuple[GuardSpec | None, np.ndarray | None]:
+    """The guard population, if the graph has one, and its membrane time constants."""
+    if topo.guard is None:
+        return None, None
+    aff_go, g_name = topo.guard
+    aff_gi = topo.single(g_name, (nir.Affine, nir.Linear), "the input", path)
+    if topo.single(aff_gi, (nir.Input,), "the input", path) != topo.inp:
+        raise _fail(path, "the guard's Affine must be fed by the Input node")
+    w_gi, c_g = _weights(topo.nodes[aff_gi], path, aff_gi)
+    w_go, c_go = _weights(topo.nodes[aff_go], path, aff_go)
+    n_g = w_gi.shape[0]
+    if w_gi.shape[1] != n_in or w_go.shape != (n_o, n_g):
+        raise _fail(path, f"guard shapes do not chain: {w_gi.shape}, {w_go.shape}")
+    if np.any(c_go != 0):
+        raise _fail(path, f"{aff_go} bias must be 0 (it would bypass the guard)")
+    if np.any(w_go > 0):
+        raise _fail(path, f"{aff_go}: guard weights must be inhibitory (<= 0)")
+    gp = _neurons(topo.nodes[g_name], n_g, path, g_name)
+    labels = str(_meta_value(graph.metadata.get("guard_labels", ""))).split("\n")
+    # The guard has no synapse: its Affine bias is a constant current, fold it into bias.
+    guard = GuardSpec(
+        w_in=w_gi.astype(np.float32),
+        gain=gp["gain"].astype(np.float32),
+        bias=(gp["bias"] + gp["gain"] * c_g).astype(np.float32),
+        w_out=w_go.astype(np.float32),
+        labels=tuple(labels) if len(labels) == n_g else (),
+    )
+    return guard, gp["tau"]
+
+
+def _params(graph: nir.NIRGraph, path: Path, defaults: dict[str, Any]) -> tuple[dict, dict]:
+    """Window and decoding parameters: ours from the metadata, else defaults; and the metadata."""
     meta = {k: _meta_value(v) for k, v in (graph.metadata or {}).items()}
     ours = meta.get("format") == FORMAT_NAME
     if ours and meta.get("format_version") != SPEC_FORMAT_VERSION:
@@ -400,6 +405,36 @@ def from_graph(graph: nir.NIRGraph, path: Path, **defaults: Any) -> NetworkSpec:
         raise _fail(
             path, "metadata dt/steps/tau_ref/min_voltage/decoding are not numbers"
         ) from None
+    return params, meta
+
+
+def from_graph(graph: nir.NIRGraph, path: Path, **defaults: Any) -> NetworkSpec:
+    """Validate a NIR graph and make a :class:`NetworkSpec` (see module docstring)."""
+    topo = _topology(graph, path)
+    nodes, inp, out, o_name = topo.nodes, topo.inp, topo.out, topo.output
+    aff_o, h_name = topo.hidden
+    aff_h = topo.single(h_name, (nir.Affine, nir.Linear), "the input", path)
+    if topo.single(aff_h, (nir.Input,), "the input", path) != inp:
+        raise _fail(path, "the hidden layer's Affine must be fed by the Input node")
+    w_h, c_h = _weights(nodes[aff_h], path, aff_h)
+    w_o, c_o = _weights(nodes[aff_o], path, aff_o)
+    n_in = int(np.prod(np.asarray(nodes[inp].input_type["input"])))
+    n_h, n_o = w_h.shape[0], w_o.shape[0]
+    if not (1 <= n_in <= MAX_NEURONS and n_h <= MAX_NEURONS and n_o <= MAX_NEURONS):
+        raise _fail(path, "layer sizes out of range")
+    if w_h.shape[1] != n_in or w_o.shape[1] != n_h:
+        raise _fail(
+            path,
+            f"shapes do not chain: input {n_in}, {aff_h} {w_h.shape}, {aff_o} {w_o.shape}",
+        )
+    out_shape = int(np.prod(np.asarray(nodes[out].output_type["output"])))
+    if out_shape != n_o:
+        raise _fail(path, f"Output node has {out_shape} values, output layer {n_o} neurons")
+    hp = _neurons(nodes[h_name], n_h, path, h_name)
+    op = _neurons(nodes[o_name], n_o, path, o_name)
+    guard, guard_tau = _guard(topo, graph, path, n_in, n_o)
+    taus = [hp["tau"], op["tau"]] + ([] if guard_tau is None else [guard_tau])
+    params, meta = _params(graph, path, defaults)
     spec = NetworkSpec(
         w_hidden=w_h.astype(np.float32),
         b_hidden=hp["bias"].astype(np.float32),
@@ -410,8 +445,8 @@ def from_graph(graph: nir.NIRGraph, path: Path, **defaults: Any) -> NetworkSpec:
         c_hidden=c_h.astype(np.float32),
         c_out=c_o.astype(np.float32),
         guard=guard,
-        tau_rc=tau_rc,
-        tau_syn=tau_syn,
+        tau_rc=_uniform(taus, path, "tau_mem"),
+        tau_syn=_uniform([hp["tau_syn"], op["tau_syn"]], path, "tau_syn"),
         threshold=1.0,
         metadata={"source": str(path), "nir_metadata": meta},
         **params,
