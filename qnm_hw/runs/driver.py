@@ -133,6 +133,72 @@ class EpisodeResult:
     trace: dict[str, np.ndarray] = field(default_factory=dict)
 
 
+@dataclass
+class _EpisodeLog:
+    """What one episode records step by step, and the metrics computed from it at the end."""
+
+    actions: list[np.ndarray] = field(default_factory=list)
+    probs: list[np.ndarray] = field(default_factory=list)
+    symbols: list[np.ndarray] = field(default_factory=list)
+    counters: dict[str, float] = field(default_factory=lambda: defaultdict(float))
+    timings: dict[str, list[float]] = field(default_factory=lambda: defaultdict(list))
+    gauges: dict[str, list[float]] = field(default_factory=lambda: defaultdict(list))
+    losses: dict[str, list[float]] = field(default_factory=lambda: defaultdict(list))
+    trace: dict[str, list[np.ndarray]] = field(default_factory=lambda: defaultdict(list))
+
+    def step(self, obs: np.ndarray, alive: np.ndarray, res: Any) -> None:
+        """Log one decision of every agent (``res`` is the algorithm's ActResult)."""
+        self.actions.append(np.where(alive, res.actions, -1))
+        self.probs.append(res.action_probs[alive])
+        self.symbols.append(info.situation_symbols(obs[alive]))
+        for key, value in res.counters.items():
+            self.counters[key] += float(value)
+        for key, value in res.timings.items():
+            self.timings[key].append(float(value))
+        for key, value in res.gauges.items():
+            self.gauges[key].append(float(value))
+
+    def record(self, env: Any, obs: np.ndarray, res: Any, costs: Any) -> None:
+        """Keep the step in the decision trace."""
+        self.trace["obs"].append(obs.copy())
+        self.trace["actions"].append(res.actions.copy())
+        self.trace["costs"].append(np.asarray(costs).copy())
+        self.trace["violation_codes"].append(np.asarray(env.violation_codes).copy())
+        for key, value in res.trace.items():
+            self.trace[key].append(np.asarray(value).copy())
+
+    def metrics(self, env: Any, ret: np.ndarray, n_actions: int) -> dict[str, float]:
+        """The episode's metrics row (column order is the CSV's)."""
+        acted = np.stack(self.actions)  # [T, n], -1 where the agent was gone
+        actions = acted[acted >= 0]
+        dists = np.stack([info.empirical_distribution(a[a >= 0], n_actions) for a in acted.T])
+        em = env.episode_metrics()
+        metrics: dict[str, float] = {
+            "return": float(ret.mean()),
+            "coverage": float(em["coverage_fraction"]),
+            "violations": float(sum(sum(v.values()) for v in em["violations"].values())),
+            "violation_rate": float(em["violation_rate"]),
+            "collisions": float(em["collisions"]),
+        }
+        for kind in next(iter(em["violations"].values())):
+            metrics[f"violations_{kind}"] = float(sum(v[kind] for v in em["violations"].values()))
+        metrics["action_entropy"] = float(
+            info.entropy(info.empirical_distribution(actions, dists.shape[1]))
+        )
+        metrics["policy_entropy"] = float(info.entropy(np.concatenate(self.probs)).mean())
+        metrics["js_diversity"] = info.js_divergence(dists)
+        metrics["mutual_info"] = info.mutual_information(np.concatenate(self.symbols), actions)
+        for key, value in sorted(self.counters.items()):
+            metrics[key] = value
+        for key, values in sorted(self.gauges.items()):
+            metrics[key] = float(np.mean(values))
+        for key, values in sorted(self.timings.items()):
+            metrics[f"{key}_latency_ms"] = float(np.mean(values))
+        for key, values in sorted(self.losses.items()):
+            metrics[f"loss_{key}"] = float(np.mean(values))
+        return metrics
+
+
 def run_episode(
     env: Any,
     algo: Algorithm,
@@ -158,40 +224,21 @@ def run_episode(
     t0 = time.perf_counter()
     env.reset(seed=seed)
     obs = env.observe_all()
-    n = obs.shape[0]
-    alive = np.ones(n, dtype=bool)
+    alive = np.ones(obs.shape[0], dtype=bool)
     algo.begin_episode(obs, explore=explore, episode=episode, record=record)
-    ret = np.zeros(n)
-    actions_log, probs_log, sym_log = [], [], []
-    counters: dict[str, float] = defaultdict(float)
-    timings: dict[str, list[float]] = defaultdict(list)
-    gauges: dict[str, list[float]] = defaultdict(list)
-    losses: dict[str, list[float]] = defaultdict(list)
-    trace: dict[str, list[np.ndarray]] = defaultdict(list)
+    ret = np.zeros(obs.shape[0])
+    log = _EpisodeLog()
     while alive.any():
         state = env.state() if learn else None
         t_act = time.perf_counter()
         res = algo.act(obs, explore=explore)
         # The whole decision of every algorithm, timed the same way (``decision_latency_ms``).
-        timings["decision"].append((time.perf_counter() - t_act) * 1e3)
+        log.timings["decision"].append((time.perf_counter() - t_act) * 1e3)
         next_obs, rewards, costs, terminated, truncated = env.step_array(res.actions)
         ret += rewards
-        actions_log.append(np.where(alive, res.actions, -1))
-        probs_log.append(res.action_probs[alive])
-        sym_log.append(info.situation_symbols(obs[alive]))
-        for key, value in res.counters.items():
-            counters[key] += float(value)
-        for key, value in res.timings.items():
-            timings[key].append(float(value))
-        for key, value in res.gauges.items():
-            gauges[key].append(float(value))
+        log.step(obs, alive, res)
         if record:
-            trace["obs"].append(obs.copy())
-            trace["actions"].append(res.actions.copy())
-            trace["costs"].append(np.asarray(costs).copy())
-            trace["violation_codes"].append(np.asarray(env.violation_codes).copy())
-            for key, value in res.trace.items():
-                trace[key].append(np.asarray(value).copy())
+            log.record(env, obs, res, costs)
         if learn:
             tr = Transition(
                 obs=obs,
@@ -206,43 +253,16 @@ def run_episode(
                 alive=alive.copy(),
             )
             for key, value in algo.observe(tr).items():
-                losses[key].append(float(value))
+                log.losses[key].append(float(value))
         obs = next_obs
         alive = ~(terminated | truncated)
-    acted = np.stack(actions_log)  # [T, n], -1 where the agent was gone
-    actions = acted[acted >= 0]
-    k = algo.spec.n_actions
-    dists = np.stack([info.empirical_distribution(a[a >= 0], k) for a in acted.T])
-    em = env.episode_metrics()
-    metrics: dict[str, float] = {
-        "return": float(ret.mean()),
-        "coverage": float(em["coverage_fraction"]),
-        "violations": float(sum(sum(v.values()) for v in em["violations"].values())),
-        "violation_rate": float(em["violation_rate"]),
-        "collisions": float(em["collisions"]),
-    }
-    for kind in next(iter(em["violations"].values())):
-        metrics[f"violations_{kind}"] = float(sum(v[kind] for v in em["violations"].values()))
-    metrics["action_entropy"] = float(
-        info.entropy(info.empirical_distribution(actions, dists.shape[1]))
-    )
-    metrics["policy_entropy"] = float(info.entropy(np.concatenate(probs_log)).mean())
-    metrics["js_diversity"] = info.js_divergence(dists)
-    metrics["mutual_info"] = info.mutual_information(np.concatenate(sym_log), actions)
-    for key, value in sorted(counters.items()):
-        metrics[key] = value
-    for key, values in sorted(gauges.items()):
-        metrics[key] = float(np.mean(values))
-    for key, values in sorted(timings.items()):
-        metrics[f"{key}_latency_ms"] = float(np.mean(values))
-    for key, values in sorted(losses.items()):
-        metrics[f"loss_{key}"] = float(np.mean(values))
+    metrics = log.metrics(env, ret, algo.spec.n_actions)
     if learn:
         metrics.update(algo.end_episode(metrics))
     metrics["episode_time_s"] = time.perf_counter() - t0
     if not record:
         return EpisodeResult(metrics)
-    out = {key: np.stack(v) for key, v in trace.items()}
+    out = {key: np.stack(v) for key, v in log.trace.items()}
     out["positions"] = env.trajectory()
     out["visit_counts"] = env.visit_counts
     return EpisodeResult(metrics, out)
