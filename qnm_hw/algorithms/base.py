@@ -20,11 +20,15 @@ from typing import TYPE_CHECKING, Any, ClassVar
 import numpy as np
 
 from qnm_hw.core.checkpoint import Checkpoint
-from qnm_hw.core.errors import ConfigError
+from qnm_hw.core.config import RunConfig, Section
+from qnm_hw.core.errors import ConfigError, UserError
+from qnm_hw.core.registry import validate_model
 
 if TYPE_CHECKING:
-    from qnm_hw.core.checkpoint import Checkpoint
-    from qnm_hw.core.config import RunConfig
+    # Annotations of PortablePolicy only: importing them would load Qiskit for every algorithm.
+    from qnm_hw.agent.planner import QuantumPlanner
+    from qnm_hw.hardware.neuromorphic.spec import NetworkSpec
+    from qnm_hw.hardware.quantum.backend import QuantumBackend
 
 ENTRY_POINT_GROUP = "qnm_hw.algorithms"
 
@@ -91,10 +95,22 @@ class ActResult:
     gauges: dict[str, float] = field(default_factory=dict)
 
 
+class NoSettings(Section):
+    """An algorithm with no settings of its own (it reads only the shared sections)."""
+
+
 class Algorithm(abc.ABC):
-    """A MARL learner. Subclasses are readable top to bottom, one file each."""
+    """A MARL learner. Subclasses are readable top to bottom, one file each.
+
+    Each declares its own settings as a :class:`~qnm_hw.core.config.Section` model next to its
+    code (``Config``; unknown keys are errors), read from ``[algorithms.NAME]`` of the run
+    config into ``self.hp``; the shared sections (``[train]``, ``[neuro]``...) stay on
+    ``self.config``.
+    """
 
     name: ClassVar[str]
+    #: This algorithm's settings model (``[algorithms.NAME]``).
+    Config: ClassVar[type[Section]] = NoSettings
     #: Whether the algorithm learns (False for the reference rows random and prior).
     learns: ClassVar[bool] = True
     #: Backend kinds whose configured profiles the run checks before it starts.
@@ -103,6 +119,14 @@ class Algorithm(abc.ABC):
     def __init__(self, config: RunConfig, spec: EnvSpec) -> None:
         self.config = config
         self.spec = spec
+        self.hp = self.settings(config)
+
+    @classmethod
+    def settings(cls, config: RunConfig) -> Any:
+        """This algorithm's validated ``[algorithms.NAME]`` table (raises ConfigError)."""
+        return validate_model(
+            cls.Config, config.algorithms.get(cls.name, {}), f"[algorithms.{cls.name}]"
+        )
 
     def begin_episode(  # noqa: B027
         self, obs: np.ndarray, *, explore: bool, episode: int, record: bool = False
@@ -141,6 +165,46 @@ class Algorithm(abc.ABC):
 
     def close(self) -> None:  # noqa: B027
         """Release simulators and backends."""
+
+
+class PortablePolicy(abc.ABC):
+    """A policy that exports as a bundle and ports to other backends.
+
+    A spiking network executed per agent, driven by a quantum planner's latent plans. Bundle
+    export reads it out of a checkpoint (:meth:`policy_spec`, ``planner``); the port check
+    loads a bundle into it (:meth:`load_policy`) and compares its decisions on two backends
+    (:meth:`greedy_actions`, ``planner``, ``qbackend``). An algorithm declares it by
+    inheriting it; bundle and port use only what is declared here.
+
+    Attributes:
+        planner: The quantum planner whose plans the network executes.
+        qbackend: The quantum backend the planner samples on.
+    """
+
+    planner: QuantumPlanner
+    qbackend: QuantumBackend
+
+    @abc.abstractmethod
+    def policy_spec(self) -> NetworkSpec:
+        """The trained spiking network."""
+
+    @abc.abstractmethod
+    def load_policy(self, spec: NetworkSpec, planner_state: dict[str, Any]) -> None:
+        """Execute a given policy from now on: a network and the planner's parameters."""
+
+    @abc.abstractmethod
+    def greedy_actions(self, obs: np.ndarray, z: np.ndarray, *, twin: bool = False) -> np.ndarray:
+        """Greedy motor actions for any number of (observation, plan) rows."""
+
+
+def portable(algo: Algorithm) -> PortablePolicy:
+    """``algo`` as a :class:`PortablePolicy`, or a UserError saying it does not export."""
+    if not isinstance(algo, PortablePolicy):
+        raise UserError(
+            f"{algo.name!r} policies do not export or port: only a PortablePolicy does "
+            "(a spiking network with a quantum planner, e.g. hybrid)"
+        )
+    return algo
 
 
 @cache

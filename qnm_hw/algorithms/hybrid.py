@@ -59,7 +59,7 @@ from qnm_hw.agent.plans import (
     plan_prior,
 )
 from qnm_hw.agent.reliability import BackendCaller
-from qnm_hw.algorithms.base import ActResult, Algorithm, EnvSpec, Transition
+from qnm_hw.algorithms.base import ActResult, Algorithm, EnvSpec, PortablePolicy, Transition
 from qnm_hw.calibration import recommend
 from qnm_hw.core.checkpoint import Checkpoint
 from qnm_hw.env.layout import N_ACTIONS, OBS_LAYOUT
@@ -98,7 +98,7 @@ def plan_actions(z: np.ndarray, obs: np.ndarray) -> np.ndarray:
     return np.where((PLAN_CAUTION[z] == 1) & (threat >= 0.75), 8, act).astype(np.int64)
 
 
-class HybridCTDE(Algorithm):
+class HybridCTDE(Algorithm, PortablePolicy):
     """Quantum latent planner + spiking Q-network, trained centrally, executed per agent."""
 
     name = "hybrid"

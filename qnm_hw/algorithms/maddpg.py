@@ -20,7 +20,7 @@ Learning, per replay minibatch of joint steps (each agent's own reward r_i):
   ``1e-3 * mean(logits^2)`` (their code's regulariser);
 * Polyak target updates with tau 0.01.
 
-Hyperparameters (``[baselines.maddpg]``, from Lowe et al.'s paper and code): Adam lr 0.01 for
+Hyperparameters (``[algorithms.maddpg]``, from Lowe et al.'s paper and code): Adam lr 0.01 for
 actor and critic, tau 0.01, 2x64 ReLU MLPs, Gumbel temperature 1, gradient clip 0.5. From
 ``[train]`` (shared by every algorithm): gamma (Lowe et al. 0.95), batch size (theirs 1024),
 updates per step (theirs: one update every 100 steps). Exploration is the Gumbel sampling of the
@@ -30,10 +30,11 @@ policy; evaluation acts on the argmax of the logits. The safety cost is a metric
 from __future__ import annotations
 
 import copy
-from typing import Any
+from typing import Annotated, Any
 
 import numpy as np
 import torch
+from pydantic import Field
 
 from qnm_hw.algorithms.base import ActResult, Algorithm, EnvSpec, Transition
 from qnm_hw.algorithms.networks import (
@@ -50,6 +51,7 @@ from qnm_hw.algorithms.networks import (
     soft_update,
 )
 from qnm_hw.core.checkpoint import Checkpoint
+from qnm_hw.core.config import PosInt, Prob, Section
 
 
 def gumbel_noise(rng: np.random.Generator, shape: tuple[int, ...]) -> torch.Tensor:
@@ -77,14 +79,39 @@ def gumbel_softmax_st(
     return y_hard - y_soft.detach() + y_soft
 
 
+class MADDPGConfig(Section):
+    """``[algorithms.maddpg]``: MADDPG (Lowe et al. 2017; hyperparameters of their ``maddpg`` code).
+
+    Attributes:
+        actor_lr: Adam learning rate of the actor (0.01).
+        critic_lr: Adam learning rate of the critic (0.01).
+        hidden: Hidden width of actor and critic MLPs (64).
+        tau: Polyak rate of the target networks (0.01).
+        gumbel_temperature: Gumbel-softmax temperature (1.0).
+        actor_reg: Weight of the squared-logit regulariser on the actor (1e-3).
+        grad_clip: Gradient-norm clip (0.5).
+        buffer_size: Replay capacity in joint steps (Lowe et al.: 1e6).
+    """
+
+    actor_lr: Annotated[float, Field(gt=0.0, le=10.0)] = 1e-2
+    critic_lr: Annotated[float, Field(gt=0.0, le=10.0)] = 1e-2
+    hidden: PosInt = 64
+    tau: Prob = 0.01
+    gumbel_temperature: Annotated[float, Field(gt=0.0, le=100.0)] = 1.0
+    actor_reg: Annotated[float, Field(ge=0.0, le=100.0)] = 1e-3
+    grad_clip: Annotated[float, Field(gt=0.0, le=1e6)] = 0.5
+    buffer_size: PosInt = 50_000
+
+
 class MADDPG(Algorithm):
     """Multi-agent DDPG with a centralised critic and Gumbel-softmax actors."""
 
     name = "maddpg"
+    Config = MADDPGConfig
 
     def __init__(self, config: Any, spec: EnvSpec) -> None:
         super().__init__(config, spec)
-        self.hp = hp = config.baselines.maddpg
+        hp = self.hp
         self.n, self.k = spec.n_agents, spec.n_actions
         seed = int(np.random.SeedSequence([config.seed, 17]).generate_state(1)[0])
         self.rng = np.random.default_rng(seed)

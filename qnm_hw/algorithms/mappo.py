@@ -16,7 +16,7 @@ batch, ``epochs`` passes of ``minibatches`` minibatches):
   (MAPPO's ``use_clipped_value_loss``);
 * separate Adam optimisers, gradient-norm clip 10 each.
 
-Hyperparameters (``[baselines.mappo]``) are Yu et al.'s MPE settings: lr 7e-4, Adam eps 1e-5,
+Hyperparameters (``[algorithms.mappo]``) are Yu et al.'s MPE settings: lr 7e-4, Adam eps 1e-5,
 clip 0.2, 10 epochs, 1 minibatch, GAE lambda 0.95, entropy 0.01, hidden 64 (2 layers, ReLU,
 orthogonal init), Huber delta 10, grad clip 10. gamma comes from ``[train]`` (shared by every
 algorithm; Yu et al. use 0.99). Left out: their recurrent policy, value normalisation
@@ -27,10 +27,11 @@ the argmax. The safety cost is a metric only.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Annotated, Any
 
 import numpy as np
 import torch
+from pydantic import Field
 
 from qnm_hw.algorithms.base import ActResult, Algorithm, EnvSpec, Transition
 from qnm_hw.algorithms.networks import (
@@ -45,6 +46,7 @@ from qnm_hw.algorithms.networks import (
     seeded_torch,
 )
 from qnm_hw.core.checkpoint import Checkpoint
+from qnm_hw.core.config import PosInt, Prob, Section
 
 
 def ppo_clip_loss(
@@ -89,14 +91,45 @@ def gae(
     return adv
 
 
+class MAPPOConfig(Section):
+    """``[algorithms.mappo]``: Yu et al. 2022 (MAPPO), their MPE hyperparameters.
+
+    Attributes:
+        lr: Adam learning rate of actor and critic (7e-4).
+        adam_eps: Adam epsilon (1e-5).
+        hidden: Hidden width of actor and critic MLPs (64).
+        clip: PPO ratio clip epsilon (0.2).
+        epochs: PPO epochs per rollout (10).
+        minibatches: Minibatches per epoch (1).
+        gae_lambda: GAE lambda (0.95).
+        entropy_coef: Entropy bonus (0.01).
+        value_coef: Value-loss weight (1).
+        huber_delta: Huber loss delta of the value loss (10).
+        grad_clip: Gradient-norm clip (10).
+    """
+
+    lr: Annotated[float, Field(gt=0.0, le=10.0)] = 7e-4
+    adam_eps: Annotated[float, Field(gt=0.0, le=1.0)] = 1e-5
+    hidden: PosInt = 64
+    clip: Annotated[float, Field(gt=0.0, le=1.0)] = 0.2
+    epochs: PosInt = 10
+    minibatches: PosInt = 1
+    gae_lambda: Prob = 0.95
+    entropy_coef: Annotated[float, Field(ge=0.0, le=10.0)] = 0.01
+    value_coef: Annotated[float, Field(ge=0.0, le=100.0)] = 1.0
+    huber_delta: Annotated[float, Field(gt=0.0, le=1e6)] = 10.0
+    grad_clip: Annotated[float, Field(gt=0.0, le=1e6)] = 10.0
+
+
 class MAPPO(Algorithm):
     """Multi-agent PPO with parameter sharing and a centralised critic."""
 
     name = "mappo"
+    Config = MAPPOConfig
 
     def __init__(self, config: Any, spec: EnvSpec) -> None:
         super().__init__(config, spec)
-        self.hp = hp = config.baselines.mappo
+        hp = self.hp
         self.n = spec.n_agents
         seed = int(np.random.SeedSequence([config.seed, 13]).generate_state(1)[0])
         self.rng = np.random.default_rng(seed)

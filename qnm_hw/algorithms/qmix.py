@@ -13,18 +13,17 @@ with the centralised value (the biases may be any sign; they do not depend on Q)
 
 Everything else is :class:`~qnm_hw.algorithms.vdn.VDN` (agent network, replay, double-Q TD
 target, RMSprop, target copies, epsilon-greedy): PyMARL runs QMIX and VDN with the same
-learner and only swaps the mixer. Hyperparameters (``[baselines.qmix]``, PyMARL ``qmix.yaml``):
+learner and only swaps the mixer. Hyperparameters (``[algorithms.qmix]``, PyMARL ``qmix.yaml``):
 mixing embed 32, hypernetwork embed 64 (``hypernet_layers: 2``), RMSprop lr 5e-4, alpha 0.99,
 eps 1e-5, grad clip 10, double-Q; see :mod:`~qnm_hw.algorithms.vdn` for the shared ones.
 """
 
 from __future__ import annotations
 
-from typing import Any
-
 import torch
 
-from qnm_hw.algorithms.vdn import VDN
+from qnm_hw.algorithms.vdn import VDN, VDNConfig
+from qnm_hw.core.config import PosInt
 
 
 class QMixer(torch.nn.Module):
@@ -61,14 +60,23 @@ class QMixer(torch.nn.Module):
         return (torch.bmm(hidden, w2) + v).view(b)
 
 
+class QMIXConfig(VDNConfig):
+    """``[algorithms.qmix]``: VDN's settings plus the mixing network's (PyMARL ``qmix.yaml``).
+
+    Attributes:
+        mixing_embed_dim: Mixing-network width (PyMARL 32).
+        hypernet_embed: Hypernetwork hidden width (PyMARL 64).
+    """
+
+    mixing_embed_dim: PosInt = 32
+    hypernet_embed: PosInt = 64
+
+
 class QMIX(VDN):
     """VDN's learner with the monotonic mixing network in place of the sum."""
 
     name = "qmix"
-
-    def hyperparams(self) -> Any:
-        """``[baselines.qmix]``."""
-        return self.config.baselines.qmix
+    Config = QMIXConfig
 
     def make_mixer(self) -> torch.nn.Module:
         """The hypernetwork mixer conditioned on ``state()``."""

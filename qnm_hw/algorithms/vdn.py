@@ -29,10 +29,11 @@ Subclasses change one piece each: :mod:`~qnm_hw.algorithms.qmix` the mixer,
 from __future__ import annotations
 
 import copy
-from typing import Any
+from typing import Annotated, Any
 
 import numpy as np
 import torch
+from pydantic import Field
 
 from qnm_hw.algorithms.base import ActResult, Algorithm, EnvSpec, Transition
 from qnm_hw.algorithms.networks import (
@@ -50,16 +51,42 @@ from qnm_hw.algorithms.networks import (
     seeded_torch,
 )
 from qnm_hw.core.checkpoint import Checkpoint
+from qnm_hw.core.config import PosInt, Prob, Section
+
+
+class VDNConfig(Section):
+    """``[algorithms.vdn]``: PyMARL's defaults (Rashid et al. 2018; Samvelyan et al. 2019).
+
+    Attributes:
+        lr: RMSprop learning rate (PyMARL 0.0005).
+        optim_alpha: RMSprop smoothing (PyMARL 0.99).
+        optim_eps: RMSprop epsilon (PyMARL 1e-5).
+        hidden: Agent network hidden width (PyMARL ``rnn_hidden_dim`` 64; here a 2-layer MLP).
+        target_update_every: Learner updates between target copies (PyMARL: 200 episodes;
+            counted in updates here because the budgets are ~10^2 episodes).
+        grad_clip: Gradient-norm clip (PyMARL 10).
+        double_q: Double Q-learning targets (PyMARL ``double_q: True``).
+        buffer_size: Replay capacity in joint steps (PyMARL: 5000 episodes).
+    """
+
+    lr: Annotated[float, Field(gt=0.0, le=10.0)] = 5e-4
+    optim_alpha: Prob = 0.99
+    optim_eps: Annotated[float, Field(gt=0.0, le=1.0)] = 1e-5
+    hidden: PosInt = 64
+    target_update_every: PosInt = 200
+    grad_clip: Annotated[float, Field(gt=0.0, le=1e6)] = 10.0
+    double_q: bool = True
+    buffer_size: PosInt = 50_000
 
 
 class VDN(Algorithm):
     """Value decomposition networks: Q_tot is the sum of per-agent Q-values."""
 
     name = "vdn"
+    Config = VDNConfig
 
     def __init__(self, config: Any, spec: EnvSpec) -> None:
         super().__init__(config, spec)
-        self.hp = self.hyperparams()
         self.n, self.n_in = spec.n_agents, spec.obs_dim + spec.n_agents
         seed = int(np.random.SeedSequence([config.seed, 7]).generate_state(1)[0])
         self.rng = np.random.default_rng(seed)
@@ -76,10 +103,6 @@ class VDN(Algorithm):
         self.n_updates = 0
 
     # -- the pieces subclasses replace ---------------------------------------------------------
-    def hyperparams(self) -> Any:
-        """This algorithm's table of ``[baselines]``."""
-        return self.config.baselines.vdn
-
     def make_agent(self) -> torch.nn.Module:
         """The shared agent network: obs + one-hot id -> Q-values."""
         return MLP(self.n_in, self.spec.n_actions, (self.hp.hidden, self.hp.hidden))
@@ -152,7 +175,7 @@ class VDN(Algorithm):
         q_taken = q.gather(2, b["actions"][..., None])[..., 0] * b["alive"]
         with torch.no_grad():
             q_next_target = self._q(self.target_agent, b["next_obs"], train=False)
-            if getattr(self.hp, "double_q", False):
+            if self.hp.double_q:
                 a_next = self._q(self.agent, b["next_obs"], train=False).argmax(2, keepdim=True)
             else:
                 a_next = q_next_target.argmax(2, keepdim=True)

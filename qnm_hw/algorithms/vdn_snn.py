@@ -10,46 +10,119 @@ the paper's spike-energy term, exactly as the hybrid's spiking DQN does::
 
 Input: the observation with the agent's one-hot id appended (parameter sharing, as VDN).
 No plan features, no fusion, no safety layers: the inhibitory guard is off by default
-(``[baselines.vdn_snn] guard``). Execution runs the same step code as the ``torch-lif``
-backend (:func:`~qnm_hw.hardware.neuromorphic.dynamics.run_window`) with hard spikes.
+(``[algorithms.vdn-snn] guard``). Training runs the network's torch twin
+(:func:`~qnm_hw.hardware.neuromorphic.dynamics.run_window`, surrogate gradients); acting, in
+rollouts and evaluation, runs it on the ``--neuro`` backend, as the hybrid does: a runner
+built from the current weights and synced after every update (once per episode on a backend
+whose weight sync is a rebuild, such as the Loihi emulator).
 
-Hyperparameters (``[baselines.vdn_snn]``): Adam lr 0.001 (the paper's spiking Q-learning),
+Hyperparameters (``[algorithms.vdn-snn]``): Adam lr 0.001 (the paper's spiking Q-learning),
 target copy every 200 updates, gradient clip 10; gamma, batch, epsilon from ``[train]``.
-Energy per decision: the Loihi model of :mod:`qnm_hw.hardware.neuromorphic.energy` from the window's
-actual spike counts (the hybrid's spiking network reports the same model).
+Energy per decision: the Loihi model of :mod:`qnm_hw.hardware.neuromorphic.energy` from the
+backend's actual spike counts (the hybrid's spiking network reports the same model).
 """
 
 from __future__ import annotations
 
-import time
-from typing import Any
+from typing import Annotated, Any
 
 import numpy as np
 import torch
+from pydantic import Field
 
 from qnm_hw.agent.guard import guard_for
 from qnm_hw.agent.learner import SpikingQNetwork
+from qnm_hw.algorithms.base import ActResult
+from qnm_hw.algorithms.networks import agent_inputs
 from qnm_hw.algorithms.vdn import VDN
-from qnm_hw.hardware.neuromorphic.backend import make_decision
+from qnm_hw.core.config import PosInt, Section
+from qnm_hw.hardware import neuromorphic
 from qnm_hw.hardware.neuromorphic.energy import energy_per_decision
 from qnm_hw.hardware.neuromorphic.spec import NetworkSpec
+
+
+class VDNSNNConfig(Section):
+    """``[algorithms.vdn-snn]``: VDN with the spiking Q-network (LIF settings from ``[neuro]``).
+
+    Attributes:
+        lr: Adam learning rate (the paper's spiking Q-learning, 0.001).
+        target_update_every: Learner updates between target copies (as ``[neuro]``, 200).
+        grad_clip: Gradient-norm clip (PyMARL 10).
+        guard: Attach the inhibitory safety guard (off: the guard is one of the hybrid's
+            safety layers, and the paper's VDN+SNN has no safety layers).
+        buffer_size: Replay capacity in joint steps.
+        double_q: Double Q-learning targets (off: the paper's spiking Q-learning bootstraps
+            from the target network alone).
+    """
+
+    lr: Annotated[float, Field(gt=0.0, le=10.0)] = 1e-3
+    target_update_every: PosInt = 200
+    grad_clip: Annotated[float, Field(gt=0.0, le=1e6)] = 10.0
+    guard: bool = False
+    buffer_size: PosInt = 50_000
+    double_q: bool = False
 
 
 class VDNSNN(VDN):
     """VDN with spiking agent networks."""
 
     name = "vdn-snn"
-    # It trains and acts on its own torch spiking network, but its run config still names a
-    # neuromorphic profile, which is checked like the hybrid's so a bad --neuro is not ignored.
+    Config = VDNSNNConfig
     backend_kinds = ("neuromorphic",)
 
     def __init__(self, config: Any, spec: Any) -> None:
         self._windows: dict[bool, Any] = {}  # last window of a training / a no-grad pass
         super().__init__(config, spec)
+        self.nbackend = neuromorphic.load_backend(config.neuro.backend)
+        self.runner = self.nbackend.build(self.agent.to_spec(), self.n)
+        self._stale = False
 
-    def hyperparams(self) -> Any:
-        """``[baselines.vdn_snn]``."""
-        return self.config.baselines.vdn_snn
+    def begin_episode(
+        self, obs: np.ndarray, *, explore: bool, episode: int, record: bool = False
+    ) -> None:
+        """Sync a rebuild-only runner with the weights learnt since the last episode."""
+        if self._stale:
+            self.runner.update_weights(self.agent.to_spec())
+            self._stale = False
+
+    def act(self, obs: np.ndarray, *, explore: bool) -> ActResult:
+        """Greedy on each agent's Q_i as the backend decodes it (epsilon-greedy in training)."""
+        x = agent_inputs(obs, self.n).numpy()
+        dec = self.runner.decide(x)
+        q = dec.q_values
+        actions = dec.actions.astype(np.int64)
+        k = self.spec.n_actions
+        eps = self.epsilon if explore else 0.0
+        if explore:
+            rand = self.rng.random(self.n) < eps
+            actions = np.where(rand, self.rng.integers(0, k, self.n), actions)
+        probs = np.full((self.n, k), eps / k)
+        probs[np.arange(self.n), dec.actions] += 1.0 - eps
+        gauges = {
+            "energy_per_decision_j": float(energy_per_decision(dec, self.runner.spec).mean()),
+            "spike_entropy": float(dec.spike_entropy.mean()),
+        }
+        return ActResult(
+            actions, probs, trace={"q_values": q}, timings={"neuro": dec.latency_ms}, gauges=gauges
+        )
+
+    def observe(self, tr: Any) -> dict[str, float]:
+        """VDN's learning step, then the runner gets the new weights."""
+        losses = super().observe(tr)
+        if losses and self.runner.cheap_weight_sync:
+            self.runner.update_weights(self.agent.to_spec())
+        self._stale = (self._stale or bool(losses)) and not self.runner.cheap_weight_sync
+        return losses
+
+    def restore(self, ckpt: Any) -> None:
+        """VDN's restore, then the runner runs the restored weights."""
+        super().restore(ckpt)
+        self.runner.update_weights(self.agent.to_spec())
+        self._stale = False
+
+    def close(self) -> None:
+        """Close the runner."""
+        self.runner.close()
 
     def make_agent(self) -> torch.nn.Module:
         """The spiking Q-network (random init as the hybrid's, guard per config)."""
@@ -82,15 +155,3 @@ class VDNSNN(VDN):
         return (
             self.config.neuro.spike_energy_beta * spikes.mean() / ((s.n_hidden + s.n_out) * s.steps)
         )
-
-    def decision_gauges(self, x: torch.Tensor) -> dict[str, float]:
-        """Loihi energy model on the window's spikes, and the output spike entropy."""
-        r, spec = self._windows[False], self.agent.spec
-        guard = r.guard_counts.sum(1).numpy() if r.guard_counts is not None else np.zeros(self.n)
-        dec = make_decision(
-            spec, r.out_counts.numpy(), r.hidden_counts.sum(1).numpy(), guard, time.perf_counter()
-        )
-        return {
-            "energy_per_decision_j": float(energy_per_decision(dec, spec, "loihi").mean()),
-            "spike_entropy": float(dec.spike_entropy.mean()),
-        }

@@ -30,7 +30,9 @@ PRESETS = ("demo", "paper")
 MAX_CONFIG_BYTES = 1 << 20
 
 
-class _Section(pydantic.BaseModel):
+class Section(pydantic.BaseModel):
+    """A config table: unknown keys rejected, assignments validated, no NaN or infinity."""
+
     model_config = pydantic.ConfigDict(extra="forbid", validate_assignment=True)
 
     @pydantic.field_validator("*", mode="before")
@@ -43,10 +45,11 @@ class _Section(pydantic.BaseModel):
 
 
 PosInt = Annotated[int, Field(ge=1, le=10_000_000)]
+AlgoName = Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[a-z0-9][a-z0-9_+-]*$")]
 Prob = Annotated[float, Field(ge=0.0, le=1.0)]
 
 
-class EnvConfig(_Section):
+class EnvConfig(Section):
     """The forest UAV environment (``qnm_hw.env.forest_uav_v0``).
 
     Attributes:
@@ -71,7 +74,7 @@ class EnvConfig(_Section):
         return value
 
 
-class QuantumConfig(_Section):
+class QuantumConfig(Section):
     """The quantum latent planner.
 
     Attributes:
@@ -104,7 +107,7 @@ class QuantumConfig(_Section):
     gradient_on: Literal["exact", "backend"] = "exact"
 
 
-class NeuroConfig(_Section):
+class NeuroConfig(Section):
     """The spiking Q-network (3 layers: input - hidden LIF - output LIF).
 
     Attributes:
@@ -140,7 +143,7 @@ class NeuroConfig(_Section):
     guard: bool = True
 
 
-class TrainConfig(_Section):
+class TrainConfig(Section):
     """Training schedule (CTDE).
 
     Attributes:
@@ -169,7 +172,7 @@ class TrainConfig(_Section):
     keep_checkpoints: Annotated[int, Field(ge=1, le=100_000)] = 2
 
 
-class SafetyConfig(_Section):
+class SafetyConfig(Section):
     """Safety constraints and the layered safety mechanisms (each switchable).
 
     Attributes:
@@ -202,124 +205,7 @@ class SafetyConfig(_Section):
     smoothing: Annotated[int, Field(ge=1, le=100)] = 3
 
 
-class ValueDecompositionConfig(_Section):
-    """QMIX and VDN (PyMARL defaults: Rashid et al. 2018; Samvelyan et al. 2019, ``qmix.yaml``).
-
-    Attributes:
-        lr: RMSprop learning rate (PyMARL 0.0005).
-        optim_alpha: RMSprop smoothing (PyMARL 0.99).
-        optim_eps: RMSprop epsilon (PyMARL 1e-5).
-        hidden: Agent network hidden width (PyMARL ``rnn_hidden_dim`` 64; here a 2-layer MLP).
-        mixing_embed_dim: QMIX mixing-network width (PyMARL 32; VDN ignores it).
-        hypernet_embed: QMIX hypernetwork hidden width (PyMARL 64; VDN ignores it).
-        target_update_every: Learner updates between target copies (PyMARL: 200 episodes;
-            counted in updates here because the budgets are ~10^2 episodes).
-        grad_clip: Gradient-norm clip (PyMARL 10).
-        double_q: Double Q-learning targets (PyMARL ``double_q: True``).
-        buffer_size: Replay capacity in joint steps (PyMARL: 5000 episodes).
-    """
-
-    lr: Annotated[float, Field(gt=0.0, le=10.0)] = 5e-4
-    optim_alpha: Prob = 0.99
-    optim_eps: Annotated[float, Field(gt=0.0, le=1.0)] = 1e-5
-    hidden: PosInt = 64
-    mixing_embed_dim: PosInt = 32
-    hypernet_embed: PosInt = 64
-    target_update_every: PosInt = 200
-    grad_clip: Annotated[float, Field(gt=0.0, le=1e6)] = 10.0
-    double_q: bool = True
-    buffer_size: PosInt = 50_000
-
-
-class VDNSNNConfig(_Section):
-    """VDN with the spiking Q-network as agent network (LIF settings from ``[neuro]``).
-
-    Attributes:
-        lr: Adam learning rate (the paper's spiking Q-learning, 0.001).
-        target_update_every: Learner updates between target copies (as ``[neuro]``, 200).
-        grad_clip: Gradient-norm clip (PyMARL 10).
-        guard: Attach the inhibitory safety guard (off: the guard is one of the hybrid's
-            safety layers, and the paper's VDN+SNN has no safety layers).
-        buffer_size: Replay capacity in joint steps.
-    """
-
-    lr: Annotated[float, Field(gt=0.0, le=10.0)] = 1e-3
-    target_update_every: PosInt = 200
-    grad_clip: Annotated[float, Field(gt=0.0, le=1e6)] = 10.0
-    guard: bool = False
-    buffer_size: PosInt = 50_000
-
-
-class MAPPOConfig(_Section):
-    """MAPPO (Yu et al. 2022, "The Surprising Effectiveness of PPO...", MPE hyperparameters).
-
-    Attributes:
-        lr: Adam learning rate of actor and critic (7e-4).
-        adam_eps: Adam epsilon (1e-5).
-        hidden: Hidden width of actor and critic MLPs (64).
-        clip: PPO ratio clip epsilon (0.2).
-        epochs: PPO epochs per rollout (10).
-        minibatches: Minibatches per epoch (1).
-        gae_lambda: GAE lambda (0.95).
-        entropy_coef: Entropy bonus (0.01).
-        value_coef: Value-loss weight (1).
-        huber_delta: Huber loss delta of the value loss (10).
-        grad_clip: Gradient-norm clip (10).
-    """
-
-    lr: Annotated[float, Field(gt=0.0, le=10.0)] = 7e-4
-    adam_eps: Annotated[float, Field(gt=0.0, le=1.0)] = 1e-5
-    hidden: PosInt = 64
-    clip: Annotated[float, Field(gt=0.0, le=1.0)] = 0.2
-    epochs: PosInt = 10
-    minibatches: PosInt = 1
-    gae_lambda: Prob = 0.95
-    entropy_coef: Annotated[float, Field(ge=0.0, le=10.0)] = 0.01
-    value_coef: Annotated[float, Field(ge=0.0, le=100.0)] = 1.0
-    huber_delta: Annotated[float, Field(gt=0.0, le=1e6)] = 10.0
-    grad_clip: Annotated[float, Field(gt=0.0, le=1e6)] = 10.0
-
-
-class MADDPGConfig(_Section):
-    """MADDPG (Lowe et al. 2017; hyperparameters of their ``maddpg`` code).
-
-    Attributes:
-        actor_lr: Adam learning rate of the actor (0.01).
-        critic_lr: Adam learning rate of the critic (0.01).
-        hidden: Hidden width of actor and critic MLPs (64).
-        tau: Polyak rate of the target networks (0.01).
-        gumbel_temperature: Gumbel-softmax temperature (1.0).
-        actor_reg: Weight of the squared-logit regulariser on the actor (1e-3).
-        grad_clip: Gradient-norm clip (0.5).
-        buffer_size: Replay capacity in joint steps (Lowe et al.: 1e6).
-    """
-
-    actor_lr: Annotated[float, Field(gt=0.0, le=10.0)] = 1e-2
-    critic_lr: Annotated[float, Field(gt=0.0, le=10.0)] = 1e-2
-    hidden: PosInt = 64
-    tau: Prob = 0.01
-    gumbel_temperature: Annotated[float, Field(gt=0.0, le=100.0)] = 1.0
-    actor_reg: Annotated[float, Field(ge=0.0, le=100.0)] = 1e-3
-    grad_clip: Annotated[float, Field(gt=0.0, le=1e6)] = 0.5
-    buffer_size: PosInt = 50_000
-
-
-class BaselineConfig(_Section):
-    """Hyperparameters of the baselines, one table each (``[baselines.qmix]`` ...).
-
-    Shared by every algorithm, from ``[train]``: episodes, gamma, batch_size, epsilon schedule
-    (value-based learners) and updates_per_step, so every row of a comparison has the same
-    budget. Each table's defaults follow the algorithm's reference; see each class.
-    """
-
-    qmix: ValueDecompositionConfig = Field(default_factory=ValueDecompositionConfig)
-    vdn: ValueDecompositionConfig = Field(default_factory=ValueDecompositionConfig)
-    vdn_snn: VDNSNNConfig = Field(default_factory=VDNSNNConfig)
-    mappo: MAPPOConfig = Field(default_factory=MAPPOConfig)
-    maddpg: MADDPGConfig = Field(default_factory=MADDPGConfig)
-
-
-class RunConfig(_Section):
+class RunConfig(Section):
     """A whole run: what to train, where, and how.
 
     Attributes:
@@ -331,9 +217,7 @@ class RunConfig(_Section):
     """
 
     preset: Literal["demo", "paper", "custom"] = "custom"
-    algo: Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[a-z0-9][a-z0-9_+-]*$")] = (
-        "hybrid"
-    )
+    algo: AlgoName = "hybrid"
     seed: Annotated[int, Field(ge=0, le=2**32 - 1)] = 0
     out: str | None = None
     env: EnvConfig = Field(default_factory=EnvConfig)
@@ -341,7 +225,9 @@ class RunConfig(_Section):
     neuro: NeuroConfig = Field(default_factory=NeuroConfig)
     train: TrainConfig = Field(default_factory=TrainConfig)
     safety: SafetyConfig = Field(default_factory=SafetyConfig)
-    baselines: BaselineConfig = Field(default_factory=BaselineConfig)
+    #: Each algorithm's own settings, ``[algorithms.NAME]``, checked against the model the
+    #: algorithm declares next to its code (``Algorithm.Config``) before a run starts.
+    algorithms: dict[AlgoName, dict[str, Any]] = Field(default_factory=dict)
 
     def to_toml(self) -> str:
         """The resolved config as TOML text (loads back to an equal config)."""
@@ -417,6 +303,11 @@ def load_config(
     if config_file is not None and "preset" not in file_data and preset is None:
         data["preset"] = "custom" if file_data else base_name
     where = str(config_file) if config_file is not None else f"preset {base_name}"
+    if "baselines" in data:
+        raise ConfigError(
+            f"{where}: [baselines.NAME] tables are now [algorithms.NAME], one per algorithm under "
+            "its registered name (e.g. [algorithms.vdn-snn]); rename them"
+        )
     return validate_model(RunConfig, data, where)
 
 

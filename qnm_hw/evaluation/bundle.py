@@ -33,6 +33,7 @@ from qiskit import qasm3, qpy
 
 from qnm_hw.agent.planner import make_planner
 from qnm_hw.agent.plans import N_PLANS, PLAN_FEATURE_DIM
+from qnm_hw.algorithms.base import PortablePolicy, load_algorithm, portable
 from qnm_hw.core.atomic import (
     dumps_json,
     sha256_file,
@@ -162,99 +163,122 @@ def policy_settings(config: Any, planner_state: dict[str, Any]) -> dict[str, Any
     }
 
 
-def export_bundle(run_dir: str | Path, out: str | Path) -> Path:
-    """Export the newest verified checkpoint of a hybrid run as a bundle at ``out``.
-
-    Raises:
-        UserError: not a hybrid run, no checkpoint, or ``out`` already exists.
-    """
-    out = Path(out)
-    if out.exists():
-        raise UserError(f"{out} already exists; choose another --out (bundles are never merged)")
-    config = load_run_config(run_dir)
-    if config.algo != "hybrid":
+def _trained_policy(run_dir: str | Path, config: Any) -> tuple[str, Any, dict, Any]:
+    """The newest verified checkpoint's tag, network, planner state and circuit template."""
+    if not issubclass(load_algorithm(config.algo), PortablePolicy):
         raise UserError(
-            f"{run_dir} trained {config.algo!r}; only hybrid policies export as bundles "
-            "(spiking network + quantum planner)"
+            f"{run_dir} trained {config.algo!r}; only a PortablePolicy (spiking network + "
+            "quantum planner, e.g. hybrid) exports as a bundle"
         )
-    rd = RunDirectory(run_dir)
-    latest = rd.load_latest()
+    latest = RunDirectory(run_dir).load_latest()
     if latest is None:
         raise UserError(f"{run_dir} has no verified checkpoint to export; train it first")
     tag, ckpt = latest
     algo = _reference_algorithm(config)
     try:
         algo.restore(ckpt)
-        spec = algo.policy_spec()
-        planner_state = algo.planner.state_dict()
-        template = algo.planner.template
+        policy = portable(algo)
+        return tag, policy.policy_spec(), policy.planner.state_dict(), policy.planner.template
     finally:
         algo.close()
+
+
+def _manifest(
+    run_dir: str | Path,
+    config: Any,
+    tag: str,
+    spec: Any,
+    planner_state: dict,
+    template: Any,
+    files: dict,
+) -> dict[str, Any]:
+    pc = planner_state["config"]
+    return {
+        "format": BUNDLE_FORMAT,
+        "format_version": BUNDLE_VERSION,
+        "created": utc_now(),
+        "versions": library_versions(),
+        "environment": {"name": ENVIRONMENT, "config": config.env.model_dump(mode="json")},
+        "layout": layout_description(),
+        "algorithm": config.algo,
+        "training": {
+            "run": str(Path(run_dir).resolve()),
+            "checkpoint": tag,
+            "config": config.model_dump(mode="json"),
+        },
+        "network": {
+            "n_in": spec.n_in,
+            "n_hidden": spec.n_hidden,
+            "n_out": spec.n_out,
+            "n_guard": spec.n_guard,
+            "steps": spec.steps,
+            "dt": spec.dt,
+        },
+        "planner": {
+            "kind": pc["kind"],
+            "depth": pc["depth"],
+            "n_agents": pc["n_agents"],
+            "num_params": len(planner_state["params"][0]),
+            "circuit_qubits": template.num_qubits,
+            "circuit_parameters": template.num_parameters,
+        },
+        "files": files,
+        "validated_on": [
+            {
+                "quantum": config.quantum.backend,
+                "neuro": config.neuro.backend,
+                "check": "training evaluation",
+                "date": utc_now(),
+            }
+        ],
+        "port_checks": [],
+    }
+
+
+def _write_files(folder: Path, config: Any, spec: Any, planner_state: dict, template: Any) -> dict:
+    """Write every file but the manifest; returns their manifest entries (role, hash, size)."""
+    write_spec(spec, folder / FILES["network"])
+
+    def qpy_writer(p: Path) -> None:
+        with open(p, "wb") as fh:
+            qpy.dump(template, fh)
+
+    write_atomic(folder / FILES["planner_qpy"], qpy_writer)
+    write_bytes_atomic(folder / FILES["planner_qasm"], qasm3.dumps(template).encode("utf-8"))
+    write_json_atomic(folder / FILES["planner_params"], planner_state)
+    write_json_atomic(folder / FILES["policy"], policy_settings(config, planner_state))
+    return {
+        name: {
+            "role": role,
+            "sha256": sha256_file(folder / name),
+            "bytes": (folder / name).stat().st_size,
+        }
+        for role, name in FILES.items()
+    }
+
+
+def export_bundle(run_dir: str | Path, out: str | Path) -> Path:
+    """Export the newest verified checkpoint of a hybrid run as a bundle at ``out``.
+
+    The bundle is written into a temporary folder beside ``out`` and renamed into place, so
+    ``out`` either is a whole bundle or does not exist.
+
+    Raises:
+        UserError: not a portable policy's run, no checkpoint, or ``out`` already exists.
+    """
+    out = Path(out)
+    if out.exists():
+        raise UserError(f"{out} already exists; choose another --out (bundles are never merged)")
+    config = load_run_config(run_dir)
+    tag, spec, planner_state, template = _trained_policy(run_dir, config)
     out.parent.mkdir(parents=True, exist_ok=True)
     # A killed export leaves its temporary folder (never the bundle): clear those first.
     for stale in out.parent.glob(f".{out.name}.*.tmp"):
         shutil.rmtree(stale, ignore_errors=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
     try:
-        write_spec(spec, tmp / FILES["network"])
-
-        def qpy_writer(p: Path) -> None:
-            with open(p, "wb") as fh:
-                qpy.dump(template, fh)
-
-        write_atomic(tmp / FILES["planner_qpy"], qpy_writer)
-        write_bytes_atomic(tmp / FILES["planner_qasm"], qasm3.dumps(template).encode("utf-8"))
-        write_json_atomic(tmp / FILES["planner_params"], planner_state)
-        write_json_atomic(tmp / FILES["policy"], policy_settings(config, planner_state))
-        files = {
-            name: {
-                "role": role,
-                "sha256": sha256_file(tmp / name),
-                "bytes": (tmp / name).stat().st_size,
-            }
-            for role, name in FILES.items()
-        }
-        pc = planner_state["config"]
-        manifest = {
-            "format": BUNDLE_FORMAT,
-            "format_version": BUNDLE_VERSION,
-            "created": utc_now(),
-            "versions": library_versions(),
-            "environment": {"name": ENVIRONMENT, "config": config.env.model_dump(mode="json")},
-            "layout": layout_description(),
-            "algorithm": config.algo,
-            "training": {
-                "run": str(Path(run_dir).resolve()),
-                "checkpoint": tag,
-                "config": config.model_dump(mode="json"),
-            },
-            "network": {
-                "n_in": spec.n_in,
-                "n_hidden": spec.n_hidden,
-                "n_out": spec.n_out,
-                "n_guard": spec.n_guard,
-                "steps": spec.steps,
-                "dt": spec.dt,
-            },
-            "planner": {
-                "kind": pc["kind"],
-                "depth": pc["depth"],
-                "n_agents": pc["n_agents"],
-                "num_params": len(planner_state["params"][0]),
-                "circuit_qubits": template.num_qubits,
-                "circuit_parameters": template.num_parameters,
-            },
-            "files": files,
-            "validated_on": [
-                {
-                    "quantum": config.quantum.backend,
-                    "neuro": config.neuro.backend,
-                    "check": "training evaluation",
-                    "date": utc_now(),
-                }
-            ],
-            "port_checks": [],
-        }
+        files = _write_files(tmp, config, spec, planner_state, template)
+        manifest = _manifest(run_dir, config, tag, spec, planner_state, template, files)
         write_json_atomic(tmp / "manifest.json", manifest)
         os.chmod(tmp, 0o755)
         os.rename(tmp, out)

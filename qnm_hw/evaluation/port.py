@@ -42,6 +42,7 @@ import tomli_w
 from qnm_hw.agent.learner import margin_finetune
 from qnm_hw.agent.planner import mask_distribution
 from qnm_hw.agent.plans import plan_features
+from qnm_hw.algorithms.base import PortablePolicy, portable
 from qnm_hw.calibration import recommend, run_calibration
 from qnm_hw.core import registry
 from qnm_hw.core.atomic import write_bytes_atomic, write_json_atomic
@@ -146,7 +147,7 @@ def _evaluate(
     env = make_env(config)
     algo = make_algorithm(config, env_spec(env))
     try:
-        algo.load_policy(bundle.spec, bundle.planner_state)
+        portable(algo).load_policy(bundle.spec, bundle.planner_state)
         rows, traces = [], []
         if progress is not None:
             progress(phase, 0, episodes, {})
@@ -183,7 +184,9 @@ def bootstrap_ci(
     return float(np.percentile(means, 2.5)), float(np.percentile(means, 97.5))
 
 
-def _plan_agreement(ref_algo, tgt_algo, traces, replan_every: int, shots: int, rng) -> dict:
+def _plan_agreement(
+    ref_algo: PortablePolicy, tgt_algo: PortablePolicy, traces, replan_every: int, shots: int, rng
+) -> dict:
     """TVD between the reference's exact and the target's sampled plan distributions."""
     steps = [tr["obs"][t] for tr in traces for t in range(0, len(tr["obs"]), replan_every)]
     planner = tgt_algo.planner
@@ -209,7 +212,7 @@ def _plan_agreement(ref_algo, tgt_algo, traces, replan_every: int, shots: int, r
     }
 
 
-def _compiled_info(algo) -> dict[str, Any]:
+def _compiled_info(algo: PortablePolicy) -> dict[str, Any]:
     c = algo.qbackend.compile(algo.planner.template)
     ops = dict(c.isa.count_ops())
     two_q = sum(v for k, v in ops.items() if k in ("cx", "ecr", "cz", "swap", "rzz", "iswap"))
@@ -253,6 +256,196 @@ def _quantized_profile(neuro: str, bundle: Any, inputs: np.ndarray, out: Path) -
     return path
 
 
+def _port_folder(bundle_path: str | Path, quantum: str, neuro: str, out: str | Path | None):
+    """The target profiles, what keeps either from running here, and the report folder."""
+    q_profile, q_missing = _profile_status(quantum, "quantum")
+    n_profile, n_missing = _profile_status(neuro, "neuromorphic")
+    for name, kind in zip(REFERENCE, ("quantum", "neuromorphic"), strict=True):
+        _, missing = _profile_status(name, kind)
+        if missing:
+            raise UserError(f"the reference backend cannot run here: {missing}")
+    folder = Path(bundle_path) / "ports" / f"{q_profile.name}+{n_profile.name}"
+    out = Path(out) if out is not None else folder
+    out.mkdir(parents=True, exist_ok=True)
+    return q_profile, q_missing, n_profile, n_missing, out
+
+
+def _quantization_aware(
+    bundle: Any,
+    ref: PortablePolicy,
+    neuro: str,
+    seed: int,
+    out: Path,
+    rng: np.random.Generator,
+    progress: ProgressFn | None,
+) -> tuple[Any, Path, dict]:
+    """Quantisation-aware porting onto a nengo-loihi target: the bundle, profile and fit.
+
+    On calibration episodes disjoint from the evaluation ones: widen the network's output spike
+    margins while keeping the reference's decisions as labels (so the chip's +-1-spike
+    discretisation errors cannot flip them), then fit the chip's scale factors. Agreement is
+    measured on the evaluation episodes, which the fine-tuning never saw.
+    """
+    cal_cfg = _config(bundle.config, *REFERENCE, CALIBRATION_EPISODES, seed + 7919, [])
+    cal_algo, _, cal_traces = _evaluate(
+        cal_cfg, bundle, CALIBRATION_EPISODES, progress, "calibration episodes"
+    )
+    cal_algo.close()
+    c_obs = np.concatenate([t["obs"].reshape(-1, t["obs"].shape[-1]) for t in cal_traces])
+    c_z = np.concatenate([t["z"].reshape(-1) for t in cal_traces])
+    c_in = np.concatenate([c_obs, plan_features(c_z)], axis=1).astype(np.float32)
+    labels = ref.greedy_actions(c_obs, c_z)
+    if progress is not None:
+        progress("quantisation fit", 0, 2, {})
+    tuned = margin_finetune(bundle.spec, c_in, labels, iters=300, seed=seed)
+    tgt_bundle = replace(bundle, spec=tuned)
+    if progress is not None:
+        progress("quantisation fit", 1, 2, {})
+    fit = rng.permutation(len(c_in))[:QUANTIZATION_ROWS]
+    profile = _quantized_profile(neuro, tgt_bundle, c_in[fit], out)
+    if progress is not None:
+        progress("quantisation fit", 2, 2, {})
+    rec = read_record(out / "calibration" / f"{Path(neuro).stem}.json")
+    return tgt_bundle, profile, rec["jobs"]["quantization"]["results"]
+
+
+def _both_performances(
+    ref_rows: list[dict], tgt_rows: list[dict], q_missing: Any, n_missing: Any
+) -> dict[str, Any]:
+    perf = {"reference": _performance(ref_rows), "target": _performance(tgt_rows)}
+    # The halves that ran on the reference instead are not the target's: n/a.
+    unmeasured = {"decision_latency_ms"} if (q_missing or n_missing) else set()
+    if q_missing:
+        unmeasured |= {"quantum_latency_ms"}
+    if n_missing:
+        unmeasured |= {"neuro_latency_ms", "energy_per_decision_j"}
+    perf["target"].update(dict.fromkeys(unmeasured))
+    return perf
+
+
+def _checks(
+    thresholds: PortThresholds, delta: float, agreement: float | None, deltas: dict, plan: Any
+) -> tuple[dict[str, Any], float]:
+    """The verdict's checks, and the violation-rate threshold used (default: the budget)."""
+    max_viol = thresholds.max_violation_increase
+    max_viol = delta if max_viol is None else max_viol
+    viol = deltas["violation_rate"]["delta_mean"]
+    checks: dict[str, Any] = {
+        "action_agreement": {
+            "value": agreement,
+            "threshold": thresholds.min_action_agreement,
+            "ok": None if agreement is None else agreement >= thresholds.min_action_agreement,
+        },
+        "violation_rate_increase": {
+            "value": viol,
+            "threshold": max_viol,
+            "ok": None if viol is None else viol <= max_viol,
+        },
+    }
+    if thresholds.max_plan_tvd is not None:
+        checks["plan_tvd"] = {
+            "value": None if plan is None else plan["tvd_mean"],
+            "threshold": thresholds.max_plan_tvd,
+            "ok": None if plan is None else plan["tvd_mean"] <= thresholds.max_plan_tvd,
+        }
+    return checks, max_viol
+
+
+def _verdict(checks: dict[str, Any]) -> str:
+    return "pass" if all(c["ok"] for c in checks.values()) else "fail"
+
+
+def _write_report(bundle_path: str | Path, out: Path, report: dict) -> PortResult:
+    """Write the report (JSON + Markdown) and record the check in the bundle's manifest."""
+    json_path = write_json_atomic(out / "port_report.json", report)
+    md_path = write_bytes_atomic(out / "port_report.md", _markdown(report).encode("utf-8"))
+    verdict = report["verdict"]
+    entry = {
+        "quantum": report["target"]["quantum"],
+        "neuro": report["target"]["neuro"],
+        "check": "port",
+        "verdict": verdict,
+        "date": report["date"],
+        "action_agreement": report["action_agreement"],
+        "report": str(json_path.resolve()),
+    }
+    changes: dict[str, list] = {"port_checks": [entry]}
+    if verdict == "pass":
+        changes["validated_on"] = [entry]
+    update_manifest(bundle_path, **changes)
+    return PortResult(report, json_path, md_path, verdict, report["unavailable"])
+
+
+def _compare(
+    bundle: Any,
+    targets: tuple[str, str],
+    missing: tuple[Any, Any],
+    n_profile: Any,
+    episodes: int,
+    seed: int,
+    quantize: bool,
+    out: Path,
+    progress: ProgressFn | None,
+) -> dict[str, Any]:
+    """Run the bundle on the reference and the target backends: what the report compares."""
+    (quantum, neuro), (q_missing, n_missing) = targets, missing
+    base = bundle.config
+    rng = np.random.default_rng(seed)
+    ref_cfg = _config(base, REFERENCE[0], REFERENCE[1], episodes, seed, [])
+    ref_algo, ref_rows, traces = _evaluate(
+        ref_cfg, bundle, episodes, progress, "reference episodes"
+    )
+    tgt_algo = None
+    try:
+        ref = portable(ref_algo)
+        obs = np.concatenate([t["obs"].reshape(-1, t["obs"].shape[-1]) for t in traces])
+        zs = np.concatenate([t["z"].reshape(-1) for t in traces])
+        neuro_target, quantization, tgt_bundle = REFERENCE[1] if n_missing else neuro, None, bundle
+        ref_actions = ref.greedy_actions(obs, zs)
+        if not n_missing and quantize and n_profile.implementation == "nengo-loihi":
+            tgt_bundle, neuro_target, quantization = _quantization_aware(
+                bundle, ref, neuro, seed, out, rng, progress
+            )
+        q_target = REFERENCE[0] if q_missing else quantum
+        mitigation, mitigation_note = _target_mitigation(base, q_target)
+        tgt_cfg = _config(base, q_target, neuro_target, episodes, seed, mitigation)
+        tgt_algo, tgt_rows, _ = _evaluate(
+            tgt_cfg, tgt_bundle, episodes, progress, "target episodes"
+        )
+        tgt = portable(tgt_algo)
+        agreement = None
+        if not n_missing:
+            agreement = float(np.mean(ref_actions == tgt.greedy_actions(obs, zs)))
+        plan = None
+        if not q_missing:
+            q = base.quantum
+            plan = _plan_agreement(ref, tgt, traces, q.replan_every, q.shots, rng)
+        whole = not (q_missing or n_missing)
+        return {
+            "neuro_profile_used": str(neuro_target),
+            "mitigation": {
+                "setting": base.quantum.mitigation,
+                "target": mitigation_note or mitigation,
+            },
+            "decisions_compared": int(len(obs)),
+            "margin_finetuned": tgt_bundle is not bundle,
+            "calibration_episodes": CALIBRATION_EPISODES if tgt_bundle is not bundle else 0,
+            "action_agreement": agreement,
+            "plan_agreement": plan,
+            "deltas": _deltas(ref_rows, tgt_rows if whole else None, rng),
+            "performance": _both_performances(ref_rows, tgt_rows, q_missing, n_missing),
+            "compiled": {
+                "reference": _compiled_info(ref),
+                "target": None if q_missing else _compiled_info(tgt),
+            },
+            "quantization": quantization,
+        }
+    finally:
+        ref_algo.close()
+        if tgt_algo is not None:
+            tgt_algo.close()
+
+
 def port_check(
     bundle_path: str | Path,
     quantum: str,
@@ -290,125 +483,27 @@ def port_check(
         raise UserError("--episodes must be >= 1")
     base = bundle.config
     seed = base.seed if seed is None else int(seed)
-    q_profile, q_missing = _profile_status(quantum, "quantum")
-    n_profile, n_missing = _profile_status(neuro, "neuromorphic")
-    for name, kind in zip(REFERENCE, ("quantum", "neuromorphic"), strict=True):
-        _, missing = _profile_status(name, kind)
-        if missing:
-            raise UserError(f"the reference backend cannot run here: {missing}")
+    q_profile, q_missing, n_profile, n_missing, out = _port_folder(bundle_path, quantum, neuro, out)
     unavailable = [m for m in (q_missing, n_missing) if m]
-    out = (
-        Path(out)
-        if out is not None
-        else (Path(bundle_path) / "ports" / f"{q_profile.name}+{n_profile.name}")
+    found = _compare(
+        bundle,
+        (quantum, neuro),
+        (q_missing, n_missing),
+        n_profile,
+        episodes,
+        seed,
+        quantize,
+        out,
+        progress,
     )
-    out.mkdir(parents=True, exist_ok=True)
-    rng = np.random.default_rng(seed)
-
-    ref_cfg = _config(base, REFERENCE[0], REFERENCE[1], episodes, seed, [])
-    ref_algo, ref_rows, traces = _evaluate(
-        ref_cfg, bundle, episodes, progress, "reference episodes"
+    checks, max_viol = _checks(
+        thresholds,
+        base.safety.delta,
+        found["action_agreement"],
+        found["deltas"],
+        found["plan_agreement"],
     )
-    tgt_algo = None
-    try:
-        obs = np.concatenate([t["obs"].reshape(-1, t["obs"].shape[-1]) for t in traces])
-        zs = np.concatenate([t["z"].reshape(-1) for t in traces])
-
-        neuro_target = REFERENCE[1] if n_missing else neuro
-        quantization = None
-        tgt_bundle = bundle
-        ref_actions = ref_algo.greedy_actions(obs, zs)
-        compared = np.arange(len(obs))
-        if not n_missing and quantize and n_profile.implementation == "nengo-loihi":
-            # Quantisation-aware porting, on calibration episodes disjoint from the evaluation
-            # ones: widen the network's output spike margins while keeping the reference's
-            # decisions as labels (so the chip's +-1-spike discretisation errors cannot flip
-            # them), then fit the chip's scale factors. Agreement is measured on the
-            # evaluation episodes, which the fine-tuning never saw.
-
-            cal_cfg = _config(base, *REFERENCE, CALIBRATION_EPISODES, seed + 7919, [])
-            cal_algo, _, cal_traces = _evaluate(
-                cal_cfg, bundle, CALIBRATION_EPISODES, progress, "calibration episodes"
-            )
-            cal_algo.close()
-            c_obs = np.concatenate([t["obs"].reshape(-1, t["obs"].shape[-1]) for t in cal_traces])
-            c_z = np.concatenate([t["z"].reshape(-1) for t in cal_traces])
-            c_in = np.concatenate([c_obs, plan_features(c_z)], axis=1).astype(np.float32)
-            labels = ref_algo.greedy_actions(c_obs, c_z)
-            if progress is not None:
-                progress("quantisation fit", 0, 2, {})
-            tuned = margin_finetune(bundle.spec, c_in, labels, iters=300, seed=seed)
-            tgt_bundle = replace(bundle, spec=tuned)
-            if progress is not None:
-                progress("quantisation fit", 1, 2, {})
-            fit = rng.permutation(len(c_in))[:QUANTIZATION_ROWS]
-            neuro_target = _quantized_profile(neuro, tgt_bundle, c_in[fit], out)
-            if progress is not None:
-                progress("quantisation fit", 2, 2, {})
-
-            rec = read_record(out / "calibration" / f"{Path(neuro).stem}.json")
-            quantization = rec["jobs"]["quantization"]["results"]
-        q_target = REFERENCE[0] if q_missing else quantum
-        mitigation, mitigation_note = _target_mitigation(base, q_target)
-        tgt_cfg = _config(base, q_target, neuro_target, episodes, seed, mitigation)
-        tgt_algo, tgt_rows, _ = _evaluate(
-            tgt_cfg, tgt_bundle, episodes, progress, "target episodes"
-        )
-
-        agreement = None
-        if not n_missing:
-            tgt_actions = tgt_algo.greedy_actions(obs[compared], zs[compared])
-            agreement = float(np.mean(ref_actions[compared] == tgt_actions))
-        plan = None
-        if not q_missing:
-            plan = _plan_agreement(
-                ref_algo, tgt_algo, traces, base.quantum.replan_every, base.quantum.shots, rng
-            )
-        deltas = _deltas(ref_rows, None if unavailable else tgt_rows, rng)
-        perf = {"reference": _performance(ref_rows), "target": _performance(tgt_rows)}
-        # The halves that ran on the reference instead are not the target's: n/a.
-        unmeasured = {"decision_latency_ms"} if unavailable else set()
-        if q_missing:
-            unmeasured |= {"quantum_latency_ms"}
-        if n_missing:
-            unmeasured |= {"neuro_latency_ms", "energy_per_decision_j"}
-        perf["target"].update(dict.fromkeys(unmeasured))
-        compiled = {
-            "reference": _compiled_info(ref_algo),
-            "target": None if q_missing else _compiled_info(tgt_algo),
-        }
-    finally:
-        ref_algo.close()
-        if tgt_algo is not None:
-            tgt_algo.close()
-
-    delta = base.safety.delta
-    max_viol = thresholds.max_violation_increase
-    max_viol = delta if max_viol is None else max_viol
-    checks: dict[str, Any] = {
-        "action_agreement": {
-            "value": agreement,
-            "threshold": thresholds.min_action_agreement,
-            "ok": None if agreement is None else agreement >= thresholds.min_action_agreement,
-        },
-        "violation_rate_increase": {
-            "value": deltas["violation_rate"]["delta_mean"],
-            "threshold": max_viol,
-            "ok": None
-            if deltas["violation_rate"]["delta_mean"] is None
-            else deltas["violation_rate"]["delta_mean"] <= max_viol,
-        },
-    }
-    if thresholds.max_plan_tvd is not None:
-        checks["plan_tvd"] = {
-            "value": None if plan is None else plan["tvd_mean"],
-            "threshold": thresholds.max_plan_tvd,
-            "ok": None if plan is None else plan["tvd_mean"] <= thresholds.max_plan_tvd,
-        }
-    if unavailable:
-        verdict = "incomplete"
-    else:
-        verdict = "pass" if all(c["ok"] for c in checks.values()) else "fail"
+    verdict = "incomplete" if unavailable else _verdict(checks)
     report = {
         "bundle": str(Path(bundle_path).resolve()),
         "date": utc_now(),
@@ -416,42 +511,19 @@ def port_check(
         "target": {
             "quantum": q_profile.name,
             "neuro": n_profile.name,
-            "neuro_profile_used": str(neuro_target),
+            "neuro_profile_used": found.pop("neuro_profile_used"),
         },
         "unavailable": unavailable,
-        "mitigation": {"setting": base.quantum.mitigation, "target": mitigation_note or mitigation},
+        "mitigation": found.pop("mitigation"),
         "episodes": episodes,
         "seed": seed,
         "replan_every": base.quantum.replan_every,
-        "decisions_compared": int(len(compared)),
-        "margin_finetuned": tgt_bundle is not bundle,
-        "calibration_episodes": CALIBRATION_EPISODES if tgt_bundle is not bundle else 0,
-        "action_agreement": agreement,
-        "plan_agreement": plan,
-        "deltas": deltas,
-        "performance": perf,
-        "compiled": compiled,
-        "quantization": quantization,
+        **found,
         "thresholds": {**asdict(thresholds), "max_violation_increase": max_viol},
         "checks": checks,
         "verdict": verdict,
     }
-    json_path = write_json_atomic(out / "port_report.json", report)
-    md_path = write_bytes_atomic(out / "port_report.md", _markdown(report).encode("utf-8"))
-    entry = {
-        "quantum": q_profile.name,
-        "neuro": n_profile.name,
-        "check": "port",
-        "verdict": verdict,
-        "date": report["date"],
-        "action_agreement": agreement,
-        "report": str(json_path.resolve()),
-    }
-    changes: dict[str, list] = {"port_checks": [entry]}
-    if verdict == "pass":
-        changes["validated_on"] = [entry]
-    update_manifest(bundle_path, **changes)
-    return PortResult(report, json_path, md_path, verdict, unavailable)
+    return _write_report(bundle_path, out, report)
 
 
 _PERFORMANCE = (

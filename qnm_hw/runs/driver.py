@@ -111,13 +111,24 @@ def check_start(
 def preflight(config: RunConfig) -> None:
     """Check the algorithm and the backends it uses can run here, before anything is written.
 
-    The checks are those of building the backends (:func:`qnm_hw.core.registry.check_backend`),
+    The algorithm's settings (every ``[algorithms.NAME]`` table against its algorithm's model)
+    and the checks of building the backends (:func:`qnm_hw.core.registry.check_backend`),
     without the build.
     """
     cls = load_algorithm(config.algo)
+    for name in config.algorithms:  # a table of an unknown algorithm is a typo: say so
+        load_algorithm(name).settings(config)
+    cls.settings(config)
     names = {"quantum": config.quantum.backend, "neuromorphic": config.neuro.backend}
     for kind in cls.backend_kinds:
         check_backend(names[kind], kind)
+
+
+def with_settings(config: RunConfig) -> RunConfig:
+    """``config`` with the algorithm's resolved settings, so ``config.toml`` says what ran."""
+    cls = load_algorithm(config.algo)
+    tables = {**config.algorithms, cls.name: cls.settings(config).model_dump(mode="json")}
+    return config.model_copy(update={"algorithms": tables})
 
 
 def make_algorithm(config: RunConfig, spec: EnvSpec) -> Algorithm:
@@ -346,6 +357,7 @@ def train(
     if checkpoint is not None and not resume:
         raise UserError("a checkpoint to start from is for resuming; use `qnm-hw resume`")
     check_start(config, resume=resume, replace=replace, checkpoint=checkpoint)
+    config = with_settings(config)
     _set_threads()
     rd = RunDirectory(config.out)
     folder_existed = rd.path.exists()

@@ -12,21 +12,36 @@ simulators and by the dominant outcome on noisy ones), and validation before any
 Neuromorphic: decision shapes and types, argmax decoding, agreement with the torch-lif
 reference (spike counts equal on exact simulators, argmax agreement above a floor on
 discretised ones), the inhibitory guard silencing an unsafe action, and weight updates.
+
+Algorithms (:func:`check_algorithm`, run by the test suite on every registered algorithm), on a
+tiny forest: act / observe shapes (one in-range int action per agent, action distributions,
+finite losses); checkpoint -> restore through a real run directory giving the same next actions
+with exploration on (so the RNG states travel too); greedy determinism (two instances built from
+the same config take the same greedy actions); the cost channel (the episode's violations and
+violation rate reported as finite numbers, so every algorithm is ranked on safety alike).
 """
 
 from __future__ import annotations
 
 import math
+import tempfile
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 from qiskit import QuantumCircuit
 from qiskit.circuit import Parameter
 
 from qnm_hw.agent.guard import default_guard
+from qnm_hw.algorithms.base import Algorithm, EnvSpec, Transition, load_algorithm
+from qnm_hw.core.config import RunConfig, load_config
 from qnm_hw.core.errors import ValidationError
+from qnm_hw.env.config import TINY_KWARGS
 from qnm_hw.env.layout import ACTIONS, OBS_DIM, OBS_LAYOUT
 from qnm_hw.hardware import neuromorphic, quantum
 from qnm_hw.hardware.neuromorphic import NetworkSpec
+from qnm_hw.runs.directory import RunDirectory
+from qnm_hw.runs.driver import env_spec, make_env, run_episode
 
 
 def _q_backend(backend):
@@ -136,3 +151,102 @@ def check_neuromorphic_backend(
     with b.build(guarded, n_agents) as runner:
         g = runner.decide(x)
     assert not np.any(g.actions == xp) and np.all(g.spike_counts[:, xp] == 0), "guard failed"
+
+
+def tiny_config(name: str, **tables: Any) -> RunConfig:
+    """The demo preset on the tiny forest (12x12x5, 2 agents), short episodes, ``name``."""
+    kw = dict(TINY_KWARGS)
+    size, n, _ = kw.pop("size"), kw.pop("n_agents"), kw.pop("max_cycles")
+    env = {"size": list(size), "n_agents": n, "max_cycles": 8, "options": kw}
+    data: dict[str, Any] = {"algo": name, "env": env, "train": {"episodes": 2, "batch_size": 4}}
+    return load_config("demo", overrides={**data, **tables})
+
+
+def _check_act(res: Any, spec: EnvSpec, name: str) -> None:
+    actions, probs = np.asarray(res.actions), np.asarray(res.action_probs)
+    assert actions.shape == (spec.n_agents,), f"{name}: actions shape {actions.shape}"
+    assert np.issubdtype(actions.dtype, np.integer), f"{name}: actions are {actions.dtype}"
+    assert ((0 <= actions) & (actions < spec.n_actions)).all(), f"{name}: action out of range"
+    assert probs.shape == (spec.n_agents, spec.n_actions), f"{name}: probs shape {probs.shape}"
+    assert (probs >= 0).all() and np.allclose(probs.sum(1), 1.0, atol=1e-5), (
+        f"{name}: action_probs rows are not distributions"
+    )
+
+
+def _check_steps(algo: Algorithm, env: Any, spec: EnvSpec, name: str, steps: int) -> None:
+    """A few explored, learning steps by hand, checking every result."""
+    env.reset(seed=0)
+    obs = env.observe_all()
+    algo.begin_episode(obs, explore=True, episode=0)
+    for _ in range(steps):
+        state = env.state()
+        res = algo.act(obs, explore=True)
+        _check_act(res, spec, name)
+        next_obs, rewards, costs, term, trunc = env.step_array(res.actions)
+        tr = Transition(
+            obs,
+            state,
+            res.actions,
+            rewards,
+            costs,
+            next_obs,
+            env.state(),
+            term,
+            trunc,
+            ~(term | trunc),
+        )
+        losses = algo.observe(tr)
+        for key, value in losses.items():
+            assert math.isfinite(float(value)), f"{name}: loss {key} = {value}"
+        obs = next_obs
+
+
+def _actions(env: Any, algo: Algorithm, seed: int, explore: bool) -> np.ndarray:
+    res = run_episode(env, algo, seed=seed, episode=1, explore=explore, learn=False, record=True)
+    return res.trace["actions"]
+
+
+def check_algorithm(
+    algorithm: str | type[Algorithm], *, config: RunConfig | None = None, steps: int = 4
+) -> None:
+    """Check an algorithm; raises AssertionError naming what broke.
+
+    Args:
+        algorithm: A name registered in group ``qnm_hw.algorithms``, or the class itself
+            (a plugin's, before it is published).
+        config: The run config to build it with (default :func:`tiny_config`).
+        steps: Hand-checked steps before the episode-level checks.
+    """
+    cls = load_algorithm(algorithm) if isinstance(algorithm, str) else algorithm
+    name = cls.name
+    cfg = config if config is not None else tiny_config(name)
+    env = make_env(cfg)
+    spec = env_spec(env)
+    made: list[Algorithm] = []
+
+    def build() -> Algorithm:
+        made.append(cls(cfg, spec))
+        return made[-1]
+
+    try:
+        first = build()
+        _check_steps(first, env, spec, name, steps)
+        # A learning episode through the real loop: the cost channel is reported.
+        metrics = run_episode(env, first, seed=1, episode=0, explore=True, learn=True).metrics
+        for key in ("violations", "violation_rate"):
+            assert key in metrics and math.isfinite(metrics[key]), f"{name}: no finite {key}"
+        with tempfile.TemporaryDirectory() as tmp:
+            rd = RunDirectory(Path(tmp) / "run")
+            with rd.locked():
+                rd.save_checkpoint("ep-000001", first.checkpoint())
+                ckpt = rd.load_checkpoint("ep-000001")
+        restored = build()
+        restored.restore(ckpt)
+        a, b = _actions(env, first, 2, True), _actions(env, restored, 2, True)
+        assert np.array_equal(a, b), f"{name}: a restored checkpoint acts differently"
+        g1, g2 = _actions(env, build(), 3, False), _actions(env, build(), 3, False)
+        assert np.array_equal(g1, g2), f"{name}: greedy actions differ between equal instances"
+    finally:
+        for algo in made:
+            algo.close()
+        env.close()

@@ -41,7 +41,7 @@ def _coverage(tiny_config, tmp_path, algo, episodes, seed=0, **tables):
         ("qmix", 30, 0, {}),
         ("mappo", 100, 0, {}),
         ("maddpg", 150, 1, {}),
-        ("vdn-snn", 30, 1, {"baselines": {"vdn_snn": {"lr": 3e-3}}}),
+        ("vdn-snn", 30, 1, {"algorithms": {"vdn-snn": {"lr": 3e-3}}}),
     ],
 )
 def test_baseline_beats_random_on_coverage(tiny_config, tmp_path, algo, episodes, seed, tables):

@@ -5,8 +5,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from qnm_hw.algorithms.base import load_algorithm
 from qnm_hw.core.config import RunConfig, load_config
 from qnm_hw.core.errors import ConfigError
+from qnm_hw.runs.driver import preflight
 
 
 def test_paper_preset_has_every_setting_of_the_paper():
@@ -72,6 +74,7 @@ def test_round_trip_through_toml(tmp_path):
         ("seed = 'x'\n", "seed"),
         ("[[[\n", "malformed TOML"),
         ('preset = "huge"\n', "unknown preset"),
+        ("[baselines.vdn]\nlr = 0.1\n", "are now [algorithms.NAME]"),
     ],
 )
 def test_bad_config_is_one_clear_error(tmp_path, text, needle):
@@ -131,3 +134,28 @@ def test_fuzzed_overrides_validate_or_fail_cleanly(section, key, value):
         assert "\n" not in str(err)
     else:
         assert isinstance(c, RunConfig)
+
+
+@pytest.mark.parametrize(
+    ("algo", "tables", "needle"),
+    [
+        ("vdn", {"vdn": {"lr": 0.1, "bogus": 1}}, "[algorithms.vdn]: bogus: unknown key"),
+        ("vdn", {"vdn": {"mixing_embed_dim": 8}}, "mixing_embed_dim: unknown key"),  # QMIX's
+        ("qmix", {"qmix": {"hidden": 0}}, "[algorithms.qmix]: hidden"),
+        ("mappo", {"maddpg": {"tau": 2.0}}, "[algorithms.maddpg]: tau"),  # every table checked
+        ("hybrid", {"hybrid": {"lr": 0.1}}, "[algorithms.hybrid]: lr: unknown key"),
+        ("vdn", {"vdn-snm": {}}, "unknown algorithm 'vdn-snm'"),
+    ],
+)
+def test_algorithm_settings_are_checked_by_their_own_model(algo, tables, needle):
+    cfg = load_config("demo", overrides={"algo": algo, "algorithms": tables})
+    with pytest.raises(ConfigError) as info:
+        preflight(cfg)
+    assert needle.lower() in str(info.value).lower() and "\n" not in str(info.value)
+
+
+def test_an_algorithm_reads_its_own_table():
+    cfg = load_config("demo", overrides={"algo": "qmix", "algorithms": {"qmix": {"hidden": 8}}})
+    hp = load_algorithm("qmix").settings(cfg)
+    assert hp.hidden == 8 and hp.mixing_embed_dim == 32  # the rest: the algorithm's defaults
+    assert type(hp).__name__ == "QMIXConfig"
