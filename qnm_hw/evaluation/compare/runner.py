@@ -38,6 +38,7 @@ from qnm_hw.evaluation.compare.executors import EXECUTORS, Outcome, make_executo
 from qnm_hw.evaluation.compare.figure import comparison_figure
 from qnm_hw.evaluation.compare.statistics import holm, summarize, wilcoxon_paired
 from qnm_hw.evaluation.compare.tasks import RunTask, check_compatible, run_task
+from qnm_hw.runs.driver import with_settings
 
 REFERENCE_ROWS = ("random", "prior")
 MAX_SEEDS = 1000
@@ -145,6 +146,8 @@ def plan_tasks(
             if episodes is not None:
                 data = _merge(data, {"train": {"episodes": episodes}})
             config = load_config(preset, overrides=data)
+            # As train() will save it: with the algorithm's resolved settings, so a rerun matches.
+            config = with_settings(config)
             tasks.append(RunTask(algo, k, str(run_dir), config.model_dump(mode="json")))
     return tasks
 
