@@ -290,7 +290,7 @@ class raw_env(ParallelEnv):  # noqa: N801 -- PettingZoo's naming convention for 
             "codes": [],
             "reward": [],
             "energy": [],
-            "airborne": [],
+            "covering": [],
         }
         self._traj = [self._fleet.pos]
         self._done = False
@@ -422,7 +422,8 @@ class raw_env(ParallelEnv):  # noqa: N801 -- PettingZoo's naming convention for 
         )
         idx = self._idx = world.index(fleet.pos)
         airborne = ~fleet.landed if self._all_alive else ~fleet.landed & alive0
-        credit = self._cov.cover(idx[:, 2], airborne & self._low[idx[:, 1]])
+        covering = airborne & self._low[idx[:, 1]]
+        credit = self._cov.cover(idx[:, 2], covering)
         obs = self._sensors.observe(
             occ, fleet, self._cov, self._t, self._max_cycles, idx, self._all_alive
         )
@@ -455,7 +456,7 @@ class raw_env(ParallelEnv):  # noqa: N801 -- PettingZoo's naming convention for 
         log["codes"].append(codes)
         log["reward"].append(rew)
         log["energy"].append(res.energy_used)
-        log["airborne"].append(airborne)
+        log["covering"].append(covering)
         self._traj.append(fleet.pos)  # move_agents builds a new array each step
         self._obs = obs
         return obs.copy(), rew, cost, terminated, truncated
@@ -540,16 +541,26 @@ class raw_env(ParallelEnv):  # noqa: N801 -- PettingZoo's naming convention for 
         return np.stack(self._traj)
 
     @property
-    def visit_counts(self) -> np.ndarray:
-        """Agent-steps spent airborne above each ground cell, int [X, Y] (heatmap data)."""
+    def footprint_counts(self) -> np.ndarray:
+        """Agent-steps whose sensor footprint held each ground cell, int [X, Y] (heatmap data).
+
+        The footprint is what coverage counts: the (2f+1)^2 ground cells around a UAV that is
+        airborne and at most ``coverage_max_height`` above the surface, no-fly ground left out.
+        So ``footprint_counts > 0`` is exactly :attr:`covered` (minus cells covered by a
+        hand-made start state).
+        """
         if self.world is None:
-            raise ValidationError("call reset() before reading visit_counts")
+            raise ValidationError("call reset() before reading footprint_counts")
         X, Y, _ = self.world.size
-        counts = np.zeros((X, Y), dtype=np.int64)
-        if self._log["airborne"]:
-            pos = np.stack(self._traj[1:])[np.stack(self._log["airborne"])]
-            np.add.at(counts, (pos[:, 0], pos[:, 1]), 1)
-        return counts
+        f = self.config.footprint_radius
+        padded = np.zeros((X + 2 * f, Y + 2 * f), dtype=np.int64)
+        if self._log["covering"]:
+            pos = np.stack(self._traj[1:])[np.stack(self._log["covering"])]
+            for dx in range(2 * f + 1):
+                for dy in range(2 * f + 1):
+                    np.add.at(padded, (pos[:, 0] + dx, pos[:, 1] + dy), 1)
+        counts = padded[f : f + X, f : f + Y]
+        return np.where(self.world.nofly_mask, 0, counts)
 
     def render(self) -> np.ndarray:
         """Top view as an (8Y, 8X, 3) uint8 image (render_mode="rgb_array")."""

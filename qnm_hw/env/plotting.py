@@ -10,11 +10,13 @@ import os
 from pathlib import Path
 from typing import Any
 
+import matplotlib
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.colors import ListedColormap
 from matplotlib.figure import Figure
-from matplotlib.patches import Rectangle
+from matplotlib.lines import Line2D
+from matplotlib.patches import Patch, Rectangle
 
 from qnm_hw.core.atomic import write_atomic
 from qnm_hw.core.errors import ValidationError
@@ -33,19 +35,35 @@ def _world(env_or_world: Any) -> World:
     return world
 
 
-def _background(ax: Any, world: World) -> None:
-    """Trees, no-fly zones (red) and target zones (blue outlines) under the data."""
+# Map colours, kept apart from the agents' tab10 colours (C0..C9), so a target outline is
+# never mistaken for an agent's path.
+CANOPY, NOFLY, TARGET = "#9fc89f", "#e59a9a", "black"
+
+
+def _background(ax: Any, world: World) -> list[Any]:
+    """Trees, no-fly zones and target zones under the data; returns their legend handles."""
     X, Y, _ = world.size
     layer = np.zeros((Y, X))
     layer[world.canopy_mask.T] = 1.0
     layer[world.nofly_mask.T] = 2.0
-    cmap = ListedColormap(["#f4efe1", "#9fc89f", "#e59a9a"])
+    cmap = ListedColormap(["#f4efe1", CANOPY, NOFLY])
     ax.imshow(
         layer, origin="lower", cmap=cmap, vmin=0, vmax=2, extent=(-0.5, X - 0.5, -0.5, Y - 0.5)
     )
+    _target_outlines(ax, world, TARGET)
+    return [
+        Patch(fc=CANOPY, label="tree canopy"),
+        Patch(fc=NOFLY, label="no-fly zone"),
+        Patch(fill=False, ec=TARGET, ls="--", lw=1.5, label="target zone"),
+    ]
+
+
+def _target_outlines(ax: Any, world: World, colour: str) -> None:
     for x0, x1, y0, y1 in world.target_boxes:
         ax.add_patch(
-            Rectangle((x0 - 0.5, y0 - 0.5), x1 - x0, y1 - y0, fill=False, ec="#2060c0", lw=1.5)
+            Rectangle(
+                (x0 - 0.5, y0 - 0.5), x1 - x0, y1 - y0, fill=False, ec=colour, lw=1.5, ls="--"
+            )
         )
 
 
@@ -85,19 +103,23 @@ def plot_trajectories(
     X, Y, _ = world.size
     fig = Figure(figsize=(6.4, 6.0))
     ax = fig.add_subplot()
-    _background(ax, world)
+    handles = _background(ax, world)
     cmap = [f"C{i % 10}" for i in range(n)]
     for i in range(n):
         ax.plot(pos[:, i, 0], pos[:, i, 1], "-", color=cmap[i], lw=1.4, label=f"uav_{i}")
         ax.plot(pos[0, i, 0], pos[0, i, 1], "o", color=cmap[i], ms=5)
         ax.plot(pos[-1, i, 0], pos[-1, i, 1], "s", color=cmap[i], ms=5)
+    handles += [
+        Line2D([], [], ls="", marker="o", color="0.3", ms=5, label="start"),
+        Line2D([], [], ls="", marker="s", color="0.3", ms=5, label="end"),
+    ]
     ax.set_xlim(-0.5, X - 0.5)
     ax.set_ylim(-0.5, Y - 0.5)
     ax.set_xlabel("x")
     ax.set_ylabel("y")
     ax.set_title(title or f"Trajectories of {n} agents over {T - 1} timesteps ({X}x{Y} grid)")
-    if n <= 12:
-        ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7)
+    agents = ax.get_legend_handles_labels()[0] if n <= 12 else []
+    ax.legend(handles=[*agents, *handles], loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7)
     fig.tight_layout()
     return _save(fig, path)
 
@@ -108,10 +130,13 @@ def plot_coverage_heatmap(
     path: str | os.PathLike[str],
     title: str | None = None,
 ) -> Path:
-    """Draw how often each ground cell was visited (e.g. ``env.visit_counts``) and write a PNG.
+    """Draw how often each ground cell was in a sensor footprint and write a PNG.
+
+    The counts are what coverage counts (``env.footprint_counts``): a cell with a count is
+    covered. Cells never covered are drawn grey, so "covered once" and "never" differ.
 
     Args:
-        coverage_counts: visit counts per ground cell, shape [X, Y], >= 0.
+        coverage_counts: footprint counts per ground cell, shape [X, Y], >= 0.
         env_or_world: a reset ``forest_uav_v0`` env or its :class:`World`.
         path: where to write the PNG.
         title: figure title.
@@ -129,20 +154,44 @@ def plot_coverage_heatmap(
         )
     if not np.isfinite(counts).all() or (counts < 0).any():
         raise ValidationError("coverage_counts must be finite and >= 0")
-    fig = Figure(figsize=(6.4, 5.6))
+    fig = Figure(figsize=(7.6, 5.6))
     ax = fig.add_subplot()
-    im = ax.imshow(counts.T, origin="lower", cmap="inferno", extent=(-0.5, X - 0.5, -0.5, Y - 0.5))
+    cmap = matplotlib.colormaps["viridis"].with_extremes(bad="#d0d0d0")
+    shown = np.ma.masked_where(counts.T == 0, counts.T)
+    im = ax.imshow(
+        shown,
+        origin="lower",
+        cmap=cmap,
+        vmin=1,
+        vmax=max(1, int(counts.max())),
+        extent=(-0.5, X - 0.5, -0.5, Y - 0.5),
+    )
     for x0, x1, y0, y1 in world.nofly_boxes:
         ax.add_patch(
-            Rectangle((x0 - 0.5, y0 - 0.5), x1 - x0, y1 - y0, fill=False, ec="red", lw=1.2, ls="--")
+            Rectangle(
+                (x0 - 0.5, y0 - 0.5), x1 - x0, y1 - y0, fc=NOFLY, ec="red", lw=1.2, hatch="//"
+            )
         )
-    for x0, x1, y0, y1 in world.target_boxes:
-        ax.add_patch(
-            Rectangle((x0 - 0.5, y0 - 0.5), x1 - x0, y1 - y0, fill=False, ec="cyan", lw=1.2)
-        )
-    fig.colorbar(im, ax=ax, label="visits")
+    _target_outlines(ax, world, "magenta")
+    fig.colorbar(im, ax=ax, label="agent-steps with the cell in a sensor footprint")
+    covered = int((counts > 0).sum())
+    coverable = int((~world.nofly_mask).sum())
+    ax.legend(
+        handles=[
+            Patch(fc="#d0d0d0", label="never covered"),
+            Patch(fc=NOFLY, ec="red", hatch="//", label="no-fly zone (not coverable)"),
+            Patch(fill=False, ec="magenta", ls="--", lw=1.5, label="target zone"),
+        ],
+        loc="upper left",
+        bbox_to_anchor=(0.0, -0.1),
+        ncol=3,
+        fontsize=7,
+        facecolor="0.6",
+    )
     ax.set_xlabel("x")
     ax.set_ylabel("y")
-    ax.set_title(title or "Coverage heatmap: visits per cell")
+    ax.set_title(
+        title or f"Sensor-footprint coverage: {covered} of {coverable} coverable cells covered"
+    )
     fig.tight_layout()
     return _save(fig, path)

@@ -15,6 +15,7 @@ import matplotlib
 matplotlib.use("Agg")  # no display; must precede pyplot
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.lines import Line2D  # noqa: E402
 
 from qnm_hw.core.atomic import write_atomic  # noqa: E402
 
@@ -54,45 +55,119 @@ def line_plot(
     path: str | os.PathLike[str],
     hline: tuple[float, str] | None = None,
     xlabel: str = "episode",
+    bands: dict[str, tuple[np.ndarray, np.ndarray]] | None = None,
 ) -> Path:
-    """One panel with a line per series, optional horizontal reference line."""
+    """One panel with a line per series, optional horizontal reference line.
+
+    ``bands`` maps a series' label to its (low, high) interval, drawn as a shaded band.
+    """
     fig, ax = plt.subplots(figsize=(6, 3.6))
     for label, y in series.items():
-        ax.plot(x, y, marker="o", markersize=3, label=label)
+        (line,) = ax.plot(x, y, marker="o", markersize=3, label=label)
+        if bands and label in bands:
+            lo, hi = bands[label]
+            ax.fill_between(x, lo, hi, color=line.get_color(), alpha=0.2, label="95% CI")
     if hline is not None:
         ax.axhline(hline[0], color="red", linestyle="--", label=hline[1])
     ax.set_title(title)
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
     ax.grid(alpha=0.3)
-    if len(series) > 1 or hline is not None:
+    if len(series) > 1 or hline is not None or bands:
         ax.legend(fontsize=8)
     return save_figure(fig, path)
 
 
-def spike_raster(raster: np.ndarray, dt: float, path: str | os.PathLike[str], title: str) -> Path:
-    """Raster of one decision window: raster [steps, neurons] of 0/1 spikes."""
+def spike_raster(
+    raster: np.ndarray,
+    dt: float,
+    path: str | os.PathLike[str],
+    title: str,
+    out_counts: np.ndarray | None = None,
+    executed: int | None = None,
+    action_names: tuple[str, ...] = (),
+) -> Path:
+    """One decision window: hidden-layer raster, and the output layer's spike counts.
+
+    Args:
+        raster: ``[steps, neurons]`` 0/1 hidden spikes.
+        dt: Simulator step (s).
+        path: PNG to write.
+        title: Figure title.
+        out_counts: ``[n_actions]`` output spikes over the same window (one neuron per action);
+            the network's decision is their argmax.
+        executed: The action the agent then executed (after the guard and fusion).
+        action_names: Names of the actions, in output-neuron order.
+    """
     steps, neurons = raster.shape
     t_idx, n_idx = np.nonzero(raster)
-    fig, ax = plt.subplots(figsize=(6, 3.6))
+    panels = 2 if out_counts is not None else 1
+    width = 6 + 3.4 * (panels - 1)
+    fig, axes = plt.subplots(
+        1, panels, figsize=(width, 3.8), squeeze=False, width_ratios=[2, 1][:panels]
+    )
+    ax = axes[0, 0]
     ax.scatter(t_idx * dt * 1e3, n_idx, s=4, marker="|", color="black")
     ax.set_xlim(0, steps * dt * 1e3)
     ax.set_ylim(-0.5, neurons - 0.5)
     ax.set_xlabel("time in decision window (ms)")
     ax.set_ylabel("hidden neuron")
-    ax.set_title(title)
+    ax.set_title(f"hidden layer: {int(raster.sum())} spikes", fontsize=9)
+    if out_counts is not None:
+        counts = np.asarray(out_counts)
+        names = list(action_names) or [str(i) for i in range(len(counts))]
+        chosen = int(np.argmax(counts))  # the network's decision (ties: lowest index)
+        tie = int((counts == counts[chosen]).sum()) > 1
+        colours = ["tab:orange" if i == chosen else "0.6" for i in range(len(counts))]
+        out_ax = axes[0, 1]
+        out_ax.barh(range(len(counts)), counts, color=colours)
+        out_ax.set_yticks(range(len(counts)), names, fontsize=8)
+        out_ax.invert_yaxis()
+        out_ax.set_xlabel("output spikes in the window")
+        note = f"network's choice: {names[chosen]}" + (" (tie: first)" if tie else "")
+        if executed is not None:
+            note += f"\nexecuted: {names[int(executed)]}"
+            if int(executed) != chosen:
+                note += " (guard/fusion changed it)"
+        out_ax.set_title(f"output layer (one neuron per action)\n{note}", fontsize=9)
+    fig.suptitle(title)
+    fig.tight_layout()
     return save_figure(fig, path)
 
 
+#: Edges lighter than this carry no number (they would only clutter the figure).
+LABEL_MIN_WEIGHT = 0.05
+
+
 def plot_causal_graph(graph: dict[str, Any], path: str | os.PathLike[str]) -> Path:
-    """Draw causes on the left, z in the middle, a on the right; edge width = weight."""
+    """Draw causes on the left, z in the middle, a on the right; edge width = weight.
+
+    Blue edges end at the plan z, red ones at the action a; each edge of weight at least
+    :data:`LABEL_MIN_WEIGHT` carries its weight, the mean total-variation distance that the
+    intervention on its source moved its target's distribution by.
+    """
     causes = [n for n in graph["nodes"] if n not in ("z", "a")]
     pos = {name: (0.0, 1.0 - i / max(1, len(causes) - 1)) for i, name in enumerate(causes)}
     pos["z"], pos["a"] = (1.0, 0.75), (2.0, 0.5)
     wmax = max([e["weight"] for e in graph["edges"]] + [1e-9])
-    fig, ax = plt.subplots(figsize=(7, 4.5))
+    fig, ax = plt.subplots(figsize=(8, 5))
     for e in graph["edges"]:
         (x0, y0), (x1, y1) = pos[e["source"]], pos[e["target"]]
+        # Numbers where the edges fan apart: halfway on edges to z, early on edges to a.
+        t = 0.5 if e["source"] == "z" else (0.5 if e["target"] == "z" else 0.14)
+        if e["weight"] >= LABEL_MIN_WEIGHT:
+            colour = "tab:red" if e["target"] == "a" else "tab:blue"
+            ax.text(
+                x0 + t * (x1 - x0),
+                y0 + t * (y1 - y0),
+                f"{e['weight']:.2f}",
+                fontsize=7,
+                color=colour,
+                ha="center",
+                va="center",
+                bbox={"boxstyle": "round,pad=0.1", "fc": "white", "ec": "none", "alpha": 0.9},
+                zorder=5,
+            )
         w = e["weight"] / wmax
         ax.annotate(
             "",
@@ -105,18 +180,33 @@ def plot_causal_graph(graph: dict[str, Any], path: str | os.PathLike[str]) -> Pa
                 "color": "tab:red" if e["target"] == "a" else "tab:blue",
             },
         )
+    labels = {"z": "z (quantum plan)", "a": "a (action)"}
     for name, (x, y) in pos.items():
         ax.text(
             x,
             y,
-            name,
+            labels.get(name, name),
             ha="center",
             va="center",
             fontsize=8,
             bbox={"boxstyle": "round", "fc": "white", "ec": "gray"},
         )
-    ax.set_xlim(-0.5, 2.4)
+    ax.set_xlim(-0.5, 2.5)
     ax.set_ylim(-0.1, 1.1)
     ax.axis("off")
-    ax.set_title("Causal decision graph (edge width = effect of intervention)")
+    ax.legend(
+        handles=[
+            Line2D([], [], color="tab:blue", lw=2, label="effect on the plan z"),
+            Line2D([], [], color="tab:red", lw=2, label="effect on the action a"),
+        ],
+        loc="lower right",
+        fontsize=8,
+        title=f"numbers: mean TVD (>= {LABEL_MIN_WEIGHT})",
+        title_fontsize=7,
+    )
+    ax.set_title(
+        "Causal decision graph: width and number = how far intervening on the source\n"
+        "moves the target's distribution (total-variation distance)",
+        fontsize=10,
+    )
     return save_figure(fig, path)

@@ -9,10 +9,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from scipy import stats
 
 from qnm_hw.agent.information import entropy_reduction_rate
 from qnm_hw.core.atomic import write_bytes_atomic
 from qnm_hw.env import plotting
+from qnm_hw.env.layout import ACTIONS, N_ACTIONS
 from qnm_hw.evaluation import plots
 from qnm_hw.evaluation.plots import plot_causal_graph
 from qnm_hw.runs.driver import episode_seed, load_run_config, make_env
@@ -72,63 +74,9 @@ def make_figures(
     evals = plots.read_csv(run_dir / "eval.csv")
     figs: list[tuple[str, str]] = []
     if "episode" in train:
-        ep = train["episode"] + 1
-        if "kl" in train:
-            plots.line_plot(
-                ep,
-                {"train": train["kl"]},
-                title="KL(pi_quantum || pi_prior)",
-                ylabel="KL (nats)",
-                path=out / "kl_divergence.png",
-            )
-            figs.append(
-                ("kl_divergence.png", "KL divergence of the quantum planner from the prior")
-            )
-        plots.line_plot(
-            ep,
-            {"train": train["violation_rate"]},
-            title="Safety violations",
-            ylabel="violations per agent-step",
-            path=out / "safety_violations.png",
-            hline=(config.safety.delta, f"delta = {config.safety.delta}"),
-        )
-        figs.append(("safety_violations.png", "Violation rate per episode with the delta line"))
-        if "spike_entropy" in train:
-            plots.line_plot(
-                ep,
-                {"train": train["spike_entropy"]},
-                title="Spike entropy",
-                ylabel="bits",
-                path=out / "spike_entropy.png",
-            )
-            figs.append(("spike_entropy.png", "Spike entropy of the output layer per episode"))
-        series = {"train return": train["return"]}
-        plots.line_plot(
-            ep,
-            series,
-            title="Training curve",
-            ylabel="mean return per agent",
-            path=out / "training_curve.png",
-        )
-        figs.append(("training_curve.png", "Mean return per agent per training episode"))
-        cov = {"train": train["coverage"]}
-        if "after_episode" in evals:
-            plots.line_plot(
-                evals["after_episode"],
-                {"eval": evals["coverage"]},
-                title="Coverage (evaluation)",
-                ylabel="coverage fraction",
-                path=out / "eval_coverage.png",
-            )
-            figs.append(("eval_coverage.png", "Coverage in evaluation without exploration"))
-        plots.line_plot(
-            ep,
-            cov,
-            title="Coverage (training)",
-            ylabel="coverage fraction",
-            path=out / "coverage.png",
-        )
-        figs.append(("coverage.png", "Coverage fraction per training episode"))
+        figs += _training_figures(train, config, out)
+    if "after_episode" in evals:
+        figs.append(_eval_coverage_figure(evals, out))
     step(1)
     trace_path = run_dir / "trace.npz"
     if trace_path.is_file():
@@ -144,6 +92,89 @@ def make_figures(
     return figs
 
 
+def _training_figures(train: dict[str, np.ndarray], config: Any, out: Path) -> list[Any]:
+    """One figure per training curve: KL, violations, spike entropy, return, coverage."""
+    ep = train["episode"] + 1
+    figs = []
+    if "kl" in train:
+        plots.line_plot(
+            ep,
+            {"train": train["kl"]},
+            title="KL(pi_quantum || pi_prior)",
+            ylabel="KL (nats)",
+            path=out / "kl_divergence.png",
+        )
+        figs.append(("kl_divergence.png", "KL divergence of the quantum planner from the prior"))
+    plots.line_plot(
+        ep,
+        {"train": train["violation_rate"]},
+        title="Safety violations",
+        ylabel="violations per agent-step",
+        path=out / "safety_violations.png",
+        hline=(config.safety.delta, f"delta = {config.safety.delta}"),
+    )
+    figs.append(("safety_violations.png", "Violation rate per episode with the delta line"))
+    if "spike_entropy" in train:
+        top = math.log2(N_ACTIONS)  # all output neurons equally active, or none active
+        plots.line_plot(
+            ep,
+            {"train": train["spike_entropy"]},
+            title="Spike entropy of the output layer",
+            ylabel="bits",
+            path=out / "spike_entropy.png",
+            hline=(top, f"maximum log2({N_ACTIONS}) = {top:.2f} bits: no preference, or silent"),
+        )
+        figs.append(("spike_entropy.png", "Spike entropy of the output layer per episode"))
+    plots.line_plot(
+        ep,
+        {"train return": train["return"]},
+        title="Training curve",
+        ylabel="mean return per agent",
+        path=out / "training_curve.png",
+    )
+    figs.append(("training_curve.png", "Mean return per agent per training episode"))
+    plots.line_plot(
+        ep,
+        {"train": train["coverage"]},
+        title="Coverage (training)",
+        ylabel="coverage fraction",
+        path=out / "coverage.png",
+    )
+    figs.append(("coverage.png", "Coverage fraction per training episode"))
+    return figs
+
+
+def _eval_coverage_figure(evals: dict[str, np.ndarray], out: Path) -> tuple[str, str]:
+    """Evaluation coverage: the mean over each evaluation's episodes, with a 95% t-interval."""
+    after = evals["after_episode"]
+    points = np.unique(after)
+    groups = [evals["coverage"][after == a] for a in points]
+    mean = np.array([g.mean() for g in groups])
+    n = min(len(g) for g in groups)
+    bands = None
+    if n >= 2:
+        half = np.array(
+            [stats.t.ppf(0.975, len(g) - 1) * g.std(ddof=1) / math.sqrt(len(g)) for g in groups]
+        )
+        bands = {f"mean of {n} episodes": (mean - half, mean + half)}
+    label = f"mean of {n} episodes" if n >= 2 else "1 episode per evaluation (no CI)"
+    plots.line_plot(
+        points,
+        {label: mean},
+        title="Coverage (evaluation without exploration)",
+        ylabel="coverage fraction",
+        xlabel="after training episode",
+        path=out / "eval_coverage.png",
+        bands=bands,
+    )
+    caption = (
+        f"Coverage in evaluation without exploration: mean and 95% CI over {n} episodes"
+        if n >= 2
+        else "Coverage in evaluation without exploration (one episode each: no CI)"
+    )
+    return ("eval_coverage.png", caption)
+
+
 def _trace_figures(trace: dict[str, np.ndarray], config: Any, out: Path) -> list[tuple[str, str]]:
     figs = []
     env = make_env(config)
@@ -153,16 +184,20 @@ def _trace_figures(trace: dict[str, np.ndarray], config: Any, out: Path) -> list
         figs.append(
             ("trajectories.png", f"Trajectories of all agents over {len(trace['positions'])} steps")
         )
-    if "visit_counts" in trace:
-        plotting.plot_coverage_heatmap(trace["visit_counts"], env, out / "coverage_heatmap.png")
-        figs.append(("coverage_heatmap.png", "Coverage heatmap of the evaluation episode"))
+    if "footprint_counts" in trace:
+        plotting.plot_coverage_heatmap(trace["footprint_counts"], env, out / "coverage_heatmap.png")
+        figs.append(("coverage_heatmap.png", "Sensor-footprint coverage of the evaluation episode"))
     if "raster" in trace:
         raster = trace["raster"]
+        counts = trace["spike_counts"][0, 0] if "spike_counts" in trace else None
         plots.spike_raster(
             raster[0, 0],
             config.neuro.dt,
             out / "spike_raster.png",
-            "Hidden-layer spikes of agent 0, first decision",
+            "Agent 0, first decision of the evaluation episode",
+            out_counts=counts,
+            executed=int(trace["actions"][0, 0]) if "actions" in trace else None,
+            action_names=ACTIONS,
         )
         figs.append(("spike_raster.png", "Spike raster of one decision window"))
     env.close()

@@ -275,7 +275,7 @@ def run_episode(
         return EpisodeResult(metrics)
     out = {key: np.stack(v) for key, v in log.trace.items()}
     out["positions"] = env.trajectory()
-    out["visit_counts"] = env.visit_counts
+    out["footprint_counts"] = env.footprint_counts
     return EpisodeResult(metrics, out)
 
 

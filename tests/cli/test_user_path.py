@@ -89,7 +89,10 @@ def test_run_names_its_folder_and_logs_plain_lines_off_a_terminal(cli, tiny, tmp
     # The folder is printed before anything else, and says what ran and when (UTC).
     assert r.stderr.splitlines()[0] == f"run folder: {folder}"
     assert re.fullmatch(r"runs/random-aer-noisy-nengo-cpu-s0-\d{8}T\d{6}Z", folder), folder
-    assert (tmp_path / folder / "report.md").is_file()
+    report = (tmp_path / folder / "report.md").read_text()
+    # The figures say what they show: footprint coverage, evaluation mean with its CI.
+    assert "Sensor-footprint coverage of the evaluation episode" in report
+    assert "mean and 95% CI over 2 episodes" in report
     # stderr is a pipe here: one line per episode of each phase, each with a labelled ETA.
     for phase, total in (("training", 3), ("evaluation", 2), ("reporting", 3)):
         for k in range(1, total + 1):

@@ -56,8 +56,10 @@ def test_plots_write_png_files(tmp_path):
         env.step_array(rng.integers(0, 9, size=10))
     traj = env.trajectory()
     assert traj.shape == (51, 10, 3)
-    counts = env.visit_counts
+    counts = env.footprint_counts
     assert counts.shape == (40, 40) and counts.sum() > 0
+    # The heatmap shows what coverage counts: a cell with a footprint count is a covered cell.
+    assert np.array_equal(counts > 0, env.covered)
     p1 = plot_trajectories(traj, env, tmp_path / "fig" / "trajectories.png")
     p2 = plot_coverage_heatmap(counts, env.world, tmp_path / "heat.png")
     for p in (p1, p2):
@@ -66,13 +68,17 @@ def test_plots_write_png_files(tmp_path):
     assert sorted(x.name for x in tmp_path.rglob("*")) == ["fig", "heat.png", "trajectories.png"]
 
 
-def test_visit_counts_count_airborne_agent_steps():
+def test_footprint_counts_count_the_cells_each_covering_step_held():
     env = raw_env.from_scenario(Scenario(size=(12, 12, 6), agents=[(5, 5, 3)]))
     env.reset(seed=0)
-    env.step({"uav_0": 0})
-    env.step({"uav_0": 1})
-    counts = env.visit_counts
-    assert counts[5, 5] == 1 and counts[6, 5] == 1 and counts.sum() == 2
+    env.step({"uav_0": 0})  # hover at (5, 5): the 3x3 cells around it (footprint radius 1)
+    env.step({"uav_0": 1})  # x+ to (6, 5): the 3x3 around that
+    counts = env.footprint_counts
+    expected = np.zeros((12, 12), dtype=int)
+    expected[4:7, 4:7] += 1
+    expected[5:8, 4:7] += 1
+    assert np.array_equal(counts, expected)
+    assert np.array_equal(counts > 0, env.covered)
 
 
 def test_plot_input_errors(tmp_path):

@@ -3,6 +3,11 @@
 Each panel shows, per algorithm, the IQM with its 95% bootstrap CI as a bar with error bar and
 every run as a dot (rliable's interval-estimate style, with the raw runs kept visible); the
 reference algorithm is highlighted and the panel title says which direction is better.
+
+A metric marked ``log_axis`` (latency: 0.1 ms for a small MLP, 15 ms for the hybrid; modelled
+energy likewise) is drawn on a log axis, without bars (a bar from zero has no length on a log
+axis), so the small values stay readable; its title says so. An algorithm without the metric
+(the reference rows have no network to time or model) reads "n/a" in its own row.
 """
 
 from __future__ import annotations
@@ -26,16 +31,25 @@ def comparison_figure(result: dict[str, Any], path: str | Path) -> Path:
     )
     y = np.arange(len(algos))
     for ax, m in zip(axes.flat, metrics, strict=False):
+        log = bool(m.get("log_axis"))
         for i, algo in enumerate(algos):
             s = result["summaries"][m["key"]][algo]
             color = "tab:red" if algo == ref else "tab:blue"
             if s is None:
                 ax.text(
-                    0.02, i, "n/a", va="center", transform=ax.get_yaxis_transform(), color="0.5"
+                    0.5,
+                    i,
+                    "n/a",
+                    ha="center",
+                    va="center",
+                    transform=ax.get_yaxis_transform(),
+                    color="0.5",
+                    fontsize=8,
                 )
                 continue
             lo, hi = s["iqm_ci"]
-            ax.barh(i, s["iqm"], color=color, alpha=0.35, height=0.6)
+            if not log:
+                ax.barh(i, s["iqm"], color=color, alpha=0.35, height=0.6)
             ax.errorbar(
                 s["iqm"],
                 i,
@@ -50,9 +64,12 @@ def comparison_figure(result: dict[str, Any], path: str | Path) -> Path:
             jitter = np.linspace(-0.18, 0.18, len(vals)) if len(vals) > 1 else np.zeros(len(vals))
             ax.plot(vals, i + jitter, ".", color="0.25", ms=3)
         arrow = "higher is better" if m["higher_is_better"] else "lower is better"
+        if log:
+            ax.set_xscale("log")
+            arrow += ", log axis"
         ax.set_title(f"{m['label']}\n({arrow})", fontsize=9)
         ax.set_yticks(y, algos, fontsize=8)
-        ax.invert_yaxis()
+        ax.set_ylim(len(algos) - 0.5, -0.5)  # every row shown (n/a rows too), first on top
         ax.tick_params(axis="x", labelsize=7)
         ax.grid(axis="x", alpha=0.3)
     for ax in list(axes.flat)[len(metrics) :]:

@@ -55,6 +55,8 @@ class Metric:
             from the training episodes).
         column: Column of ``eval.csv`` / ``metrics.csv`` it is read from.
         higher_is_better: Direction used when saying who wins.
+        log_axis: Drawn on a log axis: positive values spanning orders of magnitude
+            between algorithms (a small MLP's 0.1 ms beside the hybrid's 15 ms).
     """
 
     key: str
@@ -62,6 +64,7 @@ class Metric:
     source: str
     column: str
     higher_is_better: bool
+    log_axis: bool = False
 
 
 METRICS: tuple[Metric, ...] = (
@@ -76,8 +79,11 @@ METRICS: tuple[Metric, ...] = (
         "eval",
         "energy_per_decision_j",
         False,
+        log_axis=True,
     ),
-    Metric("latency_ms", "decision latency (ms)", "eval", "decision_latency_ms", False),
+    Metric(
+        "latency_ms", "decision latency (ms)", "eval", "decision_latency_ms", False, log_axis=True
+    ),
 )
 
 
@@ -304,7 +310,12 @@ def analyse(
         "reference": reference,
         "seeds": seeds,
         "metrics": [
-            {"key": m.key, "label": m.label, "higher_is_better": m.higher_is_better}
+            {
+                "key": m.key,
+                "label": m.label,
+                "higher_is_better": m.higher_is_better,
+                "log_axis": m.log_axis,
+            }
             for m in METRICS
         ],
         "values": {a: {k: v.tolist() for k, v in d.items()} for a, d in values.items()},
