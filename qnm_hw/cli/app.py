@@ -91,8 +91,11 @@ def _overrides(
     seed: int | None,
     episodes: int | None,
     out: Path | None,
+    tensorboard: bool = False,
 ) -> dict[str, Any]:
     data: dict[str, Any] = {}
+    if tensorboard:
+        data.setdefault("train", {})["tensorboard"] = True
     if quantum is not None:
         data.setdefault("quantum", {})["backend"] = quantum
     if neuro is not None:
@@ -108,9 +111,20 @@ def _overrides(
     return data
 
 
-def resolve_config(preset, config, quantum, neuro, algo, seed, episodes, out):  # noqa: ANN001, ANN201
+def resolve_config(  # noqa: ANN201
+    preset,
+    config,
+    quantum,
+    neuro,
+    algo,
+    seed,
+    episodes,
+    out,
+    tensorboard=False,  # noqa: ANN001
+):
     """Build the validated run config from the shared flags."""
-    return load_config(preset, config, _overrides(quantum, neuro, algo, seed, episodes, out))
+    data = _overrides(quantum, neuro, algo, seed, episodes, out, tensorboard)
+    return load_config(preset, config, data)
 
 
 def _console() -> Console:
@@ -268,6 +282,14 @@ def show_config(
     typer.echo(cfg.to_toml(), nl=False)
 
 
+TensorBoardOpt = Annotated[
+    bool,
+    typer.Option(
+        "--tensorboard",
+        help="Also write the metrics as TensorBoard scalars in RUN/tensorboard/ "
+        "(extra: pip install 'qnm-hw[tensorboard]').",
+    ),
+]
 ReplaceOpt = Annotated[
     bool,
     typer.Option(
@@ -289,9 +311,10 @@ def run(
     episodes: EpisodesOpt = None,
     out: OutOpt = None,
     replace: ReplaceOpt = False,
+    tensorboard: TensorBoardOpt = False,
 ) -> None:
     """Train, evaluate and report (the main job; `make demo`)."""
-    cfg = resolve_config(preset, config, quantum, neuro, algo, seed, episodes, out)
+    cfg = resolve_config(preset, config, quantum, neuro, algo, seed, episodes, out, tensorboard)
     run_dir = _train_with_progress(cfg, replace=replace, report=True)
     _print_summary(run_dir)
 
@@ -307,9 +330,10 @@ def train(
     episodes: EpisodesOpt = None,
     out: OutOpt = None,
     replace: ReplaceOpt = False,
+    tensorboard: TensorBoardOpt = False,
 ) -> None:
     """Train only (no report; `qnm-hw report --run DIR` draws it later)."""
-    cfg = resolve_config(preset, config, quantum, neuro, algo, seed, episodes, out)
+    cfg = resolve_config(preset, config, quantum, neuro, algo, seed, episodes, out, tensorboard)
     run_dir = _train_with_progress(cfg, replace=replace)
     _print_summary(run_dir)
 

@@ -158,6 +158,8 @@ class TrainConfig(Section):
         checkpoint_every: Episodes between checkpoints.
         keep_checkpoints: Newest checkpoints kept on disk (older ones are removed); two, so a
             kill while the newest is written still leaves a verified one.
+        tensorboard: Also write the metrics as TensorBoard scalars in ``RUN/tensorboard/``
+            (needs the ``tensorboard`` extra; see :mod:`qnm_hw.runs.tensorboard`).
     """
 
     episodes: PosInt = 200
@@ -170,6 +172,7 @@ class TrainConfig(Section):
     eval_episodes: PosInt = 1
     checkpoint_every: PosInt = 1
     keep_checkpoints: Annotated[int, Field(ge=1, le=100_000)] = 2
+    tensorboard: bool = False
 
 
 class SafetyConfig(Section):

@@ -32,6 +32,7 @@ from qnm_hw.core.errors import UserError
 from qnm_hw.core.registry import check_backend
 from qnm_hw.env import forest_uav_v0
 from qnm_hw.runs.directory import RunDirectory
+from qnm_hw.runs.tensorboard import ScalarLog, check_available
 
 _TRAIN, _EVAL = 0, 1
 
@@ -98,6 +99,8 @@ def check_start(
 ) -> None:
     """Everything that can be checked before a run writes anything (raises UserError)."""
     preflight(config)
+    if config.train.tensorboard:
+        check_available()
     rd = RunDirectory(with_run_dir(config).out)
     if checkpoint is not None:
         rd.check_tag(checkpoint)
@@ -410,6 +413,7 @@ def _train_loop(
         on_start(start)
     if progress is not None and start < config.train.episodes:
         progress("training", start, config.train.episodes, {})
+    scalars = ScalarLog(rd.path) if config.train.tensorboard else None
     for ep in range(start, config.train.episodes):
         res = run_episode(
             env,
@@ -420,9 +424,13 @@ def _train_loop(
             learn=algo.learns,
         )
         rows.append({"episode": ep, **res.metrics})
+        more: list[dict[str, Any]] = []
         if (ep + 1) % config.train.eval_every == 0 or ep + 1 == config.train.episodes:
             more, _ = evaluate_episodes(env, algo, config, after_episode=ep + 1)
             eval_rows.extend(more)
+        if scalars is not None:
+            scalars.episode(ep + 1, res.metrics)
+            scalars.evaluation(ep + 1, more)
         if (ep + 1) % config.train.checkpoint_every == 0 or ep + 1 == config.train.episodes:
             ckpt = algo.checkpoint()
             ckpt.state["runner"] = {
@@ -437,6 +445,8 @@ def _train_loop(
         rd.write_metrics(eval_rows, "eval.csv")
         if progress is not None:
             progress("training", ep + 1, config.train.episodes, res.metrics)
+    if scalars is not None:
+        scalars.close()
     _, trace = evaluate_episodes(
         env, algo, config, after_episode=config.train.episodes, record_first=True, progress=progress
     )

@@ -193,3 +193,27 @@ def test_backends_says_which_profile_file_it_loaded(cli, tmp_path):
     assert "profiles/aer-noisy.toml" in rows["aer-noisy"]  # the user's file shadows
     assert "shipped/aer-statevector.toml" in rows["aer-statevector"]
     assert "shipped/ibm-local.toml" in rows["ibm-local"]
+
+
+def test_tensorboard_scalars_match_metrics_csv(cli, tiny, tmp_path):
+    event_accumulator = pytest.importorskip(
+        "tensorboard.backend.event_processing.event_accumulator"
+    )
+    run = tmp_path / "tb"
+    r = cli("train", "--config", str(tiny), "--out", str(run), "--tensorboard", cwd=tmp_path)
+    assert r.code == 0, r.stderr
+    acc = event_accumulator.EventAccumulator(str(run / "tensorboard"))
+    acc.Reload()
+    with open(run / "metrics.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    events = acc.Scalars("train/return")
+    assert [e.step for e in events] == list(range(1, len(rows) + 1))
+    assert [e.value for e in events] == pytest.approx([float(row["return"]) for row in rows])
+    with open(run / "eval.csv", newline="") as fh:
+        evals = list(csv.DictReader(fh))
+    means = {}
+    for row in evals:
+        means.setdefault(int(row["after_episode"]), []).append(float(row["coverage"]))
+    got = {e.step: e.value for e in acc.Scalars("eval/coverage")}
+    assert got == pytest.approx({k: sum(v) / len(v) for k, v in means.items()})
+    assert "tensorboard = true" in (run / "config.toml").read_text()  # a resume keeps it
