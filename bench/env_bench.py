@@ -10,7 +10,10 @@ see the same load.
 
 MPE lives in the ``mpe2`` package, which pulls pygame-ce and (on a fresh resolver) numpy 2,
 while qnm-hw pins numpy<2; so it runs in a separate virtualenv ``.venv-bench`` (created on
-first use from the current Python, then ``pip install mpe2``), in a subprocess of this run.
+first use from the current Python, then ``pip install mpe2==MPE2_VERSION``), in a subprocess
+of this run. mpe2 is pinned: its 1.2 release replaced ``simple_spread_v3`` by
+``simple_spread_v4`` (same task; success on the last cycle now reads as termination, which
+the loop's reset handles), so an unpinned fresh install broke the import.
 
 Usage: ``.venv/bin/python -m bench.env_bench``
 """
@@ -35,6 +38,8 @@ STEPS = 2000
 REPEATS = 5
 ROUNDS = 3
 WARMUP = 200
+#: The mpe2 release the peer runs (and the module name it ships the task under).
+MPE2_VERSION = "1.2.0"
 
 
 def run_dict(env: Any, actions: np.ndarray, n_steps: int) -> None:
@@ -67,9 +72,9 @@ def _mpe_worker() -> None:
     """Runs inside .venv-bench: print MPE's rate and versions as one JSON line."""
     import mpe2
     import pettingzoo
-    from mpe2 import simple_spread_v3
+    from mpe2 import simple_spread_v4
 
-    env = simple_spread_v3.parallel_env(N=N_AGENTS, max_cycles=25)
+    env = simple_spread_v4.parallel_env(N=N_AGENTS, max_cycles=25)
     env.reset(seed=0)
     actions = np.random.default_rng(0).integers(0, 5, size=(4096, N_AGENTS))
     r = rate(lambda n: run_dict(env, actions, n))
@@ -91,11 +96,16 @@ def _mpe_worker() -> None:
 def _bench_python() -> Path:
     """The interpreter of the bench virtualenv, creating it (with mpe2) if needed."""
     py = BENCH_VENV / "bin" / "python"
-    probe = subprocess.run([py, "-c", "import mpe2"], capture_output=True) if py.exists() else None
+    check = (
+        "from importlib.metadata import version; import mpe2.simple_spread_v4; "
+        f"assert version('mpe2') == {MPE2_VERSION!r}"
+    )
+    probe = subprocess.run([py, "-c", check], capture_output=True) if py.exists() else None
     if probe is None or probe.returncode != 0:
-        print(f"creating {BENCH_VENV} with mpe2 (once) ...", flush=True)
+        print(f"creating {BENCH_VENV} with mpe2=={MPE2_VERSION} (once) ...", flush=True)
         subprocess.run([sys.executable, "-m", "venv", str(BENCH_VENV)], check=True)
-        subprocess.run([py, "-m", "pip", "install", "-q", "mpe2"], check=True)
+        pin = f"mpe2=={MPE2_VERSION}"
+        subprocess.run([py, "-m", "pip", "install", "-q", pin], check=True)
     return py
 
 

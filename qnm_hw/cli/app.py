@@ -658,7 +658,10 @@ def main(argv: list[str] | None = None) -> None:
     except typer.Exit as err:
         sys.exit(err.exit_code)
     except typer.TyperException as err:
-        if not err.format_message():  # bare `qnm-hw`: help was printed
+        # Bare `qnm-hw`: the "error" is the help text. Typer vendors click privately, so its
+        # NoArgsIsHelpError is known by name only (typer's own rich_utils checks it this way).
+        if err.__class__.__name__ == "NoArgsIsHelpError" or not err.format_message():
+            print(err.format_message())
             sys.exit(0)
         # Usage errors (unknown flag, bad value): the parser's own message, exit 2.
         print(f"qnm-hw: error: {redact(err.format_message())}", file=sys.stderr)

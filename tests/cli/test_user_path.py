@@ -217,3 +217,9 @@ def test_tensorboard_scalars_match_metrics_csv(cli, tiny, tmp_path):
     got = {e.step: e.value for e in acc.Scalars("eval/coverage")}
     assert got == pytest.approx({k: sum(v) / len(v) for k, v in means.items()})
     assert "tensorboard = true" in (run / "config.toml").read_text()  # a resume keeps it
+
+
+def test_bare_command_prints_help_and_exits_0(cli):
+    r = cli()
+    assert r.code == 0 and r.stderr == ""
+    assert r.stdout.startswith("Usage: qnm-hw") and "--version" in r.stdout
