@@ -21,15 +21,17 @@ import tomllib
 from collections.abc import Callable
 from importlib import resources
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Annotated, Any, Protocol
 
 import numpy as np
+from pydantic import Field
 
 from qnm_hw.calibration import neuro_jobs
 from qnm_hw.calibration.quantum_jobs import gates_job, mitigation_job, readout_job
+from qnm_hw.core.config import Section
 from qnm_hw.core.errors import BackendUnavailable, ConfigError, FileFormatError
 from qnm_hw.core.provenance import library_versions, utc_now
-from qnm_hw.core.registry import load_profile, resolve
+from qnm_hw.core.registry import load_profile, resolve, validate_model
 from qnm_hw.hardware import records
 from qnm_hw.hardware.neuromorphic.spec import NetworkSpec
 from qnm_hw.hardware.quantum.targets import two_qubit_gate
@@ -37,6 +39,94 @@ from qnm_hw.hardware.quantum.targets import two_qubit_gate
 QUANTUM_JOBS = ("readout", "gates", "mitigation")
 NEURO_JOBS = ("quantization", "timing")
 _JOB_KEYS = {"name", "kind", "description", "settings"}
+
+
+# Strict: a TOML true is not a count (pydantic would read it as 1).
+Count = Annotated[int, Field(ge=1, le=10_000_000, strict=True)]
+NonNegInt = Annotated[int, Field(ge=0, le=10_000_000, strict=True)]
+Factor = Annotated[float, Field(gt=0.0, le=1e6)]
+
+
+class ReadoutSettings(Section):
+    """``readout``: prepare-and-measure shots, and the qubit sets for correlated matrices."""
+
+    shots: Count
+    correlated_qubits: list[list[NonNegInt]] = []
+
+
+class GatesSettings(Section):
+    """``gates``: echo-decay sequence lengths (a decay fit needs at least three)."""
+
+    shots: Count
+    single_qubit_lengths: Annotated[list[NonNegInt], Field(min_length=3)]
+    two_qubit_lengths: Annotated[list[NonNegInt], Field(min_length=3)]
+
+
+class MitigationSettings(Section):
+    """``mitigation``: the known-answer circuits and the shot budgets compared."""
+
+    shot_budgets: list[Count] | None = None  # empty or unset: the profile's shots
+    repetitions: Count = 8
+    ghz_sizes: list[Count] = [4]
+    ghz_phases: list[float] = [0.0]
+    qaoa_qubits: Count = 4
+    qaoa_instances: Count = 1
+    seed: NonNegInt = 0
+
+
+class NetworkSettings(Section):
+    """The stand-in network of a neuromorphic job (when no policy is given)."""
+
+    n_hidden: Count = 128
+    steps: Count = 20
+    seed: NonNegInt = 0
+
+
+class ObservationSettings(Section):
+    """The recorded observations of a neuromorphic job (prior rollouts)."""
+
+    size: Annotated[
+        list[Annotated[int, Field(ge=4, le=512)]], Field(min_length=3, max_length=3)
+    ] = [
+        20,
+        20,
+        6,
+    ]
+    n_agents: Count = 4
+    max_cycles: Count = 50
+    episodes: Count = 1
+    seed: NonNegInt = 0
+    max_rows: Count = 400
+
+
+class QuantizationSettings(Section):
+    """``quantization``: the grid of per-layer scale factors and the reference simulator."""
+
+    reference: str = "nengo-cpu"
+    batch: Count = 50
+    hidden_factors: Annotated[list[Factor], Field(min_length=1)] = [0.5, 0.75, 1.0, 1.5, 2.0]
+    guard_factors: Annotated[list[Factor], Field(min_length=1)] = [0.5, 1.0, 2.0]
+    network: NetworkSettings = NetworkSettings()
+    observations: ObservationSettings = ObservationSettings()
+
+
+class TimingSettings(Section):
+    """``timing``: decisions timed, agents per decision."""
+
+    n_agents: Count = 4
+    decisions: Count = 50
+    network: NetworkSettings = NetworkSettings()
+    observations: ObservationSettings = ObservationSettings()
+
+
+#: Each job's settings model: ``[settings]`` of a job file is checked against it on load.
+SETTINGS: dict[str, type[Section]] = {
+    "readout": ReadoutSettings,
+    "gates": GatesSettings,
+    "mitigation": MitigationSettings,
+    "quantization": QuantizationSettings,
+    "timing": TimingSettings,
+}
 
 
 def jobs_dir() -> Path:
@@ -68,60 +158,17 @@ def load_job(name_or_path: str) -> dict[str, Any]:
         raise ConfigError(f"calibration job {p}: job {data['name']} is a {kind} job")
     if not isinstance(data.get("settings", {}), dict):
         raise ConfigError(f"calibration job {p}: [settings] must be a table")
-    _check_settings(data["name"], data.get("settings", {}), str(p))
+    checked = validate_model(
+        SETTINGS[data["name"]], data.get("settings", {}), f"calibration job {p}: settings"
+    )
     return {
         "name": data["name"],
         "kind": kind,
-        "settings": data.get("settings", {}),
+        # What the file set (the jobs' own defaults apply to the rest, and the record keeps
+        # the settings as given).
+        "settings": checked.model_dump(exclude_unset=True),
         "source": str(p),
     }
-
-
-def _check_settings(name: str, s: dict[str, Any], where: str) -> None:
-    def pos_int(key: str, hi: int = 10_000_000) -> None:
-        v = s.get(key)
-        if v is not None and (isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= hi):
-            raise ConfigError(f"calibration job {where}: {key} must be an integer in 1..{hi}")
-
-    for key in (
-        "shots",
-        "repetitions",
-        "qaoa_instances",
-        "batch",
-        "decisions",
-        "n_agents",
-        "max_rows",
-        "episodes",
-    ):
-        pos_int(key)
-    for key in (
-        "single_qubit_lengths",
-        "two_qubit_lengths",
-        "shot_budgets",
-        "hidden_factors",
-        "guard_factors",
-    ):
-        v = s.get(key)
-        if v is not None and (
-            not isinstance(v, list)
-            or (not v and key != "shot_budgets")
-            or not all(isinstance(x, int | float) and not isinstance(x, bool) and x >= 0 for x in v)
-        ):
-            raise ConfigError(
-                f"calibration job {where}: {key} must be a non-empty list of non-negative numbers"
-            )
-    if name == "gates":
-        for key in ("shots", "single_qubit_lengths", "two_qubit_lengths"):
-            if key not in s:
-                raise ConfigError(f"calibration job {where}: gates needs settings.{key}")
-        if len(s["single_qubit_lengths"]) < 3 or len(s["two_qubit_lengths"]) < 3:
-            raise ConfigError(f"calibration job {where}: a decay fit needs >= 3 lengths")
-    if name == "readout" and "shots" not in s:
-        raise ConfigError(f"calibration job {where}: readout needs settings.shots")
-    if name == "quantization" and any(
-        f <= 0 for f in s.get("hidden_factors", [1.0]) + s.get("guard_factors", [1.0])
-    ):
-        raise ConfigError(f"calibration job {where}: scale factors must be > 0")
 
 
 def job_list(kind: str, job: str) -> list[dict[str, Any]]:
