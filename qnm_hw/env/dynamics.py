@@ -216,6 +216,36 @@ class Motion:
         ok = threat & free.ravel()[self.cand_base[: len(f)] + best]
         return np.where(ok, best, self.no_dir[: len(f)])
 
+    def _advance(
+        self,
+        occ: np.ndarray,
+        f_old: np.ndarray,
+        travel_dir: np.ndarray,
+        travel: np.ndarray,
+        land: np.ndarray | None,
+        alive: np.ndarray,
+        all_alive: bool,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Cells advanced, end cells and collisions of a simultaneous move of every UAV."""
+        # Cell by cell along the path: stop before the first blocked cell.
+        blocked = MOVE_BLOCKED[occ[f_old[:, None] + self.path_off[travel_dir]]]
+        blocked &= self.path_mask[travel]
+        first = blocked.argmax(axis=1)
+        hit = blocked.ravel()[self.row_base + first]
+        adv = np.where(hit, first, travel)
+        collided = hit & ~land if land is not None else hit  # a blocked landing waits (or sits)
+        f_new = f_old + self.dir_off[travel_dir] * adv
+
+        # UAVs move simultaneously: a shared end cell or a swap is a collision for everyone
+        # involved, and the movers among them go back to their cells (repeated until stable).
+        bumped = _conflicts(f_old.tolist(), f_new.tolist(), None if all_alive else alive.tolist())
+        if bumped is not None:
+            back = np.array(bumped[1], dtype=bool)
+            adv[back] = 0
+            f_new[back] = f_old[back]
+            collided |= np.array(bumped[0], dtype=bool)
+        return adv, f_new, collided
+
     def move_agents(
         self,
         occ: np.ndarray,
@@ -261,23 +291,9 @@ class Motion:
         else:
             travel_dir, travel = d, speed
 
-        # Cell by cell along the path: stop before the first blocked cell.
-        blocked = MOVE_BLOCKED[occ[f_old[:, None] + self.path_off[travel_dir]]]
-        blocked &= self.path_mask[travel]
-        first = blocked.argmax(axis=1)
-        hit = blocked.ravel()[self.row_base + first]
-        adv = np.where(hit, first, travel)
-        collided = hit & ~land if has_land else hit  # a blocked landing waits (or sits)
-        f_new = f_old + self.dir_off[travel_dir] * adv
-
-        # UAVs move simultaneously: a shared end cell or a swap is a collision for everyone
-        # involved, and the movers among them go back to their cells (repeated until stable).
-        bumped = _conflicts(f_old.tolist(), f_new.tolist(), None if all_alive else alive.tolist())
-        if bumped is not None:
-            back = np.array(bumped[1], dtype=bool)
-            adv[back] = 0
-            f_new[back] = f_old[back]
-            collided |= np.array(bumped[0], dtype=bool)
+        adv, f_new, collided = self._advance(
+            occ, f_old, travel_dir, travel, land if has_land else None, alive, all_alive
+        )
         moved = travel_dir * (self.v_max + 1) + adv
         new_pos = fleet.pos + self.step_vec[moved]
         used = self.step_energy[adv]
@@ -293,15 +309,7 @@ class Motion:
         else:
             landed = self.none_landed
             stop = collided | ~moving
-        if all_alive:
-            occ[f_old] &= ~AGENT
-            occ[f_new] |= AGENT
-        else:
-            used *= alive
-            occ[f_old[alive]] &= ~AGENT
-            occ[f_new[alive]] |= AGENT
-            collided &= alive
-            overspeed &= alive
+        _occupy(occ, f_old, f_new, None if all_alive else alive, used, collided, overspeed)
         energy = fleet.energy - used
         if min(energy.tolist()) < 0:
             energy = np.maximum(energy, 0.0)
@@ -312,6 +320,27 @@ class Motion:
         fleet.landed = landed
         fleet.energy = energy
         return MoveResult(collided, overspeed, adv, used)
+
+
+def _occupy(
+    occ: np.ndarray,
+    f_old: np.ndarray,
+    f_new: np.ndarray,
+    alive: np.ndarray | None,
+    used: np.ndarray,
+    collided: np.ndarray,
+    overspeed: np.ndarray,
+) -> None:
+    """Move the AGENT bits; with some UAVs gone (``alive``), mask what they did, in place."""
+    if alive is None:
+        occ[f_old] &= ~AGENT
+        occ[f_new] |= AGENT
+        return
+    used *= alive
+    occ[f_old[alive]] &= ~AGENT
+    occ[f_new[alive]] |= AGENT
+    collided &= alive
+    overspeed &= alive
 
 
 def _conflicts(

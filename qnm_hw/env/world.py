@@ -164,25 +164,9 @@ def build_world(
     depth[:, :, 0] = 0
     depth[:, :, 1:] = zs16[1:] - top[:, :, :-1] - 1
 
-    zone_of = np.full((X, Y), -1, dtype=np.int64)
-    centres = np.zeros((len(target_boxes), 3))
-    surface = top[:, :, -1] + 1  # first voxel above the highest solid of each column
-    for k, (x0, x1, y0, y1) in enumerate(target_boxes):
-        zone_of[x0:x1, y0:y1] = k
-        cz = min(Z - 1, int(surface[x0:x1, y0:y1].max()))
-        centres[k] = ((x0 + x1 - 1) / 2, (y0 + y1 - 1) / 2, cz)
-
+    zone_of, centres = _zones(target_boxes, top, (X, Y, Z))
     temperature = _temperature(cfg.size, hot_spots)
-    grad = [_central_difference(temperature, axis) for axis in range(3)]
-    gmax = max(float(np.abs(g).max()) for g in grad)
-    scale = np.float32(1.0 / gmax if gmax > 0 else 0.0)
-    columns = [
-        np.minimum(depth, Z - 1).astype(np.float32) * np.float32(1.0 / (Z - 1)),
-        temperature,
-        *(g * scale for g in grad),
-        np.broadcast_to((zone_of >= 0)[:, :, None], (X, Y, Z)).astype(np.float32),
-    ]
-    feat = np.stack([c.ravel() for c in columns])  # [6, X*Y*Z]: contiguous rows
+    feat = _features(depth, temperature, zone_of)
 
     q = cfg.sensor_radius  # the coverage grid's padding: the sensor window's half-width
     y2 = Y + 2 * q
@@ -214,6 +198,36 @@ def build_world(
         index_offset=index_offset,
         cov_pad=q,
     )
+
+
+def _zones(
+    target_boxes: np.ndarray, top: np.ndarray, size: tuple[int, int, int]
+) -> tuple[np.ndarray, np.ndarray]:
+    """Target-zone index per column (-1 outside) and each zone's centre above the surface."""
+    X, Y, Z = size
+    zone_of = np.full((X, Y), -1, dtype=np.int64)
+    centres = np.zeros((len(target_boxes), 3))
+    surface = top[:, :, -1] + 1  # first voxel above the highest solid of each column
+    for k, (x0, x1, y0, y1) in enumerate(target_boxes):
+        zone_of[x0:x1, y0:y1] = k
+        cz = min(Z - 1, int(surface[x0:x1, y0:y1].max()))
+        centres[k] = ((x0 + x1 - 1) / 2, (y0 + y1 - 1) / 2, cz)
+    return zone_of, centres
+
+
+def _features(depth: np.ndarray, temperature: np.ndarray, zone_of: np.ndarray) -> np.ndarray:
+    """Per-voxel observation features ``[6, X*Y*Z]``: depth, temperature, its gradient, zone."""
+    X, Y, Z = depth.shape
+    grad = [_central_difference(temperature, axis) for axis in range(3)]
+    gmax = max(float(np.abs(g).max()) for g in grad)
+    scale = np.float32(1.0 / gmax if gmax > 0 else 0.0)
+    columns = [
+        np.minimum(depth, Z - 1).astype(np.float32) * np.float32(1.0 / (Z - 1)),
+        temperature,
+        *(g * scale for g in grad),
+        np.broadcast_to((zone_of >= 0)[:, :, None], (X, Y, Z)).astype(np.float32),
+    ]
+    return np.stack([c.ravel() for c in columns])  # [6, X*Y*Z]: contiguous rows
 
 
 def _dilate_xy(mask: np.ndarray, radius: int) -> np.ndarray:

@@ -389,6 +389,45 @@ def _fmt(v: float) -> str:
     return "n/a" if v is None or not np.isfinite(v) else f"{v:.4g}"
 
 
+def _metric_tables(result: dict[str, Any], key: str, m: dict[str, Any]) -> list[str]:
+    """One metric's summary table and its paired-test table (Markdown lines)."""
+    ref, algos = result["reference"], result["algos"]
+    lines: list[str] = []
+    lines += [
+        f"### {m['label']}",
+        "",
+        "| algorithm | n | mean [95% CI] | IQM [95% CI] |",
+        "| --- | --- | --- | --- |",
+    ]
+    for algo in algos:
+        s = result["summaries"][key][algo]
+        if s is None:
+            lines.append(f"| {algo} | 0 | n/a | n/a |")
+            continue
+        lines.append(
+            f"| {algo} | {s['n']} | {_fmt(s['mean'])} [{_fmt(s['mean_ci'][0])}, "
+            f"{_fmt(s['mean_ci'][1])}] | {_fmt(s['iqm'])} [{_fmt(s['iqm_ci'][0])}, "
+            f"{_fmt(s['iqm_ci'][1])}] |"
+        )
+    lines += [
+        "",
+        f"Paired Wilcoxon signed-rank tests, {ref} vs each row:",
+        "",
+        "| vs | n | W | p | p (Holm) | rank-biserial r | median diff |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for algo, t in result["tests"][key].items():
+        if t is None:
+            lines.append(f"| {algo} | - | - | n/a | n/a | n/a | n/a |")
+            continue
+        lines.append(
+            f"| {algo} | {t['n']} | {t['statistic']:.4g} | {t['p_value']:.3g} | "
+            f"{t['p_holm']:.3g} | {t['rank_biserial']:+.2f} | {_fmt(t['median_difference'])} |"
+        )
+    lines.append("")
+    return lines
+
+
 def summary_markdown(result: dict[str, Any]) -> str:
     """``compare.md``: per-metric tables, the paired tests, and what they say (losses first)."""
     ref, algos, seeds = result["reference"], result["algos"], result["seeds"]
@@ -440,37 +479,6 @@ def summary_markdown(result: dict[str, Any]) -> str:
         ]
     lines += ["", "## Tables", ""]
     for key, m in metrics.items():
-        lines += [
-            f"### {m['label']}",
-            "",
-            "| algorithm | n | mean [95% CI] | IQM [95% CI] |",
-            "| --- | --- | --- | --- |",
-        ]
-        for algo in algos:
-            s = result["summaries"][key][algo]
-            if s is None:
-                lines.append(f"| {algo} | 0 | n/a | n/a |")
-                continue
-            lines.append(
-                f"| {algo} | {s['n']} | {_fmt(s['mean'])} [{_fmt(s['mean_ci'][0])}, "
-                f"{_fmt(s['mean_ci'][1])}] | {_fmt(s['iqm'])} [{_fmt(s['iqm_ci'][0])}, "
-                f"{_fmt(s['iqm_ci'][1])}] |"
-            )
-        lines += [
-            "",
-            f"Paired Wilcoxon signed-rank tests, {ref} vs each row:",
-            "",
-            "| vs | n | W | p | p (Holm) | rank-biserial r | median diff |",
-            "| --- | --- | --- | --- | --- | --- | --- |",
-        ]
-        for algo, t in result["tests"][key].items():
-            if t is None:
-                lines.append(f"| {algo} | - | - | n/a | n/a | n/a | n/a |")
-                continue
-            lines.append(
-                f"| {algo} | {t['n']} | {t['statistic']:.4g} | {t['p_value']:.3g} | "
-                f"{t['p_holm']:.3g} | {t['rank_biserial']:+.2f} | {_fmt(t['median_difference'])} |"
-            )
-        lines.append("")
+        lines += _metric_tables(result, key, m)
     lines += ["![comparison](compare.png)", ""]
     return "\n".join(lines)

@@ -41,7 +41,7 @@ import math
 import time
 import warnings
 from pathlib import Path
-from typing import ClassVar, Literal
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 import pydantic
@@ -201,6 +201,36 @@ class LoihiRunner(Runner):
         out.setdefault("guard", (1.0, 0.0))
         return out
 
+    def _guard_population(
+        self, eff: dict[str, Any], lif: Any, output: Any, syn: Any, inp: Any
+    ) -> Any:
+        """One agent's guard ensemble (each neuron repeated R times) wired into ``output``.
+
+        ``inp`` is the agent's slice of the input node, or None in bias mode (the inputs are
+        then written into the compartments' biases).
+        """
+        s, g, R = self.spec, self.spec.guard, self._R
+        k_o, _ = self._corr["output"]
+        k_g, c_g = self._corr["guard"]
+        g_bias = (
+            np.repeat(self._scale["guard"], R)
+            if inp is None
+            else np.repeat(k_g * eff["bias_guard"] + c_g, R)
+        )
+        guard = nengo.Ensemble(
+            g.n_guard * R, 1, neuron_type=lif, gain=np.ones(g.n_guard * R), bias=g_bias
+        )
+        w_go = np.repeat(k_o * eff["gain_out"][:, None] * g.w_out / R, R, axis=1)
+        nengo.Connection(guard.neurons, output.neurons, transform=w_go, synapse=syn)
+        if inp is not None:
+            nengo.Connection(
+                inp,
+                guard.neurons,
+                synapse=None,
+                transform=np.repeat(k_g * eff["gain_guard"][:, None] * g.w_in, R, 0),
+            )
+        return guard
+
     def _build(self) -> None:
         nengo_loihi = quiet_import("nengo_loihi")
 
@@ -236,30 +266,10 @@ class LoihiRunner(Runner):
                 nengo.Connection(hidden.neurons, output.neurons, transform=w_ho, synapse=syn)
                 guard = None
                 if s.guard is not None:
-                    g, R = s.guard, self._R
-                    k_g, c_g = self._corr["guard"]
-                    g_bias = (
-                        np.repeat(self._scale["guard"], R)
-                        if bias_mode
-                        else np.repeat(k_g * eff["bias_guard"] + c_g, R)
+                    sl = slice(a * s.n_in, (a + 1) * s.n_in)
+                    guard = self._guard_population(
+                        eff, lif, output, syn, None if bias_mode else inp[sl]
                     )
-                    guard = nengo.Ensemble(
-                        g.n_guard * R,
-                        1,
-                        neuron_type=lif,
-                        gain=np.ones(g.n_guard * R),
-                        bias=g_bias,
-                    )
-                    w_go = np.repeat(k_o * eff["gain_out"][:, None] * g.w_out / R, R, axis=1)
-                    nengo.Connection(guard.neurons, output.neurons, transform=w_go, synapse=syn)
-                    if not bias_mode:
-                        sl = slice(a * s.n_in, (a + 1) * s.n_in)
-                        nengo.Connection(
-                            inp[sl],
-                            guard.neurons,
-                            synapse=None,
-                            transform=np.repeat(k_g * eff["gain_guard"][:, None] * g.w_in, R, 0),
-                        )
                 if not bias_mode:
                     sl = slice(a * s.n_in, (a + 1) * s.n_in)
                     nengo.Connection(
