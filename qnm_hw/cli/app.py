@@ -352,9 +352,19 @@ def evaluate(
     """Evaluate a trained run, optionally on other backends."""
     from qnm_hw.runs.driver import evaluate_run
 
-    rows, path = evaluate_run(
-        run_dir, quantum=quantum, neuro=neuro, episodes=episodes, seed=seed, safety=not no_safety
-    )
+    progress = PhasedProgress(Reporter(), _RUN_UNITS, _stats)
+    try:
+        rows, path = evaluate_run(
+            run_dir,
+            quantum=quantum,
+            neuro=neuro,
+            episodes=episodes,
+            seed=seed,
+            safety=not no_safety,
+            progress=progress,
+        )
+    finally:
+        progress.close()
     table = Table(title=f"evaluation of {run_dir} ({path.name})")
     keys = ("eval_episode", "return", "coverage", "violation_rate", "collisions", "failovers")
     for key in keys:

@@ -503,6 +503,7 @@ def evaluate_run(
     episodes: int | None = None,
     seed: int | None = None,
     safety: bool = True,
+    progress: ProgressFn | None = None,
 ) -> tuple[list[dict[str, float]], Path]:
     """Evaluate a trained run's newest checkpoint, optionally on other backends.
 
@@ -514,6 +515,7 @@ def evaluate_run(
         seed: Master seed of the evaluation episodes (default: the run's).
         safety: False switches every safety layer off (masking, guard, fusion, smoothing,
             Lagrangian shaping is a training-time layer and has no effect here).
+        progress: Called per evaluation episode (phase ``evaluation``, :data:`ProgressFn`).
 
     Returns:
         The per-episode rows and the CSV they were written to (``evaluations/``).
@@ -548,7 +550,9 @@ def evaluate_run(
         algo = make_algorithm(config, env_spec(env))
         try:
             algo.restore(latest[1])
-            rows, _ = evaluate_episodes(env, algo, config, after_episode=config.train.episodes)
+            rows, _ = evaluate_episodes(
+                env, algo, config, after_episode=config.train.episodes, progress=progress
+            )
         finally:
             algo.close()
         q_name, n_name = Path(config.quantum.backend).stem, Path(config.neuro.backend).stem

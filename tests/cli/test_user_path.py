@@ -144,6 +144,10 @@ def test_resume_keeps_column_order_says_finished_and_rewinds(cli, tiny, tmp_path
     assert _header(run / "metrics.csv") == header
     assert _header(run / "eval.csv") == eval_header
 
+    ev = cli("evaluate", "--run", str(run), "--episodes", "2", cwd=tmp_path)
+    assert ev.code == 0, ev.stderr
+    assert re.search(r"^evaluation: episode 2/2 .*ETA", ev.stderr, re.M), ev.stderr
+
     missing = cli("resume", "--run", str(run), "--checkpoint", "ep-000009", cwd=tmp_path)
     assert_clean_user_error(missing, "no checkpoint 'ep-000009'", "ep-000003")
 
