@@ -111,6 +111,9 @@ class Algorithm(abc.ABC):
     name: ClassVar[str]
     #: This algorithm's settings model (``[algorithms.NAME]``).
     Config: ClassVar[type[Section]] = NoSettings
+    #: Its random stream: :meth:`stream_seed` mixes it with the master seed, so the learner's
+    #: draws are independent of the environment's episode streams (which use 0 and 1).
+    seed_stream: ClassVar[int] = 2
     #: Whether the algorithm learns (False for the reference rows random and prior).
     learns: ClassVar[bool] = True
     #: Backend kinds whose configured profiles the run checks before it starts.
@@ -120,6 +123,12 @@ class Algorithm(abc.ABC):
         self.config = config
         self.spec = spec
         self.hp = self.settings(config)
+
+    def stream_seed(self) -> int:
+        """This algorithm's seed: the master seed and :attr:`seed_stream` through SeedSequence."""
+        return int(
+            np.random.SeedSequence([self.config.seed, self.seed_stream]).generate_state(1)[0]
+        )
 
     @classmethod
     def settings(cls, config: RunConfig) -> Any:

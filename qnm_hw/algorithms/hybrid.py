@@ -102,6 +102,7 @@ class HybridCTDE(Algorithm, PortablePolicy):
     """Quantum latent planner + spiking Q-network, trained centrally, executed per agent."""
 
     name = "hybrid"
+    seed_stream = 11  # the planner's initial parameters
     backend_kinds = ("quantum", "neuromorphic")
 
     def __init__(self, config: Any, spec: EnvSpec) -> None:
@@ -121,7 +122,7 @@ class HybridCTDE(Algorithm, PortablePolicy):
             temporal_weight=q.temporal_penalty,
             shots=q.shots,
             mask=q.amplitude_masking,
-            seed=int(np.random.SeedSequence([config.seed, 11]).generate_state(1)[0]),
+            seed=self.stream_seed(),
         )
         self.n_in = spec.obs_dim + PLAN_FEATURE_DIM
         decay = max(1, t.episodes * config.env.max_cycles * self.n)

@@ -107,13 +107,14 @@ class MADDPG(Algorithm):
     """Multi-agent DDPG with a centralised critic and Gumbel-softmax actors."""
 
     name = "maddpg"
+    seed_stream = 17
     Config = MADDPGConfig
 
     def __init__(self, config: Any, spec: EnvSpec) -> None:
         super().__init__(config, spec)
         hp = self.hp
         self.n, self.k = spec.n_agents, spec.n_actions
-        seed = int(np.random.SeedSequence([config.seed, 17]).generate_state(1)[0])
+        seed = self.stream_seed()
         self.rng = np.random.default_rng(seed)
         h = (hp.hidden, hp.hidden)
         with seeded_torch(seed):

@@ -125,13 +125,14 @@ class MAPPO(Algorithm):
     """Multi-agent PPO with parameter sharing and a centralised critic."""
 
     name = "mappo"
+    seed_stream = 13
     Config = MAPPOConfig
 
     def __init__(self, config: Any, spec: EnvSpec) -> None:
         super().__init__(config, spec)
         hp = self.hp
         self.n = spec.n_agents
-        seed = int(np.random.SeedSequence([config.seed, 13]).generate_state(1)[0])
+        seed = self.stream_seed()
         self.rng = np.random.default_rng(seed)
         with seeded_torch(seed):
             self.actor = MLP(spec.obs_dim + self.n, spec.n_actions, (hp.hidden, hp.hidden), 0.01)

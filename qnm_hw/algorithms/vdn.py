@@ -83,12 +83,13 @@ class VDN(Algorithm):
     """Value decomposition networks: Q_tot is the sum of per-agent Q-values."""
 
     name = "vdn"
+    seed_stream = 7
     Config = VDNConfig
 
     def __init__(self, config: Any, spec: EnvSpec) -> None:
         super().__init__(config, spec)
         self.n, self.n_in = spec.n_agents, spec.obs_dim + spec.n_agents
-        seed = int(np.random.SeedSequence([config.seed, 7]).generate_state(1)[0])
+        seed = self.stream_seed()
         self.rng = np.random.default_rng(seed)
         with seeded_torch(seed):
             self.agent = self.make_agent()

@@ -209,7 +209,7 @@ class LoihiRunner(Runner):
         ``inp`` is the agent's slice of the input node, or None in bias mode (the inputs are
         then written into the compartments' biases).
         """
-        s, g, R = self.spec, self.spec.guard, self._R
+        g, R = self.spec.guard, self._R
         k_o, _ = self._corr["output"]
         k_g, c_g = self._corr["guard"]
         g_bias = (
