@@ -584,6 +584,26 @@ def port(
 
 
 @app.command()
+def evidence(
+    seeds: Annotated[int, typer.Option("--seeds", min=1, help="Seeds: one trained run each.")] = 3,
+    preset: PresetOpt = None,
+    out: Annotated[
+        Path, typer.Option("--out", help="Folder for the runs and evidence.json.")
+    ] = Path("runs/evidence"),
+) -> None:
+    """Evidence of learning: trained vs untrained, random and safety-off, same eval episodes."""
+    from qnm_hw.evaluation.evidence import evidence as run_evidence
+
+    rows = run_evidence(out, seeds, preset or "demo")
+    table = Table(title=f"evidence of learning ({out / 'evidence.json'})")
+    for key in rows[0]:
+        table.add_column(key)
+    for r in rows:
+        table.add_row(*(f"{v:.3f}" if isinstance(v, float) else str(v) for v in r.values()))
+    _console().print(table)
+
+
+@app.command()
 def compare(
     algos: Annotated[str, typer.Option("--algos", help="Comma-separated algorithms.")] = (
         "hybrid,qmix,vdn,vdn-snn,mappo,maddpg"

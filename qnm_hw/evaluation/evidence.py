@@ -8,15 +8,12 @@ evaluation seeds, next to three references evaluated on exactly the same episode
 * ``safety_off`` — the trained policy with every safety layer switched off (amplitude
   masking, spiking guard, fusion/failover, smoothing).
 
-``python -m qnm_hw.evaluation.evidence --seeds 3`` prints the table and writes JSON.
+``qnm-hw evidence --seeds 3`` prints the table; ``OUT/evidence.json`` keeps the rows.
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 import shutil
-import sys
 from pathlib import Path
 from typing import Any
 
@@ -46,6 +43,7 @@ def _eval(config: RunConfig, restore_from: Path | None = None) -> dict[str, floa
         rows, _ = evaluate_episodes(env, algo, config, after_episode=config.train.episodes)
     finally:
         algo.close()
+        env.close()
     return {
         k: float(np.mean([r[k] for r in rows])) for k in ("coverage", "violation_rate", "return")
     }
@@ -54,7 +52,11 @@ def _eval(config: RunConfig, restore_from: Path | None = None) -> dict[str, floa
 def evidence(
     out: Path, seeds: int = 3, preset: str = "demo", overrides: dict[str, Any] | None = None
 ) -> list[dict[str, Any]]:
-    """Train ``seeds`` runs under ``out`` and evaluate them against the references."""
+    """Train ``seeds`` runs under ``out``, evaluate them against the references.
+
+    Returns the rows, also written to ``out/evidence.json``.
+    """
+    load_config(preset, overrides=overrides)  # a bad preset or override: refused before any rmtree
     rows = []
     for seed in range(seeds):
         run_dir = out / f"seed-{seed}"
@@ -79,26 +81,5 @@ def evidence(
                 "random_violation_rate": random["violation_rate"],
             }
         )
+    write_json_atomic(Path(out) / "evidence.json", rows)
     return rows
-
-
-def main(argv: list[str] | None = None) -> None:
-    """Command-line entry: train, evaluate, print a table, write JSON."""
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--seeds", type=int, default=3)
-    p.add_argument("--preset", default="demo")
-    p.add_argument("--out", type=Path, default=Path("runs/evidence"))
-    args = p.parse_args(argv)
-    rows = evidence(args.out, args.seeds, args.preset)
-
-    write_json_atomic(args.out / "evidence.json", rows)
-    keys = list(rows[0])
-    print(" | ".join(keys))
-    for r in rows:
-        print(" | ".join(f"{r[k]:.3f}" if isinstance(r[k], float) else str(r[k]) for k in keys))
-    json.dump({k: float(np.mean([r[k] for r in rows])) for k in keys[1:]}, sys.stdout, indent=1)
-    print()
-
-
-if __name__ == "__main__":
-    main()

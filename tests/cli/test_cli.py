@@ -38,6 +38,8 @@ def test_show_config_prints_resolved_toml_with_flags(cli):
         (("show-config", "--bogus"), "no such option"),
         (("nosuchcommand",), "no such command"),
         (("run", "--episodes", "0"), "--episodes"),
+        (("evidence", "--seeds", "0"), "--seeds"),
+        (("evidence", "--preset", "huge", "--out", "/nonexistent/e"), "unknown preset"),
     ],
 )
 def test_bad_input_exits_2_with_one_line(cli, args, needle):
