@@ -74,10 +74,8 @@ def split_measurements(isa: QuantumCircuit) -> tuple[QuantumCircuit, list[int]]:
 
 def fold(body: QuantumCircuit, scale: float, method: str, seed: int) -> QuantumCircuit:
     """Fold a measurement-free circuit by ``scale`` with mitiq (returns a Qiskit circuit)."""
-    from mitiq.zne.scaling import (
-        fold_gates_at_random,
-        fold_global,
-    )  # mitiq imports Cirq (~2 s); only ZNE needs it
+    # mitiq imports Cirq (~2 s); only ZNE needs it.
+    from mitiq.zne.scaling import fold_gates_at_random, fold_global
 
     if method == "gates_at_random":
         return fold_gates_at_random(body, scale, seed=seed)

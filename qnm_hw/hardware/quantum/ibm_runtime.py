@@ -156,9 +156,9 @@ class IBMRuntimeBackend(QuantumBackend):
     @staticmethod
     def _connect(options: IBMRuntimeOptions):
         from qiskit_ibm_runtime import QiskitRuntimeService  # optional [ibm] extra
-        from qiskit_ibm_runtime.accounts.exceptions import (
-            AccountNotFoundError,
-        )  # optional [ibm] extra
+
+        # optional [ibm] extra
+        from qiskit_ibm_runtime.accounts.exceptions import AccountNotFoundError
 
         token = os.environ.get("QISKIT_IBM_TOKEN") or None
         kwargs: dict[str, Any] = {"channel": options.channel}
