@@ -61,6 +61,8 @@ class SpikingQNetwork(torch.nn.Module):
         buf("c_h", spec.c_hidden)
         buf("c_o", spec.c_out)
         self.has_guard = spec.guard is not None
+        self._guard_key: tuple[int, ...] | None = None
+        self._guard_w: torch.Tensor | None = None
         if self.has_guard:
             buf("w_gi", spec.guard.w_in)
             buf("gain_g", spec.guard.gain)
@@ -68,6 +70,16 @@ class SpikingQNetwork(torch.nn.Module):
             self._targets = spec.guard.targets()
 
     def _guard_out(self) -> torch.Tensor:
+        # Re-sized only when the output weights changed since the last forward pass (the
+        # target network's change every ``target_every`` updates): the version counters of
+        # w_o and b_o rise with every in-place write (optimiser steps, load_state_dict).
+        key = (self.w_o._version, self.b_o._version, self.w_o.data_ptr(), self.b_o.data_ptr())
+        if self._guard_key == key:
+            return self._guard_w
+        self._guard_key, self._guard_w = key, self._resize_guard()
+        return self._guard_w
+
+    def _resize_guard(self) -> torch.Tensor:
         s = self.spec
         w = guard_inhibition(
             self.w_o.detach().numpy(),

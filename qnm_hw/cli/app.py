@@ -620,8 +620,23 @@ def compare(
     jobs: Annotated[
         int | None, typer.Option("--jobs", help="Parallel runs (default: cores).", min=1)
     ] = None,
+    config: ConfigOpt = None,
+    eval_episodes: Annotated[
+        int,
+        typer.Option(
+            "--eval-episodes", help="Protocol evaluation episodes per run and world set.", min=1
+        ),
+    ] = 10,
+    ray_address: Annotated[
+        str | None,
+        typer.Option("--ray-address", help="Existing Ray cluster HOST:PORT (--executor ray)."),
+    ] = None,
 ) -> None:
-    """Run every (algorithm, seed) and compare with paired Wilcoxon tests."""
+    """Run every (algorithm, seed) and compare with paired Wilcoxon tests.
+
+    Resumable: rerun the same command after a stop; finished runs are reused, interrupted ones
+    resume from their checkpoints.
+    """
     from qnm_hw.evaluation.compare.executors import EXECUTORS
     from qnm_hw.evaluation.compare.runner import METRICS, parse_algos, run_comparison
 
@@ -654,12 +669,15 @@ def compare(
             names,
             seeds,
             folder,
-            preset=preset or "demo",
+            preset=preset or (None if config is not None else "demo"),
             episodes=episodes,
             executor=executor,
             jobs=jobs,
             on_result=done,
             on_plan=planned,
+            config_file=config,
+            eval_episodes=eval_episodes,
+            ray_address=ray_address,
         )
     finally:
         if overall:

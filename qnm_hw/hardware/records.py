@@ -61,6 +61,7 @@ NON_PHYSICAL_OPTIONS = frozenset(
         "max_parallel_threads",
         "threads",
         "runtime_parameter_bind",
+        "fusion_threshold",
         "sampling",
         "journal",
         "result_timeout_s",

@@ -504,6 +504,8 @@ def evaluate_run(
     seed: int | None = None,
     safety: bool = True,
     progress: ProgressFn | None = None,
+    env_options: dict[str, Any] | None = None,
+    name: str | None = None,
 ) -> tuple[list[dict[str, float]], Path]:
     """Evaluate a trained run's newest checkpoint, optionally on other backends.
 
@@ -516,13 +518,18 @@ def evaluate_run(
         safety: False switches every safety layer off (masking, guard, fusion, smoothing,
             Lagrangian shaping is a training-time layer and has no effect here).
         progress: Called per evaluation episode (phase ``evaluation``, :data:`ProgressFn`).
+        env_options: Environment options to change (e.g. ``{"world_seed": None}``: unseen
+            worlds, a new forest every episode).
+        name: Stem of the CSV under ``evaluations/`` (default: ``<quantum>+<neuro>``).
 
     Returns:
         The per-episode rows and the CSV they were written to (``evaluations/``).
     """
     rd = RunDirectory(run_dir)
     config = load_run_config(run_dir)
-    update: dict[str, Any] = {"quantum": {}, "neuro": {}, "train": {}, "safety": {}}
+    update: dict[str, Any] = {"quantum": {}, "neuro": {}, "train": {}, "safety": {}, "env": {}}
+    if env_options:
+        update["env"]["options"] = {**config.env.options, **env_options}
     if quantum is not None:
         update["quantum"]["backend"] = quantum
     if neuro is not None:
@@ -555,7 +562,8 @@ def evaluate_run(
             )
         finally:
             algo.close()
-        q_name, n_name = Path(config.quantum.backend).stem, Path(config.neuro.backend).stem
-        name = f"{q_name}+{n_name}{'' if safety else '-nosafety'}"
+        if name is None:
+            q_name, n_name = Path(config.quantum.backend).stem, Path(config.neuro.backend).stem
+            name = f"{q_name}+{n_name}{'' if safety else '-nosafety'}"
         path = rd.write_metrics(rows, f"evaluations/{name}.csv")
     return rows, path

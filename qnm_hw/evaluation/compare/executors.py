@@ -8,11 +8,14 @@ change what is on disk.
 * ``local``: a :class:`concurrent.futures.ProcessPoolExecutor` with the *spawn* start method
   (no state forked from the parent: torch and BLAS start clean), default one worker per core,
   each with one torch thread. A worker that dies breaks the pool; the executor then starts a
-  new pool and resubmits the unfinished tasks, up to ``max_retries`` times.
-* ``ray``: Ray core tasks (``num_cpus=1`` each). Connects to ``RAY_ADDRESS`` when it is set
-  (the cluster's nodes must see the same output folder, e.g. a shared filesystem, and have
-  qnm-hw installed), else starts a local cluster with ``num_cpus`` = jobs (default: cores) and
-  no dashboard. Ray retries a task whose worker process dies (``max_retries``); an exception
+  new pool and resubmits the unfinished tasks, up to ``max_retries`` times. Workers die with
+  the process that started them (Linux ``PR_SET_PDEATHSIG``): a compare killed with SIGKILL
+  leaves no orphan still training (and holding a run lock) when it is started again.
+* ``ray``: Ray core tasks (``num_cpus=1`` each). Connects to an existing cluster at
+  ``address`` (``qnm-hw compare --ray-address HOST:PORT``, else ``RAY_ADDRESS`` when set; the
+  cluster's nodes must see the same output folder, e.g. a shared filesystem, and have qnm-hw
+  installed), else starts a local cluster with ``num_cpus`` = jobs (default: cores) and no
+  dashboard. Ray retries a task whose worker process dies (``max_retries``); an exception
   raised by the task itself is not retried (it would fail again).
 
 A retried run does not start over: :func:`~qnm_hw.evaluation.compare.tasks.run_task` resumes it
@@ -22,7 +25,11 @@ from its newest verified checkpoint (the dead worker's run lock died with it).
 from __future__ import annotations
 
 import abc
+import ctypes
+import ctypes.util
 import os
+import signal
+import sys
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
@@ -93,7 +100,23 @@ class SequentialExecutor(Executor):
         return out
 
 
+_PR_SET_PDEATHSIG = 1  # from <linux/prctl.h>
+
+
+def _die_with_parent() -> None:
+    """Ask the kernel to SIGKILL this process when its parent dies (Linux; elsewhere a no-op).
+
+    A pool worker otherwise keeps training after its compare was killed, and the rerun finds
+    that run locked by the orphan.
+    """
+    if not sys.platform.startswith("linux"):
+        return
+    libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+    libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+
+
 def _init_worker() -> None:
+    _die_with_parent()
     # Set before torch is imported in this fresh (spawned) process, so it takes effect.
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     os.environ.setdefault("MKL_NUM_THREADS", "1")
@@ -149,12 +172,22 @@ def _ray_call(fn: TaskFn, task: Any) -> dict[str, Any]:
 
 
 class RayExecutor(Executor):
-    """Tasks as Ray core tasks, on ``RAY_ADDRESS`` or a local cluster started here."""
+    """Tasks as Ray core tasks, on an existing cluster or a local one started here.
+
+    Args:
+        jobs: Parallel tasks of a local cluster (its ``num_cpus``).
+        max_retries: Retries of a task whose worker died.
+        address: An existing cluster (``HOST:PORT`` of ``ray start --head``); None: the
+            ``RAY_ADDRESS`` environment variable, or a local cluster when that is unset too.
+    """
 
     name = "ray"
 
-    def __init__(self, jobs: int | None = None, max_retries: int = 2) -> None:
+    def __init__(
+        self, jobs: int | None = None, max_retries: int = 2, address: str | None = None
+    ) -> None:
         super().__init__(jobs, max_retries)
+        self.address = address
         try:
             import ray  # noqa: F401
         except ImportError:
@@ -169,7 +202,7 @@ class RayExecutor(Executor):
 
         if ray.is_initialized():
             return False
-        address = os.environ.get("RAY_ADDRESS")
+        address = self.address or os.environ.get("RAY_ADDRESS")
         kwargs: dict[str, Any] = {"log_to_driver": False, "configure_logging": False}
         try:
             if address:
@@ -177,10 +210,10 @@ class RayExecutor(Executor):
             else:
                 ray.init(num_cpus=self.jobs, include_dashboard=False, **kwargs)
         except (ConnectionError, RuntimeError, ValueError) as err:
-            where = f"the cluster at RAY_ADDRESS={address}" if address else "a local Ray cluster"
+            where = f"the Ray cluster at {address}" if address else "a local Ray cluster"
             raise BackendUnavailable(
-                f"cannot start or reach {where} ({_error_line(err)}); check RAY_ADDRESS or use "
-                "--executor local"
+                f"cannot start or reach {where} ({_error_line(err)}); check --ray-address "
+                "(or RAY_ADDRESS) or use --executor local"
             ) from None
         return True
 
@@ -216,13 +249,25 @@ class RayExecutor(Executor):
                 ray.shutdown()
 
 
-def make_executor(name: str, jobs: int | None = None, max_retries: int = 2) -> Executor:
+def make_executor(
+    name: str, jobs: int | None = None, max_retries: int = 2, ray_address: str | None = None
+) -> Executor:
     """The executor called ``name`` (``sequential``, ``local`` or ``ray``).
 
+    Args:
+        name: Executor name.
+        jobs: Parallel runs (default: cores).
+        max_retries: Retries of a run whose worker died.
+        ray_address: Ray only: an existing cluster to connect to.
+
     Raises:
-        UserError: an unknown name or ``jobs < 1``.
+        UserError: an unknown name, ``jobs < 1``, or a Ray address without ``--executor ray``.
     """
-    classes = {c.name: c for c in (SequentialExecutor, LocalExecutor, RayExecutor)}
+    if name != "ray" and ray_address:
+        raise UserError("--ray-address needs --executor ray")
+    if name == "ray":
+        return RayExecutor(jobs, max_retries, address=ray_address)
+    classes = {c.name: c for c in (SequentialExecutor, LocalExecutor)}
     if name not in classes:
         raise UserError(f"unknown executor {name!r}; choose one of local, ray, sequential")
     return classes[name](jobs, max_retries)

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import csv
 import io
+import json
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -37,7 +38,13 @@ from qnm_hw.core.errors import UserError
 from qnm_hw.evaluation.compare.executors import EXECUTORS, Outcome, make_executor
 from qnm_hw.evaluation.compare.figure import comparison_figure
 from qnm_hw.evaluation.compare.statistics import holm, summarize, wilcoxon_paired
-from qnm_hw.evaluation.compare.tasks import RunTask, check_compatible, run_task
+from qnm_hw.evaluation.compare.tasks import (
+    PROTOCOL_EPISODES,
+    PROTOCOL_FILES,
+    RunTask,
+    check_compatible,
+    run_task,
+)
 from qnm_hw.runs.driver import with_settings
 
 REFERENCE_ROWS = ("random", "prior")
@@ -51,9 +58,11 @@ class Metric:
     Attributes:
         key: Name in tables and JSON.
         label: Axis/table label.
-        source: ``eval`` (mean over the final evaluation's episodes) or ``train`` (computed
-            from the training episodes).
-        column: Column of ``eval.csv`` / ``metrics.csv`` it is read from.
+        source: ``eval`` (mean over the protocol's evaluation episodes on the training world),
+            ``unseen`` (the same on unseen worlds, ``world_seed=None``), or ``curve`` (the
+            relative fall of the column from the first to the last greedy evaluation during
+            training, so exploration is equal, zero, at both ends).
+        column: Column of the evaluation CSVs it is read from.
         higher_is_better: Direction used when saying who wins.
         log_axis: Drawn on a log axis: positive values spanning orders of magnitude
             between algorithms (a small MLP's 0.1 ms beside the hybrid's 15 ms).
@@ -68,14 +77,27 @@ class Metric:
 
 
 METRICS: tuple[Metric, ...] = (
-    Metric("return", "final evaluation return", "eval", "return", True),
+    Metric("return", "evaluation return", "eval", "return", True),
     Metric("coverage", "coverage (fraction)", "eval", "coverage", True),
     Metric("violation_rate", "violation rate (per agent-step)", "eval", "violation_rate", False),
-    Metric("js_diversity", "JS action diversity", "eval", "js_diversity", True),
-    Metric("entropy_reduction", "entropy reduction rate", "train", "action_entropy", True),
+    Metric("return_unseen", "evaluation return, unseen worlds", "unseen", "return", True),
+    Metric(
+        "violation_rate_unseen",
+        "violation rate, unseen worlds",
+        "unseen",
+        "violation_rate",
+        False,
+    ),
+    Metric(
+        "entropy_reduction",
+        "action-entropy reduction, greedy evaluations",
+        "curve",
+        "action_entropy",
+        True,
+    ),
     Metric(
         "energy_per_decision_j",
-        "energy per decision (J, model)",
+        "energy per decision (J, modelled)",
         "eval",
         "energy_per_decision_j",
         False,
@@ -127,6 +149,8 @@ def plan_tasks(
     preset: str | None = "demo",
     episodes: int | None = None,
     overrides: dict[str, Any] | None = None,
+    config_file: str | Path | None = None,
+    eval_episodes: int = PROTOCOL_EPISODES,
 ) -> list[RunTask]:
     """Every (algorithm, seed) run of the comparison, with its validated config.
 
@@ -137,6 +161,8 @@ def plan_tasks(
         preset: ``demo`` or ``paper``.
         episodes: Training episodes of every run (default: the preset's).
         overrides: Further config table applied to every run (e.g. a small env in tests).
+        config_file: A run-config TOML applied to every run (below ``overrides``).
+        eval_episodes: Episodes of each protocol evaluation of every run.
 
     Raises:
         UserError: bad seeds or any config error, before anything runs.
@@ -151,10 +177,11 @@ def plan_tasks(
             data = _merge(overrides or {}, {"algo": algo, "seed": k, "out": str(run_dir)})
             if episodes is not None:
                 data = _merge(data, {"train": {"episodes": episodes}})
-            config = load_config(preset, overrides=data)
+            config = load_config(preset, config_file, overrides=data)
             # As train() will save it: with the algorithm's resolved settings, so a rerun matches.
             config = with_settings(config)
-            tasks.append(RunTask(algo, k, str(run_dir), config.model_dump(mode="json")))
+            dump = config.model_dump(mode="json")
+            tasks.append(RunTask(algo, k, str(run_dir), dump, eval_episodes))
     return tasks
 
 
@@ -172,8 +199,17 @@ def run_comparison(
     on_result: Callable[[Outcome], None] | None = None,
     task_fn: Callable[[RunTask], dict[str, Any]] = run_task,
     on_plan: Callable[[list[RunTask]], None] | None = None,
+    config_file: str | Path | None = None,
+    eval_episodes: int = PROTOCOL_EPISODES,
+    ray_address: str | None = None,
 ) -> dict[str, Any]:
     """Run (or reuse) every run of the comparison, then :func:`analyse` it.
+
+    Each finished run is appended to ``DIR/results.jsonl`` as it ends (the whole file is
+    rewritten atomically, so a kill leaves the previous or the new version, never half a
+    line); a rerun after a kill reuses finished runs, resumes interrupted ones from their
+    newest verified checkpoint, and appends their outcomes again with status ``reused`` or
+    ``resumed``.
 
     Args:
         algos: Algorithms; the first of them is the reference of the paired tests unless
@@ -189,6 +225,9 @@ def run_comparison(
         task_fn: The worker function (tests wrap :func:`run_task`).
         on_plan: Called with every run's task once they are checked, before the first runs
             (the command line sizes its overall progress bar with it).
+        config_file: Run-config TOML applied to every run.
+        eval_episodes: Episodes of each protocol evaluation (training world, unseen worlds).
+        ray_address: ``--executor ray`` only: an existing cluster to connect to.
 
     Returns:
         The comparison's numbers (also written to ``compare.json``).
@@ -199,13 +238,30 @@ def run_comparison(
     """
     if executor not in EXECUTORS:
         raise UserError(f"unknown executor {executor!r}; choose one of local, ray, sequential")
-    tasks = plan_tasks(algos, seeds, out, preset=preset, episodes=episodes, overrides=overrides)
-    ex = make_executor(executor, jobs)
+    tasks = plan_tasks(
+        algos,
+        seeds,
+        out,
+        preset=preset,
+        episodes=episodes,
+        overrides=overrides,
+        config_file=config_file,
+        eval_episodes=eval_episodes,
+    )
+    ex = make_executor(executor, jobs, ray_address=ray_address)
     for task in tasks:  # a folder holding other runs is refused before anything runs
         check_compatible(task)
     if on_plan is not None:
         on_plan(tasks)
-    outcomes = ex.map(task_fn, tasks, on_result)
+    log = ResultsLog(Path(out) / RESULTS_FILE)
+
+    def finished(o: Outcome) -> None:
+        if o.result is not None:
+            log.append(run_record(o, out))
+        if on_result is not None:
+            on_result(o)
+
+    outcomes = ex.map(task_fn, tasks, finished)
     failed = [o for o in outcomes if o.error is not None]
     if failed:
         names = "; ".join(f"{o.task.algo} seed {o.task.seed}: {o.error}" for o in failed[:5])
@@ -215,8 +271,42 @@ def run_comparison(
         )
     rows = list(dict.fromkeys([*algos, *REFERENCE_ROWS]))
     reference = "hybrid" if "hybrid" in algos else algos[0]
-    runs = [{**o.result, "attempts": o.attempts} for o in outcomes if o.result is not None]
+    runs = [run_record(o, out) for o in outcomes if o.result is not None]
     return analyse(out, rows, seeds, reference=reference, runs=runs)
+
+
+#: The comparison's log of finished runs, one JSON object a line, in the order they ended.
+RESULTS_FILE = "results.jsonl"
+
+
+def run_record(o: Outcome, out: str | Path) -> dict[str, Any]:
+    """What the comparison keeps of a finished run: no process id, paths relative to ``out``."""
+    r = dict(o.result or {})
+    r.pop("pid", None)
+    try:
+        r["out"] = Path(r["out"]).resolve().relative_to(Path(out).resolve()).as_posix()
+    except (KeyError, ValueError):
+        r["out"] = Path(str(r.get("out", ""))).name
+    return {**r, "attempts": o.attempts}
+
+
+class ResultsLog:
+    """``results.jsonl``: records appended by rewriting the file atomically."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+
+    def read(self) -> list[dict[str, Any]]:
+        """The records so far ([] when there is no file)."""
+        if not self.path.is_file():
+            return []
+        return [json.loads(line) for line in self.path.read_text("utf-8").splitlines() if line]
+
+    def append(self, record: dict[str, Any]) -> None:
+        """Add one record (atomic: the old file or the new one, never a torn line)."""
+        old = self.path.read_bytes() if self.path.is_file() else b""
+        line = json.dumps(_json_safe(record), sort_keys=True).encode("utf-8") + b"\n"
+        write_bytes_atomic(self.path, old + line)
 
 
 # -- reading runs back ------------------------------------------------------------------------
@@ -234,21 +324,40 @@ def _num(value: str | None) -> float:
         return float("nan")
 
 
+def _mean_of(rows: list[dict[str, str]], column: str) -> float:
+    vals = np.array([_num(r.get(column)) for r in rows])
+    return float(vals.mean()) if len(vals) and np.isfinite(vals).all() else float("nan")
+
+
+def _greedy_curve(evals: list[dict[str, str]], column: str) -> float:
+    """(first - last) / first of the per-evaluation means of ``column`` (0 if undefined)."""
+    points: dict[int, list[float]] = {}
+    for r in evals:
+        points.setdefault(int(_num(r["after_episode"])), []).append(_num(r.get(column)))
+    curve = [float(np.mean(points[k])) for k in sorted(points)]
+    return entropy_reduction_rate(curve)
+
+
 def run_metrics(run_dir: str | Path) -> dict[str, float]:
-    """The compared metrics of one finished run (NaN where the algorithm has no such value)."""
+    """The compared metrics of one finished run (NaN where the algorithm has no such value).
+
+    ``eval`` and ``unseen`` metrics are means over the protocol's evaluation episodes
+    (:data:`PROTOCOL_FILES`); a run without them (evaluated before the protocol existed) falls
+    back to its final in-training evaluation for ``eval`` and has no ``unseen`` values.
+    """
     run_dir = Path(run_dir)
     evals = _read_rows(run_dir / "eval.csv")
     last = max(int(_num(r["after_episode"])) for r in evals)
-    final = [r for r in evals if int(_num(r["after_episode"])) == last]
-    train_rows = _read_rows(run_dir / "metrics.csv")
+    rows = {"eval": [r for r in evals if int(_num(r["after_episode"])) == last], "unseen": []}
+    for source, name in PROTOCOL_FILES.items():
+        if (run_dir / name).is_file():
+            rows[source] = _read_rows(run_dir / name)
     out: dict[str, float] = {}
     for m in METRICS:
-        if m.source == "train":
-            h = [_num(r.get(m.column)) for r in train_rows]
-            out[m.key] = entropy_reduction_rate(h)
+        if m.source == "curve":
+            out[m.key] = _greedy_curve(evals, m.column)
         else:
-            vals = np.array([_num(r.get(m.column)) for r in final])
-            out[m.key] = float(vals.mean()) if np.isfinite(vals).all() else float("nan")
+            out[m.key] = _mean_of(rows[m.source], m.column)
     return out
 
 
@@ -291,20 +400,8 @@ def analyse(
         for algo in algos:
             s = summarize(values[algo][m.key], reps=bootstrap_reps, seed=bootstrap_seed)
             summaries[m.key][algo] = None if s is None else s.to_dict()
-    tests: dict[str, dict[str, Any]] = {}
-    for m in METRICS:
-        tests[m.key] = {}
-        for algo in algos:
-            if algo == reference:
-                continue
-            x, y = values[reference][m.key], values[algo][m.key]
-            if not (np.isfinite(x).any() and np.isfinite(y).any()):
-                tests[m.key][algo] = None
-                continue
-            tests[m.key][algo] = wilcoxon_paired(x, y).to_dict()
-        present = [a for a, t in tests[m.key].items() if t is not None]
-        for a, p in zip(present, holm([tests[m.key][a]["p_value"] for a in present]), strict=True):
-            tests[m.key][a]["p_holm"] = p
+    tests = paired_tests(values, algos, reference)
+    family = sum(t is not None for per in tests.values() for t in per.values())
     result = {
         "algos": algos,
         "reference": reference,
@@ -321,6 +418,15 @@ def analyse(
         "values": {a: {k: v.tolist() for k, v in d.items()} for a, d in values.items()},
         "summaries": summaries,
         "tests": tests,
+        "correction": {
+            "method": "Holm-Bonferroni",
+            "family": "every paired test reported (all metrics x all rows)",
+            "tests": family,
+        },
+        "evaluation": {
+            "episodes": "protocol: evaluation seeds disjoint from training, training world "
+            "and unseen worlds (world_seed=None)",
+        },
         "bootstrap": {
             "reps": bootstrap_reps,
             "seed": bootstrap_seed,
@@ -335,6 +441,30 @@ def analyse(
     comparison_figure(result, out / "compare.png")
     write_bytes_atomic(out / "compare.md", summary_markdown(result).encode("utf-8"))
     return result
+
+
+def paired_tests(
+    values: dict[str, dict[str, np.ndarray]], algos: list[str], reference: str
+) -> dict[str, dict[str, Any]]:
+    """Wilcoxon tests of ``reference`` against every row on every metric, Holm over them all.
+
+    The correction's family is every test reported (all metrics times all rows), so each
+    ``p_holm`` is adjusted for everything the comparison says, not only its metric's tests.
+    """
+    tests: dict[str, dict[str, Any]] = {}
+    for m in METRICS:
+        tests[m.key] = {}
+        for algo in algos:
+            if algo == reference:
+                continue
+            x, y = values[reference][m.key], values[algo][m.key]
+            ok = np.isfinite(x).any() and np.isfinite(y).any()
+            tests[m.key][algo] = wilcoxon_paired(x, y).to_dict() if ok else None
+    present = [(k, a) for k, per in tests.items() for a, t in per.items() if t is not None]
+    adjusted = holm([tests[k][a]["p_value"] for k, a in present])
+    for (k, a), p in zip(present, adjusted, strict=True):
+        tests[k][a]["p_holm"] = p
+    return tests
 
 
 def _json_safe(obj: Any) -> Any:
@@ -436,12 +566,15 @@ def summary_markdown(result: dict[str, Any]) -> str:
         f"# Comparison: {ref} against {', '.join(a for a in algos if a != ref)}",
         "",
         f"{seeds} runs per algorithm; run k of every algorithm uses master seed k (the same "
-        "training and evaluation environments), so runs with equal k are paired. Values are the "
-        "final evaluation (mean over its episodes), except the entropy reduction rate, "
-        "(H_first - H_last) / H_first of the training episodes' action entropy. IQM = "
-        "interquartile mean; [low, high] = 95% stratified bootstrap CI (rliable). Energy is a "
-        "model (qnm_hw.hardware.neuromorphic.energy), not a measurement; latency is the wall time "
-        "of one decision of all agents on this machine.",
+        "training and evaluation environments), so runs with equal k are paired. Values are "
+        "means over the evaluation protocol's greedy episodes of the final policy, on "
+        "evaluation seeds disjoint from training, in the training world and (the rows marked "
+        "unseen) on unseen worlds, a new forest per episode; the entropy reduction is "
+        "(H_first - H_last) / H_first of the action entropy of the first and last greedy "
+        "evaluations during training (equal exploration, none, at both ends). IQM = "
+        "interquartile mean; [low, high] = 95% stratified bootstrap CI (rliable). Energy is "
+        "modelled (qnm_hw.hardware.neuromorphic.energy), not measured; latency is the wall time of one "
+        "decision of all agents on this machine.",
         "",
     ]
     wins, losses, ties = [], [], []
@@ -458,18 +591,25 @@ def summary_markdown(result: dict[str, Any]) -> str:
                 f"({better} is better; Wilcoxon p = {t['p_value']:.3g}, Holm {t['p_holm']:.3g}, "
                 f"rank-biserial r = {t['rank_biserial']:+.2f})"
             )
-            if t["p_value"] >= 0.05 or diff == 0:
+            if t["p_holm"] >= 0.05 or diff == 0:
                 ties.append(text)
             elif ref_better:
                 wins.append(text)
             else:
                 losses.append(text)
     lines += ["## What the data says", ""]
-    lines += [f"**Where {ref} loses** (p < 0.05, unadjusted):", ""]
+    n_tests = result["correction"]["tests"]
+    lines += [
+        f"Significance is Holm-adjusted over the whole family of {n_tests} paired tests "
+        "reported here (every metric against every row); every p below is given raw and "
+        "adjusted.",
+        "",
+    ]
+    lines += [f"**Where {ref} loses** (Holm-adjusted p < 0.05):", ""]
     lines += [f"- {t}" for t in losses] or ["- nowhere at this sample size."]
-    lines += ["", f"**Where {ref} wins** (p < 0.05, unadjusted):", ""]
+    lines += ["", f"**Where {ref} wins** (Holm-adjusted p < 0.05):", ""]
     lines += [f"- {t}" for t in wins] or ["- nowhere at this sample size."]
-    lines += ["", "**No significant difference** (p >= 0.05):", ""]
+    lines += ["", "**No significant difference** (Holm-adjusted p >= 0.05):", ""]
     lines += [f"- {t}" for t in ties] or ["- none."]
     if seeds < 6:
         lines += [

@@ -1,5 +1,12 @@
 """One unit of work of a comparison: train one (algorithm, seed) as a normal run directory.
 
+After training, the run is evaluated by the comparison's protocol: ``eval_episodes`` greedy
+episodes (default 10) on the run's evaluation seeds (``episode_seed(seed, k, evaluation=True)``,
+a different branch of the seed tree from every training episode, so disjoint from training)
+in the training world, and as many on unseen worlds (``world_seed=None``: a new forest per
+episode), written to :data:`PROTOCOL_FILES` in the run directory. A run counts as finished
+only when both files exist, so a compare killed during the protocol redoes just that part.
+
 A :class:`RunTask` is plain data (the resolved config as a JSON-able table), so it crosses
 process and machine boundaries unchanged (spawned processes, Ray workers). :func:`run_task`
 is the worker: it reuses a finished run (its final checkpoint exists and verifies), resumes
@@ -22,7 +29,12 @@ import torch
 from qnm_hw.core.config import load_config, read_config_file
 from qnm_hw.core.errors import FileFormatError, UserError
 from qnm_hw.runs.directory import RunDirectory
-from qnm_hw.runs.driver import train
+from qnm_hw.runs.driver import evaluate_run, train
+
+#: The protocol's evaluation files in each run directory: the training world, unseen worlds.
+PROTOCOL_FILES = {"eval": "evaluations/protocol.csv", "unseen": "evaluations/protocol-unseen.csv"}
+#: Evaluation episodes per (run, world set) of the protocol.
+PROTOCOL_EPISODES = 10
 
 
 @dataclass(frozen=True)
@@ -34,12 +46,14 @@ class RunTask:
         seed: Master seed of the run.
         out: The run directory.
         config: The resolved run config (``RunConfig.model_dump(mode="json")``).
+        eval_episodes: Episodes of each protocol evaluation (0: none).
     """
 
     algo: str
     seed: int
     out: str
     config: dict[str, Any]
+    eval_episodes: int = PROTOCOL_EPISODES
 
 
 def final_tag(episodes: int) -> str:
@@ -87,6 +101,22 @@ def check_compatible(task: RunTask) -> bool:
     return partial
 
 
+def protocol_evaluated(run_dir: str | Path) -> bool:
+    """Whether both protocol evaluation files exist."""
+    return all((Path(run_dir) / name).is_file() for name in PROTOCOL_FILES.values())
+
+
+def evaluate_protocol(run_dir: str | Path, episodes: int) -> None:
+    """The protocol's evaluations of a finished run: training world, then unseen worlds."""
+    evaluate_run(run_dir, episodes=episodes, name=Path(PROTOCOL_FILES["eval"]).stem)
+    evaluate_run(
+        run_dir,
+        episodes=episodes,
+        env_options={"world_seed": None},
+        name=Path(PROTOCOL_FILES["unseen"]).stem,
+    )
+
+
 def run_task(task: RunTask) -> dict[str, Any]:
     """Run one task to completion (the function every executor calls, in a worker).
 
@@ -102,8 +132,13 @@ def run_task(task: RunTask) -> dict[str, Any]:
     config = load_config(preset=None, overrides=task.config)
     base = {"algo": task.algo, "seed": task.seed, "out": task.out, "pid": os.getpid()}
     partial = check_compatible(task)
-    if partial and is_finished(out, config.train.episodes):
+    finished = partial and is_finished(out, config.train.episodes)
+    evaluated = not task.eval_episodes or protocol_evaluated(out)
+    if finished and evaluated:
         return {**base, "status": "reused", "wall_s": time.perf_counter() - t0}
-    train(config, resume=partial)
+    if not finished:
+        train(config, resume=partial)
+    if not evaluated:
+        evaluate_protocol(out, task.eval_episodes)
     status = "resumed" if partial else "trained"
     return {**base, "status": status, "wall_s": time.perf_counter() - t0}

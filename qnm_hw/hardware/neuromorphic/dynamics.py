@@ -79,9 +79,11 @@ def lif_step(
     spikes = spiked.to(v.dtype) if spike_fn is None else spike_fn(v - 1.0)
     # Spike time within the step (Nengo: dt + tau_rc * log1p(-(v - 1) / (J - 1))). J > 1
     # wherever a spike happens; the safe denominator keeps the other lanes finite.
+    # Scalar fills instead of ones_like/zeros_like: the same values, fewer allocations (the
+    # learner runs this 40 times per update; dispatch, not arithmetic, is its cost).
     with torch.no_grad():
-        denom = torch.where(spiked, J - 1.0, torch.ones_like(J))
-        frac = torch.where(spiked, -(v - 1.0) / denom, torch.zeros_like(v))
+        denom = torch.where(spiked, J - 1.0, 1.0)
+        frac = torch.where(spiked, -(v - 1.0) / denom, 0.0)
         t_spike = dt + tau_rc * torch.log1p(frac)
         ref = torch.where(spiked, tau_ref + t_spike, ref)
     if min_voltage > float("-inf"):

@@ -60,6 +60,11 @@ class AerOptions(QuantumOptions):
             relative path is looked up next to the profile, then in the shipped records.
         accept_stale_calibration: Use the record even if it was measured on another
             fingerprint or library version (otherwise refused).
+        fusion_threshold: Aer's gate-fusion threshold in qubits (None: Aer's default, 14 for
+            statevector and 7 for density matrices, i.e. no fusion for the 6-qubit planner).
+            Fusing the noisy gates into 2-qubit superoperators before the run halves the
+            density-matrix time of the planner's circuits (measured: 160 -> 87 ms for 10
+            parameter sets); the probabilities change by round-off only (max 5e-17).
     """
 
     method: Literal["statevector", "density_matrix", "automatic"] = "statevector"
@@ -69,6 +74,7 @@ class AerOptions(QuantumOptions):
     runtime_parameter_bind: bool = True
     calibration: str | None = None
     accept_stale_calibration: bool = False
+    fusion_threshold: int | None = pydantic.Field(None, ge=1)
 
 
 def noise_model_from_device(device: Device, *, as_kraus: bool = True):
@@ -140,6 +146,8 @@ class AerBackend(QuantumBackend):
             sim_opts["max_parallel_threads"] = options.max_parallel_threads
         if options.runtime_parameter_bind:
             sim_opts["runtime_parameter_bind_enable"] = True
+        if options.fusion_threshold is not None:
+            sim_opts["fusion_threshold"] = options.fusion_threshold
         if self.device is None:
             self.noise_model = None
             self.simulator = AerSimulator(**sim_opts)

@@ -1,0 +1,171 @@
+"""Paper preset end to end: this tree against commit 3886487, in the same run, same machine.
+
+Figures: wall seconds and CPU seconds (user + system of the run's process, all threads) of each
+run. Both sides run ``qnm-hw run --preset paper`` (10 agents, 40x40x10 forest, aer-noisy with its
+mitigation + nengo-cpu) with the same seed and ``--episodes`` training episodes (default 3;
+``eval_every`` is 10, so one evaluation after the last episode, then the final recorded
+evaluation and the report), each in a fresh process so start-up counts. The old side is a
+detached git worktree of :data:`OLD_COMMIT` (kept under ``.bench-old/``, made on first use),
+run from its own folder with ``PYTHONPATH`` pointing at it, so it imports its own ``qnm_hw``
+and presets with the same third-party libraries as ours. The two alternate over ``--rounds``
+rounds (the machine is shared: both see the same load) and each side's figure is its median.
+
+Results unchanged: the bench also compares the two runs' ``metrics.csv`` and ``eval.csv``
+column by column, wall-clock columns (``*_time_s``, ``*_latency_ms``) excepted, and prints
+which columns differ (none, where the maths is unchanged).
+
+Usage: ``.venv/bin/python -m bench.speedup_bench [--episodes 3] [--rounds 3] [--seed 0]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import os
+import resource
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from bench.common import save_result
+
+ROOT = Path(__file__).resolve().parents[1]
+OLD_COMMIT = "3886487"
+OLD_TREE = ROOT / ".bench-old" / OLD_COMMIT
+_CLI = "import sys; from qnm_hw.cli import main; sys.argv[0] = 'qnm-hw'; main()"
+
+
+def old_tree() -> Path:
+    """A detached worktree of :data:`OLD_COMMIT` (created once, reused)."""
+    if not (OLD_TREE / "qnm_hw").is_dir():
+        OLD_TREE.parent.mkdir(parents=True, exist_ok=True)
+        subprocess.run(["git", "worktree", "prune"], cwd=ROOT, check=True)
+        subprocess.run(
+            ["git", "worktree", "add", "--detach", "-f", str(OLD_TREE), OLD_COMMIT],
+            cwd=ROOT,
+            check=True,
+            capture_output=True,
+        )
+    return OLD_TREE
+
+
+def _run(tree: Path, out: Path, episodes: int, seed: int) -> tuple[float, float]:
+    """Wall and CPU seconds of one ``qnm-hw run --preset paper`` of ``tree``'s code.
+
+    CPU time (user + system of the child, all its threads) is the figure that survives a
+    shared machine: wall time there mostly measures the other tenants.
+    """
+    shutil.rmtree(out, ignore_errors=True)
+    env = {**os.environ, "PYTHONPATH": str(tree)}
+    args = ["run", "--preset", "paper", "--episodes", str(episodes), "--seed", str(seed)]
+    t0, c0 = time.perf_counter(), _children_cpu()
+    proc = subprocess.run(
+        [sys.executable, "-c", _CLI, *args, "--out", str(out)],
+        cwd=tree,
+        env=env,
+        capture_output=True,
+        text=True,
+        stdin=subprocess.DEVNULL,
+    )
+    wall, cpu = time.perf_counter() - t0, _children_cpu() - c0
+    if proc.returncode != 0:
+        raise SystemExit(f"paper run of {tree} failed: {proc.stderr[-2000:]}")
+    return wall, cpu
+
+
+def _children_cpu() -> float:
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return ru.ru_utime + ru.ru_stime
+
+
+def _wallclock(column: str) -> bool:
+    return column.endswith(("_time_s", "_latency_ms"))
+
+
+def differing_columns(a: Path, b: Path) -> list[str]:
+    """Columns of two metrics CSVs whose values differ (wall-clock columns skipped)."""
+    with open(a, newline="") as fa, open(b, newline="") as fb:
+        ra, rb = list(csv.DictReader(fa)), list(csv.DictReader(fb))
+    if len(ra) != len(rb):
+        return ["<row count>"]
+    cols = sorted(set(ra[0]) | set(rb[0])) if ra else []
+    return [
+        c
+        for c in cols
+        if not _wallclock(c) and any(x.get(c) != y.get(c) for x, y in zip(ra, rb, strict=True))
+    ]
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Alternate old and new paper runs, print both medians, the ratio and the result check."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--episodes", type=int, default=3, help="training episodes per run")
+    ap.add_argument("--rounds", type=int, default=3, help="old/new alternations")
+    ap.add_argument("--seed", type=int, default=0, help="master seed of both runs")
+    args = ap.parse_args(argv)
+    old = old_tree()
+    walls: dict[str, list[float]] = {"old": [], "new": []}
+    cpus: dict[str, list[float]] = {"old": [], "new": []}
+    with tempfile.TemporaryDirectory(prefix="qnm-speedup-") as tmp:
+        outs = {"old": Path(tmp) / "old", "new": Path(tmp) / "new"}
+        for r in range(args.rounds):
+            for side, tree in (("old", old), ("new", ROOT)):
+                wall, cpu = _run(tree, outs[side], args.episodes, args.seed)
+                walls[side].append(wall)
+                cpus[side].append(cpu)
+                print(f"round {r} {side}: wall {wall:.1f} s, CPU {cpu:.1f} s", flush=True)
+        diffs = {
+            name: differing_columns(outs["old"] / name, outs["new"] / name)
+            for name in ("metrics.csv", "eval.csv")
+        }
+    old_s, new_s = statistics.median(walls["old"]), statistics.median(walls["new"])
+    old_c, new_c = statistics.median(cpus["old"]), statistics.median(cpus["new"])
+    print(f"paper preset, {args.episodes} episodes, medians of {args.rounds} alternating rounds:")
+    print(f"  wall: {OLD_COMMIT} {old_s:.1f} s, ours {new_s:.1f} s, speed-up {old_s / new_s:.2f}x")
+    print(f"  CPU:  {OLD_COMMIT} {old_c:.1f} s, ours {new_c:.1f} s, speed-up {old_c / new_c:.2f}x")
+    for name, cols in diffs.items():
+        print(
+            f"{name}: "
+            + (
+                "identical (wall-clock columns aside)"
+                if not cols
+                else f"differs in {', '.join(cols)}"
+            )
+        )
+    save_result(
+        "speedup",
+        [
+            {
+                "case": f"paper preset end to end, {args.episodes} episodes "
+                "(aer-noisy + nengo-cpu)",
+                "ours": new_s,
+                "peer": old_s,
+                "peer_name": f"commit {OLD_COMMIT}",
+                "ratio": old_s / new_s,
+                "unit": "s",
+                "goal": ">= 3x",
+            },
+            {
+                "case": f"paper preset CPU time, {args.episodes} episodes (aer-noisy + nengo-cpu)",
+                "ours": new_c,
+                "peer": old_c,
+                "peer_name": f"commit {OLD_COMMIT}",
+                "ratio": old_c / new_c,
+                "unit": "CPU s",
+                "goal": ">= 3x",
+            },
+        ],
+        rounds=args.rounds,
+        walls=walls,
+        cpus=cpus,
+        differing_columns=diffs,
+        command=f"python -m bench.speedup_bench --episodes {args.episodes} --rounds {args.rounds}",
+    )
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
