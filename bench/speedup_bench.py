@@ -36,7 +36,15 @@ from bench.common import save_result
 ROOT = Path(__file__).resolve().parents[1]
 OLD_COMMIT = "3886487"
 OLD_TREE = ROOT / ".bench-old" / OLD_COMMIT
-_CLI = "import sys; from qnm_hw.cli import main; sys.argv[0] = 'qnm-hw'; main()"
+
+
+def _cli_code(tree: Path) -> str:
+    """Python code that runs ``tree``'s ``qnm-hw`` console script (its pyproject's entry)."""
+    import tomllib
+
+    entry = tomllib.loads((tree / "pyproject.toml").read_text())["project"]["scripts"]["qnm-hw"]
+    module, func = entry.split(":")
+    return f"import sys; from {module} import {func}; sys.argv[0] = 'qnm-hw'; {func}()"
 
 
 def old_tree() -> Path:
@@ -64,7 +72,7 @@ def _run(tree: Path, out: Path, episodes: int, seed: int) -> tuple[float, float]
     args = ["run", "--preset", "paper", "--episodes", str(episodes), "--seed", str(seed)]
     t0, c0 = time.perf_counter(), _children_cpu()
     proc = subprocess.run(
-        [sys.executable, "-c", _CLI, *args, "--out", str(out)],
+        [sys.executable, "-c", _cli_code(tree), *args, "--out", str(out)],
         cwd=tree,
         env=env,
         capture_output=True,

@@ -3,6 +3,11 @@
 from __future__ import annotations
 
 import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -50,14 +55,9 @@ def test_ray_executor_retries_a_run_whose_worker_died(tmp_path, tiny, monkeypatc
 @pytest.mark.slow
 def test_ray_executor_joins_an_existing_cluster(tmp_path, tiny, monkeypatch):
     """`ray start --head` here, then `--ray-address` runs the sweep on that cluster."""
-    import signal
-    import socket
-    import subprocess
-    import sys
-    import tempfile
-
     import ray
-    from qnm_hw.compare.runner import run_comparison
+
+    from qnm_hw.evaluation.compare.runner import run_comparison
 
     monkeypatch.delenv("RAY_ADDRESS", raising=False)
     with socket.socket() as s:  # a free port for the head node
