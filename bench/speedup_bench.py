@@ -1,9 +1,10 @@
 """Paper preset end to end: this tree against commit 3886487, in the same run, same machine.
 
-Figures: wall seconds and CPU seconds (user + system of the run's process, all threads) of each
-run. Both sides run ``qnm-hw run --preset paper`` (10 agents, 40x40x10 forest, aer-noisy with its
-mitigation + nengo-cpu) with the same seed and ``--episodes`` training episodes (default 3;
-``eval_every`` is 10, so one evaluation after the last episode, then the final recorded
+Figures: wall seconds and CPU seconds (user + system of the run's process, all threads) of
+each run. Both sides run ``qnm-hw run`` on the paper preset (10 agents, 40x40x10 forest,
+aer-noisy with its mitigation + nengo-cpu) with the same seed and ``--episodes`` training
+episodes (default 3), with ``eval_every = 10`` and ``eval_episodes = 1`` pinned as at the old
+commit (one evaluation episode after the last training episode, then the final recorded
 evaluation and the report), each in a fresh process so start-up counts. The old side is a
 detached git worktree of :data:`OLD_COMMIT` (kept under ``.bench-old/``, made on first use),
 run from its own folder with ``PYTHONPATH`` pointing at it, so it imports its own ``qnm_hw``
@@ -69,7 +70,11 @@ def _run(tree: Path, out: Path, episodes: int, seed: int) -> tuple[float, float]
     """
     shutil.rmtree(out, ignore_errors=True)
     env = {**os.environ, "PYTHONPATH": str(tree)}
-    args = ["run", "--preset", "paper", "--episodes", str(episodes), "--seed", str(seed)]
+    # The old preset's evaluation schedule, pinned, so both sides do the same work whatever
+    # the preset says now (a later preset evaluates 10 episodes per point).
+    pin = out.with_suffix(".toml")
+    pin.write_text('preset = "paper"\n\n[train]\neval_every = 10\neval_episodes = 1\n')
+    args = ["run", "--config", str(pin), "--episodes", str(episodes), "--seed", str(seed)]
     t0, c0 = time.perf_counter(), _children_cpu()
     proc = subprocess.run(
         [sys.executable, "-c", _cli_code(tree), *args, "--out", str(out)],

@@ -14,7 +14,7 @@ from qnm_hw.core.errors import FileFormatError
 from qnm_hw.runs.directory import RunDirectory
 from qnm_hw.runs.driver import env_spec, make_env, resume, train
 
-BASELINES = ["vdn", "qmix", "vdn-snn", "mappo", "maddpg"]
+BASELINES = ["vdn", "qmix", "vdn-snn", "mappo", "maddpg", "qmix-lag", "mappo-lag"]
 
 
 def _rows(run_dir, name="metrics.csv"):
@@ -45,7 +45,7 @@ def test_resumed_run_ends_identical(tiny_config, tmp_path, algo):
         np.testing.assert_array_equal(a.arrays[k], b.arrays[k])
     strip = lambda s: {k: v for k, v in s.items() if k != "runner"}  # noqa: E731
     assert strip(a.state) == strip(b.state)
-    if algo != "mappo":  # on-policy: no replay to keep
+    if not algo.startswith("mappo"):  # on-policy: no replay to keep
         assert a.arrays["replay_meta"][1] == 4 * cfg.env.max_cycles
 
 

@@ -1,0 +1,187 @@
+"""Where a paper-preset step goes: CPU time per module of the hybrid on its paper stack.
+
+Builds the paper preset's hybrid (10 agents, 40x40x10 forest, aer-noisy with its mitigation,
+nengo-cpu), plays ``--warmup`` exploring steps so the replay holds batches, then times each part
+of a training step on the same observations ``--repeats`` times and reports the median CPU
+time of one call (process CPU time, all threads: the Aer and backend-caller threads count) and
+its share of a step (calls per step: the quantum plan runs every ``replan_every`` = 5 steps,
+the planner's gradient step and the checkpoint once per 50-step episode).
+
+Usage: ``.venv/bin/python -m bench.modules_bench [--repeats 20] [--warmup 60]``; prints the
+markdown table of the README's "Where the time goes" section and writes
+``bench/results/modules.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bench.common import RESULTS, machine
+from qnm_hw.agent import prior as prior_policy
+from qnm_hw.agent.plans import plan_costs, plan_features, plan_prior
+from qnm_hw.algorithms.base import Transition
+from qnm_hw.core.atomic import write_json_atomic
+from qnm_hw.core.config import load_config
+from qnm_hw.runs.directory import RunDirectory
+from qnm_hw.runs.driver import _set_threads, env_spec, make_algorithm, make_env
+
+
+def _cpu_ms(fn: Callable[[], Any], repeats: int) -> float:
+    times = []
+    for _ in range(repeats):
+        t0 = time.process_time()
+        fn()
+        times.append((time.process_time() - t0) * 1e3)
+    return statistics.median(times)
+
+
+class _EnvSteps:
+    """Steps of an environment, resetting when an episode ends (resets are part of the cost)."""
+
+    def __init__(self, env: Any) -> None:
+        self.env, self.done = env, True
+
+    def __call__(self) -> None:
+        if self.done:
+            self.env.reset(seed=3)
+        out = self.env.step_array(np.zeros(len(self.env.possible_agents), np.int64))
+        self.done = bool((out[3] | out[4]).all())
+
+
+def _warm_up(env: Any, algo: Any, steps: int) -> np.ndarray:
+    env.reset(seed=1)
+    obs = env.observe_all()
+    algo.begin_episode(obs, explore=True, episode=0)
+    for _ in range(steps):
+        state = env.state()
+        res = algo.act(obs, explore=True)
+        nxt, rew, cost, term, trunc = env.step_array(res.actions)
+        alive = np.ones(len(obs), dtype=bool)
+        tr = Transition(obs, state, res.actions, rew, cost, nxt, env.state(), term, trunc, alive)
+        algo.observe(tr)
+        obs = nxt
+        if (term | trunc).all():
+            algo.end_episode({})
+            env.reset(seed=2)
+            obs = env.observe_all()
+            algo.begin_episode(obs, explore=True, episode=1)
+    return obs
+
+
+def measure(repeats: int, warmup: int) -> list[dict[str, Any]]:
+    """Median CPU ms per call of each part, with calls per step."""
+    _set_threads()
+    with tempfile.TemporaryDirectory(prefix="qnm-modules-") as tmp:
+        cfg = load_config("paper", overrides={"out": str(Path(tmp) / "run")})
+        t0 = time.process_time()
+        env = make_env(cfg)
+        algo = make_algorithm(cfg, env_spec(env))
+        startup = (time.process_time() - t0) * 1e3
+        obs = _warm_up(env, algo, warmup)
+        inp = algo.planner.prepare(obs)
+        x = np.concatenate([obs, plan_features(algo._z)], axis=1).astype(np.float32)
+        every, cycles = cfg.quantum.replan_every, cfg.env.max_cycles
+        rd = RunDirectory(Path(tmp) / "ckpt")
+        parts: list[tuple[str, Callable[[], Any], float]] = [
+            ("env: step (10 agents)", _EnvSteps(env), 1.0),
+            ("planner: plan scoring + prior", lambda: plan_prior(*plan_costs(obs)), 1.0),
+            ("planner: inputs (prepare)", lambda: algo.planner.prepare(obs), 1.0),
+            (
+                "quantum: aer-noisy plans + readout mitigation",
+                lambda: algo.planner.sample(inp, algo.qbackend, 500, mitigate=algo._mitigate),
+                1.0 / every,
+            ),
+            ("quantum: exact KL gauge (statevector)", lambda: algo.planner.distribution(inp), 1.0),
+            ("neuro: nengo-cpu decision", lambda: algo.runner.decide(x), 1.0),
+            ("prior actions", lambda: prior_policy.prior_actions(obs), 1.0),
+            ("learner: spiking-DQN update", algo.dqn.update, 1.0),
+            (
+                "learner: weight sync to the runner",
+                lambda: algo.runner.update_weights(algo._exec_spec()),
+                1.0,
+            ),
+            (
+                "planner: gradient step (per segment)",
+                lambda: algo.planner.step(obs, -plan_costs(obs)[0], method="parameter-shift"),
+                1.0 / every,
+            ),
+            (
+                "checkpoint (per episode)",
+                lambda: rd.save_checkpoint("ep-000001", algo.checkpoint()),
+                1.0 / cycles,
+            ),
+        ]
+        rows = [
+            {
+                "part": "start-up (env + hybrid + backends)",
+                "ms_per_call": startup,
+                "calls_per_step": 0.0,
+                "ms_per_step": 0.0,
+            }
+        ]
+        for name, fn, per_step in parts:
+            fn()  # first-call costs are start-up, not steady state
+            ms = _cpu_ms(fn, repeats)
+            rows.append(
+                {
+                    "part": name,
+                    "ms_per_call": ms,
+                    "calls_per_step": per_step,
+                    "ms_per_step": ms * per_step,
+                }
+            )
+        algo.close()
+        env.close()
+    return rows
+
+
+def table(rows: list[dict[str, Any]]) -> str:
+    """The markdown table of the rows (share of the summed per-step time)."""
+    total = sum(r["ms_per_step"] for r in rows)
+    lines = [
+        "| part | CPU ms per call | calls per step | CPU ms per step | share |",
+        "|---|---|---|---|---|",
+    ]
+    for r in rows:
+        share = f"{100 * r['ms_per_step'] / total:.0f}%" if r["calls_per_step"] else "once"
+        lines.append(
+            f"| {r['part']} | {r['ms_per_call']:.2f} | {r['calls_per_step']:.3g} | "
+            f"{r['ms_per_step']:.2f} | {share} |"
+        )
+    lines.append(f"| **sum per step** | | | **{total:.1f}** | |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Measure, print the table and save ``bench/results/modules.json``."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=20, help="timed calls per part")
+    ap.add_argument("--warmup", type=int, default=60, help="exploring steps before timing")
+    args = ap.parse_args(argv)
+    rows = measure(args.repeats, args.warmup)
+    text = table(rows)
+    print(text)
+    write_json_atomic(
+        RESULTS / "modules.json",
+        {
+            "name": "modules",
+            "machine": machine(),
+            "parts": rows,
+            "command": f"python -m bench.modules_bench --repeats {args.repeats} "
+            f"--warmup {args.warmup}",
+            "statistic": "median process CPU time of one call",
+        },
+    )
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
