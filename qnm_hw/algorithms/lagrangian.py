@@ -18,9 +18,9 @@ gives every row the same constraint)::
 Differences from SafePO, stated: MAPPO-L there learns a separate cost critic and mixes the two
 advantages, ``(A_r - lambda A_c) / (1 + lambda)``; here one critic learns the shaped return
 (the reward-shaping form of the same Lagrangian, as in Ray et al.'s PPO-Lagrangian), so the
-learner's hyperparameters stay exactly those of the unmodified baseline (``[baselines.qmix]``,
-``[baselines.mappo]``), and the only difference between ``qmix`` and ``qmix-lag`` is the cost
-channel.
+learner's settings model and defaults stay exactly those of the unmodified baseline (its own
+table, ``[algorithms.qmix-lag]`` / ``[algorithms.mappo-lag]``, takes the same keys), and the only
+difference between ``qmix`` and ``qmix-lag`` is the cost channel.
 """
 
 from __future__ import annotations
@@ -78,7 +78,7 @@ class CostLagrangian:
 
 
 class QMIXLag(QMIX):
-    """QMIX trained on the Lagrangian cost-shaped reward (hyperparameters ``[baselines.qmix]``)."""
+    """QMIX trained on the Lagrangian cost-shaped reward (QMIX's settings model)."""
 
     name = "qmix-lag"
 
@@ -108,7 +108,7 @@ class QMIXLag(QMIX):
 
 
 class MAPPOLag(MAPPO):
-    """MAPPO trained on the Lagrangian cost-shaped reward (``[baselines.mappo]``)."""
+    """MAPPO trained on the Lagrangian cost-shaped reward (MAPPO's settings model)."""
 
     name = "mappo-lag"
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from qnm_hw.algorithms.base import Transition
+from qnm_hw.algorithms.base import Transition, load_algorithm
 from qnm_hw.algorithms.lagrangian import CostLagrangian
 from qnm_hw.core.config import load_config
 from qnm_hw.runs.driver import env_spec, make_algorithm, make_env
@@ -61,7 +61,7 @@ def test_lagrangian_baselines_keep_the_unmodified_hyperparameters(tiny_config, a
     cfg = tiny_config(algo, 1)
     env = make_env(cfg)
     a = make_algorithm(cfg, env_spec(env))
-    base = algo.removesuffix("-lag")
-    assert a.hp == getattr(cfg.baselines, base) and a.name == algo
+    base = load_algorithm(algo.removesuffix("-lag"))
+    assert type(a.hp) is base.Config and a.hp == base.Config() and a.name == algo
     a.close()
     env.close()
