@@ -34,8 +34,9 @@ def _kill_at_line(args, needle):
 def test_killed_calibration_leaves_no_partial_record(cli, tmp_path):
     out = tmp_path / "rec.json"
     args = ("calibrate", "--quantum", "aer-noisy", "--job", "readout", "--out", str(out))
-    # Killed while the job runs: no record, no temp file.
-    assert _kill_at_line(args, "running calibration job readout")
+    # Killed as the job starts (the progress line printed just before it runs): no record,
+    # no temp file.
+    assert _kill_at_line(args, "calibration jobs: 1 job(s) to go")
     assert list(tmp_path.iterdir()) == []
     r = cli(*args)
     assert r.code == 0, r.stderr

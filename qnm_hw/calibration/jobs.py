@@ -325,7 +325,6 @@ def run_calibration(
     network: Any = None,
     inputs: Any = None,
     workload: Workload | None = None,
-    log: Callable[[str], None] | None = None,
     progress: Callable[[str, int, int, dict[str, Any]], None] | None = None,
 ) -> tuple[Path, dict[str, Any]]:
     """Run calibration job(s) on a backend profile and write its record atomically.
@@ -342,7 +341,6 @@ def run_calibration(
         inputs: Neuromorphic jobs: recorded network inputs (default: from ``workload``).
         workload: Neuromorphic jobs: makes the network and inputs not given (the command line
             passes :class:`qnm_hw.agent.workload.PriorRollouts`).
-        log: Progress callback (one line per job).
         progress: ``(phase, jobs done, jobs, {"job": name of the next job})`` before the first
             job and after each (:data:`qnm_hw.runs.driver.ProgressFn`'s shape).
 
@@ -358,8 +356,6 @@ def run_calibration(
         if progress is not None:
             progress("calibration jobs", 0, len(specs), {"job": specs[0]["name"]})
         for done, s in enumerate(specs, start=1):
-            if log:
-                log(f"{backend.name}: running calibration job {s['name']}")
             if s["name"] == "readout":
                 res = readout_job(backend, s["settings"])
                 rec["readout_confusion"] = res["results"]["readout_confusion"]
