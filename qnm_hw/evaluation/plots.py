@@ -86,6 +86,7 @@ def spike_raster(
     out_counts: np.ndarray | None = None,
     executed: int | None = None,
     action_names: tuple[str, ...] = (),
+    q_values: np.ndarray | None = None,
 ) -> Path:
     """One decision window: hidden-layer raster, and the output layer's spike counts.
 
@@ -98,6 +99,8 @@ def spike_raster(
             the network's decision is their argmax.
         executed: The action the agent then executed (after the guard and fusion).
         action_names: Names of the actions, in output-neuron order.
+        q_values: ``[n_actions]`` the decoded Q-values (scale x counts + offset); the
+            network's decision is their argmax. Without them, the argmax of the counts.
     """
     steps, neurons = raster.shape
     t_idx, n_idx = np.nonzero(raster)
@@ -116,8 +119,10 @@ def spike_raster(
     if out_counts is not None:
         counts = np.asarray(out_counts)
         names = list(action_names) or [str(i) for i in range(len(counts))]
-        chosen = int(np.argmax(counts))  # the network's decision (ties: lowest index)
-        tie = int((counts == counts[chosen]).sum()) > 1
+        # The network's decision: argmax of the decoded Q-values (ties: lowest index).
+        basis = np.asarray(q_values) if q_values is not None else counts
+        chosen = int(np.argmax(basis))
+        tie = int((basis == basis[chosen]).sum()) > 1
         colours = ["tab:orange" if i == chosen else "0.6" for i in range(len(counts))]
         out_ax = axes[0, 1]
         out_ax.barh(range(len(counts)), counts, color=colours)

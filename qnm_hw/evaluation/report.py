@@ -198,6 +198,7 @@ def _trace_figures(trace: dict[str, np.ndarray], config: Any, out: Path) -> list
             out_counts=counts,
             executed=int(trace["actions"][0, 0]) if "actions" in trace else None,
             action_names=ACTIONS,
+            q_values=trace["q_values"][0, 0] if "q_values" in trace else None,
         )
         figs.append(("spike_raster.png", "Spike raster of one decision window"))
     env.close()
