@@ -13,6 +13,7 @@ import torch
 
 from bench.common import median_time, save_result
 from qnm_hw.agent.planner import QAOAPlanner
+from qnm_hw.hardware.mitigation import as_stack
 from qnm_hw.hardware.quantum import load_backend
 
 SHOTS = 500
@@ -30,8 +31,8 @@ def main() -> None:
     noisy = load_backend("aer-noisy")
 
     def run(mitigation):
-        return noisy.expectation_result(
-            planner.template, observable, angles, shots=SHOTS, mitigation=mitigation
+        return as_stack(mitigation).execute(
+            noisy, planner.template, observable, angles, shots=SHOTS
         )
 
     t_raw = median_time(lambda: run(()), repeats=7)

@@ -35,7 +35,6 @@ penalty's gradient ``-2 lambda (theta - theta_prev)`` is added analytically.
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from typing import TYPE_CHECKING, Any, Literal
 
@@ -44,6 +43,7 @@ import torch
 
 from qnm_hw.agent.plans import N_PLANS, CostWeights, plan_costs, plan_prior
 from qnm_hw.core.errors import FileFormatError, ValidationError
+from qnm_hw.hardware.mitigation import Technique, as_stack
 from qnm_hw.hardware.quantum.ansatz import Ansatz, ansatz_features, qaoa_ansatz, vqc_ansatz
 from qnm_hw.hardware.quantum.preprocess import check_shots
 from qnm_hw.hardware.quantum.statevector import BatchedStatevector
@@ -238,12 +238,13 @@ class QuantumPlanner:
         obs: object,
         backend: QuantumBackend | None = None,
         shots: int | None = None,
-        mitigate: Callable[[np.ndarray], np.ndarray] | None = None,
+        mitigation: Technique | None = None,
     ) -> PlanSample:
         """Sample one plan per agent.
 
-        ``mitigate`` (e.g. a readout mitigator's ``apply``) maps the measured distributions
-        ``[n, 64]`` to corrected ones before masking.
+        With a backend, the measured distributions go through ``mitigation`` (a technique or
+        stack of :mod:`qnm_hw.hardware.mitigation`: the same route as its expectation values; none:
+        the raw frequencies) before masking.
 
         With a backend, all agents' circuits run as one PUB (``[n, K]`` angles) of ``shots``
         shots; the plan is drawn from the post-selected measured distribution. Without one,
@@ -256,10 +257,10 @@ class QuantumPlanner:
             probs = self.engine.probabilities(angles)
         else:
             shots = check_shots(self.config.shots if shots is None else shots)
-            counts = backend.sample_counts(self.template, angles, shots=shots)
-            probs = counts / shots
-            if mitigate is not None:
-                probs = mitigate(probs)
+            res = as_stack(mitigation).execute_distribution(
+                backend, self.template, angles, shots=shots
+            )
+            counts, probs = res.counts, res.probabilities
         pi, fallback = mask_distribution(probs, inp.feasible)
         cdf = np.cumsum(pi, axis=1)
         u = self.rng.random((pi.shape[0], 1)) * cdf[:, -1:]

@@ -64,7 +64,7 @@ from qnm_hw.calibration import recommend
 from qnm_hw.core.checkpoint import Checkpoint
 from qnm_hw.env.layout import N_ACTIONS, OBS_LAYOUT
 from qnm_hw.hardware import neuromorphic, quantum
-from qnm_hw.hardware.mitigation.readout import ReadoutMitigator
+from qnm_hw.hardware.mitigation import Stack, as_stack
 from qnm_hw.hardware.neuromorphic import Runner
 from qnm_hw.hardware.neuromorphic.energy import energy_per_decision
 from qnm_hw.hardware.quantum import QuantumBackend
@@ -111,7 +111,7 @@ class HybridCTDE(Algorithm, PortablePolicy):
         q, nc, s, t = config.quantum, config.neuro, config.safety, config.train
         self.n = spec.n_agents
         self.qcall: BackendCaller[QuantumBackend] = BackendCaller(
-            lambda _old: quantum.load_backend(q.backend), on_fresh=self._prepare_quantum
+            lambda _old: quantum.load_backend(q.backend, calibration=q.calibration)
         )
         self.planner = make_planner(
             q.planner,
@@ -152,7 +152,6 @@ class HybridCTDE(Algorithm, PortablePolicy):
             lambda old: self.nbackend.build(self._exec_spec() if old is None else old.spec, self.n)
         )
         self.mitigation = self._mitigation_plan()
-        self._prepare_quantum(self.qbackend)
         self.lagrange = 0.0
         self.baseline = 0.0  # running mean of plan-segment returns (advantage baseline)
         self.step_in_episode = 0
@@ -176,25 +175,16 @@ class HybridCTDE(Algorithm, PortablePolicy):
         """The spiking runner decisions go to now (a fresh one after a hung call)."""
         return self.ncall.resource
 
-    def _prepare_quantum(self, backend: QuantumBackend) -> None:
-        """What is derived from the quantum backend: the readout mitigator, if used."""
-        self._mitigate = None
-        if "readout" in self.mitigation:
-            compiled = backend.compile(self.planner.template)
-            self._mitigate = ReadoutMitigator.from_backend(backend, compiled).apply
-
-    def _mitigation_plan(self) -> tuple[str, ...]:
-        """Mitigation applied to sampled plan distributions.
+    def _mitigation_plan(self) -> Stack:
+        """The mitigation stack plan distributions go through (the one mitigation route).
 
         The config's list, or for ``auto`` the calibration record's recommendation for this
-        shot budget. Readout mitigation (M^-1 on the measured distribution, before masking)
-        applies to sampling a plan; ZNE extrapolates expectation values, so it serves the
-        calibration jobs and the port check, not plan sampling.
+        shot budget (:func:`qnm_hw.calibration.recommend`).
         """
         setting = self.config.quantum.mitigation
         if setting == "auto":
-            setting = recommend(self.qbackend, self.config.quantum.shots)
-        return tuple(m for m in setting if m == "readout")
+            return recommend(self.qbackend, self.config.quantum.shots)
+        return as_stack(setting)
 
     def _exec_spec(self) -> Any:
         """The trained network as executed: without its guard when the guard layer is off."""
@@ -231,7 +221,7 @@ class HybridCTDE(Algorithm, PortablePolicy):
 
         outcome = self.qcall.call(
             lambda backend: self.planner.sample(
-                inp, backend, cfg.quantum.shots, mitigate=self._mitigate
+                inp, backend, cfg.quantum.shots, mitigation=self.mitigation
             ),
             retries=cfg.safety.retries,
             timeout_s=cfg.safety.timeout_s,

@@ -6,7 +6,7 @@
 
 The record format itself (validated on every load, refused when stale) is what the hardware
 reads, so it lives below this layer, in :mod:`qnm_hw.hardware.records`; the calibrated Target
-is :func:`qnm_hw.hardware.quantum.targets.calibrated_target`.
+is :func:`qnm_hw.hardware.quantum.truth.calibrated_target`.
 """
 
 from qnm_hw.calibration.jobs import run_calibration

@@ -17,24 +17,25 @@ runs: the profile, its kind and availability, the job names and settings, the ou
 
 from __future__ import annotations
 
+import os
 import tomllib
 from collections.abc import Callable
 from importlib import resources
 from pathlib import Path
-from typing import Annotated, Any, Protocol
+from typing import Annotated, Any, Literal, Protocol
 
 import numpy as np
 from pydantic import Field
 
-from qnm_hw.calibration import neuro_jobs
-from qnm_hw.calibration.quantum_jobs import gates_job, mitigation_job, readout_job
+from qnm_hw.calibration import neuro_jobs, quantum_jobs
 from qnm_hw.core.config import Section
-from qnm_hw.core.errors import BackendUnavailable, ConfigError, FileFormatError
+from qnm_hw.core.errors import BackendUnavailable, ConfigError, FileFormatError, ValidationError
 from qnm_hw.core.provenance import library_versions, utc_now
 from qnm_hw.core.registry import load_profile, resolve, validate_model
 from qnm_hw.hardware import records
 from qnm_hw.hardware.neuromorphic.spec import NetworkSpec
-from qnm_hw.hardware.quantum.targets import two_qubit_gate
+from qnm_hw.hardware.quantum import QuantumBackend, load_backend
+from qnm_hw.hardware.quantum.truth import measured_readout_qubits
 
 QUANTUM_JOBS = ("readout", "gates", "mitigation")
 NEURO_JOBS = ("quantization", "timing")
@@ -48,10 +49,16 @@ Factor = Annotated[float, Field(gt=0.0, le=1e6)]
 
 
 class ReadoutSettings(Section):
-    """``readout``: prepare-and-measure shots, and the qubit sets for correlated matrices."""
+    """``readout``: prepare-and-measure shots, the qubits in use, and correlated qubit sets.
+
+    ``qubits`` (default: all of a device up to 16 qubits, else the ``width`` the noise-adaptive
+    layout picks for a line; :func:`~qnm_hw.calibration.quantum_jobs.qubits_in_use`).
+    """
 
     shots: Count
     correlated_qubits: list[list[NonNegInt]] = []
+    qubits: list[NonNegInt] | None = None
+    width: Count = 6
 
 
 class GatesSettings(Section):
@@ -60,6 +67,17 @@ class GatesSettings(Section):
     shots: Count
     single_qubit_lengths: Annotated[list[NonNegInt], Field(min_length=3)]
     two_qubit_lengths: Annotated[list[NonNegInt], Field(min_length=3)]
+    qubits: list[NonNegInt] | None = None
+    width: Count = 6
+
+
+class ZNESettings(Section):
+    """The ZNE every ZNE strategy of the mitigation job uses (:class:`ZNE`'s arguments)."""
+
+    scale_factors: list[Annotated[float, Field(ge=1.0, le=100.0)]] = [1.0, 3.0, 5.0]
+    extrapolation: Literal["auto"] | Annotated[int, Field(ge=1, le=10, strict=True)] = "auto"
+    allocation: Literal["weighted", "equal"] = "weighted"
+    fold: Literal["gates_at_random", "global"] = "gates_at_random"
 
 
 class MitigationSettings(Section):
@@ -72,6 +90,8 @@ class MitigationSettings(Section):
     qaoa_qubits: Count = 4
     qaoa_instances: Count = 1
     seed: NonNegInt = 0
+    zne: ZNESettings = ZNESettings()
+    strategies: list[Literal["raw", "readout", "m3", "zne", "readout+zne", "m3+zne"]] | None = None
 
 
 class NetworkSettings(Section):
@@ -161,6 +181,11 @@ def load_job(name_or_path: str) -> dict[str, Any]:
     checked = validate_model(
         SETTINGS[data["name"]], data.get("settings", {}), f"calibration job {p}: settings"
     )
+    if data["name"] == "mitigation":
+        try:  # what the model cannot say: the ZNE's own consistency (distinct factors...)
+            quantum_jobs.job_strategies(checked.model_dump(exclude_unset=True))
+        except ValidationError as err:
+            raise ConfigError(f"calibration job {p}: {err}") from None
     return {
         "name": data["name"],
         "kind": kind,
@@ -189,6 +214,8 @@ def _bare_backend(name: str, kind: str):
     if profile.kind != kind:
         flag = "--quantum" if profile.kind == "quantum" else "--neuro"
         raise ConfigError(f"backend {profile.name!r} is a {profile.kind} backend: use {flag}")
+    if kind == "quantum":
+        return load_backend(name, use_profile_calibration=False)
     cls, options = resolve(profile)
     avail = cls.availability(options)
     if not avail.ok:
@@ -198,60 +225,19 @@ def _bare_backend(name: str, kind: str):
     return cls(profile, options)
 
 
+def user_records_dir() -> Path:
+    """Where records go without ``--out``: the XDG data folder, never the package.
+
+    ``$XDG_DATA_HOME/qnm-hw/calibration`` (default ``~/.local/share/qnm-hw/calibration``), as
+    the XDG Base Directory specification puts user data; the shipped records stay read-only.
+    """
+    base = os.environ.get("XDG_DATA_HOME") or str(Path.home() / ".local" / "share")
+    return Path(base) / "qnm-hw" / "calibration"
+
+
 def default_record_path(backend) -> Path:
-    """Where a backend's record goes: the record its profile names, else ``calibration/records``."""
-    named = getattr(backend.profile, "options", {}).get("calibration")
-    if named:
-        return records.resolve_record_path(named, backend.profile.source)
-    return Path("calibration") / "records" / f"{backend.name}.json"
-
-
-def _device_fields(backend) -> dict[str, Any]:
-    """A quantum record's device description as the device reports it."""
-    target = getattr(backend, "device_target", None) or backend.target
-    n = target.num_qubits
-    cmap = target.build_coupling_map()
-    if cmap is None or getattr(backend, "device", "x") is None:
-        raise ConfigError(
-            f"{backend.name} simulates an ideal device (no coupling map, no noise): there is "
-            "nothing to calibrate; calibrate a noisy profile such as aer-noisy"
-        )
-    edges = sorted({tuple(sorted(e)) for e in cmap.get_edges()})
-
-    def err(name: str, qargs: tuple[int, ...]) -> float:
-        props = target[name].get(qargs) if name in target.operation_names else None
-        return float(props.error) if props is not None and props.error is not None else 0.0
-
-    confs = (
-        backend._true_confusions(range(n))
-        if hasattr(backend, "_true_confusions")
-        else (backend.readout_confusions(range(n)))
-    )
-    fields: dict[str, Any] = {
-        "num_qubits": n,
-        "coupling_map": [list(e) for e in edges],
-        "readout_confusion": [np.asarray(m, dtype=float).tolist() for m in confs],
-        "gate_errors": {},
-        "gate_durations": {},
-    }
-    for name in ("sx", "x"):
-        if name in target.operation_names:
-            fields["gate_errors"][name] = [err(name, (q,)) for q in range(n)]
-    g2 = two_qubit_gate(target)
-    if g2 is not None:
-        fields["gate_errors"][g2] = {
-            f"{a}-{b}": err(g2, (a, b) if (a, b) in target[g2] else (b, a)) for a, b in edges
-        }
-    for name, label in (("sx", "sx"), (g2, "cx"), ("measure", "measure")):
-        if name and name in target.operation_names:
-            durs = [p.duration for p in target[name].values() if p is not None and p.duration]
-            if durs:
-                fields["gate_durations"][label] = float(np.median(durs))
-    qp = target.qubit_properties
-    if qp is not None and all(p is not None and p.t1 and p.t2 for p in qp):
-        fields["t1"] = [float(p.t1) for p in qp]
-        fields["t2"] = [float(p.t2) for p in qp]
-    return fields
+    """Where a backend's record goes without ``--out``: ``user_records_dir()/<name>.json``."""
+    return user_records_dir() / f"{backend.name}.json"
 
 
 def _start_record(backend, out: Path, jobs: list[str], fresh: bool, force: bool) -> dict:
@@ -269,8 +255,8 @@ def _start_record(backend, out: Path, jobs: list[str], fresh: bool, force: bool)
                     "replace it, run --job all, or choose another --out"
                 ) from None
     rec = records.new_record(backend)
-    if backend.kind == "quantum":
-        rec.update(_device_fields(backend))
+    if isinstance(backend, QuantumBackend):
+        rec.update(backend.device_truth.record_fields())
         rec["sources"] = {
             "readout_confusion": "reported",
             "gate_errors": "reported",
@@ -333,8 +319,7 @@ def run_calibration(
         backend_name: Profile name or path.
         kind: ``quantum`` or ``neuromorphic``.
         job: A job name, a job TOML path, or ``all``.
-        out: Record path (default: the record the profile names, else
-            ``calibration/records/<name>.json``).
+        out: Record path (default: ``user_records_dir()/<name>.json``; never the package).
         force: Replace an existing record this run cannot extend (stale or corrupt).
         network: Neuromorphic jobs: the :class:`NetworkSpec` to calibrate for (default: from
             ``workload``).
@@ -356,20 +341,10 @@ def run_calibration(
         if progress is not None:
             progress("calibration jobs", 0, len(specs), {"job": specs[0]["name"]})
         for done, s in enumerate(specs, start=1):
-            if s["name"] == "readout":
-                res = readout_job(backend, s["settings"])
-                rec["readout_confusion"] = res["results"]["readout_confusion"]
-                rec["correlated_readout"] = res["results"]["correlated_readout"]
-                rec["sources"]["readout_confusion"] = "measured"
-            elif s["name"] == "gates":
-                res = gates_job(backend, s["settings"])
-                rec["gate_errors"] = res["results"]["gate_errors"]
-                rec["sources"]["gate_errors"] = "measured"
-            elif s["name"] == "mitigation":
-                if hasattr(backend, "apply_calibration"):
-                    # Mitigate with what was measured, as the policy runtime will.
-                    backend.apply_calibration(records.validate_record(dict(rec)))
-                res = mitigation_job(backend, s["settings"])
+            if log:
+                log(f"{backend.name}: running calibration job {s['name']}")
+            if s["name"] in QUANTUM_JOBS:
+                res = _run_quantum_job(backend, s, rec)
             else:
                 if spec_x is None:
                     spec_x = _spec_and_inputs(s["settings"], network, inputs, workload)
@@ -384,10 +359,38 @@ def run_calibration(
                 progress("calibration jobs", done, len(specs), {"job": following})
         records.write_record(path, rec)
     finally:
-        close = getattr(backend, "close", None)
-        if callable(close):
-            close()
+        if isinstance(backend, QuantumBackend):
+            backend.close()
     return path, rec
+
+
+def _run_quantum_job(backend: QuantumBackend, spec: dict[str, Any], rec: dict[str, Any]):
+    """Run one quantum job and merge what it measured into the record."""
+    if spec["name"] == "readout":
+        res = quantum_jobs.readout_job(backend, spec["settings"])
+        measured = res["results"]["qubits"]
+        for q, m in zip(measured, res["results"]["readout_confusion"], strict=True):
+            rec["readout_confusion"][q] = m
+        rec["readout_qubits"] = sorted(set(measured_readout_qubits(rec)) | set(measured))
+        rec["correlated_readout"] = res["results"]["correlated_readout"]
+        rec["sources"]["readout_confusion"] = "measured"
+    elif spec["name"] == "gates":
+        res = quantum_jobs.gates_job(backend, spec["settings"])
+        for name, table in res["results"]["gate_errors"].items():
+            old = rec["gate_errors"].get(name)
+            if isinstance(table, list) and isinstance(old, list):
+                for q, e in zip(res["results"]["qubits"], table, strict=True):
+                    old[q] = e
+            elif isinstance(table, dict) and isinstance(old, dict):
+                old.update(table)
+            else:
+                rec["gate_errors"][name] = table
+        rec["sources"]["gate_errors"] = "measured"
+    else:
+        # Mitigate with what was measured, as the policy runtime will.
+        backend.apply_record(records.validate_record(dict(rec)))
+        res = quantum_jobs.mitigation_job(backend, spec["settings"])
+    return res
 
 
 def _with_factors(backend, rec: dict[str, Any]):

@@ -5,6 +5,12 @@ Target's own instructions, so nothing is optimised away) and runs them through t
 (:meth:`QuantumBackend.run_compiled`, one job per call), so the same code calibrates Aer, a fake
 device in IBM Runtime's local testing mode, or a real device.
 
+Every job measures the **qubits in use** (:func:`qubits_in_use`): the ``qubits`` setting, else
+every qubit of a device of at most :data:`ALL_QUBITS_UP_TO` qubits, else the physical qubits
+the backend's noise-adaptive layout gives a ``width``-qubit line (the planner's 6 by default).
+Circuits stay ISA circuits on the whole device but measure only those qubits: measuring all of
+FakeTorino's 133 made the outcome space 2^133 (Aer asked for 2^64 MB).
+
 * ``readout`` — prepare-and-measure: all-0, all-1 and one circuit per qubit with only that
   qubit in 1. Per qubit, every shot where it was prepared in 0 (resp. 1) is pooled, giving
   ``P(read 1 | 0)`` and ``P(read 0 | 1)`` with binomial standard errors: the tensored confusion
@@ -20,14 +26,17 @@ device in IBM Runtime's local testing mode, or a real device.
   Target's) ``r`` recovers the Target's error. Limitation: coherent errors that cancel over an
   echo are invisible (RB's random Cliffords would twirl them).
 * ``mitigation`` — known-answer circuits (GHZ with a phase: ``<Z..Z> = 1``,
-  ``<X..X> = cos(phi)``; small QAOA circuits with their exact ``<sum Z_i Z_i+1>``) run raw, with
-  readout mitigation, with ZNE and with both, at each shot budget, ``repetitions`` times; per
-  strategy the record keeps bias, variance and RMSE, and recommends the lowest-RMSE strategy
-  for each budget (:func:`recommend`).
+  ``<X..X> = cos(phi)``; small QAOA circuits with their exact ``<sum Z_i Z_i+1>``) run with
+  every strategy of :data:`STRATEGIES` (raw, readout, M3, ZNE, readout+ZNE, M3+ZNE) at each
+  shot budget (the *total* shots of one estimate: ZNE splits it across its scale factors, so
+  strategies compare at equal cost), ``repetitions`` times; per strategy the record keeps
+  bias, variance and RMSE, and recommends the lowest-RMSE strategy for each budget
+  (:func:`~qnm_hw.calibration.recommend.recommend`).
 """
 
 from __future__ import annotations
 
+import importlib.util
 from typing import Any
 
 import numpy as np
@@ -37,24 +46,42 @@ from qiskit.quantum_info import SparsePauliOp, Statevector
 from scipy.optimize import curve_fit
 
 from qnm_hw.core.errors import ConfigError
+from qnm_hw.hardware.mitigation import ZNE, Stack, as_stack
 from qnm_hw.hardware.quantum.ansatz import qaoa_ansatz
-from qnm_hw.hardware.quantum.targets import two_qubit_gate
+from qnm_hw.hardware.quantum.backend import QuantumBackend
+from qnm_hw.hardware.quantum.truth import two_qubit_gate
 
-STRATEGIES: dict[str, tuple[str, ...]] = {
-    "raw": (),
-    "readout": ("readout",),
-    "zne": ("zne",),
-    "readout+zne": ("readout", "zne"),
-}
+#: The strategies the mitigation job compares (names as ``Stack.name``).
+STRATEGIES = ("raw", "readout", "m3", "zne", "readout+zne", "m3+zne")
+#: Devices up to this size are calibrated on every qubit; larger ones on the qubits in use.
+ALL_QUBITS_UP_TO = 16
 
 
-def _edges(target) -> list[tuple[int, int]]:
-    cmap = target.build_coupling_map()
-    if cmap is None:
+def qubits_in_use(backend: QuantumBackend, settings: dict[str, Any]) -> list[int]:
+    """The physical qubits a job measures (module docstring)."""
+    n = backend.truth.num_qubits
+    given = settings.get("qubits")
+    if given is not None:
+        qubits = [int(q) for q in given]
+        if not qubits or len(set(qubits)) != len(qubits) or any(not 0 <= q < n for q in qubits):
+            raise ConfigError(f"qubits {given} must be distinct qubit indices in 0..{n - 1}")
+        return qubits
+    if n <= ALL_QUBITS_UP_TO:
+        return list(range(n))
+    width = int(settings.get("width", 6))
+    line = QuantumCircuit(width)
+    for i in range(width - 1):
+        line.cx(i, i + 1)
+    return sorted(backend.compile(line).measured_qubits)
+
+
+def _edges(backend: QuantumBackend, qubits: list[int]) -> list[tuple[int, int]]:
+    if backend.truth.ideal or backend.target.build_coupling_map() is None:
         raise ConfigError(
             "the device has no coupling map (an ideal simulator): nothing to calibrate"
         )
-    return sorted({tuple(sorted(e)) for e in cmap.get_edges()})
+    inside = set(qubits)
+    return [e for e in backend.truth.edges() if e[0] in inside and e[1] in inside]
 
 
 def _run(backend, circuits: list[QuantumCircuit], shots: int) -> list[np.ndarray]:
@@ -73,37 +100,44 @@ def _measure_circuit(n: int, qubits: list[int], prepared: list[int]) -> QuantumC
 
 
 # ----------------------------------------------------------------------------------- readout
-def readout_job(backend, settings: dict[str, Any]) -> dict[str, Any]:
+def readout_job(backend: QuantumBackend, settings: dict[str, Any]) -> dict[str, Any]:
     """Tensored (and optionally correlated) readout confusion matrices; see module docstring."""
-    target = backend.target
-    n = target.num_qubits
-    qubits = list(range(n))
+    n = backend.target.num_qubits
+    qubits = qubits_in_use(backend, settings)
+    k = len(qubits)
     shots = int(settings["shots"])
-    preps = [[0] * n, [1] * n] + [[int(i == q) for i in range(n)] for q in qubits]
+    preps = [[0] * k, [1] * k] + [[int(i == j) for i in range(k)] for j in range(k)]
     counts = _run(backend, [_measure_circuit(n, qubits, p) for p in preps], shots)
-    outcomes = np.arange(2**n)
-    n0, r0, n1, r1 = (np.zeros(n) for _ in range(4))
+    outcomes = np.arange(2**k)
+    n0, r0, n1, r1 = (np.zeros(k) for _ in range(4))
     raw = []
     for prep, c in zip(preps, counts, strict=True):
-        raw.append({"prepared": prep, "counts": {int(k): int(c[k]) for k in np.flatnonzero(c)}})
-        ones = np.array([c[(outcomes >> i) & 1 == 1].sum() for i in range(n)], dtype=float)
+        raw.append({"prepared": prep, "counts": {int(o): int(c[o]) for o in np.flatnonzero(c)}})
+        ones = np.array([c[(outcomes >> i) & 1 == 1].sum() for i in range(k)], dtype=float)
         p = np.array(prep, dtype=bool)
         n0 += np.where(~p, shots, 0)
         r0 += np.where(~p, ones, 0)
         n1 += np.where(p, shots, 0)
         r1 += np.where(p, shots - ones, 0)
-    a, b = r0 / n0, r1 / n1  # P(read 1 | 0), P(read 0 | 1)
-    conf = [[[1 - a[q], b[q]], [a[q], 1 - b[q]]] for q in qubits]
+    a, b = r0 / n0, r1 / n1  # P(read 1 | 0), P(read 0 | 1), per qubit in ``qubits`` order
     results: dict[str, Any] = {
-        "readout_confusion": conf,
+        "qubits": qubits,
+        "readout_confusion": [[[1 - a[i], b[i]], [a[i], 1 - b[i]]] for i in range(k)],
         "p1_given_0": a.tolist(),
         "p0_given_1": b.tolist(),
         "stderr_p1_given_0": np.sqrt(a * (1 - a) / n0).tolist(),
         "stderr_p0_given_1": np.sqrt(b * (1 - b) / n1).tolist(),
         "shots_prepared_0": n0.tolist(),
         "shots_prepared_1": n1.tolist(),
+        "correlated_readout": _correlated(backend, settings, shots),
     }
-    correlated = []
+    return {"settings": {"shots": shots, **settings}, "raw": raw, "results": results}
+
+
+def _correlated(backend: QuantumBackend, settings: dict[str, Any], shots: int) -> list[dict]:
+    """Full ``2^k x 2^k`` confusion matrices of the ``correlated_qubits`` sets (k <= 6)."""
+    n = backend.target.num_qubits
+    out = []
     for group in settings.get("correlated_qubits", []):
         group = [int(q) for q in group]
         if not 1 <= len(group) <= 6 or any(not 0 <= q < n for q in group):
@@ -112,9 +146,8 @@ def readout_job(backend, settings: dict[str, Any]) -> dict[str, Any]:
         states = [[(j >> i) & 1 for i in range(k)] for j in range(2**k)]
         cc = _run(backend, [_measure_circuit(n, group, s) for s in states], shots)
         matrix = np.stack([c / shots for c in cc], axis=1)  # column j = prepared state j
-        correlated.append({"qubits": group, "matrix": matrix.tolist(), "shots": shots})
-    results["correlated_readout"] = correlated
-    return {"settings": {"shots": shots, **settings}, "raw": raw, "results": results}
+        out.append({"qubits": group, "matrix": matrix.tolist(), "shots": shots})
+    return out
 
 
 # ------------------------------------------------------------------------------------- gates
@@ -143,10 +176,11 @@ def fit_decay(lengths: np.ndarray, p: np.ndarray, d: int) -> dict[str, float]:
     }
 
 
-def gates_job(backend, settings: dict[str, Any]) -> dict[str, Any]:
+def gates_job(backend: QuantumBackend, settings: dict[str, Any]) -> dict[str, Any]:
     """Per-qubit ``sx`` and per-edge two-qubit gate errors by echo decay; see module docstring."""
     target = backend.target
     n = target.num_qubits
+    qubits = qubits_in_use(backend, settings)
     shots = int(settings["shots"])
     l1 = np.array(settings["single_qubit_lengths"], dtype=int)
     l2 = np.array(settings["two_qubit_lengths"], dtype=int)
@@ -158,9 +192,9 @@ def gates_job(backend, settings: dict[str, Any]) -> dict[str, Any]:
     if "sx" not in target.operation_names:
         raise ConfigError("gates job: the device has no 'sx' gate to characterise")
     gate2 = two_qubit_gate(target)
-    edges = _edges(target)
+    edges = _edges(backend, qubits)
     circuits, index = [], []
-    for q in range(n):
+    for q in qubits:
         for m in l1:
             qc = QuantumCircuit(n, 1)
             for _ in range(int(m)):
@@ -185,7 +219,7 @@ def gates_job(backend, settings: dict[str, Any]) -> dict[str, Any]:
     for (kind, key, _m), c in zip(index, counts, strict=True):
         survival.setdefault((kind, key), []).append(float(c[0] / shots))
     sx_err, sx_se, raw_q = [], [], {}
-    for q in range(n):
+    for q in qubits:
         p = np.array(survival[("q", q)])
         fit = fit_decay(l1.astype(float), p, 2)
         sx_err.append(fit["error"])
@@ -207,6 +241,7 @@ def gates_job(backend, settings: dict[str, Any]) -> dict[str, Any]:
         "settings": {**settings, "two_qubit_gate": gate2},
         "raw": {"single_qubit_survival": raw_q, "two_qubit_survival": raw_e},
         "results": {
+            "qubits": qubits,
             "gate_errors": gate_errors,
             "stderr": {"sx": sx_se, gate2 or "two_qubit": e_se},
             "estimator": "echo decay A lambda^m + B, r = (d-1)(1-lambda)/d",
@@ -273,69 +308,77 @@ def known_answer_circuits(settings: dict[str, Any]) -> list[dict[str, Any]]:
     return out
 
 
-def mitigation_job(backend, settings: dict[str, Any]) -> dict[str, Any]:
-    """Error and variance of each strategy per shot budget; the recommendation for each."""
+def job_strategies(settings: dict[str, Any]) -> dict[str, Stack]:
+    """The stacks the mitigation job compares (M3 ones only where mthree is installed)."""
+    zne = ZNE.from_settings(dict(settings.get("zne", {})))
+    out = {}
+    for name in settings.get("strategies", STRATEGIES):
+        if name not in STRATEGIES:
+            raise ConfigError(f"mitigation job: unknown strategy {name!r}; known: {STRATEGIES}")
+        if "m3" in name and importlib.util.find_spec("mthree") is None:
+            continue  # the optional extra is not installed: the record says which ran
+        parts = [zne if t == "zne" else t for t in name.split("+") if t != "raw"]
+        out[name] = Stack(*(p if isinstance(p, ZNE) else as_stack(p) for p in parts))
+    return out
+
+
+def _strategy_errors(
+    backend: QuantumBackend, stack: Stack, cases: list[dict[str, Any]], shots: int, reps: int
+) -> tuple[list[np.ndarray], list[float], list[list[float]]]:
+    """Per case: the ``reps`` estimates' errors, the mean analytic variance, the estimates."""
+    errs, analytic, values = [], [], []
+    for case in cases:
+        vals = np.tile(np.asarray(case["values"], dtype=float), (reps, 1))
+        res = stack.execute(backend, case["circuit"], case["observable"], vals, shots=shots)
+        errs.append(np.asarray(res.value, dtype=float) - case["exact"])
+        analytic.append(float(np.mean(res.variance)))
+        values.append(np.asarray(res.value, dtype=float).tolist())
+    return errs, analytic, values
+
+
+def _summary(errs: list[np.ndarray], analytic: list[float]) -> dict[str, float]:
+    return {
+        "rmse": float(np.sqrt(np.mean([np.mean(e**2) for e in errs]))),
+        "bias": float(np.mean([abs(np.mean(e)) for e in errs])),
+        "variance": float(np.mean([np.var(e, ddof=1) if len(e) > 1 else 0.0 for e in errs])),
+        "analytic_variance": float(np.mean(analytic)),
+    }
+
+
+def mitigation_job(backend: QuantumBackend, settings: dict[str, Any]) -> dict[str, Any]:
+    """RMSE, bias and variance of each strategy per shot budget; the recommendation for each."""
     reps = int(settings.get("repetitions", 8))
     budgets = [int(s) for s in settings.get("shot_budgets") or [backend.default_shots]]
     cases = known_answer_circuits(settings)
-    opts = backend.options
+    stacks = job_strategies(settings)
     budget_rows, raw = [], []
     for shots in budgets:
-        est: dict[str, list[np.ndarray]] = {k: [] for k in STRATEGIES}
-        analytic: dict[str, list[float]] = {k: [] for k in STRATEGIES}
-        exact = []
-        for case in cases:
-            values = np.tile(np.asarray(case["values"], dtype=float), (reps, 1))
-            a = backend.expectation_result(
-                case["circuit"], case["observable"], values, shots=shots, mitigation=("zne",)
-            )
-            b = backend.expectation_result(
-                case["circuit"],
-                case["observable"],
-                values,
-                shots=shots,
-                mitigation=("readout", "zne"),
-            )
-            got = {
-                "raw": (a.raw, a.raw_variance),
-                "zne": (a.value, a.variance),
-                "readout": (b.stages["readout"], b.stage_variances["readout"]),
-                "readout+zne": (b.value, b.variance),
-            }
-            for k, (v, var) in got.items():
-                est[k].append(np.asarray(v, dtype=float))
-                analytic[k].append(float(np.mean(var)))
-            exact.append(case["exact"])
-            raw.append(
+        strategies = {}
+        for name, stack in stacks.items():
+            errs, analytic, values = _strategy_errors(backend, stack, cases, shots, reps)
+            strategies[name] = _summary(errs, analytic)
+            raw += [
                 {
                     "shots": shots,
-                    "case": case["name"],
-                    "exact": case["exact"],
-                    **{k: np.asarray(v, dtype=float).tolist() for k, (v, _) in got.items()},
+                    "strategy": name,
+                    "case": c["name"],
+                    "exact": c["exact"],
+                    "values": v,
                 }
-            )
-        strategies = {}
-        for k in STRATEGIES:
-            errs = [e - x for e, x in zip(est[k], exact, strict=True)]
-            strategies[k] = {
-                "rmse": float(np.sqrt(np.mean([np.mean(e**2) for e in errs]))),
-                "bias": float(np.mean([abs(np.mean(e)) for e in errs])),
-                "variance": float(
-                    np.mean([np.var(e, ddof=1) if len(e) > 1 else 0.0 for e in errs])
-                ),
-                "analytic_variance": float(np.mean(analytic[k])),
-            }
-        best = min(STRATEGIES, key=lambda k: (strategies[k]["rmse"], len(STRATEGIES[k])))
+                for c, v in zip(cases, values, strict=True)
+            ]
+        best = min(strategies, key=lambda k: (strategies[k]["rmse"], len(stacks[k].names)))
         budget_rows.append(
-            {"shots": shots, "strategies": strategies, "recommended": list(STRATEGIES[best])}
+            {"shots": shots, "strategies": strategies, "recommended": list(stacks[best].names)}
         )
+    zne = ZNE.from_settings(dict(settings.get("zne", {})))
     return {
         "settings": {
             **settings,
             "shot_budgets": budgets,
-            "zne_scale_factors": list(opts.zne_scale_factors),
-            "zne_order": int(opts.zne_order),
-            "zne_fold": opts.zne_fold,
+            "repetitions": reps,
+            "zne": zne.settings(),
+            "strategies": list(stacks),
             "cases": [{"name": c["name"], "exact": c["exact"]} for c in cases],
         },
         "raw": raw,

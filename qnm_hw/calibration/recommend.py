@@ -1,69 +1,89 @@
-"""The mitigation strategy a calibration record recommends for a shot budget."""
+"""The mitigation stack a calibration record recommends for a shot budget (``auto``).
+
+The record's ``mitigation`` job measured the RMSE of every strategy at each shot budget; the
+budget nearest the caller's (in log scale) answers, with the lowest-RMSE strategy whose
+techniques can run here (M3 needs the optional mthree). A record with measured readout
+confusions but no mitigation job (``--job readout`` only, e.g. on a real device, where the
+mitigation job's repetitions cost real shots) recommends readout mitigation: on every budget
+the shipped aer-noisy job measured, readout beats raw (README, "Calibration jobs").
+"""
 
 from __future__ import annotations
 
+import importlib.util
 import math
 from pathlib import Path
 from typing import Any
 
-from qnm_hw.core.errors import ConfigError
+from qnm_hw.core.errors import ConfigError, ValidationError
+from qnm_hw.hardware.mitigation import TECHNIQUES, ZNE, Readout, Stack, Technique
+from qnm_hw.hardware.quantum import QuantumBackend
+from qnm_hw.hardware.quantum.truth import measured_readout_qubits
 from qnm_hw.hardware.records import read_record, validate_record
 
 
-def _record_of(record_or_backend: Any) -> tuple[dict[str, Any], Any]:
-    if isinstance(record_or_backend, dict):
-        return validate_record(record_or_backend), None
-    if isinstance(record_or_backend, str | Path):
-        return read_record(record_or_backend), None
-    rec = getattr(record_or_backend, "calibration_record", None)
-    name = getattr(record_or_backend, "name", type(record_or_backend).__name__)
+def _record_of(source: dict | str | Path | QuantumBackend) -> dict[str, Any]:
+    if isinstance(source, dict):
+        return validate_record(source)
+    if isinstance(source, str | Path):
+        return read_record(source)
+    rec = source.record
     if rec is None:
         raise ConfigError(
-            f'mitigation = "auto" needs a calibration record, and backend {name!r} has none: '
-            f'set `calibration = "<record>.json"` in its profile after running `qnm-hw '
-            f"calibrate --quantum {name} --job mitigation`, or set mitigation explicitly"
+            f'mitigation = "auto" needs a calibration record, and backend {source.name!r} has '
+            f"none: run `qnm-hw calibrate --quantum {source.name} --job readout --out R.json` "
+            "(and --job mitigation) and pass --calibration R.json, or set mitigation explicitly"
         )
-    return rec, record_or_backend
+    return rec
 
 
-def recommend(record_or_backend: Any, shots: int) -> tuple[str, ...]:
-    """The recommended mitigation (``()``, ``("readout",)``, ``("zne",)`` or both) for ``shots``.
+def _runnable(name: str) -> bool:
+    return "m3" not in name.split("+") or importlib.util.find_spec("mthree") is not None
+
+
+def _stack(names: list[str], zne_settings: dict[str, Any], backend: str) -> Stack:
+    try:
+        parts: list[Technique] = [
+            ZNE.from_settings(zne_settings) if n == "zne" else TECHNIQUES[n]() for n in names
+        ]
+    except (ValidationError, TypeError) as err:
+        raise ConfigError(
+            f"the mitigation job of {backend!r} records ZNE settings this build cannot use "
+            f"({err}); re-run `qnm-hw calibrate --quantum {backend} --job mitigation`"
+        ) from None
+    return Stack(*parts)
+
+
+def recommend(source: dict | str | Path | QuantumBackend, shots: int) -> Stack:
+    """The recommended mitigation stack for ``shots`` (module docstring).
 
     Args:
-        record_or_backend: A record dict, a record path, or a quantum backend holding one
-            (``backend.calibration_record``, set from its profile's ``calibration`` option);
-            an ideal simulator (Aer with ``device = "none"``) needs none and gets ``()``.
-        shots: The shot budget per circuit; the record's nearest budget (in log scale) answers.
+        source: A record dict, a record path, or a quantum backend (its applied record, from
+            its profile's ``calibration`` or ``--calibration``); an ideal simulator needs
+            none and gets the empty stack.
+        shots: The shot budget of one estimate.
 
     Raises:
-        ConfigError: no record, or the record has no mitigation job, or (for a backend) the
-            record's ZNE settings differ from the backend's.
+        ConfigError: no record, or a record with neither a mitigation job nor measured
+            readout confusions.
     """
     if isinstance(shots, bool) or not isinstance(shots, int) or shots < 1:
         raise ConfigError(f"shots must be a positive integer, got {shots!r}")
-    if not isinstance(record_or_backend, dict | str | Path) and (
-        getattr(record_or_backend, "device", object()) is None
-    ):
-        return ()  # an ideal simulator: no noise, nothing to mitigate
-    rec, backend = _record_of(record_or_backend)
+    if isinstance(source, QuantumBackend) and source.truth.ideal:
+        return Stack()  # an ideal simulator: no noise, nothing to mitigate
+    rec = _record_of(source)
     job = rec.get("jobs", {}).get("mitigation")
     if job is None:
+        if measured_readout_qubits(rec):
+            return Stack(Readout())
         raise ConfigError(
-            f"calibration record of {rec['backend']!r} has no mitigation job; run `qnm-hw "
-            f"calibrate --quantum {rec['backend']} --job mitigation`"
+            f"calibration record of {rec['backend']!r} has neither a mitigation job nor "
+            f"measured readout; run `qnm-hw calibrate --quantum {rec['backend']} --job "
+            "mitigation` (or --job readout)"
         )
-    if backend is not None:
-        s, o = job["settings"], backend.options
-        mine = (list(o.zne_scale_factors), int(o.zne_order), o.zne_fold)
-        theirs = (s.get("zne_scale_factors"), s.get("zne_order"), s.get("zne_fold"))
-        if [float(x) for x in mine[0]] != [float(x) for x in theirs[0] or []] or mine[1:] != tuple(
-            theirs[1:]
-        ):
-            raise ConfigError(
-                f"the mitigation calibration of {rec['backend']!r} used ZNE settings {theirs} "
-                f"but the backend uses {mine}; re-run `qnm-hw calibrate --quantum "
-                f"{rec['backend']} --job mitigation`"
-            )
     budgets = job["results"]["budgets"]
     best = min(budgets, key=lambda b: abs(math.log(b["shots"]) - math.log(shots)))
-    return tuple(best["recommended"])
+    strategies = {k: v for k, v in best["strategies"].items() if _runnable(k)}
+    name = min(strategies, key=lambda k: (strategies[k]["rmse"], k.count("+"), k != "raw"))
+    names = [] if name == "raw" else name.split("+")
+    return _stack(names, job.get("settings", {}).get("zne", {}), rec["backend"])

@@ -82,6 +82,13 @@ OutOpt = Annotated[
     ),
 ]
 RunDirOpt = Annotated[Path, typer.Option("--run", help="Run directory.")]
+CalibrationOpt = Annotated[
+    Path | None,
+    typer.Option(
+        "--calibration",
+        help="Calibration record (qnm-hw calibrate --out) applied to the quantum backend.",
+    ),
+]
 
 
 def _overrides(
@@ -92,12 +99,15 @@ def _overrides(
     episodes: int | None,
     out: Path | None,
     tensorboard: bool = False,
+    calibration: Path | None = None,
 ) -> dict[str, Any]:
     data: dict[str, Any] = {}
     if tensorboard:
         data.setdefault("train", {})["tensorboard"] = True
     if quantum is not None:
         data.setdefault("quantum", {})["backend"] = quantum
+    if calibration is not None:
+        data.setdefault("quantum", {})["calibration"] = str(calibration.expanduser().resolve())
     if neuro is not None:
         data.setdefault("neuro", {})["backend"] = neuro
     if episodes is not None:
@@ -121,9 +131,10 @@ def resolve_config(  # noqa: ANN201
     episodes,
     out,
     tensorboard=False,  # noqa: ANN001
+    calibration=None,  # noqa: ANN001
 ):
     """Build the validated run config from the shared flags."""
-    data = _overrides(quantum, neuro, algo, seed, episodes, out, tensorboard)
+    data = _overrides(quantum, neuro, algo, seed, episodes, out, tensorboard, calibration)
     return load_config(preset, config, data)
 
 
@@ -276,9 +287,12 @@ def show_config(
     seed: SeedOpt = None,
     episodes: EpisodesOpt = None,
     out: OutOpt = None,
+    calibration: CalibrationOpt = None,
 ) -> None:
     """Print the resolved, validated run config as TOML."""
-    cfg = resolve_config(preset, config, quantum, neuro, algo, seed, episodes, out)
+    cfg = resolve_config(
+        preset, config, quantum, neuro, algo, seed, episodes, out, calibration=calibration
+    )
     typer.echo(cfg.to_toml(), nl=False)
 
 
@@ -312,9 +326,12 @@ def run(
     out: OutOpt = None,
     replace: ReplaceOpt = False,
     tensorboard: TensorBoardOpt = False,
+    calibration: CalibrationOpt = None,
 ) -> None:
     """Train, evaluate and report (the main job; `make demo`)."""
-    cfg = resolve_config(preset, config, quantum, neuro, algo, seed, episodes, out, tensorboard)
+    cfg = resolve_config(
+        preset, config, quantum, neuro, algo, seed, episodes, out, tensorboard, calibration
+    )
     run_dir = _train_with_progress(cfg, replace=replace, report=True)
     _print_summary(run_dir)
 
@@ -331,9 +348,12 @@ def train(
     out: OutOpt = None,
     replace: ReplaceOpt = False,
     tensorboard: TensorBoardOpt = False,
+    calibration: CalibrationOpt = None,
 ) -> None:
     """Train only (no report; `qnm-hw report --run DIR` draws it later)."""
-    cfg = resolve_config(preset, config, quantum, neuro, algo, seed, episodes, out, tensorboard)
+    cfg = resolve_config(
+        preset, config, quantum, neuro, algo, seed, episodes, out, tensorboard, calibration
+    )
     run_dir = _train_with_progress(cfg, replace=replace)
     _print_summary(run_dir)
 
@@ -409,7 +429,10 @@ def calibrate(
     job: Annotated[str, typer.Option("--job", help="Calibration job name, or all.")] = "all",
     out: Annotated[
         Path | None,
-        typer.Option("--out", help="Record file to write (JSON; default: the profile's record)."),
+        typer.Option(
+            "--out",
+            help="Record file (default: $XDG_DATA_HOME/qnm-hw/calibration/NAME.json).",
+        ),
     ] = None,
     force: Annotated[bool, typer.Option("--force", help="Replace a stale record.")] = False,
     bundle: Annotated[
@@ -420,7 +443,8 @@ def calibrate(
     """Run calibration jobs on a backend and write a record.
 
     Quantum jobs: readout, gates, mitigation. Neuromorphic jobs: quantization, timing. The
-    record goes to --out, else to the record the profile names, else calibration/records/.
+    record goes to --out, else to the user data folder (never into the package); apply it to
+    a run with --calibration FILE.
     """
     from qnm_hw.agent.workload import PriorRollouts
     from qnm_hw.calibration import run_calibration
@@ -458,17 +482,39 @@ def calibrate(
     for job_name, entry in rec["jobs"].items():
         table.add_row(job_name, _summarise_job(job_name, entry["results"]))
     _console().print(table)
+    if "mitigation" in rec["jobs"] and (job in ("mitigation", "all") or job.endswith(".toml")):
+        _console().print(_rmse_table(rec["jobs"]["mitigation"]["results"]))
+
+
+def _rmse_table(res: dict[str, Any]) -> Table:
+    """RMSE per shot budget and strategy (the mitigation job's result; README's table)."""
+    budgets = res["budgets"]
+    names = list(budgets[0]["strategies"])
+    table = Table(title="mitigation: RMSE per shot budget (lowest in bold)")
+    table.add_column("shots")
+    for name in names:
+        table.add_column(name)
+    table.add_column("auto")
+    for b in budgets:
+        s = b["strategies"]
+        best = min(names, key=lambda k: s[k]["rmse"])
+        cells = [
+            f"[bold]{s[k]['rmse']:.4f}[/bold]" if k == best else f"{s[k]['rmse']:.4f}"
+            for k in names
+        ]
+        table.add_row(str(b["shots"]), *cells, "+".join(b["recommended"]) or "raw")
+    return table
 
 
 def _summarise_job(name: str, res: dict[str, Any]) -> str:
     if name == "readout":
-        worst = max(range(len(res["p1_given_0"])), key=lambda q: res["p0_given_1"][q])
+        worst = max(range(len(res["p1_given_0"])), key=lambda i: res["p0_given_1"][i])
         n, worst_p = len(res["p1_given_0"]), res["p0_given_1"][worst]
-        return f"{n} qubits; worst P(0|1) {worst_p:.3f} (q{worst})"
+        return f"{n} qubits; worst P(0|1) {worst_p:.3f} (q{res['qubits'][worst]})"
     if name == "gates":
         sx = res["gate_errors"]["sx"]
-        worst = max(range(len(sx)), key=lambda q: sx[q])
-        return f"worst sx error {sx[worst]:.2e} (q{worst})"
+        worst = max(range(len(sx)), key=lambda i: sx[i])
+        return f"worst sx error {sx[worst]:.2e} (q{res['qubits'][worst]})"
     if name == "mitigation":
         return "; ".join(
             f"{b['shots']} shots -> {'+'.join(b['recommended']) or 'none'}" for b in res["budgets"]

@@ -85,8 +85,12 @@ class QuantumConfig(Section):
         shots: Shots per circuit execution.
         lr: Parameter-shift learning rate.
         temporal_penalty: Weight of ||theta_t - theta_{t-1}||^2.
-        mitigation: Techniques applied in order (``readout``, ``zne``), or ``auto`` to use the
-            calibration record's recommendation for this shot budget.
+        mitigation: Techniques stacked (``readout`` or ``m3``, then ``zne``), or ``auto`` to use
+            the calibration record's recommendation for this shot budget.
+        calibration: A calibration record applied to the quantum backend (overrides the
+            profile's ``calibration``; ``--calibration FILE``, made absolute from the working
+            directory). A relative path in a config file is looked up next to the profile,
+            then in the shipped records.
         replan_every: Hold a plan for k steps (temporal abstraction for hybrid latency).
         amplitude_masking: Give infeasible plans zero probability.
         gradient_on: Where the planner's parameter-shift circuits run: ``exact`` (the batched
@@ -101,10 +105,25 @@ class QuantumConfig(Section):
     shots: Annotated[int, Field(ge=1, le=1_000_000)] = 500
     lr: Annotated[float, Field(gt=0.0, le=10.0)] = 0.01
     temporal_penalty: Annotated[float, Field(ge=0.0, le=100.0)] = 0.1
-    mitigation: list[Literal["readout", "zne"]] | Literal["auto"] = Field(default_factory=list)
+    mitigation: list[Literal["readout", "m3", "zne"]] | Literal["auto"] = Field(
+        default_factory=list
+    )
+    calibration: str | None = None
     replan_every: Annotated[int, Field(ge=1, le=1000)] = 5
     amplitude_masking: bool = True
     gradient_on: Literal["exact", "backend"] = "exact"
+
+    @pydantic.field_validator("mitigation")
+    @classmethod
+    def _stackable(cls, value: Any) -> Any:
+        # The stack rule of qnm_hw.hardware.mitigation.Stack (checked here, before a run
+        # starts, without importing the hardware layer): one corrector, at most one ZNE.
+        if value != "auto":
+            if len(set(value)) != len(value):
+                raise ValueError(f"mitigation {value} names a technique twice")
+            if {"readout", "m3"} <= set(value):
+                raise ValueError("mitigation stacks one readout corrector: readout or m3")
+        return value
 
 
 class NeuroConfig(Section):

@@ -123,9 +123,9 @@ def _target_mitigation(base: Any, quantum: str) -> tuple[Any, str | None]:
     if setting != "auto":
         return setting, None
 
-    backend = load_backend(quantum)
+    backend = load_backend(quantum, calibration=base.quantum.calibration)
     try:
-        return "auto", "auto: " + ("+".join(recommend(backend, base.quantum.shots)) or "none")
+        return "auto", "auto: " + recommend(backend, base.quantum.shots).name
     except ConfigError as err:
         return [], f"auto could not be resolved ({err}); ran without mitigation"
     finally:

@@ -49,7 +49,7 @@ RECORD_FORMAT = "qnm-hw-calibration-record"
 RECORD_VERSION = 1
 MAX_RECORD_BYTES = 8 * 1024 * 1024
 MAX_QUBITS = 1024
-MITIGATION_STRATEGIES = ("raw", "readout", "zne", "readout+zne")
+MITIGATION_STRATEGIES = ("raw", "readout", "m3", "zne", "readout+zne", "m3+zne")
 
 #: Profile options that do not change what the hardware does (left out of the fingerprint).
 NON_PHYSICAL_OPTIONS = frozenset(
@@ -68,9 +68,6 @@ NON_PHYSICAL_OPTIONS = frozenset(
         "mode",
         "account_file",
         "optimization_level",
-        "zne_scale_factors",
-        "zne_order",
-        "zne_fold",
     }
 )
 
@@ -96,20 +93,9 @@ def _major_minor(v: str) -> str:
 # ----------------------------------------------------------------------------- fingerprint
 def device_description(backend: Backend) -> dict[str, Any]:
     """The structural description of a backend's hardware that enters its fingerprint."""
-    if backend.kind != "quantum":
-        return {"kind": backend.kind}
-    target = getattr(backend, "device_target", None) or backend.target
-    cmap = target.build_coupling_map()
-    edges = "all-to-all" if cmap is None else sorted({tuple(sorted(e)) for e in cmap.get_edges()})
-    device = getattr(backend, "device", None)
-    name = getattr(getattr(device, "backend", device), "name", None) if device is not None else None
-    return {
-        "kind": "quantum",
-        "device": str(name) if name is not None else "ideal",
-        "num_qubits": int(target.num_qubits or 0),
-        "edges": [list(e) for e in edges] if isinstance(edges, list) else edges,
-        "operations": sorted(target.operation_names),
-    }
+    if backend.kind == "quantum":  # the registry guarantees a QuantumBackend for this kind
+        return backend.device_truth.structure()  # type: ignore[attr-defined]
+    return {"kind": backend.kind}
 
 
 def fingerprint_inputs(backend: Backend) -> dict[str, Any]:
@@ -207,6 +193,12 @@ def _check_quantum(rec: dict[str, Any], where: str) -> None:
         edges.add(tuple(sorted(pair)))
     for q, m in enumerate(_list(rec.get("readout_confusion"), n, where, "readout_confusion")):
         _matrix(m, 2, where, f"readout_confusion[{q}]")
+    if "readout_qubits" in rec:
+        qs = _list(rec["readout_qubits"], None, where, "readout_qubits")
+        if len(set(map(str, qs))) != len(qs) or not all(
+            isinstance(q, int) and not isinstance(q, bool) and 0 <= q < n for q in qs
+        ):
+            raise _fail(where, f"readout_qubits must be distinct qubit indices in 0..{n - 1}")
     for name, table in _dict(rec.get("gate_errors", {}), where, "gate_errors").items():
         if isinstance(table, list):
             for q, e in enumerate(_list(table, n, where, f"gate_errors.{name}")):
@@ -250,12 +242,13 @@ def _check_mitigation(job: dict[str, Any], where: str) -> None:
     budgets = _list(results.get("budgets"), None, where, "mitigation budgets")
     if not budgets:
         raise _fail(where, "the mitigation job has no shot budgets")
+    _dict(_dict(job.get("settings", {}), where, "settings").get("zne", {}), where, "zne")
     for b in budgets:
         b = _dict(b, where, "a mitigation budget")
         _num(b.get("shots"), where, "budget shots", 1, 1e9)
         rec = _list(b.get("recommended"), None, where, "recommended")
-        if any(t not in ("readout", "zne") for t in rec) or rec != sorted(set(rec), key=rec.index):
-            raise _fail(where, f"recommended {rec!r} must list distinct 'readout' / 'zne'")
+        if "+".join(rec or ["raw"]) not in MITIGATION_STRATEGIES:
+            raise _fail(where, f"recommended {rec!r} is not one of {MITIGATION_STRATEGIES}")
         for name, s in _dict(b.get("strategies"), where, "strategies").items():
             if name not in MITIGATION_STRATEGIES:
                 raise _fail(where, f"unknown mitigation strategy {name!r}")

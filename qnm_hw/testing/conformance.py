@@ -8,7 +8,10 @@ As Nengo runs one test suite on every simulator and PettingZoo ships ``parallel_
 
 Quantum: Qiskit bit order (qubit 0 rightmost), batch shapes, counts that sum to the shots,
 known-answer distributions (exact backends to 1e-9, sampled ones within 5 sigma on ideal
-simulators and by the dominant outcome on noisy ones), and validation before any compute.
+simulators and by the dominant outcome on noisy ones), validation before any compute, and the
+hardware truth (:func:`check_hardware_truth`): one object with a Target, confusions and a
+fingerprint; applying a calibration record changes the Target's errors and the confusions of
+the qubits it measured and clears the compile cache; an ideal simulator refuses a record.
 Neuromorphic: decision shapes and types, argmax decoding, agreement with the torch-lif
 reference (spike counts equal on exact simulators, argmax agreement above a floor on
 discretised ones), the inhibitory guard silencing an unsafe action, and weight updates.
@@ -35,11 +38,13 @@ from qiskit.circuit import Parameter
 from qnm_hw.agent.guard import default_guard
 from qnm_hw.algorithms.base import Algorithm, EnvSpec, Transition, load_algorithm
 from qnm_hw.core.config import RunConfig, load_config
-from qnm_hw.core.errors import ValidationError
+from qnm_hw.core.errors import ConfigError, ValidationError
 from qnm_hw.env.config import TINY_KWARGS
 from qnm_hw.env.layout import ACTIONS, OBS_DIM, OBS_LAYOUT
 from qnm_hw.hardware import neuromorphic, quantum
 from qnm_hw.hardware.neuromorphic import NetworkSpec
+from qnm_hw.hardware.quantum.truth import HardwareTruth, two_qubit_gate
+from qnm_hw.hardware.records import new_record, validate_record
 from qnm_hw.runs.directory import RunDirectory
 from qnm_hw.runs.driver import env_spec, make_env, run_episode
 
@@ -61,7 +66,8 @@ def check_quantum_backend(backend, *, shots: int = 2000, noisy: bool | None = No
     """
     b = _q_backend(backend)
     if noisy is None:
-        noisy = getattr(b.options, "device", "none") not in (None, "none")
+        noisy = not b.truth.ideal
+    check_hardware_truth(b)
     # Bit order: X on qubit 0 of 3 reads "001".
     qc = QuantumCircuit(3)
     qc.x(0)
@@ -105,6 +111,60 @@ def check_quantum_backend(backend, *, shots: int = 2000, noisy: bool | None = No
         except ValidationError:
             continue
         raise AssertionError(f"bad input accepted: values {bad_values.shape}, shots {bad_shots}")
+
+
+def _test_record(b, qubit: int, edge: tuple[int, int] | None) -> dict:
+    """A valid record for ``b`` that measured one qubit's readout and one edge's gate error."""
+    rec = new_record(b)
+    rec.update(b.device_truth.record_fields())
+    rec["readout_confusion"][qubit] = [[0.83, 0.21], [0.17, 0.79]]
+    rec["readout_qubits"] = [qubit]
+    gate = two_qubit_gate(b.device_truth.target)
+    if edge is not None and gate is not None:
+        rec["gate_errors"][gate][f"{edge[0]}-{edge[1]}"] = 0.123
+    rec["sources"] = {"readout_confusion": "measured", "gate_errors": "measured"}
+    return validate_record(rec)
+
+
+def check_hardware_truth(b) -> None:
+    """The hardware-truth checks of :func:`check_quantum_backend` (see module docstring)."""
+    truth = b.truth
+    assert isinstance(truth, HardwareTruth), "backend.truth must be a HardwareTruth"
+    assert b.target is truth.target, "backend.target is the truth's Target"
+    assert len(truth.fingerprint) == 64, "the truth has a SHA-256 fingerprint"
+    conf = np.asarray(truth.confusions)
+    assert conf.shape == (truth.num_qubits, 2, 2), "one 2x2 confusion per physical qubit"
+    np.testing.assert_allclose(conf.sum(axis=1), 1.0, atol=1e-6)
+    qc = QuantumCircuit(2)
+    qc.h(0)
+    qc.cx(0, 1)
+    before = b.compile(qc)
+    if truth.ideal:
+        try:
+            b.apply_record({"num_qubits": truth.num_qubits})
+        except ConfigError:
+            return
+        raise AssertionError("an ideal simulator must refuse a calibration record")
+    had, had_source = b.record, b.truth.provenance.get("record", "")
+    q = before.measured_qubits[0]
+    edge = tuple(sorted(before.layout[:2])) if two_qubit_gate(truth.target) else None
+    if edge is not None and edge not in truth.edges():
+        edge = truth.edges()[0]
+    rec = _test_record(b, q, edge)
+    b.apply_record(rec, "(conformance)")
+    try:
+        assert b.record is rec and b.truth.provenance["readout_confusion"] == "measured"
+        np.testing.assert_allclose(b.readout_confusions([q])[0], [[0.83, 0.21], [0.17, 0.79]])
+        assert abs(b.target["measure"][(q,)].error - 0.19) < 1e-9, "Target readout error"
+        if edge is not None:
+            gate = two_qubit_gate(b.target)
+            assert abs(b.target[gate][edge].error - 0.123) < 1e-9, "Target edge error"
+        assert b.compile(qc) is not before, "applying a record must clear the compile cache"
+        assert b.device_truth.error("measure", (q,)) != 0.19, "the device truth is unchanged"
+    finally:
+        b.clear_record()
+        if had is not None:
+            b.apply_record(had, had_source)
 
 
 def check_neuromorphic_backend(

@@ -31,6 +31,7 @@ from qnm_hw.core.registry import Availability
 from qnm_hw.hardware import neuromorphic, quantum
 from qnm_hw.hardware.neuromorphic.backend import NeuromorphicBackend, NeuromorphicOptions, Runner
 from qnm_hw.hardware.quantum.backend import QuantumBackend, QuantumOptions
+from qnm_hw.hardware.quantum.truth import HardwareTruth
 
 Rate = pydantic.confloat(ge=0.0, le=1.0)
 
@@ -89,9 +90,9 @@ class FaultyQuantumBackend(QuantumBackend):
         """Available when the inner backend is."""
         return registry.availability(registry.load_profile(options.inner))
 
-    @property
-    def target(self):  # noqa: D102 - the inner backend's
-        return self.inner.target
+    def _device_truth(self) -> HardwareTruth:
+        """The inner backend's truth (with its own record, if its profile names one)."""
+        return self.inner.truth
 
     def _inject(self, result: list[np.ndarray]) -> list[np.ndarray]:
         kind = self.faults.draw()
@@ -108,10 +109,6 @@ class FaultyQuantumBackend(QuantumBackend):
 
     def _run_probabilities(self, items: Sequence) -> list[np.ndarray]:
         return self._inject(self.inner._run_probabilities(items))
-
-    def readout_confusions(self, qubits: Sequence[int]) -> list[np.ndarray]:
-        """The inner backend's confusion matrices."""
-        return self.inner.readout_confusions(qubits)
 
     def rng_state(self) -> dict:
         """The inner backend's seed stream and the fault stream."""

@@ -12,7 +12,7 @@ from qnm_hw.core.errors import ConfigError
 from qnm_hw.hardware.mitigation import ReadoutMitigator
 from qnm_hw.hardware.quantum import load_backend
 from qnm_hw.hardware.quantum.devices import BAD_EDGE, BAD_QUBIT, default_device
-from qnm_hw.hardware.quantum.targets import calibrated_target
+from qnm_hw.hardware.quantum.truth import calibrated_target
 from qnm_hw.hardware.records import load_record, shipped_records_dir
 from tests.calibration.conftest import write_job, write_profile
 
@@ -129,27 +129,29 @@ def test_mitigation_job_measures_strategies_and_recommend_reads_it(tmp_path):
     assert set(rec["jobs"]) == {"readout", "mitigation"}  # merged into the same record
     budget = rec["jobs"]["mitigation"]["results"]["budgets"][0]
     s = budget["strategies"]
-    assert set(s) == {"raw", "readout", "zne", "readout+zne"}
-    # Readout error dominates this device's bias, and ZNE's extrapolation multiplies variance.
+    assert set(s) == {"raw", "readout", "m3", "zne", "readout+zne", "m3+zne"}
+    # Readout error dominates this device's bias, and ZNE's extrapolation multiplies variance
+    # (at the same total budget: its shots are split across the scale factors).
     assert s["readout"]["bias"] < s["raw"]["bias"]
-    assert s["zne"]["analytic_variance"] > 5 * s["raw"]["analytic_variance"]
-    best = min(s, key=lambda k: s[k]["rmse"])
+    assert s["zne"]["analytic_variance"] > 2 * s["raw"]["analytic_variance"]
+    best = min(s, key=lambda k: (s[k]["rmse"], k.count("+")))
     assert "+".join(budget["recommended"]) == ("" if best == "raw" else best)
-    assert recommend(rec, 300) == tuple(budget["recommended"])
-    assert recommend(str(out), 10_000) == tuple(budget["recommended"])  # nearest budget
+    assert recommend(rec, 300).name == best
+    assert recommend(str(out), 10_000).name == best  # nearest budget
 
 
 def test_shipped_aer_noisy_record_is_fresh_and_used():
     be = load_backend("aer-noisy")
-    rec = be.calibration_record
+    rec = be.record
     assert rec is not None and rec["backend"] == "aer-noisy"
     assert set(rec["jobs"]) == {"readout", "gates", "mitigation"}
     # Mitigation uses the measured confusions; the simulated noise stays the device's.
     measured = np.array(rec["readout_confusion"][BAD_QUBIT])
     assert np.allclose(be.readout_confusions([BAD_QUBIT])[0], measured)
-    assert not np.allclose(measured, be.device.confusions[BAD_QUBIT])
-    assert recommend(be, 500) in ((), ("readout",), ("zne",), ("readout", "zne"))
-    assert recommend(load_backend("aer-statevector"), 500) == ()
+    assert not np.allclose(measured, be.device_truth.confusions[BAD_QUBIT])
+    assert be.truth.provenance["readout_confusion"] == "measured"
+    assert recommend(be, 500).name in ("raw", "readout", "m3", "zne", "readout+zne", "m3+zne")
+    assert recommend(load_backend("aer-statevector"), 500).names == ()
     assert BAD_QUBIT not in be.compile(_line()).layout[:6]
 
 
@@ -176,7 +178,7 @@ def test_a_profile_that_changed_is_refused_its_record_unless_forced(tmp_path):
         seed=9,
         calibration="aer-noisy.json",  # non-physical options may differ
     )
-    assert load_backend(ok).calibration_record is not None
+    assert load_backend(ok).record is not None
     forced = write_profile(
         tmp_path,
         "aer-noisy-3",
@@ -187,11 +189,14 @@ def test_a_profile_that_changed_is_refused_its_record_unless_forced(tmp_path):
         calibration="aer-noisy.json",
         accept_stale_calibration=True,
     )
-    assert load_backend(forced).calibration_record is not None
+    assert load_backend(forced).record is not None
 
 
 def test_recommend_without_a_mitigation_record_says_what_to_run(tmp_path):
     rec = json.loads((shipped_records_dir() / "aer-noisy.json").read_text())
     del rec["jobs"]["mitigation"]
+    # Measured readout but no mitigation job: readout (it beats raw at every measured budget).
+    assert recommend(rec, 500).names == ("readout",)
+    rec["sources"]["readout_confusion"] = "reported"
     with pytest.raises(ConfigError, match="--job mitigation"):
         recommend(rec, 500)

@@ -4,8 +4,13 @@
 bit, ``M_q[i, j] = P(read i | prepared j)``), applied factor by factor without ever forming the
 ``2^m x 2^m`` matrix, then projected back to the probability simplex (the Euclidean projection:
 the closest valid distribution, which is what Smolin, Gambetta and Smith's maximum-likelihood
-correction computes). For many qubits the M3 method (mthree) scales better; at 6 qubits the
-tensored inverse is exact and costs microseconds.
+correction computes). For many qubits the M3 method (:mod:`.m3`, mthree) scales better; at 6
+qubits the tensored inverse is exact and costs microseconds.
+
+:class:`Readout` is the technique object (:mod:`.technique`): its correction for a circuit is a
+:class:`ReadoutMitigator` on the confusions the backend's hardware truth holds for the measured
+physical qubits (a calibration record's measured ones once applied). Measured: an independent
+mthree calibration on the same aer-noisy GHZ-6 counts gives ``<Z^6>`` within 0.015 of ours.
 """
 
 from __future__ import annotations
@@ -16,9 +21,10 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from qnm_hw.core.errors import ValidationError
+from qnm_hw.hardware.mitigation.technique import Corrector
 
 if TYPE_CHECKING:
-    from qnm_hw.hardware.quantum.backend import CompiledCircuit, QuantumBackend
+    from qnm_hw.hardware.quantum.backend import QuantumBackend
 
 
 def project_to_simplex(v: np.ndarray) -> np.ndarray:
@@ -86,13 +92,6 @@ class ReadoutMitigator:
                 f"calibration record has no readout_confusion for qubits {list(qubits)} ({err})"
             ) from None
 
-    @classmethod
-    def from_backend(cls, backend: QuantumBackend, compiled: CompiledCircuit) -> ReadoutMitigator:
-        """From the backend's noise source, for the physical qubits ``compiled`` measures."""
-        if any(q < 0 for q in compiled.measured_qubits):
-            raise ValidationError("every classical bit must be measured for readout mitigation")
-        return cls(backend.readout_confusions(compiled.measured_qubits))
-
     @property
     def num_bits(self) -> int:
         """Measured bits this mitigator corrects."""
@@ -124,3 +123,17 @@ class ReadoutMitigator:
         """``c' = M^{-T} c``, so that ``c . (M^{-1} p) = c' . p`` (used for the variance)."""
         inv_t = [m.T for m in self.inverses]
         return _apply_tensored(inv_t, np.asarray(diag, dtype=np.float64)[None, :])[0]
+
+
+class Readout(Corrector):
+    """Tensored readout mitigation with the backend's (calibrated) confusion matrices."""
+
+    name = "readout"
+
+    def correction(
+        self, backend: QuantumBackend, measured_qubits: Sequence[int]
+    ) -> ReadoutMitigator:
+        """A :class:`ReadoutMitigator` for the measured physical qubits."""
+        if any(q < 0 for q in measured_qubits):
+            raise ValidationError("every classical bit must be measured for readout mitigation")
+        return ReadoutMitigator(backend.readout_confusions(measured_qubits))

@@ -27,17 +27,15 @@ import pydantic
 from qiskit import QuantumCircuit
 from qiskit.circuit import Gate
 from qiskit.quantum_info import Kraus
-from qiskit.transpiler import Target
 from qiskit_aer import AerSimulator
 from qiskit_aer.noise import NoiseModel, QuantumError, ReadoutError
 from qiskit_aer.noise.device import basic_device_gate_errors
 
-from qnm_hw.core.errors import ConfigError, ValidationError
+from qnm_hw.core.errors import ValidationError
 from qnm_hw.core.registry import Availability
 from qnm_hw.hardware.quantum.backend import QuantumBackend, QuantumOptions
 from qnm_hw.hardware.quantum.devices import Device, resolve_device
-from qnm_hw.hardware.quantum.targets import calibrated_target
-from qnm_hw.hardware.records import load_record, resolve_record_path
+from qnm_hw.hardware.quantum.truth import HardwareTruth
 
 
 class AerOptions(QuantumOptions):
@@ -54,17 +52,15 @@ class AerOptions(QuantumOptions):
             Aer's own measurement sampling, at a fraction of the cost. ``aer``: let Aer sample
             the shots (always used for circuits with mid-circuit measurements).
         runtime_parameter_bind: Let Aer bind parameter arrays in C++ (same results, faster).
-        calibration: A calibration record (``qnm-hw calibrate``) whose measurements this
-            backend *uses*: its readout confusions for readout mitigation and its gate errors
-            for noise-adaptive compilation (the simulated noise stays the ``device``'s). A
-            relative path is looked up next to the profile, then in the shipped records.
-        accept_stale_calibration: Use the record even if it was measured on another
-            fingerprint or library version (otherwise refused).
         fusion_threshold: Aer's gate-fusion threshold in qubits (None: Aer's default, 14 for
             statevector and 7 for density matrices, i.e. no fusion for the 6-qubit planner).
             Fusing the noisy gates into 2-qubit superoperators before the run halves the
             density-matrix time of the planner's circuits (measured: 160 -> 87 ms for 10
             parameter sets); the probabilities change by round-off only (max 5e-17).
+
+    A calibration record (the base option ``calibration``) changes what this backend *uses*
+    (readout confusions for mitigation, gate errors for the noise-adaptive layout); the
+    simulated noise stays the ``device``'s.
     """
 
     method: Literal["statevector", "density_matrix", "automatic"] = "statevector"
@@ -72,8 +68,6 @@ class AerOptions(QuantumOptions):
     max_parallel_threads: int = pydantic.Field(0, ge=0)
     sampling: Literal["multinomial", "aer"] = "multinomial"
     runtime_parameter_bind: bool = True
-    calibration: str | None = None
-    accept_stale_calibration: bool = False
     fusion_threshold: int | None = pydantic.Field(None, ge=1)
 
 
@@ -151,48 +145,24 @@ class AerBackend(QuantumBackend):
         if self.device is None:
             self.noise_model = None
             self.simulator = AerSimulator(**sim_opts)
-            self._target = self.simulator.target
+            self._sim_target = self.simulator.target
         else:
             self.noise_model = noise_model_from_device(self.device)
             nm = self.noise_model
             self.simulator = AerSimulator(noise_model=nm, **sim_opts)
-            self._target = self.device.target
+            self._sim_target = self.device.target
         self._prob_variants: dict[int, tuple[QuantumCircuit, QuantumCircuit | None]] = {}
-        #: The device's own Target (the calibrated one replaces ``target`` for compiling).
-        self.device_target = self._target
-        self.calibration_record: dict | None = None
-        if options.calibration:
-            if self.device is None:
-                raise ConfigError(
-                    f"{profile.name}: a calibration record needs a device (set device); the "
-                    "ideal simulator has nothing to calibrate"
-                )
-            path = resolve_record_path(options.calibration, profile.source)
-            self.apply_calibration(load_record(path, self, force=options.accept_stale_calibration))
 
-    def apply_calibration(self, record: dict) -> None:
-        """Use a (validated) calibration record from now on: mitigation and compile Target."""
-        self.calibration_record = record
-        self._target = calibrated_target(self.device_target, record)
-        self._compiled.clear()
-        self._pm = None
-
-    @property
-    def target(self) -> Target:
-        """The Target circuits compile onto: the device's, with calibrated errors if any."""
-        return self._target
-
-    def readout_confusions(self, qubits: Sequence[int]) -> list[np.ndarray]:
-        """Confusions for mitigation: the calibration record's if measured, else the device's."""
-        rec = self.calibration_record
-        if rec is not None and rec.get("sources", {}).get("readout_confusion") == "measured":
-            return [np.array(rec["readout_confusion"][q], dtype=np.float64) for q in qubits]
-        return self._true_confusions(qubits)
-
-    def _true_confusions(self, qubits: Sequence[int]) -> list[np.ndarray]:
-        """The simulated readout noise (identity for the ideal simulator)."""
+    def _device_truth(self) -> HardwareTruth:
+        """The device's Target and confusions; the ideal simulator's Target, noiseless."""
         if self.device is None:
-            return [np.eye(2) for _ in qubits]
+            return HardwareTruth.reported(self._sim_target, None, "ideal", ideal=True)
+        name = str(self.device.backend.name)
+        return HardwareTruth.reported(self._sim_target, self.device.confusions, name, ideal=False)
+
+    def _simulated_confusions(self, qubits: Sequence[int]) -> list[np.ndarray]:
+        """The readout noise the simulator applies (the device's, whatever record is used)."""
+        assert self.device is not None
         return [np.array(self.device.confusions[q]) for q in qubits]
 
     # -- execution ------------------------------------------------------------------------
@@ -309,6 +279,6 @@ class AerBackend(QuantumBackend):
                         measured[circ.find_bit(inst.clbits[0]).index] = circ.find_bit(
                             inst.qubits[0]
                         ).index
-                probs = _apply_confusion(probs, self._true_confusions(measured))
+                probs = _apply_confusion(probs, self._simulated_confusions(measured))
             out.append(probs)
         return out

@@ -1,6 +1,10 @@
 """The quantum backend seam: one Target, one compile step, batched Primitives-V2-style execution.
 
-A :class:`QuantumBackend` holds its hardware truth in a Qiskit ``Target`` and exposes:
+A :class:`QuantumBackend` holds its hardware truth in one :class:`~.truth.HardwareTruth`
+(Target with per-qubit and per-edge errors, readout confusions, provenance, fingerprint):
+:attr:`~QuantumBackend.truth`, :attr:`~QuantumBackend.device_truth` (as the device reports it),
+:meth:`~QuantumBackend.apply_record` (a calibration record's measurements; clears the compile
+cache). Calibration jobs, recommendation and mitigation use only this base API. It exposes:
 
 * :meth:`~QuantumBackend.compile`: noise-adaptive transpilation
   (``generate_preset_pass_manager(optimization_level, target=...)``: VF2Layout / VF2PostLayout
@@ -11,12 +15,14 @@ A :class:`QuantumBackend` holds its hardware truth in a Qiskit ``Target`` and ex
 * :meth:`~QuantumBackend.run_pubs`: Sampler PUBs ``(circuit, values [batch, P], shots)``, all
   executed as one job; :meth:`sample`, :meth:`sample_counts` and :meth:`probabilities` are
   one-PUB forms of it.
-* :meth:`~QuantumBackend.expectation` / :meth:`expectation_result`: expectation values of a
-  ``SparsePauliOp`` or a diagonal cost vector with stackable mitigation
-  (``mitigation=("readout", "zne")``, see :mod:`qnm_hw.hardware.mitigation`).
+* expectation values (of a ``SparsePauliOp`` or a diagonal cost vector) and mitigated outcome
+  distributions are the mitigation techniques' verbs with the backend as executor:
+  ``Readout().execute(backend, circuit, observable, values, shots=...)``, ``Stack().execute``
+  for none (:mod:`qnm_hw.hardware.mitigation`); techniques build on this module, not the
+  reverse (the backend's old ``expectation_result`` made the two import each other).
 
-Implementations provide ``target`` and ``_run_counts`` (and ``_run_probabilities`` when exact
-probabilities exist). Every public method validates its inputs (:mod:`.preprocess`) before any
+Implementations provide ``_device_truth`` and ``_run_counts`` (and ``_run_probabilities`` when
+exact probabilities exist). Every public method validates its inputs (:mod:`.preprocess`) before any
 compile or run.
 """
 
@@ -25,30 +31,24 @@ from __future__ import annotations
 import abc
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, ClassVar, Literal
+from typing import Any, ClassVar
 
 import numpy as np
 import pydantic
 from qiskit import QuantumCircuit
 from qiskit.circuit import ParameterExpression
-from qiskit.quantum_info import SparsePauliOp
 from qiskit.transpiler import Target, generate_preset_pass_manager
 
 from qnm_hw.core.errors import ValidationError
 from qnm_hw.core.registry import Backend, BackendOptions
-from qnm_hw.hardware.mitigation.stack import estimate_expectation
 from qnm_hw.hardware.quantum.preprocess import (
     Task,
     check_circuit,
-    check_mitigation,
-    check_observable,
     check_shots,
     check_task,
     coerce_pubs,
 )
-
-if TYPE_CHECKING:
-    from qnm_hw.hardware.mitigation.stack import ExpectationResult
+from qnm_hw.hardware.quantum.truth import HardwareTruth
 
 
 class QuantumOptions(BackendOptions):
@@ -59,28 +59,20 @@ class QuantumOptions(BackendOptions):
         seed: Seed of the backend's random stream (shot sampling, transpiler, folding); each
             call draws a fresh seed from it, so runs are reproducible and calls differ.
         optimization_level: Preset pass-manager level for :meth:`QuantumBackend.compile`.
-        zne_scale_factors: Noise scale factors of ZNE.
-        zne_order: Order of the polynomial fitted to the scaled values (extrapolated to 0).
-        zne_fold: mitiq folding method: ``gates_at_random`` (seeded) or ``global``.
+        calibration: A calibration record (``qnm-hw calibrate``) applied to this backend's
+            hardware truth when it is loaded: its measured readout confusions drive readout
+            mitigation, its measured gate errors the noise-adaptive layout, its mitigation job
+            ``mitigation = "auto"``. A relative path is looked up next to the profile, then in
+            the shipped records. The run flag ``--calibration FILE`` overrides it.
+        accept_stale_calibration: Use the record even if it was measured on another
+            fingerprint or library version (otherwise refused).
     """
 
     shots: int = pydantic.Field(500, gt=0)
     seed: int | None = 1234
     optimization_level: int = pydantic.Field(3, ge=0, le=3)
-    zne_scale_factors: tuple[float, ...] = (1.0, 2.0, 3.0)
-    zne_order: int = pydantic.Field(2, ge=1)
-    zne_fold: Literal["gates_at_random", "global"] = "gates_at_random"
-
-    @pydantic.model_validator(mode="after")
-    def _check_zne(self) -> QuantumOptions:
-        s = self.zne_scale_factors
-        if len(s) < 2 or any(f < 1.0 for f in s) or len(set(s)) != len(s):
-            raise ValueError("zne_scale_factors must be >= 2 distinct values, each >= 1")
-        if self.zne_order >= len(s):
-            raise ValueError(
-                f"zne_order {self.zne_order} needs more than {self.zne_order} scale factors"
-            )
-        return self
+    calibration: str | None = None
+    accept_stale_calibration: bool = False
 
 
 @dataclass(frozen=True)
@@ -151,13 +143,14 @@ class QuantumBackend(Backend):
         self._compiled: dict[int, CompiledCircuit] = {}
         self._pm = None
         self._rng = np.random.default_rng(options.seed)
+        self._device: HardwareTruth | None = None
+        self._truth: HardwareTruth | None = None
 
     # -- what implementations provide -------------------------------------------------------
 
-    @property
     @abc.abstractmethod
-    def target(self) -> Target:
-        """The Target: qubits, coupling, per-gate and readout errors, durations."""
+    def _device_truth(self) -> HardwareTruth:
+        """The hardware truth as the device reports it (called once, then cached)."""
 
     @abc.abstractmethod
     def _run_counts(
@@ -178,19 +171,49 @@ class QuantumBackend(Backend):
             "sample()/sample_counts(), or the aer-statevector backend for exact probabilities"
         )
 
-    def readout_confusions(self, qubits: Sequence[int]) -> list[np.ndarray]:
-        """Per physical qubit, the 2x2 confusion ``M[i, j] = P(read i | prepared j)``.
+    # -- hardware truth (one object; see qnm_hw.hardware.quantum.truth) -----------------
 
-        The default reads the Target's symmetric ``measure`` error; implementations with a
-        richer noise source (a calibration record, an asymmetric noise model) override it.
+    @property
+    def device_truth(self) -> HardwareTruth:
+        """The hardware truth as the device reports it, before any calibration record."""
+        if self._device is None:
+            self._device = self._device_truth()
+        return self._device
+
+    @property
+    def truth(self) -> HardwareTruth:
+        """The hardware truth in use: the device's, or the applied record's measurements."""
+        return self._truth if self._truth is not None else self.device_truth
+
+    @property
+    def target(self) -> Target:
+        """The Target circuits compile onto (with the applied record's errors, if any)."""
+        return self.truth.target
+
+    @property
+    def record(self) -> dict[str, Any] | None:
+        """The applied calibration record (None: the device as it reports itself)."""
+        return self.truth.record
+
+    def apply_record(self, record: dict[str, Any], source: str = "(in memory)") -> None:
+        """Use a validated calibration record from now on (Target errors, confusions).
+
+        Clears the compile cache: layouts chosen on the old errors are chosen again.
         """
-        out = []
-        has_measure = "measure" in self.target.operation_names
-        for q in qubits:
-            props = self.target["measure"].get((q,)) if has_measure else None
-            e = float(props.error) if props is not None and props.error is not None else 0.0
-            out.append(np.array([[1 - e, e], [e, 1 - e]]))
-        return out
+        self._set_truth(self.device_truth.with_record(record, source))
+
+    def clear_record(self) -> None:
+        """Go back to the device's reported truth (the compile cache is cleared)."""
+        self._set_truth(None)
+
+    def _set_truth(self, truth: HardwareTruth | None) -> None:
+        self._truth = truth
+        self._compiled.clear()
+        self._pm = None
+
+    def readout_confusions(self, qubits: Sequence[int]) -> list[np.ndarray]:
+        """Per physical qubit, the 2x2 confusion ``M[i, j] = P(read i | prepared j)``."""
+        return self.truth.confusions_for(qubits)
 
     def close(self) -> None:
         """Release sessions or connections (a no-op for simulators)."""
@@ -316,58 +339,3 @@ class QuantumBackend(Backend):
         if not self.exact:
             self._run_probabilities([])  # raises the backend's explanation
         return self._execute([task])[0]
-
-    # -- expectation values ---------------------------------------------------------------
-
-    def expectation_result(
-        self,
-        circuit: QuantumCircuit,
-        observable: SparsePauliOp | np.ndarray,
-        parameter_values: object = None,
-        *,
-        shots: int | None = None,
-        mitigation: Sequence[str] = (),
-    ) -> ExpectationResult:
-        """Expectation values with raw and mitigated values, cost and variance.
-
-        Args:
-            circuit: Circuit without mid-circuit measurements (final ones are stripped).
-            observable: ``SparsePauliOp`` on the circuit's qubits, or a diagonal ``[2^n]``.
-            parameter_values: ``[batch, P]``, ``[P]`` or None.
-            shots: Shots per circuit execution (default: the profile's ``shots``).
-            mitigation: Any of ``"readout"``, ``"zne"``; they stack.
-
-        Returns:
-            An :class:`~qnm_hw.hardware.mitigation.stack.ExpectationResult` (arrays over the batch).
-        """
-        qc = check_circuit(circuit, self.target.num_qubits)
-        task = check_task(
-            qc,
-            parameter_values,
-            self.default_shots if shots is None else shots,
-            self.target.num_qubits,
-        )
-        obs = check_observable(observable, qc.num_qubits)
-        names = check_mitigation(mitigation)
-        return estimate_expectation(self, task, obs, names)
-
-    def expectation(
-        self,
-        circuit: QuantumCircuit,
-        observable: SparsePauliOp | np.ndarray,
-        parameter_values: object = None,
-        *,
-        shots: int | None = None,
-        mitigation: Sequence[str] = (),
-    ) -> float | np.ndarray:
-        """The (mitigated) expectation value: a float for one parameter set, else ``[batch]``.
-
-        Use :meth:`expectation_result` for raw values, variances and the shots spent.
-        """
-        res = self.expectation_result(
-            circuit, observable, parameter_values, shots=shots, mitigation=mitigation
-        )
-        vals = np.asarray(parameter_values) if parameter_values is not None else None
-        if vals is None or vals.ndim == 1:
-            return float(res.value[0])
-        return res.value

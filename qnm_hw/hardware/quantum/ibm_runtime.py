@@ -30,12 +30,12 @@ from typing import Any, ClassVar, Literal
 
 import numpy as np
 from qiskit import QuantumCircuit
-from qiskit.transpiler import Target
 
 from qnm_hw.core.atomic import write_atomic
 from qnm_hw.core.errors import BackendUnavailable, ConfigError
 from qnm_hw.core.registry import Availability
 from qnm_hw.hardware.quantum.backend import QuantumBackend, QuantumOptions
+from qnm_hw.hardware.quantum.truth import HardwareTruth
 
 INSTALL_HINT = "pip install 'qnm-hw[ibm]'"
 ACCOUNT_HINT = (
@@ -191,10 +191,9 @@ class IBMRuntimeBackend(QuantumBackend):
             ) from None
         return service, device
 
-    @property
-    def target(self) -> Target:
-        """The device's Target, as the runtime reports it."""
-        return self.device.target
+    def _device_truth(self) -> HardwareTruth:
+        """The device's Target as the runtime reports it; confusions from its measure errors."""
+        return HardwareTruth.reported(self.device.target, None, str(self.device.name), ideal=False)
 
     # -- modes and journal ----------------------------------------------------------------
 

@@ -18,8 +18,6 @@ from qiskit.quantum_info import SparsePauliOp
 
 from qnm_hw.core.errors import ValidationError
 
-MITIGATIONS = ("readout", "zne")
-
 
 @dataclass(frozen=True)
 class Task:
@@ -136,25 +134,6 @@ def coerce_pubs(pubs: Sequence[object], default_shots: int | None, max_qubits: i
         shots = pub[2] if len(pub) > 2 and pub[2] is not None else default_shots
         tasks.append(check_task(circuit, values, shots, max_qubits))
     return tasks
-
-
-def check_mitigation(mitigation: object) -> tuple[str, ...]:
-    """A tuple of known, distinct mitigation names (a single string is accepted)."""
-    if isinstance(mitigation, str):
-        mitigation = (mitigation,)
-    try:
-        names = tuple(mitigation)  # type: ignore[arg-type]
-    except TypeError:
-        raise ValidationError(f"mitigation must be a tuple of names from {MITIGATIONS}") from None
-    for name in names:
-        if name not in MITIGATIONS:
-            raise ValidationError(
-                f"unknown mitigation {name!r}; choose from {list(MITIGATIONS)} "
-                "(they stack: ('readout', 'zne'))"
-            )
-    if len(set(names)) != len(names):
-        raise ValidationError(f"mitigation {names} names a technique twice")
-    return names
 
 
 def check_observable(observable: object, num_qubits: int) -> SparsePauliOp | np.ndarray:

@@ -4,6 +4,8 @@ from qiskit import QuantumCircuit
 from qiskit.circuit import Parameter
 from qiskit.quantum_info import SparsePauliOp
 
+from qnm_hw.hardware.mitigation import Stack
+
 
 def bell():
     qc = QuantumCircuit(2)
@@ -14,7 +16,7 @@ def bell():
 
 def test_pauli_observables_in_several_bases(sv_backend):
     obs = SparsePauliOp.from_list([("XX", 1.0), ("YY", 2.0), ("ZZ", 0.5), ("IZ", 3.0)])
-    res = sv_backend.expectation_result(bell(), obs, shots=2000)
+    res = Stack().execute(sv_backend, bell(), obs, shots=2000)
     # Bell state: <XX> = 1, <YY> = -1, <ZZ> = 1 exactly (every shot agrees); <IZ> = 0 +- noise.
     assert res.value[0] == pytest.approx(1 - 2 + 0.5, abs=3 * 3 / np.sqrt(2000))
     assert res.circuits == 3  # qubit-wise commuting groups: XX | YY | ZZ+IZ
@@ -27,20 +29,21 @@ def test_batched_expectation_and_float_form(sv_backend):
     qc = QuantumCircuit(1)
     qc.ry(t, 0)
     vals = np.array([[0.0], [np.pi]])
-    res = sv_backend.expectation_result(qc, SparsePauliOp("Z"), vals, shots=100)
+    res = Stack().execute(sv_backend, qc, SparsePauliOp("Z"), vals, shots=100)
     np.testing.assert_allclose(res.value, [1.0, -1.0])
     assert res.circuits == 2 and res.shots == 200
-    assert sv_backend.expectation(qc, SparsePauliOp("Z"), [0.0], shots=100) == 1.0
-    assert isinstance(sv_backend.expectation(qc, np.array([0.0, 1.0]), [np.pi], shots=10), float)
-    assert float(sv_backend.expectation_result(qc, SparsePauliOp("Z"), [0.0], shots=5)) == 1.0
+    assert float(Stack().execute(sv_backend, qc, SparsePauliOp("Z"), [0.0], shots=100)) == 1.0
+    assert Stack().execute(sv_backend, qc, np.array([0.0, 1.0]), [np.pi], shots=10).value == 1.0
+    with pytest.raises(TypeError, match="batched"):
+        float(res)
 
 
 def test_final_measurements_are_stripped_mid_circuit_refused(sv_backend):
     qc = bell()
     qc.measure_all()
-    assert sv_backend.expectation(qc, SparsePauliOp("ZZ"), shots=100) == 1.0
+    assert float(Stack().execute(sv_backend, qc, SparsePauliOp("ZZ"), shots=100)) == 1.0
     mid = QuantumCircuit(1, 1)
     mid.measure(0, 0)
     mid.x(0)
     with pytest.raises(ValueError, match="mid-circuit"):
-        sv_backend.expectation(mid, SparsePauliOp("Z"), shots=10)
+        Stack().execute(sv_backend, mid, SparsePauliOp("Z"), shots=10)

@@ -5,6 +5,7 @@ from qiskit.circuit import Parameter
 from qiskit.quantum_info import SparsePauliOp
 
 from qnm_hw.core.errors import ConfigError, ValidationError
+from qnm_hw.hardware.mitigation import Stack, as_stack
 from qnm_hw.hardware.quantum import QuantumBackend, load_backend
 from qnm_hw.hardware.quantum.aer import AerBackend, noise_model_from_device
 from qnm_hw.hardware.quantum.ansatz import qaoa_ansatz
@@ -192,10 +193,10 @@ def ry_circuit():
         (lambda b: b.sample(ry_circuit(), [0.1, 0.2], shots=2.5), "positive"),
         (lambda b: b.sample(QuantumCircuit(b.target.num_qubits + 1)), "qubits"),
         (lambda b: b.sample("not a circuit"), "QuantumCircuit"),
-        (lambda b: b.expectation(ry_circuit(), SparsePauliOp("ZZZ"), [0, 0]), "unknown"),
-        (lambda b: b.expectation(ry_circuit(), np.ones(3), [0, 0]), "length"),
+        (lambda b: Stack().execute(b, ry_circuit(), SparsePauliOp("ZZZ"), [0, 0]), "unknown"),
+        (lambda b: Stack().execute(b, ry_circuit(), np.ones(3), [0, 0]), "length"),
         (
-            lambda b: b.expectation(ry_circuit(), SparsePauliOp("ZZ"), [0, 0], mitigation=("pec",)),
+            lambda b: as_stack(("pec",)).execute(b, ry_circuit(), SparsePauliOp("ZZ"), [0, 0]),
             "unknown mitigation",
         ),
         (lambda b: b.run_pubs([]), "no PUBs"),

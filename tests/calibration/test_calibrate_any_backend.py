@@ -1,0 +1,116 @@
+"""Records go where the user says, and every quantum backend takes one (IBM local mode too)."""
+
+import json
+import subprocess
+
+import numpy as np
+import pytest
+from tests.calibrate.conftest import write_job, write_profile
+
+from qnm_hw.calibration import recommend, run_calibration
+from qnm_hw.calibration.jobs import user_records_dir
+from qnm_hw.calibration.quantum_jobs import qubits_in_use
+from qnm_hw.hardware.quantum import load_backend
+from qnm_hw.hardware.records import load_record
+from tests.conftest import ROOT
+
+
+def _git_status() -> str:
+    return subprocess.run(
+        ["git", "status", "--porcelain", "--untracked-files=all"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
+
+
+def test_calibrate_without_out_writes_the_user_data_folder_not_the_package(
+    cli, tmp_path, monkeypatch
+):
+    job = write_job(tmp_path, "readout", shots=300)
+    before = _git_status()
+    xdg = tmp_path / "xdg"
+    r = cli(
+        "calibrate", "--quantum", "aer-noisy", "--job", str(job), env={"XDG_DATA_HOME": str(xdg)}
+    )
+    assert r.code == 0, r.stderr
+    assert _git_status() == before  # nothing in the package (or the repo) changed
+    rec = json.loads((xdg / "qnm-hw" / "calibration" / "aer-noisy.json").read_text())
+    assert rec["sources"]["readout_confusion"] == "measured" and "readout" in rec["jobs"]
+    monkeypatch.setenv("XDG_DATA_HOME", str(xdg))
+    assert user_records_dir() == xdg / "qnm-hw" / "calibration"
+
+
+def test_ibm_local_mode_is_calibrated_and_auto_resolves_on_its_record(tmp_path):
+    prof = write_profile(
+        tmp_path,
+        "ibm-manila",
+        "quantum",
+        "ibm-runtime",
+        local_fake_backend="FakeManilaV2",
+        mode="job",
+        seed=4,
+    )
+    # Without a record, auto cannot resolve on IBM Runtime; the message says what to run.
+    with pytest.raises(Exception, match="calibrate --quantum ibm-manila --job readout"):
+        recommend(load_backend(prof), 500)
+    job = write_job(tmp_path, "readout", shots=3000)
+    out = tmp_path / "manila.json"
+    path, rec = run_calibration(str(prof), "quantum", str(job), out)
+    assert path == out and rec["implementation"] == "ibm-runtime"
+    assert rec["readout_qubits"] == [0, 1, 2, 3, 4]
+    be = load_backend(prof, calibration=out)
+    assert be.truth.provenance["readout_confusion"] == "measured"
+    np.testing.assert_allclose(be.readout_confusions([3])[0], rec["readout_confusion"][3])
+    assert recommend(be, 500).names == ("readout",)
+    # The record is this backend's: a record of another device is refused.
+    other = write_profile(
+        tmp_path, "ibm-lima", "quantum", "ibm-runtime", local_fake_backend="FakeLimaV2"
+    )
+    with pytest.raises(Exception, match="stale"):
+        load_record(out, load_backend(other))
+
+
+def test_large_devices_are_calibrated_on_the_qubits_in_use(tmp_path):
+    prof = write_profile(
+        tmp_path, "aer-torino", "quantum", "aer", method="density_matrix", device="FakeTorino"
+    )
+    be = load_backend(prof)
+    qubits = qubits_in_use(be, {})
+    assert len(qubits) == 6 and all(0 <= q < 133 for q in qubits)
+    line = be.compile(__import__("qiskit").QuantumCircuit(6))
+    assert len(line.measured_qubits) == 6
+    assert qubits_in_use(be, {"qubits": [5, 9]}) == [5, 9]
+
+
+@pytest.mark.slow
+def test_ibm_local_mode_on_faketorino_end_to_end(cli, tmp_path):
+    """The issue's done-means: readout record on FakeTorino, then a run with auto on it."""
+    prof = write_profile(
+        tmp_path,
+        "ibm-torino",
+        "quantum",
+        "ibm-runtime",
+        local_fake_backend="FakeTorino",
+        mode="job",
+        seed=3,
+    )
+    job = write_job(tmp_path, "readout", shots=1000)
+    out = tmp_path / "torino.json"
+    r = cli("calibrate", "--quantum", str(prof), "--job", str(job), "--out", str(out))
+    assert r.code == 0, r.stderr
+    rec = json.loads(out.read_text())
+    assert len(rec["readout_qubits"]) == 6 and rec["num_qubits"] == 133
+    cfg = tmp_path / "run.toml"
+    cfg.write_text(
+        'algo = "hybrid"\nseed = 0\n[env]\nsize = [12, 12, 4]\nn_agents = 2\nmax_cycles = 6\n'
+        '[quantum]\nmitigation = "auto"\nreplan_every = 3\nshots = 200\n'
+        '[neuro]\nbackend = "torch-lif"\nn_hidden = 16\nsteps_per_decision = 5\n'
+        "[train]\nepisodes = 1\neval_every = 1\neval_episodes = 1\n"
+    )
+    args = ["train", "--config", str(cfg), "--quantum", str(prof)]
+    r = cli(*args, "--out", str(tmp_path / "no-record"))
+    assert r.code == 2 and "needs a calibration record" in r.stderr
+    r = cli(*args, "--calibration", str(out), "--out", str(tmp_path / "run"))
+    assert r.code == 0, r.stderr
