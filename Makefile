@@ -12,7 +12,7 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install -q --upgrade pip
 	# torch first: the CPU wheel on this disk; letting the resolver pick one pulls gigabytes.
 	$(BIN)/python -m pip install -q torch==2.13.0
-	$(BIN)/python -m pip install -q -e '.[dev,ibm,ray]'
+	$(BIN)/python -m pip install -q -e '.[dev,ibm,ray,m3]'
 	touch $(STAMP)
 
 install: $(STAMP)
