@@ -491,10 +491,10 @@ def _rmse_table(res: dict[str, Any]) -> Table:
     budgets = res["budgets"]
     names = list(budgets[0]["strategies"])
     table = Table(title="mitigation: RMSE per shot budget (lowest in bold)")
-    table.add_column("shots")
+    table.add_column("shots", justify="right")
     for name in names:
-        table.add_column(name)
-    table.add_column("auto")
+        table.add_column(name, justify="right", no_wrap=True, min_width=len(name))
+    table.add_column("auto", no_wrap=True, min_width=11)
     for b in budgets:
         s = b["strategies"]
         best = min(names, key=lambda k: s[k]["rmse"])

@@ -5,13 +5,13 @@ import subprocess
 
 import numpy as np
 import pytest
-from tests.calibrate.conftest import write_job, write_profile
 
 from qnm_hw.calibration import recommend, run_calibration
 from qnm_hw.calibration.jobs import user_records_dir
 from qnm_hw.calibration.quantum_jobs import qubits_in_use
 from qnm_hw.hardware.quantum import load_backend
 from qnm_hw.hardware.records import load_record
+from tests.calibration.conftest import write_job, write_profile
 from tests.conftest import ROOT
 
 
@@ -86,19 +86,10 @@ def test_large_devices_are_calibrated_on_the_qubits_in_use(tmp_path):
 
 @pytest.mark.slow
 def test_ibm_local_mode_on_faketorino_end_to_end(cli, tmp_path):
-    """The issue's done-means: readout record on FakeTorino, then a run with auto on it."""
-    prof = write_profile(
-        tmp_path,
-        "ibm-torino",
-        "quantum",
-        "ibm-runtime",
-        local_fake_backend="FakeTorino",
-        mode="job",
-        seed=3,
-    )
+    """The issue's done-means on the shipped ibm-local profile (FakeTorino, 133 qubits)."""
     job = write_job(tmp_path, "readout", shots=1000)
     out = tmp_path / "torino.json"
-    r = cli("calibrate", "--quantum", str(prof), "--job", str(job), "--out", str(out))
+    r = cli("calibrate", "--quantum", "ibm-local", "--job", str(job), "--out", str(out))
     assert r.code == 0, r.stderr
     rec = json.loads(out.read_text())
     assert len(rec["readout_qubits"]) == 6 and rec["num_qubits"] == 133
@@ -109,7 +100,7 @@ def test_ibm_local_mode_on_faketorino_end_to_end(cli, tmp_path):
         '[neuro]\nbackend = "torch-lif"\nn_hidden = 16\nsteps_per_decision = 5\n'
         "[train]\nepisodes = 1\neval_every = 1\neval_episodes = 1\n"
     )
-    args = ["train", "--config", str(cfg), "--quantum", str(prof)]
+    args = ["train", "--config", str(cfg), "--quantum", "ibm-local"]
     r = cli(*args, "--out", str(tmp_path / "no-record"))
     assert r.code == 2 and "needs a calibration record" in r.stderr
     r = cli(*args, "--calibration", str(out), "--out", str(tmp_path / "run"))
