@@ -7,7 +7,9 @@ A bundle is a folder::
                      shapes, backends it was validated on, port checks
     network.nir      the spiking Q-network as a NIR graph (HDF5; nir_io.write_spec)
     planner.qpy      the planner's parameterised circuit template (QPY)
-    planner.qasm     the same template as OpenQASM 3 (qiskit.qasm3.dumps)
+    planner.qasm     the same template as self-contained OpenQASM 3 (no include: runs verbatim
+                     in Amazon Braket's simulator); the manifest's ``angle_map`` section says,
+                     as data, how an observation binds its inputs (qnm_hw.agent.angle_map)
     planner.json     the planner's parameters per agent and its settings (state_dict, JSON)
     policy.json      the prior and safety settings the policy runs with
 
@@ -31,6 +33,7 @@ from typing import Any
 
 from qiskit import qasm3, qpy
 
+from qnm_hw.agent.angle_map import angle_map_spec
 from qnm_hw.agent.planner import make_planner
 from qnm_hw.agent.plans import N_PLANS, PLAN_FEATURE_DIM
 from qnm_hw.algorithms.base import PortablePolicy, load_algorithm, portable
@@ -139,6 +142,15 @@ def _reference_algorithm(config: Any):
         env.close()
 
 
+def planner_qasm(template: Any) -> str:
+    """Self-contained OpenQASM 3 of the planner: every gate defined from ``U`` and ``ctrl @``.
+
+    ``include "stdgates.inc"`` (qiskit's default) is not resolvable by every consumer (Amazon
+    Braket's simulator refuses it), so the standard gates are written out as definitions.
+    """
+    return qasm3.dumps(template, includes=[], basis_gates=("U",))
+
+
 def policy_settings(config: Any, planner_state: dict[str, Any]) -> dict[str, Any]:
     """The prior and safety settings a policy runs with (``policy.json``)."""
     q, n = config.quantum, config.neuro
@@ -163,8 +175,8 @@ def policy_settings(config: Any, planner_state: dict[str, Any]) -> dict[str, Any
     }
 
 
-def _trained_policy(run_dir: str | Path, config: Any) -> tuple[str, Any, dict, Any]:
-    """The newest verified checkpoint's tag, network, planner state and circuit template."""
+def _trained_policy(run_dir: str | Path, config: Any) -> tuple[str, Any, dict, Any, dict]:
+    """The newest verified checkpoint's tag, network, planner state, template and angle map."""
     if not issubclass(load_algorithm(config.algo), PortablePolicy):
         raise UserError(
             f"{run_dir} trained {config.algo!r}; only a PortablePolicy (spiking network + "
@@ -178,7 +190,9 @@ def _trained_policy(run_dir: str | Path, config: Any) -> tuple[str, Any, dict, A
     try:
         algo.restore(ckpt)
         policy = portable(algo)
-        return tag, policy.policy_spec(), policy.planner.state_dict(), policy.planner.template
+        planner = policy.planner
+        angle_map = angle_map_spec(planner)
+        return tag, policy.policy_spec(), planner.state_dict(), planner.template, angle_map
     finally:
         algo.close()
 
@@ -191,6 +205,7 @@ def _manifest(
     planner_state: dict,
     template: Any,
     files: dict,
+    angle_map: dict,
 ) -> dict[str, Any]:
     pc = planner_state["config"]
     return {
@@ -223,6 +238,7 @@ def _manifest(
             "circuit_parameters": template.num_parameters,
         },
         "files": files,
+        "angle_map": angle_map,
         "validated_on": [
             {
                 "quantum": config.quantum.backend,
@@ -244,7 +260,7 @@ def _write_files(folder: Path, config: Any, spec: Any, planner_state: dict, temp
             qpy.dump(template, fh)
 
     write_atomic(folder / FILES["planner_qpy"], qpy_writer)
-    write_bytes_atomic(folder / FILES["planner_qasm"], qasm3.dumps(template).encode("utf-8"))
+    write_bytes_atomic(folder / FILES["planner_qasm"], planner_qasm(template).encode("utf-8"))
     write_json_atomic(folder / FILES["planner_params"], planner_state)
     write_json_atomic(folder / FILES["policy"], policy_settings(config, planner_state))
     return {
@@ -270,7 +286,7 @@ def export_bundle(run_dir: str | Path, out: str | Path) -> Path:
     if out.exists():
         raise UserError(f"{out} already exists; choose another --out (bundles are never merged)")
     config = load_run_config(run_dir)
-    tag, spec, planner_state, template = _trained_policy(run_dir, config)
+    tag, spec, planner_state, template, angle_map = _trained_policy(run_dir, config)
     out.parent.mkdir(parents=True, exist_ok=True)
     # A killed export leaves its temporary folder (never the bundle): clear those first.
     for stale in out.parent.glob(f".{out.name}.*.tmp"):
@@ -278,7 +294,7 @@ def export_bundle(run_dir: str | Path, out: str | Path) -> Path:
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
     try:
         files = _write_files(tmp, config, spec, planner_state, template)
-        manifest = _manifest(run_dir, config, tag, spec, planner_state, template, files)
+        manifest = _manifest(run_dir, config, tag, spec, planner_state, template, files, angle_map)
         write_json_atomic(tmp / "manifest.json", manifest)
         os.chmod(tmp, 0o755)
         os.rename(tmp, out)
