@@ -1,9 +1,10 @@
-"""Cost of a mitigated expectation value on aer-noisy: readout, ZNE and both against raw.
+"""Cost of a mitigated expectation value on aer-noisy: readout, M3, ZNE, readout+ZNE vs raw.
 
-One agent's QAOA planner circuit with its plan cost as a diagonal observable, 500 shots. The
+One agent's QAOA planner circuit with its plan cost as a diagonal observable, a budget of 500
+shots (ZNE splits it across its scale factors, so every row spends the same shots). The
 peer is the raw (unmitigated) estimate; the ratio is raw time / mitigated time (below 1: the
 mitigation's cost factor). Circuits, shots and the standard error of each come from the
-backend's :class:`~qnm_hw.hardware.mitigation.stack.ExpectationResult`.
+technique's :class:`~qnm_hw.hardware.mitigation.stack.ExpectationResult`.
 """
 
 from __future__ import annotations
@@ -37,7 +38,7 @@ def main() -> None:
 
     t_raw = median_time(lambda: run(()), repeats=7)
     rows = []
-    for mitigation in (("readout",), ("zne",), ("readout", "zne")):
+    for mitigation in (("readout",), ("m3",), ("zne",), ("readout", "zne")):
         res = run(mitigation)
         t = median_time(lambda m=mitigation: run(m), repeats=7)
         rows.append(

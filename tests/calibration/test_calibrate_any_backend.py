@@ -105,3 +105,16 @@ def test_ibm_local_mode_on_faketorino_end_to_end(cli, tmp_path):
     assert r.code == 2 and "needs a calibration record" in r.stderr
     r = cli(*args, "--calibration", str(out), "--out", str(tmp_path / "run"))
     assert r.code == 0, r.stderr
+
+
+def test_calibration_flag_lands_in_the_run_config_as_an_absolute_path(cli, tmp_path):
+    rec = tmp_path / "rec.json"
+    rec.write_text("{}")
+    r = cli("show-config", "--quantum", "ibm-local", "--calibration", "rec.json", cwd=tmp_path)
+    assert r.code == 0, r.stderr
+    assert f'calibration = "{rec.resolve()}"' in r.stdout
+    # A bad record is refused when the backend loads it: one line, exit 2.
+    cfg = tmp_path / "c.toml"
+    cfg.write_text('[quantum]\nbackend = "aer-noisy"\n')
+    r = cli("train", "--config", str(cfg), "--calibration", str(rec), "--out", str(tmp_path / "r"))
+    assert r.code == 2 and "calibration record" in r.stderr

@@ -178,7 +178,9 @@ def test_a_union_setting_says_what_it_accepts_in_one_line(cli, tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text('[quantum]\nmitigation = "none"\n')
     r = cli("show-config", "--config", str(bad))
-    assert_clean_user_error(r, "quantum.mitigation: must be a list of 'readout'/'zne' or 'auto'")
+    assert_clean_user_error(
+        r, "quantum.mitigation: must be a list of 'readout'/'m3'/'zne' or 'auto'"
+    )
     assert "got 'none'" in r.stderr
     # pydantic's per-member wording does not leak.
     assert "valid list" not in r.stderr and "literal[" not in r.stderr.lower()
