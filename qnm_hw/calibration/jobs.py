@@ -341,8 +341,6 @@ def run_calibration(
         if progress is not None:
             progress("calibration jobs", 0, len(specs), {"job": specs[0]["name"]})
         for done, s in enumerate(specs, start=1):
-            if log:
-                log(f"{backend.name}: running calibration job {s['name']}")
             if s["name"] in QUANTUM_JOBS:
                 res = _run_quantum_job(backend, s, rec)
             else:
