@@ -97,7 +97,7 @@ def measure(repeats: int, warmup: int) -> list[dict[str, Any]]:
             ("planner: inputs (prepare)", lambda: algo.planner.prepare(obs), 1.0),
             (
                 "quantum: aer-noisy plans + readout mitigation",
-                lambda: algo.planner.sample(inp, algo.qbackend, 500, mitigate=algo._mitigate),
+                lambda: algo.planner.sample(inp, algo.qbackend, 500, mitigation=algo.mitigation),
                 1.0 / every,
             ),
             ("quantum: exact KL gauge (statevector)", lambda: algo.planner.distribution(inp), 1.0),
