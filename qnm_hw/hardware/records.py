@@ -224,8 +224,11 @@ def _check_quantum(rec: dict[str, Any], where: str) -> None:
         )
         if (
             not 1 <= len(qubits) <= 6
+            # types first: set() of a hostile entry (a dict) would raise, not refuse
+            or not all(
+                isinstance(q, int) and not isinstance(q, bool) and 0 <= q < n for q in qubits
+            )
             or len(set(qubits)) != len(qubits)
-            or not all(isinstance(q, int) and 0 <= q < n for q in qubits)
         ):
             raise _fail(where, "correlated_readout qubits must be 1..6 distinct qubit indices")
         _matrix(c.get("matrix"), 2 ** len(qubits), where, "correlated_readout matrix")

@@ -11,6 +11,11 @@ from tests.conftest import ROOT
 from tests.fuzz_mutations import FUZZ_CASES, mutated
 
 RECORD = json.loads((ROOT / "calibration" / "records" / "aer-noisy.json").read_text())
+# The jobs' raw data (4032 mitigation estimates, every readout count) is kept, not validated:
+# one entry each suffices to mutate, and all of it makes each example's repr exceed
+# hypothesis's 30 kB limit (HypothesisWarning, an error here).
+for _job in ("mitigation", "readout"):
+    RECORD["jobs"][_job]["raw"] = RECORD["jobs"][_job]["raw"][:1]
 
 
 def _finite(obj):
