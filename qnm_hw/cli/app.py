@@ -649,6 +649,48 @@ def evidence(
     _console().print(table)
 
 
+def _comparison_progress(reporter: Reporter) -> tuple[Any, Any, Any]:
+    """``on_plan`` and ``on_result`` callbacks driving one overall bar, and its closer."""
+    overall: list[Any] = []  # the phase context and the phase, once the runs are planned
+    finished = 0
+
+    def planned(tasks: list[Any]) -> None:
+        cm = reporter.phase("comparison", len(tasks), "run")
+        overall.extend((cm, cm.__enter__()))
+
+    def done(o: Any) -> None:
+        nonlocal finished
+        finished += 1
+        if o.error is not None:
+            reporter.line(f"failed {o.task.algo} seed {o.task.seed}: {o.error}")
+            stats = f"last: {o.task.algo} seed {o.task.seed} failed"
+        else:
+            r = o.result
+            stats = f"last: {r['algo']} seed {r['seed']} {r['status']} ({r['wall_s']:.1f} s)"
+        overall[1].update(finished, stats)
+
+    def close() -> None:
+        if overall:
+            overall[0].__exit__(None, None, None)
+
+    return planned, done, close
+
+
+def _print_comparison(result: dict[str, Any], seeds: int, folder: Path, metrics: Any) -> None:
+    """The IQM table of every algorithm and metric (the CIs are in compare.md)."""
+    table = Table(title=f"IQM over {seeds} seeds (95% CIs in {folder / 'compare.md'})")
+    table.add_column("algorithm")
+    for m in metrics:
+        table.add_column(m.key)
+    for algo in result["algos"]:
+        cells = []
+        for m in metrics:
+            s = result["summaries"][m.key][algo]
+            cells.append("n/a" if s is None else f"{s['iqm']:.4g}")
+        table.add_row(algo, *cells)
+    Console(width=max(140, Console().width)).print(table)
+
+
 @app.command()
 def compare(
     algos: Annotated[str, typer.Option("--algos", help="Comma-separated algorithms.")] = (
@@ -691,25 +733,7 @@ def compare(
         raise UserError(f"unknown executor {executor!r}; choose local or ray (or sequential)")
     folder = out if out is not None else Path("runs/compare")
     console = _console()
-    reporter = Reporter()
-    overall: list[Any] = []  # the phase context and the phase, once the runs are planned
-    finished = 0
-
-    def planned(tasks: list[Any]) -> None:
-        cm = reporter.phase("comparison", len(tasks), "run")
-        overall.extend((cm, cm.__enter__()))
-
-    def done(o: Any) -> None:
-        nonlocal finished
-        finished += 1
-        if o.error is not None:
-            reporter.line(f"failed {o.task.algo} seed {o.task.seed}: {o.error}")
-            stats = f"last: {o.task.algo} seed {o.task.seed} failed"
-        else:
-            r = o.result
-            stats = f"last: {r['algo']} seed {r['seed']} {r['status']} ({r['wall_s']:.1f} s)"
-        overall[1].update(finished, stats)
-
+    planned, done, close = _comparison_progress(Reporter())
     try:
         result = run_comparison(
             names,
@@ -726,19 +750,8 @@ def compare(
             ray_address=ray_address,
         )
     finally:
-        if overall:
-            overall[0].__exit__(None, None, None)
-    table = Table(title=f"IQM over {seeds} seeds (95% CIs in {folder / 'compare.md'})")
-    table.add_column("algorithm")
-    for m in METRICS:
-        table.add_column(m.key)
-    for algo in result["algos"]:
-        cells = []
-        for m in METRICS:
-            s = result["summaries"][m.key][algo]
-            cells.append("n/a" if s is None else f"{s['iqm']:.4g}")
-        table.add_row(algo, *cells)
-    Console(width=max(140, Console().width)).print(table)
+        close()
+    _print_comparison(result, seeds, folder, METRICS)
     console.print(f"summary: {folder / 'compare.md'}  figure: {folder / 'compare.png'}")
 
 

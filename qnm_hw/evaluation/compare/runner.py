@@ -186,6 +186,33 @@ def plan_tasks(
 
 
 # -- running ----------------------------------------------------------------------------------
+def _run_all(
+    ex: Any,
+    task_fn: Callable[[RunTask], dict[str, Any]],
+    tasks: list[RunTask],
+    out: str | Path,
+    on_result: Callable[[Outcome], None] | None,
+) -> list[Outcome]:
+    """Every task through the executor, each finished run logged as it ends; raise if any failed."""
+    log = ResultsLog(Path(out) / RESULTS_FILE)
+
+    def finished(o: Outcome) -> None:
+        if o.result is not None:
+            log.append(run_record(o, out))
+        if on_result is not None:
+            on_result(o)
+
+    outcomes = ex.map(task_fn, tasks, finished)
+    failed = [o for o in outcomes if o.error is not None]
+    if failed:
+        names = "; ".join(f"{o.task.algo} seed {o.task.seed}: {o.error}" for o in failed[:5])
+        raise RunsFailed(
+            f"{len(failed)} of {len(tasks)} runs failed ({names}); fix the cause and rerun the "
+            "same command (finished runs are reused, interrupted ones resume)"
+        )
+    return outcomes
+
+
 def run_comparison(
     algos: list[str],
     seeds: int,
@@ -253,22 +280,7 @@ def run_comparison(
         check_compatible(task)
     if on_plan is not None:
         on_plan(tasks)
-    log = ResultsLog(Path(out) / RESULTS_FILE)
-
-    def finished(o: Outcome) -> None:
-        if o.result is not None:
-            log.append(run_record(o, out))
-        if on_result is not None:
-            on_result(o)
-
-    outcomes = ex.map(task_fn, tasks, finished)
-    failed = [o for o in outcomes if o.error is not None]
-    if failed:
-        names = "; ".join(f"{o.task.algo} seed {o.task.seed}: {o.error}" for o in failed[:5])
-        raise RunsFailed(
-            f"{len(failed)} of {len(tasks)} runs failed ({names}); fix the cause and rerun the "
-            "same command (finished runs are reused, interrupted ones resume)"
-        )
+    outcomes = _run_all(ex, task_fn, tasks, out, on_result)
     rows = list(dict.fromkeys([*algos, *REFERENCE_ROWS]))
     reference = "hybrid" if "hybrid" in algos else algos[0]
     runs = [run_record(o, out) for o in outcomes if o.result is not None]
