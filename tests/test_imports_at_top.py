@@ -1,8 +1,8 @@
 """Imports sit at the top of qnm_hw's modules: a function-level import must say why.
 
 Lazy imports hide the real dependency graph (the layer contract of tests/test_layers.py reads
-it); the exceptions are optional or heavy dependencies, each with a comment on its line or the
-line above, and the CLI's per-command imports (explained in qnm_hw/cli/app.py's docstring).
+it); the exceptions are optional or heavy dependencies, each with a comment on its line or just
+above it, and the CLI's per-command imports (explained in qnm_hw/cli/app.py's docstring).
 """
 
 import ast
@@ -28,8 +28,11 @@ def unexplained_lazy_imports(root: Path) -> list[str]:
             for node in ast.walk(fn):
                 if isinstance(node, ast.Import | ast.ImportFrom):
                     own = lines[node.lineno - 1 : node.end_lineno]
-                    above = lines[node.lineno - 2].strip()
-                    said = any("#" in s for s in own) or above.startswith("#")
+                    # The comment may sit on the import or just above it (above a ``try:``).
+                    above = lines[max(0, node.lineno - 3) : node.lineno - 1]
+                    said = any("#" in s for s in own) or any(
+                        s.strip().startswith("#") for s in above
+                    )
                     if not said:
                         name = (
                             node.module if isinstance(node, ast.ImportFrom) else node.names[0].name
