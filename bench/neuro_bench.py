@@ -2,8 +2,9 @@
 
 Cases: Nengo one network (ours) vs 10 separate Nengo simulators (naive); the Loihi emulator with
 inputs as compartment biases (ours) vs nengo-loihi's standard Node input (naive); torch-lif
-batched vs the batched numpy LIF (the practical limit). Also: weight-sync cost (in place vs
-rebuild), build times, and the energy model's per-decision figures.
+batched vs the batched numpy LIF (the practical limit); the Loihi emulator's bit-exact torch twin
+(``loihi-twin``) vs torch-lif (goal: within 2x) and vs the emulator it reproduces. Also:
+weight-sync cost (in place vs rebuild), build times, and the energy model's per-decision figures.
 
 Run: ``.venv/bin/python -m bench.neuro_bench``
 """
@@ -51,6 +52,7 @@ def main() -> None:
     )
     emu_naive, b_emu_naive = _timed_build(lambda: naive_backend.build(spec, N_AGENTS))
     tl, b_torch = _timed_build(lambda: load_backend("torch-lif").build(spec, N_AGENTS))
+    twin, _ = _timed_build(lambda: load_backend("loihi-twin").build(spec, N_AGENTS))
 
     t = {
         "nengo_one": median_time(lambda: nengo_one.decide(x), repeats=15, warmup=2),
@@ -61,7 +63,9 @@ def main() -> None:
         "emu_node": median_time(lambda: emu_naive.decide(x), repeats=5, warmup=1),
         "torch": median_time(lambda: tl.decide(x), repeats=31, warmup=3),
         "numpy": median_time(lambda: numpy_window(spec, x), repeats=31, warmup=3),
+        "twin": median_time(lambda: twin.decide(x), repeats=31, warmup=3),
     }
+    same = np.array_equal(twin.decide(x).spike_counts, emu.decide(x).spike_counts)
     new = spec.replace(w_out=spec.w_out * 1.01).with_guard(spec.guard)
     sync = {
         "nengo_in_place": median_time(lambda: nengo_one.update_weights(new), repeats=9),
@@ -100,6 +104,22 @@ def main() -> None:
             "unit": "ms",
         },
         {
+            "case": "loihi twin (torch) vs torch-lif (goal: ratio >= 0.5, within 2x)",
+            "ours": ms(t["twin"]),
+            "peer": ms(t["torch"]),
+            "peer_name": "torch-lif",
+            "ratio": t["torch"] / t["twin"],
+            "unit": "ms",
+        },
+        {
+            "case": f"loihi twin vs loihi-emu (same spike counts: {same})",
+            "ours": ms(t["twin"]),
+            "peer": ms(t["emu_bias"]),
+            "peer_name": "loihi-emu",
+            "ratio": t["emu_bias"] / t["twin"],
+            "unit": "ms",
+        },
+        {
             "case": "nengo weight sync: in place vs rebuild",
             "ours": ms(sync["nengo_in_place"]),
             "peer": ms(sync["nengo_rebuild"]),
@@ -130,7 +150,7 @@ def main() -> None:
         f"(input on chip: {e_chip * 1e9:.1f} nJ), "
         f"dense CPU {e_dense * 1e9:.1f} nJ (model, see qnm_hw/hardware/neuromorphic/energy.py)"
     )
-    for r in [nengo_one, emu, emu_naive, tl, *nengo_sep]:
+    for r in [nengo_one, emu, emu_naive, tl, twin, *nengo_sep]:
         r.close()
     save_result(
         "neuro",

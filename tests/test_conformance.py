@@ -5,7 +5,12 @@ import pytest
 from qnm_hw.core import registry
 from qnm_hw.testing.conformance import check_neuromorphic_backend, check_quantum_backend
 
-AVAILABLE = [p for p in registry.list_profiles() if registry.availability(p).ok]
+
+def _skip_unavailable(name: str) -> None:
+    """A profile that cannot run here shows as skipped, with its reason, instead of vanishing."""
+    avail = registry.availability(registry.load_profile(name))
+    if not avail.ok:
+        pytest.skip(f"{name}: {avail.reason}")
 
 
 # ibm-local is the ibm-runtime implementation on a 133-qubit fake device (~40 s here): the
@@ -14,11 +19,12 @@ AVAILABLE = [p for p in registry.list_profiles() if registry.availability(p).ok]
     "name",
     [
         pytest.param(p.name, marks=pytest.mark.slow) if p.name == "ibm-local" else p.name
-        for p in AVAILABLE
+        for p in registry.list_profiles()
         if p.kind == "quantum" and p.name != "ibm-runtime"
     ],
 )
 def test_quantum_backend_conforms(name):
+    _skip_unavailable(name)
     check_quantum_backend(name)
 
 
@@ -31,7 +37,9 @@ def test_ibm_runtime_local_mode_conforms(tmp_path):
     check_quantum_backend(str(prof), noisy=True)
 
 
-@pytest.mark.parametrize("name", [p.name for p in AVAILABLE if p.kind == "neuromorphic"])
+@pytest.mark.parametrize(
+    "name", [p.name for p in registry.list_profiles() if p.kind == "neuromorphic"]
+)
 def test_neuromorphic_backend_conforms(name):
-    emulated = registry.load_profile(name).implementation == "nengo-loihi"
-    check_neuromorphic_backend(name, exact=not emulated)
+    _skip_unavailable(name)
+    check_neuromorphic_backend(name)

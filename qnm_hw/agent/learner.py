@@ -1,8 +1,9 @@
 """Spiking Q-learning: :class:`SpikingQNetwork` (surrogate-gradient BPTT) and :class:`SpikingDQN`.
 
-The network runs :func:`~qnm_hw.hardware.neuromorphic.dynamics.run_window` — the same step code
-as the ``torch-lif`` runner — with the fast-sigmoid surrogate, so what is trained is what the
-runners execute (``to_spec()`` hands the weights to any backend). The learner is generic in
+The network runs the :class:`~qnm_hw.hardware.neuromorphic.dynamics.Dynamics` of the backend it is
+trained for — Nengo's LIF (the ``torch-lif`` step code), or a target's twin such as the Loihi
+emulator's (:mod:`loihi_twin`) — with the fast-sigmoid surrogate, so what is trained is what the
+target executes (``to_spec()`` hands the weights to any backend). The learner is generic in
 ``n_in``: the hybrid trainer feeds observation + plan features.
 
 Loss per batch (the paper's TD loss plus its spike-energy term)::
@@ -26,7 +27,7 @@ import torch
 
 from qnm_hw.agent.guard import guard_for
 from qnm_hw.core.errors import FileFormatError, ValidationError
-from qnm_hw.hardware.neuromorphic.dynamics import WindowParams, run_window, surrogate_spike
+from qnm_hw.hardware.neuromorphic.dynamics import Dynamics, NengoLIF, WindowParams, surrogate_spike
 from qnm_hw.hardware.neuromorphic.spec import NetworkSpec, guard_inhibition
 
 STATE_FORMAT_VERSION = 1
@@ -41,9 +42,16 @@ class SpikingQNetwork(torch.nn.Module):
     forward pass (no gradient), exactly as :meth:`NetworkSpec.with_guard` does.
     """
 
-    def __init__(self, spec: NetworkSpec, alpha: float = 10.0, guard_margin: float = 4.0):
+    def __init__(
+        self,
+        spec: NetworkSpec,
+        alpha: float = 10.0,
+        guard_margin: float = 4.0,
+        dynamics: Dynamics | None = None,
+    ):
         super().__init__()
-        spec = spec.replace().validate()
+        self.dynamics = NengoLIF() if dynamics is None else dynamics
+        spec = self.dynamics.conform(spec).validate()
         self.spec = spec
         self.alpha = alpha
         self.guard_margin = guard_margin
@@ -118,16 +126,10 @@ class SpikingQNetwork(torch.nn.Module):
             ``(q, result)`` with ``result`` a
             :class:`~qnm_hw.hardware.neuromorphic.dynamics.WindowResult`.
         """
-        s = self.spec
-        r = run_window(
+        r = self.dynamics.window(
             self.params(),
             x,
-            steps=s.steps,
-            dt=s.dt,
-            tau_rc=s.tau_rc,
-            tau_ref=s.tau_ref,
-            tau_syn=s.tau_syn,
-            min_voltage=s.min_voltage,
+            self.spec,
             spike_fn=surrogate_spike(self.alpha) if surrogate else None,
         )
         q = torch.exp(self.log_scale) * r.out_counts + self.offset
@@ -239,7 +241,20 @@ class ReplayBuffer:
 class SpikingDQN:
     """DQN over the spiking Q-network: replay, target network, epsilon-greedy, energy penalty."""
 
-    def __init__(self, config: DQNConfig, spec: NetworkSpec | None = None):
+    def __init__(
+        self,
+        config: DQNConfig,
+        spec: NetworkSpec | None = None,
+        dynamics: Dynamics | None = None,
+    ):
+        """A learner.
+
+        Args:
+            config: Hyper-parameters.
+            spec: Initial network (None: a random one).
+            dynamics: What the network is trained through (None: Nengo's LIF; a backend's
+                ``dynamics()``).
+        """
         if config.n_in < 1 or config.n_out < 2:
             raise ValidationError("DQNConfig needs n_in >= 1 and n_out >= 2")
         self.config = c = config
@@ -254,8 +269,8 @@ class SpikingDQN:
                 guard=guard_for(c.n_in, c.n_out, c.guard),
                 steps=c.steps,
             )
-        self.q = SpikingQNetwork(spec, alpha=c.alpha)
-        self.target = SpikingQNetwork(spec, alpha=c.alpha)
+        self.q = SpikingQNetwork(spec, alpha=c.alpha, dynamics=dynamics)
+        self.target = SpikingQNetwork(spec, alpha=c.alpha, dynamics=dynamics)
         self.target.load_state_dict(self.q.state_dict())
         self.opt = torch.optim.Adam(self.q.parameters(), lr=c.lr)
         self.buffer = ReplayBuffer(c.buffer_size, spec.n_in)
@@ -395,6 +410,7 @@ def margin_finetune(
     lr: float = 3e-3,
     batch: int = 128,
     seed: int = 0,
+    dynamics: Dynamics | None = None,
 ) -> NetworkSpec:
     """Hardware-robustness fine-tuning: keep the policy, widen its output spike margins.
 
@@ -405,13 +421,15 @@ def margin_finetune(
     discrepancies of a discretised chip (Loihi's whole-step refractory period, integer state),
     so emulator/hardware argmax agreement with Nengo rises while the policy stays the same.
     Guarded outputs of an input keep their label (the guard silences them anyway).
+    ``dynamics`` (None = Nengo's LIF) is what the margins are trained on: a target's twin
+    makes them margins of the target's own integer spike counts.
 
     Returns:
         The fine-tuned spec (same shapes; guard re-sized).
     """
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
-    net = SpikingQNetwork(spec)
+    net = SpikingQNetwork(spec, dynamics=dynamics)
     x_all = torch.from_numpy(spec.check_inputs(inputs))
     if labels is None:
         with torch.no_grad():

@@ -126,6 +126,10 @@ class HybridCTDE(Algorithm, PortablePolicy):
         )
         self.n_in = spec.obs_dim + PLAN_FEATURE_DIM
         decay = max(1, t.episodes * config.env.max_cycles * self.n)
+        self.nbackend = neuromorphic.load_backend(nc.backend)
+        # The learner trains through what the backend executes (its declared dynamics: Nengo's
+        # LIF, or the Loihi emulator's bit-exact twin).
+        self.dynamics = self.nbackend.dynamics()
         self.dqn = SpikingDQN(
             DQNConfig(
                 n_in=self.n_in,
@@ -144,9 +148,9 @@ class HybridCTDE(Algorithm, PortablePolicy):
                 guard=nc.guard,
                 steps=nc.steps_per_decision,
                 seed=config.seed,
-            )
+            ),
+            dynamics=self.dynamics,
         )
-        self.nbackend = neuromorphic.load_backend(nc.backend)
         # A fresh runner (after a hung call) runs the network the abandoned one ran.
         self.ncall: BackendCaller[Runner] = BackendCaller(
             lambda old: self.nbackend.build(self._exec_spec() if old is None else old.spec, self.n)
@@ -419,15 +423,16 @@ class HybridCTDE(Algorithm, PortablePolicy):
         Args:
             obs: Observations ``[m, OBS_DIM]``.
             z: Plans ``[m]``.
-            twin: Compute them in one batched call on the torch twin of the executed network
-                instead of the backend itself. torch-lif reproduces Nengo's spike counts
-                exactly (tests/neuromorphic), so this is exact for nengo-cpu and torch-lif and
-                fast; it is *not* the Loihi emulator's answer, so porting checks use the backend.
+            twin: Compute them in one batched call on the backend's differentiable twin (its
+                declared dynamics) instead of the backend itself: exact spike for spike for
+                nengo-cpu and torch-lif (Nengo's LIF) and for loihi-emu (its bit-exact twin,
+                tests/neuromorphic/test_loihi_twin.py), and fast.
         """
         x = np.concatenate([obs, plan_features(z)], axis=1).astype(np.float32)
         if twin:
             with torch.no_grad():
-                q, _ = SpikingQNetwork(self.runner.spec)(torch.from_numpy(x), surrogate=False)
+                net = SpikingQNetwork(self.runner.spec, dynamics=self.dynamics)
+                q, _ = net(torch.from_numpy(x), surrogate=False)
             return q.numpy().argmax(axis=1).astype(np.int64)
         out = np.empty(len(x), dtype=np.int64)
         for start in range(0, len(x), self.n):  # the runner holds exactly n agents
@@ -453,15 +458,14 @@ class HybridCTDE(Algorithm, PortablePolicy):
     def explain(self, trace: dict[str, np.ndarray]) -> dict[str, Any] | None:
         """The causal decision graph of a recorded episode (see :mod:`qnm_hw.agent.causal`).
 
-        Motor decisions are computed on the torch twin of the executed network (equal to Nengo
-        spike for spike; for the Loihi emulator it explains the trained network, not the
-        chip's discretisation).
+        Motor decisions are computed on the backend's twin (equal to what it executes, spike for
+        spike, Loihi emulator included).
         """
         stride = max(1, trace["obs"].shape[0] * self.n // 256)  # at most ~256 samples
         obs = trace["obs"][::stride].reshape(-1, trace["obs"].shape[-1])  # rows cycle agents
         z = trace["z"][::stride].reshape(-1)
-        # On the torch twin: exact for nengo-cpu and torch-lif, one batched call, and an
-        # explanation never depends on a backend that may be failing or slow.
+        # On the backend's twin: exact, one batched call, and an explanation never depends on a
+        # backend that may be failing or slow.
         return causal_graph(
             obs,
             self.plan_distributions,

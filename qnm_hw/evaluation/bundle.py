@@ -48,6 +48,7 @@ from qnm_hw.core.config import load_config
 from qnm_hw.core.errors import FileFormatError, UserError
 from qnm_hw.core.provenance import library_versions, utc_now
 from qnm_hw.env.layout import ACTIONS, OBS_DIM, OBS_LAYOUT
+from qnm_hw.hardware.neuromorphic import load_backend as load_neuro_backend
 from qnm_hw.hardware.neuromorphic.nir_io import read_spec, write_spec
 from qnm_hw.runs.directory import RunDirectory
 from qnm_hw.runs.driver import env_spec, load_run_config, make_algorithm, make_env
@@ -192,7 +193,11 @@ def _trained_policy(run_dir: str | Path, config: Any) -> tuple[str, Any, dict, A
         policy = portable(algo)
         planner = policy.planner
         angle_map = angle_map_spec(planner)
-        return tag, policy.policy_spec(), planner.state_dict(), planner.template, angle_map
+        # The reference learner reads the weights; what they were trained through is the run's
+        # neuromorphic backend's declared dynamics (which state the constants they imply).
+        trained = load_neuro_backend(config.neuro.backend).dynamics()
+        spec = trained.conform(policy.policy_spec())
+        return tag, spec, planner.state_dict(), planner.template, angle_map
     finally:
         algo.close()
 
@@ -228,6 +233,8 @@ def _manifest(
             "n_guard": spec.n_guard,
             "steps": spec.steps,
             "dt": spec.dt,
+            # What the network's decisions were trained for (also in network.nir).
+            "dynamics": spec.dynamics,
         },
         "planner": {
             "kind": pc["kind"],

@@ -1,7 +1,9 @@
 """The port check: does a bundled policy still behave the same on target backends?
 
-:func:`port_check` loads a bundle onto the reference backends (``aer-statevector`` +
-``torch-lif``) and onto the targets, and compares them on the *same* evaluation episodes
+:func:`port_check` loads a bundle onto the reference backends (``aer-statevector`` + the
+differentiable twin of the neuromorphic profile the policy was trained on, i.e. the network as
+trained: Nengo's LIF for torch-lif/nengo-cpu, the Loihi twin for ``--neuro loihi-emu``) and onto
+the targets, and compares them on the *same* evaluation episodes
 (:func:`qnm_hw.runs.driver.episode_seed`, evaluation phase):
 
 * **action agreement** — the reference episodes' recorded ``(observation, plan)`` rows are fed
@@ -16,11 +18,11 @@
   of :mod:`qnm_hw.hardware.neuromorphic.energy`, not a measurement).
 
 On the target, the circuit is compiled for the target's Target (noise-adaptive, by the backend)
-and, for a nengo-loihi target, the network is quantised for it first: the ``quantization``
-calibration job fits per-layer scale factors for *this* network on the reference observations,
-and the target runs with that record. A target that cannot run here (``loihi`` without Intel
-NxSDK) is replaced by the reference for that half; everything else of the report is still
-measured, and the verdict is ``incomplete``.
+and, when the target executes other dynamics than the network was trained for (a Nengo-trained
+policy ported to the Loihi emulator), the network is fine-tuned through the target's twin first,
+on calibration episodes separate from the evaluation ones (:func:`_finetune`). A target that cannot
+run here (``loihi`` without Intel NxSDK) is replaced by the reference for that half; everything else
+of the report is still measured, and the verdict is ``incomplete``.
 
 Verdict (thresholds configurable, :class:`PortThresholds`): ``pass`` if action agreement
 >= 0.9 and the mean violation-rate increase <= the policy's safety delta (and the plan TVD
@@ -43,16 +45,15 @@ from qnm_hw.agent.learner import margin_finetune
 from qnm_hw.agent.planner import mask_distribution
 from qnm_hw.agent.plans import plan_features
 from qnm_hw.algorithms.base import PortablePolicy, portable
-from qnm_hw.calibration import recommend, run_calibration
+from qnm_hw.calibration import recommend
 from qnm_hw.core import registry
 from qnm_hw.core.atomic import write_bytes_atomic, write_json_atomic
 from qnm_hw.core.config import load_config
 from qnm_hw.core.errors import ConfigError, UserError
 from qnm_hw.core.provenance import utc_now
-from qnm_hw.core.registry import load_profile
 from qnm_hw.evaluation.bundle import load_bundle, update_manifest
+from qnm_hw.hardware.neuromorphic import load_backend as load_neuro_backend
 from qnm_hw.hardware.quantum import load_backend
-from qnm_hw.hardware.records import read_record
 from qnm_hw.runs.driver import env_spec, episode_seed, make_algorithm, make_env, run_episode
 
 REFERENCE = ("aer-statevector", "torch-lif")
@@ -102,10 +103,10 @@ def _profile_status(name: str, kind: str) -> tuple[Any, str | None]:
     return profile, None if avail.ok else f"{profile.name}: {avail.reason}"
 
 
-#: Reference episodes (seeds disjoint from the evaluation's) that a Loihi port fine-tunes on.
+#: Reference episodes (seeds disjoint from the evaluation's) that a port fine-tunes on.
 CALIBRATION_EPISODES = 8
-#: Rows of those episodes used to fit the chip's scale factors (the grid search is slow).
-QUANTIZATION_ROWS = 400
+#: Fine-tuning iterations through the target's twin (margin hinge + cross-entropy).
+FINETUNE_ITERS = 300
 
 
 def _config(base: Any, quantum: str, neuro: str, episodes: int, seed: int, mitigation: Any):
@@ -229,31 +230,30 @@ def _mean(rows: list[dict], key: str) -> float | None:
     return float(np.mean(vals)) if vals else None
 
 
-def _quantized_profile(neuro: str, bundle: Any, inputs: np.ndarray, out: Path) -> Path:
-    """A copy of the neuro profile using a quantization record fitted to this network."""
-    record, _ = run_calibration(
-        neuro,
-        "neuromorphic",
-        "quantization",
-        out / "calibration" / f"{Path(neuro).stem}.json",
-        force=True,
-        network=bundle.spec,
-        inputs=inputs,
-    )
-    profile = load_profile(neuro)
-    options = {**profile.options, "calibration": str(record.resolve())}
-    path = out / "profiles" / f"{profile.name}.toml"
+def _reference_profile(bundle: Any, out: Path) -> Path:
+    """A profile executing the twin of the profile the bundle was trained on.
+
+    That is the network as trained: Nengo's LIF for torch-lif/nengo-cpu, the Loihi twin for
+    loihi-emu.
+    """
+    trained_on = str(bundle.config.neuro.backend)
     text = tomli_w.dumps(
         {
-            "name": profile.name,
-            "kind": profile.kind,
-            "implementation": profile.implementation,
-            "description": f"{profile.description} (quantised for the bundle by the port check)",
-            "options": options,
+            "name": f"twin-of-{Path(trained_on).stem}",
+            "kind": "neuromorphic",
+            "implementation": "twin",
+            "description": f"the differentiable twin of {trained_on} (port reference)",
+            "options": {"of": trained_on},
         }
     )
+    path = out / "profiles" / "reference.toml"
     write_bytes_atomic(path, text.encode("utf-8"))
     return path
+
+
+def _target_dynamics(neuro: str) -> str:
+    """The name of the dynamics the target profile executes (its declared twin)."""
+    return load_neuro_backend(neuro).dynamics().name
 
 
 def _port_folder(bundle_path: str | Path, quantum: str, neuro: str, out: str | Path | None):
@@ -270,21 +270,15 @@ def _port_folder(bundle_path: str | Path, quantum: str, neuro: str, out: str | P
     return q_profile, q_missing, n_profile, n_missing, out
 
 
-def _quantization_aware(
-    bundle: Any,
-    ref: PortablePolicy,
-    neuro: str,
-    seed: int,
-    out: Path,
-    rng: np.random.Generator,
-    progress: ProgressFn | None,
-) -> tuple[Any, Path, dict]:
-    """Quantisation-aware porting onto a nengo-loihi target: the bundle, profile and fit.
+def _finetune(
+    bundle: Any, ref: PortablePolicy, neuro: str, seed: int, progress: ProgressFn | None
+) -> tuple[Any, dict[str, Any]]:
+    """Fine-tune the network through the target's twin on separate calibration episodes.
 
-    On calibration episodes disjoint from the evaluation ones: widen the network's output spike
-    margins while keeping the reference's decisions as labels (so the chip's +-1-spike
-    discretisation errors cannot flip them), then fit the chip's scale factors. Agreement is
-    measured on the evaluation episodes, which the fine-tuning never saw.
+    The reference policy is rolled out for CALIBRATION_EPISODES episodes whose environment
+    seeds derive from ``seed + 7919`` — disjoint from the evaluation episodes on which agreement
+    is measured (and from training's) — and its greedy decisions on those states are the labels.
+    The spike-count margins are trained on the target's own integer dynamics.
     """
     cal_cfg = _config(bundle.config, *REFERENCE, CALIBRATION_EPISODES, seed + 7919, [])
     cal_algo, _, cal_traces = _evaluate(
@@ -295,18 +289,22 @@ def _quantization_aware(
     c_z = np.concatenate([t["z"].reshape(-1) for t in cal_traces])
     c_in = np.concatenate([c_obs, plan_features(c_z)], axis=1).astype(np.float32)
     labels = ref.greedy_actions(c_obs, c_z)
+    dynamics = load_neuro_backend(neuro).dynamics()
     if progress is not None:
-        progress("quantisation fit", 0, 2, {})
-    tuned = margin_finetune(bundle.spec, c_in, labels, iters=300, seed=seed)
-    tgt_bundle = replace(bundle, spec=tuned)
+        progress("fine-tune through the target's twin", 0, 1, {})
+    tuned = margin_finetune(
+        bundle.spec, c_in, labels, iters=FINETUNE_ITERS, seed=seed, dynamics=dynamics
+    )
     if progress is not None:
-        progress("quantisation fit", 1, 2, {})
-    fit = rng.permutation(len(c_in))[:QUANTIZATION_ROWS]
-    profile = _quantized_profile(neuro, tgt_bundle, c_in[fit], out)
-    if progress is not None:
-        progress("quantisation fit", 2, 2, {})
-    rec = read_record(out / "calibration" / f"{Path(neuro).stem}.json")
-    return tgt_bundle, profile, rec["jobs"]["quantization"]["results"]
+        progress("fine-tune through the target's twin", 1, 1, {})
+    info = {
+        "through": dynamics.name,
+        "calibration_episodes": CALIBRATION_EPISODES,
+        "calibration_seed": seed + 7919,
+        "decisions": int(len(c_in)),
+        "iterations": FINETUNE_ITERS,
+    }
+    return replace(bundle, spec=tuned), info
 
 
 def _both_performances(
@@ -391,7 +389,8 @@ def _compare(
     (quantum, neuro), (q_missing, n_missing) = targets, missing
     base = bundle.config
     rng = np.random.default_rng(seed)
-    ref_cfg = _config(base, REFERENCE[0], REFERENCE[1], episodes, seed, [])
+    reference_neuro = _reference_profile(bundle, out)
+    ref_cfg = _config(base, REFERENCE[0], reference_neuro, episodes, seed, [])
     ref_algo, ref_rows, traces = _evaluate(
         ref_cfg, bundle, episodes, progress, "reference episodes"
     )
@@ -400,12 +399,10 @@ def _compare(
         ref = portable(ref_algo)
         obs = np.concatenate([t["obs"].reshape(-1, t["obs"].shape[-1]) for t in traces])
         zs = np.concatenate([t["z"].reshape(-1) for t in traces])
-        neuro_target, quantization, tgt_bundle = REFERENCE[1] if n_missing else neuro, None, bundle
+        neuro_target, finetune, tgt_bundle = reference_neuro if n_missing else neuro, None, bundle
         ref_actions = ref.greedy_actions(obs, zs)
-        if not n_missing and quantize and n_profile.implementation == "nengo-loihi":
-            tgt_bundle, neuro_target, quantization = _quantization_aware(
-                bundle, ref, neuro, seed, out, rng, progress
-            )
+        if not n_missing and quantize and _target_dynamics(neuro) != bundle.spec.dynamics:
+            tgt_bundle, finetune = _finetune(bundle, ref, neuro, seed, progress)
         q_target = REFERENCE[0] if q_missing else quantum
         mitigation, mitigation_note = _target_mitigation(base, q_target)
         tgt_cfg = _config(base, q_target, neuro_target, episodes, seed, mitigation)
@@ -428,8 +425,9 @@ def _compare(
                 "target": mitigation_note or mitigation,
             },
             "decisions_compared": int(len(obs)),
-            "margin_finetuned": tgt_bundle is not bundle,
-            "calibration_episodes": CALIBRATION_EPISODES if tgt_bundle is not bundle else 0,
+            "margin_finetuned": finetune is not None,
+            "calibration_episodes": CALIBRATION_EPISODES if finetune is not None else 0,
+            "finetune": finetune,
             "action_agreement": agreement,
             "plan_agreement": plan,
             "deltas": _deltas(ref_rows, tgt_rows if whole else None, rng),
@@ -438,7 +436,6 @@ def _compare(
                 "reference": _compiled_info(ref),
                 "target": None if q_missing else _compiled_info(tgt),
             },
-            "quantization": quantization,
         }
     finally:
         ref_algo.close()
@@ -468,7 +465,8 @@ def port_check(
         seed: Master seed of the evaluation episodes (default: the training run's).
         out: Report folder (default ``<bundle>/ports/<quantum>+<neuro>``).
         thresholds: The verdict's thresholds.
-        quantize: For a nengo-loihi target, fit the quantization to this network first.
+        quantize: When the target executes other dynamics than the bundle's network was
+            trained for, fine-tune it through the target's twin first (see :func:`_finetune`).
         progress: Called at the start and after each step of each phase (:data:`ProgressFn`).
 
     What could not be measured reads None (``n/a``), never the reference's figure: with the
@@ -507,7 +505,10 @@ def port_check(
     report = {
         "bundle": str(Path(bundle_path).resolve()),
         "date": utc_now(),
-        "reference": {"quantum": REFERENCE[0], "neuro": REFERENCE[1]},
+        "reference": {
+            "quantum": REFERENCE[0],
+            "neuro": f"twin of {bundle.config.neuro.backend} ({bundle.spec.dynamics})",
+        },
         "target": {
             "quantum": q_profile.name,
             "neuro": n_profile.name,
@@ -592,11 +593,13 @@ def _markdown(r: dict[str, Any]) -> str:
     ]
     if r.get("margin_finetuned"):
         lines += [
-            f"Before the Loihi port the network was fine-tuned for wide output spike margins "
-            f"on {r['calibration_episodes']} separate calibration episodes (seeds disjoint from "
-            "the evaluation episodes above), with the reference network's own decisions as "
-            "labels, so the chip's spike-count rounding cannot flip them; the agreement above is "
-            "measured on the evaluation episodes, which the fine-tuning never saw.",
+            f"Before the port the network was fine-tuned through the target's twin "
+            f"({r['finetune']['through']}: its own integer dynamics) for wide output spike "
+            f"margins on {r['calibration_episodes']} separate calibration episodes (environment "
+            f"seeds from {r['finetune']['calibration_seed']}, disjoint from the evaluation "
+            "episodes above), with the reference network's own decisions as labels; the "
+            "agreement above is measured on the evaluation episodes, which the fine-tuning "
+            "never saw.",
             "",
         ]
     p = r["plan_agreement"]
@@ -633,13 +636,5 @@ def _markdown(r: dict[str, Any]) -> str:
             "",
             f"Target circuit: layout {c['layout']}, depth {c['depth']}, "
             f"{c['two_qubit_gates']} two-qubit gates.",
-        ]
-    if r["quantization"]:
-        q = r["quantization"]
-        lines += [
-            "",
-            f"Quantisation fitted to this network: scale factors {q['scale_factors']}, "
-            f"agreement with {q['reference']} {q['agreement']:.3f} (unscaled "
-            f"{_fmt(q['agreement_unscaled'], '.3f')}).",
         ]
     return "\n".join(lines) + "\n"

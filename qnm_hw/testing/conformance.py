@@ -32,6 +32,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 from qiskit import QuantumCircuit
 from qiskit.circuit import Parameter
 
@@ -43,6 +44,8 @@ from qnm_hw.env.config import TINY_KWARGS
 from qnm_hw.env.layout import ACTIONS, OBS_DIM, OBS_LAYOUT
 from qnm_hw.hardware import neuromorphic, quantum
 from qnm_hw.hardware.neuromorphic import NetworkSpec
+from qnm_hw.hardware.neuromorphic.dynamics import window_params
+from qnm_hw.hardware.neuromorphic.nir_io import read_spec, write_spec
 from qnm_hw.hardware.quantum.truth import HardwareTruth, two_qubit_gate
 from qnm_hw.hardware.records import new_record, validate_record
 from qnm_hw.runs.directory import RunDirectory
@@ -167,23 +170,46 @@ def check_hardware_truth(b) -> None:
             b.apply_record(had, had_source)
 
 
-def check_neuromorphic_backend(
-    backend, *, exact: bool = True, min_agreement: float = 0.5, n_agents: int = 8
-) -> None:
+def _twin_counts(backend, spec, x) -> np.ndarray:
+    """Output spike counts of the backend's declared dynamics (its twin) in float64."""
+    with torch.no_grad():
+        r = backend.dynamics().window(window_params(spec), torch.from_numpy(x).double(), spec)
+    return r.out_counts.numpy()
+
+
+def _conformance_spec(n_in: int, seed: int) -> NetworkSpec:
+    """A random network with non-zero biases and synaptic offsets (NIR Affine biases)."""
+    rng = np.random.default_rng(seed)
+    spec = NetworkSpec.random(n_in, 32, 9, seed=seed)
+    return spec.replace(
+        c_hidden=rng.normal(0.0, 0.3, 32).astype(np.float32),
+        c_out=rng.normal(0.0, 0.4, 9).astype(np.float32),
+    )
+
+
+def check_neuromorphic_backend(backend, *, n_agents: int = 8) -> None:
     """Run the neuromorphic conformance checks on a backend (instance or profile).
+
+    A backend executes what it declares: its spike counts equal those of its own
+    :meth:`~qnm_hw.hardware.neuromorphic.backend.NeuromorphicBackend.dynamics` (Nengo's LIF for
+    Nengo backends, the bit-exact twin for the Loihi emulator) on a network with non-zero biases
+    and offsets, before and after a NIR round trip; weight updates act as a rebuild; the guard
+    silences a move into an adjacent obstacle.
 
     Args:
         backend: A :class:`~qnm_hw.hardware.neuromorphic.backend.NeuromorphicBackend` or a profile.
-        exact: The backend simulates Nengo's LIF exactly (spike counts must equal torch-lif's).
-        min_agreement: For a discretising backend, the least argmax agreement with torch-lif.
         n_agents: Agents in the built network.
     """
     b = neuromorphic.load_backend(backend) if isinstance(backend, str) else backend
     rng = np.random.default_rng(0)
-    spec = NetworkSpec.random(OBS_DIM, 32, 9, seed=3)
+    spec = _conformance_spec(OBS_DIM, 3)
     x = rng.uniform(0.0, 1.0, (n_agents, OBS_DIM)).astype(np.float32)
-    with neuromorphic.load_backend("torch-lif").build(spec, n_agents) as ref_runner:
-        ref = ref_runner.decide(x)
+    ref = _twin_counts(b, spec, x)
+    with tempfile.TemporaryDirectory() as tmp:
+        round_trip = read_spec(write_spec(spec, Path(tmp) / "net.nir"))
+    with b.build(round_trip, n_agents) as runner:
+        again = runner.decide(x).spike_counts
+    assert np.array_equal(again, ref), "a NIR round trip changed the spike counts"
     with b.build(spec, n_agents) as runner:
         d = runner.decide(x, raster=True)
         assert d.q_values.shape == (n_agents, 9) and d.spike_counts.shape == (n_agents, 9)
@@ -191,12 +217,9 @@ def check_neuromorphic_backend(
         assert np.array_equal(d.actions, np.argmax(d.q_values, axis=1)), "actions = argmax Q"
         assert d.latency_ms > 0
         assert d.hidden_raster is not None and d.hidden_raster.shape[0] == n_agents
-        if exact:
-            equal = np.mean(d.spike_counts == ref.spike_counts)
-            assert equal >= 0.99, f"spike counts equal to torch-lif in only {equal:.3f}"
-        else:
-            agree = np.mean(d.actions == ref.actions)
-            assert agree >= min_agreement, f"argmax agreement with torch-lif {agree:.2f}"
+        assert d.spike_counts.sum() > 0, "no output spikes: the check would be vacuous"
+        equal = np.mean(d.spike_counts == ref)
+        assert equal == 1.0, f"spike counts equal to the declared dynamics in only {equal:.3f}"
         # A weight update changes the decisions exactly as a fresh build would.
         flipped = spec.replace(w_out=-spec.w_out, b_out=-spec.b_out + 1.0)
         runner.update_weights(flipped)

@@ -52,7 +52,10 @@ def test_quantization_picks_the_best_grid_point_and_the_emulator_loads_it(small,
     plain = load_backend("loihi-emu").build(spec, 2)
     tuned = load_backend(prof).build(spec, 2)
     f = res["scale_factors"]["hidden"]
-    assert np.allclose(tuned._scale["hidden"], np.maximum(plain._scale["hidden"] * f, 1.001))
+    plain_h = plain.mapping.layer_scales(plain.spec)["hidden"]
+    assert np.allclose(
+        tuned.mapping.layer_scales(tuned.spec)["hidden"], np.maximum(plain_h * f, 1.001)
+    )
     plain.close()
     tuned.close()
 

@@ -18,6 +18,7 @@ import pydantic
 
 from qnm_hw.core.errors import ValidationError
 from qnm_hw.core.registry import Backend, BackendOptions
+from qnm_hw.hardware.neuromorphic.dynamics import Dynamics, NengoLIF
 from qnm_hw.hardware.neuromorphic.spec import NetworkSpec
 
 
@@ -201,6 +202,13 @@ class NeuromorphicBackend(Backend):
         if self.options.steps_per_decision is not None:
             changes["steps"] = self.options.steps_per_decision
         return spec.replace(**changes).validate()
+
+    def dynamics(self) -> Dynamics:
+        """The differentiable model of what this backend executes, which the learner trains.
+
+        Nengo's LIF unless a backend declares otherwise (the Loihi emulator declares its twin).
+        """
+        return NengoLIF()
 
     @abc.abstractmethod
     def build(self, spec: NetworkSpec, n_agents: int) -> Runner:

@@ -15,10 +15,15 @@ no gradient (they are masks and timers), as is usual for surrogate-gradient BPTT
 
 from __future__ import annotations
 
+import abc
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, ClassVar
 
 import torch
+
+if TYPE_CHECKING:  # annotations only: spec imports nothing from here, but keep the layers thin
+    from qnm_hw.hardware.neuromorphic.spec import NetworkSpec
 
 SpikeFn = Callable[[torch.Tensor], torch.Tensor]
 
@@ -203,3 +208,138 @@ def window_params(spec, dtype: torch.dtype = torch.float64, device: str = "cpu")
         p.bias_g = t(eff["bias_guard"])
         p.w_go = t(spec.guard.w_out)
     return p
+
+
+class Dynamics(abc.ABC):
+    """What a neuromorphic target executes, as a differentiable torch window: the learner's seam.
+
+    Every backend declares its dynamics (:meth:`NeuromorphicBackend.dynamics`) and the learner
+    trains through them, so what is trained is what the target runs. ``name`` is what a bundle
+    states about its network.
+    """
+
+    name: ClassVar[str]
+
+    def conform(self, spec: NetworkSpec) -> NetworkSpec:
+        """``spec`` with the constants these dynamics imply, stating them (``spec.dynamics``)."""
+        return spec.replace(dynamics=self.name)
+
+    @abc.abstractmethod
+    def window(
+        self,
+        p: WindowParams,
+        x: torch.Tensor,
+        spec: NetworkSpec,
+        *,
+        spike_fn: SpikeFn | None = None,
+        record: bool = False,
+    ) -> WindowResult:
+        """One decision window from rest for ``x [B, I]``; ``spec`` gives the time constants."""
+
+
+class NengoLIF(Dynamics):
+    """Nengo's LIF (:func:`run_window`): torch-lif and nengo-cpu execute exactly this."""
+
+    name = "nengo-lif"
+
+    def window(
+        self,
+        p: WindowParams,
+        x: torch.Tensor,
+        spec: NetworkSpec,
+        *,
+        spike_fn: SpikeFn | None = None,
+        record: bool = False,
+    ) -> WindowResult:
+        """:func:`run_window` with the spec's constants."""
+        return run_window(
+            p,
+            x,
+            steps=spec.steps,
+            dt=spec.dt,
+            tau_rc=spec.tau_rc,
+            tau_ref=spec.tau_ref,
+            tau_syn=spec.tau_syn,
+            min_voltage=spec.min_voltage,
+            spike_fn=spike_fn,
+            record=record,
+        )
+
+
+class NIRCubaLIF(Dynamics):
+    """NIR's neurons integrated as the NIR spec states them: forward Euler, no refractory period.
+
+    Per step of ``dt`` (all states 0 at the start of a decision, every derivative evaluated at
+    the previous state, layers in graph order within the step):
+
+    * CubaLIF (hidden, output): ``v += dt / tau_mem (v_leak - v + r I)``, then
+      ``I += dt / tau_syn (-I + w_in u)`` with ``u`` the Affine output of this step (hidden: ``W x
+      + c`` with ``x`` held constant; output: ``W_o s_h + W_g s_g + c`` with this step's spikes);
+    * LIF (guard): ``v += dt / tau (v_leak - v + r u)``, ``u`` its Affine output;
+    * spike when ``v > v_threshold``, then ``v = v_reset`` (0); spikes are unit-area events
+      (``1 / dt`` for one step), so a spike moves I by ``w / tau_syn`` whatever dt is.
+
+    These are exactly NIR's ODEs (``tau_syn dI/dt = -I + w_in S``, ``tau_mem dv/dt = (v_leak - v)
+    + r I``) under the simplest integrator, so a reader that follows the NIR graph alone — no
+    refractory period, no voltage floor, no metadata — reproduces the decisions. Gains and
+    biases here are threshold-folded (``v / v_threshold``), which Euler preserves.
+    """
+
+    name = "nir-cubalif"
+
+    def conform(self, spec: NetworkSpec) -> NetworkSpec:
+        """NIR neurons have no refractory period and no voltage floor."""
+        return spec.replace(tau_ref=0.0, min_voltage=float("-inf"), dynamics=self.name)
+
+    def window(
+        self,
+        p: WindowParams,
+        x: torch.Tensor,
+        spec: NetworkSpec,
+        *,
+        spike_fn: SpikeFn | None = None,
+        record: bool = False,
+    ) -> WindowResult:
+        """One window of forward-Euler NIR dynamics from rest (lanes fused as in run_window)."""
+        B, dt = x.shape[0], spec.dt
+        kv, ki = dt / spec.tau_rc, dt / spec.tau_syn
+        n_h, n_o = p.w_h.shape[0], p.w_o.shape[0]
+        n_g = 0 if p.w_gi is None else p.w_gi.shape[0]
+        z = lambda n: torch.zeros(B, n, dtype=x.dtype, device=x.device)  # noqa: E731
+        u_h = x @ p.w_h.T + p.c_h
+        j_g = p.gain_g * (x @ p.w_gi.T) + p.bias_g if n_g else None
+        v_h, i_h, v_o, i_o, v_g = z(n_h), z(n_h), z(n_o), z(n_o), z(n_g)
+        c_h, c_o, c_g = z(n_h), z(n_o), z(n_g)
+        hard = spike_fn is None
+        raster = [] if record else None
+        for _ in range(spec.steps):
+            v_h = v_h + kv * (p.bias_h - v_h + p.gain_h * i_h)
+            i_h = i_h + ki * (u_h - i_h)
+            s_h, v_h = _spike(v_h, spike_fn, hard)
+            drive = (s_h / dt) @ p.w_o.T + p.c_o
+            if n_g:
+                v_g = v_g + kv * (j_g - v_g)
+                s_g, v_g = _spike(v_g, spike_fn, hard)
+                drive = drive + (s_g / dt) @ p.w_go.T
+                c_g = c_g + s_g
+            v_o = v_o + kv * (p.bias_o - v_o + p.gain_o * i_o)
+            i_o = i_o + ki * (drive - i_o)
+            s_o, v_o = _spike(v_o, spike_fn, hard)
+            c_h, c_o = c_h + s_h, c_o + s_o
+            if record:
+                raster.append(s_h.detach() > 0.5)
+        return WindowResult(
+            out_counts=c_o,
+            hidden_counts=c_h,
+            guard_counts=c_g if n_g else None,
+            hidden_raster=torch.stack(raster, dim=1) if record else None,
+        )
+
+
+def _spike(
+    v: torch.Tensor, spike_fn: SpikeFn | None, hard: bool
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Threshold 1 (folded), reset to 0; the spike value through ``spike_fn`` when training."""
+    spiked = v > 1.0
+    s = spiked.to(v.dtype) if hard else spike_fn(v - 1.0)
+    return s, torch.where(spiked, torch.zeros_like(v), v)

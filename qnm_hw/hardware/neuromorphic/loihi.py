@@ -1,6 +1,9 @@
 """``loihi-emu`` and ``loihi``: the network on nengo-loihi 1.1 (its discretised emulator or a chip).
 
-How the spec maps onto Loihi (``input_mode = "bias"``, the default on the emulator):
+The Loihi mapping is a transform of the spec (:class:`~qnm_hw.hardware.neuromorphic.loihi_twin.
+LoihiMapping`), handed to the shared Nengo builder (:func:`~qnm_hw.hardware.neuromorphic.nengo_net.
+build_agents`), like every Nengo backend. With ``input_mode = "bias"`` (the default on the
+emulator):
 
 * hidden, guard and output populations are nengo Ensembles placed on the chip (Loihi LIF
   compartments: ``decay_v`` and ``decay_u`` are 12-bit, voltage, current and bias are integers,
@@ -12,22 +15,22 @@ How the spec maps onto Loihi (``input_mode = "bias"``, the default on the emulat
   noise (the naive mapping, ``input_mode = "node"``, kept for comparison). A constant input is
   exactly what a compartment bias represents, so the input current of each step — the input
   Lowpass evaluated on the host, as nengo-loihi itself filters a Node connection's synapse on the
-  host — is written into the hidden compartments' bias before the step, and the guard's constant
-  current into the guard compartments' bias once per decision;
+  host — is written into the hidden compartments' bias before the step, the guard's constant
+  current into the guard compartments' bias once per decision, and the output's bias plus its
+  filtered offset ``c_out`` (a NIR Affine bias) into the output compartments' bias every step;
 * scales: each bias-driven population is built with a bias equal to the largest current it can
-  see (``|gain| (|W| @ input_bound) + |bias|``, or the per-layer ``scales`` table / a calibration
-  record), so nengo-loihi's discretiser picks integer bias and threshold scales with headroom;
+  see (``|gain| (|W| @ input_bound) + |gain c| + |bias|``, or the per-layer ``scales`` table / a
+  calibration record), so nengo-loihi's discretiser picks bias and threshold scales with headroom;
 * the guard's large inhibitory weights would set the output block's weight scale and leave the
   hidden -> output weights a few bits: each guard neuron is fanned out into ``R`` identical copies
   carrying ``w / R`` (same bias, same spikes), with ``R`` chosen so the guard weights are no larger
-  than the hidden -> output weights;
-* Loihi's refractory period is whole steps while Nengo re-enters mid-step, so Loihi neurons fire
-  slower (~10% here). ``rate_match`` (off by default) fits a per-layer affine current correction
-  matching the steady-state rate curves (nengo_loihi's LoihiLIF rates vs Nengo's); measured, it
-  *lowers* 20 ms argmax agreement (0.51 vs 0.77 on a random network), because counts over a short
-  window are dominated by first-spike latency, which the correction shifts. What does work is
-  making decisions robust on the network side: ``learner.margin_finetune`` trains the spike-count
-  margins of the policy's decisions above the chip's +-1-spike discrepancies.
+  than the hidden -> output weights.
+
+Loihi's refractory period is whole steps while Nengo re-enters mid-step, and its state is
+integer, so a network trained on Nengo's LIF loses decisions whose output margins are thin. The
+remedy is to train through the chip's dynamics: :meth:`LoihiBackend.dynamics` is the bit-exact
+differentiable twin (:mod:`loihi_twin`), which the learner trains through (``--neuro
+loihi-emu``) and the port fine-tunes through.
 
 On hardware (``target = "loihi"``) the inputs use nengo-loihi's standard Node path: writing biases
 every step needs the emulator's state (on a chip it would need a custom SNIP, not written here).
@@ -36,23 +39,22 @@ every step needs the emulator's state (on a chip it would need a custom SNIP, no
 from __future__ import annotations
 
 import importlib.util
-import json
 import math
 import time
 import warnings
-from pathlib import Path
-from typing import Any, ClassVar, Literal
+from typing import ClassVar, Literal
 
 import numpy as np
 import pydantic
-from nengo_loihi.builder.discretize import BIAS_MAN_MAX, BIAS_MAX
-from nengo_loihi.neurons import loihi_lif_rates
+import torch
 
-from qnm_hw.core.errors import ConfigError, FileFormatError
+from qnm_hw.core.errors import ConfigError
 from qnm_hw.core.registry import Availability
 from qnm_hw.hardware.neuromorphic.backend import NeuromorphicBackend, NeuromorphicOptions, Runner
+from qnm_hw.hardware.neuromorphic.dynamics import Dynamics, window_params
+from qnm_hw.hardware.neuromorphic.loihi_twin import LoihiMapping, LoihiTwin, host_biases
 from qnm_hw.hardware.neuromorphic.nengo_cpu import state_arrays
-from qnm_hw.hardware.neuromorphic.nengo_net import lif_type, nengo, quiet_import
+from qnm_hw.hardware.neuromorphic.nengo_net import build_agents, has_constants, nengo, quiet_import
 from qnm_hw.hardware.neuromorphic.spec import NetworkSpec
 from qnm_hw.hardware.records import load_record, resolve_record_path
 
@@ -66,8 +68,6 @@ class LoihiOptions(NeuromorphicOptions):
             ``node`` (nengo-loihi's standard Node input through on/off encoder spikes).
         input_bound: Largest |input| expected; sets the hidden layer's bias scale.
         guard_fanout: Copies per guard neuron; 0 = chosen automatically (see module doc).
-        rate_match: Steady-state rate correction for Loihi's whole-step refractory period
-            (off: measured to hurt over 20 ms windows, see module doc).
         scales: Per-layer largest current (``hidden``, ``guard``) overriding the bound.
         scale_factors: Per-layer multipliers of the computed per-neuron bound (what the
             ``quantization`` calibration job fits; relative, so they carry across networks).
@@ -83,7 +83,6 @@ class LoihiOptions(NeuromorphicOptions):
     input_mode: Literal["bias", "node"] = "bias"
     input_bound: float = pydantic.Field(default=1.0, gt=0)
     guard_fanout: int = pydantic.Field(default=0, ge=0, le=56)
-    rate_match: bool = False
     scales: dict[str, float] = pydantic.Field(default_factory=dict)
     scale_factors: dict[str, float] = pydantic.Field(default_factory=dict)
     calibration: str | None = None
@@ -99,55 +98,14 @@ class LoihiOptions(NeuromorphicOptions):
             raise ValueError("scales must be positive numbers")
         return v
 
-
-def _load_scales(opts: LoihiOptions) -> dict[str, float]:
-    scales = dict(opts.scales)
-    if opts.calibration:
-        path = Path(opts.calibration)
-        try:
-            record = json.loads(path.read_text(encoding="utf-8"))
-            table = record["scales"]
-            scales.update({k: float(table[k]) for k in ("hidden", "guard") if k in table})
-        except (OSError, ValueError, KeyError, TypeError) as err:
-            raise FileFormatError(
-                f"calibration record {path}: cannot read a 'scales' table ({err}); "
-                "write one with the calibration job or remove the option"
-            ) from None
-    return scales
-
-
-def loihi_rate(J: np.ndarray, tau_rc: float, tau_ref: float, dt: float) -> np.ndarray:
-    """Loihi LIF rate for constant current J (nengo_loihi's own rate model of its chip)."""
-    J = np.asarray(J, dtype=np.float64)
-    return loihi_lif_rates(nengo.LIF(tau_rc=tau_rc, tau_ref=tau_ref), J, 1.0, 0.0, dt)
-
-
-def nengo_rate(J: np.ndarray, tau_rc: float, tau_ref: float) -> np.ndarray:
-    """Nengo LIF rate for constant current J: ``1 / (tau_ref + tau_rc ln(1 + 1/(J-1)))``."""
-    J = np.asarray(J, dtype=np.float64)
-    out = np.zeros_like(J)
-    m = J > 1
-    out[m] = 1.0 / (tau_ref + tau_rc * np.log1p(1.0 / (J[m] - 1)))
-    return out
-
-
-def rate_match(spec: NetworkSpec, j_max: float) -> tuple[float, float]:
-    """Affine current correction ``J' = k J + c`` making Loihi's rates match Nengo's.
-
-    Fitted by least squares on the currents' working range (1, j_max], comparing the rate
-    Nengo gives at J with the rate Loihi gives at ``kJ + c`` (grid search: small, exact, cheap).
-    """
-    js = np.linspace(1.0, max(j_max, 1.5), 200)[1:]
-    target = nengo_rate(js, spec.tau_rc, spec.tau_ref)
-    best = (float("inf"), 1.0, 0.0)
-    for k in np.linspace(1.0, 2.5, 61):
-        for c in np.linspace(-0.2, 0.4, 31):
-            err = np.mean(
-                (loihi_rate(k * js + c, spec.tau_rc, spec.tau_ref, spec.dt) - target) ** 2
-            )
-            if err < best[0]:
-                best = (err, float(k), float(c))
-    return best[1], best[2]
+    def mapping(self) -> LoihiMapping:
+        """The spec transform these options define."""
+        return LoihiMapping(
+            input_bound=self.input_bound,
+            guard_fanout=self.guard_fanout,
+            scales=dict(self.scales),
+            scale_factors=dict(self.scale_factors),
+        )
 
 
 class LoihiRunner(Runner):
@@ -159,139 +117,37 @@ class LoihiRunner(Runner):
     def __init__(self, spec: NetworkSpec, n_agents: int, backend: str, opts: LoihiOptions):
         super().__init__(spec, n_agents, backend)
         self.opts = opts
+        self.mapping = opts.mapping()
         self.build_warnings: list[str] = []
-        self._scales = _load_scales(opts)
         self._build()
-
-    # ------------------------------------------------------------------ mapping
-    def _layer_scales(self) -> dict[str, np.ndarray]:
-        s, eff, bound = self.spec, self.spec.effective(), self.opts.input_bound
-        j_h = np.abs(eff["gain_hidden"]) * (np.abs(s.w_hidden) @ np.full(s.n_in, bound))
-        j_h += np.abs(eff["gain_hidden"] * s.c_hidden) + np.abs(eff["bias_hidden"])
-        out = {"hidden": j_h}
-        if s.guard is not None:
-            g = s.guard
-            j_g = np.abs(eff["gain_guard"]) * (np.abs(g.w_in) @ np.full(s.n_in, bound))
-            out["guard"] = j_g + np.abs(eff["bias_guard"])
-        for k, v in self._scales.items():
-            if k in out:
-                out[k] = np.full_like(out[k], v)
-        for k, f in self.opts.scale_factors.items():
-            if k in out:
-                out[k] = out[k] * f
-        return {k: np.maximum(v, 1.0 + 1e-3) for k, v in out.items()}
-
-    def _fanout(self) -> int:
-        s = self.spec
-        if s.guard is None:
-            return 1
-        if self.opts.guard_fanout:
-            return self.opts.guard_fanout
-        w_h = np.abs(s.effective()["gain_out"][:, None] * s.w_out).max()
-        w_g = np.abs(s.effective()["gain_out"][:, None] * s.guard.w_out).max()
-        return int(min(56, max(1, math.ceil(w_g / max(w_h, 1e-12)))))
-
-    def _corrections(self, scales: dict[str, np.ndarray]) -> dict[str, tuple[float, float]]:
-        if not self.opts.rate_match:
-            return {k: (1.0, 0.0) for k in ("hidden", "guard", "output")}
-        s = self.spec
-        out = {k: rate_match(s, float(np.percentile(v, 90))) for k, v in scales.items()}
-        # The output layer's currents are of the order of its bias plus a few spikes' worth.
-        out["output"] = rate_match(s, 3.0)
-        out.setdefault("guard", (1.0, 0.0))
-        return out
-
-    def _guard_population(
-        self, eff: dict[str, Any], lif: Any, output: Any, syn: Any, inp: Any
-    ) -> Any:
-        """One agent's guard ensemble (each neuron repeated R times) wired into ``output``.
-
-        ``inp`` is the agent's slice of the input node, or None in bias mode (the inputs are
-        then written into the compartments' biases).
-        """
-        g, R = self.spec.guard, self._R
-        k_o, _ = self._corr["output"]
-        k_g, c_g = self._corr["guard"]
-        g_bias = (
-            np.repeat(self._scale["guard"], R)
-            if inp is None
-            else np.repeat(k_g * eff["bias_guard"] + c_g, R)
-        )
-        guard = nengo.Ensemble(
-            g.n_guard * R, 1, neuron_type=lif, gain=np.ones(g.n_guard * R), bias=g_bias
-        )
-        w_go = np.repeat(k_o * eff["gain_out"][:, None] * g.w_out / R, R, axis=1)
-        nengo.Connection(guard.neurons, output.neurons, transform=w_go, synapse=syn)
-        if inp is not None:
-            nengo.Connection(
-                inp,
-                guard.neurons,
-                synapse=None,
-                transform=np.repeat(k_g * eff["gain_guard"][:, None] * g.w_in, R, 0),
-            )
-        return guard
 
     def _build(self) -> None:
         nengo_loihi = quiet_import("nengo_loihi")
-
-        s, eff = self.spec, self.spec.effective()
-        self._scale = self._layer_scales()
-        self._R = self._fanout()
-        self._corr = self._corrections(self._scale)
-        k_o, c_o = self._corr["output"]
         bias_mode = self.opts.input_mode == "bias"
-        syn = nengo.Lowpass(s.tau_syn)
-        self._agents = []
+        chip = self.mapping.chip_spec(self.spec, bias_inputs=bias_mode)
+        self._R = self.mapping.fanout(self.spec)
+        self._x = np.zeros(self.n_agents * chip.n_in)
         with nengo.Network(seed=self.opts.seed) as net:
             nengo_loihi.add_params(net)
-            self._x = np.zeros(self.n_agents * s.n_in)
-            inp = None
+            inp = one = None
             if not bias_mode:
                 inp = nengo.Node(lambda t: self._x, size_out=self._x.size, label="inputs")
-            for a in range(self.n_agents):
-                lif = lif_type(s)
-                k_h, c_h = self._corr["hidden"]
-                h_bias = self._scale["hidden"] if bias_mode else k_h * eff["bias_hidden"] + c_h
-                hidden = nengo.Ensemble(
-                    s.n_hidden, 1, neuron_type=lif, gain=np.ones(s.n_hidden), bias=h_bias
-                )
-                output = nengo.Ensemble(
-                    s.n_out,
-                    1,
-                    neuron_type=lif,
-                    gain=np.ones(s.n_out),
-                    bias=k_o * eff["bias_out"] + c_o,
-                )
-                w_ho = k_o * eff["gain_out"][:, None] * s.w_out
-                nengo.Connection(hidden.neurons, output.neurons, transform=w_ho, synapse=syn)
-                guard = None
-                if s.guard is not None:
-                    sl = slice(a * s.n_in, (a + 1) * s.n_in)
-                    guard = self._guard_population(
-                        eff, lif, output, syn, None if bias_mode else inp[sl]
-                    )
-                if not bias_mode:
-                    sl = slice(a * s.n_in, (a + 1) * s.n_in)
-                    nengo.Connection(
-                        inp[sl],
-                        hidden.neurons,
-                        synapse=syn,
-                        transform=k_h * eff["gain_hidden"][:, None] * s.w_hidden,
-                    )
-                self._agents.append((hidden, output, guard))
+                one = nengo.Node(1.0, label="one") if has_constants(chip) else None
+            self._agents = build_agents(chip, self.n_agents, inp, one)
             if not bias_mode:
                 self._probes = [
                     tuple(nengo.Probe(e.neurons) if e is not None else None for e in ag)
-                    for ag in self._agents
+                    for ag in ((a.hidden, a.output, a.guard) for a in self._agents)
                 ]
         self._net = net
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             self.sim = nengo_loihi.Simulator(
-                net, dt=s.dt, target=self.opts.target, seed=self.opts.seed, progress_bar=False
+                net, dt=chip.dt, target=self.opts.target, seed=self.opts.seed, progress_bar=False
             )
         self.build_warnings = sorted({str(w.message) for w in caught})
         self._emu = self.sim.sims.get("emulator")
+        self._params = window_params(self.spec, torch.float64)
         if bias_mode:
             self._index_compartments()
         elif "host" in self.sim.sims:
@@ -300,9 +156,8 @@ class LoihiRunner(Runner):
             self._host_state = []
 
     def _index_compartments(self) -> None:
-        emu = self.sim.sims["emulator"]
-        self._emu = emu
-        info = emu.block_info
+        """Compartment indices of every agent's populations and their blocks' bias scales."""
+        info = self._emu.block_info
 
         def idx(ens):
             blocks = self.sim.model.objs[ens]["out"]
@@ -314,27 +169,17 @@ class LoihiRunner(Runner):
                     for b, p in zip(blocks, parts, strict=True)
                 ]
             )
-            return np.concatenate(parts), scale
+            return np.stack([np.concatenate(parts)]), scale
 
-        h = [idx(a[0]) for a in self._agents]
-        o = [idx(a[1]) for a in self._agents]
-        self._h_idx = np.stack([i for i, _ in h])
-        self._h_bscale = np.stack([b for _, b in h])
-        self._o_idx = np.stack([i for i, _ in o])
-        if self.spec.guard is not None:
-            g = [idx(a[2]) for a in self._agents]
-            self._g_idx = np.stack([i for i, _ in g])
-            self._g_bscale = np.stack([b for _, b in g])
+        pops = [("hidden", 1)] + ([("guard", self._R)] if self.spec.guard else []) + [("output", 1)]
+        self._idx, scales = {}, []
+        for name, step in pops:
+            found = [idx(getattr(a, name)) for a in self._agents]
+            self._idx[name] = np.concatenate([i for i, _ in found])
+            scales.append(found[0][1][::step])  # every agent's blocks are alike
+        self._b_scale = torch.as_tensor(np.concatenate(scales), dtype=torch.float64)
 
     # ------------------------------------------------------------------ running
-    @staticmethod
-    def _to_bias(values: np.ndarray) -> np.ndarray:
-        """Real bias (already times b_scale) -> Loihi integer bias (12-bit mantissa, exp)."""
-        v = np.clip(np.round(values), -BIAS_MAX, BIAS_MAX)
-        r = np.maximum(np.abs(v) / BIAS_MAN_MAX, 1)
-        exp = np.ceil(np.log2(r))
-        return (np.round(v / 2**exp) * 2**exp).astype(np.int32)
-
     def _reset(self) -> None:
         if self._emu is None:
             return
@@ -356,35 +201,30 @@ class LoihiRunner(Runner):
     def _run(self, x: np.ndarray, raster: bool):
         if self.opts.input_mode == "node":
             return self._run_node(x, raster)
-        s, eff = self.spec, self.spec.effective()
         self._reset()
-        comp = self._emu.compartment
-        k_h, c_h = self._corr["hidden"]
-        x64 = x.astype(np.float64)
-        u = x64 @ s.w_hidden.T.astype(np.float64) + s.c_hidden  # [n, H]
-        if s.guard is not None:
-            k_g, c_g = self._corr["guard"]
-            j_g = eff["gain_guard"] * (x64 @ s.guard.w_in.T.astype(np.float64)) + eff["bias_guard"]
-            j_g = np.repeat(k_g * j_g + c_g, self._R, axis=1)
-            comp.bias[self._g_idx] = self._to_bias(j_g * self._g_bscale)
-        a = math.exp(-s.dt / s.tau_syn)
-        cur = np.zeros_like(u)
-        hr = np.zeros((self.n_agents, s.steps, s.n_hidden), dtype=np.uint8) if raster else None
-        for t in range(s.steps):
-            j_h = k_h * (eff["gain_hidden"] * cur + eff["bias_hidden"]) + c_h
-            comp.bias[self._h_idx] = self._to_bias(j_h * self._h_bscale)
+        comp, ix = self._emu.compartment, self._idx
+        with torch.no_grad():
+            b_h, b_g, b_o = host_biases(
+                self._params, torch.from_numpy(x).to(torch.float64), self._b_scale, self.spec
+            )
+        b_h, b_o = b_h.numpy().astype(np.int32), b_o.numpy().astype(np.int32)
+        if b_g is not None:
+            comp.bias[ix["guard"]] = np.repeat(b_g.numpy().astype(np.int32), self._R, axis=1)
+        hr = np.zeros((self.n_agents, self.spec.steps, self.spec.n_hidden), np.uint8)
+        for t in range(self.spec.steps):
+            comp.bias[ix["hidden"]] = b_h[t]
+            comp.bias[ix["output"]] = b_o[t]
             self._emu.step()
             if raster:
-                hr[:, t] = comp.spiked[self._h_idx]
-            cur = a * cur + (1 - a) * u
-        counts = comp.spike_count[self._o_idx]
-        hidden = comp.spike_count[self._h_idx].sum(1)
+                hr[:, t] = comp.spiked[ix["hidden"]]
+        counts = comp.spike_count[ix["output"]]
+        hidden = comp.spike_count[ix["hidden"]].sum(1)
         guard = (
-            comp.spike_count[self._g_idx].sum(1) / self._R
-            if s.guard is not None
+            comp.spike_count[ix["guard"]].sum(1) / self._R
+            if b_g is not None
             else np.zeros(self.n_agents)
         )
-        return counts, hidden, guard, hr
+        return counts, hidden, guard, hr if raster else None
 
     def _run_node(self, x: np.ndarray, raster: bool):
         # nengo-loihi's standard path. Its Simulator.reset() is not implemented, so zero the
@@ -420,7 +260,6 @@ class LoihiBackend(NeuromorphicBackend):
         opts = self.options
         if not opts.calibration:
             return opts
-
         path = resolve_record_path(opts.calibration, self.profile.source)
         rec = load_record(path, self, force=opts.accept_stale_calibration)
         scales = {k: float(v) for k, v in rec.get("scales", {}).items() if k in ("hidden", "guard")}
@@ -448,6 +287,21 @@ class LoihiBackend(NeuromorphicBackend):
                 "for the emulator",
             )
         return Availability(True)
+
+    def dynamics(self) -> Dynamics:
+        """The bit-exact differentiable twin of the emulator under this profile's mapping.
+
+        Raises:
+            ConfigError: ``input_mode = "node"``: its on/off encoder spikes have no twin.
+        """
+        opts = self._calibrated_options()
+        if opts.input_mode != "bias":
+            raise ConfigError(
+                f"{self.name}: the Loihi twin models input_mode 'bias'; input_mode 'node' "
+                "(on/off encoder spikes) has no differentiable twin, so train on another "
+                "profile and port"
+            )
+        return LoihiTwin(opts.mapping())
 
     def build(self, spec: NetworkSpec, n_agents: int) -> Runner:
         """Build one nengo-loihi network of all agents (discretised once)."""

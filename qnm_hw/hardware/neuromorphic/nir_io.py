@@ -65,6 +65,22 @@ DISCRETISATION = (
 )
 
 
+#: What each network flavour's ``dynamics`` name means, written beside it into the file.
+DYNAMICS = {
+    "nengo-lif": DISCRETISATION,
+    "loihi": (
+        "Loihi (nengo-loihi 1.1 emulator) integer compartments under qnm_hw's bias-input "
+        "mapping: 12-bit decays, 8-bit weights, whole-step refractory; see "
+        "qnm_hw.hardware.neuromorphic.loihi_twin"
+    ),
+    "nir-cubalif": (
+        "NIR's CubaLIF/LIF ODEs by forward Euler at dt, no refractory period, no voltage floor, "
+        "reset to v_reset; spikes unit-area (1/dt for one step); state 0 at the start of every "
+        "decision"
+    ),
+}
+
+
 def _full(n: int, v: float) -> np.ndarray:
     return np.full(n, v, dtype=np.float32)
 
@@ -115,7 +131,8 @@ def to_graph(spec: NetworkSpec) -> nir.NIRGraph:
         "decode_offset": float(s.decode_offset),
         "encoding": ENCODING,
         "decoding": DECODING,
-        "discretisation": DISCRETISATION,
+        "dynamics": s.dynamics,
+        "discretisation": DYNAMICS.get(s.dynamics, s.dynamics),
         "quantisation": "none (float32)",
     }
     if s.guard is not None:
@@ -392,6 +409,8 @@ def _params(graph: nir.NIRGraph, path: Path, defaults: dict[str, Any]) -> tuple[
         "decode_scale": 1.0,
         "decode_offset": 0.0,
     }
+    # A foreign graph means what NIR says: its own CubaLIF dynamics.
+    params["dynamics"] = str(meta.get("dynamics", "nengo-lif")) if ours else "nir-cubalif"
     if ours:
         for k in params:
             if k in meta:

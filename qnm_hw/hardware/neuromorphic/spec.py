@@ -153,6 +153,11 @@ class NetworkSpec:
         steps: Steps per decision.
         decode_scale: Q per output spike (> 0).
         decode_offset: Q of zero spikes.
+        dynamics: The dynamics the network was trained through (``nengo-lif``: Nengo's LIF;
+            ``loihi``: the Loihi emulator's twin; ``nir-cubalif``: NIR's own CubaLIF), stated in
+            every NIR file and bundle. Backends run their own dynamics; this says which one the
+            network's decisions were made for.
+        metadata: Free-form annotations.
     """
 
     w_hidden: np.ndarray
@@ -173,6 +178,7 @@ class NetworkSpec:
     steps: int = 20
     decode_scale: float = 1.0
     decode_offset: float = 0.0
+    dynamics: str = "nengo-lif"
     metadata: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -365,6 +371,8 @@ class NetworkSpec:
         if not (isinstance(self.steps, int | np.integer) and 1 <= self.steps <= MAX_STEPS):
             raise ValidationError(f"steps must be an integer in 1..{MAX_STEPS}, got {self.steps}")
         self.steps = int(self.steps)
+        if not (isinstance(self.dynamics, str) and 0 < len(self.dynamics) <= 64):
+            raise ValidationError("dynamics must name the network's dynamics, e.g. 'nengo-lif'")
         if np.any(self.gain_hidden <= 0) or np.any(self.gain_out <= 0):
             raise ValidationError("gains must be > 0 (a neuron with gain <= 0 ignores its input)")
         return self

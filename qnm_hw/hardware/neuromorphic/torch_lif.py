@@ -1,4 +1,17 @@
-"""``torch-lif``: the batched torch LIF, the training substrate (same step code as the learner)."""
+"""Torch executors: ``torch-lif`` (Nengo's LIF), ``twin`` (another profile's twin), ``nir-cubalif``.
+
+One runner, :class:`TorchLIFRunner`, executes a backend's declared
+:class:`~qnm_hw.hardware.neuromorphic.dynamics.Dynamics` for all agents as one batch — the same
+code the learner trains through:
+
+* ``torch-lif``: Nengo's LIF, step for step (the training substrate of nengo-cpu);
+* ``twin`` (profile ``loihi-twin``): the differentiable twin of another profile (option ``of``),
+  e.g. the Loihi emulator's bit-exact twin; a port's reference executes the twin of the profile
+  a policy was trained on, so the reference is the network as trained;
+* ``nir-cubalif``: NIR's own CubaLIF dynamics
+  (:class:`~qnm_hw.hardware.neuromorphic.dynamics.NIRCubaLIF`), the network flavour any NIR
+  reader reproduces from the graph alone.
+"""
 
 from __future__ import annotations
 
@@ -8,8 +21,9 @@ import numpy as np
 import pydantic
 import torch
 
+from qnm_hw.core.registry import Availability, availability, create_backend, load_profile
 from qnm_hw.hardware.neuromorphic.backend import NeuromorphicBackend, NeuromorphicOptions, Runner
-from qnm_hw.hardware.neuromorphic.dynamics import run_window, window_params
+from qnm_hw.hardware.neuromorphic.dynamics import Dynamics, NIRCubaLIF, window_params
 from qnm_hw.hardware.neuromorphic.spec import NetworkSpec
 
 
@@ -28,10 +42,18 @@ class TorchLIFOptions(NeuromorphicOptions):
 
 
 class TorchLIFRunner(Runner):
-    """All agents as one batch of the torch window."""
+    """All agents as one batch of a torch window (the backend's declared dynamics)."""
 
-    def __init__(self, spec: NetworkSpec, n_agents: int, backend: str, opts: TorchLIFOptions):
+    def __init__(
+        self,
+        spec: NetworkSpec,
+        n_agents: int,
+        backend: str,
+        opts: TorchLIFOptions,
+        dynamics: Dynamics,
+    ):
         super().__init__(spec, n_agents, backend)
+        self.dynamics = dynamics
         self._dtype = getattr(torch, opts.dtype)
         self._threads = opts.threads
         self._params = window_params(spec, self._dtype)
@@ -47,16 +69,8 @@ class TorchLIFRunner(Runner):
         torch.set_num_threads(self._threads)
         try:
             with torch.no_grad():
-                r = run_window(
-                    self._params,
-                    torch.from_numpy(x).to(self._dtype),
-                    steps=s.steps,
-                    dt=s.dt,
-                    tau_rc=s.tau_rc,
-                    tau_ref=s.tau_ref,
-                    tau_syn=s.tau_syn,
-                    min_voltage=s.min_voltage,
-                    record=raster,
+                r = self.dynamics.window(
+                    self._params, torch.from_numpy(x).to(self._dtype), s, record=raster
                 )
         finally:
             torch.set_num_threads(old)
@@ -72,4 +86,40 @@ class TorchLIFBackend(NeuromorphicBackend):
 
     def build(self, spec: NetworkSpec, n_agents: int) -> Runner:
         """Build the runner (a parameter copy; nothing to compile)."""
-        return TorchLIFRunner(self.prepare(spec, n_agents), n_agents, self.name, self.options)
+        spec = self.prepare(spec, n_agents)
+        return TorchLIFRunner(spec, n_agents, self.name, self.options, self.dynamics())
+
+
+class TwinOptions(TorchLIFOptions):
+    """Options of ``twin``.
+
+    Attributes:
+        of: The neuromorphic profile (name or TOML path) whose differentiable twin this runs.
+    """
+
+    of: str
+
+
+class TwinBackend(TorchLIFBackend):
+    """Another profile's twin (its :meth:`~NeuromorphicBackend.dynamics`), executed in torch."""
+
+    Options: ClassVar[type[NeuromorphicOptions]] = TwinOptions
+
+    @classmethod
+    def availability(cls, options: TwinOptions) -> Availability:
+        """The twin needs what its profile needs (nengo-loihi for the Loihi twin)."""
+        return availability(load_profile(options.of))
+
+    def dynamics(self) -> Dynamics:
+        """The dynamics the ``of`` profile declares."""
+        backend = create_backend(self.options.of, "neuromorphic")
+        assert isinstance(backend, NeuromorphicBackend)
+        return backend.dynamics()
+
+
+class NIRBackend(TorchLIFBackend):
+    """NIR's CubaLIF dynamics in torch: the flavour a reader of the NIR graph alone reproduces."""
+
+    def dynamics(self) -> Dynamics:
+        """:class:`~qnm_hw.hardware.neuromorphic.dynamics.NIRCubaLIF`."""
+        return NIRCubaLIF()

@@ -30,8 +30,10 @@ def test_porting_onto_the_reference_itself_agrees_exactly(bundle_copy, tmp_path)
 def test_port_onto_noisy_aer_and_the_loihi_emulator(bundle_copy, tmp_path):
     r = port_check(bundle_copy, "aer-noisy", "loihi-emu", episodes=2, out=tmp_path / "p")
     rep = r.report
-    assert rep["quantization"]["scale_factors"]  # fitted to this network first
-    assert (tmp_path / "p" / "calibration" / "loihi-emu.json").is_file()
+    # A Nengo-trained network is fine-tuned through the Loihi twin on separate episodes first.
+    f = rep["finetune"]
+    assert f["through"] == "loihi" and f["calibration_seed"] != rep["seed"] and f["decisions"] > 0
+    assert rep["reference"]["neuro"].endswith("(nengo-lif)")
     assert 0.0 <= rep["action_agreement"] <= 1.0
     assert rep["plan_agreement"]["tvd_mean"] > 0
     assert 7 not in rep["compiled"]["target"]["layout"]  # the calibrated bad qubit
@@ -133,7 +135,7 @@ def test_cli_port_fail_exits_3(cli, bundle_copy, tmp_path):
 PAIRS = [
     (q, n) for q in ("aer-statevector", "aer-noisy", "ibm-fake") for n in ("torch-lif", "nengo-cpu")
 ]
-# A loihi-emu port fits the quantisation to the network first (~20 s each here): one runs by
+# A loihi-emu port fine-tunes the network through the twin first (~20 s each here): one runs by
 # default (test_port_onto_noisy_aer_and_the_loihi_emulator), the other two are slow.
 PAIRS += [
     pytest.param(q, "loihi-emu", marks=pytest.mark.slow) for q in ("aer-statevector", "ibm-fake")

@@ -89,6 +89,7 @@ def test_foreign_graph_runs_on_every_backend(tmp_path):
     spec = read_spec(path)
     # NIR semantics: no refractory period, no voltage floor; w_in and threshold folded into gain.
     assert spec.tau_ref == 0.0 and spec.min_voltage == -np.inf and spec.guard is None
+    assert spec.dynamics == "nir-cubalif"  # a foreign graph means NIR's own dynamics
     np.testing.assert_allclose(spec.gain_hidden, 3.0 * 1.5 / 1.2, rtol=1e-6)
     x = rng.uniform(-1, 1, (20, 5)).astype(np.float32)
     counts = {}
