@@ -251,6 +251,11 @@ def _reference_profile(bundle: Any, out: Path) -> Path:
     return path
 
 
+def _reference_name(bundle: Any) -> str:
+    """How the report names the neuromorphic reference: the twin of the training profile."""
+    return f"twin of {bundle.config.neuro.backend} ({bundle.spec.dynamics})"
+
+
 def _target_dynamics(neuro: str) -> str:
     """The name of the dynamics the target profile executes (its declared twin)."""
     return load_neuro_backend(neuro).dynamics().name
@@ -505,10 +510,7 @@ def port_check(
     report = {
         "bundle": str(Path(bundle_path).resolve()),
         "date": utc_now(),
-        "reference": {
-            "quantum": REFERENCE[0],
-            "neuro": f"twin of {bundle.config.neuro.backend} ({bundle.spec.dynamics})",
-        },
+        "reference": {"quantum": REFERENCE[0], "neuro": _reference_name(bundle)},
         "target": {
             "quantum": q_profile.name,
             "neuro": n_profile.name,
