@@ -7,8 +7,9 @@ episodes (default 3), with ``eval_every = 10`` and ``eval_episodes = 1`` pinned 
 commit (one evaluation episode after the last training episode, then the final recorded
 evaluation and the report), each in a fresh process so start-up counts. The old side is a
 detached git worktree of :data:`OLD_COMMIT` (kept under ``.bench-old/``, made on first use),
-run from its own folder with ``PYTHONPATH`` pointing at it, so it imports its own ``qnm_hw``
-and presets with the same third-party libraries as ours. The two alternate over ``--rounds``
+run from its own folder by its own venv (the old tree installed editable, our third-party
+packages through a ``.pth``), so it imports its own ``qnm_hw``, presets and entry points with
+the same libraries as ours. The two alternate over ``--rounds``
 rounds (the machine is shared: both see the same load) and each side's figure is its median.
 
 Results unchanged: the bench also compares the two runs' ``metrics.csv`` and ``eval.csv``
@@ -22,12 +23,14 @@ from __future__ import annotations
 
 import argparse
 import csv
+import importlib.util
 import os
 import resource
 import shutil
 import statistics
 import subprocess
 import sys
+import sysconfig
 import tempfile
 import time
 from pathlib import Path
@@ -49,7 +52,12 @@ def _cli_code(tree: Path) -> str:
 
 
 def old_tree() -> Path:
-    """A detached worktree of :data:`OLD_COMMIT` (created once, reused)."""
+    """A detached worktree of :data:`OLD_COMMIT` with its own venv (created once, reused).
+
+    The venv sees this interpreter's third-party packages (a ``.pth`` to its site-packages)
+    and has the old tree installed editable, so the old code resolves its own entry points
+    (backends, algorithms) rather than ours.
+    """
     if not (OLD_TREE / "qnm_hw").is_dir():
         OLD_TREE.parent.mkdir(parents=True, exist_ok=True)
         subprocess.run(["git", "worktree", "prune"], cwd=ROOT, check=True)
@@ -59,7 +67,23 @@ def old_tree() -> Path:
             check=True,
             capture_output=True,
         )
+    py = _old_python()
+    if not py.exists():
+        venv = py.parents[1]
+        subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(venv)], check=True)
+        purelib = Path(sysconfig.get_paths(vars={"base": str(venv)})["purelib"])
+        deps = Path(importlib.util.find_spec("numpy").origin).parents[1]  # third-party packages
+        (purelib / "qnm-deps.pth").write_text(f"{deps}\n")
+        subprocess.run(
+            [sys.executable, "-m", "pip", "--python", str(py), "install", "-q", "--no-deps"]
+            + ["--no-build-isolation", "-e", str(OLD_TREE)],
+            check=True,
+        )
     return OLD_TREE
+
+
+def _old_python() -> Path:
+    return OLD_TREE / ".venv" / "bin" / "python"
 
 
 def _run(tree: Path, out: Path, episodes: int, seed: int) -> tuple[float, float]:
@@ -69,7 +93,8 @@ def _run(tree: Path, out: Path, episodes: int, seed: int) -> tuple[float, float]
     shared machine: wall time there mostly measures the other tenants.
     """
     shutil.rmtree(out, ignore_errors=True)
-    env = {**os.environ, "PYTHONPATH": str(tree)}
+    env = dict(os.environ)
+    python = _old_python() if tree == OLD_TREE else Path(sys.executable)
     # The old preset's evaluation schedule, pinned, so both sides do the same work whatever
     # the preset says now (a later preset evaluates 10 episodes per point).
     pin = out.with_suffix(".toml")
@@ -77,7 +102,7 @@ def _run(tree: Path, out: Path, episodes: int, seed: int) -> tuple[float, float]
     args = ["run", "--config", str(pin), "--episodes", str(episodes), "--seed", str(seed)]
     t0, c0 = time.perf_counter(), _children_cpu()
     proc = subprocess.run(
-        [sys.executable, "-c", _cli_code(tree), *args, "--out", str(out)],
+        [str(python), "-c", _cli_code(tree), *args, "--out", str(out)],
         cwd=tree,
         env=env,
         capture_output=True,
