@@ -29,14 +29,14 @@ fault_seed = 5
 """
 
 
-def _run(tmp_path, quantum, neuro, episodes=2):
+def _run(tmp_path, quantum, neuro, episodes=2, timeout_s=0.3):
     cfg = write_tiny(tmp_path / "c.toml", quantum=str(quantum), neuro=str(neuro), episodes=episodes)
     config = load_config(
         config_file=cfg,
         overrides={
             "out": str(tmp_path / "run"),
             "quantum": {"mitigation": []},
-            "safety": {"timeout_s": 0.3, "retries": 1},
+            "safety": {"timeout_s": timeout_s, "retries": 1},
         },
     )
     train(config)
@@ -60,7 +60,9 @@ def test_quantum_faults_are_retried_then_failed_over(tmp_path):
 def test_neuromorphic_runner_failure_fails_over_to_the_prior(tmp_path):
     prof = tmp_path / "flaky-n.toml"
     prof.write_text(FLAKY_NEURO)
-    rows = _run(tmp_path, "aer-statevector", prof)
+    # Failures here are raised, not hangs: a timeout far above any call's duration keeps a
+    # loaded machine's slow calls from counting as quantum retries.
+    rows = _run(tmp_path, "aer-statevector", prof, timeout_s=60.0)
     assert len(rows) == 2
     assert sum(float(r["quantum_retries"]) for r in rows) == 0
     assert sum(float(r["neuro_failures"]) for r in rows) > 0
