@@ -16,17 +16,20 @@ from qnm_hw.env.layout import DIRECTION_ACTIONS, DIRECTIONS, N_ACTIONS, OBS_DIM,
 from qnm_hw.hardware.neuromorphic.spec import GuardSpec
 
 
-def guard_for(n_in: int, n_out: int, attach: bool | None = None) -> GuardSpec | None:
+def guard_for(
+    n_in: int, n_out: int, attach: bool | None = None, *, population: int = 1
+) -> GuardSpec | None:
     """The forest guard for a network of this shape, or None.
 
     Args:
         n_in: Input width.
-        n_out: Output width.
+        n_out: Actions (readout groups).
         attach: True/False to force; None = when the inputs start with the observation and
             the outputs are the actions (``n_in >= OBS_DIM`` and ``n_out == N_ACTIONS``).
+        population: Output neurons per action (see :func:`default_guard`).
     """
     use = (n_in >= OBS_DIM and n_out == N_ACTIONS) if attach is None else attach
-    return default_guard(n_in, n_out) if use else None
+    return default_guard(n_in, n_out, population=population) if use else None
 
 
 def default_guard(
@@ -36,6 +39,7 @@ def default_guard(
     proximity_threshold: float = 0.6,
     velocity_threshold: float = 0.9,
     gain: float = 1000.0,
+    population: int = 1,
 ) -> GuardSpec:
     """The guard for inputs that begin with the ``forest_uav_v0`` observation (OBS_LAYOUT).
 
@@ -57,6 +61,8 @@ def default_guard(
         proximity_threshold: Proximity above which a move in that direction is blocked.
         velocity_threshold: Normalised velocity above which accelerating further is blocked.
         gain: Guard neuron gain (steepness of the threshold).
+        population: Output neurons per action (the readout groups); a guard neuron inhibits
+            every neuron of its action's group.
 
     Raises:
         ValidationError: ``n_in < OBS_DIM`` or ``n_out`` too small for the direction actions.
@@ -92,4 +98,5 @@ def default_guard(
     bias = (1.0 - g * np.asarray(thresholds, dtype=np.float32)).astype(np.float32)
     w_out = np.zeros((n_out, n_guard), dtype=np.float32)
     w_out[np.asarray(targets), np.arange(n_guard)] = -1.0
+    w_out = np.repeat(w_out, population, axis=0)  # action a -> the neurons of group a
     return GuardSpec(np.stack(rows), g, bias, w_out, tuple(labels))

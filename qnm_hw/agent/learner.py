@@ -1,5 +1,9 @@
 """Spiking Q-learning: :class:`SpikingQNetwork` (surrogate-gradient BPTT) and :class:`SpikingDQN`.
 
+Q is read from the output layer's population-coded spike counts (each action a group of
+``population`` LIF neurons; :mod:`qnm_hw.hardware.neuromorphic.spec`), so the trained network
+decides with resolution and every backend computes the same readout from its spike counts.
+
 The network runs the :class:`~qnm_hw.hardware.neuromorphic.dynamics.Dynamics` of the backend it is
 trained for — Nengo's LIF (the ``torch-lif`` step code), or a target's twin such as the Loihi
 emulator's (:mod:`loihi_twin`) — with the fast-sigmoid surrogate, so what is trained is what the
@@ -14,6 +18,18 @@ Loss per batch (the paper's TD loss plus its spike-energy term)::
 The energy term is the batch-mean spike count of hidden and output neurons normalised by the
 number of neurons times steps (a firing probability per neuron-step, in [0, 1]), so beta = 0.05
 means the same thing for any layer size or window.
+
+**Learning from demonstrations** (DQfD, Hester et al. 2018, "Deep Q-learning from
+Demonstrations", AAAI): transitions of a demonstrator (the hybrid's rule-based prior) go to a
+separate, permanent demonstration buffer (:meth:`SpikingDQN.observe_demo`). They are first
+used alone (:meth:`SpikingDQN.pretrain`, the warm start), then every minibatch mixes a
+``demo_ratio`` share of them with the agent's own replay. On demonstration rows the TD loss is
+joined by DQfD's large-margin supervised loss::
+
+    J_E = mean_demo [ max_a (Q(o, a) + l(a_E, a)) - Q(o, a_E) ],  l = demo_margin * [a != a_E]
+
+weighted by ``demo_weight``: the demonstrator's action must win by a margin, while TD on all
+rows lets the agent's own returns revise it (RL improves on the prior instead of copying it).
 """
 
 from __future__ import annotations
@@ -30,7 +46,7 @@ from qnm_hw.core.errors import FileFormatError, ValidationError
 from qnm_hw.hardware.neuromorphic.dynamics import Dynamics, NengoLIF, WindowParams, surrogate_spike
 from qnm_hw.hardware.neuromorphic.spec import NetworkSpec, guard_inhibition
 
-STATE_FORMAT_VERSION = 1
+STATE_FORMAT_VERSION = 2  # 2: population readout, guard stored as its inhibition mask
 
 
 class SpikingQNetwork(torch.nn.Module):
@@ -75,7 +91,7 @@ class SpikingQNetwork(torch.nn.Module):
             buf("w_gi", spec.guard.w_in)
             buf("gain_g", spec.guard.gain)
             buf("bias_g", spec.guard.bias)
-            self._targets = spec.guard.targets()
+            self._inhibits = spec.guard.inhibits()
 
     def _guard_out(self) -> torch.Tensor:
         # Re-sized only when the output weights changed since the last forward pass (the
@@ -94,7 +110,7 @@ class SpikingQNetwork(torch.nn.Module):
             self.b_o.detach().numpy(),
             self.gain_o.numpy(),
             self.c_o.numpy(),
-            self._targets,
+            self._inhibits,
             threshold=s.threshold,
             max_rate=s.max_rate(),
             margin=self.guard_margin,
@@ -119,8 +135,13 @@ class SpikingQNetwork(torch.nn.Module):
             p.w_go = self._guard_out()
         return p
 
+    def action_counts(self, out_counts: torch.Tensor) -> torch.Tensor:
+        """Per-action spike counts ``[B, n_actions]``: each readout group's sum."""
+        s = self.spec
+        return out_counts.reshape(out_counts.shape[0], s.n_actions, s.population).sum(dim=2)
+
     def forward(self, x: torch.Tensor, *, surrogate: bool = True):
-        """Q-values ``[B, n_out]`` and the window's spike counts.
+        """Q-values ``[B, n_actions]`` (population readout) and the window's spike counts.
 
         Returns:
             ``(q, result)`` with ``result`` a
@@ -132,7 +153,7 @@ class SpikingQNetwork(torch.nn.Module):
             self.spec,
             spike_fn=surrogate_spike(self.alpha) if surrogate else None,
         )
-        q = torch.exp(self.log_scale) * r.out_counts + self.offset
+        q = torch.exp(self.log_scale) * self.action_counts(r.out_counts) + self.offset
         return q, r
 
     def to_spec(self) -> NetworkSpec:
@@ -171,6 +192,12 @@ class DQNConfig:
         guard: Attach :func:`default_guard` (None = when the inputs begin with the observation).
         steps: Window steps (dt 1 ms).
         seed: Seed of weights, exploration and replay sampling.
+        population: Output neurons per action (the population-coded readout).
+        demo_margin: DQfD margin ``l`` of the large-margin loss, in Q units (Hester et al.: 0.8).
+        demo_weight: DQfD weight lambda_2 of the large-margin loss (Hester et al.: 1.0).
+        demo_ratio: Share of each minibatch drawn from the demonstrations once the agent has
+            replay of its own.
+        demo_size: Demonstration buffer capacity (transitions).
     """
 
     n_in: int
@@ -189,6 +216,11 @@ class DQNConfig:
     guard: bool | None = None
     steps: int = 20
     seed: int = 0
+    population: int = 1
+    demo_margin: float = 0.8
+    demo_weight: float = 1.0
+    demo_ratio: float = 0.25
+    demo_size: int = 50_000
 
 
 class ReplayBuffer:
@@ -266,14 +298,16 @@ class SpikingDQN:
                 c.n_hidden,
                 c.n_out,
                 seed=c.seed,
-                guard=guard_for(c.n_in, c.n_out, c.guard),
+                guard=guard_for(c.n_in, c.n_out, c.guard, population=c.population),
                 steps=c.steps,
+                population=c.population,
             )
         self.q = SpikingQNetwork(spec, alpha=c.alpha, dynamics=dynamics)
         self.target = SpikingQNetwork(spec, alpha=c.alpha, dynamics=dynamics)
         self.target.load_state_dict(self.q.state_dict())
         self.opt = torch.optim.Adam(self.q.parameters(), lr=c.lr)
         self.buffer = ReplayBuffer(c.buffer_size, spec.n_in)
+        self.demos = ReplayBuffer(c.demo_size, spec.n_in)
         self.n_observed = 0
         self.n_updates = 0
 
@@ -300,7 +334,18 @@ class SpikingDQN:
         return actions.astype(np.int64)
 
     def observe(self, obs, actions, rewards, next_obs, dones) -> None:
-        """Store a batch of transitions (one per agent)."""
+        """Store a batch of the agent's own transitions (one per agent)."""
+        batch = self._checked(obs, actions, rewards, next_obs, dones)
+        self.buffer.add(*batch)
+        self.n_observed += len(batch[1])
+
+    add = observe
+
+    def observe_demo(self, obs, actions, rewards, next_obs, dones) -> None:
+        """Store a batch of demonstrations (the demonstrator's actions and the rewards it got)."""
+        self.demos.add(*self._checked(obs, actions, rewards, next_obs, dones))
+
+    def _checked(self, obs, actions, rewards, next_obs, dones) -> tuple[np.ndarray, ...]:
         obs = self.q.spec.check_inputs(obs)
         next_obs = self.q.spec.check_inputs(next_obs, len(obs))
         actions = np.asarray(actions, dtype=np.int64).reshape(-1)
@@ -312,17 +357,53 @@ class SpikingDQN:
             raise ValidationError(f"observe: actions must lie in 0..{self.config.n_out - 1}")
         if not np.all(np.isfinite(rewards)):
             raise ValidationError("observe: rewards contain NaN or infinite values")
-        self.buffer.add(obs, actions, rewards, next_obs, dones)
-        self.n_observed += len(actions)
+        return obs, actions, rewards, next_obs, dones
 
-    add = observe
+    def _minibatch(self, demo_only: bool) -> tuple[dict[str, np.ndarray], int] | None:
+        """A minibatch and how many of its first rows are demonstrations (None: too little data).
 
-    def update(self) -> dict[str, float]:
-        """One gradient step on a replay minibatch; {} until the buffer holds a batch."""
+        Demonstrations fill ``demo_ratio`` of the batch (all of it in pre-training, or while
+        the agent's replay is smaller than its share).
+        """
         c = self.config
-        if self.buffer.size < c.batch_size:
+        n_demo = 0
+        if self.demos.size:
+            n_demo = c.batch_size if demo_only else int(round(c.demo_ratio * c.batch_size))
+            if self.buffer.size < c.batch_size - n_demo:
+                n_demo = c.batch_size
+        elif demo_only or self.buffer.size < c.batch_size:
+            return None
+        parts = []
+        if n_demo:
+            parts.append(self.demos.sample(self.rng, n_demo))
+        if c.batch_size - n_demo:
+            parts.append(self.buffer.sample(self.rng, c.batch_size - n_demo))
+        return {f: np.concatenate([p[f] for p in parts]) for f in ReplayBuffer.FIELDS}, n_demo
+
+    def pretrain(self, updates: int) -> dict[str, float]:
+        """DQfD pre-training: ``updates`` steps on demonstrations only (the warm start)."""
+        losses: dict[str, float] = {}
+        for _ in range(updates):
+            losses = self.update(demo_only=True) or losses
+        return losses
+
+    def margin_loss(self, q: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """DQfD's large-margin loss ``max_a (Q + l(a_E, a)) - Q(a_E)``, mean over rows."""
+        margin = torch.full_like(q, self.config.demo_margin)
+        margin.scatter_(1, actions[:, None], 0.0)
+        return ((q + margin).max(dim=1).values - q.gather(1, actions[:, None])[:, 0]).mean()
+
+    def update(self, *, demo_only: bool = False) -> dict[str, float]:
+        """One gradient step on a replay minibatch; {} until there is a batch to learn from.
+
+        Args:
+            demo_only: Sample demonstrations only (pre-training).
+        """
+        c = self.config
+        drawn = self._minibatch(demo_only)
+        if drawn is None:
             return {}
-        b = self.buffer.sample(self.rng, c.batch_size)
+        b, n_demo = drawn
         obs, nxt = torch.from_numpy(b["obs"]), torch.from_numpy(b["next_obs"])
         with torch.no_grad():
             q_next, _ = self.target(nxt, surrogate=False)
@@ -331,12 +412,15 @@ class SpikingDQN:
                 + c.gamma * (1.0 - torch.from_numpy(b["done"])) * q_next.max(dim=1).values
             )
         q, r = self.q(obs)
-        q_a = q.gather(1, torch.from_numpy(b["action"])[:, None])[:, 0]
+        act = torch.from_numpy(b["action"])
+        q_a = q.gather(1, act[:, None])[:, 0]
         td = torch.mean((target - q_a) ** 2)
         spec = self.q.spec
         n_neurons = spec.n_hidden + spec.n_out
         energy = (r.hidden_counts.sum(1) + r.out_counts.sum(1)).mean() / (n_neurons * spec.steps)
         loss = td + c.beta * energy
+        margin = self.margin_loss(q[:n_demo], act[:n_demo]) if n_demo else torch.zeros(())
+        loss = loss + c.demo_weight * margin
         self.opt.zero_grad()
         loss.backward()
         self.opt.step()
@@ -347,6 +431,7 @@ class SpikingDQN:
             "loss": float(loss.detach()),
             "td_loss": float(td.detach()),
             "energy": float(energy.detach()),
+            "margin_loss": float(margin.detach()),
             "q_mean": float(q.detach().mean()),
         }
 
@@ -436,13 +521,14 @@ def margin_finetune(
             labels = torch.argmax(net(x_all, surrogate=False)[0], dim=1)
     else:
         labels = torch.as_tensor(np.asarray(labels), dtype=torch.int64)
-        if labels.shape != (len(x_all),) or labels.min() < 0 or labels.max() >= spec.n_out:
-            raise ValidationError(f"labels must be [{len(x_all)}] actions in 0..{spec.n_out - 1}")
+        n_act = spec.n_actions
+        if labels.shape != (len(x_all),) or labels.min() < 0 or labels.max() >= n_act:
+            raise ValidationError(f"labels must be [{len(x_all)}] actions in 0..{n_act - 1}")
     opt = torch.optim.Adam([net.w_h, net.b_h, net.w_o, net.b_o], lr=lr)
     for _ in range(iters):
         idx = torch.from_numpy(rng.integers(0, len(x_all), min(batch, len(x_all))))
         _, r = net(x_all[idx])
-        c, y = r.out_counts, labels[idx]
+        c, y = net.action_counts(r.out_counts), labels[idx]
         own = c.gather(1, y[:, None])[:, 0]
         other = c.masked_fill(torch.nn.functional.one_hot(y, c.shape[1]).bool(), -1e9)
         hinge = torch.relu(margin - (own - other.max(1).values)).mean()

@@ -8,7 +8,18 @@ Each motor action gets a score a person can read off:
 * moving on along an axis where the agent already moves is discouraged at the velocity limit
   and with an obstacle ahead (speeding up there is a velocity violation);
 * ``hover`` is the neutral choice; ``evade`` wins when a threat is very close;
-  ``land`` only when energy is nearly spent.
+  ``land`` only when energy is nearly spent;
+* **hard blocks**: never move into an adjacent obstacle or no-fly cell (proximity >= 0.75, the
+  next cell with the default sensor radius 3), nor towards another UAV within two cells
+  (proximity >= 0.5: two UAVs that both advance one cell would meet in the middle);
+* **right of way by lot**: a UAV at rest that would start a move yields (hovers) on steps where
+  a hash of its position and the time is odd. Why: two UAVs that are diagonal neighbours and
+  both move into the cell between them collide and bounce back to where they were, at rest,
+  and a deterministic memoryless rule then repeats the same moves every step; their axis rays
+  cannot see each other. At the paper preset (seed 0, 4 evaluation episodes) 4 of 10 agents
+  were stuck like that, colliding ~30 times per episode each, and the prior violated more
+  often than a random policy. With the lot, each step separates such a pair with probability
+  1/2, and the rule stays a pure function of the observation (reproducible, no RNG state).
 
 It is the prior pi_prior of the hybrid's KL regulariser, the conservative policy the hybrid
 fails over to, one vote of the redundant fusion, and a runnable baseline (``--algo prior``).
@@ -26,6 +37,7 @@ from qnm_hw.env.layout import DIRECTION_ACTIONS, N_ACTIONS, OBS_DIM, OBS_LAYOUT
 HOVER, LAND, EVADE = 0, 7, 8
 _SIGN = np.array([1.0, -1.0, 1.0, -1.0, 1.0, -1.0])  # x+, x-, y+, y-, z+, z-
 _AXIS = np.array([0, 0, 1, 1, 2, 2])
+_BLOCKED = -10.0  # below every other score: a blocked move is never the best
 
 
 @dataclass(frozen=True)
@@ -41,6 +53,8 @@ class PriorWeights:
     altitude: float = 1.0
     evade_threat: float = 0.8
     temperature: float = 1.0
+    blocked_proximity: float = 0.75
+    blocked_agent_proximity: float = 0.5
 
 
 def check_obs(obs: np.ndarray) -> np.ndarray:
@@ -84,7 +98,10 @@ def action_scores(obs: np.ndarray, w: PriorWeights = PriorWeights()) -> np.ndarr
     alt = np.zeros((n, 6))
     alt[:, 4] = w.altitude * (depth < 0.25)
     alt[:, 5] = -w.altitude * (depth < 0.35)
-    scores[:, list(DIRECTION_ACTIONS)] = pull - push + alt
+    blocked = (np.maximum(obst, nofly) >= w.blocked_proximity) | (
+        agent >= w.blocked_agent_proximity
+    )
+    scores[:, list(DIRECTION_ACTIONS)] = np.where(blocked, _BLOCKED, pull - push + alt)
 
     threat = np.maximum.reduce([obst, nofly, agent]).max(axis=1)
     scores[:, HOVER] = 0.05
@@ -102,6 +119,29 @@ def action_distribution(obs: np.ndarray, temperature: float = 0.25) -> np.ndarra
     return p / p.sum(axis=1, keepdims=True)
 
 
+def yields(obs: np.ndarray) -> np.ndarray:
+    """Right of way by lot: bool ``[n]``, True where the hash of position and time is odd.
+
+    A deterministic stand-in for a fair coin per agent and step (splitmix-style mixing of the
+    observation's position and time fields at 1e-4 resolution).
+    """
+    o = check_obs(obs)
+    fields = np.concatenate([o[:, OBS_LAYOUT["position"]], o[:, OBS_LAYOUT["time"]]], axis=1)
+    h = np.zeros(len(o), dtype=np.uint64)
+    with np.errstate(over="ignore"):
+        for col in np.rint(fields * 1e4).astype(np.int64).T:
+            h = (h ^ col.astype(np.uint64)) * np.uint64(0x9E3779B97F4A7C15)
+            h ^= h >> np.uint64(31)
+    return (h & np.uint64(1)).astype(bool)
+
+
 def prior_actions(obs: np.ndarray) -> np.ndarray:
-    """The prior's deterministic action: the best-scoring one (lowest index on ties)."""
-    return action_scores(obs).argmax(axis=1).astype(np.int64)
+    """The prior's action: the best-scoring one (lowest index on ties), with the lot.
+
+    A UAV at rest whose best action is a move hovers instead where :func:`yields`.
+    """
+    obs = check_obs(obs)
+    best = action_scores(obs).argmax(axis=1).astype(np.int64)
+    at_rest = np.all(obs[:, OBS_LAYOUT["velocity"]] == 0.0, axis=1)
+    moving = np.isin(best, DIRECTION_ACTIONS)
+    return np.where(at_rest & moving & yields(obs), HOVER, best).astype(np.int64)

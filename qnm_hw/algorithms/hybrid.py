@@ -2,7 +2,7 @@
 
 pi(a | o) = pi_neuro(a | o, z) * pi_quantum(z | o), per agent, from its own observation only.
 
-One decision, for all agents at once:
+One decision, for all agents at once (:meth:`HybridCTDE.act`, in named steps):
 
 1. **Plan** (every ``replan_every`` steps, temporal abstraction for hybrid latency; default 5):
    the QAOA planner scores the 64 plans from each observation, runs all agents' circuits in
@@ -10,28 +10,49 @@ One decision, for all agents at once:
    distribution, masked to feasible plans (safety layer 1, amplitude masking). A backend that
    fails or times out is retried with backoff, then the agent fails over to the prior's plan;
    so does an agent whose plan distribution is too flat (normalised entropy above
-   ``entropy_threshold``).
+   ``entropy_threshold``). Ablations (``quantum.plans``): ``classical`` takes the argmax of
+   the rule-based plan prior (no circuit), ``uniform`` a uniformly random feasible plan.
 2. **Act**: the spiking Q-network runs on the neuromorphic backend (one simulator holding every
    agent) with the observation and the plan's features as input current; its inhibitory
    guard (layer 2) silences the outputs of moves into nearby obstacles and no-fly zones.
-   The output spike rates are averaged over the last ``smoothing`` decisions (layer 5).
+   Q is the population-coded readout of the output layer (8 LIF neurons per action by
+   default; :mod:`qnm_hw.hardware.neuromorphic.spec`), averaged over the last ``smoothing``
+   decisions (layer 5).
 3. **Fuse** (layer 4): the plan's motor suggestion, the spiking action and the prior's
    action vote; two that agree win, otherwise the spiking action stands. An agent whose
-   output layer is irregular (normalised output spike entropy above
-   ``irregularity_threshold``) fails over to the prior.
-4. Exploration (training only): epsilon-greedy, linear 1.0 -> 0.05 over the run.
+   spiking network did not decide (its smoothed top-two action spike counts within
+   ``failover_margin`` spikes: a silent output layer or a tie) fails over to the prior.
+4. Exploration (training only): epsilon-greedy, linear to 0.05 over the run.
 
-Learning (centralised): every transition goes to the spiking DQN's replay with the reward
-``r - lambda * cost`` (layer 3, the Lagrangian: dual ascent on the episode cost per agent
-against its budget delta * T, so lambda rises while the violation rate exceeds delta and falls
-otherwise, clamped to [0, lagrange_max]). After every update the
-trainer's weights are copied into the rollout simulator (Nengo: written into the live
-simulator, 0.4 ms; the Loihi emulator quantises at build time, so it is rebuilt once per
-episode instead), so a Nengo or emulator rollout really runs the trained network. At the
-end of an episode the planner takes one parameter-shift gradient step per plan segment on
-E[R] - lambda_KL KL(pi || prior) - temporal penalty, where R(z) is the rule-based plan
-utility -C(z; o) plus, for the plan the agent chose, the advantage of the segment's return
-over a running baseline.
+Who decided is logged per step (gauges ``decided_neuro``, ``decided_plan``, ``decided_prior``,
+``decided_explore``: the share of agents whose final action was the spiking network's own
+argmax, else the plan's suggestion, else the prior's, else a random exploration draw), so
+``metrics.csv`` says per episode whose policy the hybrid executed.
+
+Learning (centralised):
+
+* **Demonstrations, then RL** (DQfD, Hester et al. 2018): in the first ``demo_episodes``
+  training episodes the rule-based prior acts and its transitions go to the spiking DQN's
+  demonstration buffer; after the last one the network is pre-trained on them
+  (``pretrain_updates``; TD plus DQfD's large-margin loss), then RL proceeds with every
+  minibatch mixing demonstrations and the agent's own replay
+  (:mod:`qnm_hw.agent.learner`). Exploration restarts at ``demo_epsilon``.
+* Every transition goes to replay with the reward ``r - lambda * cost`` (layer 3, the
+  Lagrangian: dual ascent on the episode cost per agent against its budget delta * T, so
+  lambda rises while the violation rate exceeds delta and falls otherwise, clamped to
+  [0, lagrange_max]). After every update the trainer's weights are copied into the rollout
+  simulator (Nengo: written into the live simulator, 0.4 ms; the Loihi emulator quantises at
+  build time, so it is rebuilt once per episode instead), so a Nengo or emulator rollout
+  really runs the trained network.
+* **The planner learns from the environment**: each plan is credited with the shaped return
+  of its segment (the ``replan_every`` steps it was held). At the end of an episode the
+  planner takes one REINFORCE step per segment (Williams 1992) with a learned baseline
+  (a linear value of the observation, :class:`SegmentBaseline`): the per-plan reward handed to
+  the planner is ``A / pi(z)`` on the chosen plan and 0 elsewhere, so the gradient of
+  ``E_pi[R]`` is ``A grad log pi(z)``, computed by parameter-shift with all agents' shifted
+  circuits in one call. ``KL(pi || prior)`` to the rule-based plan prior enters only as the
+  regulariser (``kl_weight``), never as the reward: the plan cost no longer defines the
+  reward, so what the planner learns comes from returns.
 """
 
 from __future__ import annotations
@@ -98,6 +119,80 @@ def plan_actions(z: np.ndarray, obs: np.ndarray) -> np.ndarray:
     return np.where((PLAN_CAUTION[z] == 1) & (threat >= 0.75), 8, act).astype(np.int64)
 
 
+def who_decided(
+    final: np.ndarray,
+    neuro: np.ndarray,
+    plan: np.ndarray,
+    prior: np.ndarray,
+    explored: np.ndarray,
+) -> dict[str, float]:
+    """Shares of agents whose final action came from each source, in order of precedence.
+
+    A random exploration draw first; then the spiking network's own (smoothed) argmax; then
+    the plan's motor suggestion; then the prior (``neuro`` is -1 where the network was not
+    consulted). The four shares sum to 1 (every final action is one of these).
+    """
+    left = ~explored
+    out = {"decided_explore": float(explored.mean())}
+    for name, source in (("neuro", neuro), ("plan", plan), ("prior", prior)):
+        took = left & (final == source)
+        out[f"decided_{name}"] = float(took.mean())
+        left &= ~took
+    return out
+
+
+class SegmentBaseline:
+    """A learned baseline of plan-segment returns: ``b(o) = w . [o, 1]``, fit by SGD.
+
+    The variance-reducing baseline of REINFORCE (Williams 1992; Sutton & Barto 2018, 13.4):
+    the advantage of a plan is its segment's return minus the value expected from where the
+    segment started. ``scale`` is a running RMS of returns, so advantages are unit-free.
+    """
+
+    def __init__(self, n_features: int, lr: float = 0.01) -> None:
+        self.w = np.zeros(n_features + 1)
+        self.lr = lr
+        self.scale = 1.0
+
+    def _phi(self, obs: np.ndarray) -> np.ndarray:
+        return np.concatenate([obs, np.ones((len(obs), 1))], axis=1)
+
+    def advantage(self, obs: np.ndarray, ret: np.ndarray) -> np.ndarray:
+        """``(ret - b(obs)) / scale`` per agent."""
+        return (ret - self._phi(obs) @ self.w) / self.scale
+
+    def update(self, obs: np.ndarray, ret: np.ndarray) -> None:
+        """One SGD step on the squared error of the scaled returns; update the scale."""
+        self.scale = float(np.sqrt(0.95 * self.scale**2 + 0.05 * np.mean(ret**2))) or 1.0
+        phi = self._phi(obs)
+        err = (ret - phi @ self.w) / self.scale
+        self.w += self.lr * self.scale * (phi.T @ err) / len(obs)
+
+    def state(self) -> dict[str, Any]:
+        """JSON-able state."""
+        return {"w": self.w.tolist(), "scale": self.scale}
+
+    def load(self, state: dict[str, Any]) -> None:
+        """Inverse of :meth:`state`."""
+        self.w = np.asarray(state["w"], dtype=np.float64)
+        self.scale = float(state["scale"])
+
+
+class _Step:
+    """What one decision step records: per-step counters, timings, intervention codes."""
+
+    def __init__(self, n: int) -> None:
+        self.counters: dict[str, float] = {k: 0.0 for k in _COUNTERS}
+        self.timings: dict[str, float] = {}
+        self.code = np.zeros(n, dtype=np.int64)
+
+    def flag(self, name: str, where: np.ndarray, counter: str | None = None) -> None:
+        """Set intervention bit ``name`` where ``where``; count it in ``counter``."""
+        self.code[where] |= INTERVENTION_BITS[name]
+        if counter is not None:
+            self.counters[counter] += float(np.sum(where))
+
+
 class HybridCTDE(Algorithm, PortablePolicy):
     """Quantum latent planner + spiking Q-network, trained centrally, executed per agent."""
 
@@ -108,7 +203,7 @@ class HybridCTDE(Algorithm, PortablePolicy):
     def __init__(self, config: Any, spec: EnvSpec) -> None:
         super().__init__(config, spec)
 
-        q, nc, s, t = config.quantum, config.neuro, config.safety, config.train
+        q, s = config.quantum, config.safety
         self.n = spec.n_agents
         self.qcall: BackendCaller[QuantumBackend] = BackendCaller(
             lambda _old: quantum.load_backend(q.backend, calibration=q.calibration)
@@ -125,47 +220,28 @@ class HybridCTDE(Algorithm, PortablePolicy):
             seed=self.stream_seed(),
         )
         self.n_in = spec.obs_dim + PLAN_FEATURE_DIM
-        decay = max(1, t.episodes * config.env.max_cycles * self.n)
-        self.nbackend = neuromorphic.load_backend(nc.backend)
+        self.nbackend = neuromorphic.load_backend(config.neuro.backend)
         # The learner trains through what the backend executes (its declared dynamics: Nengo's
         # LIF, or the Loihi emulator's bit-exact twin).
         self.dynamics = self.nbackend.dynamics()
-        self.dqn = SpikingDQN(
-            DQNConfig(
-                n_in=self.n_in,
-                n_out=spec.n_actions,
-                n_hidden=nc.n_hidden,
-                gamma=t.gamma,
-                lr=nc.lr,
-                batch_size=t.batch_size,
-                buffer_size=nc.replay_size,
-                target_every=nc.target_update_every,
-                eps_start=t.epsilon_start,
-                eps_end=t.epsilon_end,
-                eps_decay_steps=decay,
-                beta=nc.spike_energy_beta,
-                alpha=nc.surrogate_alpha,
-                guard=nc.guard,
-                steps=nc.steps_per_decision,
-                seed=config.seed,
-            ),
-            dynamics=self.dynamics,
-        )
+        self.dqn = self._make_learner(config, spec)
         # A fresh runner (after a hung call) runs the network the abandoned one ran.
         self.ncall: BackendCaller[Runner] = BackendCaller(
             lambda old: self.nbackend.build(self._exec_spec() if old is None else old.spec, self.n)
         )
         self.mitigation = self._mitigation_plan()
         self.lagrange = 0.0
-        self.baseline = 0.0  # running mean of plan-segment returns (advantage baseline)
+        self.baseline = SegmentBaseline(spec.obs_dim)
         self.step_in_episode = 0
-        self._rates: deque[np.ndarray] = deque(maxlen=s.smoothing)
+        self._counts: deque[np.ndarray] = deque(maxlen=s.smoothing)
         self._segments: list[dict[str, np.ndarray]] = []
         self._z = np.zeros(self.n, dtype=np.int64)
         self._seg_obs = np.zeros((self.n, spec.obs_dim), dtype=np.float32)
         self._seg_return = np.zeros(self.n)
         self._ep_cost = 0.0
         self._ep_agent_steps = 0
+        self._episode = 0
+        self._demo = False
         self.record_raster = False
         self._stale = False
 
@@ -178,6 +254,38 @@ class HybridCTDE(Algorithm, PortablePolicy):
     def runner(self) -> Runner:
         """The spiking runner decisions go to now (a fresh one after a hung call)."""
         return self.ncall.resource
+
+    def _make_learner(self, config: Any, spec: EnvSpec) -> Any:
+        """The spiking DQN; epsilon decays over the episodes after the demonstrations."""
+        nc, t = config.neuro, config.train
+        rl_episodes = max(1, t.episodes - nc.demo_episodes)
+        eps_start = nc.demo_epsilon if nc.demo_episodes > 0 else t.epsilon_start
+        return SpikingDQN(
+            DQNConfig(
+                n_in=self.n_in,
+                n_out=spec.n_actions,
+                n_hidden=nc.n_hidden,
+                gamma=t.gamma,
+                lr=nc.lr,
+                batch_size=t.batch_size,
+                buffer_size=nc.replay_size,
+                target_every=nc.target_update_every,
+                eps_start=eps_start,
+                eps_end=min(t.epsilon_end, eps_start),
+                eps_decay_steps=max(1, rl_episodes * config.env.max_cycles * self.n),
+                beta=nc.spike_energy_beta,
+                alpha=nc.surrogate_alpha,
+                guard=nc.guard,
+                steps=nc.steps_per_decision,
+                seed=config.seed,
+                population=nc.population,
+                demo_margin=nc.demo_margin,
+                demo_weight=nc.demo_weight,
+                demo_ratio=nc.demo_ratio,
+                demo_size=nc.replay_size,
+            ),
+            dynamics=self.dynamics,
+        )
 
     def _mitigation_plan(self) -> Stack:
         """The mitigation stack plan distributions go through (the one mitigation route).
@@ -201,27 +309,37 @@ class HybridCTDE(Algorithm, PortablePolicy):
     ) -> None:
         """Reset per-episode state: the plan clock, smoothing window and segments."""
         self.record_raster = record
+        self._episode = episode
+        self._demo = explore and episode < self.config.neuro.demo_episodes
         if self._stale:  # a rebuild-only runner (Loihi emulator) is synced once per episode
             self.runner.update_weights(self._exec_spec())
             self._stale = False
         self.step_in_episode = 0
-        self._rates.clear()
+        self._counts.clear()
         self._segments = []
         self._seg_return[:] = 0.0
         self._ep_cost = 0.0
         self._ep_agent_steps = 0
 
-    def _plan(
-        self, inp: Any, prior_z: np.ndarray, counters: dict[str, float]
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """New plans for all agents: one backend call, retried, with failover to the prior.
+    def _sample_plans(self, inp: Any, prior: np.ndarray, step: _Step) -> np.ndarray:
+        """New plans for all agents: the circuit (retried, with failover) or an ablation."""
+        mode = self.config.quantum.plans
+        if mode == "classical":  # ablation: the rule-based plan prior's best plan, no circuit
+            return prior.argmax(axis=1).astype(np.int64)
+        if mode == "uniform":  # ablation: any feasible plan, uniformly
+            u = self.planner.rng.random((self.n, 1)) * inp.feasible.sum(axis=1, keepdims=True)
+            return (np.cumsum(inp.feasible, axis=1) <= u).sum(axis=1).astype(np.int64)
+        return self._plan(inp, prior.argmax(axis=1), step)
+
+    def _plan(self, inp: Any, prior_z: np.ndarray, step: _Step) -> np.ndarray:
+        """Circuit plans for all agents: one backend call, retried, with failover to the prior.
 
         Args:
             inp: The planner's prepared inputs for this step's observations.
             prior_z: The prior's plan per agent (the failover).
-            counters: This step's counters, updated in place.
+            step: This step's record, updated in place.
         """
-        cfg = self.config
+        cfg, counters = self.config, step.counters
 
         outcome = self.qcall.call(
             lambda backend: self.planner.sample(
@@ -234,105 +352,139 @@ class HybridCTDE(Algorithm, PortablePolicy):
         counters["quantum_retries"] += outcome.attempts - 1
         counters["circuit_executions"] += self.n * outcome.attempts
         counters["shots"] += self.n * outcome.attempts * cfg.quantum.shots
-        code = np.zeros(self.n, dtype=np.int64)
         if not outcome.ok:
             counters["quantum_failures"] += 1
-            code |= INTERVENTION_BITS["quantum_failover"]
-            return prior_z.astype(np.int64), code
+            step.flag("quantum_failover", np.ones(self.n, dtype=bool))
+            return prior_z.astype(np.int64)
         sample = outcome.value
         raw = sample.counts if sample.counts is not None else sample.probs
-        masked = (raw * ~sample.feasible).sum(axis=1) > 0
-        code[masked] |= INTERVENTION_BITS["mask"]
-        counters["mask_interventions"] += float(masked.sum())
+        step.flag("mask", (raw * ~sample.feasible).sum(axis=1) > 0, "mask_interventions")
         z = sample.z.copy()
         if cfg.safety.fusion:
             flat = entropy(sample.probs) / np.log(N_PLANS) > cfg.safety.entropy_threshold
             z[flat] = prior_z[flat]
-            code[flat] |= INTERVENTION_BITS["quantum_failover"]
-        return z, code
+            step.flag("quantum_failover", flat)
+        return z
 
-    def act(self, obs: np.ndarray, *, explore: bool) -> ActResult:
-        """Plan (every k steps), run the spiking network, smooth, fuse, explore."""
-        cfg, s = self.config, self.config.safety
-        counters: dict[str, float] = {k: 0.0 for k in _COUNTERS}
-        timings: dict[str, float] = {}
-        code = np.zeros(self.n, dtype=np.int64)
-        # Plan scoring once per step: the planner's inputs, and the prior over plans (on the
-        # true feasibility even when masking is switched off).
-        inp = self.planner.prepare(obs)
-        costs, feasible = (inp.costs, inp.feasible) if self.planner.config.mask else plan_costs(obs)
-        prior = plan_prior(costs, feasible)
-        if self.step_in_episode % cfg.quantum.replan_every == 0:
-            self._close_segment()
-            t0 = time.perf_counter()
-            self._z, plan_code = self._plan(inp, prior.argmax(axis=1), counters)
-            timings["quantum"] = (time.perf_counter() - t0) * 1e3
-            code |= plan_code
-            self._seg_obs = obs.copy()
-        inputs = np.concatenate([obs, plan_features(self._z)], axis=1).astype(np.float32)
+    def _spiking_decision(self, inputs: np.ndarray, step: _Step) -> Any:
+        """The spiking network's decision on the backend (None if the backend failed)."""
+        s = self.config.safety
         outcome = self.ncall.call(
             lambda runner: runner.decide(inputs, raster=self.record_raster),
             retries=s.retries,
             timeout_s=s.timeout_s,
         )
-        prior_a = prior_policy.prior_actions(obs)
         if not outcome.ok:  # the spiking backend failed: the conservative prior acts
-            counters["neuro_failures"] += 1
-            code |= INTERVENTION_BITS["neuro_failover"]
-            actions = prior_a
-            dec = None
-        else:
-            dec = outcome.value
-            timings["neuro"] = dec.latency_ms
-            counters["guard_interventions"] += float((dec.guard_spikes > 0).sum())
-            code[dec.guard_spikes > 0] |= INTERVENTION_BITS["guard"]
-            self._rates.append(dec.q_values.astype(np.float64))
-            smoothed = np.mean(self._rates, axis=0)
-            actions = smoothed.argmax(axis=1).astype(np.int64)
-            changed = actions != dec.actions
-            counters["smoothing_interventions"] += float(changed.sum())
-            code[changed] |= INTERVENTION_BITS["smoothing"]
-            if s.fusion:
-                plan_a = plan_actions(self._z, obs)
-                vote = np.where(plan_a == prior_a, plan_a, actions)
-                irregular = dec.spike_entropy / np.log2(N_ACTIONS) > s.irregularity_threshold
-                vote = np.where(irregular, prior_a, vote)
-                over = vote != actions
-                counters["fusion_overrides"] += float((over & ~irregular).sum())
-                code[over & ~irregular] |= INTERVENTION_BITS["fusion_override"]
-                code[irregular] |= INTERVENTION_BITS["neuro_failover"]
-                actions = vote
-        counters["failovers"] = float(((code & _FAILOVER) > 0).sum())
-        eps = self.dqn.epsilon if explore else 0.0
-        if explore:
+            step.counters["neuro_failures"] += 1
+            step.flag("neuro_failover", np.ones(self.n, dtype=bool))
+            return None
+        dec = outcome.value
+        step.timings["neuro"] = dec.latency_ms
+        step.flag("guard", dec.guard_spikes > 0, "guard_interventions")
+        return dec
+
+    def _smoothed_choice(self, dec: Any, step: _Step) -> tuple[np.ndarray, np.ndarray]:
+        """The network's own action after smoothing, and where it did not decide.
+
+        Returns:
+            ``(actions [n], undecided [n] bool)``: argmax of the action spike counts averaged
+            over the last ``smoothing`` decisions; undecided where its top two are within
+            ``failover_margin`` spikes (a silent output layer, or a tie).
+        """
+        self._counts.append(dec.spike_counts.astype(np.float64))
+        smoothed = np.mean(self._counts, axis=0)
+        actions = smoothed.argmax(axis=1).astype(np.int64)
+        step.flag("smoothing", actions != dec.actions, "smoothing_interventions")
+        top = np.sort(smoothed, axis=1)
+        undecided = top[:, -1] - top[:, -2] <= self.config.safety.failover_margin
+        return actions, undecided
+
+    def _fuse(
+        self,
+        neuro_a: np.ndarray,
+        plan_a: np.ndarray,
+        prior_a: np.ndarray,
+        undecided: np.ndarray,
+        step: _Step,
+    ) -> np.ndarray:
+        """Layer 4: two of plan, network and prior that agree win; undecided fails over."""
+        vote = np.where(plan_a == prior_a, plan_a, neuro_a)
+        vote = np.where(undecided, prior_a, vote)
+        step.flag("fusion_override", (vote != neuro_a) & ~undecided, "fusion_overrides")
+        step.flag("neuro_failover", undecided)
+        return vote
+
+    def _explore(self, actions: np.ndarray, explore: bool) -> tuple[np.ndarray, np.ndarray, Any]:
+        """Epsilon-greedy (training only): actions, their distribution, which were random."""
+        eps = self.dqn.epsilon if explore and not self._demo else 0.0
+        rand = np.zeros(self.n, dtype=bool)
+        if eps > 0:
             rand = self.dqn.rng.random(self.n) < eps
             actions = np.where(rand, self.dqn.rng.integers(0, N_ACTIONS, self.n), actions)
         probs = np.full((self.n, N_ACTIONS), eps / N_ACTIONS)
         probs[np.arange(self.n), actions] += 1.0 - eps
-        self._inputs = inputs
+        return actions, probs, rand
+
+    def act(self, obs: np.ndarray, *, explore: bool) -> ActResult:
+        """Plan (every k steps), run the spiking network, smooth, fuse, explore."""
+        step = _Step(self.n)
+        # Plan scoring once per step: the planner's inputs, and the prior over plans (on the
+        # true feasibility even when masking is switched off).
+        inp = self.planner.prepare(obs)
+        costs, feasible = (inp.costs, inp.feasible) if self.planner.config.mask else plan_costs(obs)
+        prior = plan_prior(costs, feasible)
+        if self.step_in_episode % self.config.quantum.replan_every == 0:
+            self._close_segment()
+            t0 = time.perf_counter()
+            self._z = self._sample_plans(inp, prior, step)
+            step.timings["quantum"] = (time.perf_counter() - t0) * 1e3
+            self._seg_obs = obs.copy()
+        self._inputs = np.concatenate([obs, plan_features(self._z)], axis=1).astype(np.float32)
+        prior_a = prior_policy.prior_actions(obs)
+        plan_a = plan_actions(self._z, obs)
+        # Demonstration episodes: the prior acts (the network is not consulted).
+        dec = None if self._demo else self._spiking_decision(self._inputs, step)
+        neuro_a = np.full(self.n, -1, dtype=np.int64)
+        if dec is None:
+            actions = prior_a
+        else:
+            neuro_a, undecided = self._smoothed_choice(dec, step)
+            actions = neuro_a
+            if self.config.safety.fusion:
+                actions = self._fuse(neuro_a, plan_a, prior_a, undecided, step)
+        step.counters["failovers"] = float(((step.code & _FAILOVER) > 0).sum())
+        actions, probs, explored = self._explore(actions, explore)
         self.step_in_episode += 1
         exact = self.planner.distribution(inp)
         gauges = {"kl": float(kl_divergence(exact, prior).mean())}
+        if self._demo:  # the prior is the actor: the plan's agreement is no decision of its own
+            plan_a = np.full(self.n, -1, dtype=np.int64)
+        gauges.update(who_decided(actions, neuro_a, plan_a, prior_a, explored))
         trace: dict[str, np.ndarray] = {
             "z": self._z.copy(),
             "z_probs": exact.astype(np.float32),
-            "interventions": code,
+            "interventions": step.code,
         }
         if dec is not None:
-            gauges["spike_entropy"] = float(dec.spike_entropy.mean())
-            gauges["confidence"] = float(dec.confidence.mean())
-            gauges["energy_per_decision_j"] = float(
-                energy_per_decision(dec, self.runner.spec).mean()
-            )
-            trace["spike_counts"] = dec.spike_counts.copy()
-            trace["q_values"] = dec.q_values.copy()
-            if dec.hidden_raster is not None:
-                trace["raster"] = dec.hidden_raster
-        return ActResult(actions, probs, trace, counters, timings, gauges)
+            self._decision_gauges(dec, gauges, trace)
+        return ActResult(actions, probs, trace, step.counters, step.timings, gauges)
+
+    def _decision_gauges(self, dec: Any, gauges: dict[str, float], trace: dict) -> None:
+        """Gauges and trace entries of the spiking decision."""
+        top = np.sort(dec.spike_counts, axis=1)
+        gauges["spike_entropy"] = float(dec.spike_entropy.mean())
+        gauges["confidence"] = float(dec.confidence.mean())
+        gauges["spike_margin"] = float((top[:, -1] - top[:, -2]).mean())
+        gauges["tie_rate"] = float((top[:, -1] == top[:, -2]).mean())
+        gauges["energy_per_decision_j"] = float(energy_per_decision(dec, self.runner.spec).mean())
+        trace["spike_counts"] = dec.spike_counts.copy()
+        trace["q_values"] = dec.q_values.copy()
+        if dec.hidden_raster is not None:
+            trace["raster"] = dec.hidden_raster
 
     # -- learning (centralised) --------------------------------------------------------------
     def observe(self, tr: Transition) -> dict[str, float]:
-        """Store the step in replay (Lagrangian-shaped reward) and run the DQN updates."""
+        """Store the step (Lagrangian-shaped reward) as replay or demonstration; DQN updates."""
         alive = tr.alive
         shaped = tr.rewards - self.lagrange * tr.costs
         self._seg_return += np.where(alive, shaped, 0.0)
@@ -340,20 +492,29 @@ class HybridCTDE(Algorithm, PortablePolicy):
         self._ep_agent_steps += int(alive.sum())
         if alive.any():
             nxt = np.concatenate([tr.next_obs, plan_features(self._z)], axis=1)
-            self.dqn.observe(
+            store = self.dqn.observe_demo if self._demo else self.dqn.observe
+            store(
                 self._inputs[alive],
                 tr.actions[alive],
                 shaped[alive],
                 nxt[alive].astype(np.float32),
                 tr.terminated[alive],
             )
+        if self._demo:  # demonstrations are learned from after the last demo episode
+            return {}
         losses: dict[str, float] = {}
         for _ in range(self.config.train.updates_per_step):
             losses = self.dqn.update() or losses
-        if losses and self.runner.cheap_weight_sync:
-            self.runner.update_weights(self._exec_spec())
-        self._stale = (self._stale or bool(losses)) and not self.runner.cheap_weight_sync
+        if losses:
+            self._sync_weights()
         return losses
+
+    def _sync_weights(self) -> None:
+        """Copy the learner's weights into the rollout simulator (or mark it stale)."""
+        if self.runner.cheap_weight_sync:
+            self.runner.update_weights(self._exec_spec())
+        else:
+            self._stale = True
 
     def _close_segment(self) -> None:
         if self.step_in_episode > 0:
@@ -363,41 +524,63 @@ class HybridCTDE(Algorithm, PortablePolicy):
         self._seg_return[:] = 0.0
 
     def end_episode(self, episode_metrics: dict[str, float]) -> dict[str, float]:
-        """Planner gradient steps on the episode's plan segments; the Lagrange update."""
+        """The Lagrange update; the planner's policy-gradient steps; the DQfD warm start."""
         self._close_segment()
+        self._update_lagrange()
+        out = {"lagrange": self.lagrange, "epsilon": self.dqn.epsilon}
+        if not self._demo and self.config.quantum.plans == "circuit":
+            out.update(self._train_planner())
+        if self._demo and self._episode == self.config.neuro.demo_episodes - 1:
+            losses = self.dqn.pretrain(self.config.neuro.pretrain_updates)
+            self._sync_weights()
+            out.update({f"pretrain_{k}": v for k, v in losses.items()})
+        self._segments = []
+        return out
+
+    def _update_lagrange(self) -> None:
+        """Dual ascent on the episode cost per agent against its budget delta * T.
+
+        Lagrangian safe RL (e.g. Ray et al. 2019): lambda <- [lambda + lr (J_c - d)]_0^max.
+        """
         s = self.config.safety
+        if not s.lagrangian:
+            return
         rate = self._ep_cost / max(self._ep_agent_steps, 1)
-        if s.lagrangian:
-            # Dual ascent on the episode cost per agent against its budget delta * T
-            # (Lagrangian safe RL, e.g. Ray et al. 2019): lambda <- [lambda + lr (J_c - d)]_0^max.
-            steps = self._ep_agent_steps / self.n
-            excess = (rate - s.delta) * steps
-            self.lagrange = float(
-                np.clip(self.lagrange + s.lagrange_lr * excess, 0.0, s.lagrange_max)
-            )
-        objective, grad_norm = [], []
+        excess = (rate - s.delta) * (self._ep_agent_steps / self.n)
+        self.lagrange = float(np.clip(self.lagrange + s.lagrange_lr * excess, 0.0, s.lagrange_max))
+
+    def _train_planner(self) -> dict[str, float]:
+        """One REINFORCE step per plan segment, credited with the segment's return.
+
+        The reward handed to the planner is ``A / pi(z)`` on the chosen plan (0 elsewhere), so
+        its expected-reward gradient is ``A grad log pi(z)`` (the score-function estimator);
+        ``pi(z)`` is clipped below at 0.05 to bound the importance weight.
+        """
+        q = self.config.quantum
+        on_backend = q.gradient_on == "backend"
+        objective, grad_norm, advantages = [], [], []
+        rows = np.arange(self.n)
         for seg in self._segments:
-            costs, _ = plan_costs(seg["obs"])
-            rewards = -costs
-            adv = (seg["ret"] - self.baseline) / max(1.0, abs(self.baseline))
-            rewards[np.arange(self.n), seg["z"]] += adv
-            self.baseline += 0.05 * (float(seg["ret"].mean()) - self.baseline)
-            on_backend = self.config.quantum.gradient_on == "backend"
+            adv = self.baseline.advantage(seg["obs"], seg["ret"])
+            self.baseline.update(seg["obs"], seg["ret"])
+            pi = self.planner.distribution(seg["obs"])[rows, seg["z"]]
+            rewards = np.zeros((self.n, N_PLANS))
+            rewards[rows, seg["z"]] = adv / np.maximum(pi, 0.05)
             step = self.planner.step(
                 seg["obs"],
                 rewards,
                 method="parameter-shift",
                 backend=self.qbackend if on_backend else None,
-                shots=None if not on_backend or self.qbackend.exact else self.config.quantum.shots,
+                shots=None if not on_backend or self.qbackend.exact else q.shots,
             )
             objective.append(float(step.objective.mean()))
             grad_norm.append(float(step.grad_norm.mean()))
-        self._segments = []
+            advantages.append(float(np.abs(adv).mean()))
+        mean = lambda v: float(np.mean(v)) if v else 0.0  # noqa: E731
         return {
-            "lagrange": self.lagrange,
-            "epsilon": self.dqn.epsilon,
-            "planner_objective": float(np.mean(objective)) if objective else 0.0,
-            "planner_grad_norm": float(np.mean(grad_norm)) if grad_norm else 0.0,
+            "planner_objective": mean(objective),
+            "planner_grad_norm": mean(grad_norm),
+            "planner_abs_advantage": mean(advantages),
         }
 
     # -- porting -----------------------------------------------------------------------------
@@ -423,10 +606,10 @@ class HybridCTDE(Algorithm, PortablePolicy):
         Args:
             obs: Observations ``[m, OBS_DIM]``.
             z: Plans ``[m]``.
-            twin: Compute them in one batched call on the backend's differentiable twin (its
-                declared dynamics) instead of the backend itself: exact spike for spike for
-                nengo-cpu and torch-lif (Nengo's LIF) and for loihi-emu (its bit-exact twin,
-                tests/neuromorphic/test_loihi_twin.py), and fast.
+            twin: Compute them in one batched call on the torch twin of the executed network
+                instead of the backend itself. torch-lif reproduces Nengo's spike counts
+                exactly (tests/neuromorphic), so this is exact for nengo-cpu and torch-lif and
+                fast; it is *not* the Loihi emulator's answer, so porting checks use the backend.
         """
         x = np.concatenate([obs, plan_features(z)], axis=1).astype(np.float32)
         if twin:
@@ -458,14 +641,15 @@ class HybridCTDE(Algorithm, PortablePolicy):
     def explain(self, trace: dict[str, np.ndarray]) -> dict[str, Any] | None:
         """The causal decision graph of a recorded episode (see :mod:`qnm_hw.agent.causal`).
 
-        Motor decisions are computed on the backend's twin (equal to what it executes, spike for
-        spike, Loihi emulator included).
+        Motor decisions are computed on the torch twin of the executed network (equal to Nengo
+        spike for spike; for the Loihi emulator it explains the trained network, not the
+        chip's discretisation).
         """
         stride = max(1, trace["obs"].shape[0] * self.n // 256)  # at most ~256 samples
         obs = trace["obs"][::stride].reshape(-1, trace["obs"].shape[-1])  # rows cycle agents
         z = trace["z"][::stride].reshape(-1)
-        # On the backend's twin: exact, one batched call, and an explanation never depends on a
-        # backend that may be failing or slow.
+        # On the torch twin: exact for nengo-cpu and torch-lif, one batched call, and an
+        # explanation never depends on a backend that may be failing or slow.
         return causal_graph(
             obs,
             self.plan_distributions,
@@ -477,13 +661,13 @@ class HybridCTDE(Algorithm, PortablePolicy):
     def checkpoint(self) -> Checkpoint:
         """Weights, optimiser, replay, planner parameters, multiplier and every RNG state."""
         tensors, meta = self.dqn.state_dict()
-        arrays = self.dqn.buffer.to_arrays()
+        arrays = {**self.dqn.buffer.to_arrays(), **self.dqn.demos.to_arrays("demo_")}
         state = {
             "dqn": meta,
             "planner": self.planner.state_dict(),
             "quantum_backend_rng": self.qbackend.rng_state(),
             "lagrange": self.lagrange,
-            "baseline": self.baseline,
+            "baseline": self.baseline.state(),
         }
         return Checkpoint(tensors=tensors, arrays=arrays, state=state)
 
@@ -491,10 +675,11 @@ class HybridCTDE(Algorithm, PortablePolicy):
         """Inverse of :meth:`checkpoint`; the rollout simulator gets the restored weights."""
         self.dqn.load_state_dict(ckpt.tensors, ckpt.state["dqn"])
         self.dqn.buffer = ReplayBuffer.from_arrays(ckpt.arrays)
+        self.dqn.demos = ReplayBuffer.from_arrays(ckpt.arrays, "demo_")
         self.planner.load_state_dict(ckpt.state["planner"])
         self.qbackend.set_rng_state(ckpt.state["quantum_backend_rng"])
         self.lagrange = float(ckpt.state["lagrange"])
-        self.baseline = float(ckpt.state["baseline"])
+        self.baseline.load(ckpt.state["baseline"])
         self.runner.update_weights(self._exec_spec())
 
     def close(self) -> None:

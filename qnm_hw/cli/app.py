@@ -24,7 +24,7 @@ from rich.table import Table
 
 from qnm_hw.agent.plans import PLAN_FEATURE_DIM
 from qnm_hw.cli.progress import PhasedProgress, Reporter
-from qnm_hw.core.config import load_config
+from qnm_hw.core.config import ablation_overrides, load_config
 from qnm_hw.core.errors import BackendUnavailable, ConfigError, UserError
 from qnm_hw.core.registry import availability, list_profiles
 from qnm_hw.core.secrets import redact
@@ -89,6 +89,14 @@ CalibrationOpt = Annotated[
         help="Calibration record (qnm-hw calibrate --out) applied to the quantum backend.",
     ),
 ]
+AblateOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--ablate",
+        help="Comma-separated hybrid modules to remove: fusion, planner (classical plans), "
+        "uniform-plans, guard, lagrangian.",
+    ),
+]
 
 
 def _overrides(
@@ -132,10 +140,12 @@ def resolve_config(  # noqa: ANN201
     out,
     tensorboard=False,  # noqa: ANN001
     calibration=None,  # noqa: ANN001
+    ablate=None,  # noqa: ANN001
 ):
-    """Build the validated run config from the shared flags."""
+    """Build the validated run config from the shared flags (``--ablate`` applied last)."""
     data = _overrides(quantum, neuro, algo, seed, episodes, out, tensorboard, calibration)
-    return load_config(preset, config, data)
+    names = [a.strip() for a in (ablate or "").split(",") if a.strip()]
+    return load_config(preset, config, ablation_overrides(names, onto=data))
 
 
 def _console() -> Console:
@@ -327,10 +337,11 @@ def run(
     replace: ReplaceOpt = False,
     tensorboard: TensorBoardOpt = False,
     calibration: CalibrationOpt = None,
+    ablate: AblateOpt = None,
 ) -> None:
     """Train, evaluate and report (the main job; `make demo`)."""
     cfg = resolve_config(
-        preset, config, quantum, neuro, algo, seed, episodes, out, tensorboard, calibration
+        preset, config, quantum, neuro, algo, seed, episodes, out, tensorboard, calibration, ablate
     )
     run_dir = _train_with_progress(cfg, replace=replace, report=True)
     _print_summary(run_dir)
@@ -349,10 +360,11 @@ def train(
     replace: ReplaceOpt = False,
     tensorboard: TensorBoardOpt = False,
     calibration: CalibrationOpt = None,
+    ablate: AblateOpt = None,
 ) -> None:
     """Train only (no report; `qnm-hw report --run DIR` draws it later)."""
     cfg = resolve_config(
-        preset, config, quantum, neuro, algo, seed, episodes, out, tensorboard, calibration
+        preset, config, quantum, neuro, algo, seed, episodes, out, tensorboard, calibration, ablate
     )
     run_dir = _train_with_progress(cfg, replace=replace)
     _print_summary(run_dir)
@@ -719,6 +731,14 @@ def compare(
         str | None,
         typer.Option("--ray-address", help="Existing Ray cluster HOST:PORT (--executor ray)."),
     ] = None,
+    ablate: Annotated[
+        str | None,
+        typer.Option(
+            "--ablate",
+            help="Comma-separated ablations; each adds the row hybrid~NAME (fusion, planner, "
+            "uniform-plans, guard, lagrangian). Rows may also be named in --algos.",
+        ),
+    ] = None,
 ) -> None:
     """Run every (algorithm, seed) and compare with paired Wilcoxon tests.
 
@@ -728,7 +748,7 @@ def compare(
     from qnm_hw.evaluation.compare.executors import EXECUTORS
     from qnm_hw.evaluation.compare.runner import METRICS, parse_algos, run_comparison
 
-    names = parse_algos(algos)
+    names = parse_algos(algos, ablate)
     if executor not in EXECUTORS:
         raise UserError(f"unknown executor {executor!r}; choose local or ray (or sequential)")
     folder = out if out is not None else Path("runs/compare")

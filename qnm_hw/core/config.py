@@ -96,6 +96,9 @@ class QuantumConfig(Section):
         gradient_on: Where the planner's parameter-shift circuits run: ``exact`` (the batched
             statevector engine, exact and cheap) or ``backend`` (all shifted circuits of all
             agents in one call on the configured quantum backend).
+        plans: Where plans come from: ``circuit`` (the QAOA/VQC planner, sampled on the
+            backend), or the ablations ``classical`` (the argmax of the rule-based plan prior,
+            no circuit) and ``uniform`` (uniform over the feasible plans).
     """
 
     backend: str = "aer-noisy"
@@ -112,6 +115,7 @@ class QuantumConfig(Section):
     replan_every: Annotated[int, Field(ge=1, le=1000)] = 5
     amplitude_masking: bool = True
     gradient_on: Literal["exact", "backend"] = "exact"
+    plans: Literal["circuit", "classical", "uniform"] = "circuit"
 
     @pydantic.field_validator("mitigation")
     @classmethod
@@ -144,6 +148,15 @@ class NeuroConfig(Section):
         target_update_every: Learner updates between target-network syncs.
         replay_size: Replay buffer capacity (transitions).
         guard: Build the inhibitory safety guard into the network.
+        population: Output LIF neurons per action (the population-coded Q readout).
+        demo_episodes: The hybrid's first training episodes in which the rule-based prior acts
+            and its transitions become demonstrations (DQfD, Hester et al. 2018).
+        pretrain_updates: Updates on the demonstrations alone after the last demo episode.
+        demo_margin: DQfD large-margin loss margin, in Q units.
+        demo_weight: Weight of the large-margin loss.
+        demo_ratio: Share of each later minibatch drawn from the demonstrations.
+        demo_epsilon: Exploration rate right after the warm start (decays to epsilon_end);
+            a warm-started network explores from there, not from epsilon_start.
     """
 
     backend: str = "nengo-cpu"
@@ -160,6 +173,13 @@ class NeuroConfig(Section):
     target_update_every: PosInt = 200
     replay_size: PosInt = 50_000
     guard: bool = True
+    population: Annotated[int, Field(ge=1, le=64)] = 8
+    demo_episodes: Annotated[int, Field(ge=0, le=100_000)] = 0
+    pretrain_updates: Annotated[int, Field(ge=0, le=10_000_000)] = 0
+    demo_margin: Annotated[float, Field(ge=0.0, le=1000.0)] = 0.8
+    demo_weight: Annotated[float, Field(ge=0.0, le=1000.0)] = 1.0
+    demo_ratio: Prob = 0.25
+    demo_epsilon: Prob = 0.2
 
 
 class TrainConfig(Section):
@@ -206,8 +226,10 @@ class SafetyConfig(Section):
         spiking_guard: Inhibitory spiking guard active at execution.
         fusion: Vote between quantum plan, spiking action and prior, with failover.
         entropy_threshold: Quantum outcome entropy (fraction of max) above which to fail over.
-        irregularity_threshold: Normalised output spike entropy (1 = no preference, or silent)
-            above which the spiking decision is irregular and the agent fails over.
+        failover_margin: The spiking decision is irregular, and the agent fails over to the
+            prior, when its smoothed top-two action spike counts differ by at most this many
+            spikes (0: only a silent output layer or an exact tie, a network that did not
+            decide).
         retries: Backend retries before failover.
         timeout_s: Backend call timeout.
         smoothing: Spike-rate moving-average window for action smoothing (1 = off).
@@ -221,10 +243,40 @@ class SafetyConfig(Section):
     spiking_guard: bool = True
     fusion: bool = True
     entropy_threshold: Prob = 0.95
-    irregularity_threshold: Prob = 0.99
+    failover_margin: Annotated[float, Field(ge=0.0, le=1000.0)] = 0.0
     retries: Annotated[int, Field(ge=0, le=20)] = 2
     timeout_s: Annotated[float, Field(gt=0.0, le=3600.0)] = 30.0
     smoothing: Annotated[int, Field(ge=1, le=100)] = 3
+
+
+#: ``--ablate NAME``: the config change that removes one module of the hybrid (run and compare).
+ABLATIONS: dict[str, dict[str, Any]] = {
+    "fusion": {"safety": {"fusion": False}},
+    "planner": {"quantum": {"plans": "classical"}},
+    "uniform-plans": {"quantum": {"plans": "uniform"}},
+    "guard": {"safety": {"spiking_guard": False}},
+    "lagrangian": {"safety": {"lagrangian": False}},
+}
+
+
+def ablation_overrides(
+    names: list[str] | tuple[str, ...], onto: dict[str, Any] | None = None
+) -> dict[str, Any]:
+    """The config table that applies the named ablations (:data:`ABLATIONS`).
+
+    Args:
+        names: Ablation names.
+        onto: A config table to apply them on top of (not modified).
+
+    Raises:
+        ConfigError: an unknown name (the message lists the known ones).
+    """
+    out: dict[str, Any] = dict(onto or {})
+    for name in names:
+        if name not in ABLATIONS:
+            raise ConfigError(f"unknown ablation {name!r}; choose from {', '.join(ABLATIONS)}")
+        out = _merge(out, ABLATIONS[name])
+    return out
 
 
 class RunConfig(Section):

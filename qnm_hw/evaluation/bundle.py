@@ -401,12 +401,12 @@ def load_bundle(path: str | Path) -> Bundle:
     lay = m["layout"]
     spec = read_spec(paths["network"])
     want_in = lay["obs_dim"] + lay["plan_feature_dim"]
-    if spec.n_in != want_in or spec.n_out != lay["n_actions"]:
+    if spec.n_in != want_in or spec.n_actions != lay["n_actions"]:
         raise _fail(
             bundle,
-            f"network takes {spec.n_in} inputs and gives {spec.n_out} outputs; the environment "
-            f"needs {want_in} inputs ({lay['obs_dim']} observation + {lay['plan_feature_dim']} "
-            f"plan features) and {lay['n_actions']} actions",
+            f"network takes {spec.n_in} inputs and gives {spec.n_actions} action values; the "
+            f"environment needs {want_in} inputs ({lay['obs_dim']} observation + "
+            f"{lay['plan_feature_dim']} plan features) and {lay['n_actions']} actions",
         )
     net = m.get("network", {})
     if (net.get("n_in"), net.get("n_hidden"), net.get("n_out")) != (

@@ -31,6 +31,11 @@ SUMMARY_KEYS = (
     ("js_diversity", "JS action diversity (nats)"),
     ("mutual_info", "I(O; A) (nats)"),
     ("failovers", "failovers to the prior"),
+    ("decided_neuro", "share of final actions: the spiking network's own argmax"),
+    ("decided_plan", "share of final actions: the plan's suggestion"),
+    ("decided_prior", "share of final actions: the prior"),
+    ("decided_explore", "share of final actions: exploration"),
+    ("tie_rate", "share of spiking decisions tied at the top"),
     ("guard_interventions", "spiking-guard interventions"),
     ("mask_interventions", "amplitude-masking interventions"),
     ("fusion_overrides", "fusion overrides"),
@@ -125,6 +130,7 @@ def _training_figures(train: dict[str, np.ndarray], config: Any, out: Path) -> l
             hline=(top, f"maximum log2({N_ACTIONS}) = {top:.2f} bits: no preference, or silent"),
         )
         figs.append(("spike_entropy.png", "Spike entropy of the output layer per episode"))
+    figs += _who_decided_figure(ep, train, out)
     plots.line_plot(
         ep,
         {"train return": train["return"]},
@@ -173,6 +179,24 @@ def _eval_coverage_figure(evals: dict[str, np.ndarray], out: Path) -> tuple[str,
         else "Coverage in evaluation without exploration (one episode each: no CI)"
     )
     return ("eval_coverage.png", caption)
+
+
+def _who_decided_figure(
+    ep: np.ndarray, train: dict[str, np.ndarray], out: Path
+) -> list[tuple[str, str]]:
+    """Per episode, whose action the hybrid executed (the ``decided_*`` shares)."""
+    names = ("neuro", "plan", "prior", "explore")
+    if not all(f"decided_{k}" in train for k in names):
+        return []
+    labels = {"neuro": "spiking network", "plan": "plan suggestion", "prior": "prior"}
+    plots.line_plot(
+        ep,
+        {labels.get(k, "exploration"): train[f"decided_{k}"] for k in names},
+        title="Who decided",
+        ylabel="share of final actions",
+        path=out / "who_decided.png",
+    )
+    return [("who_decided.png", "Share of final actions taken by each source per episode")]
 
 
 def _trace_figures(trace: dict[str, np.ndarray], config: Any, out: Path) -> list[tuple[str, str]]:

@@ -33,7 +33,7 @@ def test_learns_contextual_bandit():
         out = agent.update()
         if out:
             losses.append(out["td_loss"])
-            assert set(out) == {"loss", "td_loss", "energy", "q_mean"}
+            assert set(out) == {"loss", "td_loss", "energy", "margin_loss", "q_mean"}
     after = np.mean(agent.act(x_eval, explore=False) == c_eval)
     assert after >= 0.8, (before, after)  # chance is 1/3
     assert np.mean(losses[-30:]) < np.mean(losses[:30])

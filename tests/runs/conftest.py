@@ -27,6 +27,8 @@ backend = "{neuro}"
 n_hidden = 32
 steps_per_decision = 10
 target_update_every = 20
+demo_episodes = 1
+pretrain_updates = 10
 [train]
 episodes = {episodes}
 batch_size = 16

@@ -33,7 +33,7 @@ import numpy as np
 from qnm_hw.agent.information import entropy_reduction_rate
 from qnm_hw.algorithms.base import algorithm_names
 from qnm_hw.core.atomic import write_bytes_atomic, write_json_atomic
-from qnm_hw.core.config import load_config
+from qnm_hw.core.config import ablation_overrides, load_config
 from qnm_hw.core.errors import UserError
 from qnm_hw.evaluation.compare.executors import EXECUTORS, Outcome, make_executor
 from qnm_hw.evaluation.compare.figure import comparison_figure
@@ -116,17 +116,34 @@ class RunsFailed(UserError):
 
 
 # -- planning ---------------------------------------------------------------------------------
-def parse_algos(text: str) -> list[str]:
+def split_variant(row: str) -> tuple[str, list[str]]:
+    """A comparison row ``ALGO`` or ``ALGO~ABLATION[+ABLATION...]`` -> (algo, ablations).
+
+    ``hybrid~fusion+guard`` is the hybrid with fusion and the guard removed
+    (:data:`qnm_hw.core.config.ABLATIONS`); its runs live under ``runs/hybrid~fusion+guard/``.
+    """
+    algo, _, rest = row.partition("~")
+    return algo, [a for a in rest.split("+") if a]
+
+
+def parse_algos(text: str, ablate: str | None = None) -> list[str]:
     """``"hybrid,qmix"`` -> ``["hybrid", "qmix"]``, checked against the registered algorithms.
+
+    Args:
+        text: Comma-separated rows: algorithm names or ablation variants (``hybrid~fusion``).
+        ablate: Comma-separated ablations; each adds the row ``hybrid~NAME``.
 
     Raises:
         UserError: an empty list or an unknown name (the message lists the known ones).
     """
     names = [a.strip() for a in text.split(",") if a.strip()]
+    names += [f"hybrid~{a.strip()}" for a in (ablate or "").split(",") if a.strip()]
     if not names:
         raise UserError("--algos is empty; give a comma-separated list such as hybrid,qmix,vdn")
     known = algorithm_names()
-    unknown = [a for a in names if a not in known]
+    for row in names:
+        ablation_overrides(split_variant(row)[1])  # an unknown ablation is a ConfigError
+    unknown = [a for a in names if split_variant(a)[0] not in known]
     if unknown:
         raise UserError(
             f"unknown algorithm(s) in --algos: {', '.join(unknown)}; choose from {', '.join(known)}"
@@ -171,17 +188,19 @@ def plan_tasks(
         raise UserError(f"--seeds must be between 1 and {MAX_SEEDS}, got {seeds}")
     rows = list(dict.fromkeys([*algos, *REFERENCE_ROWS]))
     tasks = []
-    for algo in rows:
+    for row in rows:
+        algo, ablations = split_variant(row)
         for k in range(seeds):
-            run_dir = Path(out) / "runs" / algo / f"seed-{k}"
-            data = _merge(overrides or {}, {"algo": algo, "seed": k, "out": str(run_dir)})
+            run_dir = Path(out) / "runs" / row / f"seed-{k}"
+            data = _merge(overrides or {}, ablation_overrides(ablations))
+            data = _merge(data, {"algo": algo, "seed": k, "out": str(run_dir)})
             if episodes is not None:
                 data = _merge(data, {"train": {"episodes": episodes}})
             config = load_config(preset, config_file, overrides=data)
             # As train() will save it: with the algorithm's resolved settings, so a rerun matches.
             config = with_settings(config)
             dump = config.model_dump(mode="json")
-            tasks.append(RunTask(algo, k, str(run_dir), dump, eval_episodes))
+            tasks.append(RunTask(row, k, str(run_dir), dump, eval_episodes))
     return tasks
 
 

@@ -42,7 +42,7 @@ class RunTask:
     """Train ``algo`` with ``seed`` into ``out``.
 
     Attributes:
-        algo: Algorithm name.
+        algo: Comparison row: an algorithm name or an ablation variant (``hybrid~fusion``).
         seed: Master seed of the run.
         out: The run directory.
         config: The resolved run config (``RunConfig.model_dump(mode="json")``).

@@ -41,16 +41,17 @@ class Decision:
     """One decision of every agent.
 
     Attributes:
-        q_values: ``[n, n_out]`` float32, ``decode_scale * spike_counts + decode_offset``.
-        spike_counts: ``[n, n_out]`` int32 output spikes over the window.
+        q_values: ``[n, n_actions]`` float32, ``decode_scale * spike_counts + decode_offset``.
+        spike_counts: ``[n, n_actions]`` int32 output spikes over the window per action
+            (each readout group's sum, :meth:`NetworkSpec.action_counts`).
         actions: ``[n]`` int64 argmax of q_values (ties -> lowest index).
         latency_ms: Wall time of the decision (inputs in -> decision out), ms.
         spike_entropy: ``[n]`` entropy (bits) of the output spike distribution
-            ``counts / counts.sum()``; ``log2(n_out)`` (maximal uncertainty) when silent.
+            ``counts / counts.sum()``; ``log2(n_actions)`` (maximal uncertainty) when silent.
         confidence: ``[n]`` output spike margin ``(c1 - c2) / (c1 + c2)`` of the two largest
             counts, in [0, 1]; 0 when silent.
         margin: ``[n]`` Q margin between the best and second-best action.
-        rates_hz: ``[n, n_out]`` spike-rate-coded action values, Hz.
+        rates_hz: ``[n, n_actions]`` mean spike rate of each action's neurons, Hz.
         hidden_spikes: ``[n]`` hidden-layer spikes in the window (for the energy model).
         guard_spikes: ``[n]`` guard spikes in the window.
         hidden_raster: ``[n, steps, n_hidden]`` uint8 hidden spikes, when requested.
@@ -80,15 +81,16 @@ def make_decision(
     raster: np.ndarray | None = None,
     backend: str = "",
 ) -> Decision:
-    """Decode spike counts into a :class:`Decision` (shared by every backend)."""
-    counts = np.asarray(np.rint(counts), dtype=np.int32)
-    q = spec.decode(counts)
+    """Decode output spike counts ``[n, n_out]`` into a :class:`Decision` (every backend)."""
+    raw = np.asarray(np.rint(counts), dtype=np.int32)
+    q = spec.decode(raw)
+    counts = spec.action_counts(raw).astype(np.int32)
     actions = np.argmax(q, axis=1).astype(np.int64)
     total = counts.sum(axis=1, keepdims=True).astype(np.float64)
     with np.errstate(divide="ignore", invalid="ignore"):
         p = np.where(total > 0, counts / np.maximum(total, 1), 0.0)
         plogp = np.where(p > 0, p * np.log2(np.where(p > 0, p, 1.0)), 0.0)
-    entropy = np.where(total[:, 0] > 0, -plogp.sum(axis=1), np.log2(spec.n_out))
+    entropy = np.where(total[:, 0] > 0, -plogp.sum(axis=1), np.log2(spec.n_actions))
     top = np.sort(counts, axis=1)[:, ::-1].astype(np.float64)
     c1 = top[:, 0]
     c2 = top[:, 1] if top.shape[1] > 1 else np.zeros_like(c1)
@@ -104,7 +106,7 @@ def make_decision(
         spike_entropy=entropy.astype(np.float32),
         confidence=confidence.astype(np.float32),
         margin=margin.astype(np.float32),
-        rates_hz=(counts / spec.window_s).astype(np.float32),
+        rates_hz=(counts / (spec.window_s * spec.population)).astype(np.float32),
         hidden_spikes=np.asarray(np.rint(hidden_spikes), dtype=np.int64),
         guard_spikes=np.asarray(np.rint(guard_spikes), dtype=np.int64),
         hidden_raster=raster,
@@ -149,11 +151,12 @@ class Runner(abc.ABC):
     def _check_same_shape(self, spec: NetworkSpec) -> NetworkSpec:
         spec = spec.replace().validate()
         old, new = self.spec, spec
-        same = (old.n_in, old.n_hidden, old.n_out, old.n_guard) == (
+        same = (old.n_in, old.n_hidden, old.n_out, old.n_guard, old.population) == (
             new.n_in,
             new.n_hidden,
             new.n_out,
             new.n_guard,
+            new.population,
         ) and (old.dt, old.steps, old.tau_rc, old.tau_ref, old.tau_syn, old.min_voltage) == (
             new.dt,
             new.steps,

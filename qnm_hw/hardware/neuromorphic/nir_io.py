@@ -58,7 +58,10 @@ _HDF5_MAGIC = b"\x89HDF\r\n\x1a\n"
 _KNOWN = (nir.Input, nir.Output, nir.Affine, nir.Linear, nir.CubaLIF, nir.LIF)
 
 ENCODING = "current: input vector held constant over the window, through the hidden synapse"
-DECODING = "affine: Q = decode_scale * output spike counts over the window + decode_offset"
+DECODING = (
+    "population affine: Q[a] = decode_scale * (sum of the output spike counts of neurons "
+    "a*population .. (a+1)*population-1 over the window) + decode_offset"
+)
 DISCRETISATION = (
     "nengo LIF zero-order hold, refractory with partial-step re-entry; Lowpass zero-order hold "
     "applied after the neurons each step; state 0 at the start of every decision"
@@ -129,6 +132,7 @@ def to_graph(spec: NetworkSpec) -> nir.NIRGraph:
         "min_voltage": float(s.min_voltage),
         "decode_scale": float(s.decode_scale),
         "decode_offset": float(s.decode_offset),
+        "population": int(s.population),
         "encoding": ENCODING,
         "decoding": DECODING,
         "dynamics": s.dynamics,
@@ -408,6 +412,7 @@ def _params(graph: nir.NIRGraph, path: Path, defaults: dict[str, Any]) -> tuple[
         "min_voltage": -math.inf,
         "decode_scale": 1.0,
         "decode_offset": 0.0,
+        "population": 1,
     }
     # A foreign graph means what NIR says: its own CubaLIF dynamics.
     params["dynamics"] = str(meta.get("dynamics", "nengo-lif")) if ours else "nir-cubalif"
@@ -418,6 +423,7 @@ def _params(graph: nir.NIRGraph, path: Path, defaults: dict[str, Any]) -> tuple[
     params.update(defaults)
     try:
         params["steps"] = int(params["steps"])
+        params["population"] = int(params["population"])
         for k in ("dt", "tau_ref", "min_voltage", "decode_scale", "decode_offset"):
             params[k] = float(params[k])
     except (TypeError, ValueError):

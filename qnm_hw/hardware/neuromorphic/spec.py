@@ -14,10 +14,23 @@ The network of one agent (all agents share it; every backend runs ``n_agents`` c
 * **output** — ``n_out`` LIF neurons (default 9 motor actions) with
   ``J_o = gain_o * Lowpass(tau_syn)[W_o s_h + W_g s_g + c_o] + bias_o``, where ``s`` are spike
   trains of unit area (``1/dt`` per spike, as Nengo emits them).
-* **decoding** — Q-values are an affine map of the output spike counts over the window,
-  ``Q = decode_scale * counts + decode_offset``, with one positive scale and one offset shared
-  by all actions: Q is then monotone in the counts, so an action whose neuron the guard silences
-  can never be the argmax (ties go to the lowest index, ``hover``, which is never guarded).
+* **decoding (population-coded readout)** — each action owns a group of ``population``
+  consecutive output neurons (neuron ``j`` votes for action ``j // population``), and
+  Q-values are an affine map of the group spike counts over the window,
+  ``Q_a = decode_scale * sum_{j in group a} counts_j + decode_offset``, with one positive scale
+  and one offset shared by all actions: Q is then monotone in the counts, so an action whose
+  neurons the guard silences can never be the argmax (ties go to the lowest index, ``hover``,
+  which is never guarded). Why groups: with the paper's refractory period (2 ms) a single LIF
+  neuron fires at most ~7 times in a 20 ms window, so one neuron per action gives Q only ~7
+  levels and ties decide many actions (measured: ``bench/readout_resolution.py``). A group of
+  heterogeneous neurons (different biases) multiplies the levels by the group size and
+  smooths the count into a graded function of the drive: population coding of spiking
+  outputs, as in PopSAN (Tang et al. 2020, "Deep Reinforcement Learning with
+  Population-Coded Spiking Neural Network for Continuous Control", CoRL). The readout is a
+  function of the output spike counts only, which every backend returns and the NIR export
+  carries; the alternative of reading the output membrane potential as Q (DSQN, Chen et al.
+  2022, "Deep Reinforcement Learning with Spiking Q-learning") would need a voltage probe that
+  not every backend (the Loihi chip) offers per decision.
 
 Dynamics are Nengo's exactly (``nengo.neurons.LIF.step``: zero-order-hold voltage update,
 refractory period with partial-step re-entry, voltage floor ``min_voltage``, reset to 0; a
@@ -43,7 +56,7 @@ import numpy as np
 from qnm_hw.core.errors import ValidationError
 
 #: Bump when the meaning of a field changes; stored in exported NIR files.
-SPEC_FORMAT_VERSION = 1
+SPEC_FORMAT_VERSION = 2  # 2: population-coded readout (metadata "population")
 #: Limits checked by :meth:`NetworkSpec.validate` (and so by the NIR importer).
 MAX_NEURONS = 1 << 16
 MAX_INPUTS = 1 << 16
@@ -82,17 +95,18 @@ class GuardSpec:
     labels: tuple[str, ...] = ()
 
     @property
+    def n_actions(self) -> int:
+        """Actions (readout groups): ``n_out // population``."""
+        return int(self.w_out.shape[0]) // int(self.population)
+
+    @property
     def n_guard(self) -> int:
         """Number of guard neurons."""
         return int(self.w_in.shape[0])
 
-    def targets(self) -> np.ndarray:
-        """Output index each guard neuron inhibits (-1 where it inhibits none)."""
-        out = np.full(self.n_guard, -1, dtype=np.int64)
-        nz = self.w_out < 0
-        has = nz.any(axis=0)
-        out[has] = np.argmax(nz[:, has], axis=0)
-        return out
+    def inhibits(self) -> np.ndarray:
+        """Which output neurons each guard neuron inhibits: bool ``[n_out, n_guard]``."""
+        return np.asarray(self.w_out) < 0
 
     def copy(self) -> GuardSpec:
         """A deep copy."""
@@ -106,7 +120,7 @@ def guard_inhibition(
     b_out: np.ndarray,
     gain_out: np.ndarray,
     c_out: np.ndarray,
-    targets: np.ndarray,
+    inhibits: np.ndarray,
     *,
     threshold: float,
     max_rate: float,
@@ -116,17 +130,16 @@ def guard_inhibition(
 
     For output ``k``: ``-margin * (S_k + (max(c_k, 0) + max(bias_k - 1, 0) / gain_k) / r_max)``
     with ``S_k`` the sum of positive weights into ``k`` (bias and gain divided by the
-    threshold). Shared by :meth:`NetworkSpec.with_guard` and the learner.
+    threshold), wherever ``inhibits[k, g]`` (:meth:`GuardSpec.inhibits`). Shared by
+    :meth:`NetworkSpec.with_guard` and the learner.
     """
     gain_o = np.abs(np.asarray(gain_out, dtype=np.float64)) / threshold
     bias_o = np.asarray(b_out, dtype=np.float64) / threshold
     need = np.clip(np.asarray(w_out, dtype=np.float64), 0, None).sum(axis=1)
     need += (np.clip(c_out, 0, None) + np.clip(bias_o - 1.0, 0, None) / gain_o) / max_rate
     need = margin * np.maximum(need, 1e-3)
-    out = np.zeros((len(need), len(targets)), dtype=np.float32)
-    has = targets >= 0
-    out[targets[has], np.flatnonzero(has)] = -need[targets[has]]
-    return out
+    mask = np.asarray(inhibits, dtype=bool)
+    return np.where(mask, -need[:, None], 0.0).astype(np.float32)
 
 
 @dataclass
@@ -158,6 +171,8 @@ class NetworkSpec:
             every NIR file and bundle. Backends run their own dynamics; this says which one the
             network's decisions were made for.
         metadata: Free-form annotations.
+        population: Output neurons per action (``n_out = n_actions * population``); the
+            readout sums each action's group (see the module docstring).
     """
 
     w_hidden: np.ndarray
@@ -179,6 +194,7 @@ class NetworkSpec:
     decode_scale: float = 1.0
     decode_offset: float = 0.0
     dynamics: str = "nengo-lif"
+    population: int = 1
     metadata: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -204,6 +220,11 @@ class NetworkSpec:
         return int(self.w_out.shape[0])
 
     @property
+    def n_actions(self) -> int:
+        """Actions (readout groups): ``n_out // population``."""
+        return int(self.w_out.shape[0]) // int(self.population)
+
+    @property
     def n_guard(self) -> int:
         """Guard population size (0 without a guard)."""
         return 0 if self.guard is None else self.guard.n_guard
@@ -223,6 +244,7 @@ class NetworkSpec:
         seed: int = 0,
         *,
         guard: GuardSpec | None = None,
+        population: int = 1,
         **params: Any,
     ) -> NetworkSpec:
         """A random network whose neurons fire at useful rates for inputs in [-1, 1].
@@ -230,13 +252,17 @@ class NetworkSpec:
         Args:
             n_in: Input width.
             n_hidden: Hidden layer size.
-            n_out: Output layer size.
+            n_out: Actions; the output layer has ``n_out * population`` neurons, whose
+                biases spread over the same range so that each group's count is graded.
             seed: RNG seed.
             guard: A guard to attach (:meth:`with_guard` sizes its inhibition); None = none.
+                With ``population > 1`` its ``w_out`` has a row per output neuron.
+            population: Output neurons per action.
             **params: Other fields (tau_rc, dt, steps, ...).
         """
         rng = np.random.default_rng(seed)
         f = np.float32
+        n_out = n_out * population
         spec = cls(
             w_hidden=rng.normal(0.0, 1.0 / math.sqrt(max(n_in, 1)), (n_hidden, n_in)).astype(f),
             b_hidden=rng.uniform(0.5, 1.5, n_hidden).astype(f),
@@ -244,6 +270,7 @@ class NetworkSpec:
             w_out=rng.normal(0.0, 0.6 / math.sqrt(n_hidden), (n_out, n_hidden)).astype(f),
             b_out=rng.uniform(0.6, 1.2, n_out).astype(f),
             gain_out=np.full(n_out, 1.0, dtype=f),
+            population=population,
             **params,
         )
         return spec.with_guard(guard) if guard is not None else spec
@@ -287,7 +314,7 @@ class NetworkSpec:
             self.b_out,
             self.gain_out,
             self.c_out,
-            g.targets(),
+            g.inhibits(),
             threshold=self.threshold,
             max_rate=self.max_rate(),
             margin=margin,
@@ -314,11 +341,15 @@ class NetworkSpec:
             out["bias_guard"] = self.guard.bias.astype(np.float64) / th
         return out
 
+    def action_counts(self, counts: np.ndarray) -> np.ndarray:
+        """Spike counts per action ``[n, n_actions]``: each readout group's sum."""
+        c = np.asarray(counts)
+        return c.reshape(c.shape[0], self.n_actions, int(self.population)).sum(axis=2)
+
     def decode(self, counts: np.ndarray) -> np.ndarray:
-        """Q-values from output spike counts."""
-        return (
-            self.decode_scale * np.asarray(counts, dtype=np.float32) + self.decode_offset
-        ).astype(np.float32)
+        """Q-values ``[n, n_actions]`` from output spike counts ``[n, n_out]``."""
+        grouped = self.action_counts(np.asarray(counts, dtype=np.float32))
+        return (self.decode_scale * grouped + self.decode_offset).astype(np.float32)
 
     # ----------------------------------------------------------------------------- checks
     def validate(self) -> NetworkSpec:
@@ -344,6 +375,14 @@ class NetworkSpec:
         self.gain_out = _f32(self.gain_out, (n_out,), "gain_out")
         self.c_hidden = _f32(self.c_hidden, (n_h,), "c_hidden")
         self.c_out = _f32(self.c_out, (n_out,), "c_out")
+        if not (isinstance(self.population, int | np.integer) and self.population >= 1):
+            raise ValidationError(f"population must be an integer >= 1, got {self.population!r}")
+        self.population = int(self.population)
+        if n_out % self.population:
+            raise ValidationError(
+                f"n_out={n_out} output neurons do not split into groups of population="
+                f"{self.population}; use n_out = n_actions * population"
+            )
         if self.guard is not None:
             g = self.guard
             n_g = np.shape(g.w_in)[0] if np.ndim(g.w_in) == 2 else -1

@@ -24,14 +24,21 @@ def tempting_spec():
 def test_default_guard_mapping():
     g = default_guard(41)
     assert g.n_guard == 18
-    t = g.targets()
+    hit = g.inhibits()
     for k, d in enumerate(DIRECTIONS):
         rows = [i for i, lab in enumerate(g.labels) if lab.endswith(":" + d)]
-        assert set(t[rows]) == {DIRECTION_ACTIONS[k]}
+        for i in rows:
+            assert set(np.flatnonzero(hit[:, i])) == {DIRECTION_ACTIONS[k]}
         obst = OBS_LAYOUT["obstacle_proximity"].start + k
         assert any(g.w_in[i, obst] == 1 for i in rows)
     with pytest.raises(Exception, match="observation"):
         default_guard(10)
+    # With a population readout a guard neuron inhibits its action's whole group.
+    hit = default_guard(41, population=3).inhibits()
+    assert hit.shape == (27, 18)
+    for i in range(18):
+        a = DIRECTION_ACTIONS[i // 3]
+        assert set(np.flatnonzero(hit[:, i])) == {3 * a, 3 * a + 1, 3 * a + 2}
 
 
 @pytest.mark.parametrize("backend", ["torch-lif", "nengo-cpu", "loihi-emu"])

@@ -34,7 +34,7 @@ def test_round_trip_through_nir_read(tmp_path):
         for k in a:
             np.testing.assert_array_equal(np.asarray(a[k]), np.asarray(b[k]), err_msg=f"{name}.{k}")
     assert graph.metadata == written.metadata
-    assert graph.metadata["format_version"] == 1 and graph.metadata["steps"] == 20
+    assert graph.metadata["format_version"] == 2 and graph.metadata["steps"] == 20
     back = read_spec(path)
     for f in ("w_hidden", "b_hidden", "gain_hidden", "w_out", "b_out", "gain_out"):
         np.testing.assert_array_equal(getattr(back, f), getattr(spec, f))

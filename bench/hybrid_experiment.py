@@ -1,0 +1,306 @@
+"""Issue 12's experiment: does the hybrid learn at the paper preset? Resumable, stage by stage.
+
+Stages (``--stage``; ``all`` runs them in order; every stage can be rerun and extended):
+
+* ``train``: the hybrid on the paper preset for each seed (``--episodes`` per run), as normal
+  run directories under ``--work`` (``hybrid/seed-K``): a finished run is reused, a partial
+  one resumes from its newest verified checkpoint
+  (:func:`qnm_hw.evaluation.compare.tasks.run_task`).
+* ``evaluate``: per seed, on the *same* evaluation episodes (the run's evaluation seeds,
+  disjoint from its training seeds, ``train.eval_episodes`` of them): the trained hybrid
+  (its final evaluation), its own untrained network and planner, the uniform-random policy
+  and the repaired rule-based prior. Paired by seed and episode.
+* ``ablate``: each ablation (``--ablations``) trained like the hybrid and compared with it
+  on its final evaluation, paired by seed: the difference and a 95% t-interval over seeds.
+
+Writes ``bench/results/hybrid/experiment.{json,md}`` and ``who_decided.png`` after every
+stage, from whatever has finished. Usage (a few hours on 2 busy cores)::
+
+    nice -n 10 nohup .venv/bin/python -m bench.hybrid_experiment --stage all \\
+        --seeds 0,1,2 --episodes 50 > runs/issue12/log.txt 2>&1 &
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bench.common import RESULTS, machine
+from qnm_hw.core.atomic import write_bytes_atomic, write_json_atomic
+from qnm_hw.core.config import ABLATIONS, ablation_overrides, load_config
+
+OUT = RESULTS / "hybrid"
+KEYS = ("return", "coverage", "violation_rate", "decided_neuro", "failover_rate")
+
+
+PRESET = {"name": "paper"}  # --preset (demo for a smoke run of this script)
+
+
+def _config(work: Path, row: str, seed: int, episodes: int, ablations: list[str]) -> Any:
+    data = ablation_overrides(ablations)
+    data.update(seed=seed, out=str(work / row / f"seed-{seed}"), train={"episodes": episodes})
+    return load_config(PRESET["name"], overrides=data)
+
+
+def _train(work: Path, row: str, seed: int, episodes: int, ablations: list[str]) -> Path:
+    from qnm_hw.evaluation.compare.tasks import RunTask, run_task
+
+    cfg = _config(work, row, seed, episodes, ablations)
+    task = RunTask(row, seed, cfg.out, cfg.model_dump(mode="json"))
+    res = run_task(task)
+    print(f"{row} seed {seed}: {res['status']} ({res['wall_s']:.0f} s)", flush=True)
+    return Path(cfg.out)
+
+
+def _finished(run_dir: Path, episodes: int) -> bool:
+    from qnm_hw.evaluation.compare.tasks import is_finished
+
+    return run_dir.is_dir() and is_finished(run_dir, episodes)
+
+
+def _read(path: Path) -> list[dict[str, float]]:
+    with open(path, newline="", encoding="utf-8") as fh:
+        return [{k: _num(v) for k, v in r.items()} for r in csv.DictReader(fh)]
+
+
+def _num(v: str) -> float:
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        return float("nan")
+
+
+def _with_rates(rows: list[dict[str, float]], config: Any) -> list[dict[str, float]]:
+    steps = config.env.n_agents * config.env.max_cycles
+    return [{**r, "failover_rate": r.get("failovers", float("nan")) / steps} for r in rows]
+
+
+def final_eval(run_dir: Path, config: Any) -> list[dict[str, float]]:
+    """The run's last evaluation point (its ``eval_episodes`` rows)."""
+    rows = _read(run_dir / "eval.csv")
+    last = max(r["after_episode"] for r in rows)
+    return _with_rates([r for r in rows if r["after_episode"] == last], config)
+
+
+def evaluate_policy(config: Any, algo_name: str) -> list[dict[str, float]]:
+    """An untrained algorithm on the config's evaluation episodes (no training at all)."""
+    from qnm_hw.runs.driver import (
+        _set_threads,
+        env_spec,
+        evaluate_episodes,
+        make_algorithm,
+        make_env,
+    )
+
+    _set_threads()
+    cfg = config.model_copy(update={"algo": algo_name})
+    env = make_env(cfg)
+    algo = make_algorithm(cfg, env_spec(env))
+    try:
+        rows, _ = evaluate_episodes(env, algo, cfg, after_episode=0)
+    finally:
+        algo.close()
+        env.close()
+    return _with_rates(rows, cfg)
+
+
+def _mean(rows: list[dict[str, float]], key: str) -> float:
+    vals = [r.get(key, float("nan")) for r in rows]
+    return float(np.mean(vals)) if vals else float("nan")
+
+
+def t_interval(diffs: list[float]) -> tuple[float, float, float]:
+    """Mean and 95% t-interval of paired differences (NaN bounds for fewer than 2)."""
+    from scipy import stats
+
+    d = np.asarray(diffs, dtype=float)
+    m = float(d.mean()) if len(d) else float("nan")
+    if len(d) < 2:
+        return m, float("nan"), float("nan")
+    h = float(stats.t.ppf(0.975, len(d) - 1) * d.std(ddof=1) / math.sqrt(len(d)))
+    return m, m - h, m + h
+
+
+def stage_evaluate(work: Path, seeds: list[int], episodes: int) -> dict[str, Any]:
+    """Trained hybrid vs its untrained self, random and the prior, per seed (same episodes)."""
+    out: dict[str, Any] = {}
+    for seed in seeds:
+        cfg = _config(work, "hybrid", seed, episodes, [])
+        run_dir = Path(cfg.out)
+        if not _finished(run_dir, episodes):
+            continue
+        path = work / "evaluations" / f"seed-{seed}.json"
+        if path.is_file():
+            import json
+
+            out[str(seed)] = json.loads(path.read_text())
+            continue
+        rows = {"trained": final_eval(run_dir, cfg)}
+        for name, algo in (("untrained", "hybrid"), ("random", "random"), ("prior", "prior")):
+            rows[name] = evaluate_policy(cfg, algo)
+        summary = {name: {k: _mean(r, k) for k in KEYS} for name, r in rows.items()}
+        summary["episodes"] = len(rows["trained"])
+        write_json_atomic(path, summary)
+        out[str(seed)] = summary
+        print(f"evaluated seed {seed}: {summary}", flush=True)
+    return out
+
+
+def training_curves(work: Path, seeds: list[int], episodes: int) -> dict[str, Any]:
+    """Who decided and failovers per training episode, per seed."""
+    curves = {}
+    for seed in seeds:
+        cfg = _config(work, "hybrid", seed, episodes, [])
+        path = Path(cfg.out) / "metrics.csv"
+        if not path.is_file():
+            continue
+        rows = _with_rates(_read(path), cfg)
+        curves[str(seed)] = {
+            k: [r.get(k, float("nan")) for r in rows]
+            for k in ("decided_neuro", "decided_plan", "decided_prior", "decided_explore")
+        } | {"failover_rate": [r["failover_rate"] for r in rows]}
+    return curves
+
+
+def stage_ablate(work: Path, seeds: list[int], episodes: int, names: list[str]) -> dict[str, Any]:
+    """Paired differences (ablation - hybrid) of the final evaluation, per ablation."""
+    out: dict[str, Any] = {}
+    for name in names:
+        per_seed = {}
+        for seed in seeds:
+            run_dir = _config(work, f"hybrid~{name}", seed, episodes, [name]).out
+            base_dir = _config(work, "hybrid", seed, episodes, []).out
+            if not (_finished(Path(run_dir), episodes) and _finished(Path(base_dir), episodes)):
+                continue
+            cfg = _config(work, "hybrid", seed, episodes, [])
+            a, b = final_eval(Path(run_dir), cfg), final_eval(Path(base_dir), cfg)
+            per_seed[str(seed)] = {k: _mean(a, k) - _mean(b, k) for k in KEYS}
+        diffs = {k: t_interval([v[k] for v in per_seed.values()]) for k in KEYS}
+        out[name] = {"seeds": sorted(per_seed), "per_seed": per_seed, "diff": diffs}
+    return out
+
+
+def write_results(result: dict[str, Any], out: Path = OUT) -> None:
+    """The json, the markdown table and the who-decided figure, from what has finished."""
+    out.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(out / "experiment.json", result)
+    write_bytes_atomic(out / "experiment.md", markdown(result).encode())
+    curves = result.get("curves", {})
+    if curves:
+        from qnm_hw.evaluation import plots
+
+        n = min(len(c["decided_neuro"]) for c in curves.values())
+        ep = np.arange(1, n + 1)
+        mean = lambda k: np.nanmean([c[k][:n] for c in curves.values()], axis=0)  # noqa: E731
+        plots.line_plot(
+            ep,
+            {
+                "spiking network": mean("decided_neuro"),
+                "plan suggestion": mean("decided_plan"),
+                "prior": mean("decided_prior"),
+                "exploration": mean("decided_explore"),
+                "failovers per decision": mean("failover_rate"),
+            },
+            title=f"Who decided ({result['preset']} preset, mean of seeds {', '.join(curves)})",
+            ylabel="share of final actions",
+            path=out / "who_decided.png",
+        )
+
+
+def markdown(res: dict[str, Any]) -> str:
+    """The result as markdown tables."""
+    lines = [
+        f"# Issue 12 experiment: the hybrid at the {res['preset']} preset",
+        "",
+        f"{res['preset']} preset, {res['episodes']} training episodes per run, "
+        f"seeds {res['seeds']}; "
+        "evaluation on the run's evaluation seeds (disjoint from training), the same episodes "
+        "for every policy of a seed. Command: `python -m bench.hybrid_experiment "
+        f"--preset {res['preset']} --stage all --seeds {','.join(map(str, res['seeds']))} "
+        f"--episodes {res['episodes']}`.",
+        "",
+        "## Final evaluation, per seed (mean over the evaluation episodes)",
+        "",
+        "| seed | policy | return | coverage | violation rate | network decided | failovers |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for seed, s in res.get("evaluate", {}).items():
+        for name in ("trained", "untrained", "random", "prior"):
+            v = s[name]
+            lines.append(
+                f"| {seed} | {name} | {v['return']:.2f} | {v['coverage']:.3f} | "
+                f"{v['violation_rate']:.4f} | {v['decided_neuro']:.3f} | "
+                f"{v['failover_rate']:.3f} |"
+            )
+    lines += ["", "## Training: who decided (last 10 episodes, per seed)", ""]
+    lines += ["| seed | network | plan | prior | exploration | failovers per decision |"]
+    lines += ["|---|---|---|---|---|---|"]
+    for seed, c in res.get("curves", {}).items():
+        last = {k: float(np.nanmean(v[-10:])) for k, v in c.items()}
+        first = float(np.nanmean(c["failover_rate"][:10]))
+        lines.append(
+            f"| {seed} | {last['decided_neuro']:.3f} | {last['decided_plan']:.3f} | "
+            f"{last['decided_prior']:.3f} | {last['decided_explore']:.3f} | "
+            f"{last['failover_rate']:.4f} (first 10: {first:.4f}) |"
+        )
+    lines += ["", "## Ablations: ablated minus full hybrid, final evaluation", ""]
+    lines += [
+        "| ablation | seeds | return [95% CI] | violation rate [95% CI] | coverage [95% CI] |"
+    ]
+    lines += ["|---|---|---|---|---|"]
+    for name, a in res.get("ablate", {}).items():
+        cell = {k: "{:.3g} [{:.3g}, {:.3g}]".format(*a["diff"][k]) for k in KEYS}
+        lines.append(
+            f"| {name} | {','.join(a['seeds']) or 'none finished'} | {cell['return']} | "
+            f"{cell['violation_rate']} | {cell['coverage']} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Run the requested stages; results are rewritten after each."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--stage", choices=("train", "evaluate", "ablate", "all"), default="all")
+    ap.add_argument("--seeds", default="0,1,2")
+    ap.add_argument("--episodes", type=int, default=50)
+    ap.add_argument("--ablations", default=",".join(ABLATIONS))
+    ap.add_argument("--work", type=Path, default=Path("runs/issue12"))
+    ap.add_argument("--preset", default="paper", help="demo: a smoke run of this script")
+    args = ap.parse_args(argv)
+    PRESET["name"] = args.preset
+    seeds = [int(s) for s in args.seeds.split(",")]
+    names = [a for a in args.ablations.split(",") if a]
+    result: dict[str, Any] = {
+        "preset": args.preset,
+        "seeds": seeds,
+        "episodes": args.episodes,
+        "machine": machine(),
+    }
+
+    def save() -> None:
+        result["curves"] = training_curves(args.work, seeds, args.episodes)
+        result["evaluate"] = stage_evaluate(args.work, seeds, args.episodes)
+        result["ablate"] = stage_ablate(args.work, seeds, args.episodes, names)
+        write_results(result, OUT if args.preset == "paper" else args.work / "results")
+
+    if args.stage in ("train", "all"):
+        for seed in seeds:
+            _train(args.work, "hybrid", seed, args.episodes, [])
+            save()
+    if args.stage in ("evaluate", "all"):
+        save()
+    if args.stage in ("ablate", "all"):
+        for name in names:
+            for seed in seeds:
+                _train(args.work, f"hybrid~{name}", seed, args.episodes, [name])
+                save()
+    save()
+
+
+if __name__ == "__main__":
+    main()

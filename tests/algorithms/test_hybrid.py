@@ -1,0 +1,107 @@
+"""The hybrid learner: who decided, demonstrations then RL, the planner's returns, ablations."""
+
+from __future__ import annotations
+
+import csv
+
+import numpy as np
+import pytest
+
+from qnm_hw.algorithms.hybrid import HybridCTDE, who_decided
+from qnm_hw.core.config import ablation_overrides
+from qnm_hw.core.errors import ConfigError
+from qnm_hw.runs import driver as runs
+
+FAST = {
+    "quantum": {"backend": "aer-statevector", "shots": 100},
+    "neuro": {"backend": "torch-lif", "n_hidden": 32, "steps_per_decision": 10, "demo_episodes": 0},
+    "train": {"batch_size": 16, "eval_every": 2, "eval_episodes": 1},
+}
+
+
+def _rows(path):
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def _config(tiny_config, tmp_path, episodes=3, **tables):
+    merged = {k: dict(v) for k, v in FAST.items()}
+    for key, value in tables.items():
+        merged.setdefault(key, {}).update(value)
+    return tiny_config("hybrid", episodes, out=tmp_path / "run", **merged)
+
+
+def test_who_decided_follows_the_precedence_and_sums_to_one():
+    final = np.array([1, 2, 3, 4, 5])
+    neuro = np.array([1, 0, 0, 0, 0])
+    plan = np.array([0, 2, 0, 0, 5])
+    prior = np.array([0, 2, 3, 0, 0])
+    explored = np.array([False, False, False, True, False])
+    got = who_decided(final, neuro, plan, prior, explored)
+    # Agent 1: plan and prior agree -> the plan (before the prior); agent 4: explored.
+    assert got == {
+        "decided_explore": 0.2,
+        "decided_neuro": 0.2,
+        "decided_plan": 0.4,
+        "decided_prior": 0.2,
+    }
+
+
+def test_demonstrations_then_rl(tiny_config, tmp_path):
+    cfg = _config(tiny_config, tmp_path, neuro={"demo_episodes": 1, "pretrain_updates": 20})
+    rows = _rows(runs.train(cfg) / "metrics.csv")
+    first, later = rows[0], rows[1:]
+    assert float(first["decided_prior"]) == 1.0 and float(first["decided_neuro"]) == 0.0
+    assert float(first["pretrain_margin_loss"]) >= 0.0  # the warm start ran
+    for row in later:  # RL: the network decides, batches carry demonstrations (margin loss)
+        assert float(row["decided_neuro"]) > 0.0
+        assert float(row["loss_margin_loss"]) > 0.0
+        shares = sum(float(row[f"decided_{k}"]) for k in ("neuro", "plan", "prior", "explore"))
+        assert shares == pytest.approx(1.0)
+
+
+def test_planner_raises_the_probability_of_a_plan_with_a_positive_advantage(tiny_config, tmp_path):
+    from qnm_hw.runs.driver import env_spec, make_env
+
+    cfg = _config(tiny_config, tmp_path)
+    env = make_env(cfg)
+    env.reset(seed=1)
+    obs = env.observe_all()
+    algo = HybridCTDE(cfg, env_spec(env))
+    try:
+        pi = algo.planner.distribution(obs)
+        z = pi.argsort(axis=1)[:, -3]  # a feasible plan that is not the favourite
+        ret = np.array([5.0, -5.0])  # agent 0's segment went well, agent 1's badly
+        algo._segments = [{"obs": obs, "z": z, "ret": ret}]
+        info = algo._train_planner()
+        after = algo.planner.distribution(obs)
+    finally:
+        algo.close()
+        env.close()
+    rows = np.arange(2)
+    assert after[0, z[0]] > pi[rows, z][0]
+    assert after[1, z[1]] < pi[rows, z][1]
+    assert info["planner_abs_advantage"] > 0
+
+
+@pytest.mark.parametrize("ablation", ["planner", "uniform-plans", "fusion"])
+def test_ablations_run(tiny_config, tmp_path, ablation):
+    from qnm_hw.agent.planner import make_planner
+    from qnm_hw.runs.directory import RunDirectory
+
+    cfg = _config(tiny_config, tmp_path, episodes=2, **ablation_overrides([ablation]))
+    run_dir = runs.train(cfg)
+    rows = _rows(run_dir / "metrics.csv")
+    planner = RunDirectory(run_dir).load_latest()[1].state["planner"]
+    moved = not np.allclose(planner["params"], make_planner("qaoa", n_agents=2).params)
+    if ablation == "fusion":
+        assert all(float(r["fusion_overrides"]) == 0 for r in rows)
+        assert moved  # the circuit planner still learns
+    else:  # no circuit: the planner is neither sampled nor trained
+        assert all(float(r["circuit_executions"]) == 0 for r in rows)
+        assert not moved
+
+
+def test_unknown_ablation_is_a_config_error():
+    with pytest.raises(ConfigError, match="choose from"):
+        ablation_overrides(["quantum"])
