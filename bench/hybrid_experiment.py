@@ -145,7 +145,7 @@ def stage_evaluate(work: Path, seeds: list[int], episodes: int) -> dict[str, Any
             rows[name] = evaluate_policy(cfg, algo)
         summary = {name: {k: _mean(r, k) for k in KEYS} for name, r in rows.items()}
         summary["episodes"] = len(rows["trained"])
-        write_json_atomic(path, summary)
+        write_json_atomic(path, _finite(summary))
         out[str(seed)] = summary
         print(f"evaluated seed {seed}: {summary}", flush=True)
     return out
@@ -185,10 +185,27 @@ def stage_ablate(work: Path, seeds: list[int], episodes: int, names: list[str]) 
     return out
 
 
+def _finite(obj: Any) -> Any:
+    """``obj`` with every non-finite float as None (JSON has no NaN)."""
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_finite(v) for v in obj]
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+def _f(v: Any, spec: str = ".3g") -> str:
+    return (
+        "n/a" if v is None or (isinstance(v, float) and not math.isfinite(v)) else format(v, spec)
+    )
+
+
 def write_results(result: dict[str, Any], out: Path = OUT) -> None:
     """The json, the markdown table and the who-decided figure, from what has finished."""
     out.mkdir(parents=True, exist_ok=True)
-    write_json_atomic(out / "experiment.json", result)
+    write_json_atomic(out / "experiment.json", _finite(result))
     write_bytes_atomic(out / "experiment.md", markdown(result).encode())
     curves = result.get("curves", {})
     if curves:
@@ -232,21 +249,18 @@ def markdown(res: dict[str, Any]) -> str:
     for seed, s in res.get("evaluate", {}).items():
         for name in ("trained", "untrained", "random", "prior"):
             v = s[name]
-            lines.append(
-                f"| {seed} | {name} | {v['return']:.2f} | {v['coverage']:.3f} | "
-                f"{v['violation_rate']:.4f} | {v['decided_neuro']:.3f} | "
-                f"{v['failover_rate']:.3f} |"
-            )
+            cells = [_f(v[k], ".4g") for k in KEYS]
+            lines.append(f"| {seed} | {name} | " + " | ".join(cells) + " |")
     lines += ["", "## Training: who decided (last 10 episodes, per seed)", ""]
     lines += ["| seed | network | plan | prior | exploration | failovers per decision |"]
     lines += ["|---|---|---|---|---|---|"]
     for seed, c in res.get("curves", {}).items():
-        last = {k: float(np.nanmean(v[-10:])) for k, v in c.items()}
-        first = float(np.nanmean(c["failover_rate"][:10]))
+        last = {k: _f(float(np.nanmean(v[-10:]))) for k, v in c.items()}
+        first = _f(float(np.nanmean(c["failover_rate"][:10])))
         lines.append(
-            f"| {seed} | {last['decided_neuro']:.3f} | {last['decided_plan']:.3f} | "
-            f"{last['decided_prior']:.3f} | {last['decided_explore']:.3f} | "
-            f"{last['failover_rate']:.4f} (first 10: {first:.4f}) |"
+            f"| {seed} | {last['decided_neuro']} | {last['decided_plan']} | "
+            f"{last['decided_prior']} | {last['decided_explore']} | "
+            f"{last['failover_rate']} (first 10: {first}) |"
         )
     lines += ["", "## Ablations: ablated minus full hybrid, final evaluation", ""]
     lines += [
@@ -254,7 +268,7 @@ def markdown(res: dict[str, Any]) -> str:
     ]
     lines += ["|---|---|---|---|---|"]
     for name, a in res.get("ablate", {}).items():
-        cell = {k: "{:.3g} [{:.3g}, {:.3g}]".format(*a["diff"][k]) for k in KEYS}
+        cell = {k: "{} [{}, {}]".format(*(_f(x) for x in a["diff"][k])) for k in KEYS}
         lines.append(
             f"| {name} | {','.join(a['seeds']) or 'none finished'} | {cell['return']} | "
             f"{cell['violation_rate']} | {cell['coverage']} |"
