@@ -114,6 +114,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     result = {
         "preset": args.preset,
         "seed": args.seed,
+        "updates": args.updates,
+        "episodes": args.episodes,
         "demo_transitions": len(demo["a"]),
         "held_out_decisions": len(held["a"]),
         "rows": rows,
@@ -132,7 +134,8 @@ def _markdown(res: dict[str, Any]) -> str:
         "",
         f"{res['held_out_decisions']} held-out decisions (evaluation seeds); warm start on "
         f"{res['demo_transitions']} demonstrations of the prior. Margin = top-1 minus top-2 "
-        "action spike count. Command: `python -m bench.readout_resolution`.",
+        "action spike count. Command: `python -m bench.readout_resolution --preset "
+        f"{res['preset']} --updates {res['updates']} --episodes {res['episodes']}`.",
         "",
         "| population | phase | " + " | ".join(cols) + " | agree with prior |",
         "|---" * (len(cols) + 3) + "|",
