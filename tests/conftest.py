@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -62,19 +63,33 @@ def assert_clean_user_error(result: CliResult, *needles: str) -> None:
         assert needle.lower() in lines[0].lower(), (needle, lines[0])
 
 
-def start_cli(*args: str, cwd: Path | None = None) -> subprocess.Popen:
-    """Start the real console script in the background (for kill tests)."""
-    return subprocess.Popen(
-        [str(QNM_HW), *args],
-        cwd=cwd or ROOT,
-        stdin=subprocess.DEVNULL,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
+def start_cli(*args: str, cwd: Path | None = None, log: Path | None = None) -> subprocess.Popen:
+    """Start the real console script in the background (for kill tests).
+
+    Args:
+        args: The command line.
+        cwd: Working directory (default: the repository root).
+        log: File that receives stdout and stderr together (default: discarded).
+    """
+    out = open(log, "w") if log is not None else subprocess.DEVNULL  # noqa: SIM115
+    try:
+        return subprocess.Popen(
+            [str(QNM_HW), *args],
+            cwd=cwd or ROOT,
+            stdin=subprocess.DEVNULL,
+            stdout=out,
+            stderr=subprocess.STDOUT if log is not None else subprocess.DEVNULL,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        )
+    finally:
+        if log is not None:
+            out.close()
 
 
-def kill_when(proc: subprocess.Popen, state: Callable[[], bool], what: str) -> bool:
-    """SIGKILL ``proc`` as soon as ``state()`` holds; False if it exited before that.
+def kill_when(
+    proc: subprocess.Popen, state: Callable[[], bool], what: str, sig: int = signal.SIGKILL
+) -> bool:
+    """Send ``sig`` (SIGKILL) to ``proc`` as soon as ``state()`` holds; False if it exited before.
 
     Kill tests wait for a state of the files (never a number of seconds), so they kill at the
     same point of the run however loaded the machine is. The deadline only bounds a hang.
@@ -85,8 +100,8 @@ def kill_when(proc: subprocess.Popen, state: Callable[[], bool], what: str) -> b
             return False
         assert time.monotonic() < deadline, f"never reached: {what}"
         time.sleep(0.01)
-    proc.kill()
-    proc.wait(60)
+    proc.send_signal(sig)
+    proc.wait(300)
     return True
 
 

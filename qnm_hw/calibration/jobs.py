@@ -28,6 +28,7 @@ import numpy as np
 from pydantic import Field
 
 from qnm_hw.calibration import neuro_jobs, quantum_jobs
+from qnm_hw.core.atomic import read_text_regular
 from qnm_hw.core.config import Section
 from qnm_hw.core.errors import BackendUnavailable, ConfigError, FileFormatError, ValidationError
 from qnm_hw.core.provenance import library_versions, utc_now
@@ -39,6 +40,7 @@ from qnm_hw.hardware.quantum.truth import measured_readout_qubits
 
 QUANTUM_JOBS = ("readout", "gates", "mitigation")
 NEURO_JOBS = ("quantization", "timing")
+MAX_JOB_BYTES = 1 << 20
 _JOB_KEYS = {"name", "kind", "description", "settings"}
 
 
@@ -162,11 +164,10 @@ def load_job(name_or_path: str) -> dict[str, Any]:
         if not p.is_file():
             known = ", ".join(sorted(x.stem for x in jobs_dir().glob("*.toml")))
             raise ConfigError(f"unknown calibration job {name_or_path!r}; known: {known}, all")
+    text = read_text_regular(p, MAX_JOB_BYTES, "calibration job file", ConfigError)
     try:
-        data = tomllib.loads(p.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ConfigError(f"calibration job file {p} does not exist") from None
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as err:
+        data = tomllib.loads(text)
+    except (RecursionError, tomllib.TOMLDecodeError) as err:
         raise ConfigError(f"calibration job {p}: cannot parse TOML ({err})") from None
     bad = set(data) - _JOB_KEYS
     if bad:

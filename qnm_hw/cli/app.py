@@ -10,10 +10,14 @@ start-up: those pull in torch, Qiskit and Nengo (about 6 s of imports on this ma
 
 from __future__ import annotations
 
+import errno
 import json
 import os
+import signal
 import sys
+import threading
 import traceback
+from collections.abc import Callable
 from importlib.metadata import version
 from pathlib import Path
 from typing import Annotated, Any
@@ -171,6 +175,7 @@ def _train_with_progress(
     replace: bool = False,
     checkpoint: str | None = None,
     report: bool = False,
+    restart: bool = False,
 ) -> Path:
     """Train with labelled progress (training, evaluation, then reporting if ``report``)."""
     from qnm_hw.evaluation.report import write_report
@@ -178,7 +183,8 @@ def _train_with_progress(
     from qnm_hw.runs.driver import train as train_run
 
     cfg = with_run_dir(cfg)
-    check_start(cfg, resume=resume, replace=replace, checkpoint=checkpoint)
+    _on_interrupt(_resume_hint(cfg.out))
+    check_start(cfg, resume=resume, replace=replace, checkpoint=checkpoint, restart=restart)
     reporter = Reporter()
     reporter.line(f"run folder: {cfg.out}")
     progress = PhasedProgress(reporter, _RUN_UNITS, _stats)
@@ -200,6 +206,7 @@ def _train_with_progress(
             resume=resume,
             replace=replace,
             checkpoint=checkpoint,
+            restart=restart,
             progress=progress,
             on_start=on_start,
         )
@@ -417,12 +424,20 @@ def resume(
             "instead of the newest; the newer checkpoints are removed.",
         ),
     ] = None,
+    restart: Annotated[
+        bool,
+        typer.Option(
+            "--restart",
+            help="Discard the run's checkpoints and train again from episode 0 (when none "
+            "of them verifies).",
+        ),
+    ] = False,
 ) -> None:
     """Resume a killed or stopped run from its last verified checkpoint."""
     from qnm_hw.runs.driver import load_run_config
 
     cfg = load_run_config(run_dir).model_copy(update={"out": str(run_dir)})
-    _train_with_progress(cfg, resume=True, checkpoint=checkpoint, report=True)
+    _train_with_progress(cfg, resume=True, checkpoint=checkpoint, report=True, restart=restart)
     _print_summary(run_dir)
 
 
@@ -471,6 +486,7 @@ def calibrate(
         from qnm_hw.evaluation.bundle import load_bundle
 
         network = load_bundle(bundle).spec
+    _on_interrupt(lambda: "no record was written (an earlier one is intact); run it again")
     reporter = Reporter()
     progress = PhasedProgress(
         reporter, {}, lambda m: f"next: {m['job']}" if m.get("job") else "all done"
@@ -550,6 +566,7 @@ def export(
     """Export a trained policy as a portable bundle (NIR + QPY/OpenQASM 3 + manifest)."""
     from qnm_hw.evaluation.bundle import export_bundle, load_bundle
 
+    _on_interrupt(lambda: "no bundle was written; run the export again")
     path = export_bundle(run_dir, out)
     bundle = load_bundle(path)  # what was written must load back, verified
     spec, template = bundle.spec, bundle.template
@@ -577,7 +594,9 @@ def port(
     seed: SeedOpt = None,
     out: Annotated[
         Path | None,
-        typer.Option("--out", help="Report folder (default: BUNDLE/ports/QUANTUM+NEURO)."),
+        typer.Option(
+            "--out", help="Report folder (default: ports/BUNDLE/QUANTUM+NEURO; never the bundle)."
+        ),
     ] = None,
     min_agreement: Annotated[
         float, typer.Option("--min-agreement", help="Least action agreement to pass.", min=0, max=1)
@@ -600,6 +619,7 @@ def port(
 
     if quantum is None or neuro is None:
         raise ConfigError("port needs both --quantum TARGET and --neuro TARGET")
+    _on_interrupt(lambda: "the bundle is untouched and no verdict was written; run it again")
     progress = PhasedProgress(Reporter(), {}, _stats)
     try:
         result = port_check(
@@ -753,6 +773,12 @@ def compare(
         raise UserError(f"unknown executor {executor!r}; choose local or ray (or sequential)")
     folder = out if out is not None else Path("runs/compare")
     console = _console()
+    _on_interrupt(
+        lambda: (
+            f"run the same qnm-hw compare with --out {folder} again: finished runs are "
+            "reused and partial ones resume from their checkpoints"
+        )
+    )
     planned, done, close = _comparison_progress(Reporter())
     try:
         result = run_comparison(
@@ -775,10 +801,109 @@ def compare(
     console.print(f"summary: {folder / 'compare.md'}  figure: {folder / 'compare.png'}")
 
 
+# -- interrupts and the user's environment ----------------------------------------------------
+#: Exit code of a run stopped by each signal: 128 + the signal number, the shell's convention
+#: (what a shell reports for a process the signal killed), so a supervisor that sent SIGTERM
+#: sees 143 and a Ctrl-C 130, whichever way the process ended.
+_SIGNALS = {signal.SIGINT: "SIGINT", signal.SIGTERM: "SIGTERM", signal.SIGHUP: "SIGHUP"}
+_received: list[int] = []
+
+
+def _nothing_half_written() -> str:
+    return "nothing was left half-written; run the command again"
+
+
+#: What the interrupted command tells the user to do next (set by the long commands).
+_interrupt_hint: Callable[[], str] = _nothing_half_written
+
+
+def _on_interrupt(hint: Callable[[], str]) -> None:
+    global _interrupt_hint
+    _interrupt_hint = hint
+
+
+def _resume_hint(run_dir: str | Path) -> Callable[[], str]:
+    def hint() -> str:
+        if (Path(run_dir) / "config.toml").is_file():
+            return f"resume with qnm-hw resume --run {run_dir}"
+        return "no run was started; run the command again"
+
+    return hint
+
+
+def _raise_interrupt(signum: int, frame: Any) -> None:  # noqa: ARG001
+    # SIGTERM and SIGHUP end the command the way Ctrl-C does: the stack unwinds through every
+    # ``finally`` (locks released, temp files removed), so the last checkpoint stays valid.
+    _received.append(signum)
+    raise KeyboardInterrupt
+
+
+def _install_signal_handlers() -> None:
+    if threading.current_thread() is not threading.main_thread():
+        return  # signals are delivered to the main thread only (e.g. main() called in a test)
+    for signum in _SIGNALS:
+        signal.signal(signum, _raise_interrupt)
+
+
+def _exit_interrupted() -> None:
+    signum = _received[0] if _received else signal.SIGINT
+    # Further signals while the message is printed must not print a traceback instead.
+    for s in _SIGNALS:
+        signal.signal(s, signal.SIG_IGN)
+    print(f"qnm-hw: interrupted ({_SIGNALS[signum]}); {_interrupt_hint()}", file=sys.stderr)
+    sys.exit(128 + signum)
+
+
+#: OS errors that are the user's environment, with what to do about each.
+_ENVIRONMENT_ERRNOS = {
+    errno.ENOSPC: "free space there or choose another folder",
+    errno.EDQUOT: "the disk quota is used up: free space or choose another folder",
+    errno.EROFS: "that file system is read-only: choose a writable folder",
+    errno.EACCES: "permission denied: choose a folder you can write or fix its permissions",
+    errno.EPERM: "operation not permitted there: choose another folder",
+    errno.ENAMETOOLONG: "shorten the path",
+    errno.ENOTDIR: "a part of that path is a file, not a folder: choose another path",
+    errno.EISDIR: "that path is a folder: give a file",
+    errno.EEXIST: "that path exists (perhaps as a file): choose another path",
+    errno.ELOOP: "too many symbolic links in that path",
+    errno.ENOENT: "a folder on that path does not exist (or was removed): check the path",
+    errno.EMFILE: "too many open files: raise the limit (ulimit -n)",
+    errno.ENFILE: "too many open files on this system",
+    errno.EIO: "the device reported an I/O error",
+    errno.ETXTBSY: "that file is busy",
+}
+
+
+def _environment_error(err: BaseException) -> OSError | None:
+    """The OSError of the user's environment behind ``err`` (itself or its cause), if any."""
+    while err is not None:
+        if isinstance(err, OSError) and err.errno in _ENVIRONMENT_ERRNOS:
+            return err
+        err = err.__cause__
+    return None
+
+
+def _exit_environment_error(err: OSError) -> None:
+    where = err.filename if err.filename is not None else "(path not known)"
+    if err.filename2 is not None:
+        where = f"{where} -> {err.filename2}"
+    name = errno.errorcode.get(err.errno, str(err.errno))
+    hint = _ENVIRONMENT_ERRNOS[err.errno]
+    print(
+        f"qnm-hw: error: {os.strerror(err.errno)} ({name}): {redact(str(where))}; {hint} "
+        "(files written before are intact)",
+        file=sys.stderr,
+    )
+    sys.exit(2)
+
+
 def main(argv: list[str] | None = None) -> None:
     """Console-script entry point: maps errors to exit codes and one-line messages."""
+    _install_signal_handlers()
     try:
-        app(args=argv, prog_name="qnm-hw", standalone_mode=False)
+        # standalone_mode=False: typer returns a command's exit code (130 after Ctrl-C)
+        # instead of exiting, and raises the errors mapped below.
+        code = app(args=argv, prog_name="qnm-hw", standalone_mode=False)
     except UserError as err:
         print(f"qnm-hw: error: {redact(str(err))}", file=sys.stderr)
         sys.exit(err.exit_code)
@@ -794,9 +919,12 @@ def main(argv: list[str] | None = None) -> None:
         print(f"qnm-hw: error: {redact(err.format_message())}", file=sys.stderr)
         sys.exit(err.exit_code)
     except (typer.Abort, KeyboardInterrupt):
-        print("qnm-hw: interrupted", file=sys.stderr)
-        sys.exit(130)
-    except Exception as err:  # a bug: say so, keep the traceback behind a switch
+        _exit_interrupted()
+    except Exception as err:
+        env_err = _environment_error(err)
+        if env_err is not None:
+            _exit_environment_error(env_err)
+        # A bug: say so, keep the traceback behind a switch.
         if os.environ.get("QNM_HW_DEBUG"):
             print(redact(traceback.format_exc()), file=sys.stderr)
         print(
@@ -805,4 +933,6 @@ def main(argv: list[str] | None = None) -> None:
             file=sys.stderr,
         )
         sys.exit(1)
-    sys.exit(0)
+    if _received or code == 130:
+        _exit_interrupted()
+    sys.exit(code if isinstance(code, int) else 0)

@@ -1,19 +1,44 @@
-"""Atomic, verified file writes: temp file in the same folder, fsync, rename, fsync the folder.
+"""Files: atomic, verified writes and bounded reads of regular files.
 
-A reader therefore sees either the old file or the whole new one, never a half-written file,
-even if the process is killed mid-write.
+Writes go to a temp file in the same folder, are fsynced, renamed into place, and the folder is
+fsynced: a reader sees either the old file or the whole new one, never a half-written file,
+even if the process is killed mid-write. The temp file is created by :func:`tempfile.mkstemp`
+(mode 0600, so no other user can read a file being written) and given the mode the umask
+allows (``0666 & ~umask``) before it is renamed, like any file ``open(..., "w")`` creates:
+the user's umask decides who may read a run or a bundle, not this module.
+
+A writer's I/O failure is raised as an :class:`OSError` naming the file it was writing (some
+writers, e.g. safetensors, wrap ``ENOSPC`` in their own exception type), so the CLI can report
+a full disk or a read-only file system as the user's environment, not as a bug.
+
+Reads of every file the platform accepts from a user go through :func:`read_regular`: the path
+must be a regular file (a FIFO would block forever, ``/dev/zero`` never ends, a directory or a
+socket is not a file), it is opened without blocking, checked with ``fstat`` on the open
+descriptor (not a path that could be swapped after the check), and read with the size bound
+enforced while reading (a file that grows past its ``stat`` size is still cut off).
 """
 
 from __future__ import annotations
 
+import errno
 import glob
 import hashlib
+import io
 import json
 import os
+import re
+import stat
 import tempfile
+import zipfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
+
+import numpy as np
+
+from qnm_hw.core.errors import FileFormatError, UserError
+
+_CHUNK = 1 << 20
 
 
 def _fsync_dir(folder: Path) -> None:
@@ -24,10 +49,52 @@ def _fsync_dir(folder: Path) -> None:
         os.close(fd)
 
 
+def current_umask() -> int:
+    """The process umask, read without changing it where the OS allows (Linux /proc)."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError):
+        pass
+    mask = os.umask(0o022)  # no /proc: the only portable way is to set it and put it back
+    os.umask(mask)
+    return mask
+
+
+def file_mode() -> int:
+    """Mode a new file gets under the current umask (``0666 & ~umask``)."""
+    return 0o666 & ~current_umask()
+
+
+def dir_mode() -> int:
+    """Mode a new folder gets under the current umask (``0777 & ~umask``)."""
+    return 0o777 & ~current_umask()
+
+
+_OS_ERROR_IN_TEXT = re.compile(r"os error (\d+)|errno = (\d+)")
+
+
+def _as_os_error(err: Exception, path: Path) -> OSError | None:
+    """The OSError behind a writer's failure, naming ``path`` (None if it was not I/O)."""
+    code = err.errno if isinstance(err, OSError) else None
+    if code is None:
+        found = _OS_ERROR_IN_TEXT.search(str(err))
+        code = int(found.group(1) or found.group(2)) if found else None
+    if code is None:
+        return None
+    return OSError(code, os.strerror(code), str(path))
+
+
 def write_atomic(path: str | os.PathLike[str], writer: Callable[[Path], None]) -> Path:
     """Write a file atomically through ``writer(tmp_path)``, which must create ``tmp_path``.
 
     Use this for writers that want a path (h5py, safetensors, QPY, matplotlib).
+
+    Raises:
+        OSError: the write failed for a reason of the file system (full, read-only, no
+            permission...), with ``filename`` the target ``path``.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -35,15 +102,25 @@ def write_atomic(path: str | os.PathLike[str], writer: Callable[[Path], None]) -
     # Writers of one path are serialised by the caller (run directories hold a lock).
     for stale in path.parent.glob(f".{glob.escape(path.name)}.*.tmp"):
         stale.unlink(missing_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    except OSError as err:  # name the file asked for, not the temp name (ENAMETOOLONG, ENOSPC)
+        raise _as_os_error(err, path) from err
     os.close(fd)
     tmp_path = Path(tmp)
     try:
-        writer(tmp_path)
-        with open(tmp_path, "rb+") as fh:
-            os.fsync(fh.fileno())
-        os.replace(tmp_path, path)
-        _fsync_dir(path.parent)
+        try:
+            writer(tmp_path)
+            with open(tmp_path, "rb+") as fh:
+                os.fsync(fh.fileno())
+            os.chmod(tmp_path, file_mode())
+            os.replace(tmp_path, path)
+            _fsync_dir(path.parent)
+        except Exception as err:
+            os_err = _as_os_error(err, path)
+            if os_err is None:
+                raise
+            raise os_err from err
     except BaseException:
         tmp_path.unlink(missing_ok=True)
         raise
@@ -53,6 +130,21 @@ def write_atomic(path: str | os.PathLike[str], writer: Callable[[Path], None]) -
 def write_bytes_atomic(path: str | os.PathLike[str], data: bytes) -> Path:
     """Write ``data`` to ``path`` atomically."""
     return write_atomic(path, lambda p: p.write_bytes(data))
+
+
+def write_npz_atomic(
+    path: str | os.PathLike[str], arrays: dict[str, np.ndarray], *, compressed: bool = False
+) -> Path:
+    """Write arrays as ``.npz`` atomically.
+
+    The archive is built in memory first: numpy's zip writer does not close its archive when a
+    write fails, and its finaliser then writes to a closed file and prints a traceback (seen
+    on a full disk), so only complete bytes ever reach the file.
+    """
+    buf = io.BytesIO()
+    save = np.savez_compressed if compressed else np.savez
+    save(buf, **{k: np.ascontiguousarray(v) for k, v in arrays.items()})
+    return write_bytes_atomic(path, buf.getvalue())
 
 
 def dumps_json(obj: Any) -> str:
@@ -72,3 +164,132 @@ def sha256_file(path: str | os.PathLike[str]) -> str:
         for chunk in iter(lambda: fh.read(1 << 20), b""):
             h.update(chunk)
     return h.hexdigest()
+
+
+# ------------------------------------------------------------------------------------ reading
+def _kind(mode: int) -> str | None:
+    """What a non-regular file is, in words (None for a regular file)."""
+    for test, name in (
+        (stat.S_ISDIR, "folder"),
+        (stat.S_ISFIFO, "FIFO (named pipe)"),
+        (stat.S_ISCHR, "character device"),
+        (stat.S_ISBLK, "block device"),
+        (stat.S_ISSOCK, "socket"),
+    ):
+        if test(mode):
+            return name
+    return None if stat.S_ISREG(mode) else "special file"
+
+
+def _size_words(n: int) -> str:
+    for unit, scale in (("GiB", 1 << 30), ("MiB", 1 << 20), ("KiB", 1 << 10)):
+        if n >= scale and n % scale == 0:
+            return f"{n // scale} {unit}"
+    return f"{n} bytes"
+
+
+def _not_regular(path: Path, what: str, kind: str, error: type[UserError]) -> UserError:
+    return error(f"{what} {path} is a {kind}, not a regular file; give the path of a regular file")
+
+
+def _read_error(path: Path, what: str, err: OSError, error: type[UserError]) -> UserError:
+    if isinstance(err, FileNotFoundError):
+        return error(f"{what} {path} does not exist; check the path")
+    if err.errno == errno.ENXIO:  # opening a socket
+        return _not_regular(path, what, "socket", error)
+    reason = os.strerror(err.errno) if err.errno else str(err)
+    return error(f"cannot read {what} {path}: {reason}")
+
+
+def read_regular(
+    path: str | os.PathLike[str],
+    limit: int,
+    what: str = "file",
+    error: type[UserError] = FileFormatError,
+) -> bytes:
+    """The bytes of the regular file ``path``, at most ``limit`` of them.
+
+    The size bound holds while reading (``limit + 1`` bytes at most are ever read), so a file
+    that lies about its size, grows, or never ends is refused without reading it whole.
+
+    Args:
+        path: The file.
+        limit: Largest size accepted, in bytes.
+        what: What the file is, for the message ("config file", "calibration record").
+        error: The :class:`UserError` type raised (e.g. ``ConfigError`` for a config).
+
+    Raises:
+        FileFormatError: (or ``error``) missing, unreadable (permission denied...), not a
+            regular file (folder, FIFO, device, socket), or over ``limit``.
+    """
+    path = Path(path)
+    try:
+        # O_NONBLOCK: opening a FIFO must not wait for a writer; fstat then refuses it.
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
+    except OSError as err:
+        if isinstance(err, IsADirectoryError):
+            raise _not_regular(path, what, "folder", error) from None
+        raise _read_error(path, what, err, error) from None
+    try:
+        kind = _kind(os.fstat(fd).st_mode)
+        if kind is not None:
+            raise _not_regular(path, what, kind, error)
+        os.set_blocking(fd, True)
+        chunks, total = [], 0
+        while True:
+            chunk = os.read(fd, min(_CHUNK, limit + 1 - total))
+            if not chunk:
+                break
+            chunks.append(chunk)
+            total += len(chunk)
+            if total > limit:
+                raise error(
+                    f"{what} {path} is larger than the {_size_words(limit)} limit; "
+                    "is this the right file?"
+                )
+    except OSError as err:
+        raise _read_error(path, what, err, error) from None
+    finally:
+        os.close(fd)
+    return b"".join(chunks)
+
+
+def read_text_regular(
+    path: str | os.PathLike[str],
+    limit: int,
+    what: str = "file",
+    error: type[UserError] = FileFormatError,
+) -> str:
+    """:func:`read_regular`, decoded as UTF-8 (a clean error if it is not)."""
+    data = read_regular(path, limit, what, error)
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError:
+        raise error(f"{what} {path} is not UTF-8 text; is this the right file?") from None
+
+
+def load_npz_bytes(data: bytes, limit: int, where: str) -> dict[str, np.ndarray]:
+    """Arrays of an ``.npz`` held in memory, without pickle, decompressed size bounded first.
+
+    An npz is a zip: every member's size is declared in the zip directory and ``zipfile``
+    never inflates a member past it, so the sum of the declared sizes bounds what loading
+    allocates (a compressed member cannot expand into a bomb).
+
+    Raises:
+        FileFormatError: not a valid npz, or its arrays hold more than ``limit`` bytes.
+    """
+    try:
+        with zipfile.ZipFile(io.BytesIO(data)) as zf:
+            members = zf.infolist()
+        total = sum(m.file_size for m in members)
+        if total > limit or len(members) > 100_000:
+            raise FileFormatError(
+                f"{where}: arrays hold {total} bytes in {len(members)} members, over the "
+                f"{_size_words(limit)} limit"
+            )
+        with np.load(io.BytesIO(data), allow_pickle=False) as npz:
+            return {k: npz[k] for k in npz.files}
+    except FileFormatError:
+        raise
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as err:
+        raise FileFormatError(f"{where}: not a valid npz ({type(err).__name__})") from None

@@ -22,7 +22,7 @@ import pydantic
 import tomli_w
 from pydantic import Field
 
-from qnm_hw.core.atomic import write_bytes_atomic
+from qnm_hw.core.atomic import read_text_regular, write_bytes_atomic
 from qnm_hw.core.errors import ConfigError
 from qnm_hw.core.registry import validate_model
 
@@ -339,14 +339,7 @@ def preset_dict(name: str) -> dict[str, Any]:
 def read_config_file(path: str | os.PathLike[str]) -> dict[str, Any]:
     """Read a run-config TOML file into a raw table (not yet validated)."""
     path = Path(path)
-    try:
-        if path.stat().st_size > MAX_CONFIG_BYTES:
-            raise ConfigError(f"{path}: config file is larger than 1 MiB; is this the right file?")
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ConfigError(f"config file {path} does not exist") from None
-    except (OSError, UnicodeDecodeError) as err:
-        raise ConfigError(f"cannot read config file {path}: {err.__class__.__name__}") from None
+    text = read_text_regular(path, MAX_CONFIG_BYTES, "config file", ConfigError)
     return _parse_toml(text, str(path))
 
 

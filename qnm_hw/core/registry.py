@@ -25,6 +25,7 @@ from typing import Annotated, Any, ClassVar, Literal, Union, get_args, get_origi
 
 import pydantic
 
+from qnm_hw.core.atomic import read_text_regular
 from qnm_hw.core.errors import BackendUnavailable, ConfigError
 
 ENTRY_POINT_GROUP = "qnm_hw.backends"
@@ -239,12 +240,7 @@ MAX_PROFILE_BYTES = 1 << 20
 
 
 def _read_profile_file(path: Path) -> Profile:
-    try:
-        if path.stat().st_size > MAX_PROFILE_BYTES:
-            raise ConfigError(f"{path}: a profile larger than 1 MiB is not a profile")
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as err:
-        raise ConfigError(f"cannot read profile {path}: {err.__class__.__name__}: {err}") from None
+    text = read_text_regular(path, MAX_PROFILE_BYTES, "backend profile", ConfigError)
     return parse_profile(text, str(path))
 
 
@@ -269,7 +265,7 @@ def load_profile(name_or_path: str | os.PathLike[str]) -> Profile:
     text = os.fspath(name_or_path)
     if text.endswith(".toml") or os.sep in text:
         path = Path(text)
-        if not path.is_file():
+        if not os.path.lexists(path):
             raise ConfigError(f"backend profile file {path} does not exist")
         return _read_profile_file(path)
     for folder in profile_dirs():

@@ -22,15 +22,18 @@ traversal, no links), pickles are named and refused, and every shape must fit th
 
 from __future__ import annotations
 
+import hashlib
+import io
 import json
 import os
-import re
 import shutil
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, Literal
 
+import pydantic
+from pydantic import Field
 from qiskit import qasm3, qpy
 
 from qnm_hw.agent.angle_map import angle_map_spec
@@ -38,27 +41,37 @@ from qnm_hw.agent.planner import make_planner
 from qnm_hw.agent.plans import N_PLANS, PLAN_FEATURE_DIM
 from qnm_hw.algorithms.base import PortablePolicy, load_algorithm, portable
 from qnm_hw.core.atomic import (
-    dumps_json,
+    dir_mode,
+    read_regular,
     sha256_file,
     write_atomic,
     write_bytes_atomic,
     write_json_atomic,
 )
-from qnm_hw.core.config import load_config
+from qnm_hw.core.config import SafetyConfig, load_config
 from qnm_hw.core.errors import FileFormatError, UserError
 from qnm_hw.core.provenance import library_versions, utc_now
 from qnm_hw.env.layout import ACTIONS, OBS_DIM, OBS_LAYOUT
 from qnm_hw.hardware.neuromorphic import load_backend as load_neuro_backend
-from qnm_hw.hardware.neuromorphic.nir_io import read_spec, write_spec
+from qnm_hw.hardware.neuromorphic.nir_io import spec_from_bytes, write_spec
+from qnm_hw.hardware.neuromorphic.spec import MAX_NEURONS
 from qnm_hw.runs.directory import RunDirectory
-from qnm_hw.runs.driver import env_spec, load_run_config, make_algorithm, make_env
+from qnm_hw.runs.driver import (
+    env_spec,
+    load_run_config,
+    make_algorithm,
+    make_env,
+    restore_checkpoint,
+)
 
 BUNDLE_FORMAT = "qnm-hw-policy-bundle"
-BUNDLE_VERSION = 1
+#: 2: the manifest is a strict typed model and port results live outside the bundle (version 1
+#: manifests carried ``port_checks`` that ``port`` rewrote in place).
+BUNDLE_VERSION = 2
 ENVIRONMENT = "forest_uav_v0"
 MAX_MANIFEST_BYTES = 1 << 20
 MAX_FILE_BYTES = 64 << 20
-_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}")
+_NAME = r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$"
 _QPY_MAGIC = b"QISKIT"
 #: Role -> file name written by :func:`export_bundle`.
 FILES = {
@@ -68,6 +81,181 @@ FILES = {
     "planner_params": "planner.json",
     "policy": "policy.json",
 }
+
+
+# ------------------------------------------------------------------------ the manifest model
+class _Strict(pydantic.BaseModel):
+    """Strict: no unknown keys, no coercion (a string is not a number, a list not a table)."""
+
+    model_config = pydantic.ConfigDict(extra="forbid", strict=True, frozen=True)
+
+
+Count = Annotated[int, Field(ge=0, le=1_000_000)]
+Text = Annotated[str, Field(max_length=4096)]
+
+
+class FileEntry(_Strict):
+    """One bundle file: its role, hash and size."""
+
+    role: Literal["network", "planner_qpy", "planner_qasm", "planner_params", "policy"]
+    sha256: Annotated[str, Field(pattern=r"^[0-9a-f]{64}$")]
+    bytes: Annotated[int, Field(ge=0, le=MAX_FILE_BYTES)]
+
+
+class EnvironmentEntry(_Strict):
+    """The environment the policy was trained on (its config is checked by the run config)."""
+
+    name: Literal["forest_uav_v0"]
+    config: dict[str, Any]
+
+
+class TrainingEntry(_Strict):
+    """Where the policy came from; ``config`` is validated as a run config on load."""
+
+    run: Text
+    checkpoint: Annotated[str, Field(pattern=r"^ep-[0-9]{6,}$")]
+    config: dict[str, Any]
+
+
+class NetworkEntry(_Strict):
+    """Shapes and timing of the spiking Q-network (checked against network.nir)."""
+
+    n_in: Annotated[int, Field(ge=1, le=MAX_NEURONS)]
+    n_hidden: Annotated[int, Field(ge=1, le=MAX_NEURONS)]
+    n_out: Annotated[int, Field(ge=1, le=MAX_NEURONS)]
+    n_guard: Annotated[int, Field(ge=0, le=MAX_NEURONS)]
+    steps: Annotated[int, Field(ge=1, le=10_000)]
+    dt: Annotated[float, Field(gt=0.0, le=0.1)]
+    dynamics: Annotated[str, Field(max_length=64)]
+
+
+class PlannerEntry(_Strict):
+    """Shape of the quantum planner (checked against planner.json and planner.qpy)."""
+
+    kind: Literal["qaoa", "vqc"]
+    depth: Annotated[int, Field(ge=1, le=10)]
+    n_agents: Annotated[int, Field(ge=1, le=256)]
+    num_params: Count
+    circuit_qubits: Annotated[int, Field(ge=1, le=1024)]
+    circuit_parameters: Count
+
+
+class Validation(_Strict):
+    """A backend pair the policy was validated on (export: the training evaluation)."""
+
+    quantum: Text
+    neuro: Text
+    check: Text
+    date: Text
+
+
+class Manifest(_Strict):
+    """``manifest.json`` of a bundle (format version 2)."""
+
+    format: Literal["qnm-hw-policy-bundle"]
+    format_version: Literal[2]
+    created: Text
+    versions: dict[str, Text]
+    environment: EnvironmentEntry
+    layout: dict[str, Any]
+    algorithm: Annotated[str, Field(pattern=r"^[a-z][a-z0-9_-]{0,63}$")]
+    training: TrainingEntry
+    network: NetworkEntry
+    planner: PlannerEntry
+    files: dict[Annotated[str, Field(pattern=_NAME)], FileEntry]
+    validated_on: Annotated[list[Validation], Field(max_length=1000)]
+    angle_map: dict[str, Any]
+
+
+class QuantumSettings(_Strict):
+    """The planner settings of policy.json (ranges as in the run config)."""
+
+    planner: Literal["qaoa", "vqc"]
+    depth: Annotated[int, Field(ge=1, le=10)]
+    shots: Annotated[int, Field(ge=1, le=1_000_000)]
+    replan_every: Annotated[int, Field(ge=1, le=1000)]
+    amplitude_masking: bool
+    mitigation: list[Literal["readout", "zne"]] | Literal["auto"]
+
+
+class NeuroSettings(_Strict):
+    """The spiking network settings of policy.json."""
+
+    steps_per_decision: Annotated[int, Field(ge=1, le=10_000)]
+    guard: bool
+
+
+class PriorSettings(_Strict):
+    """The plan prior of policy.json."""
+
+    plan_prior: Text
+    temperature: Annotated[float, Field(gt=0.0, le=1000.0)] | None
+    cost_weights: dict[str, Annotated[float, Field(ge=-1000.0, le=1000.0)]] | None
+    action_prior: Text
+
+
+class PolicySettings(_Strict):
+    """``policy.json``: the prior and safety settings the policy runs with."""
+
+    safety: dict[str, Any]
+    prior: PriorSettings
+    quantum: QuantumSettings
+    neuro: NeuroSettings
+
+
+#: Planner angles (radians) accepted from a bundle; training moves them by ~lr per update, so
+#: anything beyond this is not a trained policy (and 1e300 would overflow the circuits).
+MAX_ANGLE = 1e4
+Angle = Annotated[float, Field(ge=-MAX_ANGLE, le=MAX_ANGLE, allow_inf_nan=False)]
+
+
+class PlannerSettings(_Strict):
+    """The planner config inside planner.json (ranges as in the run config)."""
+
+    kind: Literal["qaoa", "vqc"]
+    n_agents: Annotated[int, Field(ge=1, le=256)]
+    depth: Annotated[int, Field(ge=1, le=10)]
+    lr: Annotated[float, Field(gt=0.0, le=10.0)]
+    kl_weight: Annotated[float, Field(ge=0.0, le=100.0)]
+    temporal_weight: Annotated[float, Field(ge=0.0, le=100.0)]
+    shots: Annotated[int, Field(ge=1, le=1_000_000)]
+    seed: Annotated[int, Field(ge=0, le=2**63 - 1)]
+    prior_temperature: Annotated[float, Field(gt=0.0, le=1000.0)]
+    cost_weights: dict[str, Annotated[float, Field(ge=-1000.0, le=1000.0)]]
+    mask: bool
+
+
+class PlannerState(_Strict):
+    """planner.json: the planner's ``state_dict``."""
+
+    format: Text
+    version: int
+    config: PlannerSettings
+    params: Annotated[list[Annotated[list[Angle], Field(max_length=10_000)]], Field(max_length=256)]
+    params_prev: Annotated[
+        list[Annotated[list[Angle], Field(max_length=10_000)]], Field(max_length=256)
+    ]
+    rng: dict[str, Any]
+
+
+def _model_error(bundle: Path, what: str, err: pydantic.ValidationError) -> FileFormatError:
+    """One line: the first bad field, what it is, and the accepted type or range."""
+    e = err.errors(include_url=False)[0]
+    where = ".".join(str(p) for p in e["loc"]) or "(top level)"
+    got = repr(e.get("input"))
+    got = got if len(got) <= 40 else got[:37] + "..."
+    more = f" (and {len(err.errors()) - 1} more)" if len(err.errors()) > 1 else ""
+    return _fail(bundle, f"{what} field {where}: {e['msg']}, got {got}{more}; re-export the bundle")
+
+
+def validate_policy_settings(bundle: Path, data: Any) -> dict[str, Any]:
+    """policy.json checked against :class:`PolicySettings` (its safety as the run config's)."""
+    try:
+        PolicySettings.model_validate(data)
+        SafetyConfig.model_validate(data["safety"])
+    except pydantic.ValidationError as err:
+        raise _model_error(bundle, "policy.json", err) from None
+    return data
 
 
 @dataclass
@@ -116,8 +304,7 @@ def _is_pickle(head: bytes) -> bool:
     return len(head) >= 2 and head[0] == 0x80 and head[1] in (2, 3, 4, 5)
 
 
-def _json_file(path: Path, what: str) -> Any:
-    data = path.read_bytes()
+def _json_bytes(data: bytes, path: Path, what: str) -> Any:
     if _is_pickle(data[:2]):
         raise FileFormatError(
             f"{path} is a Python pickle, not JSON; refused (loading a pickle runs code)"
@@ -183,13 +370,14 @@ def _trained_policy(run_dir: str | Path, config: Any) -> tuple[str, Any, dict, A
             f"{run_dir} trained {config.algo!r}; only a PortablePolicy (spiking network + "
             "quantum planner, e.g. hybrid) exports as a bundle"
         )
-    latest = RunDirectory(run_dir).load_latest()
+    rd = RunDirectory(run_dir)
+    latest = rd.load_latest()
     if latest is None:
         raise UserError(f"{run_dir} has no verified checkpoint to export; train it first")
     tag, ckpt = latest
     algo = _reference_algorithm(config)
     try:
-        algo.restore(ckpt)
+        restore_checkpoint(algo, rd, tag, ckpt)
         policy = portable(algo)
         planner = policy.planner
         angle_map = angle_map_spec(planner)
@@ -254,7 +442,6 @@ def _manifest(
                 "date": utc_now(),
             }
         ],
-        "port_checks": [],
     }
 
 
@@ -302,8 +489,9 @@ def export_bundle(run_dir: str | Path, out: str | Path) -> Path:
     try:
         files = _write_files(tmp, config, spec, planner_state, template)
         manifest = _manifest(run_dir, config, tag, spec, planner_state, template, files, angle_map)
+        Manifest.model_validate(manifest)  # what is written must load back
         write_json_atomic(tmp / "manifest.json", manifest)
-        os.chmod(tmp, 0o755)
+        os.chmod(tmp, dir_mode())  # mkdtemp makes it 0700: give it the umask's mode
         os.rename(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -317,16 +505,15 @@ def _fail(path: Path, what: str) -> FileFormatError:
 
 
 def read_manifest(path: str | Path) -> dict[str, Any]:
-    """The manifest of a bundle folder, schema-checked (files not yet verified)."""
+    """The manifest of a bundle folder, checked against :class:`Manifest` (files not yet)."""
     bundle = Path(path)
     if not bundle.is_dir():
         raise UserError(f"policy bundle {bundle} is not a folder; give the folder export wrote")
     mpath = bundle / "manifest.json"
-    if not mpath.is_file() or mpath.is_symlink():
+    if mpath.is_symlink() or not os.path.lexists(mpath):
         raise _fail(bundle, "has no manifest.json (not a bundle, or an incomplete copy)")
-    if mpath.stat().st_size > MAX_MANIFEST_BYTES:
-        raise _fail(bundle, "manifest.json is over 1 MiB; refused")
-    m = _json_file(mpath, "manifest.json")
+    raw = read_regular(mpath, MAX_MANIFEST_BYTES, "bundle manifest")
+    m = _json_bytes(raw, mpath, "manifest.json")
     if not isinstance(m, dict) or m.get("format") != BUNDLE_FORMAT:
         raise _fail(bundle, f"manifest.json is not a {BUNDLE_FORMAT} manifest")
     if m.get("format_version") != BUNDLE_VERSION:
@@ -335,61 +522,53 @@ def read_manifest(path: str | Path) -> dict[str, Any]:
             f"format version {m.get('format_version')!r} is unknown (this build reads version "
             f"{BUNDLE_VERSION}); export the policy again with this version of qnm-hw",
         )
-    files = m.get("files")
-    if not isinstance(files, dict):
-        raise _fail(bundle, "manifest.json has no files table")
-    roles = {}
-    for name, entry in files.items():
-        if not isinstance(name, str) or not _NAME.fullmatch(name) or ".." in name:
+    for name in m.get("files", {}) if isinstance(m.get("files"), dict) else ():
+        if ".." in name or "/" in name:
             raise _fail(
                 bundle,
                 f"manifest names file {name!r}: only plain file names inside the bundle "
                 "are allowed (path traversal refused)",
             )
-        if not isinstance(entry, dict) or not re.fullmatch(
-            r"[0-9a-f]{64}", str(entry.get("sha256"))
-        ):
-            raise _fail(bundle, f"manifest entry for {name} needs a sha256 hex digest")
-        if not isinstance(entry.get("bytes"), int) or not 0 <= entry["bytes"] <= MAX_FILE_BYTES:
-            raise _fail(bundle, f"manifest entry for {name} needs a size up to {MAX_FILE_BYTES}")
-        roles[entry.get("role")] = name
+    try:
+        model = Manifest.model_validate(m)
+    except pydantic.ValidationError as err:
+        raise _model_error(bundle, "manifest.json", err) from None
+    roles = {entry.role: name for name, entry in model.files.items()}
     missing = sorted(set(FILES) - set(roles))
-    if missing:
-        raise _fail(bundle, f"manifest lacks files for {missing}")
-    if m.get("environment", {}).get("name") != ENVIRONMENT:
-        raise _fail(
-            bundle, f"was trained on {m.get('environment', {}).get('name')!r}, not {ENVIRONMENT}"
-        )
-    if m.get("layout") != layout_description():
+    if missing or len(roles) != len(model.files):
+        raise _fail(bundle, f"manifest must list one file per role; lacks {missing or 'none'}")
+    if m["layout"] != layout_description():
         raise _fail(
             bundle,
             "its observation/action layout does not match this environment's (shapes differ); "
             "the policy cannot run here: retrain or export with a matching version",
         )
     m["_roles"] = roles
+    m["_sha256"] = hashlib.sha256(raw).hexdigest()
     return m
 
 
-def _verified(bundle: Path, name: str, entry: dict[str, Any]) -> Path:
+def _verified(bundle: Path, name: str, entry: dict[str, Any]) -> bytes:
+    """A bundle file's bytes, read once (bounded by its manifest size) and hash-checked."""
     p = bundle / name
-    if p.is_symlink() or not p.is_file() or p.resolve().parent != bundle.resolve():
+    if p.is_symlink() or not os.path.lexists(p) or p.resolve().parent != bundle.resolve():
         raise _fail(bundle, f"{name} is missing or is not a plain file inside the bundle")
-    size = p.stat().st_size
-    if size != entry["bytes"]:
+    data = read_regular(p, entry["bytes"], "bundle file")
+    if len(data) != entry["bytes"]:
         raise _fail(
             bundle,
-            f"{name} is {size} bytes, the manifest says {entry['bytes']} (truncated or modified)",
+            f"{name} is {len(data)} bytes, the manifest says {entry['bytes']} (truncated or "
+            "modified)",
         )
-    if sha256_file(p) != entry["sha256"]:
+    if hashlib.sha256(data).hexdigest() != entry["sha256"]:
         raise _fail(
             bundle,
             f"{name} does not match its sha256 in the manifest (modified or "
             "corrupt); re-export the bundle",
         )
-    with open(p, "rb") as fh:
-        if _is_pickle(fh.read(2)):
-            raise _fail(bundle, f"{name} is a Python pickle; refused (loading a pickle runs code)")
-    return p
+    if _is_pickle(data[:2]):
+        raise _fail(bundle, f"{name} is a Python pickle; refused (loading a pickle runs code)")
+    return data
 
 
 def load_bundle(path: str | Path) -> Bundle:
@@ -397,9 +576,29 @@ def load_bundle(path: str | Path) -> Bundle:
     bundle = Path(path)
     m = read_manifest(bundle)
     roles = m.pop("_roles")
-    paths = {role: _verified(bundle, name, m["files"][name]) for role, name in roles.items()}
+    m.pop("_sha256")
+    raw = {role: _verified(bundle, name, m["files"][name]) for role, name in roles.items()}
+    spec = spec_from_bytes(raw["network"], bundle / roles["network"])
+    _check_network(bundle, m, spec)
+    config = _training_config(bundle, m)
+    state, planner = _planner(bundle, raw["planner_params"], config)
+    if config.env.model_dump(mode="json") != m["environment"]["config"]:
+        raise _fail(bundle, "the manifest's environment config differs from its training config")
+    template = _circuit(bundle, raw["planner_qpy"], planner.template)
+    try:
+        qasm = raw["planner_qasm"].decode("utf-8")
+    except UnicodeDecodeError:
+        raise _fail(bundle, "planner.qasm is not UTF-8 text") from None
+    if not qasm.lstrip().startswith("OPENQASM 3"):
+        raise _fail(bundle, "planner.qasm is not OpenQASM 3")
+    policy = validate_policy_settings(
+        bundle, _json_bytes(raw["policy"], bundle / roles["policy"], "policy.json")
+    )
+    return Bundle(bundle, m, spec, state, template, qasm, policy, config)
+
+
+def _check_network(bundle: Path, m: dict[str, Any], spec: Any) -> None:
     lay = m["layout"]
-    spec = read_spec(paths["network"])
     want_in = lay["obs_dim"] + lay["plan_feature_dim"]
     if spec.n_in != want_in or spec.n_actions != lay["n_actions"]:
         raise _fail(
@@ -408,75 +607,58 @@ def load_bundle(path: str | Path) -> Bundle:
             f"environment needs {want_in} inputs ({lay['obs_dim']} observation + "
             f"{lay['plan_feature_dim']} plan features) and {lay['n_actions']} actions",
         )
-    net = m.get("network", {})
-    if (net.get("n_in"), net.get("n_hidden"), net.get("n_out")) != (
-        spec.n_in,
-        spec.n_hidden,
-        spec.n_out,
-    ):
+    net = m["network"]
+    if (net["n_in"], net["n_hidden"], net["n_out"]) != (spec.n_in, spec.n_hidden, spec.n_out):
         raise _fail(bundle, "network.nir does not have the shapes the manifest declares")
-    state = _json_file(paths["planner_params"], "planner.json")
+
+
+def _training_config(bundle: Path, m: dict[str, Any]) -> Any:
     try:
         config = load_config(preset=None, overrides=m["training"]["config"])
-    except (KeyError, TypeError):
-        raise _fail(bundle, "manifest has no training config") from None
     except UserError as err:
         raise _fail(bundle, f"training config is invalid ({err})") from None
-    pc = state.get("config", {}) if isinstance(state, dict) else {}
+    return config
+
+
+def _planner(bundle: Path, raw: bytes, config: Any) -> tuple[dict[str, Any], Any]:
+    """planner.json checked against :class:`PlannerState`, loaded into a planner."""
+    state = _json_bytes(raw, bundle / FILES["planner_params"], "planner.json")
     try:
-        planner = make_planner(
-            pc.get("kind", "qaoa"),
-            n_agents=int(pc.get("n_agents", 0)),
-            depth=int(pc.get("depth", 0)),
+        typed = PlannerState.model_validate(state)
+    except pydantic.ValidationError as err:
+        raise _model_error(bundle, "planner.json", err) from None
+    pc = typed.config
+    if pc.n_agents != config.env.n_agents:
+        raise _fail(
+            bundle, f"planner holds {pc.n_agents} agents, the training config {config.env.n_agents}"
         )
+    try:
+        planner = make_planner(pc.kind, n_agents=pc.n_agents, depth=pc.depth)
         planner.load_state_dict(state)
     except UserError as err:
         raise _fail(bundle, f"planner.json: {err}") from None
-    except (TypeError, ValueError):
-        raise _fail(bundle, "planner.json has no valid planner config") from None
-    if pc.get("n_agents") != config.env.n_agents:
-        raise _fail(
-            bundle,
-            f"planner holds {pc.get('n_agents')} agents, the training config {config.env.n_agents}",
-        )
-    with open(paths["planner_qpy"], "rb") as fh:
-        if fh.read(len(_QPY_MAGIC)) != _QPY_MAGIC:
-            raise _fail(bundle, "planner.qpy is not a QPY file")
-        fh.seek(0)
-        try:
-            circuits = qpy.load(fh)
-        except Exception as err:  # qpy raises many types on damaged input
-            raise _fail(bundle, f"planner.qpy is damaged ({type(err).__name__})") from None
-    expected = planner.template
+    except (TypeError, ValueError, KeyError):
+        raise _fail(bundle, "planner.json has no valid planner state (rng)") from None
+    return state, planner
+
+
+def _circuit(bundle: Path, raw: bytes, expected: Any) -> Any:
+    """planner.qpy parsed from its verified bytes; it must be the planner's template."""
+    if raw[: len(_QPY_MAGIC)] != _QPY_MAGIC:
+        raise _fail(bundle, "planner.qpy is not a QPY file")
+    try:
+        circuits = qpy.load(io.BytesIO(raw))
+    except Exception as err:  # qpy raises many types on damaged input
+        raise _fail(bundle, f"planner.qpy is damaged ({type(err).__name__})") from None
     if len(circuits) != 1 or (
         circuits[0].num_qubits,
         circuits[0].num_parameters,
         dict(circuits[0].count_ops()),
     ) != (expected.num_qubits, expected.num_parameters, dict(expected.count_ops())):
         raise _fail(bundle, "planner.qpy is not the circuit the planner settings describe")
-    try:
-        qasm = paths["planner_qasm"].read_text(encoding="utf-8")
-    except UnicodeDecodeError:
-        raise _fail(bundle, "planner.qasm is not UTF-8 text") from None
-    if not qasm.lstrip().startswith("OPENQASM 3"):
-        raise _fail(bundle, "planner.qasm is not OpenQASM 3")
-    policy = _json_file(paths["policy"], "policy.json")
-    if not isinstance(policy, dict) or "safety" not in policy:
-        raise _fail(bundle, "policy.json has no safety settings")
-    return Bundle(bundle, m, spec, state, circuits[0], qasm, policy, config)
+    return circuits[0]
 
 
-def update_manifest(path: str | Path, **changes: Any) -> dict[str, Any]:
-    """Append to the manifest's lists (``validated_on``, ``port_checks``); rewrite atomically.
-
-    Only the manifest changes, so every file hash stays valid.
-    """
-    bundle = Path(path)
-    m = read_manifest(bundle)
-    m.pop("_roles")
-    for key, items in changes.items():
-        m.setdefault(key, [])
-        m[key].extend(items)
-    json.loads(dumps_json(m))  # strict JSON before anything is written
-    write_json_atomic(bundle / "manifest.json", m)
-    return m
+def manifest_digest(path: str | Path) -> str:
+    """SHA-256 of a bundle's manifest (it names every file's hash: the bundle's identity)."""
+    return read_manifest(path)["_sha256"]

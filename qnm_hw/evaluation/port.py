@@ -27,8 +27,10 @@ of the report is still measured, and the verdict is ``incomplete``.
 Verdict (thresholds configurable, :class:`PortThresholds`): ``pass`` if action agreement
 >= 0.9 and the mean violation-rate increase <= the policy's safety delta (and the plan TVD
 under its limit, if one is set); else ``fail``. The report is written as ``port_report.json``
-and ``port_report.md``; the check is appended to the bundle manifest's ``port_checks`` and, on a
-pass, the targets to its ``validated_on``.
+and ``port_report.md`` beside a typed validation record ``validation.json``
+(:class:`PortValidation`: which bundle, by its manifest's SHA-256, on which targets, which
+verdict), all under ``--out``. The input bundle is never written: it may be read-only, shared,
+or signed, and a port is a statement about the bundle, not a part of it.
 """
 
 from __future__ import annotations
@@ -36,10 +38,12 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, Literal
 
 import numpy as np
+import pydantic
 import tomli_w
+from pydantic import Field
 
 from qnm_hw.agent.learner import margin_finetune
 from qnm_hw.agent.planner import mask_distribution
@@ -47,11 +51,11 @@ from qnm_hw.agent.plans import plan_features
 from qnm_hw.algorithms.base import PortablePolicy, portable
 from qnm_hw.calibration import recommend
 from qnm_hw.core import registry
-from qnm_hw.core.atomic import write_bytes_atomic, write_json_atomic
+from qnm_hw.core.atomic import read_regular, write_bytes_atomic, write_json_atomic
 from qnm_hw.core.config import load_config
-from qnm_hw.core.errors import ConfigError, UserError
+from qnm_hw.core.errors import ConfigError, FileFormatError, UserError
 from qnm_hw.core.provenance import utc_now
-from qnm_hw.evaluation.bundle import load_bundle, update_manifest
+from qnm_hw.evaluation.bundle import load_bundle, manifest_digest
 from qnm_hw.hardware.neuromorphic import load_backend as load_neuro_backend
 from qnm_hw.hardware.quantum import load_backend
 from qnm_hw.runs.driver import env_spec, episode_seed, make_algorithm, make_env, run_episode
@@ -81,6 +85,49 @@ class PortThresholds:
     max_plan_tvd: float | None = None
 
 
+class PortValidation(pydantic.BaseModel):
+    """``validation.json``: what a port check established about which bundle.
+
+    Attributes:
+        bundle: The bundle folder (absolute).
+        manifest_sha256: SHA-256 of the bundle's manifest, which lists every file's hash: the
+            record is about exactly these bytes.
+        quantum: Target quantum profile.
+        neuro: Target neuromorphic profile.
+        verdict: ``pass``, ``fail`` or ``incomplete``.
+        date: When the check ran (UTC, ISO 8601).
+        episodes: Evaluation episodes compared.
+        action_agreement: Fraction of decisions with the same greedy action (None: not
+            measured, the target cannot run here).
+        report: The full report (``port_report.json``) beside this record.
+    """
+
+    model_config = pydantic.ConfigDict(extra="forbid", strict=True, frozen=True)
+
+    format: Literal["qnm-hw-port-validation"] = "qnm-hw-port-validation"
+    format_version: Literal[1] = 1
+    bundle: str
+    manifest_sha256: Annotated[str, Field(pattern=r"^[0-9a-f]{64}$")]
+    quantum: str
+    neuro: str
+    verdict: Literal["pass", "fail", "incomplete"]
+    date: str
+    episodes: Annotated[int, Field(ge=1, le=1_000_000)]
+    action_agreement: Annotated[float, Field(ge=0.0, le=1.0)] | None
+    report: str
+
+
+def read_validation(path: str | Path) -> PortValidation:
+    """Read a ``validation.json`` back, strictly (one-line error on any doubt)."""
+    raw = read_regular(path, 1 << 20, "port validation record")
+    try:
+        return PortValidation.model_validate_json(raw, strict=True)
+    except pydantic.ValidationError as err:
+        e = err.errors(include_url=False)[0]
+        where = ".".join(str(p) for p in e["loc"]) or "(top level)"
+        raise FileFormatError(f"port validation record {path}: {where}: {e['msg']}") from None
+
+
 @dataclass
 class PortResult:
     """The outcome of a port check: the report, where it went, and the verdict."""
@@ -90,6 +137,7 @@ class PortResult:
     markdown_path: Path
     verdict: str
     unavailable: list[str]
+    validation: PortValidation | None = None
 
 
 def _profile_status(name: str, kind: str) -> tuple[Any, str | None]:
@@ -269,10 +317,24 @@ def _port_folder(bundle_path: str | Path, quantum: str, neuro: str, out: str | P
         _, missing = _profile_status(name, kind)
         if missing:
             raise UserError(f"the reference backend cannot run here: {missing}")
-    folder = Path(bundle_path) / "ports" / f"{q_profile.name}+{n_profile.name}"
-    out = Path(out) if out is not None else folder
-    out.mkdir(parents=True, exist_ok=True)
+    out = _report_folder(bundle_path, out, q_profile.name, n_profile.name)
     return q_profile, q_missing, n_profile, n_missing, out
+
+
+def _report_folder(bundle_path: str | Path, out: str | Path | None, q: str, n: str) -> Path:
+    """Where the port writes (created now, before the evaluation, so a bad --out fails fast)."""
+    bundle = Path(bundle_path).resolve()
+    folder = Path(out) if out is not None else Path("ports") / bundle.name / f"{q}+{n}"
+    resolved = folder.resolve()
+    if resolved == bundle or bundle in resolved.parents:
+        raise UserError(
+            f"--out {folder} is inside the bundle {bundle_path}; a port never writes into its "
+            "input: choose a folder outside it"
+        )
+    if folder.exists() and not folder.is_dir():
+        raise UserError(f"--out {folder} is a file, not a folder; choose a folder")
+    folder.mkdir(parents=True, exist_ok=True)
+    return folder
 
 
 def _finetune(
@@ -358,25 +420,25 @@ def _verdict(checks: dict[str, Any]) -> str:
     return "pass" if all(c["ok"] for c in checks.values()) else "fail"
 
 
-def _write_report(bundle_path: str | Path, out: Path, report: dict) -> PortResult:
-    """Write the report (JSON + Markdown) and record the check in the bundle's manifest."""
+def _write_report(out: Path, report: dict, digest: str) -> PortResult:
+    """Write the report (JSON + Markdown) and the validation record, all under ``out``."""
     json_path = write_json_atomic(out / "port_report.json", report)
     md_path = write_bytes_atomic(out / "port_report.md", _markdown(report).encode("utf-8"))
-    verdict = report["verdict"]
-    entry = {
-        "quantum": report["target"]["quantum"],
-        "neuro": report["target"]["neuro"],
-        "check": "port",
-        "verdict": verdict,
-        "date": report["date"],
-        "action_agreement": report["action_agreement"],
-        "report": str(json_path.resolve()),
-    }
-    changes: dict[str, list] = {"port_checks": [entry]}
-    if verdict == "pass":
-        changes["validated_on"] = [entry]
-    update_manifest(bundle_path, **changes)
-    return PortResult(report, json_path, md_path, verdict, report["unavailable"])
+    validation = PortValidation(
+        bundle=report["bundle"],
+        manifest_sha256=digest,
+        quantum=report["target"]["quantum"],
+        neuro=report["target"]["neuro"],
+        verdict=report["verdict"],
+        date=report["date"],
+        episodes=report["episodes"],
+        action_agreement=report["action_agreement"],
+        report=str(json_path.resolve()),
+    )
+    write_json_atomic(out / "validation.json", validation.model_dump(mode="json"))
+    return PortResult(
+        report, json_path, md_path, report["verdict"], report["unavailable"], validation
+    )
 
 
 def _compare(
@@ -468,7 +530,8 @@ def port_check(
         neuro: Target neuromorphic profile (name or TOML path).
         episodes: Evaluation episodes (default 3; at least 2 for a confidence interval).
         seed: Master seed of the evaluation episodes (default: the training run's).
-        out: Report folder (default ``<bundle>/ports/<quantum>+<neuro>``).
+        out: Report folder (default ``ports/<bundle name>/<quantum>+<neuro>`` in the working
+            directory; never inside the bundle).
         thresholds: The verdict's thresholds.
         quantize: When the target executes other dynamics than the bundle's network was
             trained for, fine-tune it through the target's twin first (see :func:`_finetune`).
@@ -481,6 +544,7 @@ def port_check(
     ran with the reference in that half).
     """
     bundle = load_bundle(bundle_path)
+    digest = manifest_digest(bundle_path)
     episodes = 3 if episodes is None else int(episodes)
     if episodes < 1:
         raise UserError("--episodes must be >= 1")
@@ -526,7 +590,7 @@ def port_check(
         "checks": checks,
         "verdict": verdict,
     }
-    return _write_report(bundle_path, out, report)
+    return _write_report(out, report, digest)
 
 
 _PERFORMANCE = (

@@ -33,12 +33,13 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import os
 import re
 from importlib import resources
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from qnm_hw.core.atomic import dumps_json, write_json_atomic
+from qnm_hw.core.atomic import dumps_json, read_regular, write_json_atomic
 from qnm_hw.core.errors import ConfigError, FileFormatError
 from qnm_hw.core.provenance import library_versions, utc_now
 
@@ -308,15 +309,13 @@ def _reject_constant(name: str) -> float:
 def read_record(path: str | Path) -> dict[str, Any]:
     """Read and validate a record file (no identity check; see :func:`load_record`)."""
     p = Path(path)
-    if not p.is_file():
+    if not os.path.lexists(p):
         raise ConfigError(
             f"calibration record {p} does not exist; write it with `qnm-hw calibrate`"
         )
-    size = p.stat().st_size
-    if size > MAX_RECORD_BYTES:
-        raise _fail(str(p), f"is {size} bytes, over the {MAX_RECORD_BYTES}-byte limit")
+    raw = read_regular(p, MAX_RECORD_BYTES, "calibration record")
     try:
-        data = json.loads(p.read_bytes().decode("utf-8"), parse_constant=_reject_constant)
+        data = json.loads(raw.decode("utf-8"), parse_constant=_reject_constant)
     except (UnicodeDecodeError, ValueError) as err:
         raise _fail(str(p), f"is not valid JSON ({type(err).__name__}: {str(err)[:80]})") from None
     return validate_record(data, str(p))

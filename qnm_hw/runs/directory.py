@@ -20,39 +20,70 @@ the rest JSON.
 from __future__ import annotations
 
 import csv
+import errno
 import fcntl
+import hashlib
 import io
 import json
 import os
 import shutil
+import stat
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from safetensors.torch import load_file, save_file
+from safetensors.torch import load as load_tensors
+from safetensors.torch import save_file
 
-from qnm_hw.core.atomic import _fsync_dir, dumps_json, sha256_file, write_atomic, write_bytes_atomic
+from qnm_hw.core.atomic import (
+    _fsync_dir,
+    dumps_json,
+    load_npz_bytes,
+    read_regular,
+    read_text_regular,
+    sha256_file,
+    write_atomic,
+    write_bytes_atomic,
+    write_npz_atomic,
+)
 from qnm_hw.core.checkpoint import Checkpoint
 from qnm_hw.core.errors import FileFormatError, UserError
 
 CHECKPOINT_FORMAT = 1
 _FILES = ("tensors.safetensors", "arrays.npz", "state.json")
+#: Largest checkpoint file read (replay buffers of the paper preset are well under it).
+MAX_CHECKPOINT_FILE_BYTES = 4 << 30
+MAX_STATE_BYTES = 256 << 20
+MAX_MANIFEST_BYTES = 1 << 20
 
 
 class RunLocked(UserError):
     """Another process is writing this run directory."""
 
 
-def _write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
-    with open(path, "wb") as fh:
-        np.savez(fh, **{k: np.ascontiguousarray(v) for k, v in arrays.items()})
+def _open_lock(path: Path) -> io.TextIOWrapper:
+    """Open (or create) the lock file, never through a symlink and only if it is a file.
 
-
-def _read_npz(path: Path) -> dict[str, np.ndarray]:
-    with np.load(path, allow_pickle=False) as data:
-        return {k: data[k] for k in data.files}
+    ``O_NOFOLLOW``: a ``.lock`` that is a symlink would otherwise have its target truncated
+    and overwritten with a process id. ``O_NONBLOCK``: a FIFO planted there must not hang.
+    """
+    flags = os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_NONBLOCK | os.O_CLOEXEC
+    try:
+        fd = os.open(path, flags, 0o666)
+    except OSError as err:
+        if err.errno == errno.ELOOP:
+            raise UserError(
+                f"{path} is a symbolic link; a run's lock must be a plain file (never followed): "
+                "remove it and run again"
+            ) from None
+        raise
+    if not stat.S_ISREG(os.fstat(fd).st_mode):
+        os.close(fd)
+        raise UserError(f"{path} is not a plain file; remove it and run again")
+    os.set_blocking(fd, True)
+    return open(fd, "a+", encoding="utf-8")  # noqa: SIM115 - held for the lock's duration
 
 
 class RunDirectory:
@@ -68,7 +99,7 @@ class RunDirectory:
     def locked(self) -> Iterator[RunDirectory]:
         """Hold the run's lock; a second writer is refused instead of interleaving."""
         self.path.mkdir(parents=True, exist_ok=True)
-        fh = open(self.path / ".lock", "a+")  # noqa: SIM115 - held for the context's duration
+        fh = _open_lock(self.path / ".lock")
         try:
             fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
@@ -126,6 +157,10 @@ class RunDirectory:
         for name in self.RUN_FOLDERS:
             shutil.rmtree(self.path / name, ignore_errors=True)
 
+    def discard_checkpoints(self) -> None:
+        """Remove every checkpoint (``resume --restart``: the run trains again from 0)."""
+        shutil.rmtree(self.ckpt_dir, ignore_errors=True)
+
     def _remove_partial(self) -> None:
         # A kill during a checkpoint leaves a .tmp folder that was never renamed: discard it.
         if self.ckpt_dir.is_dir():
@@ -151,15 +186,35 @@ class RunDirectory:
 
     # -- checkpoints -----------------------------------------------------------------------
     def save_checkpoint(self, tag: str, ckpt: Checkpoint, keep: int = 2) -> Path:
-        """Write a complete, verified checkpoint and point ``LATEST`` at it."""
+        """Write a complete, verified checkpoint and point ``LATEST`` at it.
+
+        A write that fails (disk full, interrupted) removes its temporary folder again; the
+        previous checkpoints and ``LATEST`` are untouched until the new one is complete.
+        """
         self.ckpt_dir.mkdir(parents=True, exist_ok=True)
         final = self.ckpt_dir / tag
         tmp = self.ckpt_dir / f"{tag}.tmp-{os.getpid()}"
         shutil.rmtree(tmp, ignore_errors=True)
         tmp.mkdir()
+        try:
+            self._write_checkpoint_files(tmp, tag, ckpt)
+            if final.exists():
+                shutil.rmtree(final)
+            os.replace(tmp, final)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+        _fsync_dir(self.ckpt_dir)
+        write_bytes_atomic(self.ckpt_dir / "LATEST", tag.encode("utf-8"))
+        for old in self.checkpoint_tags()[:-keep]:
+            shutil.rmtree(self.ckpt_dir / old, ignore_errors=True)
+        return final
+
+    @staticmethod
+    def _write_checkpoint_files(tmp: Path, tag: str, ckpt: Checkpoint) -> None:
         tensors = {k: v.detach().cpu().contiguous() for k, v in ckpt.tensors.items()}
         write_atomic(tmp / "tensors.safetensors", lambda p: save_file(tensors, str(p)))
-        write_atomic(tmp / "arrays.npz", lambda p: _write_npz(p, ckpt.arrays))
+        write_npz_atomic(tmp / "arrays.npz", ckpt.arrays)
         write_bytes_atomic(tmp / "state.json", dumps_json(ckpt.state).encode("utf-8"))
         manifest = {
             "format": CHECKPOINT_FORMAT,
@@ -167,14 +222,6 @@ class RunDirectory:
             "sha256": {name: sha256_file(tmp / name) for name in _FILES},
         }
         write_bytes_atomic(tmp / "MANIFEST.json", dumps_json(manifest).encode("utf-8"))
-        if final.exists():
-            shutil.rmtree(final)
-        os.replace(tmp, final)
-        _fsync_dir(self.ckpt_dir)
-        write_bytes_atomic(self.ckpt_dir / "LATEST", tag.encode("utf-8"))
-        for old in self.checkpoint_tags()[:-keep]:
-            shutil.rmtree(self.ckpt_dir / old, ignore_errors=True)
-        return final
 
     def checkpoint_tags(self) -> list[str]:
         """Names of complete-looking checkpoints, oldest first."""
@@ -184,33 +231,60 @@ class RunDirectory:
             p.name for p in self.ckpt_dir.iterdir() if p.is_dir() and ".tmp" not in p.name
         )
 
-    def verify_checkpoint(self, tag: str) -> None:
-        """Raise :class:`FileFormatError` unless every file matches the manifest."""
+    def _manifest_hashes(self, tag: str) -> dict[str, str]:
         folder = self.ckpt_dir / tag
         try:
-            manifest = json.loads((folder / "MANIFEST.json").read_text(encoding="utf-8"))
-        except (OSError, ValueError) as err:
+            manifest = json.loads(
+                read_regular(folder / "MANIFEST.json", MAX_MANIFEST_BYTES, "checkpoint manifest")
+            )
+        except (UserError, ValueError) as err:
             raise FileFormatError(f"checkpoint {folder}: unreadable manifest ({err})") from None
         if not isinstance(manifest, dict) or manifest.get("format") != CHECKPOINT_FORMAT:
             raise FileFormatError(f"checkpoint {folder}: unknown checkpoint format")
         hashes = manifest.get("sha256")
         if not isinstance(hashes, dict) or set(hashes) != set(_FILES):
             raise FileFormatError(f"checkpoint {folder}: manifest does not list its files")
-        for name, digest in hashes.items():
+        return hashes
+
+    def verify_checkpoint(self, tag: str) -> None:
+        """Raise :class:`FileFormatError` unless every file matches the manifest."""
+        folder = self.ckpt_dir / tag
+        for name, digest in self._manifest_hashes(tag).items():
             path = folder / name
-            if not path.is_file() or sha256_file(path) != digest:
+            if path.is_symlink() or not path.is_file() or sha256_file(path) != digest:
                 raise FileFormatError(f"checkpoint {folder}: {name} does not match its hash")
 
-    def load_checkpoint(self, tag: str) -> Checkpoint:
-        """Load one checkpoint after verifying it."""
-        self.verify_checkpoint(tag)
+    def _verified_bytes(self, tag: str) -> dict[str, bytes]:
+        """Each checkpoint file read once (bounded) and checked against the manifest."""
         folder = self.ckpt_dir / tag
+        data = {}
+        for name, digest in self._manifest_hashes(tag).items():
+            limit = MAX_STATE_BYTES if name == "state.json" else MAX_CHECKPOINT_FILE_BYTES
+            path = folder / name
+            if path.is_symlink():
+                raise FileFormatError(f"checkpoint {folder}: {name} is a symbolic link")
+            try:
+                raw = read_regular(path, limit, "checkpoint file")
+            except UserError as err:
+                raise FileFormatError(f"checkpoint {folder}: {err}") from None
+            if hashlib.sha256(raw).hexdigest() != digest:
+                raise FileFormatError(f"checkpoint {folder}: {name} does not match its hash")
+            data[name] = raw
+        return data
+
+    def load_checkpoint(self, tag: str) -> Checkpoint:
+        """Load one checkpoint: each file read once, hash-checked, then parsed from memory."""
+        folder = self.ckpt_dir / tag
+        raw = self._verified_bytes(tag)
+        where = f"checkpoint {folder}"
         try:
-            tensors = load_file(str(folder / "tensors.safetensors"))
-            arrays = _read_npz(folder / "arrays.npz")
-            state = json.loads((folder / "state.json").read_text(encoding="utf-8"))
-        except (OSError, ValueError) as err:
-            raise FileFormatError(f"checkpoint {folder}: {err.__class__.__name__}: {err}") from None
+            tensors = load_tensors(raw["tensors.safetensors"])
+            state = json.loads(raw["state.json"].decode("utf-8"))
+        except Exception as err:  # safetensors raises its own error type on damaged headers
+            raise FileFormatError(f"{where}: {err.__class__.__name__}: {err}") from None
+        arrays = load_npz_bytes(raw["arrays.npz"], MAX_CHECKPOINT_FILE_BYTES, where)
+        if not isinstance(state, dict):
+            raise FileFormatError(f"{where}: state.json is not a table")
         return Checkpoint(tensors=tensors, arrays=arrays, state=state)
 
     def check_tag(self, tag: str) -> list[str]:
@@ -234,12 +308,29 @@ class RunDirectory:
         write_bytes_atomic(self.ckpt_dir / "LATEST", tag.encode("utf-8"))
         return tag, ckpt
 
+    def unverifiable(self) -> str | None:
+        """Why the run cannot resume when it has checkpoints and none verifies (else None)."""
+        tags = self.checkpoint_tags()
+        first_reason = None
+        for tag in reversed(tags):
+            try:
+                self.verify_checkpoint(tag)
+                return None
+            except FileFormatError as err:
+                first_reason = first_reason or str(err)
+        if first_reason is None:
+            return None
+        return f"none of its {len(tags)} checkpoints verifies (newest: {first_reason})"
+
     def load_latest(self) -> tuple[str, Checkpoint] | None:
         """The newest checkpoint that verifies (LATEST first, then older ones), or None."""
         tags = self.checkpoint_tags()
         latest = self.ckpt_dir / "LATEST"
-        if latest.is_file():
-            name = latest.read_text(encoding="utf-8").strip()
+        if latest.is_file() and not latest.is_symlink():
+            try:
+                name = read_text_regular(latest, 256, "checkpoint pointer").strip()
+            except UserError:
+                name = ""  # a damaged pointer: the newest checkpoint that verifies wins
             if name in tags:
                 tags.remove(name)
                 tags.append(name)

@@ -13,6 +13,7 @@ state is checkpointed.
 
 from __future__ import annotations
 
+import os
 import time
 from collections import defaultdict
 from collections.abc import Callable
@@ -25,10 +26,10 @@ import torch
 
 from qnm_hw.agent import information as info
 from qnm_hw.algorithms.base import Algorithm, EnvSpec, Transition, load_algorithm
-from qnm_hw.core.atomic import write_atomic, write_json_atomic
+from qnm_hw.core.atomic import write_json_atomic, write_npz_atomic
 from qnm_hw.core.checkpoint import Checkpoint
 from qnm_hw.core.config import RunConfig, load_config, read_config_file, save_config
-from qnm_hw.core.errors import UserError
+from qnm_hw.core.errors import FileFormatError, UserError
 from qnm_hw.core.registry import check_backend
 from qnm_hw.env import forest_uav_v0
 from qnm_hw.runs.directory import RunDirectory
@@ -96,12 +97,26 @@ def check_start(
     resume: bool = False,
     replace: bool = False,
     checkpoint: str | None = None,
+    restart: bool = False,
 ) -> None:
-    """Everything that can be checked before a run writes anything (raises UserError)."""
+    """Everything that can be checked before a run writes anything (raises UserError).
+
+    Args:
+        config: The resolved run config.
+        resume: Continue the run in ``config.out``: it must have a checkpoint that verifies,
+            or none at all (killed before its first one).
+        replace: Start afresh in ``config.out`` even if it holds a run.
+        checkpoint: With ``resume``, the checkpoint tag to continue from.
+        restart: With ``resume``: the run's checkpoints will be discarded (train from 0).
+    """
     preflight(config)
     if config.train.tensorboard:
         check_available()
     rd = RunDirectory(with_run_dir(config).out)
+    if rd.path.exists() and not rd.path.is_dir():
+        raise UserError(f"--out {rd.path} is a file, not a folder; choose a folder for the run")
+    if restart and checkpoint is not None:
+        raise UserError("--restart trains from episode 0; it cannot start from --checkpoint")
     if checkpoint is not None:
         rd.check_tag(checkpoint)
     if not resume and not replace and rd.checkpoint_tags():
@@ -109,6 +124,47 @@ def check_start(
             f"{rd.path} already holds a run; continue it with `qnm-hw resume --run {rd.path}`, "
             "start it afresh with --replace, or choose another --out"
         )
+    if resume and not restart and checkpoint is None:
+        problem = rd.unverifiable()
+        if problem is not None:
+            raise _cannot_resume(rd, problem)
+
+
+def _cannot_resume(rd: RunDirectory, problem: str) -> UserError:
+    return UserError(
+        f"{rd.path}: {problem}; nothing was changed. `qnm-hw resume --run {rd.path} --restart` "
+        "discards them and trains again from episode 0"
+    )
+
+
+def restore_checkpoint(algo: Algorithm, rd: RunDirectory, tag: str, ckpt: Any) -> dict[str, Any]:
+    """Restore ``algo`` from a verified checkpoint; its runner state (episode, rows) returned.
+
+    A checkpoint can verify (its files match its manifest) and still not fit: a key missing,
+    or tensors of another shape (written by another version or config).
+
+    Raises:
+        FileFormatError: the checkpoint does not hold what this run's algorithm needs.
+    """
+    where = rd.ckpt_dir / tag
+    try:
+        algo.restore(ckpt)
+        runner = ckpt.state["runner"]
+        for key in ("episode", "rows", "eval_rows"):
+            runner[key]  # noqa: B018 - a KeyError names the missing key
+        if not isinstance(runner["episode"], int) or not 0 <= runner["episode"]:
+            raise ValueError("runner episode is not a count")
+    except KeyError as err:
+        raise FileFormatError(
+            f"checkpoint {where} verifies but lacks {err}; it was not written by this run's "
+            "algorithm (resume --restart trains again from episode 0)"
+        ) from None
+    except (TypeError, ValueError, IndexError, RuntimeError) as err:
+        raise FileFormatError(
+            f"checkpoint {where} verifies but does not fit this run's algorithm "
+            f"({type(err).__name__}: {str(err)[:120]}); resume --restart trains again"
+        ) from None
+    return runner
 
 
 def preflight(config: RunConfig) -> None:
@@ -330,6 +386,7 @@ def train(
     resume: bool = False,
     replace: bool = False,
     checkpoint: str | None = None,
+    restart: bool = False,
     progress: ProgressFn | None = None,
     on_start: Callable[[int], None] | None = None,
 ) -> Path:
@@ -349,6 +406,7 @@ def train(
         checkpoint: With ``resume``, continue from this checkpoint tag (``ep-000005``) instead
             of the newest; the later checkpoints belong to the abandoned continuation and are
             removed.
+        restart: With ``resume``: discard the run's checkpoints and train from episode 0.
         progress: Called after every step of each phase (:data:`ProgressFn`).
         on_start: Called once set-up succeeded, with the first episode to run.
 
@@ -359,15 +417,17 @@ def train(
     config = with_run_dir(config)
     if checkpoint is not None and not resume:
         raise UserError("a checkpoint to start from is for resuming; use `qnm-hw resume`")
-    check_start(config, resume=resume, replace=replace, checkpoint=checkpoint)
+    check_start(config, resume=resume, replace=replace, checkpoint=checkpoint, restart=restart)
     config = with_settings(config)
     _set_threads()
     rd = RunDirectory(config.out)
     folder_existed = rd.path.exists()
     with rd.locked():
-        check_start(config, resume=resume, replace=replace)  # again, under the lock
+        check_start(config, resume=resume, replace=replace, restart=restart)  # under the lock
         if replace and not resume:
             rd.clear_run()
+        if resume and restart:
+            rd.discard_checkpoints()
         start_from = rd.rewind_to(checkpoint) if checkpoint is not None else None
         fresh = not (rd.path / "config.toml").exists()
         save_config(config, rd.path / "config.toml")
@@ -381,6 +441,9 @@ def train(
             raise
         try:
             latest = start_from or (rd.load_latest() if resume else None)
+            if resume and latest is None and rd.checkpoint_tags():
+                # Verified before, yet none loads (its bytes changed since, or does not parse).
+                raise _cannot_resume(rd, "no checkpoint loads")
             _train_loop(config, rd, env, algo, latest, progress, on_start)
         finally:
             algo.close()
@@ -402,9 +465,7 @@ def _train_loop(
     eval_rows: list[dict[str, Any]] = []
     start = 0
     if latest is not None:
-        _, ckpt = latest
-        algo.restore(ckpt)
-        runner = ckpt.state["runner"]
+        runner = restore_checkpoint(algo, rd, *latest)
         start = runner["episode"]
         # Checkpoint state is JSON with sorted keys: put the columns back in their first order.
         rows = _in_order(runner["rows"], runner.get("columns", []))
@@ -468,17 +529,13 @@ def _in_order(rows: list[dict[str, Any]], columns: list[str]) -> list[dict[str, 
 
 
 def _save_trace(rd: RunDirectory, trace: dict[str, np.ndarray]) -> None:
-    def writer(p: Path) -> None:
-        with open(p, "wb") as fh:
-            np.savez_compressed(fh, **trace)
-
-    write_atomic(rd.path / "trace.npz", writer)
+    write_npz_atomic(rd.path / "trace.npz", trace, compressed=True)
 
 
 def load_run_config(run_dir: str | Path) -> RunConfig:
     """The resolved config saved in a run directory."""
     path = Path(run_dir) / "config.toml"
-    if not path.is_file():
+    if not os.path.lexists(path):
         raise UserError(f"{run_dir} is not a run directory (no config.toml); check --run")
     data = read_config_file(path)
     return load_config(
@@ -556,7 +613,7 @@ def evaluate_run(
         env = make_env(config)
         algo = make_algorithm(config, env_spec(env))
         try:
-            algo.restore(latest[1])
+            restore_checkpoint(algo, rd, *latest)
             rows, _ = evaluate_episodes(
                 env, algo, config, after_episode=config.train.episodes, progress=progress
             )

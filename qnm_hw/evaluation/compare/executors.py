@@ -34,7 +34,7 @@ from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
-from multiprocessing import get_context
+from multiprocessing import active_children, get_context
 from typing import Any, ClassVar
 
 import torch
@@ -147,24 +147,46 @@ class LocalExecutor(Executor):
                     futures[pool.submit(fn, tasks[i])] = i
                 broken: list[int] = []
                 waiting = set(futures)
-                while waiting:
-                    done, waiting = wait(waiting, return_when=FIRST_COMPLETED)
-                    for fut in done:
-                        i = futures[fut]
-                        try:
-                            o = Outcome(tasks[i], result=fut.result(), attempts=attempts[i])
-                        except BrokenProcessPool as err:
-                            if attempts[i] <= self.max_retries:
-                                broken.append(i)
-                                continue
-                            o = Outcome(tasks[i], error=_error_line(err), attempts=attempts[i])
-                        except Exception as err:
-                            o = Outcome(tasks[i], error=_error_line(err), attempts=attempts[i])
-                        outcomes[i] = o
-                        if on_result is not None:
-                            on_result(o)
+                try:
+                    self._collect(waiting, futures, tasks, attempts, outcomes, broken, on_result)
+                except BaseException:
+                    # Interrupted (Ctrl-C, SIGTERM): leaving the ``with`` would wait for every
+                    # queued run. Drop the queue and stop the workers; each run keeps its last
+                    # verified checkpoint, and the same command resumes them.
+                    pool.shutdown(wait=False, cancel_futures=True)
+                    for child in active_children():
+                        child.terminate()
+                    raise
             pending = sorted(broken)
         return [outcomes[i] for i in range(len(tasks))]
+
+    def _collect(
+        self,
+        waiting: set,
+        futures: dict,
+        tasks: Sequence[Any],
+        attempts: dict[int, int],
+        outcomes: dict[int, Outcome],
+        broken: list[int],
+        on_result: ResultFn | None,
+    ) -> None:
+        """Wait for the submitted runs; a broken pool's unfinished ones go to ``broken``."""
+        while waiting:
+            done, waiting = wait(waiting, return_when=FIRST_COMPLETED)
+            for fut in done:
+                i = futures[fut]
+                try:
+                    o = Outcome(tasks[i], result=fut.result(), attempts=attempts[i])
+                except BrokenProcessPool as err:
+                    if attempts[i] <= self.max_retries:
+                        broken.append(i)
+                        continue
+                    o = Outcome(tasks[i], error=_error_line(err), attempts=attempts[i])
+                except Exception as err:
+                    o = Outcome(tasks[i], error=_error_line(err), attempts=attempts[i])
+                outcomes[i] = o
+                if on_result is not None:
+                    on_result(o)
 
 
 def _ray_call(fn: TaskFn, task: Any) -> dict[str, Any]:

@@ -26,13 +26,17 @@ from another tool has no such metadata and imports with the NIR semantics: no re
 (``tau_ref = 0``), no voltage floor (``min_voltage = -inf``), ``dt = 1 ms``, 20 steps, Q = counts
 (each overridable through ``read_spec(path, **defaults)``).
 
-Reading never executes code from the file: h5py reads data only; the file is checked to be HDF5
-with no external or soft links and bounded sizes before ``nir.read`` parses it, and the graph is
-validated (known node types, shapes that chain, finite values) before a spec is made.
+Reading never executes code from the file: h5py reads data only. The file is read once, as a
+regular file of bounded size, and checked in memory to be HDF5 with no external or soft links,
+and with every dataset, attribute and string counted in bytes from its dtype and shape (what
+reading allocates, not the compressed size on disk: a 126 KB file can otherwise hold a
+gigabyte of gzip-compressed strings) before ``nir.read`` parses the same bytes; the graph is
+then validated (known node types, shapes that chain, finite values) before a spec is made.
 """
 
 from __future__ import annotations
 
+import io
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -42,7 +46,7 @@ import h5py
 import nir
 import numpy as np
 
-from qnm_hw.core.atomic import write_atomic
+from qnm_hw.core.atomic import read_regular, write_atomic
 from qnm_hw.core.errors import FileFormatError, UserError
 from qnm_hw.hardware.neuromorphic.spec import (
     MAX_NEURONS,
@@ -54,6 +58,9 @@ from qnm_hw.hardware.neuromorphic.spec import (
 FORMAT_NAME = "qnm_hw.spiking_q_network"
 MAX_FILE_BYTES = 256 * 1024 * 1024
 MAX_ELEMENTS = 32 * 1024 * 1024
+#: Bytes a graph may hold once read (datasets, attributes and strings together).
+MAX_DATA_BYTES = 256 * 1024 * 1024
+MAX_VLEN_ELEMENTS = 4096
 _HDF5_MAGIC = b"\x89HDF\r\n\x1a\n"
 _KNOWN = (nir.Input, nir.Output, nir.Affine, nir.Linear, nir.CubaLIF, nir.LIF)
 
@@ -171,26 +178,88 @@ def _fail(path: Path, what: str) -> FileFormatError:
     return FileFormatError(f"{path}: {what}")
 
 
-def _precheck(path: Path) -> None:
-    """File-level checks before any parser sees the file."""
-    if not path.is_file():
-        raise FileFormatError(f"{path} does not exist or is not a file; check the path")
-    size = path.stat().st_size
-    if size > MAX_FILE_BYTES:
-        raise _fail(path, f"is {size} bytes, over the {MAX_FILE_BYTES}-byte limit for a network")
-    with open(path, "rb") as fh:
-        head = fh.read(8)
-    if head != _HDF5_MAGIC:
+class _Budget:
+    """Bytes the parsed graph will hold, counted from dtypes and shapes before reading."""
+
+    def __init__(self, path: Path) -> None:
+        self.path, self.bytes, self.values = path, 0, 0
+
+    def add(self, what: str, nbytes: int, values: int) -> None:
+        self.bytes += nbytes
+        self.values += values
+        if self.bytes > MAX_DATA_BYTES or self.values > MAX_ELEMENTS:
+            raise _fail(
+                self.path,
+                f"{what} takes the graph to {self.bytes} bytes in {self.values} values once "
+                f"read, over the {MAX_DATA_BYTES}-byte / {MAX_ELEMENTS}-value limit "
+                "(decompression bomb?); refused before reading it",
+            )
+
+
+def _vlen_bytes(read_one: Any, count: int, budget: _Budget, what: str) -> None:
+    """Count a variable-length string field element by element (each at most the file)."""
+    if count > MAX_VLEN_ELEMENTS:
+        raise _fail(budget.path, f"{what} holds {count} variable-length strings; refused")
+    for i in range(count):
+        value = read_one(i)
+        budget.add(what, len(value) if isinstance(value, bytes | str) else 0, 1)
+
+
+def _count_dataset(obj: h5py.Dataset, full: str, budget: _Budget, bad: list[str]) -> None:
+    if obj.is_virtual or obj.external:
+        bad.append(f"{full} refers to data outside the file")
+        return
+    if obj.dtype.kind not in "fiubSO":
+        bad.append(f"{full} has unsupported dtype {obj.dtype}")
+        return
+    count = int(np.prod(obj.shape, dtype=np.int64)) if obj.shape else 1
+    if obj.dtype.kind == "O":
+        if h5py.check_string_dtype(obj.dtype) is None:
+            bad.append(f"{full} holds variable-length data other than strings")
+            return
+        # A variable-length string's bytes are not in its dtype: each lives in the file's heap
+        # (uncompressed), but many elements may point at one large heap object.
+        budget.add(full, count * 16, 0)
+        index = list(np.ndindex(obj.shape)) if count <= MAX_VLEN_ELEMENTS else []
+        _vlen_bytes(lambda i: obj[index[i]], count, budget, full)
+        return
+    budget.add(full, count * obj.dtype.itemsize, count)
+
+
+def _count_attributes(obj: Any, full: str, budget: _Budget, bad: list[str]) -> None:
+    for name in obj.attrs:
+        aid = h5py.h5a.open(obj.id, name.encode("utf-8") if isinstance(name, str) else name)
+        dtype = aid.dtype
+        count = int(np.prod(aid.shape, dtype=np.int64)) if aid.shape else 1
+        what = f"attribute {full}@{name}"
+        if dtype.kind == "O":
+            if h5py.check_string_dtype(dtype) is None or count != 1:
+                bad.append(f"{what} holds variable-length data")
+                continue
+            _vlen_bytes(lambda i, n=name: obj.attrs[n], 1, budget, what)
+        elif dtype.kind not in "fiubS":
+            bad.append(f"{what} has unsupported dtype {dtype}")
+        else:
+            budget.add(what, count * dtype.itemsize, count)
+
+
+def _precheck(data: bytes, path: Path) -> None:
+    """Structure and size checks on the file's bytes before any parser reads its data.
+
+    Every dataset and attribute is counted as ``itemsize x elements`` from its declared dtype
+    and shape (what reading it allocates, whatever its compressed size on disk), and every
+    variable-length string by its length, before ``nir.read`` materialises anything.
+    """
+    if data[:8] != _HDF5_MAGIC:
         raise _fail(path, "is not an HDF5 file (a NIR graph must be HDF5 written by nir.write)")
-    total = 0
+    budget, bad = _Budget(path), []
     try:
-        with h5py.File(path, "r") as f:
+        with h5py.File(io.BytesIO(data), "r") as f:
             if "node" not in f or not isinstance(f.get("node", getlink=True), h5py.HardLink):
                 raise _fail(path, "has no NIR 'node' group; not a NIR graph")
-            bad: list[str] = []
 
             def visit(name: str, group: h5py.Group) -> None:
-                nonlocal total
+                _count_attributes(group, name or "/", budget, bad)
                 for key in group:
                     link = group.get(key, getlink=True)
                     full = f"{name}/{key}"
@@ -201,11 +270,10 @@ def _precheck(path: Path) -> None:
                     if isinstance(obj, h5py.Group):
                         visit(full, obj)
                     elif isinstance(obj, h5py.Dataset):
-                        if obj.is_virtual or obj.external:
-                            bad.append(f"{full} refers to data outside the file")
-                        if obj.dtype.kind not in "fiubSO":
-                            bad.append(f"{full} has unsupported dtype {obj.dtype}")
-                        total += int(np.prod(obj.shape)) if obj.shape else 1
+                        _count_attributes(obj, full, budget, bad)
+                        _count_dataset(obj, full, budget, bad)
+                    else:
+                        bad.append(f"{full} is a {type(obj).__name__}")
 
             visit("", f)
     except FileFormatError:
@@ -213,9 +281,7 @@ def _precheck(path: Path) -> None:
     except Exception as err:  # h5py raises OSError/KeyError/RuntimeError on damaged files
         raise _fail(path, f"is a damaged or truncated HDF5 file ({type(err).__name__})") from None
     if bad:
-        raise _fail(path, f"contains links or external data, refused: {bad[0]}")
-    if total > MAX_ELEMENTS:
-        raise _fail(path, f"holds {total} values, over the {MAX_ELEMENTS} limit")
+        raise _fail(path, f"contains links, external or unsupported data, refused: {bad[0]}")
 
 
 def _meta_value(v: Any) -> Any:
@@ -485,9 +551,16 @@ def from_graph(graph: nir.NIRGraph, path: Path, **defaults: Any) -> NetworkSpec:
 def read_spec(path: str | Path, **defaults: Any) -> NetworkSpec:
     """Read, check and validate a NIR file; raises FileFormatError on anything wrong."""
     path = Path(path)
-    _precheck(path)
+    return spec_from_bytes(read_regular(path, MAX_FILE_BYTES, "NIR file"), path, **defaults)
+
+
+def spec_from_bytes(data: bytes, path: Path, **defaults: Any) -> NetworkSpec:
+    """Check and validate a NIR file already read (``path`` names it in messages)."""
+    if len(data) > MAX_FILE_BYTES:
+        raise _fail(path, f"is {len(data)} bytes, over the {MAX_FILE_BYTES}-byte limit")
+    _precheck(data, path)
     try:
-        graph = nir.read(path)
+        graph = nir.read(io.BytesIO(data))  # the bytes checked above, not the path again
     except Exception as err:  # nir raises many types on malformed graphs; none is our fault
         raise _fail(path, f"is not a readable NIR graph ({type(err).__name__}: {err})") from None
     if not isinstance(graph, nir.NIRGraph):

@@ -24,6 +24,7 @@ A *calibration record* (JSON, written by the calibration job) describes a device
 from __future__ import annotations
 
 import json
+import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,7 +35,11 @@ from qiskit.circuit.library import CXGate, RZGate, SXGate, XGate
 from qiskit.providers import BackendV2, Options, QubitProperties
 from qiskit.transpiler import InstructionProperties, Target
 
+from qnm_hw.core.atomic import read_regular
 from qnm_hw.core.errors import ConfigError, FileFormatError
+
+#: Largest calibration record read as a device description (the record reader's bound).
+MAX_DEVICE_RECORD_BYTES = 8 << 20
 
 DEFAULT_NUM_QUBITS = 10
 DEFAULT_EDGES: tuple[tuple[int, int], ...] = tuple((i, (i + 1) % 10) for i in range(10)) + ((0, 5),)
@@ -251,13 +256,12 @@ def calibration_device(record: dict, source: str = "calibration record") -> Devi
 def load_calibration_device(path: str | Path) -> Device:
     """Read a calibration record JSON file (never executes anything from it)."""
     p = Path(path)
+    if not os.path.lexists(p):
+        raise ConfigError(f"calibration record {p} does not exist; run the calibration job")
+    raw = read_regular(p, MAX_DEVICE_RECORD_BYTES, "calibration record")
     try:
-        record = json.loads(p.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ConfigError(
-            f"calibration record {p} does not exist; run the calibration job"
-        ) from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        record = json.loads(raw.decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as err:
         raise FileFormatError(f"calibration record {p} is not valid JSON ({err})") from None
     if not isinstance(record, dict):
         raise FileFormatError(f"calibration record {p} must hold a JSON object")

@@ -31,8 +31,8 @@ from typing import Any, ClassVar, Literal
 import numpy as np
 from qiskit import QuantumCircuit
 
-from qnm_hw.core.atomic import write_atomic
-from qnm_hw.core.errors import BackendUnavailable, ConfigError
+from qnm_hw.core.atomic import read_regular, write_atomic
+from qnm_hw.core.errors import BackendUnavailable, ConfigError, UserError
 from qnm_hw.core.registry import Availability
 from qnm_hw.hardware.quantum.backend import QuantumBackend, QuantumOptions
 from qnm_hw.hardware.quantum.truth import HardwareTruth
@@ -105,8 +105,8 @@ def _has_saved_account(options: IBMRuntimeOptions) -> bool:
     if not path.is_file():
         return False
     try:
-        accounts = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        accounts = json.loads(read_regular(path, 1 << 20, "IBM account file"))
+    except (UserError, UnicodeDecodeError, json.JSONDecodeError):
         return False
     return isinstance(accounts, dict) and any(
         isinstance(a, dict) and a.get("channel", options.channel) == options.channel

@@ -15,6 +15,7 @@ from qnm_hw.evaluation.bundle import FILES, export_bundle, load_bundle
 from qnm_hw.hardware.neuromorphic import NetworkSpec
 from qnm_hw.hardware.neuromorphic.nir_io import write_spec
 from tests.conftest import assert_clean_user_error
+from tests.fuzz_mutations import FUZZ_CASES
 
 
 def _rehash(bundle, name):
@@ -32,7 +33,7 @@ def _edit_manifest(bundle, fn):
 
 def test_export_writes_every_file_with_valid_hashes_and_no_pickle(exported, trained_run):
     m = json.loads((exported / "manifest.json").read_text())
-    assert m["format_version"] == 1 and m["environment"]["name"] == "forest_uav_v0"
+    assert m["format_version"] == 2 and m["environment"]["name"] == "forest_uav_v0"
     assert m["layout"]["obs_dim"] == OBS_DIM and m["layout"]["n_actions"] == 9
     assert {e["role"] for e in m["files"].values()} == set(FILES)
     for name, entry in m["files"].items():
@@ -123,7 +124,82 @@ def _hdf5_link(b):
     _rehash(b, "network.nir")
 
 
+def _edit_json(name, fn):
+    def edit(b):
+        data = json.loads((b / name).read_text())
+        fn(data)
+        (b / name).write_text(json.dumps(data))
+        _rehash(b, name)
+
+    return edit
+
+
+def _nir_bomb(b):
+    """A gzip-compressed 16 x 64 MiB string dataset in the graph metadata: ~100 KB on disk."""
+    p = b / "network.nir"
+    with h5py.File(p, "a") as f:
+        d = (
+            f["node"]
+            .require_group("metadata")
+            .create_dataset(
+                "bomb", shape=(16,), dtype=h5py.string_dtype(length=64 << 20), compression="gzip"
+            )
+        )
+        d[0] = b"A" * 1024  # one element written (compressed); the rest is the fill value
+    assert p.stat().st_size < 1 << 20
+    _rehash(b, "network.nir")
+
+
+def _fifo_file(b):
+    import os
+
+    (b / "planner.json").unlink()
+    os.mkfifo(b / "planner.json")
+
+
 HOSTILE = {
+    "manifest network is a string": (
+        lambda b: _edit_manifest(b, lambda m: m.__setitem__("network", "x")),
+        "network: Input should be a valid dictionary",
+    ),
+    "manifest created is a list": (
+        lambda b: _edit_manifest(b, lambda m: m.__setitem__("created", [1])),
+        "created: Input should be a valid string",
+    ),
+    "manifest environment is a list": (
+        lambda b: _edit_manifest(b, lambda m: m.__setitem__("environment", [])),
+        "environment",
+    ),
+    "manifest size is a string": (
+        lambda b: _edit_manifest(b, lambda m: m["files"]["policy.json"].__setitem__("bytes", "9")),
+        "bytes: Input should be a valid integer",
+    ),
+    "unknown manifest key": (
+        lambda b: _edit_manifest(b, lambda m: m.__setitem__("run_this", "rm -rf /")),
+        "run_this: Extra inputs are not permitted",
+    ),
+    "planner params 1e300": (
+        _edit_json("planner.json", lambda s: s["params"][0].__setitem__(0, 1e300)),
+        "less than or equal to 10000",
+    ),
+    "planner shots 1e12": (
+        _edit_json("planner.json", lambda s: s["config"].__setitem__("shots", 10**12)),
+        "shots: Input should be less than or equal to 1000000",
+    ),
+    "policy shots 1e12": (
+        _edit_json("policy.json", lambda s: s["quantum"].__setitem__("shots", 10**12)),
+        "quantum.shots: Input should be less than or equal to 1000000",
+    ),
+    "policy safety of the wrong type": (
+        _edit_json("policy.json", lambda s: s.__setitem__("safety", "off")),
+        "safety: Input should be a valid dictionary",
+    ),
+    "planner config a list": (
+        _edit_json("planner.json", lambda s: s.__setitem__("config", [])),
+        "config: Input should be a valid dictionary",
+    ),
+    "NIR decompression bomb": (_nir_bomb, "decompression bomb"),
+    "bundle file is a FIFO": (_fifo_file, "FIFO"),
     "hash mismatch": (_flip_byte, "sha256"),
     "truncated HDF5": (_truncate, "truncated"),
     "pickle renamed to .nir": (_pickle_as("network.nir"), "pickle"),
@@ -139,10 +215,22 @@ HOSTILE = {
 
 @pytest.mark.parametrize("case", sorted(HOSTILE))
 def test_hostile_bundles_are_refused(bundle_copy, case):
+    FUZZ_CASES["hostile bundles"] += 1
     edit, needle = HOSTILE[case]
     edit(bundle_copy)
     with pytest.raises(FileFormatError, match=needle):
         load_bundle(bundle_copy)
+
+
+@pytest.mark.parametrize("case", ["manifest network is a string", "NIR decompression bomb"])
+def test_cli_refuses_hostile_bundles_of_each_class_with_exit_2(cli, bundle_copy, case):
+    FUZZ_CASES["hostile bundles via CLI"] += 1
+    edit, needle = HOSTILE[case]
+    edit(bundle_copy)
+    r = cli(
+        "port", "--bundle", str(bundle_copy), "--quantum", "aer-statevector", "--neuro", "torch-lif"
+    )
+    assert_clean_user_error(r, needle)
 
 
 def test_cli_refuses_a_hostile_bundle_with_exit_2(cli, bundle_copy):

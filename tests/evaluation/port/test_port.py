@@ -1,12 +1,14 @@
 """export -> port onto the runnable backend pairs of a tiny trained run."""
 
 import json
+import os
 import re
+import subprocess
 
 import pytest
 
-from qnm_hw.evaluation.bundle import load_bundle
-from qnm_hw.evaluation.port import PortThresholds, port_check
+from qnm_hw.evaluation.bundle import load_bundle, manifest_digest
+from qnm_hw.evaluation.port import PortThresholds, port_check, read_validation
 from tests.evaluation.port.conftest import ibm_fake_profile
 
 
@@ -22,9 +24,11 @@ def test_porting_onto_the_reference_itself_agrees_exactly(bundle_copy, tmp_path)
     assert abs(p["tvd_mean"] - p["shot_noise_tvd_mean"]) < 0.1
     saved = json.loads(r.json_path.read_text())
     assert saved["verdict"] == "pass" and "| action_agreement | 1 |" in r.markdown_path.read_text()
-    m = load_bundle(bundle_copy).manifest  # rewritten manifest: hashes still verify
-    assert m["validated_on"][-1]["quantum"] == "aer-statevector"
-    assert m["port_checks"][-1]["verdict"] == "pass"
+    # The validation record is under --out, about exactly this bundle; the bundle is untouched.
+    v = read_validation(tmp_path / "p" / "validation.json")
+    assert (v.verdict, v.quantum, v.action_agreement) == ("pass", "aer-statevector", 1.0)
+    assert v.manifest_sha256 == manifest_digest(bundle_copy)
+    assert len(load_bundle(bundle_copy).manifest["validated_on"]) == 1  # the training evaluation
 
 
 def test_port_onto_noisy_aer_and_the_loihi_emulator(bundle_copy, tmp_path):
@@ -67,9 +71,7 @@ def test_thresholds_decide_the_verdict(bundle_copy, tmp_path):
         thresholds=strict,
     )
     assert r.verdict == "fail" and r.report["checks"]["plan_tvd"]["ok"] is False
-    m = load_bundle(bundle_copy).manifest
-    assert m["port_checks"][-1]["verdict"] == "fail"
-    assert len(m["validated_on"]) == 1  # only the training evaluation: a fail validates nothing
+    assert read_validation(tmp_path / "p" / "validation.json").verdict == "fail"
 
 
 def test_cli_port_to_loihi_stops_with_nxsdk_and_writes_the_rest(cli, bundle_copy, tmp_path):
@@ -148,5 +150,29 @@ def test_every_runnable_pair(bundle_copy, tmp_path, quantum, neuro):
     r = port_check(bundle_copy, q, neuro, episodes=2, out=tmp_path / "p")
     assert r.verdict in ("pass", "fail") and not r.unavailable
     assert 0.0 <= r.report["action_agreement"] <= 1.0
-    checks = load_bundle(bundle_copy).manifest["port_checks"]
-    assert checks[-1]["neuro"] == neuro and checks[-1]["verdict"] == r.verdict
+    v = read_validation(tmp_path / "p" / "validation.json")
+    assert v.neuro == neuro and v.verdict == r.verdict
+
+
+def test_a_read_only_bundle_ports_and_is_never_written(cli, bundle_copy, tmp_path):
+    if os.geteuid() != 0:
+        pytest.skip("a read-only bind mount needs root (root ignores file modes)")
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    if subprocess.run(["mount", "--bind", str(bundle_copy), str(ro)]).returncode != 0:
+        pytest.skip("cannot bind-mount here")
+    try:
+        if subprocess.run(["mount", "-o", "remount,bind,ro", str(ro)]).returncode != 0:
+            pytest.skip("cannot remount read-only here")
+        before = {p.name: p.read_bytes() for p in bundle_copy.iterdir()}
+        args = ("--quantum", "aer-statevector", "--neuro", "torch-lif", "--episodes", "1")
+        inside = cli("port", "--bundle", str(bundle_copy), *args, "--out", str(bundle_copy / "p"))
+        errors = [ln for ln in inside.stderr.splitlines() if ln.startswith("qnm-hw:")]
+        assert inside.code == 2 and len(errors) == 1, inside.stderr
+        assert "inside the bundle" in errors[0] and "never writes into its input" in errors[0]
+        r = cli("port", "--bundle", str(ro), *args, "--out", str(tmp_path / "p"))
+        assert r.code == 0, r.stderr
+        assert read_validation(tmp_path / "p" / "validation.json").verdict == "pass"
+        assert {p.name: p.read_bytes() for p in bundle_copy.iterdir()} == before
+    finally:
+        subprocess.run(["umount", "-l", str(ro)], check=False)
