@@ -6,6 +6,7 @@ They never read live objects, so ``qnm-hw report --run DIR`` can redraw everythi
 from __future__ import annotations
 
 import csv
+import io
 import os
 from pathlib import Path
 from typing import Any
@@ -17,7 +18,10 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 
-from qnm_hw.core.atomic import write_atomic  # noqa: E402
+from qnm_hw.core.atomic import read_text_regular, write_atomic  # noqa: E402
+
+#: Largest metrics CSV read (a paper run's metrics.csv is well under 1 MiB).
+MAX_CSV_BYTES = 256 << 20
 
 
 def read_csv(path: str | os.PathLike[str]) -> dict[str, np.ndarray]:
@@ -25,8 +29,8 @@ def read_csv(path: str | os.PathLike[str]) -> dict[str, np.ndarray]:
     path = Path(path)
     if not path.is_file():
         return {}
-    with open(path, newline="", encoding="utf-8") as fh:
-        rows = list(csv.DictReader(fh))
+    text = read_text_regular(path, MAX_CSV_BYTES, "metrics file")
+    rows = list(csv.DictReader(io.StringIO(text, newline="")))
     cols: dict[str, np.ndarray] = {}
     for key in rows[0] if rows else []:
         vals = []

@@ -12,12 +12,16 @@ import numpy as np
 from scipy import stats
 
 from qnm_hw.agent.information import entropy_reduction_rate
-from qnm_hw.core.atomic import write_bytes_atomic
+from qnm_hw.core.atomic import load_npz_bytes, read_regular, read_text_regular, write_bytes_atomic
+from qnm_hw.core.errors import FileFormatError
 from qnm_hw.env import plotting
 from qnm_hw.env.layout import ACTIONS, N_ACTIONS
 from qnm_hw.evaluation import plots
 from qnm_hw.evaluation.plots import plot_causal_graph
 from qnm_hw.runs.driver import episode_seed, load_run_config, make_env
+
+#: Largest decision trace (``trace.npz``, uncompressed) or causal graph a report reads.
+MAX_TRACE_BYTES = 1 << 30
 
 FIGURES = "figures"
 SUMMARY_KEYS = (
@@ -85,13 +89,19 @@ def make_figures(
     step(1)
     trace_path = run_dir / "trace.npz"
     if trace_path.is_file():
-        with np.load(trace_path, allow_pickle=False) as tr:
-            trace = {k: tr[k] for k in tr.files}
+        # savez_compressed: bounded by the members' declared sizes, so no zip bomb inflates.
+        raw = read_regular(trace_path, MAX_TRACE_BYTES, "decision trace")
+        trace = load_npz_bytes(raw, MAX_TRACE_BYTES, str(trace_path))
         figs += _trace_figures(trace, config, out)
     step(2)
     graph = run_dir / "causal_graph.json"
     if graph.is_file():
-        plot_causal_graph(json.loads(graph.read_text()), out / "causal_graph.png")
+        text = read_text_regular(graph, MAX_TRACE_BYTES, "causal graph")
+        try:
+            data = json.loads(text)
+        except ValueError:
+            raise FileFormatError(f"{graph} is not valid JSON; rerun the training") from None
+        plot_causal_graph(data, out / "causal_graph.png")
         figs.append(("causal_graph.png", "Causal decision graph from counterfactual interventions"))
     step(3)
     return figs

@@ -62,9 +62,10 @@ def test_signal_during_training_exits_with_a_resume_hint(cli, tmp_path, sig, com
 def test_sigterm_during_calibration_writes_no_record(tmp_path):
     _hostile("signals")
     out, log = tmp_path / "rec.json", tmp_path / "log"
-    args = ("calibrate", "--quantum", "aer-noisy", "--job", "readout", "--out", str(out))
+    # Every quantum job (tens of seconds): the signal lands while they run, once they started.
+    args = ("calibrate", "--quantum", "aer-noisy", "--job", "all", "--out", str(out))
     proc = start_cli(*args, log=log)
-    running = lambda: "running calibration job" in log.read_text()  # noqa: E731
+    running = lambda: "job(s) to go" in log.read_text()  # noqa: E731
     assert kill_when(proc, running, "calibration job started", sig=signal.SIGTERM)
     _interrupted(log, proc.returncode, signal.SIGTERM, "no record was written")
     assert not out.exists() and not list(tmp_path.glob(".rec.json.*"))
@@ -149,7 +150,7 @@ def test_every_reader_refuses_special_files_and_bounds_while_reading(tmp_path, k
     """The shared reader behind every input (config, profile, record, bundle, NIR, checkpoint)."""
     from qnm_hw.core.config import read_config_file
     from qnm_hw.core.registry import load_profile
-    from qnm_hw.hardware.neuromorphic.spec import NetworkSpec
+    from qnm_hw.hardware.neuromorphic.nir_io import read_spec
     from qnm_hw.hardware.records import read_record
 
     path = _special(kind, tmp_path)
@@ -157,7 +158,7 @@ def test_every_reader_refuses_special_files_and_bounds_while_reading(tmp_path, k
         "config": lambda p: read_config_file(p),
         "profile": lambda p: load_profile(str(p) if str(p).endswith(".toml") else f"{p}/x.toml"),
         "record": lambda p: read_record(p),
-        "nir": lambda p: NetworkSpec.from_nir(p),
+        "nir": lambda p: read_spec(p),
     }
     for name, reader in readers.items():
         _hostile("special files")
@@ -173,6 +174,24 @@ def test_the_size_bound_holds_while_reading_not_by_stat():
     with pytest.raises(FileFormatError, match="larger than the 64 bytes limit"):
         read_regular("/proc/self/maps", 64, "file")
     assert read_regular("/proc/self/maps", 1 << 24)  # and it is read when under the bound
+
+
+def test_an_npz_bomb_is_refused_before_inflating():
+    """trace.npz is written compressed; its reader bounds the declared sizes, not the file's."""
+    import io
+
+    import numpy as np
+
+    from qnm_hw.core.atomic import load_npz_bytes
+
+    _hostile("decompression bombs")
+    buf = io.BytesIO()
+    np.savez_compressed(buf, a=np.zeros(16 << 20, dtype=np.uint8))  # 16 MiB in ~16 KB
+    data = buf.getvalue()
+    assert len(data) < 1 << 20
+    with pytest.raises(FileFormatError, match="over the 1 MiB limit"):
+        load_npz_bytes(data, 1 << 20, "trace.npz")
+    assert load_npz_bytes(data, 32 << 20, "trace.npz")["a"].shape == (16 << 20,)
 
 
 # ------------------------------------------------------------------------ run directories

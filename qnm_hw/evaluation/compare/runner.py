@@ -32,7 +32,7 @@ import numpy as np
 
 from qnm_hw.agent.information import entropy_reduction_rate
 from qnm_hw.algorithms.base import algorithm_names
-from qnm_hw.core.atomic import write_bytes_atomic, write_json_atomic
+from qnm_hw.core.atomic import read_text_regular, write_bytes_atomic, write_json_atomic
 from qnm_hw.core.config import ablation_overrides, load_config
 from qnm_hw.core.errors import UserError
 from qnm_hw.evaluation.compare.executors import EXECUTORS, Outcome, make_executor
@@ -45,6 +45,7 @@ from qnm_hw.evaluation.compare.tasks import (
     check_compatible,
     run_task,
 )
+from qnm_hw.evaluation.plots import MAX_CSV_BYTES
 from qnm_hw.runs.driver import with_settings
 
 REFERENCE_ROWS = ("random", "prior")
@@ -344,8 +345,8 @@ class ResultsLog:
 def _read_rows(path: Path) -> list[dict[str, str]]:
     if not path.is_file():
         raise UserError(f"{path} is missing; rerun the comparison to finish that run")
-    with open(path, newline="", encoding="utf-8") as fh:
-        return list(csv.DictReader(fh))
+    text = read_text_regular(path, MAX_CSV_BYTES, "metrics file")
+    return list(csv.DictReader(io.StringIO(text, newline="")))
 
 
 def _num(value: str | None) -> float:
