@@ -28,7 +28,7 @@ import numpy as np
 from pydantic import Field
 
 from qnm_hw.calibration import neuro_jobs, quantum_jobs
-from qnm_hw.core.atomic import read_text_regular
+from qnm_hw.core.atomic import check_output_path, read_text_regular
 from qnm_hw.core.config import Section
 from qnm_hw.core.errors import BackendUnavailable, ConfigError, FileFormatError, ValidationError
 from qnm_hw.core.provenance import library_versions, utc_now
@@ -337,6 +337,7 @@ def run_calibration(
     backend = _bare_backend(backend_name, kind)
     try:
         path = Path(out) if out is not None else default_record_path(backend)
+        check_output_path(path, folder=False, what="record file", example=f"{backend.name}.json")
         rec = _start_record(backend, path, [s["name"] for s in specs], job == "all", force)
         spec_x = None
         if progress is not None:

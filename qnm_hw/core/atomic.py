@@ -87,6 +87,37 @@ def _as_os_error(err: Exception, path: Path) -> OSError | None:
     return OSError(code, os.strerror(code), str(path))
 
 
+def check_output_path(
+    path: str | os.PathLike[str], *, folder: bool, what: str, example: str = "NAME.json"
+) -> Path:
+    """Refuse, before any work is done, an output path that cannot be written as asked.
+
+    Checked up front so that a long job (a calibration, a training run) does not run for
+    minutes and then fail on its last write: an existing path of the other kind (a folder
+    where a file goes, a file where a folder goes), or an existing ancestor that is a file.
+
+    Args:
+        path: Where the output goes.
+        folder: True if ``path`` is a folder to create or reuse, False if it is a file.
+        what: What the path is for, as the message names it (e.g. "record file").
+        example: A file name to suggest inside a folder given where a file goes.
+
+    Raises:
+        UserError: the path cannot be written; the message says which part is in the way.
+    """
+    p = Path(path)
+    if folder and p.exists() and not p.is_dir():
+        raise UserError(f"{what} {p} is a file, not a folder; choose a folder path for --out")
+    if not folder and p.is_dir():
+        raise UserError(f"{what} {p} is a folder; give the file to write, e.g. --out {p / example}")
+    blocker = next((a for a in p.parents if a.exists()), None)
+    if blocker is not None and not blocker.is_dir():
+        raise UserError(
+            f"{what} {p} cannot be written: {blocker} is a file, not a folder; choose another --out"
+        )
+    return p
+
+
 def write_atomic(path: str | os.PathLike[str], writer: Callable[[Path], None]) -> Path:
     """Write a file atomically through ``writer(tmp_path)``, which must create ``tmp_path``.
 

@@ -41,6 +41,7 @@ from qnm_hw.agent.planner import make_planner
 from qnm_hw.agent.plans import N_PLANS, PLAN_FEATURE_DIM
 from qnm_hw.algorithms.base import PortablePolicy, load_algorithm, portable
 from qnm_hw.core.atomic import (
+    check_output_path,
     dir_mode,
     read_regular,
     sha256_file,
@@ -476,7 +477,7 @@ def export_bundle(run_dir: str | Path, out: str | Path) -> Path:
     Raises:
         UserError: not a portable policy's run, no checkpoint, or ``out`` already exists.
     """
-    out = Path(out)
+    out = check_output_path(out, folder=True, what="bundle folder")
     if out.exists():
         raise UserError(f"{out} already exists; choose another --out (bundles are never merged)")
     config = load_run_config(run_dir)

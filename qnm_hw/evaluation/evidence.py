@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from qnm_hw.core.atomic import write_json_atomic
+from qnm_hw.core.atomic import check_output_path, write_json_atomic
 from qnm_hw.core.config import RunConfig, load_config
 from qnm_hw.runs.directory import RunDirectory
 from qnm_hw.runs.driver import (
@@ -57,6 +57,7 @@ def evidence(
     Returns the rows, also written to ``out/evidence.json``.
     """
     load_config(preset, overrides=overrides)  # a bad preset or override: refused before any rmtree
+    check_output_path(out, folder=True, what="evidence folder")
     rows = []
     for seed in range(seeds):
         run_dir = out / f"seed-{seed}"

@@ -51,7 +51,12 @@ from qnm_hw.agent.plans import plan_features
 from qnm_hw.algorithms.base import PortablePolicy, portable
 from qnm_hw.calibration import recommend
 from qnm_hw.core import registry
-from qnm_hw.core.atomic import read_regular, write_bytes_atomic, write_json_atomic
+from qnm_hw.core.atomic import (
+    check_output_path,
+    read_regular,
+    write_bytes_atomic,
+    write_json_atomic,
+)
 from qnm_hw.core.config import load_config
 from qnm_hw.core.errors import ConfigError, FileFormatError, UserError
 from qnm_hw.core.provenance import utc_now
@@ -331,8 +336,7 @@ def _report_folder(bundle_path: str | Path, out: str | Path | None, q: str, n: s
             f"--out {folder} is inside the bundle {bundle_path}; a port never writes into its "
             "input: choose a folder outside it"
         )
-    if folder.exists() and not folder.is_dir():
-        raise UserError(f"--out {folder} is a file, not a folder; choose a folder")
+    check_output_path(folder, folder=True, what="report folder")
     folder.mkdir(parents=True, exist_ok=True)
     return folder
 

@@ -26,7 +26,7 @@ import torch
 
 from qnm_hw.agent import information as info
 from qnm_hw.algorithms.base import Algorithm, EnvSpec, Transition, load_algorithm
-from qnm_hw.core.atomic import write_json_atomic, write_npz_atomic
+from qnm_hw.core.atomic import check_output_path, write_json_atomic, write_npz_atomic
 from qnm_hw.core.checkpoint import Checkpoint
 from qnm_hw.core.config import RunConfig, load_config, read_config_file, save_config
 from qnm_hw.core.errors import FileFormatError, UserError
@@ -109,6 +109,7 @@ def check_start(
         checkpoint: With ``resume``, the checkpoint tag to continue from.
         restart: With ``resume``: the run's checkpoints will be discarded (train from 0).
     """
+    check_output_path(with_run_dir(config).out, folder=True, what="run folder")
     preflight(config)
     if config.train.tensorboard:
         check_available()

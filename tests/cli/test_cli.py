@@ -70,3 +70,28 @@ def test_help_lists_every_command(cli):
         "report",
     ):
         assert command in r.stdout
+
+
+# --out of the wrong kind: an existing folder where a file goes, an existing file where a folder
+# goes, or a file in the way of the path. Each is refused before any work, nothing is written.
+_OUT_CASES = [
+    (("calibrate", "--quantum", "aer-noisy", "--job", "readout"), "adir", "is a folder"),
+    (("calibrate", "--quantum", "aer-noisy", "--job", "readout", "--force"), "adir", "folder"),
+    (("calibrate", "--quantum", "aer-noisy", "--job", "readout"), "afile/r.json", "is a file"),
+    (("export", "--run", "norun"), "afile/bundle", "afile is a file"),
+    (("export", "--run", "norun"), "afile", "is a file, not a folder"),
+    (("compare", "--algos", "vdn", "--seeds", "1"), "afile", "is a file, not a folder"),
+    (("run", "--preset", "demo", "--episodes", "1"), "afile", "is a file, not a folder"),
+    (("train", "--preset", "demo", "--episodes", "1"), "afile/run", "afile is a file"),
+    (("evidence", "--seeds", "1"), "afile", "is a file, not a folder"),
+]
+
+
+@pytest.mark.parametrize(("args", "out", "needle"), _OUT_CASES)
+def test_out_of_the_wrong_kind_exits_2_before_any_work(cli, tmp_path, args, out, needle):
+    (tmp_path / "adir").mkdir()
+    (tmp_path / "afile").write_text("mine\n")
+    r = cli(*args, "--out", out, cwd=tmp_path)
+    assert_clean_user_error(r, needle, out)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["adir", "afile"]
+    assert not any((tmp_path / "adir").iterdir()) and (tmp_path / "afile").read_text() == "mine\n"

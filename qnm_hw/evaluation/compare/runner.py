@@ -32,7 +32,12 @@ import numpy as np
 
 from qnm_hw.agent.information import entropy_reduction_rate
 from qnm_hw.algorithms.base import algorithm_names
-from qnm_hw.core.atomic import read_text_regular, write_bytes_atomic, write_json_atomic
+from qnm_hw.core.atomic import (
+    check_output_path,
+    read_text_regular,
+    write_bytes_atomic,
+    write_json_atomic,
+)
 from qnm_hw.core.config import ablation_overrides, load_config
 from qnm_hw.core.errors import UserError
 from qnm_hw.evaluation.compare.executors import EXECUTORS, Outcome, make_executor
@@ -285,6 +290,7 @@ def run_comparison(
     """
     if executor not in EXECUTORS:
         raise UserError(f"unknown executor {executor!r}; choose one of local, ray, sequential")
+    check_output_path(out, folder=True, what="comparison folder")
     tasks = plan_tasks(
         algos,
         seeds,

@@ -9,6 +9,7 @@ import pytest
 
 from qnm_hw.evaluation.bundle import load_bundle, manifest_digest
 from qnm_hw.evaluation.port import PortThresholds, port_check, read_validation
+from tests.conftest import assert_clean_user_error
 from tests.evaluation.port.conftest import ibm_fake_profile
 
 
@@ -72,6 +73,16 @@ def test_thresholds_decide_the_verdict(bundle_copy, tmp_path):
     )
     assert r.verdict == "fail" and r.report["checks"]["plan_tvd"]["ok"] is False
     assert read_validation(tmp_path / "p" / "validation.json").verdict == "fail"
+
+
+def test_cli_port_out_that_is_a_file_exits_2(cli, bundle_copy, tmp_path):
+    (tmp_path / "afile").write_text("mine\n")
+    for out in ("afile", "afile/report"):
+        args = ("--quantum", "aer-statevector", "--neuro", "torch-lif", "--episodes", "1")
+        r = cli("port", "--bundle", str(bundle_copy), *args, "--out", out, cwd=tmp_path)
+        assert_clean_user_error(r, "report folder", "is a file")
+    assert (tmp_path / "afile").read_text() == "mine\n"
+    assert not (bundle_copy / "ports").exists()
 
 
 def test_cli_port_to_loihi_stops_with_nxsdk_and_writes_the_rest(cli, bundle_copy, tmp_path):
