@@ -1,6 +1,7 @@
 """The profiles, presets and calibration data ship inside the wheel and resolve from it."""
 
 import json
+import shutil
 import subprocess
 import sys
 import zipfile
@@ -8,14 +9,30 @@ import zipfile
 from tests.conftest import ROOT
 
 
+def _source_copy(dst):
+    """What the build reads (pyproject, README, the package), copied away from the checkout.
+
+    setuptools writes ``qnm_hw.egg-info`` and ``build/`` beside ``pyproject.toml``; built in
+    the checkout they would shadow the editable install's entry points later.
+    """
+    dst.mkdir()
+    for name in ("pyproject.toml", "README.md"):
+        shutil.copy2(ROOT / name, dst / name)
+    junk = shutil.ignore_patterns("__pycache__", "*.pyc", "*.egg-info")
+    shutil.copytree(ROOT / "qnm_hw", dst / "qnm_hw", ignore=junk)
+    return dst
+
+
 def test_profiles_and_presets_resolve_from_a_built_wheel(tmp_path):
+    before = sorted(p.name for p in ROOT.iterdir())
+    src = _source_copy(tmp_path / "src")
     build = subprocess.run(
         [
             sys.executable,
             "-m",
             "pip",
             "wheel",
-            str(ROOT),
+            str(src),
             "--no-deps",
             "--no-build-isolation",
             "-v",  # shows the build backend's warnings
@@ -28,6 +45,8 @@ def test_profiles_and_presets_resolve_from_a_built_wheel(tmp_path):
     )
     # The licence is an SPDX expression, so setuptools has nothing to deprecate at install.
     assert "deprecated" not in build.stdout + build.stderr
+    # The checkout is untouched: no egg-info or build/ left beside its pyproject.toml.
+    assert sorted(p.name for p in ROOT.iterdir()) == before
     (wheel,) = tmp_path.glob("qnm_hw-*.whl")
     with zipfile.ZipFile(wheel) as zf:
         (meta,) = [n for n in zf.namelist() if n.endswith(".dist-info/METADATA")]
