@@ -10,9 +10,10 @@ from qnm_hw.calibration import recommend, run_calibration
 from qnm_hw.calibration.jobs import user_records_dir
 from qnm_hw.calibration.quantum_jobs import qubits_in_use
 from qnm_hw.hardware.quantum import load_backend
-from qnm_hw.hardware.records import load_record
+from qnm_hw.hardware.records import load_record, shipped_records_dir
 from tests.calibration.conftest import write_job, write_profile
 from tests.conftest import ROOT
+from tests.runs.conftest import write_tiny
 
 
 def _git_status() -> str:
@@ -101,10 +102,35 @@ def test_ibm_local_mode_on_faketorino_end_to_end(cli, tmp_path):
         "[train]\nepisodes = 1\neval_every = 1\neval_episodes = 1\n"
     )
     args = ["train", "--config", str(cfg), "--quantum", "ibm-local"]
-    r = cli(*args, "--out", str(tmp_path / "no-record"))
-    assert r.code == 2 and "needs a calibration record" in r.stderr
     r = cli(*args, "--calibration", str(out), "--out", str(tmp_path / "run"))
     assert r.code == 0, r.stderr
+    run_cfg = (tmp_path / "run" / "config.toml").read_text()
+    assert f'calibration = "{out}"' in run_cfg  # the user's record, not the shipped one
+
+
+def test_the_shipped_ibm_local_profile_resolves_auto_on_its_shipped_record():
+    """`--quantum ibm-local` alone is enough: the profile names a record measured on it."""
+    be = load_backend("ibm-local")
+    shipped = shipped_records_dir() / "ibm-local.json"
+    assert be.truth.provenance["record"] == str(shipped)
+    assert be.truth.provenance["readout_confusion"] == "measured"
+    rec = load_record(shipped, be)  # not stale for this backend and these library versions
+    assert rec["jobs"]["readout"]["settings"]["shots"] == 4000
+    # It measured exactly the qubits the planner's circuit is laid out on (with it applied).
+    assert qubits_in_use(be, {}) == rec["readout_qubits"]
+    assert recommend(be, 500).names == ("readout",)
+
+
+@pytest.mark.slow
+def test_run_demo_on_ibm_local_with_one_flag(cli, tmp_path):
+    """`qnm-hw run --preset demo --quantum ibm-local` (tiny settings) trains, evaluates, reports."""
+    cfg = write_tiny(tmp_path / "tiny.toml", episodes=1)
+    args = ("--preset", "demo", "--config", str(cfg), "--quantum", "ibm-local", "--episodes", "1")
+    r = cli("run", *args, "--out", str(tmp_path / "run"))
+    assert r.code == 0, r.stderr
+    run_cfg = (tmp_path / "run" / "config.toml").read_text()
+    assert 'backend = "ibm-local"' in run_cfg and 'mitigation = "auto"' in run_cfg
+    assert (tmp_path / "run" / "report.md").is_file()
 
 
 def test_calibration_flag_lands_in_the_run_config_as_an_absolute_path(cli, tmp_path):

@@ -40,7 +40,7 @@ from qnm_hw.hardware.quantum.truth import HardwareTruth
 INSTALL_HINT = "pip install 'qnm-hw[ibm]'"
 ACCOUNT_HINT = (
     "set QISKIT_IBM_TOKEN or save an account with QiskitRuntimeService.save_account(...); "
-    "or set local_fake_backend = 'FakeManilaV2' in the profile to test offline"
+    "or try the same path offline, no account, on a fake IBM device: --quantum ibm-local"
 )
 DEFAULT_ACCOUNT_FILE = Path.home() / ".qiskit" / "qiskit-ibm.json"
 

@@ -89,7 +89,8 @@ def test_missing_account_message(tmp_path, monkeypatch):
     path = profile(tmp_path, account_file=account_file)
     with pytest.raises(BackendUnavailable, match="no IBM Quantum account") as err:
         load_backend(path)
-    assert "save_account" in str(err.value) and "local_fake_backend" in str(err.value)
+    assert "save_account" in str(err.value) and "--quantum ibm-local" in str(err.value)
+    assert "local_fake_backend" not in str(err.value)  # a flag to try, not a profile to edit
     # The runtime's own AccountNotFoundError gets the same message.
     _, options = resolve(load_profile(path))
     with pytest.raises(BackendUnavailable, match="no IBM Quantum account"):
