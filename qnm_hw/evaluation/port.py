@@ -552,8 +552,7 @@ def port_check(
     episodes = 3 if episodes is None else int(episodes)
     if episodes < 1:
         raise UserError("--episodes must be >= 1")
-    base = bundle.config
-    seed = base.seed if seed is None else int(seed)
+    seed = bundle.config.seed if seed is None else int(seed)
     q_profile, q_missing, n_profile, n_missing, out = _port_folder(bundle_path, quantum, neuro, out)
     unavailable = [m for m in (q_missing, n_missing) if m]
     found = _compare(
@@ -569,7 +568,7 @@ def port_check(
     )
     checks, max_viol = _checks(
         thresholds,
-        base.safety.delta,
+        bundle.config.safety.delta,
         found["action_agreement"],
         found["deltas"],
         found["plan_agreement"],
@@ -588,7 +587,7 @@ def port_check(
         "mitigation": found.pop("mitigation"),
         "episodes": episodes,
         "seed": seed,
-        "replan_every": base.quantum.replan_every,
+        "replan_every": bundle.config.quantum.replan_every,
         **found,
         "thresholds": {**asdict(thresholds), "max_violation_increase": max_viol},
         "checks": checks,
