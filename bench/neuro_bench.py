@@ -4,7 +4,7 @@ Cases: Nengo one network (ours) vs 10 separate Nengo simulators (naive); the Loi
 inputs as compartment biases (ours) vs nengo-loihi's standard Node input (naive); torch-lif
 batched vs the batched numpy LIF (the practical limit); the Loihi emulator's bit-exact torch twin
 (``loihi-twin``) vs torch-lif (goal: within 2x) and vs the emulator it reproduces. Also:
-weight-sync cost (in place vs rebuild), build times, and the energy model's per-decision figures.
+weight-sync cost (in place vs rebuild) and build times (the energy model: ``bench.energy_bench``).
 
 Run: ``.venv/bin/python -m bench.neuro_bench``
 """
@@ -21,7 +21,6 @@ from bench.common import median_time, save_result
 from qnm_hw.agent.guard import guard_for
 from qnm_hw.core.registry import load_profile
 from qnm_hw.hardware.neuromorphic import NetworkSpec, load_backend
-from qnm_hw.hardware.neuromorphic.energy import energy_per_decision
 from qnm_hw.hardware.neuromorphic.loihi import LoihiBackend, LoihiOptions
 from qnm_hw.hardware.neuromorphic.numpy_lif import numpy_window
 
@@ -75,10 +74,6 @@ def main() -> None:
         "emu_rebuild": median_time(lambda: emu.update_weights(new), repeats=3),
         "torch": median_time(lambda: tl.update_weights(new), repeats=9),
     }
-    d = tl.decide(x)
-    e_loihi = float(energy_per_decision(d, spec, "loihi").mean())
-    e_dense = float(energy_per_decision(d, spec, "cpu_dense").mean())
-    e_chip = float(energy_per_decision(d, spec, "loihi", input_path="chip").mean())
     ms = lambda s: s * 1e3  # noqa: E731
     rows = [
         {
@@ -145,11 +140,6 @@ def main() -> None:
         f"builds (once): nengo {b_nengo:.2f}s, 10 nengo {b_sep:.2f}s, emu {b_emu:.2f}s, "
         f"emu naive {b_emu_naive:.2f}s, torch {b_torch * 1e3:.1f}ms"
     )
-    print(
-        f"energy model per agent-decision: Loihi {e_loihi * 1e9:.1f} nJ "
-        f"(input on chip: {e_chip * 1e9:.1f} nJ), "
-        f"dense CPU {e_dense * 1e9:.1f} nJ (model, see qnm_hw/hardware/neuromorphic/energy.py)"
-    )
     for r in [nengo_one, emu, emu_naive, tl, twin, *nengo_sep]:
         r.close()
     save_result(
@@ -163,11 +153,6 @@ def main() -> None:
             "emu_bias": b_emu,
             "emu_node": b_emu_naive,
             "torch": b_torch,
-        },
-        energy_nj={
-            "loihi": e_loihi * 1e9,
-            "loihi_input_on_chip": e_chip * 1e9,
-            "cpu_dense": e_dense * 1e9,
         },
     )
 

@@ -44,6 +44,7 @@ import torch
 from qnm_hw.agent.plans import N_PLANS, CostWeights, plan_costs, plan_prior
 from qnm_hw.core.errors import FileFormatError, ValidationError
 from qnm_hw.hardware.mitigation import Technique, as_stack
+from qnm_hw.hardware.neuromorphic.energy import planner_ops
 from qnm_hw.hardware.quantum.ansatz import Ansatz, ansatz_features, qaoa_ansatz, vqc_ansatz
 from qnm_hw.hardware.quantum.preprocess import check_shots
 from qnm_hw.hardware.quantum.statevector import BatchedStatevector
@@ -197,6 +198,16 @@ class QuantumPlanner:
     def num_params(self) -> int:
         """Trainable parameters per agent (24 at the paper's settings)."""
         return self.ansatz.num_params
+
+    def classical_ops(self, shots: int, replan_every: int) -> dict[str, float]:
+        """Classical operations per decision and agent, for the energy model.
+
+        See :func:`qnm_hw.hardware.neuromorphic.energy.planner_ops` (what is counted and not).
+        """
+        n_terms = 2 * self.ansatz.num_qubits - 1  # project_cost: every Z and ZZ term
+        return planner_ops(
+            N_PLANS, n_terms, self.ansatz.num_angles, self.num_params, shots, replan_every
+        )
 
     @property
     def template(self):

@@ -87,7 +87,7 @@ from qnm_hw.env.layout import N_ACTIONS, OBS_LAYOUT
 from qnm_hw.hardware import neuromorphic, quantum
 from qnm_hw.hardware.mitigation import Stack, as_stack
 from qnm_hw.hardware.neuromorphic import Runner
-from qnm_hw.hardware.neuromorphic.energy import energy_per_decision
+from qnm_hw.hardware.neuromorphic.energy import energy_per_decision, planner_energy_j
 from qnm_hw.hardware.quantum import QuantumBackend
 
 #: Bits of the per-agent intervention code in the decision trace.
@@ -218,6 +218,11 @@ class HybridCTDE(Algorithm, PortablePolicy):
             shots=q.shots,
             mask=q.amplitude_masking,
             seed=self.stream_seed(),
+        )
+        # Modelled 45 nm classical cost of the planner per decision and agent, added to the
+        # network's (qnm_hw.hardware.neuromorphic.energy; counted at q.shots shots).
+        self.planner_energy_j = planner_energy_j(
+            self.planner.classical_ops(q.shots, q.replan_every)
         )
         self.n_in = spec.obs_dim + PLAN_FEATURE_DIM
         self.nbackend = neuromorphic.load_backend(config.neuro.backend)
@@ -476,7 +481,9 @@ class HybridCTDE(Algorithm, PortablePolicy):
         gauges["confidence"] = float(dec.confidence.mean())
         gauges["spike_margin"] = float((top[:, -1] - top[:, -2]).mean())
         gauges["tie_rate"] = float((top[:, -1] == top[:, -2]).mean())
-        gauges["energy_per_decision_j"] = float(energy_per_decision(dec, self.runner.spec).mean())
+        gauges["energy_per_decision_j"] = self.planner_energy_j + float(
+            energy_per_decision(dec, self.runner.spec, "snn-45nm").mean()
+        )
         trace["spike_counts"] = dec.spike_counts.copy()
         trace["q_values"] = dec.q_values.copy()
         if dec.hidden_raster is not None:

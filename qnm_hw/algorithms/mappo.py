@@ -38,7 +38,6 @@ from qnm_hw.algorithms.networks import (
     MLP,
     TorchState,
     agent_inputs,
-    dense_energy_j,
     dense_macs,
     grad_norm_clip,
     load_learner,
@@ -47,6 +46,7 @@ from qnm_hw.algorithms.networks import (
 )
 from qnm_hw.core.checkpoint import Checkpoint
 from qnm_hw.core.config import PosInt, Prob, Section
+from qnm_hw.hardware.neuromorphic.energy import dense_energy_j
 
 
 def ppo_clip_loss(

@@ -6,8 +6,8 @@ Everything here is plain torch/numpy so each baseline file stays readable top to
   observation concatenated with the agent's one-hot id, as in PyMARL's ``obs_agent_id``).
 * :class:`JointReplay`: a ring buffer of *joint* transitions (all agents of one step together,
   plus the global state) in numpy arrays, so it is saved in a checkpoint as arrays.
-* :func:`dense_macs` / :func:`dense_energy_j`: the dense-network energy model of
-  :mod:`qnm_hw.hardware.neuromorphic.energy` (``cpu_dense`` constants) for non-spiking agents.
+* :func:`dense_macs`: the MACs of a forward pass, for the dense energy model of
+  :mod:`qnm_hw.hardware.neuromorphic.energy` (45 nm, modelled) of non-spiking agents.
 * :class:`TorchState`: the tensors of modules and optimisers, and the RNG states, in and out of
   a :class:`~qnm_hw.core.checkpoint.Checkpoint`, so a resumed run continues bit for bit.
 """
@@ -23,7 +23,6 @@ import torch
 
 from qnm_hw.core.checkpoint import Checkpoint
 from qnm_hw.core.errors import FileFormatError
-from qnm_hw.hardware.neuromorphic.energy import ENERGY_CONSTANTS
 
 
 class MLP(torch.nn.Module):
@@ -78,15 +77,6 @@ def dense_macs(module: torch.nn.Module) -> int:
     return sum(
         m.in_features * m.out_features for m in module.modules() if isinstance(m, torch.nn.Linear)
     )
-
-
-def dense_energy_j(macs: int) -> float:
-    """Modelled energy (J) of ``macs`` 32-bit float MACs, each reading its weight from SRAM.
-
-    The ``cpu_dense`` model of :mod:`qnm_hw.hardware.neuromorphic.energy` (Horowitz, ISSCC 2014).
-    """
-    k = ENERGY_CONSTANTS["cpu_dense"]
-    return float(macs * (k["fmul32"] + k["fadd32"] + k["sram_read32"]))
 
 
 def linear_schedule(start: float, end: float, progress: float) -> float:

@@ -41,7 +41,6 @@ from qnm_hw.algorithms.networks import (
     JointReplay,
     TorchState,
     agent_inputs,
-    dense_energy_j,
     dense_macs,
     grad_norm_clip,
     hard_update,
@@ -52,6 +51,7 @@ from qnm_hw.algorithms.networks import (
 )
 from qnm_hw.core.checkpoint import Checkpoint
 from qnm_hw.core.config import PosInt, Prob, Section
+from qnm_hw.hardware.neuromorphic.energy import dense_energy_j
 
 
 class VDNConfig(Section):

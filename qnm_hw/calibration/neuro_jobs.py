@@ -129,8 +129,8 @@ def timing_job(
             start = (i * n_agents) % max(len(inputs) - n_agents + 1, 1)
             dec = runner.decide(inputs[start : start + n_agents])
             lat.append(dec.latency_ms)
-            e_chip.append(float(energy_per_decision(dec, runner.spec, "loihi").mean()))
-            e_cpu.append(float(energy_per_decision(dec, runner.spec, "cpu_dense").mean()))
+            e_chip.append(float(energy_per_decision(dec, runner.spec, "loihi-14nm").mean()))
+            e_cpu.append(float(energy_per_decision(dec, runner.spec, "dense-45nm").mean()))
     finally:
         runner.close()
     lat_a = np.asarray(lat)

@@ -553,7 +553,7 @@ def _summarise_job(name: str, res: dict[str, Any]) -> str:
     if name == "timing":
         return (
             f"{res['latency_ms_median']:.2f} ms/decision; modelled "
-            f"{res['energy_j_per_decision_loihi_model']:.3g} J/decision/agent (Loihi)"
+            f"{res['energy_j_per_decision_loihi_model']:.3g} J/decision/agent (Loihi 14 nm)"
         )
     return ""
 

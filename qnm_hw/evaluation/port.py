@@ -14,8 +14,8 @@ the targets, and compares them on the *same* evaluation episodes
   of the same shots from the exact distribution), so a reader can tell device error from sampling;
 * **episode deltas** — return, coverage and violation rate, target minus reference per episode
   (paired by seed), with percentile-bootstrap 95% confidence intervals;
-* **latency and modelled energy** per decision of each side (energy: the Loihi operation model
-  of :mod:`qnm_hw.hardware.neuromorphic.energy`, not a measurement).
+* **latency and modelled energy** per decision of each side (energy: the 45 nm operation model
+  of :mod:`qnm_hw.hardware.neuromorphic.energy`, network + planner, not a measurement).
 
 On the target, the circuit is compiled for the target's Target (noise-adaptive, by the backend)
 and, when the target executes other dynamics than the network was trained for (a Nengo-trained
@@ -688,7 +688,7 @@ def _markdown(r: dict[str, Any]) -> str:
         )
     lines += ["", "| per decision | reference | target |", "| --- | --- | --- |"]
     for k in r["performance"]["reference"]:
-        unit = " (modelled, Loihi)" if k.startswith("energy") else ""
+        unit = " (modelled, 45 nm)" if k.startswith("energy") else ""
         lines.append(
             f"| {k}{unit} | {_fmt(r['performance']['reference'][k])} | "
             f"{_fmt(r['performance']['target'][k])} |"

@@ -8,10 +8,10 @@ import torch
 
 from qnm_hw.algorithms.maddpg import gumbel_noise, gumbel_softmax_st
 from qnm_hw.algorithms.mappo import gae, ppo_clip_loss
-from qnm_hw.algorithms.networks import MLP, agent_inputs, dense_energy_j, dense_macs
+from qnm_hw.algorithms.networks import MLP, agent_inputs, dense_macs
 from qnm_hw.algorithms.qmix import QMixer
 from qnm_hw.algorithms.vdn import SumMixer
-from qnm_hw.hardware.neuromorphic.energy import ENERGY_CONSTANTS
+from qnm_hw.hardware.neuromorphic.energy import dense_energy_j
 
 
 # -- QMIX / VDN mixing ---------------------------------------------------------------------------
@@ -133,7 +133,4 @@ def test_agent_inputs_append_one_hot_ids():
 def test_dense_energy_counts_every_mac_of_the_mlp():
     mlp = MLP(43, 9, (64, 64))
     assert dense_macs(mlp) == 43 * 64 + 64 * 64 + 64 * 9
-    k = ENERGY_CONSTANTS["cpu_dense"]
-    assert dense_energy_j(1000) == pytest.approx(
-        1000 * (k["fmul32"] + k["fadd32"] + k["sram_read32"])
-    )
+    assert dense_energy_j(1000) == pytest.approx(1000 * (3.7 + 0.9 + 5.0) * 1e-12)

@@ -611,8 +611,8 @@ def summary_markdown(result: dict[str, Any]) -> str:
         "(H_first - H_last) / H_first of the action entropy of the first and last greedy "
         "evaluations during training (equal exploration, none, at both ends). IQM = "
         "interquartile mean; [low, high] = 95% stratified bootstrap CI (rliable). Energy is "
-        "modelled (qnm_hw.hardware.neuromorphic.energy), not measured; latency is the wall "
-        "time of one decision of all agents on this machine.",
+        "modelled at 45 nm (qnm_hw.hardware.neuromorphic.energy), not measured; latency is "
+        "the wall time of one decision of all agents on this machine.",
         "",
     ]
     wins, losses, ties = [], [], []

@@ -1,36 +1,57 @@
-"""Energy per decision: a *model* from operation counts and per-operation energies.
+"""Modelled energy per decision: operation counts times per-operation energies, per node.
 
-Not a measurement. Use it to compare orders of magnitude, and label it as a model wherever it is
-shown.
+Not a measurement: every figure from this module is *modelled* and is labelled so wherever it
+is shown. Comparisons are made at **one technology node** (45 nm); the Loihi figure (14 nm) is
+reported beside them, separately, and never compared with a 45 nm figure.
 
-``loihi``: the spiking network on Loihi 1 (event-driven). Per decision and agent::
+**45 nm** (M. Horowitz, "Computing's energy problem (and what we can do about it)", ISSCC 2014,
+45 nm, 0.9 V): 32-bit float add 0.9 pJ, multiply 3.7 pJ; 64-bit read from an 8 KB SRAM 10 pJ,
+so 5 pJ per 32-bit word. DRAM is left out (these networks fit in cache): a lower bound.
+
+* ``dense-45nm``: the same layers as the spiking network (same inputs, the same 128 hidden
+  units, the same outputs and guard), evaluated once per decision as a dense float network;
+  each MAC is a multiply, an add and a weight read::
+
+      E = macs * (E_fmul + E_fadd + E_read)
+      macs = n_in * n_hidden + n_hidden * n_out + n_in * n_guard + n_guard * n_out
+
+* ``snn-45nm``: the spiking network evaluated event-driven in the same 45 nm logic. The input
+  projection ``W_hidden x`` (and ``W_guard x``) is computed once per decision as dense MACs and
+  held as a bias current (the mapping loihi-emu uses); a synaptic event is an add plus a
+  weight read; a LIF neuron update is one multiply (leak), two adds (input, threshold compare),
+  a state read and a state write (charged as two 32-bit SRAM accesses)::
+
+      E = input_macs * E_mac + synops * (E_fadd + E_read)
+          + neuron_updates * (E_fmul + 2 E_fadd + 2 E_read)
+      synops         = hidden_spikes * n_out + guard_spikes * (guard targets per neuron)
+      neuron_updates = (n_hidden + n_out + n_guard) * steps
+
+* the planner's **classical** cost (:func:`planner_ops`), counted from the code that runs per
+  decision and agent (a select or compare counts as an add, a divide or square root as a
+  multiply). Every step: plan scoring (:func:`~qnm_hw.agent.plans.plan_risk` 17 adds per plan;
+  :func:`~qnm_hw.agent.plans.plan_costs` 19 multiplies and 26 adds per plan; 12 multiplies and
+  35 adds per agent for the danger per direction, the speed and the preferred height); the
+  cost projection onto the QAOA terms (standardise: 2 multiplies and 4 adds per plan; then
+  ``n_terms * n_plans`` MACs, each reading the +-1 term table); the angle map (``n_angles``
+  multiplies for the Jacobian, ``n_angles * n_params`` MACs of the dense einsum, each with a
+  read). Every ``replan_every`` steps, the classical side of sampling: ``shots`` histogram adds;
+  normalise, mask, renormalise (3 multiplies, 2 adds per plan); the CDF, the compare and the
+  count (3 adds per plan); the draw (1 multiply). At the paper's QAOA (64 plans, 11 terms, 34
+  angles, 24 parameters, 500 shots, replan every 5): 2,959.6 multiplies, 4,727 adds and 1,520
+  reads per decision and agent, 22.8 nJ. Not counted: the circuit itself (a QPU's energy,
+  outside this model) and its simulation, readout mitigation's solve, the exact statevector
+  behind the KL gauge (a diagnostic) and all learning updates (as for the networks).
+
+**14 nm, Loihi** (``loihi-14nm``; Davies et al., "Loihi: A Neuromorphic Manycore Processor with
+On-Chip Learning", IEEE Micro 38(1):82-99, 2018, Table 2): synaptic spike operation (minimum)
+23.6 pJ, neuron update (active) 81 pJ, within-tile spike 1.7 pJ::
 
     E = E_synop * synops + E_neuron * neuron_updates + E_spike * spikes
-    E = E_synop * synops + E_neuron * neuron_updates + E_spike * spikes + E_host
-    synops         = hidden_spikes * n_out + guard_spikes * (guard targets per neuron, 1)
-    neuron_updates = (n_hidden + n_out + n_guard) * steps
-    spikes         = hidden + guard + output spikes (one spike message each)
-    E_host         = the input projection W_hidden x (and W_guard x), computed once per decision
-                     as dense MACs at the cpu_dense cost and written as compartment biases —
-                     the mapping loihi-emu uses (input_path="host", default); with
-                     input_path="chip" it is instead nnz(W_hidden) synaptic ops per step (the
-                     input as a held current delivered through synapses every step).
+    spikes = hidden + guard + output spikes
 
-Constants: Davies et al., "Loihi: A Neuromorphic Manycore Processor with On-Chip Learning",
-IEEE Micro 38(1):82-99, 2018, Table 2 (14 nm): energy per synaptic spike operation (minimum)
-23.6 pJ; energy per neuron update (active) 81 pJ; within-tile spike energy 1.7 pJ. (Quoted from
-the table; the minimum synop energy makes this a lower bound on the synaptic part.)
-
-``cpu_dense``: the same layers evaluated once per decision as a dense network in 32-bit float
-(the conventional baseline)::
-
-    E = macs * (E_fmul + E_fadd) + macs * E_sram_read      # each MAC reads its weight
-    macs = n_in * n_hidden + n_hidden * n_out + n_in * n_guard + n_guard * n_out
-
-Constants: M. Horowitz, "Computing's energy problem (and what we can do about it)", ISSCC 2014
-(45 nm, 0.9 V): 32-bit float multiply 3.7 pJ, add 0.9 pJ; 64-bit read from an 8 KB SRAM 10 pJ,
-so 5 pJ for a 32-bit word. DRAM traffic (1.3-2.6 nJ per 64 bits) is left out: the weights of this
-small network fit in cache, so this too is a lower bound.
+with the input on chip as ``nnz(W_hidden)`` synaptic ops per step (the input delivered as a
+held current through synapses every step). No 14 nm dense or planner figure exists in these
+sources, so nothing is compared at 14 nm.
 """
 
 from __future__ import annotations
@@ -45,21 +66,41 @@ from qnm_hw.hardware.neuromorphic.spec import NetworkSpec
 
 PJ = 1e-12
 
-#: Per-operation energies in joules, with their sources (see module docstring).
+#: Per-operation energies in joules per technology node, with their sources (module docstring).
 ENERGY_CONSTANTS: dict[str, dict[str, float | str]] = {
-    "loihi": {
+    "45nm": {
+        "fadd32": 0.9 * PJ,
+        "fmul32": 3.7 * PJ,
+        "sram_read32": 5.0 * PJ,
+        "source": "Horowitz 2014, ISSCC (45 nm, 0.9 V); 32-bit SRAM read = half of 64-bit 10 pJ",
+    },
+    "14nm-loihi": {
         "synop": 23.6 * PJ,
         "neuron_update": 81.0 * PJ,
         "spike": 1.7 * PJ,
         "source": "Davies et al. 2018, IEEE Micro 38(1):82-99, Table 2 (Loihi, 14 nm)",
     },
-    "cpu_dense": {
-        "fmul32": 3.7 * PJ,
-        "fadd32": 0.9 * PJ,
-        "sram_read32": 5.0 * PJ,
-        "source": "Horowitz 2014, ISSCC (45 nm, 0.9 V); 32-bit SRAM read = half of 64-bit 10 pJ",
-    },
 }
+
+Hardware = Literal["snn-45nm", "dense-45nm", "loihi-14nm"]
+
+#: Plan scoring, counted from plan_risk + plan_costs: (multiplies, adds) per plan, per agent.
+SCORE_OPS_PER_PLAN = (19, 17 + 26)
+SCORE_OPS_PER_AGENT = (12, 35)
+
+
+def _k45(name: str) -> float:
+    return float(ENERGY_CONSTANTS["45nm"][name])
+
+
+def mac_energy_j() -> float:
+    """One 32-bit float MAC with its weight read at 45 nm (J)."""
+    return _k45("fmul32") + _k45("fadd32") + _k45("sram_read32")
+
+
+def dense_energy_j(macs: float) -> float:
+    """Modelled 45 nm energy (J) of ``macs`` dense float MACs, each reading its weight."""
+    return float(macs * mac_energy_j())
 
 
 def operation_counts(decision: Decision, spec: NetworkSpec) -> dict[str, np.ndarray]:
@@ -90,28 +131,60 @@ def operation_counts(decision: Decision, spec: NetworkSpec) -> dict[str, np.ndar
 
 
 def energy_per_decision(
-    decision: Decision,
-    spec: NetworkSpec,
-    hardware: Literal["loihi", "cpu_dense"] = "loihi",
-    *,
-    input_path: Literal["host", "chip"] = "host",
+    decision: Decision, spec: NetworkSpec, hardware: Hardware = "snn-45nm"
 ) -> np.ndarray:
-    """Modelled energy of one decision, joules, per agent (``[n_agents]``)."""
+    """Modelled energy of one decision of the network, joules, per agent (``[n_agents]``)."""
     ops = operation_counts(decision, spec)
-    k = ENERGY_CONSTANTS["cpu_dense"]
-    mac = k["fmul32"] + k["fadd32"] + k["sram_read32"]
-    if hardware == "loihi":
-        c = ENERGY_CONSTANTS["loihi"]
-        e = (
-            c["synop"] * ops["synops"]
+    if hardware == "snn-45nm":
+        update = _k45("fmul32") + 2 * _k45("fadd32") + 2 * _k45("sram_read32")
+        return (
+            ops["input_macs"] * mac_energy_j()
+            + ops["synops"] * (_k45("fadd32") + _k45("sram_read32"))
+            + ops["neuron_updates"] * update
+        )
+    if hardware == "dense-45nm":
+        return ops["dense_macs"] * mac_energy_j()
+    if hardware == "loihi-14nm":
+        c = ENERGY_CONSTANTS["14nm-loihi"]
+        return (
+            c["synop"] * (ops["synops"] + ops["input_synops"])
             + c["neuron_update"] * ops["neuron_updates"]
             + c["spike"] * ops["spikes"]
         )
-        if input_path == "host":
-            return e + mac * ops["input_macs"]
-        if input_path == "chip":
-            return e + c["synop"] * ops["input_synops"]
-        raise ValidationError(f"input_path must be 'host' or 'chip', got {input_path!r}")
-    if hardware == "cpu_dense":
-        return ops["dense_macs"] * mac
-    raise ValidationError(f"hardware must be 'loihi' or 'cpu_dense', got {hardware!r}")
+    raise ValidationError(
+        f"hardware must be 'snn-45nm', 'dense-45nm' or 'loihi-14nm', got {hardware!r}"
+    )
+
+
+def planner_ops(
+    n_plans: int, n_terms: int, n_angles: int, n_params: int, shots: int, replan_every: int
+) -> dict[str, float]:
+    """Classical operations of the planner per decision and agent (module docstring).
+
+    Returns:
+        ``{"muls", "adds", "reads"}``: float multiplies, adds/compares and 32-bit SRAM reads,
+        with the sampling part divided by ``replan_every``.
+    """
+    if min(n_plans, n_terms, n_angles, n_params, replan_every) < 1 or shots < 0:
+        raise ValidationError("planner_ops needs positive sizes and replan_every, shots >= 0")
+    (plan_m, plan_a), (agent_m, agent_a) = SCORE_OPS_PER_PLAN, SCORE_OPS_PER_AGENT
+    proj = n_terms * n_plans
+    jac = n_angles * n_params
+    muls = plan_m * n_plans + agent_m + 2 * n_plans + proj + n_terms + n_angles + jac
+    adds = plan_a * n_plans + agent_a + 4 * n_plans + proj + jac
+    sample_m = 3 * n_plans + 1
+    sample_a = shots + 2 * n_plans + 3 * n_plans
+    return {
+        "muls": muls + sample_m / replan_every,
+        "adds": adds + sample_a / replan_every,
+        "reads": float(proj + jac),
+    }
+
+
+def planner_energy_j(ops: dict[str, float]) -> float:
+    """Modelled 45 nm energy (J) of :func:`planner_ops`' counts."""
+    return (
+        ops["muls"] * _k45("fmul32")
+        + ops["adds"] * _k45("fadd32")
+        + ops["reads"] * _k45("sram_read32")
+    )

@@ -3,10 +3,11 @@
 import numpy as np
 import pytest
 
+from qnm_hw.agent.planner import QuantumPlanner
 from qnm_hw.core.errors import ConfigError, ValidationError
 from qnm_hw.hardware.neuromorphic import NetworkSpec, load_backend
 from qnm_hw.hardware.neuromorphic.backend import make_decision
-from qnm_hw.hardware.neuromorphic.energy import ENERGY_CONSTANTS, energy_per_decision
+from qnm_hw.hardware.neuromorphic.energy import energy_per_decision, planner_energy_j, planner_ops
 
 
 def test_decision_fields_known_answer():
@@ -21,20 +22,34 @@ def test_decision_fields_known_answer():
     np.testing.assert_allclose(d.rates_hz[0], [200, 0, 0, 0])  # 4 spikes / 20 ms
 
 
-def test_energy_known_answer():
+def test_energy_known_answer_per_node():
+    # 3 inputs, 4 hidden, 2 outputs, no guard, 20 steps; 10 hidden spikes, 3 + 1 output spikes.
     spec = NetworkSpec.random(3, 4, 2, seed=0)
+    assert spec.steps == 20 and np.count_nonzero(spec.w_hidden) == 12
     d = make_decision(spec, np.array([[3, 1]]), np.array([10]), np.array([0]), t0=0.0)
-    c = ENERGY_CONSTANTS["loihi"]
-    k = ENERGY_CONSTANTS["cpu_dense"]
-    mac = k["fmul32"] + k["fadd32"] + k["sram_read32"]
-    chip = c["synop"] * 10 * 2 + c["neuron_update"] * 6 * 20 + c["spike"] * 14
-    assert energy_per_decision(d, spec, "loihi")[0] == pytest.approx(chip + mac * 3 * 4)
-    on_chip = chip + c["synop"] * np.count_nonzero(spec.w_hidden) * 20
-    assert energy_per_decision(d, spec, "loihi", input_path="chip")[0] == pytest.approx(on_chip)
-    dense = (3 * 4 + 4 * 2) * mac
-    assert energy_per_decision(d, spec, "cpu_dense")[0] == pytest.approx(dense)
+    pj = 1e-12
+    # snn-45nm: 12 input MACs x 9.6 pJ + 20 synops x 5.9 pJ + 120 neuron updates x 15.5 pJ.
+    assert energy_per_decision(d, spec)[0] == pytest.approx(2093.2 * pj)
+    # dense-45nm, same shape: (3*4 + 4*2) MACs x (3.7 + 0.9 + 5.0) pJ.
+    assert energy_per_decision(d, spec, "dense-45nm")[0] == pytest.approx(192.0 * pj)
+    # loihi-14nm: (20 + 12*20) synops x 23.6 + 120 updates x 81 + 14 spikes x 1.7 pJ.
+    assert energy_per_decision(d, spec, "loihi-14nm")[0] == pytest.approx(15879.8 * pj)
     with pytest.raises(ValidationError):
-        energy_per_decision(d, spec, "gpu")
+        energy_per_decision(d, spec, "loihi")  # a node must be named
+
+
+def test_planner_ops_known_answer_at_the_paper_qaoa():
+    # 64 plans, 11 Z/ZZ terms, p=2 QAOA: 34 angles, 24 parameters; 500 shots, replan every 5.
+    ops = planner_ops(64, 11, 34, 24, 500, 5)
+    muls = 19 * 64 + 12 + 2 * 64 + 11 * 64 + 11 + 34 + 34 * 24 + (3 * 64 + 1) / 5
+    adds = 43 * 64 + 35 + 4 * 64 + 11 * 64 + 34 * 24 + (500 + 5 * 64) / 5
+    assert ops == pytest.approx({"muls": muls, "adds": adds, "reads": 11 * 64 + 34 * 24})
+    assert ops == pytest.approx({"muls": 2959.6, "adds": 4727.0, "reads": 1520.0})
+    e = 2959.6 * 3.7 + 4727.0 * 0.9 + 1520.0 * 5.0
+    assert planner_energy_j(ops) == pytest.approx(e * 1e-12)
+    assert QuantumPlanner(n_agents=2).classical_ops(500, 5) == pytest.approx(ops)
+    with pytest.raises(ValidationError):
+        planner_ops(64, 11, 34, 24, 500, 0)
 
 
 def test_profiles_and_input_validation():
