@@ -6,8 +6,8 @@ decision is re-run on its runner with the inputs the hybrid built (observation +
 and :mod:`qnm_hw.hardware.neuromorphic.energy` gives, per decision and agent:
 
 * at **45 nm** (one node, Horowitz 2014): the SNN event-driven, the same-size dense network
-  (same inputs, 128 hidden, same outputs and guard), the planner's classical cost, and the
-  hybrid decision = SNN + planner; the claim "the SNN uses more than 40% less energy" is
+  (same inputs, 128 hidden, one output per action, same guard), the planner's classical cost,
+  and the hybrid decision = SNN + planner; the claim "the SNN uses more than 40% less energy" is
   checked as SNN / dense < 0.6 at this node;
 * at **14 nm** (Loihi, Davies et al. 2018), separately: the SNN on Loihi. Not compared with a
   45 nm figure.
@@ -60,7 +60,14 @@ def _episode(seed: int = 0) -> dict[str, list[float]]:
             if np.all(terminated | truncated):
                 break
         out["planner"] = [algo.planner_energy_j]
-        out["spec"] = [spec.n_in, spec.n_hidden, spec.n_out, spec.n_guard, spec.steps]
+        out["spec"] = [
+            spec.n_in,
+            spec.n_hidden,
+            spec.n_out,
+            spec.n_actions,
+            spec.n_guard,
+            spec.steps,
+        ]
         out["fixed"] = [_fixed_snn_j(dec, spec)]
     finally:
         algo.close()
@@ -82,7 +89,7 @@ def main() -> None:
     hybrid = m["snn"] + m["planner"]
     ratio = m["snn"] / m["dense"]
     verdict = "reproduced" if ratio < CLAIM_RATIO else "refuted"
-    n_in, n_hidden, n_out, n_guard, steps = ep["spec"]
+    n_in, n_hidden, n_out, n_actions, n_guard, steps = ep["spec"]
     k = ENERGY_CONSTANTS["45nm"]
     per_spike = n_out * (k["fadd32"] + k["sram_read32"])  # a hidden spike's synops at 45 nm
     spare = m["dense"] - m["fixed"]
@@ -120,6 +127,7 @@ def main() -> None:
             "n_in": n_in,
             "n_hidden": n_hidden,
             "n_out": n_out,
+            "n_actions (the dense network's outputs)": n_actions,
             "n_guard": n_guard,
             "steps": steps,
             "mean_hidden_spikes": m["hidden"],

@@ -8,12 +8,13 @@ reported beside them, separately, and never compared with a 45 nm figure.
 45 nm, 0.9 V): 32-bit float add 0.9 pJ, multiply 3.7 pJ; 64-bit read from an 8 KB SRAM 10 pJ,
 so 5 pJ per 32-bit word. DRAM is left out (these networks fit in cache): a lower bound.
 
-* ``dense-45nm``: the same layers as the spiking network (same inputs, the same 128 hidden
-  units, the same outputs and guard), evaluated once per decision as a dense float network;
-  each MAC is a multiply, an add and a weight read::
+* ``dense-45nm``: a dense float network of the spiking network's shape (same inputs, the same
+  128 hidden units, the same guard) with the same outputs: one value per action, ``n_actions``
+  (a dense network needs no population of output neurons per action), evaluated once per
+  decision; each MAC is a multiply, an add and a weight read::
 
       E = macs * (E_fmul + E_fadd + E_read)
-      macs = n_in * n_hidden + n_hidden * n_out + n_in * n_guard + n_guard * n_out
+      macs = n_in * n_hidden + n_hidden * n_actions + n_in * n_guard + n_guard * n_actions
 
 * ``snn-45nm``: the spiking network evaluated event-driven in the same 45 nm logic. The input
   projection ``W_hidden x`` (and ``W_guard x``) is computed once per decision as dense MACs and
@@ -27,20 +28,23 @@ so 5 pJ per 32-bit word. DRAM is left out (these networks fit in cache): a lower
       neuron_updates = (n_hidden + n_out + n_guard) * steps
 
 * the planner's **classical** cost (:func:`planner_ops`), counted from the code that runs per
-  decision and agent (a select or compare counts as an add, a divide or square root as a
-  multiply). Every step: plan scoring (:func:`~qnm_hw.agent.plans.plan_risk` 17 adds per plan;
-  :func:`~qnm_hw.agent.plans.plan_costs` 19 multiplies and 26 adds per plan; 12 multiplies and
-  35 adds per agent for the danger per direction, the speed and the preferred height); the
+  decision and agent (a select or compare counts as an add, a divide or square root as a multiply,
+  an ``exp`` as one multiply: a lower bound). Every step: plan scoring
+  (:func:`~qnm_hw.agent.plans.plan_risk` 17 adds per plan; :func:`~qnm_hw.agent.plans.plan_costs`
+  19 multiplies and 26 adds per plan; 12 multiplies and 35 adds per agent for the danger per
+  direction, the speed and the preferred height); the plan prior
+  :func:`~qnm_hw.agent.plans.plan_prior` (a masked softmax: 3 multiplies and 3 adds per plan); the
   cost projection onto the QAOA terms (standardise: 2 multiplies and 4 adds per plan; then
   ``n_terms * n_plans`` MACs, each reading the +-1 term table); the angle map (``n_angles``
   multiplies for the Jacobian, ``n_angles * n_params`` MACs of the dense einsum, each with a
   read). Every ``replan_every`` steps, the classical side of sampling: ``shots`` histogram adds;
-  normalise, mask, renormalise (3 multiplies, 2 adds per plan); the CDF, the compare and the
-  count (3 adds per plan); the draw (1 multiply). At the paper's QAOA (64 plans, 11 terms, 34
-  angles, 24 parameters, 500 shots, replan every 5): 2,959.6 multiplies, 4,727 adds and 1,520
-  reads per decision and agent, 22.8 nJ. Not counted: the circuit itself (a QPU's energy,
-  outside this model) and its simulation, readout mitigation's solve, the exact statevector
-  behind the KL gauge (a diagnostic) and all learning updates (as for the networks).
+  normalise, mask, renormalise (3 multiplies, 2 adds per plan); the CDF, the compare and the count
+  (3 adds per plan); the draw (1 multiply); the prior's best plan, the failover (1 add per plan).
+  At the paper's QAOA (64 plans, 11 terms, 34 angles, 24 parameters, 500 shots, replan every 5):
+  3,151.6 multiplies, 4,931.8 adds and 1,520 reads per decision and agent, 23.7 nJ. Not counted:
+  turning the plan into an action and the rule-based action prior (the fusion), the circuit itself
+  (a QPU's energy, outside this model) and its simulation, readout mitigation's solve, the exact
+  statevector behind the KL gauge (a diagnostic) and all learning updates (as for the networks).
 
 **14 nm, Loihi** (``loihi-14nm``; Davies et al., "Loihi: A Neuromorphic Manycore Processor with
 On-Chip Learning", IEEE Micro 38(1):82-99, 2018, Table 2): synaptic spike operation (minimum)
@@ -87,6 +91,8 @@ Hardware = Literal["snn-45nm", "dense-45nm", "loihi-14nm"]
 #: Plan scoring, counted from plan_risk + plan_costs: (multiplies, adds) per plan, per agent.
 SCORE_OPS_PER_PLAN = (19, 17 + 26)
 SCORE_OPS_PER_AGENT = (12, 35)
+#: plan_prior's masked softmax: (multiplies, adds) per plan.
+PRIOR_OPS_PER_PLAN = (3, 3)
 
 
 def _k45(name: str) -> float:
@@ -123,8 +129,8 @@ def operation_counts(decision: Decision, spec: NetworkSpec) -> dict[str, np.ndar
         "dense_macs": np.full(
             n,
             spec.n_in * spec.n_hidden
-            + spec.n_hidden * spec.n_out
-            + spec.n_guard * (spec.n_in + spec.n_out),
+            + spec.n_hidden * spec.n_actions
+            + spec.n_guard * (spec.n_in + spec.n_actions),
             float,
         ),
     }
@@ -168,12 +174,13 @@ def planner_ops(
     if min(n_plans, n_terms, n_angles, n_params, replan_every) < 1 or shots < 0:
         raise ValidationError("planner_ops needs positive sizes and replan_every, shots >= 0")
     (plan_m, plan_a), (agent_m, agent_a) = SCORE_OPS_PER_PLAN, SCORE_OPS_PER_AGENT
+    plan_m, plan_a = plan_m + PRIOR_OPS_PER_PLAN[0], plan_a + PRIOR_OPS_PER_PLAN[1]
     proj = n_terms * n_plans
     jac = n_angles * n_params
     muls = plan_m * n_plans + agent_m + 2 * n_plans + proj + n_terms + n_angles + jac
     adds = plan_a * n_plans + agent_a + 4 * n_plans + proj + jac
     sample_m = 3 * n_plans + 1
-    sample_a = shots + 2 * n_plans + 3 * n_plans
+    sample_a = shots + 2 * n_plans + 3 * n_plans + n_plans
     return {
         "muls": muls + sample_m / replan_every,
         "adds": adds + sample_a / replan_every,

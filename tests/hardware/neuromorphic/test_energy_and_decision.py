@@ -36,16 +36,22 @@ def test_energy_known_answer_per_node():
     assert energy_per_decision(d, spec, "loihi-14nm")[0] == pytest.approx(15879.8 * pj)
     with pytest.raises(ValidationError):
         energy_per_decision(d, spec, "loihi")  # a node must be named
+    # A population-coded readout (2 neurons per action): the dense network still has 2 outputs.
+    pop = NetworkSpec.random(3, 4, 2, seed=0, population=2)
+    assert (pop.n_out, pop.n_actions) == (4, 2)
+    d = make_decision(pop, np.array([[3, 1, 0, 0]]), np.array([10]), np.array([0]), t0=0.0)
+    assert energy_per_decision(d, pop, "dense-45nm")[0] == pytest.approx(192.0 * pj)
 
 
 def test_planner_ops_known_answer_at_the_paper_qaoa():
     # 64 plans, 11 Z/ZZ terms, p=2 QAOA: 34 angles, 24 parameters; 500 shots, replan every 5.
     ops = planner_ops(64, 11, 34, 24, 500, 5)
-    muls = 19 * 64 + 12 + 2 * 64 + 11 * 64 + 11 + 34 + 34 * 24 + (3 * 64 + 1) / 5
-    adds = 43 * 64 + 35 + 4 * 64 + 11 * 64 + 34 * 24 + (500 + 5 * 64) / 5
+    # per plan: scoring 19 m / 43 a, prior 3 m / 3 a, standardise 2 m / 4 a; per agent 12 m / 35 a.
+    muls = (19 + 3 + 2) * 64 + 12 + 11 * 64 + 11 + 34 + 34 * 24 + (3 * 64 + 1) / 5
+    adds = (43 + 3 + 4) * 64 + 35 + 11 * 64 + 34 * 24 + (500 + 6 * 64) / 5
     assert ops == pytest.approx({"muls": muls, "adds": adds, "reads": 11 * 64 + 34 * 24})
-    assert ops == pytest.approx({"muls": 2959.6, "adds": 4727.0, "reads": 1520.0})
-    e = 2959.6 * 3.7 + 4727.0 * 0.9 + 1520.0 * 5.0
+    assert ops == pytest.approx({"muls": 3151.6, "adds": 4931.8, "reads": 1520.0})
+    e = 3151.6 * 3.7 + 4931.8 * 0.9 + 1520.0 * 5.0  # 23,699.54 pJ
     assert planner_energy_j(ops) == pytest.approx(e * 1e-12)
     assert QuantumPlanner(n_agents=2).classical_ops(500, 5) == pytest.approx(ops)
     with pytest.raises(ValidationError):
