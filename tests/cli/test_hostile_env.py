@@ -88,11 +88,6 @@ def test_sigint_during_export_and_port_leave_nothing_half_written(cli, tmp_path)
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    reason="found, not fixed (issue 16 report): the SIGTERM part holds (exit 143, hint, workers "
-    "stopped), but the rerun refuses the interrupted run as 'a different config'",
-)
 def test_sigterm_during_compare_stops_the_workers_and_says_how_to_continue(cli, tmp_path):
     _hostile("signals")
     out, log = tmp_path / "cmp", tmp_path / "log"

@@ -79,10 +79,17 @@ def _same_config(run_dir: Path, wanted: dict[str, Any]) -> bool:
     return _normalise(saved) == _normalise(wanted)
 
 
-def _normalise(data: dict[str, Any]) -> Any:
+def _normalise(data: Any) -> Any:
+    """``data`` as the saved config.toml holds it: tuples as lists, unset (None) keys absent.
 
-    # TOML has no tuples; compare through JSON so [1, 2] == (1, 2).
-    return json.loads(json.dumps(data, sort_keys=True, default=list))
+    TOML has neither tuples nor null, so a planned config with e.g. ``calibration = None``
+    must compare equal to the saved file that omits the key.
+    """
+    if isinstance(data, dict):
+        return {k: _normalise(v) for k, v in sorted(data.items()) if v is not None}
+    if isinstance(data, list | tuple):
+        return [_normalise(v) for v in data]
+    return json.loads(json.dumps(data))
 
 
 def check_compatible(task: RunTask) -> bool:
