@@ -77,61 +77,46 @@ class CostLagrangian:
         self._cost, self._agent_steps = 0.0, 0
 
 
-class QMIXLag(QMIX):
+class LagrangianShaped:
+    """Mixin: the learner it precedes in the bases sees r - lambda * c, and lambda ascends.
+
+    Written once for every cost-shaped baseline: ``class QMIXLag(LagrangianShaped, QMIX)``
+    keeps QMIX's settings model, networks and update, and adds only the shaping, the dual step
+    after each episode and the multiplier in the checkpoint.
+    """
+
+    def __init__(self, config: Any, spec: EnvSpec) -> None:
+        super().__init__(config, spec)
+        self.lagrangian = CostLagrangian(config.safety, spec.n_agents)
+
+    def observe(self, tr: Transition) -> dict[str, float]:
+        """Hand the shaped step to the learner."""
+        return super().observe(self.lagrangian.shape(tr))
+
+    def end_episode(self, episode_metrics: dict[str, float]) -> dict[str, float]:
+        """The learner's end of episode, then the multiplier's dual step."""
+        out = super().end_episode(episode_metrics)
+        return {**out, "lagrange": self.lagrangian.end_episode()}
+
+    def checkpoint(self) -> Checkpoint:
+        """The learner's checkpoint and the multiplier."""
+        ckpt = super().checkpoint()
+        ckpt.state["lagrangian"] = self.lagrangian.state_dict()
+        return ckpt
+
+    def restore(self, ckpt: Checkpoint) -> None:
+        """Inverse of :meth:`checkpoint`."""
+        super().restore(ckpt)
+        self.lagrangian.load_state_dict(ckpt.state["lagrangian"])
+
+
+class QMIXLag(LagrangianShaped, QMIX):
     """QMIX trained on the Lagrangian cost-shaped reward (QMIX's settings model)."""
 
     name = "qmix-lag"
 
-    def __init__(self, config: Any, spec: EnvSpec) -> None:
-        super().__init__(config, spec)
-        self.lagrangian = CostLagrangian(config.safety, spec.n_agents)
 
-    def observe(self, tr: Transition) -> dict[str, float]:
-        """Store the shaped step and update, as QMIX does."""
-        return super().observe(self.lagrangian.shape(tr))
-
-    def end_episode(self, episode_metrics: dict[str, float]) -> dict[str, float]:
-        """QMIX's logs plus the multiplier after its dual step."""
-        out = super().end_episode(episode_metrics)
-        return {**out, "lagrange": self.lagrangian.end_episode()}
-
-    def checkpoint(self) -> Checkpoint:
-        """QMIX's checkpoint and the multiplier."""
-        ckpt = super().checkpoint()
-        ckpt.state["lagrangian"] = self.lagrangian.state_dict()
-        return ckpt
-
-    def restore(self, ckpt: Checkpoint) -> None:
-        """Inverse of :meth:`checkpoint`."""
-        super().restore(ckpt)
-        self.lagrangian.load_state_dict(ckpt.state["lagrangian"])
-
-
-class MAPPOLag(MAPPO):
+class MAPPOLag(LagrangianShaped, MAPPO):
     """MAPPO trained on the Lagrangian cost-shaped reward (MAPPO's settings model)."""
 
     name = "mappo-lag"
-
-    def __init__(self, config: Any, spec: EnvSpec) -> None:
-        super().__init__(config, spec)
-        self.lagrangian = CostLagrangian(config.safety, spec.n_agents)
-
-    def observe(self, tr: Transition) -> dict[str, float]:
-        """Append the shaped step to the rollout."""
-        return super().observe(self.lagrangian.shape(tr))
-
-    def end_episode(self, episode_metrics: dict[str, float]) -> dict[str, float]:
-        """PPO epochs on the shaped rollout, then the multiplier's dual step."""
-        out = super().end_episode(episode_metrics)
-        return {**out, "lagrange": self.lagrangian.end_episode()}
-
-    def checkpoint(self) -> Checkpoint:
-        """MAPPO's checkpoint and the multiplier."""
-        ckpt = super().checkpoint()
-        ckpt.state["lagrangian"] = self.lagrangian.state_dict()
-        return ckpt
-
-    def restore(self, ckpt: Checkpoint) -> None:
-        """Inverse of :meth:`checkpoint`."""
-        super().restore(ckpt)
-        self.lagrangian.load_state_dict(ckpt.state["lagrangian"])
