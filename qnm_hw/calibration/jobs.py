@@ -193,8 +193,19 @@ def load_job(name_or_path: str) -> dict[str, Any]:
         # What the file set (the jobs' own defaults apply to the rest, and the record keeps
         # the settings as given).
         "settings": checked.model_dump(exclude_unset=True),
-        "source": str(p),
+        "source": _source_name(p),
     }
+
+
+def _source_name(path: Path) -> str:
+    """Where a job came from: ``shipped:NAME.toml`` for the package's own job files.
+
+    A shipped record then names no folder of the machine that measured it; a user's job file
+    is named by the path given.
+    """
+    if path.resolve().parent == jobs_dir().resolve():
+        return f"shipped:{path.name}"
+    return str(path)
 
 
 def job_list(kind: str, job: str) -> list[dict[str, Any]]:

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from qnm_hw.calibration import recommend, run_calibration
-from qnm_hw.calibration.jobs import user_records_dir
+from qnm_hw.calibration.jobs import job_list, user_records_dir
 from qnm_hw.calibration.quantum_jobs import qubits_in_use
 from qnm_hw.hardware.quantum import load_backend
 from qnm_hw.hardware.records import load_record, shipped_records_dir
@@ -41,6 +41,14 @@ def test_calibrate_without_out_writes_the_user_data_folder_not_the_package(
     assert rec["sources"]["readout_confusion"] == "measured" and "readout" in rec["jobs"]
     monkeypatch.setenv("XDG_DATA_HOME", str(xdg))
     assert user_records_dir() == xdg / "qnm-hw" / "calibration"
+    assert rec["jobs"]["readout"]["source"] == str(job)  # a user's job file: its path
+
+
+def test_shipped_records_name_no_folder_of_the_machine_that_measured_them():
+    assert job_list("quantum", "readout")[0]["source"] == "shipped:readout.toml"
+    for path in shipped_records_dir().glob("*.json"):
+        for name, job in json.loads(path.read_text())["jobs"].items():
+            assert job["source"].startswith("shipped:"), (path.name, name, job["source"])
 
 
 def test_ibm_local_mode_is_calibrated_and_auto_resolves_on_its_record(tmp_path):
