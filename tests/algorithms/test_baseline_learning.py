@@ -39,9 +39,12 @@ def _coverage(tiny_config, tmp_path, algo, episodes, seed=0, **tables):
     [
         ("vdn", 30, 0, {}),
         ("qmix", 30, 0, {}),
-        ("mappo", 100, 0, {}),
-        ("maddpg", 150, 1, {}),
-        ("vdn-snn", 30, 1, {"algorithms": {"vdn-snn": {"lr": 3e-3}}}),
+        # The longer learners run in `make test-slow` (21 s, 18 s, 6 s here).
+        pytest.param("mappo", 100, 0, {}, marks=pytest.mark.slow),
+        pytest.param("maddpg", 150, 1, {}, marks=pytest.mark.slow),
+        pytest.param(
+            "vdn-snn", 30, 1, {"algorithms": {"vdn-snn": {"lr": 3e-3}}}, marks=pytest.mark.slow
+        ),
     ],
 )
 def test_baseline_beats_random_on_coverage(tiny_config, tmp_path, algo, episodes, seed, tables):

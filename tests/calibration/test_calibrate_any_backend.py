@@ -81,6 +81,7 @@ def test_ibm_local_mode_is_calibrated_and_auto_resolves_on_its_record(tmp_path):
         load_record(out, load_backend(other))
 
 
+@pytest.mark.slow
 def test_large_devices_are_calibrated_on_the_qubits_in_use(tmp_path):
     prof = write_profile(
         tmp_path, "aer-torino", "quantum", "aer", method="density_matrix", device="FakeTorino"

@@ -89,6 +89,7 @@ def test_a_record_from_another_backend_is_stale(good, tmp_path):
         load_record(_write(tmp_path, neuro, "n.json"), load_backend("aer-noisy"))
 
 
+@pytest.mark.slow
 def test_cli_refuses_a_corrupt_record_it_should_extend(cli, tmp_path):
     bad = tmp_path / "rec.json"
     bad.write_text('{"format": "qnm-hw-calibration-record", "format_version": 1')

@@ -40,7 +40,11 @@ def _interrupted(log: Path, code: int, sig: int, hint: str) -> None:
 
 
 # ----------------------------------------------------------------------------- interrupts
-@pytest.mark.parametrize(("sig", "command"), [(signal.SIGINT, "train"), (signal.SIGTERM, "run")])
+@pytest.mark.parametrize(
+    ("sig", "command"),
+    # SIGTERM takes the same path as SIGINT; `make test-slow` runs it (12 s).
+    [(signal.SIGINT, "train"), pytest.param(signal.SIGTERM, "run", marks=pytest.mark.slow)],
+)
 def test_signal_during_training_exits_with_a_resume_hint(cli, tmp_path, sig, command):
     _hostile("signals")
     cfg = write_tiny(tmp_path / "tiny.toml", episodes=4)

@@ -82,6 +82,7 @@ def test_run_writes_the_whole_run_directory(cli, tiny_config, tmp_path):
     assert (out / "report.md").is_file()
 
 
+@pytest.mark.slow
 def test_second_run_into_the_same_directory_is_refused(cli, tiny_config, tmp_path):
     out = tmp_path / "run"
     cfg = str(tiny_config(episodes=1))
@@ -89,6 +90,7 @@ def test_second_run_into_the_same_directory_is_refused(cli, tiny_config, tmp_pat
     assert_clean_user_error(cli("train", "--config", cfg, "--out", str(out)), "already holds a run")
 
 
+@pytest.mark.slow
 def test_evaluate_on_other_backends(cli, tiny_config, tmp_path):
     out = tmp_path / "run"
     assert cli("train", "--config", str(tiny_config(episodes=1)), "--out", str(out)).code == 0

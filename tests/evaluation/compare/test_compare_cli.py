@@ -59,7 +59,14 @@ def test_compare_command_runs_and_reports(cli, tmp_path):
     assert sorted(p.name for p in (out / "runs").iterdir()) == ["prior", "random"]
 
 
-@pytest.mark.parametrize("algo", ["qmix", "vdn", "vdn-snn", "mappo", "maddpg"])
+@pytest.mark.parametrize(
+    "algo",
+    # One learner in the default suite (check_algorithm covers them all); the rest are slow.
+    [
+        "vdn",
+        *(pytest.param(a, marks=pytest.mark.slow) for a in ("qmix", "vdn-snn", "mappo", "maddpg")),
+    ],
+)
 def test_run_algo_on_the_demo_preset(cli, tmp_path, algo):
     res = cli("run", "--algo", algo, "--episodes", "1", "--out", str(tmp_path / algo))
     assert res.code == 0, res.stderr

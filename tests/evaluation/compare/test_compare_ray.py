@@ -15,6 +15,7 @@ import pytest
 pytest.importorskip("ray")
 
 
+@pytest.mark.slow
 def test_ray_executor_retries_a_run_whose_worker_died(tmp_path, tiny, monkeypatch):
     from qnm_hw.evaluation.compare.runner import run_comparison
     from qnm_hw.evaluation.compare.tasks import run_task

@@ -32,6 +32,7 @@ def test_porting_onto_the_reference_itself_agrees_exactly(bundle_copy, tmp_path)
     assert len(load_bundle(bundle_copy).manifest["validated_on"]) == 1  # the training evaluation
 
 
+@pytest.mark.slow
 def test_port_onto_noisy_aer_and_the_loihi_emulator(bundle_copy, tmp_path):
     r = port_check(bundle_copy, "aer-noisy", "loihi-emu", episodes=2, out=tmp_path / "p")
     rep = r.report

@@ -43,6 +43,7 @@ def test_torch_and_numpy_equal_nengo(seed, n_in, nengo_runner_factory):
     assert total > 50  # the comparison is not between silent networks
 
 
+@pytest.mark.slow
 def test_float32_agrees_99(nengo_runner_factory):
     from qnm_hw.core.registry import load_profile
     from qnm_hw.hardware.neuromorphic.torch_lif import TorchLIFBackend, TorchLIFOptions
