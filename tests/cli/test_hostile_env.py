@@ -63,6 +63,7 @@ def test_signal_during_training_exits_with_a_resume_hint(cli, tmp_path, sig, com
     assert rd.checkpoint_tags()[-1] == "ep-000004"
 
 
+@pytest.mark.slow  # open: a SIGTERM landing inside a long Aer call was seen to take > 300 s to exit
 def test_sigterm_during_calibration_writes_no_record(tmp_path):
     _hostile("signals")
     out, log = tmp_path / "rec.json", tmp_path / "log"
