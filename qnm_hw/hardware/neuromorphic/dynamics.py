@@ -79,21 +79,20 @@ def lif_step(
     """
     ref = ref - dt
     delta_t = torch.clamp(dt - ref, 0.0, dt)
-    v = v - (J - v) * torch.expm1(-delta_t / tau_rc)
+    # x / (-tau) is -x / tau exactly (negation is exact in IEEE arithmetic): one op fewer.
+    v = v - (J - v) * torch.expm1(delta_t / -tau_rc)
     spiked = v > 1.0
     spikes = spiked.to(v.dtype) if spike_fn is None else spike_fn(v - 1.0)
-    # Spike time within the step (Nengo: dt + tau_rc * log1p(-(v - 1) / (J - 1))). J > 1
-    # wherever a spike happens; the safe denominator keeps the other lanes finite.
-    # Scalar fills instead of ones_like/zeros_like: the same values, fewer allocations (the
-    # learner runs this 40 times per update; dispatch, not arithmetic, is its cost).
+    # Spike time within the step (Nengo: dt + tau_rc * log1p(-(v - 1) / (J - 1))), kept only
+    # where a spike happened (J > 1 there). The other lanes' values are discarded by the
+    # final where, so they need no safe denominator; and 1 - v is -(v - 1) exactly. Each op
+    # saved counts: the learner runs this 40 times per update, dispatch is its cost.
     with torch.no_grad():
-        denom = torch.where(spiked, J - 1.0, 1.0)
-        frac = torch.where(spiked, -(v - 1.0) / denom, 0.0)
-        t_spike = dt + tau_rc * torch.log1p(frac)
+        t_spike = dt + tau_rc * torch.log1p((1.0 - v) / (J - 1.0))
         ref = torch.where(spiked, tau_ref + t_spike, ref)
     if min_voltage > float("-inf"):
         v = torch.clamp(v, min=min_voltage)
-    v = torch.where(spiked, torch.zeros_like(v), v)
+    v = v.masked_fill(spiked, 0.0)
     return spikes, v, ref
 
 
