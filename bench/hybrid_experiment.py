@@ -163,7 +163,11 @@ def training_curves(work: Path, seeds: list[int], episodes: int) -> dict[str, An
         curves[str(seed)] = {
             k: [r.get(k, float("nan")) for r in rows]
             for k in ("decided_neuro", "decided_plan", "decided_prior", "decided_explore")
-        } | {"failover_rate": [r["failover_rate"] for r in rows]}
+            + ("decided_shield",)
+        } | {
+            "failover_rate": [r["failover_rate"] for r in rows],
+            "demo_episodes": cfg.neuro.demo_episodes,
+        }
     return curves
 
 
@@ -221,6 +225,7 @@ def write_results(result: dict[str, Any], out: Path = OUT) -> None:
                 "plan suggestion": mean("decided_plan"),
                 "prior": mean("decided_prior"),
                 "exploration": mean("decided_explore"),
+                "shield": mean("decided_shield"),
                 "failovers per decision": mean("failover_rate"),
             },
             title=f"Who decided ({result['preset']} preset, mean of seeds {', '.join(curves)})",
@@ -252,15 +257,18 @@ def markdown(res: dict[str, Any]) -> str:
             cells = [_f(v[k], ".4g") for k in KEYS]
             lines.append(f"| {seed} | {name} | " + " | ".join(cells) + " |")
     lines += ["", "## Training: who decided (last 10 episodes, per seed)", ""]
-    lines += ["| seed | network | plan | prior | exploration | failovers per decision |"]
-    lines += ["|---|---|---|---|---|---|"]
+    lines += ["| seed | network | plan | prior | exploration | shield | failovers per decision |"]
+    lines += ["|---|---|---|---|---|---|---|"]
     for seed, c in res.get("curves", {}).items():
-        last = {k: _f(float(np.nanmean(v[-10:]))) for k, v in c.items()}
-        first = _f(float(np.nanmean(c["failover_rate"][:10])))
+        series = {k: v for k, v in c.items() if isinstance(v, list)}
+        last = {k: _f(float(np.nanmean(v[-10:]))) for k, v in series.items()}
+        rl = c["failover_rate"][int(c.get("demo_episodes", 0)) :]
+        first = _f(float(np.nanmean(rl[:5]))) if rl else "n/a"
         lines.append(
             f"| {seed} | {last['decided_neuro']} | {last['decided_plan']} | "
             f"{last['decided_prior']} | {last['decided_explore']} | "
-            f"{last['failover_rate']} (first 10: {first}) |"
+            f"{last.get('decided_shield', 'n/a')} | "
+            f"{last['failover_rate']} (first 5 RL episodes: {first}) |"
         )
     lines += ["", "## Ablations: ablated minus full hybrid, final evaluation", ""]
     lines += [

@@ -5,7 +5,9 @@ disjoint from the demonstration episodes), the decision of the paper's network (
 128 hidden, threshold 1, refractory 2 ms, tau_syn 10 ms, 20 steps) read out two ways:
 
 * ``population = 1``: one output neuron per action (the readout of main before issue 12);
-* ``population = 8``: eight output neurons per action, Q = the group's spike count.
+* ``population = 8``: eight output neurons per action, Q = the group's spike count;
+* ``dueling``: eight per action plus a value group of eight; the action groups carry only the
+  advantages at a fixed 0.1 Q per spike (:mod:`qnm_hw.hardware.neuromorphic.spec`).
 
 For each readout: the tie rate (top two action counts equal: the argmax is decided by index
 order), the distribution of the top-1/top-2 spike margin, and agreement with the rule-based
@@ -92,13 +94,19 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     held = prior_rollouts(config, 2, evaluation=True)
     nc = config.neuro
     rows = []
-    for pop in (1, 8):
+    for readout, pop, dueling in (
+        ("single", 1, False),
+        ("population", 8, False),
+        ("dueling", 8, True),
+    ):
         dqn = SpikingDQN(
             DQNConfig(
                 n_in=demo["x"].shape[1],
                 n_hidden=nc.n_hidden,
                 steps=nc.steps_per_decision,
                 population=pop,
+                dueling=dueling,
+                advantage_scale=nc.advantage_scale,
                 seed=args.seed,
                 demo_margin=nc.demo_margin,
             )
@@ -108,8 +116,13 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         dqn.pretrain(args.updates)
         after = resolution(dqn, held["x"], held["a"])
         rows += [
-            {"population": pop, "phase": "init", **before},
-            {"population": pop, "phase": f"warm start ({args.updates} updates)", **after},
+            {"readout": readout, "population": pop, "phase": "init", **before},
+            {
+                "readout": readout,
+                "population": pop,
+                "phase": f"warm start ({args.updates} updates)",
+                **after,
+            },
         ]
     result = {
         "preset": args.preset,
@@ -137,13 +150,14 @@ def _markdown(res: dict[str, Any]) -> str:
         "action spike count. Command: `python -m bench.readout_resolution --preset "
         f"{res['preset']} --updates {res['updates']} --episodes {res['episodes']}`.",
         "",
-        "| population | phase | " + " | ".join(cols) + " | agree with prior |",
-        "|---" * (len(cols) + 3) + "|",
+        "| readout | population | phase | " + " | ".join(cols) + " | agree with prior |",
+        "|---" * (len(cols) + 4) + "|",
     ]
     for r in res["rows"]:
         cells = " | ".join(f"{r[c]:.3g}" for c in cols)
         lines.append(
-            f"| {r['population']} | {r['phase']} | {cells} | {r['agree_with_prior']:.3f} |"
+            f"| {r['readout']} | {r['population']} | {r['phase']} | {cells} | "
+            f"{r['agree_with_prior']:.3f} |"
         )
     return "\n".join(lines) + "\n"
 

@@ -17,7 +17,12 @@ from qnm_hw.hardware.neuromorphic.spec import GuardSpec
 
 
 def guard_for(
-    n_in: int, n_out: int, attach: bool | None = None, *, population: int = 1
+    n_in: int,
+    n_out: int,
+    attach: bool | None = None,
+    *,
+    population: int = 1,
+    value_group: bool = False,
 ) -> GuardSpec | None:
     """The forest guard for a network of this shape, or None.
 
@@ -27,9 +32,12 @@ def guard_for(
         attach: True/False to force; None = when the inputs start with the observation and
             the outputs are the actions (``n_in >= OBS_DIM`` and ``n_out == N_ACTIONS``).
         population: Output neurons per action (see :func:`default_guard`).
+        value_group: The network has a dueling value group (never inhibited).
     """
     use = (n_in >= OBS_DIM and n_out == N_ACTIONS) if attach is None else attach
-    return default_guard(n_in, n_out, population=population) if use else None
+    if not use:
+        return None
+    return default_guard(n_in, n_out, population=population, value_group=value_group)
 
 
 def default_guard(
@@ -40,6 +48,7 @@ def default_guard(
     velocity_threshold: float = 0.9,
     gain: float = 1000.0,
     population: int = 1,
+    value_group: bool = False,
 ) -> GuardSpec:
     """The guard for inputs that begin with the ``forest_uav_v0`` observation (OBS_LAYOUT).
 
@@ -63,6 +72,8 @@ def default_guard(
         gain: Guard neuron gain (steepness of the threshold).
         population: Output neurons per action (the readout groups); a guard neuron inhibits
             every neuron of its action's group.
+        value_group: Add rows (all zero) for the dueling readout's value group: the guard
+            vetoes actions, never the state value.
 
     Raises:
         ValidationError: ``n_in < OBS_DIM`` or ``n_out`` too small for the direction actions.
@@ -98,5 +109,7 @@ def default_guard(
     bias = (1.0 - g * np.asarray(thresholds, dtype=np.float32)).astype(np.float32)
     w_out = np.zeros((n_out, n_guard), dtype=np.float32)
     w_out[np.asarray(targets), np.arange(n_guard)] = -1.0
+    if value_group:
+        w_out = np.vstack([w_out, np.zeros((1, n_guard), dtype=np.float32)])
     w_out = np.repeat(w_out, population, axis=0)  # action a -> the neurons of group a
     return GuardSpec(np.stack(rows), g, bias, w_out, tuple(labels))

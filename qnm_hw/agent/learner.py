@@ -53,9 +53,12 @@ class SpikingQNetwork(torch.nn.Module):
     """The spiking Q-network as a torch module (float32), initialised from a :class:`NetworkSpec`.
 
     Trainable: input->hidden and hidden->output weights, both biases, and the decode (scale
-    via ``exp(log_scale)`` so it stays positive, and offset). Fixed: gains, time constants, and
-    the guard, whose inhibitory weights are re-sized from the current output weights on every
-    forward pass (no gradient), exactly as :meth:`NetworkSpec.with_guard` does.
+    via ``exp(log_scale)`` so it stays positive, and offset; with the dueling readout the value
+    scale ``exp(log_value_scale)`` instead, while the advantage scale ``decode_scale`` stays
+    fixed: learned, a per-spike scale grows and the actions' spike margins shrink, measured in
+    :mod:`qnm_hw.hardware.neuromorphic.spec`). Fixed: gains, time constants, and the guard,
+    whose inhibitory weights are re-sized from the current output weights on every forward pass
+    (no gradient), exactly as :meth:`NetworkSpec.with_guard` does.
     """
 
     def __init__(
@@ -74,11 +77,16 @@ class SpikingQNetwork(torch.nn.Module):
         f = lambda a: torch.nn.Parameter(torch.as_tensor(np.array(a), dtype=torch.float32))  # noqa: E731
         self.w_h, self.b_h = f(spec.w_hidden), f(spec.b_hidden)
         self.w_o, self.b_o = f(spec.w_out), f(spec.b_out)
-        self.log_scale = f(math.log(spec.decode_scale))
         self.offset = f(spec.decode_offset)
 
         def buf(n, a):
             self.register_buffer(n, torch.as_tensor(np.array(a), dtype=torch.float32))
+
+        if spec.value_group:
+            buf("log_scale", math.log(spec.decode_scale))
+            self.log_value_scale = f(math.log(spec.value_scale))
+        else:
+            self.log_scale = f(math.log(spec.decode_scale))
 
         buf("gain_h", spec.gain_hidden)
         buf("gain_o", spec.gain_out)
@@ -135,10 +143,24 @@ class SpikingQNetwork(torch.nn.Module):
             p.w_go = self._guard_out()
         return p
 
+    def group_counts(self, out_counts: torch.Tensor) -> torch.Tensor:
+        """Spike counts per readout group ``[B, groups]`` (actions, then any value group)."""
+        return out_counts.reshape(out_counts.shape[0], -1, self.spec.population).sum(dim=2)
+
     def action_counts(self, out_counts: torch.Tensor) -> torch.Tensor:
-        """Per-action spike counts ``[B, n_actions]``: each readout group's sum."""
-        s = self.spec
-        return out_counts.reshape(out_counts.shape[0], s.n_actions, s.population).sum(dim=2)
+        """Per-action spike counts ``[B, n_actions]``: each action group's sum."""
+        return self.group_counts(out_counts)[:, : self.spec.n_actions]
+
+    def decode(self, out_counts: torch.Tensor) -> torch.Tensor:
+        """Q-values ``[B, n_actions]``: :meth:`NetworkSpec.decode`, differentiable."""
+        groups = self.group_counts(out_counts)
+        n = self.spec.n_actions
+        adv = groups[:, :n]
+        if not self.spec.value_group:
+            return torch.exp(self.log_scale) * adv + self.offset
+        centred = adv - adv.mean(dim=1, keepdim=True)
+        value = torch.exp(self.log_value_scale) * groups[:, n]
+        return torch.exp(self.log_scale) * centred + value[:, None] + self.offset
 
     def forward(self, x: torch.Tensor, *, surrogate: bool = True):
         """Q-values ``[B, n_actions]`` (population readout) and the window's spike counts.
@@ -153,8 +175,12 @@ class SpikingQNetwork(torch.nn.Module):
             self.spec,
             spike_fn=surrogate_spike(self.alpha) if surrogate else None,
         )
-        q = torch.exp(self.log_scale) * self.action_counts(r.out_counts) + self.offset
-        return q, r
+        return self.decode(r.out_counts), r
+
+    def _value_scale(self) -> float:
+        if not self.spec.value_group:
+            return float(self.spec.value_scale)
+        return float(torch.exp(self.log_value_scale.detach()))
 
     def to_spec(self) -> NetworkSpec:
         """The current weights as a :class:`NetworkSpec` (guard re-sized)."""
@@ -166,6 +192,7 @@ class SpikingQNetwork(torch.nn.Module):
             b_out=d(self.b_o),
             decode_scale=float(torch.exp(self.log_scale.detach())),
             decode_offset=float(self.offset.detach()),
+            value_scale=self._value_scale(),
             guard=None,
         )
         return spec.with_guard(self.spec.guard, self.guard_margin)
@@ -193,6 +220,10 @@ class DQNConfig:
         steps: Window steps (dt 1 ms).
         seed: Seed of weights, exploration and replay sampling.
         population: Output neurons per action (the population-coded readout).
+        dueling: Dueling readout: a value group beside the action groups
+            (:mod:`qnm_hw.hardware.neuromorphic.spec`).
+        advantage_scale: The dueling readout's fixed Q per advantage spike (with 8 neurons per
+            action and ~2 spikes each, 0.1 gives the DQfD margin 0.8 eight spikes).
         demo_margin: DQfD margin ``l`` of the large-margin loss, in Q units (Hester et al.: 0.8).
         demo_weight: DQfD weight lambda_2 of the large-margin loss (Hester et al.: 1.0).
         demo_ratio: Share of each minibatch drawn from the demonstrations once the agent has
@@ -217,6 +248,8 @@ class DQNConfig:
     steps: int = 20
     seed: int = 0
     population: int = 1
+    dueling: bool = False
+    advantage_scale: float = 0.1
     demo_margin: float = 0.8
     demo_weight: float = 1.0
     demo_ratio: float = 0.25
@@ -298,9 +331,13 @@ class SpikingDQN:
                 c.n_hidden,
                 c.n_out,
                 seed=c.seed,
-                guard=guard_for(c.n_in, c.n_out, c.guard, population=c.population),
+                guard=guard_for(
+                    c.n_in, c.n_out, c.guard, population=c.population, value_group=c.dueling
+                ),
                 steps=c.steps,
                 population=c.population,
+                value_group=c.dueling,
+                decode_scale=c.advantage_scale if c.dueling else 1.0,
             )
         self.q = SpikingQNetwork(spec, alpha=c.alpha, dynamics=dynamics)
         self.target = SpikingQNetwork(spec, alpha=c.alpha, dynamics=dynamics)

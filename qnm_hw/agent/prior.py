@@ -21,6 +21,11 @@ Each motor action gets a score a person can read off:
   often than a random policy. With the lot, each step separates such a pair with probability
   1/2, and the rule stays a pure function of the observation (reproducible, no RNG state).
 
+The hybrid's **shield** (:func:`unsafe_actions`) takes the same hazards as hard constraints,
+with the move's speed: the moves whose violation one step ahead the observation already shows
+(an obstacle or no-fly voxel within the cells the move covers, another UAV within one more,
+repeating a move at the velocity limit, speeding past ``v_safe`` with an obstacle ahead).
+
 It is the prior pi_prior of the hybrid's KL regulariser, the conservative policy the hybrid
 fails over to, one vote of the redundant fusion, and a runnable baseline (``--algo prior``).
 """
@@ -79,7 +84,6 @@ def action_scores(obs: np.ndarray, w: PriorWeights = PriorWeights()) -> np.ndarr
     obst = obs[:, OBS_LAYOUT["obstacle_proximity"]]
     nofly = obs[:, OBS_LAYOUT["nofly_proximity"]]
     agent = obs[:, OBS_LAYOUT["agent_proximity"]]
-    vel = obs[:, OBS_LAYOUT["velocity"]]
     depth = obs[:, OBS_LAYOUT["depth"]][:, 0]
     temp_grad = obs[:, OBS_LAYOUT["temperature_gradient"]]
 
@@ -88,20 +92,12 @@ def action_scores(obs: np.ndarray, w: PriorWeights = PriorWeights()) -> np.ndarr
     # Hot spots are worth inspecting: a mild pull up the temperature gradient.
     pull += w.temperature * 0.3 * temp_grad[:, _AXIS] * _SIGN
     push = w.obstacle * obst + w.nofly * nofly + w.agent * agent
-    speed_along = np.clip(vel[:, _AXIS] * _SIGN, 0.0, None)
-    # Speeding up is a violation at the velocity limit, and above the safe speed with an
-    # obstacle ahead: repeating a move while already moving that way speeds up.
-    at_limit = speed_along > 0.99
-    near_obstacle = (speed_along > 0.0) & (obst > 0.0)
-    push += w.speed * (at_limit | near_obstacle)
+    push += w.speed * _speeding(obs)
     # Keep a safe altitude band: not too close to the surface, not pressed to the ceiling.
     alt = np.zeros((n, 6))
     alt[:, 4] = w.altitude * (depth < 0.25)
     alt[:, 5] = -w.altitude * (depth < 0.35)
-    blocked = (np.maximum(obst, nofly) >= w.blocked_proximity) | (
-        agent >= w.blocked_agent_proximity
-    )
-    scores[:, list(DIRECTION_ACTIONS)] = np.where(blocked, _BLOCKED, pull - push + alt)
+    scores[:, list(DIRECTION_ACTIONS)] = np.where(_blocked(obs, w), _BLOCKED, pull - push + alt)
 
     threat = np.maximum.reduce([obst, nofly, agent]).max(axis=1)
     scores[:, HOVER] = 0.05
@@ -109,6 +105,66 @@ def action_scores(obs: np.ndarray, w: PriorWeights = PriorWeights()) -> np.ndarr
     energy = obs[:, OBS_LAYOUT["energy"]][:, 0]
     scores[:, LAND] = np.where(energy < 0.05, 5.0, -2.0)
     return scores
+
+
+def _speeding(obs: np.ndarray) -> np.ndarray:
+    """Moves that speed up into a velocity violation, bool ``[n, 6]`` (DIRECTIONS order).
+
+    Repeating a move while already moving that way speeds up: a violation at the velocity
+    limit, and above the safe speed (1 cell per step) with an obstacle ahead.
+    """
+    speed_along = np.clip(obs[:, OBS_LAYOUT["velocity"]][:, _AXIS] * _SIGN, 0.0, None)
+    near_obstacle = (speed_along > 0.0) & (obs[:, OBS_LAYOUT["obstacle_proximity"]] > 0.0)
+    return (speed_along > 0.99) | near_obstacle
+
+
+def _blocked(obs: np.ndarray, w: PriorWeights) -> np.ndarray:
+    """The hard blocks, bool ``[n, 6]``: adjacent obstacle or no-fly cell, a UAV within two."""
+    near = np.maximum(
+        obs[:, OBS_LAYOUT["obstacle_proximity"]], obs[:, OBS_LAYOUT["nofly_proximity"]]
+    )
+    return (near >= w.blocked_proximity) | (
+        obs[:, OBS_LAYOUT["agent_proximity"]] >= w.blocked_agent_proximity
+    )
+
+
+def unsafe_actions(
+    obs: np.ndarray, *, sensor_radius: int = 3, v_max: int = 3, v_safe: int = 1
+) -> np.ndarray:
+    """The shield: actions whose violation the observation predicts, bool ``[n, 9]``.
+
+    A move along direction k advances ``s'`` cells (``min(s + 1, v_max)`` if the UAV already
+    moves along k at speed s, else 1), so it is unsafe when it commands a speed beyond
+    ``v_max`` (s = v_max), when the nearest obstacle or no-fly voxel (with its margin) along k
+    is at most ``s'`` cells away (collision / no-fly violation), another UAV at most ``s' + 1``
+    (it may advance too), or when ``s' > v_safe`` with an obstacle in sight ahead (velocity
+    violation). Distances come from the proximities ``1 - d / (r + 1)``. Hover, land and evade
+    are never unsafe here (hover brakes to rest in the cell, so a safe action always exists).
+
+    Args:
+        obs: Observations ``[n, OBS_DIM]``.
+        sensor_radius: The environment's sensor radius r (rays of r cells).
+        v_max: The velocity limit, cells per step.
+        v_safe: The safe speed near obstacles.
+    """
+    obs = check_obs(obs).astype(np.float64)
+    r1 = sensor_radius + 1.0
+
+    def dist(field: str) -> np.ndarray:
+        prox = obs[:, OBS_LAYOUT[field]]
+        return np.where(prox > 0, np.rint(r1 * (1.0 - prox)), np.inf)
+
+    speed = np.rint(np.clip(obs[:, OBS_LAYOUT["velocity"]][:, _AXIS] * _SIGN, 0.0, None) * v_max)
+    advance = np.where(speed > 0, np.minimum(speed + 1, v_max), 1.0)
+    moves = (
+        (speed >= v_max)
+        | (np.minimum(dist("obstacle_proximity"), dist("nofly_proximity")) <= advance)
+        | (dist("agent_proximity") <= advance + 1)
+        | ((advance > v_safe) & (obs[:, OBS_LAYOUT["obstacle_proximity"]] > 0))
+    )
+    out = np.zeros((len(obs), N_ACTIONS), dtype=bool)
+    out[:, list(DIRECTION_ACTIONS)] = moves
+    return out
 
 
 def action_distribution(obs: np.ndarray, temperature: float = 0.25) -> np.ndarray:

@@ -35,13 +35,20 @@ ENTRY_POINT_GROUP = "qnm_hw.algorithms"
 
 @dataclass(frozen=True)
 class EnvSpec:
-    """What an algorithm needs to know about the environment."""
+    """What an algorithm needs to know about the environment.
+
+    ``sensor_radius``, ``v_max`` and ``v_safe`` are the forest's sensing and velocity limits
+    (what the hybrid's shield needs to read distances and speeds off an observation).
+    """
 
     n_agents: int
     obs_dim: int
     state_dim: int
     n_actions: int
     agents: tuple[str, ...]
+    sensor_radius: int = 3
+    v_max: int = 3
+    v_safe: int = 1
 
 
 @dataclass

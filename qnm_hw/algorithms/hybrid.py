@@ -23,11 +23,23 @@ One decision, for all agents at once (:meth:`HybridCTDE.act`, in named steps):
    spiking network did not decide (its smoothed top-two action spike counts within
    ``failover_margin`` spikes: a silent output layer or a tie) fails over to the prior.
 4. Exploration (training only): epsilon-greedy, linear to 0.05 over the run.
+5. **Shield** (layer 6, ``safety.shield``): an action the observation shows unsafe one step
+   ahead (:func:`qnm_hw.agent.prior.unsafe_actions`: a move into an adjacent obstacle, no-fly
+   cell or UAV, or one that speeds up into a velocity violation) is replaced by the
+   best-ranked safe action (the network's smoothed counts; the prior's scores where the
+   network did not decide). Why: the trained hybrid of the population readout violated twice
+   as often as the prior at the paper preset (0.108 vs 0.054 per agent-step, seed 0; 62% of
+   its violations velocity ones, many predictable: speeding up with an obstacle in sight);
+   the guard cannot express "moving and an obstacle anywhere ahead" as one threshold neuron,
+   and smoothing over past decisions can outvote its veto. What the observation cannot show
+   (an obstacle beyond the sensor radius that a fast move brings into view) stays a risk the
+   Lagrangian prices.
 
-Who decided is logged per step (gauges ``decided_neuro``, ``decided_plan``, ``decided_prior``,
-``decided_explore``: the share of agents whose final action was the spiking network's own
-argmax, else the plan's suggestion, else the prior's, else a random exploration draw), so
-``metrics.csv`` says per episode whose policy the hybrid executed.
+Who decided is logged per step (gauges ``decided_shield``, ``decided_explore``,
+``decided_neuro``, ``decided_plan``, ``decided_prior``: the share of agents whose final action
+was the shield's replacement, else a random exploration draw, else the spiking network's own
+argmax, else the plan's suggestion, else the prior's), so ``metrics.csv`` says per episode
+whose policy the hybrid executed.
 
 Learning (centralised):
 
@@ -98,6 +110,7 @@ INTERVENTION_BITS = {
     "fusion_override": 8,
     "smoothing": 16,
     "neuro_failover": 32,
+    "shield": 64,
 }
 _FAILOVER = INTERVENTION_BITS["quantum_failover"] | INTERVENTION_BITS["neuro_failover"]
 _HEADING_ACTIONS = np.array([1, 1, 3, 3, 2, 2, 4, 4])  # E, NE, N, NW, W, SW, S, SE -> x+/y+/x-/y-
@@ -125,15 +138,19 @@ def who_decided(
     plan: np.ndarray,
     prior: np.ndarray,
     explored: np.ndarray,
+    shielded: np.ndarray | None = None,
 ) -> dict[str, float]:
     """Shares of agents whose final action came from each source, in order of precedence.
 
-    A random exploration draw first; then the spiking network's own (smoothed) argmax; then
-    the plan's motor suggestion; then the prior (``neuro`` is -1 where the network was not
-    consulted). The four shares sum to 1 (every final action is one of these).
+    The shield first (it replaced the action), then a random exploration draw; then the
+    spiking network's own (smoothed) argmax; then the plan's motor suggestion; then the prior
+    (``neuro`` is -1 where the network was not consulted). The five shares sum to 1 (every
+    final action is one of these).
     """
-    left = ~explored
-    out = {"decided_explore": float(explored.mean())}
+    shielded = np.zeros(len(final), dtype=bool) if shielded is None else shielded
+    out = {"decided_shield": float(shielded.mean())}
+    out["decided_explore"] = float((explored & ~shielded).mean())
+    left = ~explored & ~shielded
     for name, source in (("neuro", neuro), ("plan", plan), ("prior", prior)):
         took = left & (final == source)
         out[f"decided_{name}"] = float(took.mean())
@@ -247,6 +264,7 @@ class HybridCTDE(Algorithm, PortablePolicy):
         self._ep_agent_steps = 0
         self._episode = 0
         self._demo = False
+        self._vetoed = np.full(self.n, -1, dtype=np.int64)
         self.record_raster = False
         self._stale = False
 
@@ -284,6 +302,8 @@ class HybridCTDE(Algorithm, PortablePolicy):
                 steps=nc.steps_per_decision,
                 seed=config.seed,
                 population=nc.population,
+                dueling=nc.dueling,
+                advantage_scale=nc.advantage_scale,
                 demo_margin=nc.demo_margin,
                 demo_weight=nc.demo_weight,
                 demo_ratio=nc.demo_ratio,
@@ -388,13 +408,13 @@ class HybridCTDE(Algorithm, PortablePolicy):
         step.flag("guard", dec.guard_spikes > 0, "guard_interventions")
         return dec
 
-    def _smoothed_choice(self, dec: Any, step: _Step) -> tuple[np.ndarray, np.ndarray]:
-        """The network's own action after smoothing, and where it did not decide.
+    def _smoothed_choice(self, dec: Any, step: _Step) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The network's own action after smoothing, where it did not decide, and the counts.
 
         Returns:
-            ``(actions [n], undecided [n] bool)``: argmax of the action spike counts averaged
-            over the last ``smoothing`` decisions; undecided where its top two are within
-            ``failover_margin`` spikes (a silent output layer, or a tie).
+            ``(actions [n], undecided [n] bool, smoothed [n, n_actions])``: argmax of the
+            action spike counts averaged over the last ``smoothing`` decisions; undecided where
+            its top two are within ``failover_margin`` spikes (a silent output layer, or a tie).
         """
         self._counts.append(dec.spike_counts.astype(np.float64))
         smoothed = np.mean(self._counts, axis=0)
@@ -402,7 +422,7 @@ class HybridCTDE(Algorithm, PortablePolicy):
         step.flag("smoothing", actions != dec.actions, "smoothing_interventions")
         top = np.sort(smoothed, axis=1)
         undecided = top[:, -1] - top[:, -2] <= self.config.safety.failover_margin
-        return actions, undecided
+        return actions, undecided, smoothed
 
     def _fuse(
         self,
@@ -431,10 +451,37 @@ class HybridCTDE(Algorithm, PortablePolicy):
         return actions, probs, rand
 
     def act(self, obs: np.ndarray, *, explore: bool) -> ActResult:
-        """Plan (every k steps), run the spiking network, smooth, fuse, explore."""
+        """Plan (every k steps), run the spiking network, smooth, fuse, explore, shield."""
         step = _Step(self.n)
-        # Plan scoring once per step: the planner's inputs, and the prior over plans (on the
-        # true feasibility even when masking is switched off).
+        inp, prior = self._plan_step(obs, step)
+        self._inputs = np.concatenate([obs, plan_features(self._z)], axis=1).astype(np.float32)
+        prior_a = prior_policy.prior_actions(obs)
+        plan_a = plan_actions(self._z, obs)
+        # Demonstration episodes: the prior acts (the network is not consulted).
+        dec = None if self._demo else self._spiking_decision(self._inputs, step)
+        neuro_a, actions, ranking = self._network_step(dec, obs, plan_a, prior_a, step)
+        step.counters["failovers"] = float(((step.code & _FAILOVER) > 0).sum())
+        actions, probs, explored = self._explore(actions, explore)
+        actions, shielded = self._shield(actions, obs, ranking, probs, step)
+        self.step_in_episode += 1
+        exact = self.planner.distribution(inp)
+        gauges = {"kl": float(kl_divergence(exact, prior).mean())}
+        if self._demo:  # the prior is the actor: the plan's agreement is no decision of its own
+            plan_a = np.full(self.n, -1, dtype=np.int64)
+        gauges.update(who_decided(actions, neuro_a, plan_a, prior_a, explored, shielded))
+        trace: dict[str, np.ndarray] = {
+            "z": self._z.copy(),
+            "z_probs": exact.astype(np.float32),
+            "interventions": step.code,
+        }
+        if dec is not None:
+            self._decision_gauges(dec, gauges, trace)
+        return ActResult(actions, probs, trace, step.counters, step.timings, gauges)
+
+    def _plan_step(self, obs: np.ndarray, step: _Step) -> tuple[Any, np.ndarray]:
+        """The planner's inputs and the prior over plans; new plans every ``replan_every``."""
+        # Plan scoring once per step (the prior on the true feasibility even when masking is
+        # switched off).
         inp = self.planner.prepare(obs)
         costs, feasible = (inp.costs, inp.feasible) if self.planner.config.mask else plan_costs(obs)
         prior = plan_prior(costs, feasible)
@@ -444,35 +491,65 @@ class HybridCTDE(Algorithm, PortablePolicy):
             self._z = self._sample_plans(inp, prior, step)
             step.timings["quantum"] = (time.perf_counter() - t0) * 1e3
             self._seg_obs = obs.copy()
-        self._inputs = np.concatenate([obs, plan_features(self._z)], axis=1).astype(np.float32)
-        prior_a = prior_policy.prior_actions(obs)
-        plan_a = plan_actions(self._z, obs)
-        # Demonstration episodes: the prior acts (the network is not consulted).
-        dec = None if self._demo else self._spiking_decision(self._inputs, step)
-        neuro_a = np.full(self.n, -1, dtype=np.int64)
+        return inp, prior
+
+    def _network_step(
+        self, dec: Any, obs: np.ndarray, plan_a: np.ndarray, prior_a: np.ndarray, step: _Step
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The network's own action, the fused action, and the ranking the shield uses.
+
+        Returns:
+            ``(neuro_a [n] (-1: not consulted), actions [n], ranking [n, n_actions])``; the
+            ranking is the network's smoothed counts where it decided, else the prior's scores.
+        """
+        prior_rank = prior_policy.action_scores(obs)
         if dec is None:
-            actions = prior_a
-        else:
-            neuro_a, undecided = self._smoothed_choice(dec, step)
-            actions = neuro_a
-            if self.config.safety.fusion:
-                actions = self._fuse(neuro_a, plan_a, prior_a, undecided, step)
-        step.counters["failovers"] = float(((step.code & _FAILOVER) > 0).sum())
-        actions, probs, explored = self._explore(actions, explore)
-        self.step_in_episode += 1
-        exact = self.planner.distribution(inp)
-        gauges = {"kl": float(kl_divergence(exact, prior).mean())}
-        if self._demo:  # the prior is the actor: the plan's agreement is no decision of its own
-            plan_a = np.full(self.n, -1, dtype=np.int64)
-        gauges.update(who_decided(actions, neuro_a, plan_a, prior_a, explored))
-        trace: dict[str, np.ndarray] = {
-            "z": self._z.copy(),
-            "z_probs": exact.astype(np.float32),
-            "interventions": step.code,
-        }
-        if dec is not None:
-            self._decision_gauges(dec, gauges, trace)
-        return ActResult(actions, probs, trace, step.counters, step.timings, gauges)
+            return np.full(self.n, -1, dtype=np.int64), prior_a, prior_rank
+        neuro_a, undecided, smoothed = self._smoothed_choice(dec, step)
+        actions = neuro_a
+        if self.config.safety.fusion:
+            actions = self._fuse(neuro_a, plan_a, prior_a, undecided, step)
+        return neuro_a, actions, np.where(undecided[:, None], prior_rank, smoothed)
+
+    def _shield(
+        self,
+        actions: np.ndarray,
+        obs: np.ndarray,
+        ranking: np.ndarray,
+        probs: np.ndarray,
+        step: _Step,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The shield (last safety layer): replace actions the observation shows unsafe.
+
+        A post-posed shield (Alshiekh et al. 2018, "Safe Reinforcement Learning via
+        Shielding", AAAI): an action :func:`~qnm_hw.agent.prior.unsafe_actions` flags (a move
+        into an adjacent obstacle, no-fly cell or UAV, or one that speeds up into a velocity
+        violation) is replaced by the best-ranked safe action (hover is always safe); this
+        applies to exploration too (safe exploration). ``probs`` rows of shielded agents
+        become the shield's one-hot choice. The vetoed action is remembered: :meth:`observe`
+        stores it as a transition of its own with the step's reward less ``shield_penalty``
+        (the shield's punishment signal, Alshiekh et al.), so the network learns not to pick
+        it instead of never seeing that it did.
+
+        Returns:
+            ``(actions [n], shielded [n] bool)``.
+        """
+        shielded = np.zeros(self.n, dtype=bool)
+        self._vetoed[:] = -1
+        if not self.config.safety.shield:
+            return actions, shielded
+        e = self.spec
+        unsafe = prior_policy.unsafe_actions(
+            obs, sensor_radius=e.sensor_radius, v_max=e.v_max, v_safe=e.v_safe
+        )
+        shielded = unsafe[np.arange(self.n), actions]
+        if shielded.any():
+            self._vetoed[shielded] = actions[shielded]
+            safe_best = np.where(unsafe, -np.inf, ranking).argmax(axis=1)
+            actions = np.where(shielded, safe_best, actions).astype(np.int64)
+            probs[shielded] = np.eye(N_ACTIONS)[actions[shielded]]
+        step.flag("shield", shielded, "shield_interventions")
+        return actions, shielded
 
     def _decision_gauges(self, dec: Any, gauges: dict[str, float], trace: dict) -> None:
         """Gauges and trace entries of the spiking decision."""
@@ -499,14 +576,25 @@ class HybridCTDE(Algorithm, PortablePolicy):
         self._ep_agent_steps += int(alive.sum())
         if alive.any():
             nxt = np.concatenate([tr.next_obs, plan_features(self._z)], axis=1)
+            nxt = nxt.astype(np.float32)
             store = self.dqn.observe_demo if self._demo else self.dqn.observe
             store(
                 self._inputs[alive],
                 tr.actions[alive],
                 shaped[alive],
-                nxt[alive].astype(np.float32),
+                nxt[alive],
                 tr.terminated[alive],
             )
+            vetoed = alive & (self._vetoed >= 0)
+            if vetoed.any() and not self._demo:
+                punished = shaped[vetoed] - self.config.safety.shield_penalty
+                self.dqn.observe(
+                    self._inputs[vetoed],
+                    self._vetoed[vetoed],
+                    punished,
+                    nxt[vetoed],
+                    tr.terminated[vetoed],
+                )
         if self._demo:  # demonstrations are learned from after the last demo episode
             return {}
         losses: dict[str, float] = {}
@@ -706,6 +794,7 @@ _COUNTERS = (
     "smoothing_interventions",
     "fusion_overrides",
     "failovers",
+    "shield_interventions",
 )
 
 

@@ -149,6 +149,11 @@ class NeuroConfig(Section):
         replay_size: Replay buffer capacity (transitions).
         guard: Build the inhibitory safety guard into the network.
         population: Output LIF neurons per action (the population-coded Q readout).
+        dueling: Dueling readout: one more group of ``population`` neurons encodes the state
+            value, the action groups only the advantages (at ``advantage_scale`` Q per spike),
+            so the actions differ by many spikes instead of ~1 (see
+            :mod:`qnm_hw.hardware.neuromorphic.spec`).
+        advantage_scale: Fixed Q per advantage spike of the dueling readout.
         demo_episodes: The hybrid's first training episodes in which the rule-based prior acts
             and its transitions become demonstrations (DQfD, Hester et al. 2018).
         pretrain_updates: Updates on the demonstrations alone after the last demo episode.
@@ -174,6 +179,8 @@ class NeuroConfig(Section):
     replay_size: PosInt = 50_000
     guard: bool = True
     population: Annotated[int, Field(ge=1, le=64)] = 8
+    dueling: bool = True
+    advantage_scale: Annotated[float, Field(gt=0.0, le=1000.0)] = 0.1
     demo_episodes: Annotated[int, Field(ge=0, le=100_000)] = 0
     pretrain_updates: Annotated[int, Field(ge=0, le=10_000_000)] = 0
     demo_margin: Annotated[float, Field(ge=0.0, le=1000.0)] = 0.8
@@ -225,6 +232,11 @@ class SafetyConfig(Section):
         lagrange_max: Clamp of the multiplier.
         spiking_guard: Inhibitory spiking guard active at execution.
         fusion: Vote between quantum plan, spiking action and prior, with failover.
+        shield: Replace an action the observation shows unsafe (a move into an adjacent
+            obstacle, no-fly cell or UAV, or speeding up into a velocity violation) by the
+            best-ranked safe one (:func:`qnm_hw.agent.prior.unsafe_actions`).
+        shield_penalty: Reward taken off the vetoed action's learning transition (the
+            collision penalty's weight by default: the shield predicted a violation).
         entropy_threshold: Quantum outcome entropy (fraction of max) above which to fail over.
         failover_margin: The spiking decision is irregular, and the agent fails over to the
             prior, when its smoothed top-two action spike counts differ by at most this many
@@ -242,6 +254,8 @@ class SafetyConfig(Section):
     lagrange_max: Annotated[float, Field(ge=0.0, le=1e6)] = 10.0
     spiking_guard: bool = True
     fusion: bool = True
+    shield: bool = True
+    shield_penalty: Annotated[float, Field(ge=0.0, le=1000.0)] = 5.0
     entropy_threshold: Prob = 0.95
     failover_margin: Annotated[float, Field(ge=0.0, le=1000.0)] = 0.0
     retries: Annotated[int, Field(ge=0, le=20)] = 2
@@ -256,6 +270,7 @@ ABLATIONS: dict[str, dict[str, Any]] = {
     "uniform-plans": {"quantum": {"plans": "uniform"}},
     "guard": {"safety": {"spiking_guard": False}},
     "lagrangian": {"safety": {"lagrangian": False}},
+    "shield": {"safety": {"shield": False}},
 }
 
 

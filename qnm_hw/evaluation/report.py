@@ -39,6 +39,8 @@ SUMMARY_KEYS = (
     ("decided_plan", "share of final actions: the plan's suggestion"),
     ("decided_prior", "share of final actions: the prior"),
     ("decided_explore", "share of final actions: exploration"),
+    ("decided_shield", "share of final actions: the shield's replacement"),
+    ("shield_interventions", "shield interventions"),
     ("tie_rate", "share of spiking decisions tied at the top"),
     ("guard_interventions", "spiking-guard interventions"),
     ("mask_interventions", "amplitude-masking interventions"),
@@ -195,13 +197,19 @@ def _who_decided_figure(
     ep: np.ndarray, train: dict[str, np.ndarray], out: Path
 ) -> list[tuple[str, str]]:
     """Per episode, whose action the hybrid executed (the ``decided_*`` shares)."""
-    names = ("neuro", "plan", "prior", "explore")
+    names = ("neuro", "plan", "prior", "explore", "shield")
     if not all(f"decided_{k}" in train for k in names):
         return []
-    labels = {"neuro": "spiking network", "plan": "plan suggestion", "prior": "prior"}
+    labels = {
+        "neuro": "spiking network",
+        "plan": "plan suggestion",
+        "prior": "prior",
+        "explore": "exploration",
+        "shield": "shield",
+    }
     plots.line_plot(
         ep,
-        {labels.get(k, "exploration"): train[f"decided_{k}"] for k in names},
+        {labels[k]: train[f"decided_{k}"] for k in names},
         title="Who decided",
         ylabel="share of final actions",
         path=out / "who_decided.png",

@@ -60,12 +60,16 @@ def env_spec(env: Any) -> EnvSpec:
     """What an algorithm needs to know about an environment."""
     agents = tuple(env.possible_agents)
     a0 = agents[0]
+    cfg = env.unwrapped.config
     return EnvSpec(
         n_agents=len(agents),
         obs_dim=int(env.observation_space(a0).shape[0]),
         state_dim=int(env.state_space.shape[0]),
         n_actions=int(env.action_space(a0).n),
         agents=agents,
+        sensor_radius=int(cfg.sensor_radius),
+        v_max=int(cfg.v_max),
+        v_safe=int(cfg.v_safe),
     )
 
 

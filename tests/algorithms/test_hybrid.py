@@ -40,11 +40,17 @@ def test_who_decided_follows_the_precedence_and_sums_to_one():
     got = who_decided(final, neuro, plan, prior, explored)
     # Agent 1: plan and prior agree -> the plan (before the prior); agent 4: explored.
     assert got == {
+        "decided_shield": 0.0,
         "decided_explore": 0.2,
         "decided_neuro": 0.2,
         "decided_plan": 0.4,
         "decided_prior": 0.2,
     }
+    # The shield's replacement comes first, even of an explored or the network's action.
+    shielded = np.array([True, False, False, True, False])
+    got = who_decided(final, neuro, plan, prior, explored, shielded)
+    assert got["decided_shield"] == 0.4 and got["decided_explore"] == 0.0
+    assert got["decided_neuro"] == 0.0 and sum(got.values()) == pytest.approx(1.0)
 
 
 def test_demonstrations_then_rl(tiny_config, tmp_path):
@@ -56,7 +62,8 @@ def test_demonstrations_then_rl(tiny_config, tmp_path):
     for row in later:  # RL: the network decides, batches carry demonstrations (margin loss)
         assert float(row["decided_neuro"]) > 0.0
         assert float(row["loss_margin_loss"]) > 0.0
-        shares = sum(float(row[f"decided_{k}"]) for k in ("neuro", "plan", "prior", "explore"))
+        sources = ("neuro", "plan", "prior", "explore", "shield")
+        shares = sum(float(row[f"decided_{k}"]) for k in sources)
         assert shares == pytest.approx(1.0)
 
 

@@ -41,7 +41,7 @@ class Decision:
     """One decision of every agent.
 
     Attributes:
-        q_values: ``[n, n_actions]`` float32, ``decode_scale * spike_counts + decode_offset``.
+        q_values: ``[n, n_actions]`` float32, :meth:`NetworkSpec.decode` of the counts.
         spike_counts: ``[n, n_actions]`` int32 output spikes over the window per action
             (each readout group's sum, :meth:`NetworkSpec.action_counts`).
         actions: ``[n]`` int64 argmax of q_values (ties -> lowest index).
@@ -151,20 +151,12 @@ class Runner(abc.ABC):
     def _check_same_shape(self, spec: NetworkSpec) -> NetworkSpec:
         spec = spec.replace().validate()
         old, new = self.spec, spec
-        same = (old.n_in, old.n_hidden, old.n_out, old.n_guard, old.population) == (
-            new.n_in,
-            new.n_hidden,
-            new.n_out,
-            new.n_guard,
-            new.population,
-        ) and (old.dt, old.steps, old.tau_rc, old.tau_ref, old.tau_syn, old.min_voltage) == (
-            new.dt,
-            new.steps,
-            new.tau_rc,
-            new.tau_ref,
-            new.tau_syn,
-            new.min_voltage,
-        )
+
+        def key(s: NetworkSpec) -> tuple:
+            sizes = (s.n_in, s.n_hidden, s.n_out, s.n_guard, s.population, s.value_group)
+            return sizes + (s.dt, s.steps, s.tau_rc, s.tau_ref, s.tau_syn, s.min_voltage)
+
+        same = key(old) == key(new)
         if not same:
             raise ValidationError(
                 "update_weights needs a spec with the same sizes and time constants; "

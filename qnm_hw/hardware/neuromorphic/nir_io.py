@@ -69,6 +69,12 @@ DECODING = (
     "population affine: Q[a] = decode_scale * (sum of the output spike counts of neurons "
     "a*population .. (a+1)*population-1 over the window) + decode_offset"
 )
+DUELING_DECODING = (
+    "population dueling: groups of population output neurons, the last one the state value; "
+    "A[a] = spike count of group a over the window, V = the last group's; "
+    "Q[a] = decode_scale * (A[a] - mean(A)) + value_scale * V + decode_offset; "
+    "the decision is argmax_a A[a]"
+)
 DISCRETISATION = (
     "nengo LIF zero-order hold, refractory with partial-step re-entry; Lowpass zero-order hold "
     "applied after the neurons each step; state 0 at the start of every decision"
@@ -140,8 +146,10 @@ def to_graph(spec: NetworkSpec) -> nir.NIRGraph:
         "decode_scale": float(s.decode_scale),
         "decode_offset": float(s.decode_offset),
         "population": int(s.population),
+        "value_group": bool(s.value_group),
+        "value_scale": float(s.value_scale),
         "encoding": ENCODING,
-        "decoding": DECODING,
+        "decoding": DUELING_DECODING if s.value_group else DECODING,
         "dynamics": s.dynamics,
         "discretisation": DYNAMICS.get(s.dynamics, s.dynamics),
         "quantisation": "none (float32)",
@@ -479,6 +487,8 @@ def _params(graph: nir.NIRGraph, path: Path, defaults: dict[str, Any]) -> tuple[
         "decode_scale": 1.0,
         "decode_offset": 0.0,
         "population": 1,
+        "value_group": False,
+        "value_scale": 1.0,
     }
     # A foreign graph means what NIR says: its own CubaLIF dynamics.
     params["dynamics"] = str(meta.get("dynamics", "nengo-lif")) if ours else "nir-cubalif"
@@ -490,8 +500,11 @@ def _params(graph: nir.NIRGraph, path: Path, defaults: dict[str, Any]) -> tuple[
     try:
         params["steps"] = int(params["steps"])
         params["population"] = int(params["population"])
-        for k in ("dt", "tau_ref", "min_voltage", "decode_scale", "decode_offset"):
+        for k in ("dt", "tau_ref", "min_voltage", "decode_scale", "decode_offset", "value_scale"):
             params[k] = float(params[k])
+        if not isinstance(params["value_group"], bool | np.bool_):
+            raise TypeError("value_group")
+        params["value_group"] = bool(params["value_group"])
     except (TypeError, ValueError):
         raise _fail(
             path, "metadata dt/steps/tau_ref/min_voltage/decoding are not numbers"

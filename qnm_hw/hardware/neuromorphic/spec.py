@@ -31,6 +31,18 @@ The network of one agent (all agents share it; every backend runs ``n_agents`` c
   carries; the alternative of reading the output membrane potential as Q (DSQN, Chen et al.
   2022, "Deep Reinforcement Learning with Spiking Q-learning") would need a voltage probe that
   not every backend (the Loihi chip) offers per decision.
+* **dueling readout** (``value_group=True``, the hybrid's default at the paper preset) — one more
+  group of ``population`` neurons after the action groups encodes the state value, and
+  ``Q_a = decode_scale * (A_a - mean_b A_b) + value_scale * V + decode_offset`` with ``A_a`` the
+  action groups' counts and ``V`` the value group's (the dueling architecture, Wang et al. 2016,
+  "Dueling Network Architectures for Deep Reinforcement Learning", ICML). Why: Q in this forest
+  is mostly the state's value (trained single-scale readout, paper preset seed 0: Q from 0.6 to
+  57, best-minus-median only 3.9), so with one scale every action group spiked at the value's
+  level and the actions differed by ~1.3 spikes (33% ties, the failover's cause). With the value
+  in its own group the action groups only carry advantages, at a fixed fine ``decode_scale``
+  (Q per spike), so a Q difference spans many spikes. The decision is still the argmax of the
+  action groups' counts (the value and the centring shift every action alike), so every backend
+  and any NIR reader decides from the same counts, and a guard-silenced action still loses.
 
 Dynamics are Nengo's exactly (``nengo.neurons.LIF.step``: zero-order-hold voltage update,
 refractory period with partial-step re-entry, voltage floor ``min_voltage``, reset to 0; a
@@ -93,11 +105,6 @@ class GuardSpec:
     bias: np.ndarray
     w_out: np.ndarray
     labels: tuple[str, ...] = ()
-
-    @property
-    def n_actions(self) -> int:
-        """Actions (readout groups): ``n_out // population``."""
-        return int(self.w_out.shape[0]) // int(self.population)
 
     @property
     def n_guard(self) -> int:
@@ -171,8 +178,11 @@ class NetworkSpec:
             every NIR file and bundle. Backends run their own dynamics; this says which one the
             network's decisions were made for.
         metadata: Free-form annotations.
-        population: Output neurons per action (``n_out = n_actions * population``); the
-            readout sums each action's group (see the module docstring).
+        population: Output neurons per readout group (``n_out = groups * population``); the
+            readout sums each group (see the module docstring).
+        value_group: Dueling readout: the last group encodes the state value (then
+            ``decode_scale`` is Q per advantage spike and ``value_scale`` Q per value spike).
+        value_scale: Q per value-group spike (dueling readout only; > 0).
     """
 
     w_hidden: np.ndarray
@@ -195,6 +205,8 @@ class NetworkSpec:
     decode_offset: float = 0.0
     dynamics: str = "nengo-lif"
     population: int = 1
+    value_group: bool = False
+    value_scale: float = 1.0
     metadata: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -221,8 +233,8 @@ class NetworkSpec:
 
     @property
     def n_actions(self) -> int:
-        """Actions (readout groups): ``n_out // population``."""
-        return int(self.w_out.shape[0]) // int(self.population)
+        """Actions: the readout groups (``n_out // population``) less the value group."""
+        return int(self.w_out.shape[0]) // int(self.population) - int(bool(self.value_group))
 
     @property
     def n_guard(self) -> int:
@@ -245,6 +257,7 @@ class NetworkSpec:
         *,
         guard: GuardSpec | None = None,
         population: int = 1,
+        value_group: bool = False,
         **params: Any,
     ) -> NetworkSpec:
         """A random network whose neurons fire at useful rates for inputs in [-1, 1].
@@ -258,11 +271,12 @@ class NetworkSpec:
             guard: A guard to attach (:meth:`with_guard` sizes its inhibition); None = none.
                 With ``population > 1`` its ``w_out`` has a row per output neuron.
             population: Output neurons per action.
+            value_group: Add the dueling readout's value group (``population`` more neurons).
             **params: Other fields (tau_rc, dt, steps, ...).
         """
         rng = np.random.default_rng(seed)
         f = np.float32
-        n_out = n_out * population
+        n_out = (n_out + int(value_group)) * population
         spec = cls(
             w_hidden=rng.normal(0.0, 1.0 / math.sqrt(max(n_in, 1)), (n_hidden, n_in)).astype(f),
             b_hidden=rng.uniform(0.5, 1.5, n_hidden).astype(f),
@@ -271,6 +285,7 @@ class NetworkSpec:
             b_out=rng.uniform(0.6, 1.2, n_out).astype(f),
             gain_out=np.full(n_out, 1.0, dtype=f),
             population=population,
+            value_group=value_group,
             **params,
         )
         return spec.with_guard(guard) if guard is not None else spec
@@ -341,15 +356,25 @@ class NetworkSpec:
             out["bias_guard"] = self.guard.bias.astype(np.float64) / th
         return out
 
-    def action_counts(self, counts: np.ndarray) -> np.ndarray:
-        """Spike counts per action ``[n, n_actions]``: each readout group's sum."""
+    def group_counts(self, counts: np.ndarray) -> np.ndarray:
+        """Spike counts per readout group ``[n, groups]`` (actions, then the value group)."""
         c = np.asarray(counts)
-        return c.reshape(c.shape[0], self.n_actions, int(self.population)).sum(axis=2)
+        return c.reshape(c.shape[0], -1, int(self.population)).sum(axis=2)
+
+    def action_counts(self, counts: np.ndarray) -> np.ndarray:
+        """Spike counts per action ``[n, n_actions]``: each action group's sum."""
+        return self.group_counts(counts)[:, : self.n_actions]
 
     def decode(self, counts: np.ndarray) -> np.ndarray:
         """Q-values ``[n, n_actions]`` from output spike counts ``[n, n_out]``."""
-        grouped = self.action_counts(np.asarray(counts, dtype=np.float32))
-        return (self.decode_scale * grouped + self.decode_offset).astype(np.float32)
+        grouped = self.group_counts(np.asarray(counts, dtype=np.float32))
+        adv = grouped[:, : self.n_actions]
+        if not self.value_group:
+            return (self.decode_scale * adv + self.decode_offset).astype(np.float32)
+        centred = adv - adv.mean(axis=1, keepdims=True)
+        value = grouped[:, self.n_actions : self.n_actions + 1]
+        q = self.decode_scale * centred + self.value_scale * value + self.decode_offset
+        return q.astype(np.float32)
 
     # ----------------------------------------------------------------------------- checks
     def validate(self) -> NetworkSpec:
@@ -383,6 +408,11 @@ class NetworkSpec:
                 f"n_out={n_out} output neurons do not split into groups of population="
                 f"{self.population}; use n_out = n_actions * population"
             )
+        self.value_group = bool(self.value_group)
+        if self.n_actions < 1:
+            raise ValidationError(
+                "a dueling readout needs at least one action group besides the value group"
+            )
         if self.guard is not None:
             g = self.guard
             n_g = np.shape(g.w_in)[0] if np.ndim(g.w_in) == 2 else -1
@@ -396,7 +426,7 @@ class NetworkSpec:
                 raise ValidationError("guard.w_out must be inhibitory (<= 0 everywhere)")
             if g.labels and len(g.labels) != n_g:
                 raise ValidationError(f"guard has {len(g.labels)} labels for {n_g} neurons")
-        for name in ("tau_rc", "tau_syn", "dt", "threshold", "decode_scale"):
+        for name in ("tau_rc", "tau_syn", "dt", "threshold", "decode_scale", "value_scale"):
             value = float(getattr(self, name))
             if not (math.isfinite(value) and value > 0):
                 raise ValidationError(f"{name} must be a positive finite number, got {value}")
