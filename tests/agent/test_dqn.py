@@ -87,3 +87,22 @@ def test_bad_inputs_and_files(tmp_path):
     other = SpikingDQN(DQNConfig(n_in=5, n_out=3, n_hidden=8))
     with pytest.raises(FileFormatError, match="does not fit"):
         other.load_state_dict(tensors, meta)
+
+
+def test_dueling_learner_keeps_the_advantage_scale_and_learns_the_value_scale():
+    rng = np.random.default_rng(0)
+    c = DQNConfig(n_in=6, n_hidden=16, steps=20, batch_size=16, population=2, dueling=True)
+    dqn = SpikingDQN(c)
+    assert dqn.to_spec().value_group and dqn.to_spec().n_actions == c.n_out
+    x = rng.uniform(-1, 1, (64, 6)).astype(np.float32)
+    # A constant large reward: the state value rises, the advantages need not move.
+    dqn.observe(x, rng.integers(0, c.n_out, 64), np.full(64, 5.0), x, np.ones(64))
+    before = dqn.to_spec().value_scale
+    for _ in range(30):
+        dqn.update()
+    spec = dqn.to_spec()
+    assert spec.decode_scale == pytest.approx(c.advantage_scale)
+    assert spec.value_scale != pytest.approx(before)
+    q = dqn.q_values(x)
+    with load_backend("torch-lif").build(spec, 64) as r:  # the runner decodes the same Q
+        np.testing.assert_allclose(r.decide(x).q_values, q, rtol=1e-5, atol=1e-5)
