@@ -145,6 +145,11 @@ def stage_evaluate(work: Path, seeds: list[int], episodes: int) -> dict[str, Any
             rows[name] = evaluate_policy(cfg, algo)
         summary = {name: {k: _mean(r, k) for k in KEYS} for name, r in rows.items()}
         summary["episodes"] = len(rows["trained"])
+        # Per evaluation episode (the same episodes for every policy): for paired intervals.
+        summary["per_episode"] = {
+            name: {k: [row.get(k, float("nan")) for row in r] for k in KEYS}
+            for name, r in rows.items()
+        }
         write_json_atomic(path, _finite(summary))
         out[str(seed)] = summary
         print(f"evaluated seed {seed}: {summary}", flush=True)
@@ -256,6 +261,7 @@ def markdown(res: dict[str, Any]) -> str:
             v = s[name]
             cells = [_f(v[k], ".4g") for k in KEYS]
             lines.append(f"| {seed} | {name} | " + " | ".join(cells) + " |")
+    lines += _paired_lines(res.get("evaluate", {}))
     lines += ["", "## Training: who decided (last 10 episodes, per seed)", ""]
     lines += ["| seed | network | plan | prior | exploration | shield | failovers per decision |"]
     lines += ["|---|---|---|---|---|---|---|"]
@@ -282,6 +288,28 @@ def markdown(res: dict[str, Any]) -> str:
             f"{cell['violation_rate']} | {cell['coverage']} |"
         )
     return "\n".join(lines) + "\n"
+
+
+def _paired_lines(evaluate: dict[str, Any]) -> list[str]:
+    """Trained minus each reference policy per seed: mean and 95% t-interval over episodes."""
+    lines = [
+        "",
+        "## Trained hybrid minus each policy, paired by evaluation episode (95% t-interval)",
+        "",
+        "| seed | against | return | violation rate |",
+        "|---|---|---|---|",
+    ]
+    for seed, s in evaluate.items():
+        per = s.get("per_episode")
+        if not per:
+            continue
+        for name in ("untrained", "random", "prior"):
+            cells = []
+            for k in ("return", "violation_rate"):
+                d = np.subtract(per["trained"][k], per[name][k]).tolist()
+                cells.append("{} [{}, {}]".format(*(_f(x) for x in t_interval(d))))
+            lines.append(f"| {seed} | {name} | {cells[0]} | {cells[1]} |")
+    return lines
 
 
 def main(argv: list[str] | None = None) -> None:
