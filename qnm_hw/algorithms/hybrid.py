@@ -461,6 +461,9 @@ class HybridCTDE(Algorithm, PortablePolicy):
         dec = None if self._demo else self._spiking_decision(self._inputs, step)
         neuro_a, actions, ranking = self._network_step(dec, obs, plan_a, prior_a, step)
         step.counters["failovers"] = float(((step.code & _FAILOVER) > 0).sum())
+        for kind in ("neuro", "quantum"):  # which test fired: the network's, or the planner's
+            bit = INTERVENTION_BITS[f"{kind}_failover"]
+            step.counters[f"{kind}_failovers"] = float(((step.code & bit) > 0).sum())
         actions, probs, explored = self._explore(actions, explore)
         actions, shielded = self._shield(actions, obs, ranking, probs, step)
         self.step_in_episode += 1
@@ -794,6 +797,8 @@ _COUNTERS = (
     "smoothing_interventions",
     "fusion_overrides",
     "failovers",
+    "neuro_failovers",
+    "quantum_failovers",
     "shield_interventions",
 )
 

@@ -35,6 +35,8 @@ SUMMARY_KEYS = (
     ("js_diversity", "JS action diversity (nats)"),
     ("mutual_info", "I(O; A) (nats)"),
     ("failovers", "failovers to the prior"),
+    ("neuro_failovers", "failovers: the spiking network did not decide"),
+    ("quantum_failovers", "failovers: the plan distribution was flat or the backend failed"),
     ("decided_neuro", "share of final actions: the spiking network's own argmax"),
     ("decided_plan", "share of final actions: the plan's suggestion"),
     ("decided_prior", "share of final actions: the prior"),

@@ -62,6 +62,8 @@ def test_demonstrations_then_rl(tiny_config, tmp_path):
     for row in later:  # RL: the network decides, batches carry demonstrations (margin loss)
         assert float(row["decided_neuro"]) > 0.0
         assert float(row["loss_margin_loss"]) > 0.0
+        fo, nf, qf = (float(row[k]) for k in ("failovers", "neuro_failovers", "quantum_failovers"))
+        assert max(nf, qf) <= fo <= nf + qf  # an agent fails over for one reason or both
         sources = ("neuro", "plan", "prior", "explore", "shield")
         shares = sum(float(row[f"decided_{k}"]) for k in sources)
         assert shares == pytest.approx(1.0)
