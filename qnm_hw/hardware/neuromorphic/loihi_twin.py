@@ -19,7 +19,10 @@ offsets):
   the guard's constant current once per decision, and the output's ``bias + gain * Lowpass(c)``
   every step (:func:`host_biases`; the runner writes the same tensors into the emulator);
 * **the guard fan-out**: ``R`` identical copies with weight ``w / R``; they spike together, so
-  the twin keeps one lane per guard neuron with the integer weight ``R * int(w / R)``;
+  the twin keeps one lane per guard neuron with the integer weight ``R * int(w / R)``. ``R``
+  is bounded so that the guard neurons of one action, spiking together, cannot wrap the
+  21-bit input (:func:`guard_fanout_limit`): at ``R = 56`` three of them did, and the guard
+  excited the action it blocks;
 * **the compartment step** (``CompartmentState.update``): ``u <- sign(u) floor(|u| (4095 -
   decay_u) / 4096) + q``, ``v <- sign(v) floor(|v| (4096 - decay_v) / 4096) + u + bias``,
   two's-complement wrap of q (21 bits) and u (23 bits), clip to [vmin, vmax], voltage held at 0
@@ -47,6 +50,7 @@ import torch
 from nengo_loihi.block import LoihiBlock, SynapseConfig
 from nengo_loihi.builder.discretize import discretize_compartment, discretize_weights
 
+from qnm_hw.core.errors import ConfigError
 from qnm_hw.hardware.neuromorphic.dynamics import (
     Dynamics,
     SpikeFn,
@@ -59,6 +63,34 @@ from qnm_hw.hardware.neuromorphic.spec import GuardSpec, NetworkSpec
 DEFAULT_FILTER_TAU = 0.005
 Q_BITS, U_BITS = 21, 23  # nengo_loihi.builder.discretize
 BIAS_MAN_MAX, BIAS_MAX = 2**12 - 1, (2**12 - 1) * 2**7
+#: Largest integer weight a synapse adds to its target's input: nengo-loihi scales a block's
+#: largest weight to 255 and never uses a weight exponent above 0 (``discretize_compartment``).
+W_INT_MAX = 255 * SynapseConfig.get_scale(0)
+#: Copies per guard neuron at most (the fan-out's upper bound before the accumulator limit).
+MAX_FANOUT = 56
+
+
+def guard_fanout_limit(spec: NetworkSpec) -> int:
+    """The most copies per guard neuron whose coincident inhibition cannot wrap the chip's input.
+
+    The guard neurons of one action (obstacle, no-fly, velocity) are driven far above threshold,
+    so they spike in the same steps, each of their ``R`` copies adding up to ``W_INT_MAX`` to
+    the output's synaptic input ``q`` (21 bits plus sign), which the current ``u`` (23 bits)
+    accumulates: a guard neuron spikes at most once per refractory period (``ref`` steps), so
+    ``|u| <= |q| / (1 - keep_u^ref)``, and ``u + bias`` must stay within 23 bits as well. Past
+    these bounds nengo-loihi wraps the sum ("Overflow in q0") and the guard's inhibition turns
+    into excitation of the very action it must block (``tests/hardware/neuromorphic/
+    test_loihi_twin.py``). Returns ``R`` with ``n * R * W_INT_MAX`` inside both bounds, ``n``
+    the most guard neurons inhibiting one output (at least 1).
+    """
+    if spec.guard is None:
+        return MAX_FANOUT
+    n = int(max(1, (np.asarray(spec.guard.w_out) < 0).sum(axis=1).max()))
+    ref = int(np.round(spec.tau_ref / spec.dt)) + 1  # nengo-loihi's configure_lif
+    decay_u = np.clip(np.round(-math.expm1(-spec.dt / spec.tau_syn) * 4095 - 1), 0, 4095)
+    keep = (4095.0 - decay_u) / 4096.0  # the twin's (and the chip's) per-step keep of u
+    q_max = min(2.0**Q_BITS - 1, (2.0**U_BITS - 1 - BIAS_MAX) * (1.0 - keep**ref))
+    return int(max(1, min(MAX_FANOUT, q_max // (n * W_INT_MAX))))
 
 
 @dataclass(frozen=True)
@@ -68,7 +100,8 @@ class LoihiMapping:
     Attributes:
         input_bound: Largest |input| expected; sets the hidden layer's bias scale.
         guard_fanout: Copies per guard neuron; 0 = as many as make the guard weights no larger
-            than the hidden -> output weights (at most 56).
+            than the hidden -> output weights, at most :func:`guard_fanout_limit` (what the
+            chip's input accumulator holds).
         scales: Per-layer largest current (``hidden``, ``guard``) overriding the bound.
         scale_factors: Per-layer multipliers of the computed per-neuron bound.
     """
@@ -101,15 +134,26 @@ class LoihiMapping:
         return {k: np.maximum(v, 1.0 + 1e-3) for k, v in out.items()}
 
     def fanout(self, spec: NetworkSpec) -> int:
-        """Copies per guard neuron (1 without a guard)."""
+        """Copies per guard neuron (1 without a guard).
+
+        Raises:
+            ConfigError: A fixed ``guard_fanout`` above :func:`guard_fanout_limit`.
+        """
         if spec.guard is None:
             return 1
+        limit = guard_fanout_limit(spec)
         if self.guard_fanout:
+            if self.guard_fanout > limit:
+                raise ConfigError(
+                    f"guard_fanout = {self.guard_fanout}: the guard's coincident inhibition "
+                    "would overflow Loihi's 21-bit synaptic input and excite what it must "
+                    f"block; use at most {limit} for this network (or 0: automatic)"
+                )
             return self.guard_fanout
         gain = spec.effective()["gain_out"][:, None]
         w_h = np.abs(gain * spec.w_out).max()
         w_g = np.abs(gain * spec.guard.w_out).max()
-        return int(min(56, max(1, math.ceil(w_g / max(w_h, 1e-12)))))
+        return int(min(limit, max(1, math.ceil(w_g / max(w_h, 1e-12)))))
 
     def chip_spec(self, spec: NetworkSpec, *, bias_inputs: bool = True) -> NetworkSpec:
         """The spec as placed on the chip, for the shared Nengo builder.

@@ -154,3 +154,45 @@ def test_surrogate_is_the_projects():
     assert float(a.detach()) == float(b.detach()) and not torch.allclose(
         ga, gb
     )  # alpha shapes grads only
+
+
+def test_coincident_guard_inhibition_does_not_wrap_the_chip_input():
+    """Three guard neurons of one action spiking together: the chip still silences the action.
+
+    With every hidden -> output weight equal, the guard's inhibition is ~64x the largest of
+    them, so the automatic fan-out would be its old cap of 56 copies; three guard neurons
+    (obstacle, no-fly, velocity, all towards x+) then add 3 * 56 * 255 * 64 > 2^21 to the
+    output's 21-bit input: nengo-loihi wrapped it ("Overflow in q0") and the blocked action
+    fired at the maximum rate and won. The fan-out is now bounded by what the input holds.
+    """
+    import warnings
+
+    from qnm_hw.env.layout import DIRECTION_ACTIONS
+
+    spec = NetworkSpec.random(41, 16, 9, seed=1)
+    spec = spec.replace(w_out=np.full_like(spec.w_out, 0.1)).with_guard(guard_for(41, 9))
+    x = np.full((N_AGENTS, 41), 0.3, dtype=np.float32)
+    for field in ("obstacle_proximity", "nofly_proximity", "velocity"):
+        x[:, OBS_LAYOUT[field].start] = 0.95  # x+ blocked three ways at once
+    backend = LoihiBackend(load_profile("loihi-emu"), LoihiOptions())
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        with backend.build(spec, N_AGENTS) as runner:
+            emu = runner.decide(x)
+    assert not [str(w.message) for w in caught if "Overflow" in str(w.message)]
+    blocked = DIRECTION_ACTIONS[0]
+    assert (spec.action_counts(emu.spike_counts)[:, blocked] == 0).all()
+    assert (emu.actions != blocked).all()
+    assert _compare(spec, x)["out"] == 0  # the twin agrees with the chip here too
+
+
+def test_a_fixed_fanout_past_the_accumulator_limit_is_refused():
+    from qnm_hw.core.errors import ConfigError
+    from qnm_hw.hardware.neuromorphic.loihi_twin import guard_fanout_limit
+
+    spec = NetworkSpec.random(41, 16, 9, seed=1, guard=guard_for(41, 9))
+    limit = guard_fanout_limit(spec)
+    assert 1 <= limit < 56
+    assert LoihiMapping(guard_fanout=limit).fanout(spec) == limit
+    with pytest.raises(ConfigError, match="at most"):
+        LoihiMapping(guard_fanout=limit + 1).fanout(spec)
