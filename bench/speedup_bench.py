@@ -12,11 +12,16 @@ packages through a ``.pth``), so it imports its own ``qnm_hw``, presets and entr
 the same libraries as ours. The two alternate over ``--rounds``
 rounds (the machine is shared: both see the same load) and each side's figure is its median.
 
-Results unchanged: the bench also compares the two runs' ``metrics.csv`` and ``eval.csv``
-column by column, wall-clock columns (``*_time_s``, ``*_latency_ms``) excepted, and prints
-which columns differ (none, where the maths is unchanged).
+Results unchanged: the bench compares two runs' ``metrics.csv`` and ``eval.csv`` column by
+column, wall-clock columns (``*_time_s``, ``*_latency_ms``) excepted, and prints which columns
+differ. Against :data:`OLD_COMMIT` the learning columns differ by design (the maths changed
+since: DQfD demonstrations, the population readout, the planner's REINFORCE). An optimisation
+that claims the same maths is checked with ``--same-as COMMIT``: that commit's tree (made like
+the old one, under ``.bench-old/COMMIT``) runs once with the same seed and settings, and every
+non-wall-clock column must match ours.
 
-Usage: ``.venv/bin/python -m bench.speedup_bench [--episodes 3] [--rounds 3] [--seed 0]``
+Usage: ``.venv/bin/python -m bench.speedup_bench [--episodes 3] [--rounds 3] [--seed 0]
+[--same-as COMMIT]``
 """
 
 from __future__ import annotations
@@ -39,7 +44,6 @@ from bench.common import save_result
 
 ROOT = Path(__file__).resolve().parents[1]
 OLD_COMMIT = "3886487"
-OLD_TREE = ROOT / ".bench-old" / OLD_COMMIT
 
 
 def _cli_code(tree: Path) -> str:
@@ -51,23 +55,24 @@ def _cli_code(tree: Path) -> str:
     return f"import sys; from {module} import {func}; sys.argv[0] = 'qnm-hw'; {func}()"
 
 
-def old_tree() -> Path:
-    """A detached worktree of :data:`OLD_COMMIT` with its own venv (created once, reused).
+def old_tree(commit: str = OLD_COMMIT) -> Path:
+    """A detached worktree of ``commit`` with its own venv (created once, reused).
 
     The venv sees this interpreter's third-party packages (a ``.pth`` to its site-packages)
     and has the old tree installed editable, so the old code resolves its own entry points
     (backends, algorithms) rather than ours.
     """
-    if not (OLD_TREE / "qnm_hw").is_dir():
-        OLD_TREE.parent.mkdir(parents=True, exist_ok=True)
+    tree = ROOT / ".bench-old" / commit
+    if not (tree / "qnm_hw").is_dir():
+        tree.parent.mkdir(parents=True, exist_ok=True)
         subprocess.run(["git", "worktree", "prune"], cwd=ROOT, check=True)
         subprocess.run(
-            ["git", "worktree", "add", "--detach", "-f", str(OLD_TREE), OLD_COMMIT],
+            ["git", "worktree", "add", "--detach", "-f", str(tree), commit],
             cwd=ROOT,
             check=True,
             capture_output=True,
         )
-    py = _old_python()
+    py = _tree_python(tree)
     if not py.exists():
         venv = py.parents[1]
         subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(venv)], check=True)
@@ -76,14 +81,15 @@ def old_tree() -> Path:
         (purelib / "qnm-deps.pth").write_text(f"{deps}\n")
         subprocess.run(
             [sys.executable, "-m", "pip", "--python", str(py), "install", "-q", "--no-deps"]
-            + ["--no-build-isolation", "-e", str(OLD_TREE)],
+            + ["--no-build-isolation", "-e", str(tree)],
             check=True,
         )
-    return OLD_TREE
+    return tree
 
 
-def _old_python() -> Path:
-    return OLD_TREE / ".venv" / "bin" / "python"
+def _tree_python(tree: Path) -> Path:
+    """The interpreter a tree runs with: ours, or an old tree's own venv."""
+    return Path(sys.executable) if tree == ROOT else tree / ".venv" / "bin" / "python"
 
 
 def _run(tree: Path, out: Path, episodes: int, seed: int) -> tuple[float, float]:
@@ -94,7 +100,7 @@ def _run(tree: Path, out: Path, episodes: int, seed: int) -> tuple[float, float]
     """
     shutil.rmtree(out, ignore_errors=True)
     env = dict(os.environ)
-    python = _old_python() if tree == OLD_TREE else Path(sys.executable)
+    python = _tree_python(tree)
     # The old preset's evaluation schedule, pinned, so both sides do the same work whatever
     # the preset says now (a later preset evaluates 10 episodes per point).
     pin = out.with_suffix(".toml")
@@ -138,16 +144,47 @@ def differing_columns(a: Path, b: Path) -> list[str]:
     ]
 
 
+def _diffs(a: Path, b: Path) -> dict[str, list[str]]:
+    """Differing columns of two run folders' ``metrics.csv`` and ``eval.csv``."""
+    return {name: differing_columns(a / name, b / name) for name in ("metrics.csv", "eval.csv")}
+
+
+def _say(label: str, diffs: dict[str, list[str]]) -> None:
+    for name, cols in diffs.items():
+        verdict = "identical (wall-clock columns aside)" if not cols else "differs in "
+        print(f"{label} {name}: {verdict}{', '.join(cols)}")
+
+
+def _rows(args: argparse.Namespace, walls: dict, cpus: dict) -> list[dict]:
+    case = f"paper preset, {args.episodes} episodes (aer-noisy + nengo-cpu)"
+    return [
+        {
+            "case": f"{case}, wall" if unit == "s" else f"{case}, CPU time",
+            "ours": statistics.median(fig["new"]),
+            "peer": statistics.median(fig["old"]),
+            "peer_name": f"commit {OLD_COMMIT}",
+            "ratio": statistics.median(fig["old"]) / statistics.median(fig["new"]),
+            "unit": unit,
+            "goal": ">= 3x",
+        }
+        for fig, unit in ((walls, "s"), (cpus, "CPU s"))
+    ]
+
+
 def main(argv: list[str] | None = None) -> None:
-    """Alternate old and new paper runs, print both medians, the ratio and the result check."""
+    """Alternate old and new paper runs, print both medians, the ratio and the result checks."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--episodes", type=int, default=3, help="training episodes per run")
     ap.add_argument("--rounds", type=int, default=3, help="old/new alternations")
     ap.add_argument("--seed", type=int, default=0, help="master seed of both runs")
+    ap.add_argument(
+        "--same-as", metavar="COMMIT", help="also check our results equal this commit's"
+    )
     args = ap.parse_args(argv)
     old = old_tree()
     walls: dict[str, list[float]] = {"old": [], "new": []}
     cpus: dict[str, list[float]] = {"old": [], "new": []}
+    same: dict[str, list[str]] | None = None
     with tempfile.TemporaryDirectory(prefix="qnm-speedup-") as tmp:
         outs = {"old": Path(tmp) / "old", "new": Path(tmp) / "new"}
         for r in range(args.rounds):
@@ -156,52 +193,32 @@ def main(argv: list[str] | None = None) -> None:
                 walls[side].append(wall)
                 cpus[side].append(cpu)
                 print(f"round {r} {side}: wall {wall:.1f} s, CPU {cpu:.1f} s", flush=True)
-        diffs = {
-            name: differing_columns(outs["old"] / name, outs["new"] / name)
-            for name in ("metrics.csv", "eval.csv")
-        }
-    old_s, new_s = statistics.median(walls["old"]), statistics.median(walls["new"])
-    old_c, new_c = statistics.median(cpus["old"]), statistics.median(cpus["new"])
+        diffs = _diffs(outs["old"], outs["new"])
+        if args.same_as:
+            ref = Path(tmp) / "same-as"
+            _run(old_tree(args.same_as), ref, args.episodes, args.seed)
+            same = _diffs(ref, outs["new"])
+    rows = _rows(args, walls, cpus)
     print(f"paper preset, {args.episodes} episodes, medians of {args.rounds} alternating rounds:")
-    print(f"  wall: {OLD_COMMIT} {old_s:.1f} s, ours {new_s:.1f} s, speed-up {old_s / new_s:.2f}x")
-    print(f"  CPU:  {OLD_COMMIT} {old_c:.1f} s, ours {new_c:.1f} s, speed-up {old_c / new_c:.2f}x")
-    for name, cols in diffs.items():
+    for row in rows:
         print(
-            f"{name}: "
-            + (
-                "identical (wall-clock columns aside)"
-                if not cols
-                else f"differs in {', '.join(cols)}"
-            )
+            f"  {row['unit']:>5}: {OLD_COMMIT} {row['peer']:.1f}, ours {row['ours']:.1f}, "
+            f"speed-up {row['ratio']:.2f}x"
         )
+    _say(f"vs {OLD_COMMIT}", diffs)
+    if same is not None:
+        _say(f"vs {args.same_as}", same)
+    command = f"python -m bench.speedup_bench --episodes {args.episodes} --rounds {args.rounds}"
+    # The default run is bench/results/speedup.json; other lengths are kept beside it.
     save_result(
-        "speedup",
-        [
-            {
-                "case": f"paper preset end to end, {args.episodes} episodes "
-                "(aer-noisy + nengo-cpu)",
-                "ours": new_s,
-                "peer": old_s,
-                "peer_name": f"commit {OLD_COMMIT}",
-                "ratio": old_s / new_s,
-                "unit": "s",
-                "goal": ">= 3x",
-            },
-            {
-                "case": f"paper preset CPU time, {args.episodes} episodes (aer-noisy + nengo-cpu)",
-                "ours": new_c,
-                "peer": old_c,
-                "peer_name": f"commit {OLD_COMMIT}",
-                "ratio": old_c / new_c,
-                "unit": "CPU s",
-                "goal": ">= 3x",
-            },
-        ],
+        "speedup" if args.episodes == 3 else f"speedup_{args.episodes}ep",
+        rows,
         rounds=args.rounds,
         walls=walls,
         cpus=cpus,
         differing_columns=diffs,
-        command=f"python -m bench.speedup_bench --episodes {args.episodes} --rounds {args.rounds}",
+        same_as=None if same is None else {"commit": args.same_as, "differing_columns": same},
+        command=command + (f" --same-as {args.same_as}" if args.same_as else ""),
     )
 
 
