@@ -35,7 +35,21 @@ from qnm_hw.core.atomic import write_bytes_atomic, write_json_atomic
 from qnm_hw.core.config import ABLATIONS, ablation_overrides, load_config
 
 OUT = RESULTS / "hybrid"
-KEYS = ("return", "coverage", "violation_rate", "decided_neuro", "failover_rate")
+KEYS = (
+    "return",
+    "coverage",
+    "violation_rate",
+    "decided_neuro",
+    "failover_rate",
+    "neuro_failover_rate",
+    "quantum_failover_rate",
+)
+#: Failover counters (per agent-step) and the rate each becomes.
+RATES = {
+    "failovers": "failover_rate",
+    "neuro_failovers": "neuro_failover_rate",
+    "quantum_failovers": "quantum_failover_rate",
+}
 
 
 PRESET = {"name": "paper"}  # --preset (demo for a smoke run of this script)
@@ -77,7 +91,9 @@ def _num(v: str) -> float:
 
 def _with_rates(rows: list[dict[str, float]], config: Any) -> list[dict[str, float]]:
     steps = config.env.n_agents * config.env.max_cycles
-    return [{**r, "failover_rate": r.get("failovers", float("nan")) / steps} for r in rows]
+    return [
+        {**r, **{rate: r.get(k, float("nan")) / steps for k, rate in RATES.items()}} for r in rows
+    ]
 
 
 def final_eval(run_dir: Path, config: Any) -> list[dict[str, float]]:
@@ -170,7 +186,7 @@ def training_curves(work: Path, seeds: list[int], episodes: int) -> dict[str, An
             for k in ("decided_neuro", "decided_plan", "decided_prior", "decided_explore")
             + ("decided_shield",)
         } | {
-            "failover_rate": [r["failover_rate"] for r in rows],
+            **{rate: [r[rate] for r in rows] for rate in RATES.values()},
             "demo_episodes": cfg.neuro.demo_episodes,
         }
     return curves
@@ -231,7 +247,8 @@ def write_results(result: dict[str, Any], out: Path = OUT) -> None:
                 "prior": mean("decided_prior"),
                 "exploration": mean("decided_explore"),
                 "shield": mean("decided_shield"),
-                "failovers per decision": mean("failover_rate"),
+                "failovers per decision (network undecided)": mean("neuro_failover_rate"),
+                "failovers per decision (flat plan)": mean("quantum_failover_rate"),
             },
             title=f"Who decided ({result['preset']} preset, mean of seeds {', '.join(curves)})",
             ylabel="share of final actions",
@@ -253,29 +270,24 @@ def markdown(res: dict[str, Any]) -> str:
         "",
         "## Final evaluation, per seed (mean over the evaluation episodes)",
         "",
-        "| seed | policy | return | coverage | violation rate | network decided | failovers |",
-        "|---|---|---|---|---|---|---|",
+        "| seed | policy | return | coverage | violation rate | network decided | failovers "
+        "| network-undecided failovers | flat-plan failovers |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for seed, s in res.get("evaluate", {}).items():
         for name in ("trained", "untrained", "random", "prior"):
             v = s[name]
-            cells = [_f(v[k], ".4g") for k in KEYS]
+            cells = [_f(v.get(k), ".4g") for k in KEYS]
             lines.append(f"| {seed} | {name} | " + " | ".join(cells) + " |")
     lines += _paired_lines(res.get("evaluate", {}))
     lines += ["", "## Training: who decided (last 10 episodes, per seed)", ""]
-    lines += ["| seed | network | plan | prior | exploration | shield | failovers per decision |"]
-    lines += ["|---|---|---|---|---|---|---|"]
+    lines += [
+        "| seed | network | plan | prior | exploration | shield "
+        "| network-undecided failovers per decision | flat-plan failovers per decision |"
+    ]
+    lines += ["|---|---|---|---|---|---|---|---|"]
     for seed, c in res.get("curves", {}).items():
-        series = {k: v for k, v in c.items() if isinstance(v, list)}
-        last = {k: _f(float(np.nanmean(v[-10:]))) for k, v in series.items()}
-        rl = c["failover_rate"][int(c.get("demo_episodes", 0)) :]
-        first = _f(float(np.nanmean(rl[:5]))) if rl else "n/a"
-        lines.append(
-            f"| {seed} | {last['decided_neuro']} | {last['decided_plan']} | "
-            f"{last['decided_prior']} | {last['decided_explore']} | "
-            f"{last.get('decided_shield', 'n/a')} | "
-            f"{last['failover_rate']} (first 5 RL episodes: {first}) |"
-        )
+        lines.append(_training_row(seed, c))
     lines += ["", "## Ablations: ablated minus full hybrid, final evaluation", ""]
     lines += [
         "| ablation | seeds | return [95% CI] | violation rate [95% CI] | coverage [95% CI] |"
@@ -288,6 +300,23 @@ def markdown(res: dict[str, Any]) -> str:
             f"{cell['violation_rate']} | {cell['coverage']} |"
         )
     return "\n".join(lines) + "\n"
+
+
+def _training_row(seed: str, c: dict[str, Any]) -> str:
+    """Who decided in the last 10 training episodes; failovers against the first 5 RL ones."""
+    last = {k: _f(float(np.nanmean(v[-10:]))) for k, v in c.items() if isinstance(v, list)}
+    demo = int(c.get("demo_episodes", 0))
+
+    def trend(key: str) -> str:
+        rl = c[key][demo:]
+        return f"{last[key]} (first 5 RL episodes: {_f(float(np.nanmean(rl[:5])))})"
+
+    return (
+        f"| {seed} | {last['decided_neuro']} | {last['decided_plan']} | "
+        f"{last['decided_prior']} | {last['decided_explore']} | "
+        f"{last.get('decided_shield', 'n/a')} | {trend('neuro_failover_rate')} | "
+        f"{trend('quantum_failover_rate')} |"
+    )
 
 
 def _paired_lines(evaluate: dict[str, Any]) -> list[str]:
