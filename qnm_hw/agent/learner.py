@@ -533,6 +533,8 @@ def margin_finetune(
     batch: int = 128,
     seed: int = 0,
     dynamics: Dynamics | None = None,
+    validation: tuple[np.ndarray, np.ndarray] | None = None,
+    check_every: int = 25,
 ) -> NetworkSpec:
     """Hardware-robustness fine-tuning: keep the policy, widen its output spike margins.
 
@@ -545,6 +547,13 @@ def margin_finetune(
     Guarded outputs of an input keep their label (the guard silences them anyway).
     ``dynamics`` (None = Nengo's LIF) is what the margins are trained on: a target's twin
     makes them margins of the target's own integer spike counts.
+
+    ``validation`` (held-out inputs and labels, e.g. other episodes than ``inputs``): the
+    weights are scored on it before training and every ``check_every`` iterations, and the
+    best scoring ones are returned (the untuned network unless some iterate agrees strictly
+    better). Measured on a Nengo-trained demo policy ported to the Loihi emulator, the last
+    iterate fitted its own calibration decisions (0.69 -> 0.87) while held-out agreement fell
+    (0.74 -> 0.64): without a held-out check the fine-tune can make a port worse.
 
     Returns:
         The fine-tuned spec (same shapes; guard re-sized).
@@ -562,7 +571,8 @@ def margin_finetune(
         if labels.shape != (len(x_all),) or labels.min() < 0 or labels.max() >= n_act:
             raise ValidationError(f"labels must be [{len(x_all)}] actions in 0..{n_act - 1}")
     opt = torch.optim.Adam([net.w_h, net.b_h, net.w_o, net.b_o], lr=lr)
-    for _ in range(iters):
+    best = None if validation is None else (_agreement(net, *validation), net.to_spec())
+    for it in range(1, iters + 1):
         idx = torch.from_numpy(rng.integers(0, len(x_all), min(batch, len(x_all))))
         _, r = net(x_all[idx])
         c, y = net.action_counts(r.out_counts), labels[idx]
@@ -573,4 +583,15 @@ def margin_finetune(
         opt.zero_grad()
         (hinge + 0.1 * ce).backward()
         opt.step()
-    return net.to_spec()
+        if best is not None and it % check_every == 0:
+            score = _agreement(net, *validation)
+            if score > best[0]:
+                best = (score, net.to_spec())
+    return net.to_spec() if best is None else best[1]
+
+
+def _agreement(net: SpikingQNetwork, inputs: np.ndarray, labels: np.ndarray) -> float:
+    """Fraction of ``inputs`` on which the network's greedy action is ``labels``."""
+    with torch.no_grad():
+        q, _ = net(torch.from_numpy(net.spec.check_inputs(inputs)), surrogate=False)
+    return float(np.mean(q.argmax(dim=1).numpy() == np.asarray(labels)))

@@ -43,9 +43,10 @@ from typing import Annotated, Any, Literal
 import numpy as np
 import pydantic
 import tomli_w
+import torch
 from pydantic import Field
 
-from qnm_hw.agent.learner import margin_finetune
+from qnm_hw.agent.learner import SpikingQNetwork, margin_finetune
 from qnm_hw.agent.planner import mask_distribution
 from qnm_hw.agent.plans import plan_features
 from qnm_hw.algorithms.base import PortablePolicy, portable
@@ -156,8 +157,10 @@ def _profile_status(name: str, kind: str) -> tuple[Any, str | None]:
     return profile, None if avail.ok else f"{profile.name}: {avail.reason}"
 
 
-#: Reference episodes (seeds disjoint from the evaluation's) that a port fine-tunes on.
-CALIBRATION_EPISODES = 8
+#: Reference episodes (seeds disjoint from the evaluation's) that a port fine-tunes on; the
+#: last VALIDATION_EPISODES of them are held out to pick the fine-tuned weights.
+CALIBRATION_EPISODES = 12
+VALIDATION_EPISODES = 3
 #: Fine-tuning iterations through the target's twin (margin hinge + cross-entropy).
 FINETUNE_ITERS = 300
 
@@ -349,33 +352,55 @@ def _finetune(
     The reference policy is rolled out for CALIBRATION_EPISODES episodes whose environment
     seeds derive from ``seed + 7919`` — disjoint from the evaluation episodes on which agreement
     is measured (and from training's) — and its greedy decisions on those states are the labels.
-    The spike-count margins are trained on the target's own integer dynamics.
+    The spike-count margins are trained on the target's own integer dynamics on the first
+    episodes; the last VALIDATION_EPISODES are held out, and the weights that agree best with
+    the reference there are kept, the untuned ones included (:func:`margin_finetune`), so the
+    fine-tune cannot make the port worse on held-out calibration decisions.
     """
     cal_cfg = _config(bundle.config, *REFERENCE, CALIBRATION_EPISODES, seed + 7919, [])
     cal_algo, _, cal_traces = _evaluate(
         cal_cfg, bundle, CALIBRATION_EPISODES, progress, "calibration episodes"
     )
     cal_algo.close()
-    c_obs = np.concatenate([t["obs"].reshape(-1, t["obs"].shape[-1]) for t in cal_traces])
-    c_z = np.concatenate([t["z"].reshape(-1) for t in cal_traces])
-    c_in = np.concatenate([c_obs, plan_features(c_z)], axis=1).astype(np.float32)
-    labels = ref.greedy_actions(c_obs, c_z)
     dynamics = load_neuro_backend(neuro).dynamics()
+    n_fit = CALIBRATION_EPISODES - VALIDATION_EPISODES
+    fit, val = _labelled(ref, cal_traces[:n_fit]), _labelled(ref, cal_traces[n_fit:])
     if progress is not None:
         progress("fine-tune through the target's twin", 0, 1, {})
     tuned = margin_finetune(
-        bundle.spec, c_in, labels, iters=FINETUNE_ITERS, seed=seed, dynamics=dynamics
+        bundle.spec, *fit, iters=FINETUNE_ITERS, seed=seed, dynamics=dynamics, validation=val
     )
     if progress is not None:
         progress("fine-tune through the target's twin", 1, 1, {})
     info = {
         "through": dynamics.name,
         "calibration_episodes": CALIBRATION_EPISODES,
+        "validation_episodes": VALIDATION_EPISODES,
         "calibration_seed": seed + 7919,
-        "decisions": int(len(c_in)),
+        "decisions": int(len(fit[0])),
+        "validation_decisions": int(len(val[0])),
         "iterations": FINETUNE_ITERS,
+        "validation_agreement": {
+            "untuned": _twin_agreement(bundle.spec, dynamics, *val),
+            "fine_tuned": _twin_agreement(tuned, dynamics, *val),
+        },
     }
     return replace(bundle, spec=tuned), info
+
+
+def _labelled(ref: PortablePolicy, traces: list[dict]) -> tuple[np.ndarray, np.ndarray]:
+    """Network inputs of the traces' decisions and the reference's greedy actions on them."""
+    obs = np.concatenate([t["obs"].reshape(-1, t["obs"].shape[-1]) for t in traces])
+    z = np.concatenate([t["z"].reshape(-1) for t in traces])
+    x = np.concatenate([obs, plan_features(z)], axis=1).astype(np.float32)
+    return x, ref.greedy_actions(obs, z)
+
+
+def _twin_agreement(spec: Any, dynamics: Any, x: np.ndarray, labels: np.ndarray) -> float:
+    """Agreement of ``spec`` run on the target's twin with ``labels`` (held-out calibration)."""
+    with torch.no_grad():
+        q, _ = SpikingQNetwork(spec, dynamics=dynamics)(torch.from_numpy(x), surrogate=False)
+    return float(np.mean(q.numpy().argmax(axis=1) == labels))
 
 
 def _both_performances(
@@ -661,14 +686,20 @@ def _markdown(r: dict[str, Any]) -> str:
         "",
     ]
     if r.get("margin_finetuned"):
+        f = r["finetune"]
+        va = f["validation_agreement"]
+        kept = "the fine-tuned" if va["fine_tuned"] > va["untuned"] else "the untuned"
         lines += [
             f"Before the port the network was fine-tuned through the target's twin "
-            f"({r['finetune']['through']}: its own integer dynamics) for wide output spike "
-            f"margins on {r['calibration_episodes']} separate calibration episodes (environment "
-            f"seeds from {r['finetune']['calibration_seed']}, disjoint from the evaluation "
-            "episodes above), with the reference network's own decisions as labels; the "
-            "agreement above is measured on the evaluation episodes, which the fine-tuning "
-            "never saw.",
+            f"({f['through']}: its own integer dynamics) for wide output spike margins on "
+            f"{f['calibration_episodes'] - f['validation_episodes']} separate calibration "
+            f"episodes (environment seeds from {f['calibration_seed']}, disjoint from the "
+            "evaluation episodes above), with the reference network's own decisions as labels; "
+            f"on {f['validation_episodes']} more held-out calibration episodes the untuned "
+            f"network agreed {va['untuned']:.3f} and {kept} weights were kept "
+            f"({va['fine_tuned']:.3f}). "
+            "The agreement above is measured on the evaluation episodes, which the "
+            "fine-tuning never saw.",
             "",
         ]
     p = r["plan_agreement"]

@@ -39,6 +39,8 @@ def test_port_onto_noisy_aer_and_the_loihi_emulator(bundle_copy, tmp_path):
     # A Nengo-trained network is fine-tuned through the Loihi twin on separate episodes first.
     f = rep["finetune"]
     assert f["through"] == "loihi" and f["calibration_seed"] != rep["seed"] and f["decisions"] > 0
+    va = f["validation_agreement"]  # held-out calibration episodes pick the weights
+    assert f["validation_decisions"] > 0 and va["fine_tuned"] >= va["untuned"]
     assert rep["reference"]["neuro"].endswith("(nengo-lif)")
     assert 0.0 <= rep["action_agreement"] <= 1.0
     assert rep["plan_agreement"]["tvd_mean"] > 0

@@ -196,3 +196,29 @@ def test_a_fixed_fanout_past_the_accumulator_limit_is_refused():
     assert LoihiMapping(guard_fanout=limit).fanout(spec) == limit
     with pytest.raises(ConfigError, match="at most"):
         LoihiMapping(guard_fanout=limit + 1).fanout(spec)
+
+
+def test_finetune_keeps_the_weights_that_agree_best_on_held_out_decisions():
+    """Labels the network cannot learn without unlearning the held-out ones: it keeps the best.
+
+    Fitting random labels moves the network away from its own decisions; scored on held-out
+    rows labelled with those decisions, no iterate beats the untuned weights, so they come
+    back, while the last iterate (no validation) has drifted.
+    """
+    rng = np.random.default_rng(8)
+    spec = NetworkSpec.random(41, 32, 9, seed=8, guard=guard_for(41, 9))
+    twin = LoihiTwin(LoihiMapping())
+    fit, held = _inputs(rng, 96, 41), _inputs(rng, 48, 41)
+
+    def actions(s, x):
+        with torch.no_grad():
+            q, _ = SpikingQNetwork(s, dynamics=twin)(torch.from_numpy(x), surrogate=False)
+        return q.numpy().argmax(1)
+
+    own = actions(spec, held)
+    noise = rng.integers(0, 9, len(fit))
+    kw = {"iters": 40, "batch": 48, "lr": 0.02, "dynamics": twin}
+    drifted = margin_finetune(spec, fit, noise, **kw)
+    kept = margin_finetune(spec, fit, noise, validation=(held, own), check_every=10, **kw)
+    assert np.mean(actions(drifted, held) == own) < 0.9
+    assert np.mean(actions(kept, held) == own) == 1.0
