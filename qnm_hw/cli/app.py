@@ -28,7 +28,7 @@ from rich.table import Table
 
 from qnm_hw.agent.plans import PLAN_FEATURE_DIM
 from qnm_hw.cli.progress import PhasedProgress, Reporter
-from qnm_hw.core.config import ablation_overrides, load_config
+from qnm_hw.core.config import ABLATIONS, ablation_overrides, load_config
 from qnm_hw.core.errors import BackendUnavailable, ConfigError, UserError
 from qnm_hw.core.registry import availability, list_profiles
 from qnm_hw.core.secrets import redact
@@ -97,8 +97,8 @@ AblateOpt = Annotated[
     str | None,
     typer.Option(
         "--ablate",
-        help="Comma-separated hybrid modules to remove: fusion, planner (classical plans), "
-        "uniform-plans, guard, lagrangian.",
+        help=f"Comma-separated hybrid modules to remove: {', '.join(ABLATIONS)} (planner: "
+        "classical plans).",
     ),
 ]
 
@@ -755,8 +755,8 @@ def compare(
         str | None,
         typer.Option(
             "--ablate",
-            help="Comma-separated ablations; each adds the row hybrid~NAME (fusion, planner, "
-            "uniform-plans, guard, lagrangian). Rows may also be named in --algos.",
+            help="Comma-separated ablations; each adds the row hybrid~NAME "
+            f"({', '.join(ABLATIONS)}). Rows may also be named in --algos.",
         ),
     ] = None,
 ) -> None:

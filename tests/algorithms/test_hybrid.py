@@ -7,10 +7,12 @@ import csv
 import numpy as np
 import pytest
 
+from qnm_hw.agent.prior import unsafe_actions
 from qnm_hw.algorithms.hybrid import HybridCTDE, who_decided
 from qnm_hw.core.config import ablation_overrides
 from qnm_hw.core.errors import ConfigError
 from qnm_hw.runs import driver as runs
+from qnm_hw.runs.driver import make_env
 
 FAST = {
     "quantum": {"backend": "aer-statevector", "shots": 100},
@@ -114,3 +116,23 @@ def test_ablations_run(tiny_config, tmp_path, ablation):
 def test_unknown_ablation_is_a_config_error():
     with pytest.raises(ConfigError, match="choose from"):
         ablation_overrides(["quantum"])
+
+
+@pytest.mark.parametrize("shield", [True, False])
+def test_shield_vetoes_every_unsafe_action(tiny_config, tmp_path, shield):
+    """With the shield no executed action is one the observation shows unsafe, though the
+    policy proposed some (the vetoes); switched off, it never intervenes."""
+    cfg = _config(tiny_config, tmp_path, episodes=2, safety={"shield": shield})
+    run_dir = runs.train(cfg)
+    rows = _rows(run_dir / "metrics.csv")
+    trace = np.load(run_dir / "trace.npz")
+    obs, acts = trace["obs"].reshape(-1, trace["obs"].shape[-1]), trace["actions"].reshape(-1)
+    e = make_env(cfg).unwrapped.config
+    unsafe = unsafe_actions(obs, sensor_radius=e.sensor_radius, v_max=e.v_max, v_safe=e.v_safe)
+    executed_unsafe = unsafe[np.arange(len(acts)), acts]
+    vetoes = sum(float(r["shield_interventions"]) for r in rows)
+    if shield:
+        assert not executed_unsafe.any() and vetoes > 0
+        assert all(float(r["decided_shield"]) > 0 for r in rows)
+    else:
+        assert vetoes == 0 and all(float(r["decided_shield"]) == 0 for r in rows)
