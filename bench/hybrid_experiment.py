@@ -206,8 +206,34 @@ def stage_ablate(work: Path, seeds: list[int], episodes: int, names: list[str]) 
             a, b = final_eval(Path(run_dir), cfg), final_eval(Path(base_dir), cfg)
             per_seed[str(seed)] = {k: _mean(a, k) - _mean(b, k) for k in KEYS}
         diffs = {k: t_interval([v[k] for v in per_seed.values()]) for k in KEYS}
-        out[name] = {"seeds": sorted(per_seed), "per_seed": per_seed, "diff": diffs}
+        p = {k: _t_test_p([v[k] for v in per_seed.values()]) for k in ABLATION_METRICS}
+        out[name] = {"seeds": sorted(per_seed), "per_seed": per_seed, "diff": diffs, "p": p}
+    _holm_over_family(out)
     return out
+
+
+#: The metrics of the ablation table: one family of tests (ablations x these), Holm-adjusted.
+ABLATION_METRICS = ("return", "violation_rate", "coverage")
+
+
+def _t_test_p(diffs: list[float]) -> float:
+    """Two-sided paired t-test p-value over seeds (NaN for fewer than 2 or no spread)."""
+    from scipy import stats
+
+    d = np.asarray(diffs, dtype=float)
+    if len(d) < 2 or not np.isfinite(d).all() or d.std(ddof=1) == 0:
+        return float("nan")
+    return float(stats.ttest_1samp(d, 0.0).pvalue)
+
+
+def _holm_over_family(out: dict[str, Any]) -> None:
+    """Holm-adjust every (ablation, metric) p-value over the whole table, in place."""
+    from qnm_hw.evaluation.compare.statistics import holm
+
+    keys = [(n, k) for n, a in out.items() for k in ABLATION_METRICS if math.isfinite(a["p"][k])]
+    adjusted = holm([out[n]["p"][k] for n, k in keys]) if keys else []
+    for (n, k), q in zip(keys, adjusted, strict=True):
+        out[n].setdefault("p_holm", {})[k] = q
 
 
 def _finite(obj: Any) -> Any:
@@ -290,11 +316,21 @@ def markdown(res: dict[str, Any]) -> str:
         lines.append(_training_row(seed, c))
     lines += ["", "## Ablations: ablated minus full hybrid, final evaluation", ""]
     lines += [
-        "| ablation | seeds | return [95% CI] | violation rate [95% CI] | coverage [95% CI] |"
+        "Mean over seeds of the per-seed difference, its 95% t-interval over seeds (unadjusted) "
+        "and the paired t-test's p-value Holm-adjusted over the whole table (every ablation x "
+        "return, violation rate, coverage).",
+        "",
+        "| ablation | seeds | return [95% CI] (Holm p) | violation rate [95% CI] (Holm p) "
+        "| coverage [95% CI] (Holm p) |",
     ]
     lines += ["|---|---|---|---|---|"]
     for name, a in res.get("ablate", {}).items():
-        cell = {k: "{} [{}, {}]".format(*(_f(x) for x in a["diff"][k])) for k in KEYS}
+        holm_p = a.get("p_holm", {})
+        cell = {
+            k: "{} [{}, {}]".format(*(_f(x) for x in a["diff"][k]))
+            + f" ({_f(holm_p.get(k), '.2g')})"
+            for k in ABLATION_METRICS
+        }
         lines.append(
             f"| {name} | {','.join(a['seeds']) or 'none finished'} | {cell['return']} | "
             f"{cell['violation_rate']} | {cell['coverage']} |"
