@@ -191,13 +191,18 @@ def yields(obs: np.ndarray) -> np.ndarray:
     return (h & np.uint64(1)).astype(bool)
 
 
-def prior_actions(obs: np.ndarray) -> np.ndarray:
+def prior_actions(obs: np.ndarray, scores: np.ndarray | None = None) -> np.ndarray:
     """The prior's action: the best-scoring one (lowest index on ties), with the lot.
 
     A UAV at rest whose best action is a move hovers instead where :func:`yields`.
+
+    Args:
+        obs: Observations ``[n, OBS_DIM]``.
+        scores: :func:`action_scores` of ``obs`` if the caller has them already.
     """
     obs = check_obs(obs)
-    best = action_scores(obs).argmax(axis=1).astype(np.int64)
+    scores = action_scores(obs) if scores is None else scores
+    best = scores.argmax(axis=1).astype(np.int64)
     at_rest = np.all(obs[:, OBS_LAYOUT["velocity"]] == 0.0, axis=1)
     moving = np.isin(best, DIRECTION_ACTIONS)
     return np.where(at_rest & moving & yields(obs), HOVER, best).astype(np.int64)

@@ -455,11 +455,12 @@ class HybridCTDE(Algorithm, PortablePolicy):
         step = _Step(self.n)
         inp, prior = self._plan_step(obs, step)
         self._inputs = np.concatenate([obs, plan_features(self._z)], axis=1).astype(np.float32)
-        prior_a = prior_policy.prior_actions(obs)
+        prior_scores = prior_policy.action_scores(obs)
+        prior_a = prior_policy.prior_actions(obs, prior_scores)
         plan_a = plan_actions(self._z, obs)
         # Demonstration episodes: the prior acts (the network is not consulted).
         dec = None if self._demo else self._spiking_decision(self._inputs, step)
-        neuro_a, actions, ranking = self._network_step(dec, obs, plan_a, prior_a, step)
+        neuro_a, actions, ranking = self._network_step(dec, plan_a, prior_a, prior_scores, step)
         step.counters["failovers"] = float(((step.code & _FAILOVER) > 0).sum())
         for kind in ("neuro", "quantum"):  # which test fired: the network's, or the planner's
             bit = INTERVENTION_BITS[f"{kind}_failover"]
@@ -497,7 +498,12 @@ class HybridCTDE(Algorithm, PortablePolicy):
         return inp, prior
 
     def _network_step(
-        self, dec: Any, obs: np.ndarray, plan_a: np.ndarray, prior_a: np.ndarray, step: _Step
+        self,
+        dec: Any,
+        plan_a: np.ndarray,
+        prior_a: np.ndarray,
+        prior_scores: np.ndarray,
+        step: _Step,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The network's own action, the fused action, and the ranking the shield uses.
 
@@ -505,14 +511,13 @@ class HybridCTDE(Algorithm, PortablePolicy):
             ``(neuro_a [n] (-1: not consulted), actions [n], ranking [n, n_actions])``; the
             ranking is the network's smoothed counts where it decided, else the prior's scores.
         """
-        prior_rank = prior_policy.action_scores(obs)
         if dec is None:
-            return np.full(self.n, -1, dtype=np.int64), prior_a, prior_rank
+            return np.full(self.n, -1, dtype=np.int64), prior_a, prior_scores
         neuro_a, undecided, smoothed = self._smoothed_choice(dec, step)
         actions = neuro_a
         if self.config.safety.fusion:
             actions = self._fuse(neuro_a, plan_a, prior_a, undecided, step)
-        return neuro_a, actions, np.where(undecided[:, None], prior_rank, smoothed)
+        return neuro_a, actions, np.where(undecided[:, None], prior_scores, smoothed)
 
     def _shield(
         self,
