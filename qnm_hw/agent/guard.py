@@ -23,6 +23,7 @@ def guard_for(
     *,
     population: int = 1,
     value_group: bool = False,
+    velocity_threshold: float = 0.9,
 ) -> GuardSpec | None:
     """The forest guard for a network of this shape, or None.
 
@@ -33,11 +34,46 @@ def guard_for(
             the outputs are the actions (``n_in >= OBS_DIM`` and ``n_out == N_ACTIONS``).
         population: Output neurons per action (see :func:`default_guard`).
         value_group: The network has a dueling value group (never inhibited).
+        velocity_threshold: See :func:`default_guard` (:func:`safe_speed_threshold` gives the
+            forest's).
     """
     use = (n_in >= OBS_DIM and n_out == N_ACTIONS) if attach is None else attach
     if not use:
         return None
-    return default_guard(n_in, n_out, population=population, value_group=value_group)
+    return default_guard(
+        n_in,
+        n_out,
+        population=population,
+        value_group=value_group,
+        velocity_threshold=velocity_threshold,
+    )
+
+
+def safe_speed_threshold(v_max: int, v_safe: int) -> float:
+    """The guard's velocity threshold that blocks every move that would exceed ``v_safe``.
+
+    Repeating a move while moving that way at speed s >= 1 speeds up to ``min(s + 1, v_max)``;
+    it is blocked once s >= ``v_safe`` (the normalised velocity ``s / v_max`` is then at least
+    ``v_safe / v_max``; the threshold sits half a speed step below). Why not only with an
+    obstacle in sight: the forest counts a velocity violation when the UAV *ends* the step
+    faster than ``v_safe`` with an obstacle within its sensor radius ahead, and a fast move
+    brings cells beyond the current view into it. At the paper preset (3 trained seeds, 10
+    evaluation episodes each) 95% of the trained hybrid's violations were such velocity ones,
+    with the shield that blocked speeding only where an obstacle was already in sight. A guard
+    that must hold for every forest consistent with the observation (a shield under partial
+    observability, Carr et al. 2023, "Safe RL via Shielding under Partial Observability")
+    cannot let the UAV speed past ``v_safe`` at all.
+
+    Args:
+        v_max: The velocity limit, cells per step.
+        v_safe: The safe speed, ``1 <= v_safe <= v_max``.
+
+    Raises:
+        ValidationError: ``v_safe`` outside ``[1, v_max]``.
+    """
+    if not 1 <= v_safe <= v_max:
+        raise ValidationError(f"v_safe must lie in [1, v_max={v_max}], got {v_safe}")
+    return (v_safe - 0.5) / v_max
 
 
 def default_guard(
@@ -57,9 +93,11 @@ def default_guard(
     along that direction (``+v`` for x+/y+/z+, ``-v`` for x-/y-/z-); each inhibits the output of
     action ``DIRECTION_ACTIONS[k]``. A neuron fires when its input exceeds its threshold:
     ``J = gain * (u - threshold) + 1``. Proximity is ``1 - d/(r+1)``, so the default 0.6 blocks a
-    move into an adjacent cell (d = 1) for sensor radius r >= 2; the velocity threshold 0.9 blocks
-    accelerating further at 90% of v_max. With gain 1000 a neuron fires in the first step once its
-    input is 0.02 above threshold, before any hidden-layer spike can reach the output.
+    move into an adjacent cell (d = 1) for sensor radius r >= 2; the default velocity threshold
+    0.9 blocks accelerating further at 90% of v_max (the hybrid and VDN+SNN pass
+    :func:`safe_speed_threshold`: no speeding past ``v_safe``). With gain 1000 a neuron fires
+    in the first step once its input is 0.02 above threshold, before any hidden-layer spike
+    can reach the output.
 
     The inhibitory weights here are placeholders (-1); :meth:`NetworkSpec.with_guard` sizes them
     to the output weights they must overpower.

@@ -6,6 +6,7 @@ All functions take probability rows (last axis sums to 1) or integer samples and
 from __future__ import annotations
 
 import numpy as np
+from scipy import stats
 
 from qnm_hw.env.layout import OBS_LAYOUT
 
@@ -24,6 +25,26 @@ def kl_divergence(p: np.ndarray, q: np.ndarray) -> np.ndarray:
     q = np.asarray(q, dtype=np.float64)
     ratio = np.log(np.maximum(p, _EPS)) - np.log(np.maximum(q, _EPS))
     return np.sum(np.where(p > 0, p * ratio, 0.0), axis=-1)
+
+
+def uniform_fit_p(probs: np.ndarray, support: np.ndarray, shots: int) -> np.ndarray:
+    """p-value per row that ``shots`` draws with frequencies ``probs`` came from a uniform.
+
+    The G-test (log-likelihood ratio, Sokal & Rohlf; ``scipy.stats.power_divergence`` with
+    ``lambda_="log-likelihood"`` row by row): ``G = 2 * shots * KL(probs || uniform on
+    support)``, chi-squared with ``|support| - 1`` degrees of freedom. A row whose support
+    holds one value is as far from flat as a row can be (p = 0).
+
+    Args:
+        probs: Observed frequencies ``[n, k]`` (rows sum to 1 over ``support``).
+        support: bool ``[n, k]``: the values the uniform spreads over.
+        shots: Draws behind each row.
+    """
+    support = np.asarray(support, dtype=bool)
+    k = support.sum(axis=-1)
+    uniform = support / np.maximum(k, 1)[..., None]
+    g = 2.0 * shots * kl_divergence(np.where(support, probs, 0.0), uniform)
+    return np.where(k > 1, stats.chi2.sf(g, np.maximum(k - 1, 1)), 0.0)
 
 
 def js_divergence(dists: np.ndarray) -> float:

@@ -217,6 +217,8 @@ class DQNConfig:
         beta: Spike-energy penalty weight (on normalised spike counts; see module doc).
         alpha: Fast-sigmoid surrogate steepness.
         guard: Attach :func:`default_guard` (None = when the inputs begin with the observation).
+        guard_velocity: The guard's velocity threshold (normalised speed above which a repeated
+            move is blocked; :func:`~qnm_hw.agent.guard.safe_speed_threshold`).
         steps: Window steps (dt 1 ms).
         seed: Seed of weights, exploration and replay sampling.
         population: Output neurons per action (the population-coded readout).
@@ -245,6 +247,7 @@ class DQNConfig:
     beta: float = 0.05
     alpha: float = 10.0
     guard: bool | None = None
+    guard_velocity: float = 0.9
     steps: int = 20
     seed: int = 0
     population: int = 1
@@ -332,7 +335,12 @@ class SpikingDQN:
                 c.n_out,
                 seed=c.seed,
                 guard=guard_for(
-                    c.n_in, c.n_out, c.guard, population=c.population, value_group=c.dueling
+                    c.n_in,
+                    c.n_out,
+                    c.guard,
+                    population=c.population,
+                    value_group=c.dueling,
+                    velocity_threshold=c.guard_velocity,
                 ),
                 steps=c.steps,
                 population=c.population,

@@ -24,7 +24,8 @@ Each motor action gets a score a person can read off:
 The hybrid's **shield** (:func:`unsafe_actions`) takes the same hazards as hard constraints,
 with the move's speed: the moves whose violation one step ahead the observation already shows
 (an obstacle or no-fly voxel within the cells the move covers, another UAV within one more,
-repeating a move at the velocity limit, speeding past ``v_safe`` with an obstacle ahead).
+repeating a move at the velocity limit, speeding past ``v_safe``: beyond the sensor radius an
+obstacle may wait).
 
 It is the prior pi_prior of the hybrid's KL regulariser, the conservative policy the hybrid
 fails over to, one vote of the redundant fusion, and a runnable baseline (``--algo prior``).
@@ -137,9 +138,13 @@ def unsafe_actions(
     moves along k at speed s, else 1), so it is unsafe when it commands a speed beyond
     ``v_max`` (s = v_max), when the nearest obstacle or no-fly voxel (with its margin) along k
     is at most ``s'`` cells away (collision / no-fly violation), another UAV at most ``s' + 1``
-    (it may advance too), or when ``s' > v_safe`` with an obstacle in sight ahead (velocity
-    violation). Distances come from the proximities ``1 - d / (r + 1)``. Hover, land and evade
-    are never unsafe here (hover brakes to rest in the cell, so a safe action always exists).
+    (it may advance too), or when ``s' > v_safe`` (velocity violation: the forest counts one
+    when the UAV ends the step faster than ``v_safe`` with an obstacle within r ahead, and the
+    ``s'`` cells it advances bring unseen cells into that range, so the move is unsafe in some
+    forest consistent with the observation; see
+    :func:`qnm_hw.agent.guard.safe_speed_threshold` for the measured reason). Distances come
+    from the proximities ``1 - d / (r + 1)``. Hover, land and evade are never unsafe here
+    (hover brakes to rest in the cell, so a safe action always exists).
 
     Args:
         obs: Observations ``[n, OBS_DIM]``.
@@ -160,7 +165,7 @@ def unsafe_actions(
         (speed >= v_max)
         | (np.minimum(dist("obstacle_proximity"), dist("nofly_proximity")) <= advance)
         | (dist("agent_proximity") <= advance + 1)
-        | ((advance > v_safe) & (obs[:, OBS_LAYOUT["obstacle_proximity"]] > 0))
+        | (advance > v_safe)
     )
     out = np.zeros((len(obs), N_ACTIONS), dtype=bool)
     out[:, list(DIRECTION_ACTIONS)] = moves

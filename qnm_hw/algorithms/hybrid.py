@@ -9,19 +9,24 @@ One decision, for all agents at once (:meth:`HybridCTDE.act`, in named steps):
    one call on the quantum backend (``shots`` each) and samples z from the measured
    distribution, masked to feasible plans (safety layer 1, amplitude masking). A backend that
    fails or times out is retried with backoff, then the agent fails over to the prior's plan;
-   so does an agent whose plan distribution is too flat (normalised entropy above
-   ``entropy_threshold``). Ablations (``quantum.plans``): ``classical`` takes the argmax of
-   the rule-based plan prior (no circuit), ``uniform`` a uniformly random feasible plan.
+   so does an agent whose plan distribution is flat: a G-test cannot tell its ``shots`` from a
+   uniform draw over the feasible plans (p above ``flat_plan_alpha``), what a decohered
+   device outputs. Why a test and not an entropy threshold: the earlier bound (normalised
+   entropy above 0.95) fired on 6-10% of the trained hybrid's evaluation decisions at the
+   paper preset, rising over training as the planner approached its smooth prior. Ablations
+   (``quantum.plans``): ``classical`` takes the argmax of the rule-based plan prior (no
+   circuit), ``uniform`` a uniformly random feasible plan.
 2. **Act**: the spiking Q-network runs on the neuromorphic backend (one simulator holding every
    agent) with the observation and the plan's features as input current; its inhibitory
    guard (layer 2) silences the outputs of moves into nearby obstacles and no-fly zones.
    Q is the population-coded readout of the output layer (8 LIF neurons per action by
    default; :mod:`qnm_hw.hardware.neuromorphic.spec`), averaged over the last ``smoothing``
    decisions (layer 5).
-3. **Fuse** (layer 4): the plan's motor suggestion, the spiking action and the prior's
-   action vote; two that agree win, otherwise the spiking action stands. An agent whose
-   spiking network did not decide (its smoothed top-two action spike counts within
-   ``failover_margin`` spikes: a silent output layer or a tie) fails over to the prior.
+3. **Fuse** (layer 4): the spiking action stands where the network decided. Where it did not
+   (its smoothed top-two action spike counts within ``failover_margin`` spikes: a tie), the
+   plan's motor suggestion settles the tie if it is among the tied actions, else the prior's
+   vote; a silent output layer (every action tied) fails over to the prior (:meth:`_fuse`
+   has the measured reason).
 4. Exploration (training only): epsilon-greedy, linear to 0.05 over the run.
 5. **Shield** (layer 6, ``safety.shield``): an action the observation shows unsafe one step
    ahead (:func:`qnm_hw.agent.prior.unsafe_actions`: a move into an adjacent obstacle, no-fly
@@ -78,7 +83,8 @@ import torch
 
 from qnm_hw.agent import prior as prior_policy
 from qnm_hw.agent.causal import causal_graph
-from qnm_hw.agent.information import entropy, kl_divergence
+from qnm_hw.agent.guard import safe_speed_threshold
+from qnm_hw.agent.information import kl_divergence, uniform_fit_p
 from qnm_hw.agent.learner import DQNConfig, ReplayBuffer, SpikingDQN, SpikingQNetwork
 from qnm_hw.agent.planner import make_planner
 from qnm_hw.agent.plans import (
@@ -299,6 +305,7 @@ class HybridCTDE(Algorithm, PortablePolicy):
                 beta=nc.spike_energy_beta,
                 alpha=nc.surrogate_alpha,
                 guard=nc.guard,
+                guard_velocity=safe_speed_threshold(spec.v_max, spec.v_safe),
                 steps=nc.steps_per_decision,
                 seed=config.seed,
                 population=nc.population,
@@ -386,7 +393,8 @@ class HybridCTDE(Algorithm, PortablePolicy):
         step.flag("mask", (raw * ~sample.feasible).sum(axis=1) > 0, "mask_interventions")
         z = sample.z.copy()
         if cfg.safety.fusion:
-            flat = entropy(sample.probs) / np.log(N_PLANS) > cfg.safety.entropy_threshold
+            p_flat = uniform_fit_p(sample.probs, sample.feasible, cfg.quantum.shots)
+            flat = sample.fallback | (p_flat > cfg.safety.flat_plan_alpha)
             z[flat] = prior_z[flat]
             step.flag("quantum_failover", flat)
         return z
@@ -426,16 +434,41 @@ class HybridCTDE(Algorithm, PortablePolicy):
 
     def _fuse(
         self,
+        smoothed: np.ndarray,
         neuro_a: np.ndarray,
-        plan_a: np.ndarray,
-        prior_a: np.ndarray,
+        votes: tuple[np.ndarray, np.ndarray, np.ndarray],
         undecided: np.ndarray,
         step: _Step,
     ) -> np.ndarray:
-        """Layer 4: two of plan, network and prior that agree win; undecided fails over."""
-        vote = np.where(plan_a == prior_a, plan_a, neuro_a)
-        vote = np.where(undecided, prior_a, vote)
-        step.flag("fusion_override", (vote != neuro_a) & ~undecided, "fusion_overrides")
+        """Layer 4: the network decides; the plan and the prior settle only its ties.
+
+        Where the network's top actions tie (within ``failover_margin`` spikes) the tie goes to
+        the plan's suggestion if it is among them, else to the prior's action if it is, else
+        to the tied action the prior scores best; a network whose every action ties (a silent
+        output layer) fails over to the prior's action. Why not a majority that overrides a
+        decided network: with "plan and prior agree -> they win" the trained hybrid lost 18.6
+        return (95% CI [10.6, 26.5], 3 seeds at the paper preset; its ``--ablate fusion`` row)
+        to the network alone, and the network's own argmax was the final action in only 79% of
+        decisions; the paper's fusion "dynamically weights" the modules, and a network that
+        decided carries the weight.
+
+        Args:
+            smoothed: The network's smoothed action counts ``[n, n_actions]``.
+            neuro_a: Its argmax ``[n]``.
+            votes: ``(plan_a, prior_a, prior_scores)``: the plan's suggestion, the prior's
+                action ``[n]`` and the prior's action scores ``[n, n_actions]``.
+            undecided: Where the network did not decide ``[n]``.
+            step: This step's record.
+        """
+        plan_a, prior_a, prior_scores = votes
+        rows = np.arange(self.n)
+        tied = smoothed >= smoothed.max(axis=1, keepdims=True) - self.config.safety.failover_margin
+        best_tied = np.where(tied, prior_scores, -np.inf).argmax(axis=1)
+        pick = np.where(tied[rows, prior_a], prior_a, best_tied)
+        pick = np.where(tied[rows, plan_a], plan_a, pick)
+        pick = np.where(tied.all(axis=1), prior_a, pick)
+        vote = np.where(undecided, pick, neuro_a)
+        step.flag("fusion_override", vote != neuro_a, "fusion_overrides")
         step.flag("neuro_failover", undecided)
         return vote
 
@@ -516,7 +549,8 @@ class HybridCTDE(Algorithm, PortablePolicy):
         neuro_a, undecided, smoothed = self._smoothed_choice(dec, step)
         actions = neuro_a
         if self.config.safety.fusion:
-            actions = self._fuse(neuro_a, plan_a, prior_a, undecided, step)
+            votes = (plan_a, prior_a, prior_scores)
+            actions = self._fuse(smoothed, neuro_a, votes, undecided, step)
         return neuro_a, actions, np.where(undecided[:, None], prior_scores, smoothed)
 
     def _shield(

@@ -30,7 +30,7 @@ import numpy as np
 import torch
 from pydantic import Field
 
-from qnm_hw.agent.guard import guard_for
+from qnm_hw.agent.guard import guard_for, safe_speed_threshold
 from qnm_hw.agent.learner import SpikingQNetwork
 from qnm_hw.algorithms.base import ActResult
 from qnm_hw.algorithms.networks import agent_inputs
@@ -133,7 +133,12 @@ class VDNSNN(VDN):
             nc.n_hidden,
             self.spec.n_actions,
             seed=seed,
-            guard=guard_for(self.n_in, self.spec.n_actions, self.hp.guard),
+            guard=guard_for(
+                self.n_in,
+                self.spec.n_actions,
+                self.hp.guard,
+                velocity_threshold=safe_speed_threshold(self.spec.v_max, self.spec.v_safe),
+            ),
             steps=nc.steps_per_decision,
         )
         return SpikingQNetwork(spec, alpha=nc.surrogate_alpha)

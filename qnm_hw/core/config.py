@@ -231,13 +231,16 @@ class SafetyConfig(Section):
         lagrange_lr: Step size of the multiplier update.
         lagrange_max: Clamp of the multiplier.
         spiking_guard: Inhibitory spiking guard active at execution.
-        fusion: Vote between quantum plan, spiking action and prior, with failover.
+        fusion: The quantum plan and the prior settle the spiking network's ties; a silent
+            network fails over to the prior.
         shield: Replace an action the observation shows unsafe (a move into an adjacent
             obstacle, no-fly cell or UAV, or speeding up into a velocity violation) by the
             best-ranked safe one (:func:`qnm_hw.agent.prior.unsafe_actions`).
         shield_penalty: Reward taken off the vetoed action's learning transition (the
             collision penalty's weight by default: the shield predicted a violation).
-        entropy_threshold: Quantum outcome entropy (fraction of max) above which to fail over.
+        flat_plan_alpha: An agent's plan distribution counts as flat (decohered), and the agent
+            fails over to the prior's plan, when the G-test's p-value that its shots came from
+            a uniform draw over the feasible plans exceeds this.
         failover_margin: The spiking decision is irregular, and the agent fails over to the
             prior, when its smoothed top-two action spike counts differ by at most this many
             spikes (0: only a silent output layer or an exact tie, a network that did not
@@ -256,7 +259,7 @@ class SafetyConfig(Section):
     fusion: bool = True
     shield: bool = True
     shield_penalty: Annotated[float, Field(ge=0.0, le=1000.0)] = 5.0
-    entropy_threshold: Prob = 0.95
+    flat_plan_alpha: Prob = 0.01
     failover_margin: Annotated[float, Field(ge=0.0, le=1000.0)] = 0.0
     retries: Annotated[int, Field(ge=0, le=20)] = 2
     timeout_s: Annotated[float, Field(gt=0.0, le=3600.0)] = 30.0

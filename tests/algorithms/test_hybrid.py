@@ -59,7 +59,10 @@ def test_demonstrations_then_rl(tiny_config, tmp_path):
     cfg = _config(tiny_config, tmp_path, neuro={"demo_episodes": 1, "pretrain_updates": 20})
     rows = _rows(runs.train(cfg) / "metrics.csv")
     first, later = rows[0], rows[1:]
-    assert float(first["decided_prior"]) == 1.0 and float(first["decided_neuro"]) == 0.0
+    # The prior acts (through the shield, which vetoes its speeding past v_safe).
+    demo_shares = float(first["decided_prior"]) + float(first["decided_shield"])
+    assert demo_shares == 1.0 and float(first["decided_prior"]) > 0.5
+    assert float(first["decided_neuro"]) == 0.0
     assert float(first["pretrain_margin_loss"]) >= 0.0  # the warm start ran
     for row in later:  # RL: the network decides, batches carry demonstrations (margin loss)
         assert float(row["decided_neuro"]) > 0.0
