@@ -25,20 +25,19 @@ One decision, for all agents at once (:meth:`HybridCTDE.act`, in named steps):
 3. **Fuse** (layer 4): the spiking action stands where the network decided. Where it did not
    (its smoothed top-two action spike counts within ``failover_margin`` spikes: a tie), the
    plan's motor suggestion settles the tie if it is among the tied actions, else the prior's
-   vote; a silent output layer (every action tied) fails over to the prior (:meth:`_fuse`
+   vote; a silent output layer (every action tied) fails over to the prior (:func:`fuse`
    has the measured reason).
 4. Exploration (training only): epsilon-greedy, linear to 0.05 over the run.
-5. **Shield** (layer 6, ``safety.shield``): an action the observation shows unsafe one step
-   ahead (:func:`qnm_hw.agent.prior.unsafe_actions`: a move into an adjacent obstacle, no-fly
-   cell or UAV, or one that speeds up into a velocity violation) is replaced by the
-   best-ranked safe action (the network's smoothed counts; the prior's scores where the
-   network did not decide). Why: the trained hybrid of the population readout violated twice
-   as often as the prior at the paper preset (0.108 vs 0.054 per agent-step, seed 0; 62% of
-   its violations velocity ones, many predictable: speeding up with an obstacle in sight);
-   the guard cannot express "moving and an obstacle anywhere ahead" as one threshold neuron,
-   and smoothing over past decisions can outvote its veto. What the observation cannot show
-   (an obstacle beyond the sensor radius that a fast move brings into view) stays a risk the
-   Lagrangian prices.
+5. **Shield** (layer 6, ``safety.shield``): an action unsafe in some forest consistent with
+   the observation (:func:`qnm_hw.agent.prior.unsafe_actions`: a move into an adjacent
+   obstacle, no-fly cell or UAV, or one that would end the step faster than ``v_safe``) is
+   replaced by the best-ranked safe action (the network's smoothed counts; the prior's scores
+   where the network did not decide). Why: the trained hybrid of the population readout
+   violated twice as often as the prior at the paper preset (0.108 vs 0.054 per agent-step,
+   seed 0), and smoothing over past decisions can outvote the guard's veto; with a shield
+   that blocked speeding only where an obstacle was in sight, 95% of the remaining violations
+   (3 seeds) were velocity ones that a fast move brought into view
+   (:func:`qnm_hw.agent.guard.safe_speed_threshold`, which the guard now uses too).
 
 Who decided is logged per step (gauges ``decided_shield``, ``decided_explore``,
 ``decided_neuro``, ``decided_plan``, ``decided_prior``: the share of agents whose final action
@@ -136,6 +135,44 @@ def plan_actions(z: np.ndarray, obs: np.ndarray) -> np.ndarray:
         [obs[:, OBS_LAYOUT[k]] for k in ("obstacle_proximity", "nofly_proximity")]
     ).max(axis=1)
     return np.where((PLAN_CAUTION[z] == 1) & (threat >= 0.75), 8, act).astype(np.int64)
+
+
+def fuse(
+    smoothed: np.ndarray,
+    neuro_a: np.ndarray,
+    votes: tuple[np.ndarray, np.ndarray, np.ndarray],
+    undecided: np.ndarray,
+    margin: float,
+) -> np.ndarray:
+    """Layer 4: the network decides; the plan and the prior settle only its ties.
+
+    Where the network's top actions tie (within ``margin`` spikes) the tie goes to the plan's
+    suggestion if it is among them, else to the prior's action if it is, else to the tied
+    action the prior scores best; a network whose every action ties (a silent output layer)
+    fails over to the prior's action. Why not a majority that overrides a decided network:
+    with "plan and prior agree -> they win" the trained hybrid lost 18.6 return (95% CI [10.6,
+    26.5], 3 seeds at the paper preset; its ``--ablate fusion`` row) to the network alone, and
+    the network's own argmax was the final action in only 79% of decisions; the paper's fusion
+    "dynamically weights" the modules, and a network that decided carries the weight.
+
+    Args:
+        smoothed: The network's smoothed action counts ``[n, n_actions]``.
+        neuro_a: Its argmax ``[n]``.
+        votes: ``(plan_a, prior_a, prior_scores)``: the plan's suggestion and the prior's
+            action ``[n]``, and the prior's action scores ``[n, n_actions]``.
+        undecided: Where the network did not decide ``[n]`` (its top two within ``margin``).
+        margin: Spikes within which actions tie.
+
+    Returns:
+        The fused actions ``[n]``.
+    """
+    plan_a, prior_a, prior_scores = votes
+    rows = np.arange(len(neuro_a))
+    tied = smoothed >= smoothed.max(axis=1, keepdims=True) - margin
+    pick = np.where(tied[rows, prior_a], prior_a, np.where(tied, prior_scores, -np.inf).argmax(1))
+    pick = np.where(tied[rows, plan_a], plan_a, pick)
+    pick = np.where(tied.all(axis=1), prior_a, pick)
+    return np.where(undecided, pick, neuro_a).astype(np.int64)
 
 
 def who_decided(
@@ -440,34 +477,8 @@ class HybridCTDE(Algorithm, PortablePolicy):
         undecided: np.ndarray,
         step: _Step,
     ) -> np.ndarray:
-        """Layer 4: the network decides; the plan and the prior settle only its ties.
-
-        Where the network's top actions tie (within ``failover_margin`` spikes) the tie goes to
-        the plan's suggestion if it is among them, else to the prior's action if it is, else
-        to the tied action the prior scores best; a network whose every action ties (a silent
-        output layer) fails over to the prior's action. Why not a majority that overrides a
-        decided network: with "plan and prior agree -> they win" the trained hybrid lost 18.6
-        return (95% CI [10.6, 26.5], 3 seeds at the paper preset; its ``--ablate fusion`` row)
-        to the network alone, and the network's own argmax was the final action in only 79% of
-        decisions; the paper's fusion "dynamically weights" the modules, and a network that
-        decided carries the weight.
-
-        Args:
-            smoothed: The network's smoothed action counts ``[n, n_actions]``.
-            neuro_a: Its argmax ``[n]``.
-            votes: ``(plan_a, prior_a, prior_scores)``: the plan's suggestion, the prior's
-                action ``[n]`` and the prior's action scores ``[n, n_actions]``.
-            undecided: Where the network did not decide ``[n]``.
-            step: This step's record.
-        """
-        plan_a, prior_a, prior_scores = votes
-        rows = np.arange(self.n)
-        tied = smoothed >= smoothed.max(axis=1, keepdims=True) - self.config.safety.failover_margin
-        best_tied = np.where(tied, prior_scores, -np.inf).argmax(axis=1)
-        pick = np.where(tied[rows, prior_a], prior_a, best_tied)
-        pick = np.where(tied[rows, plan_a], plan_a, pick)
-        pick = np.where(tied.all(axis=1), prior_a, pick)
-        vote = np.where(undecided, pick, neuro_a)
+        """Layer 4 (:func:`fuse`), with its interventions recorded."""
+        vote = fuse(smoothed, neuro_a, votes, undecided, self.config.safety.failover_margin)
         step.flag("fusion_override", vote != neuro_a, "fusion_overrides")
         step.flag("neuro_failover", undecided)
         return vote

@@ -2,6 +2,7 @@ import math
 
 import numpy as np
 import pytest
+from scipy import stats
 
 from qnm_hw.agent import information as info
 from qnm_hw.env.layout import OBS_DIM, OBS_LAYOUT
@@ -40,3 +41,20 @@ def test_situation_symbols_read_threat_and_target():
 
 def test_entropy_reduction_rate():
     assert info.entropy_reduction_rate([2.0, 1.5, 1.0]) == pytest.approx(0.5)
+
+
+def test_uniform_fit_p_is_the_g_test():
+    """Known answers, and scipy's own G-test (power_divergence, log-likelihood) row by row."""
+    support = np.ones((3, 64), dtype=bool)
+    support[2, 16:] = False  # 16 feasible plans
+    probs = np.full((3, 64), 1 / 64)
+    probs[1] = np.eye(64)[5]  # a point mass: as far from flat as can be
+    probs[2] = np.where(support[2], np.linspace(1, 2, 64), 0.0)
+    probs[2] /= probs[2].sum()
+    p = info.uniform_fit_p(probs, support, shots=500)
+    assert p[0] == pytest.approx(1.0) and p[1] < 1e-100
+    ref = stats.power_divergence(500 * probs[2, :16], lambda_="log-likelihood").pvalue
+    assert p[2] == pytest.approx(ref, rel=1e-9)
+    one = np.zeros((1, 64), dtype=bool)
+    one[0, 3] = True  # one feasible plan: forced, never flat
+    assert info.uniform_fit_p(np.eye(64)[[3]], one, shots=500)[0] == 0.0

@@ -91,7 +91,7 @@ def test_safer_than_random_at_the_paper_preset():
 def _move_violations(seed: int, steps: int = 300) -> tuple[int, int]:
     """A lone UAV with no moving obstacles, random actions: violations after shield-safe moves.
 
-    Returns ``(safe moves taken, those that still collided, hit no-fly or overspeeded)``.
+    Returns ``(safe moves taken, those that still violated: collision, no-fly or velocity)``.
     """
     env = forest_uav_v0.parallel_env(n_agents=1, n_dynamic_obstacles=0, max_cycles=steps)
     cfg = env.unwrapped.config
@@ -109,9 +109,9 @@ def _move_violations(seed: int, steps: int = 300) -> tuple[int, int]:
         code = int(env.unwrapped.violation_codes[0])
         if not unsafe[a] and a in DIRECTION_ACTIONS:
             safe_moves += 1
-            # Collision (1), no-fly (2): predictable. Velocity (4) only from overspeed here,
-            # as the view ahead after a fast move reaches cells not yet seen.
-            bad += bool(code & 3)
+            # Collision (1) and no-fly (2) are predictable; velocity (4) cannot happen, as
+            # the shield lets no move end faster than v_safe.
+            bad += bool(code)
         if term.all() or trunc.all():
             break
     env.close()
@@ -119,21 +119,24 @@ def _move_violations(seed: int, steps: int = 300) -> tuple[int, int]:
 
 
 def test_shield_known_answers():
-    obs = np.zeros((5, OBS_DIM), dtype=np.float32)
-    k = OBS_LAYOUT["obstacle_proximity"].start
+    obs = np.zeros((6, OBS_DIM), dtype=np.float32)
+    k, v = OBS_LAYOUT["obstacle_proximity"].start, OBS_LAYOUT["velocity"].start
     obs[0, k + 0] = 0.5  # obstacle 2 cells along x+, at rest: a 1-cell move is safe
     obs[1, k + 0] = 0.5  # ... but at speed 1 along x+ a repeat advances 2 cells: collision
-    obs[1, OBS_LAYOUT["velocity"].start] = 1 / 3
-    obs[2, OBS_LAYOUT["velocity"].start + 1] = -1.0  # at v_max along y-: repeating overspeeds
+    obs[1, v] = 1 / 3
+    obs[2, v + 1] = -1.0  # at v_max along y-: repeating overspeeds
     obs[3, OBS_LAYOUT["nofly_proximity"].start + 4] = 0.75  # no-fly margin adjacent above
     obs[4, OBS_LAYOUT["agent_proximity"].start + 2] = 0.5  # a UAV 2 cells along y+
+    obs[5, v] = 1 / 3  # speed 1 along x+, nothing in sight: a repeat ends above v_safe = 1
     un = unsafe_actions(obs, sensor_radius=3, v_max=3, v_safe=1)
     x_pos, y_neg, y_pos, z_pos = (DIRECTION_ACTIONS[i] for i in (0, 3, 2, 4))
     assert not un[0, x_pos] and un[1, x_pos]
     assert un[2, y_neg] and not un[2, y_pos]
-    assert un[3, z_pos] and un[4, y_pos]
+    assert un[3, z_pos] and un[4, y_pos] and un[5, x_pos]
     assert not un[:, [0, 7, 8]].any()  # hover, land, evade are never unsafe
-    assert un.sum() == 4  # one unsafe move in each of rows 1-4
+    assert un.sum() == 5  # one unsafe move in each of rows 1-5
+    # With v_safe = v_max speeding up is no violation: row 5's repeat (to speed 2) is safe.
+    assert not unsafe_actions(obs, sensor_radius=3, v_max=3, v_safe=3)[5].any()
 
 
 def test_shield_safe_moves_never_collide_or_enter_no_fly_in_the_real_forest():

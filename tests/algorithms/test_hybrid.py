@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from qnm_hw.agent.prior import unsafe_actions
-from qnm_hw.algorithms.hybrid import HybridCTDE, who_decided
+from qnm_hw.algorithms.hybrid import HybridCTDE, fuse, who_decided
 from qnm_hw.core.config import ablation_overrides
 from qnm_hw.core.errors import ConfigError
 from qnm_hw.runs import driver as runs
@@ -53,6 +53,31 @@ def test_who_decided_follows_the_precedence_and_sums_to_one():
     got = who_decided(final, neuro, plan, prior, explored, shielded)
     assert got["decided_shield"] == 0.4 and got["decided_explore"] == 0.0
     assert got["decided_neuro"] == 0.0 and sum(got.values()) == pytest.approx(1.0)
+
+
+def test_fusion_never_overrides_a_decided_network_and_settles_its_ties():
+    """Known answers of layer 4: a decided network stands even where plan and prior agree;
+    a tie goes to the plan if tied, else the prior's action if tied, else the prior's best
+    tied action; a silent network fails over to the prior's action."""
+    smoothed = np.array(
+        [
+            [0, 5, 1, 0, 0, 0, 0, 0, 0],  # decided: action 1
+            [0, 4, 4, 0, 0, 0, 0, 0, 0],  # tie 1/2, plan suggests 2
+            [0, 4, 4, 0, 0, 0, 0, 0, 0],  # tie 1/2, plan 5 (not tied), prior 2
+            [0, 4, 4, 0, 0, 0, 0, 0, 0],  # tie 1/2, neither tied: the prior scores 1 over 2
+            [0, 0, 0, 0, 0, 0, 0, 0, 0],  # silent
+        ],
+        dtype=float,
+    )
+    neuro_a = smoothed.argmax(axis=1)
+    plan_a = np.array([3, 2, 5, 5, 5])
+    prior_a = np.array([3, 1, 2, 6, 6])
+    scores = np.zeros((5, 9))
+    scores[3, [1, 2]] = [2.0, 1.0]
+    top = np.sort(smoothed, axis=1)
+    undecided = top[:, -1] - top[:, -2] <= 0
+    got = fuse(smoothed, neuro_a, (plan_a, prior_a, scores), undecided, margin=0.0)
+    assert got.tolist() == [1, 2, 2, 1, 6]
 
 
 def test_demonstrations_then_rl(tiny_config, tmp_path):

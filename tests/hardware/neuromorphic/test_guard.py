@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from neuro_helpers import observations
 
-from qnm_hw.agent.guard import default_guard
+from qnm_hw.agent.guard import default_guard, safe_speed_threshold
 from qnm_hw.env.layout import ACTIONS, DIRECTION_ACTIONS, DIRECTIONS, OBS_LAYOUT
 from qnm_hw.hardware.neuromorphic import NetworkSpec, load_backend
 
@@ -58,3 +58,23 @@ def test_high_proximity_blocks_action(backend, source):
     assert not np.any(d.actions == XP)
     assert np.all(d.spike_counts[:, XP] == 0)
     assert np.all(d.guard_spikes > 0)
+
+
+def test_safe_speed_guard_blocks_a_repeat_at_v_safe_only():
+    """Known answers of the threshold; at v_max 3, v_safe 1 flying x+ at speed 1 (velocity 1/3)
+    blocks repeating x+, as it would end the step at speed 2; at rest x+ stays the favourite."""
+    assert safe_speed_threshold(3, 1) == pytest.approx(1 / 6)
+    assert safe_speed_threshold(2, 1) == pytest.approx(0.25)
+    assert safe_speed_threshold(3, 3) == pytest.approx(5 / 6)  # v_safe = v_max: overspeed only
+    with pytest.raises(Exception, match="v_safe"):
+        safe_speed_threshold(3, 0)
+    spec = tempting_spec().with_guard(
+        default_guard(41, velocity_threshold=safe_speed_threshold(3, 1))
+    )
+    x = observations(np.random.default_rng(3), 30)
+    x[:, OBS_LAYOUT["velocity"]] = 0.0
+    with load_backend("torch-lif").build(spec, 30) as r:
+        assert np.mean(r.decide(x).actions == XP) > 0.5
+        x[:, OBS_LAYOUT["velocity"].start] = 1 / 3
+        d = r.decide(x)
+    assert not np.any(d.actions == XP) and np.all(d.spike_counts[:, XP] == 0)
