@@ -43,6 +43,8 @@ KEYS = (
     "failover_rate",
     "neuro_failover_rate",
     "quantum_failover_rate",
+    "violations_velocity",
+    "violations_collision",
 )
 #: Failover counters (per agent-step) and the rate each becomes.
 RATES = {
@@ -297,8 +299,9 @@ def markdown(res: dict[str, Any]) -> str:
         "## Final evaluation, per seed (mean over the evaluation episodes)",
         "",
         "| seed | policy | return | coverage | violation rate | network decided | failovers "
-        "| network-undecided failovers | flat-plan failovers |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| network-undecided failovers | flat-plan failovers | velocity violations per episode "
+        "| collisions per episode |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for seed, s in res.get("evaluate", {}).items():
         for name in ("trained", "untrained", "random", "prior"):
