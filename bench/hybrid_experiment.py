@@ -359,13 +359,17 @@ def _training_row(seed: str, c: dict[str, Any]) -> str:
 
 
 def _paired_lines(evaluate: dict[str, Any]) -> list[str]:
-    """Trained minus each reference policy per seed: mean and 95% t-interval over episodes."""
+    """Trained minus each reference policy per seed: mean and 95% t-interval over episodes.
+
+    Failovers only against the untrained network (random and the prior have none): how far
+    training brought them down at evaluation, where exploration is off for both.
+    """
     lines = [
         "",
         "## Trained hybrid minus each policy, paired by evaluation episode (95% t-interval)",
         "",
-        "| seed | against | return | violation rate |",
-        "|---|---|---|---|",
+        "| seed | against | return | violation rate | failovers per decision |",
+        "|---|---|---|---|---|",
     ]
     for seed, s in evaluate.items():
         per = s.get("per_episode")
@@ -373,10 +377,13 @@ def _paired_lines(evaluate: dict[str, Any]) -> list[str]:
             continue
         for name in ("untrained", "random", "prior"):
             cells = []
-            for k in ("return", "violation_rate"):
+            for k in ("return", "violation_rate", "failover_rate"):
+                if name != "untrained" and k == "failover_rate":
+                    cells.append("")
+                    continue
                 d = np.subtract(per["trained"][k], per[name][k]).tolist()
                 cells.append("{} [{}, {}]".format(*(_f(x) for x in t_interval(d))))
-            lines.append(f"| {seed} | {name} | {cells[0]} | {cells[1]} |")
+            lines.append(f"| {seed} | {name} | " + " | ".join(cells) + " |")
     return lines
 
 
