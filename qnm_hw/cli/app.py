@@ -20,7 +20,7 @@ import traceback
 from collections.abc import Callable
 from importlib.metadata import version
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 from rich.console import Console
@@ -32,6 +32,9 @@ from qnm_hw.core.config import ABLATIONS, ablation_overrides, load_config
 from qnm_hw.core.errors import BackendUnavailable, ConfigError, UserError
 from qnm_hw.core.registry import availability, list_profiles
 from qnm_hw.core.secrets import redact
+
+if TYPE_CHECKING:  # annotation only: the hardware layer is imported when a command runs
+    from qnm_hw.hardware.neuromorphic.spec import NetworkSpec
 
 app = typer.Typer(
     name="qnm-hw",
@@ -576,11 +579,18 @@ def export(
         f"bundle: {path}\n"
         f"  network {spec.n_in}-{spec.n_hidden}-{spec.n_out}: {spec.n_in} inputs = {n_obs} "
         f"observation values + {PLAN_FEATURE_DIM} features of the chosen plan, "
-        f"{spec.n_hidden} hidden LIF neurons, {spec.n_out} actions\n"
+        f"{spec.n_hidden} hidden LIF neurons, {spec.n_out} output LIF neurons "
+        f"({_readout_groups(spec)})\n"
         f"  planner {template.num_qubits} qubits x {template.num_parameters} gate angles: "
         f"one angle per gate, set from the observation and {n_params} trainable parameters "
         "(angles = J(o) theta)"
     )
+
+
+def _readout_groups(spec: NetworkSpec) -> str:
+    """How the output neurons read out: '9 actions x 8 + a value group of 8'."""
+    groups = f"{spec.n_actions} actions x {spec.population}"
+    return groups + (f" + a value group of {spec.population}" if spec.value_group else "")
 
 
 @app.command()

@@ -3,6 +3,7 @@
 import hashlib
 import json
 import pickle
+import re
 
 import h5py
 import numpy as np
@@ -249,3 +250,5 @@ def test_cli_export_explains_its_numbers(cli, trained_run, tmp_path):
     assert f"network {OBS_DIM + 4}-" in text
     assert f"{OBS_DIM + 4} inputs = {OBS_DIM} observation values + 4 features" in text
     assert "planner 6 qubits x 34 gate angles" in text and "24 trainable parameters" in text
+    # Output neurons are counted as neurons, with the readout groups they form.
+    assert re.search(r"\d+ output LIF neurons \(9 actions x \d+( \+ a value group of \d+)?\)", text)
