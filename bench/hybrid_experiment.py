@@ -175,7 +175,7 @@ def stage_evaluate(work: Path, seeds: list[int], episodes: int) -> dict[str, Any
 
 
 def training_curves(work: Path, seeds: list[int], episodes: int) -> dict[str, Any]:
-    """Who decided and failovers per training episode, per seed."""
+    """Who decided, failovers, KL to the prior, spike entropy, violations per training episode."""
     curves = {}
     for seed in seeds:
         cfg = _config(work, "hybrid", seed, episodes, [])
@@ -186,7 +186,7 @@ def training_curves(work: Path, seeds: list[int], episodes: int) -> dict[str, An
         curves[str(seed)] = {
             k: [r.get(k, float("nan")) for r in rows]
             for k in ("decided_neuro", "decided_plan", "decided_prior", "decided_explore")
-            + ("decided_shield",)
+            + ("decided_shield", "kl", "spike_entropy", "violation_rate")
         } | {
             **{rate: [r[rate] for r in rows] for rate in RATES.values()},
             "demo_episodes": cfg.neuro.demo_episodes,
@@ -317,6 +317,7 @@ def markdown(res: dict[str, Any]) -> str:
     lines += ["|---|---|---|---|---|---|---|---|"]
     for seed, c in res.get("curves", {}).items():
         lines.append(_training_row(seed, c))
+    lines += _paper_curve_lines(res.get("curves", {}))
     lines += ["", "## Ablations: ablated minus full hybrid, final evaluation", ""]
     lines += [
         "Mean over seeds of the per-seed difference, its 95% t-interval over seeds (unadjusted) "
@@ -356,6 +357,28 @@ def _training_row(seed: str, c: dict[str, Any]) -> str:
         f"{last.get('decided_shield', 'n/a')} | {trend('neuro_failover_rate')} | "
         f"{trend('quantum_failover_rate')} |"
     )
+
+
+def _paper_curve_lines(curves: dict[str, Any]) -> list[str]:
+    """The paper's training claims (KL falls, spike entropy stays high): first vs last 5."""
+    lines = [
+        "",
+        "## Training: the paper's curves (mean of the first 5 vs the last 5 episodes)",
+        "",
+        "| seed | KL(pi_quantum \\|\\| pi_prior) | spike entropy (bits) "
+        "| training violation rate |",
+        "|---|---|---|---|",
+    ]
+    for seed, c in curves.items():
+        cells = []
+        for k in ("kl", "spike_entropy", "violation_rate"):
+            v = np.asarray(c.get(k, []), dtype=float)
+            first, last = (
+                float(np.nanmean(x)) if len(x) else float("nan") for x in (v[:5], v[-5:])
+            )
+            cells.append(f"{_f(first)} -> {_f(last)}")
+        lines.append(f"| {seed} | " + " | ".join(cells) + " |")
+    return lines
 
 
 def _paired_lines(evaluate: dict[str, Any]) -> list[str]:
