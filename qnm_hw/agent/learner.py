@@ -598,6 +598,31 @@ def margin_finetune(
     return net.to_spec() if best is None else best[1]
 
 
+def choose_refractory(
+    spec: NetworkSpec, inputs: np.ndarray, labels: np.ndarray, dynamics: Dynamics
+) -> tuple[NetworkSpec, dict[float, float]]:
+    """The spec with the refractory period, of the target's choices, that best keeps ``labels``.
+
+    A target that rounds the refractory period (Loihi: whole steps) executes a network trained
+    with Nengo's sub-step refractory period either slower or faster than it was trained
+    (:meth:`Dynamics.refractory_choices`); each choice is run through the target's twin on
+    ``inputs`` and the one whose greedy actions agree most with ``labels`` is kept (the spec's
+    own on a tie). The guard is re-sized for the chosen period (its inhibition is sized for
+    the maximum rate, which the period sets).
+
+    Returns:
+        ``(spec, {refractory period: agreement})``.
+    """
+    scores: dict[float, float] = {}
+    best = None
+    for tau_ref in dynamics.refractory_choices(spec):
+        cand = spec.replace(tau_ref=tau_ref).with_guard(spec.guard)
+        scores[tau_ref] = _agreement(SpikingQNetwork(cand, dynamics=dynamics), inputs, labels)
+        if best is None or scores[tau_ref] > best[0]:
+            best = (scores[tau_ref], cand)
+    return best[1], scores
+
+
 def _agreement(net: SpikingQNetwork, inputs: np.ndarray, labels: np.ndarray) -> float:
     """Fraction of ``inputs`` on which the network's greedy action is ``labels``."""
     with torch.no_grad():

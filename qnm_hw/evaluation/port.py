@@ -46,7 +46,7 @@ import tomli_w
 import torch
 from pydantic import Field
 
-from qnm_hw.agent.learner import SpikingQNetwork, margin_finetune
+from qnm_hw.agent.learner import SpikingQNetwork, choose_refractory, margin_finetune
 from qnm_hw.agent.planner import mask_distribution
 from qnm_hw.agent.plans import plan_features
 from qnm_hw.algorithms.base import PortablePolicy, portable
@@ -159,8 +159,8 @@ def _profile_status(name: str, kind: str) -> tuple[Any, str | None]:
 
 #: Reference episodes (seeds disjoint from the evaluation's) that a port fine-tunes on; the
 #: last VALIDATION_EPISODES of them are held out to pick the fine-tuned weights.
-CALIBRATION_EPISODES = 12
-VALIDATION_EPISODES = 3
+CALIBRATION_EPISODES = 48
+VALIDATION_EPISODES = 12
 #: Fine-tuning iterations through the target's twin (margin hinge + cross-entropy).
 FINETUNE_ITERS = 300
 
@@ -347,15 +347,17 @@ def _report_folder(bundle_path: str | Path, out: str | Path | None, q: str, n: s
 def _finetune(
     bundle: Any, ref: PortablePolicy, neuro: str, seed: int, progress: ProgressFn | None
 ) -> tuple[Any, dict[str, Any]]:
-    """Fine-tune the network through the target's twin on separate calibration episodes.
+    """Fit the network to the target's dynamics on separate calibration episodes.
 
     The reference policy is rolled out for CALIBRATION_EPISODES episodes whose environment
     seeds derive from ``seed + 7919`` — disjoint from the evaluation episodes on which agreement
     is measured (and from training's) — and its greedy decisions on those states are the labels.
-    The spike-count margins are trained on the target's own integer dynamics on the first
-    episodes; the last VALIDATION_EPISODES are held out, and the weights that agree best with
-    the reference there are kept, the untuned ones included (:func:`margin_finetune`), so the
-    fine-tune cannot make the port worse on held-out calibration decisions.
+    On the first episodes (the fit decisions): the refractory period, of those the target can
+    execute (:func:`choose_refractory`: Loihi rounds it to whole steps), that keeps most
+    decisions; then the spike-count margins, trained from there on the target's own integer
+    dynamics (:func:`margin_finetune`). The last VALIDATION_EPISODES are held out: the network
+    that agrees best with the reference there is kept, the untuned one included (it wins a
+    tie), so the fit cannot make the port worse on held-out calibration decisions.
     """
     cal_cfg = _config(bundle.config, *REFERENCE, CALIBRATION_EPISODES, seed + 7919, [])
     cal_algo, _, cal_traces = _evaluate(
@@ -367,11 +369,18 @@ def _finetune(
     fit, val = _labelled(ref, cal_traces[:n_fit]), _labelled(ref, cal_traces[n_fit:])
     if progress is not None:
         progress("fine-tune through the target's twin", 0, 1, {})
+    start, refractory = choose_refractory(bundle.spec, *fit, dynamics)
     tuned = margin_finetune(
-        bundle.spec, *fit, iters=FINETUNE_ITERS, seed=seed, dynamics=dynamics, validation=val
+        start, *fit, iters=FINETUNE_ITERS, seed=seed, dynamics=dynamics, validation=val
     )
     if progress is not None:
         progress("fine-tune through the target's twin", 1, 1, {})
+    scores = {
+        "untuned": _twin_agreement(bundle.spec, dynamics, *val),
+        "refractory_chosen": _twin_agreement(start, dynamics, *val),
+        "fine_tuned": _twin_agreement(tuned, dynamics, *val),
+    }
+    kept = tuned if scores["fine_tuned"] > scores["untuned"] else bundle.spec
     info = {
         "through": dynamics.name,
         "calibration_episodes": CALIBRATION_EPISODES,
@@ -380,12 +389,14 @@ def _finetune(
         "decisions": int(len(fit[0])),
         "validation_decisions": int(len(val[0])),
         "iterations": FINETUNE_ITERS,
-        "validation_agreement": {
-            "untuned": _twin_agreement(bundle.spec, dynamics, *val),
-            "fine_tuned": _twin_agreement(tuned, dynamics, *val),
+        "refractory": {
+            "fit_agreement": {f"{t * 1e3:g} ms": a for t, a in refractory.items()},
+            "chosen_ms": float(start.tau_ref * 1e3),
+            "kept_ms": float(kept.tau_ref * 1e3),
         },
+        "validation_agreement": scores,
     }
-    return replace(bundle, spec=tuned), info
+    return replace(bundle, spec=kept), info
 
 
 def _labelled(ref: PortablePolicy, traces: list[dict]) -> tuple[np.ndarray, np.ndarray]:
@@ -687,19 +698,23 @@ def _markdown(r: dict[str, Any]) -> str:
     ]
     if r.get("margin_finetuned"):
         f = r["finetune"]
-        va = f["validation_agreement"]
-        kept = "the fine-tuned" if va["fine_tuned"] > va["untuned"] else "the untuned"
+        va, rf = f["validation_agreement"], f["refractory"]
+        kept = "the fitted" if va["fine_tuned"] > va["untuned"] else "the untuned"
+        tried = ", ".join(f"{k} {v:.3f}" for k, v in rf["fit_agreement"].items())
         lines += [
-            f"Before the port the network was fine-tuned through the target's twin "
-            f"({f['through']}: its own integer dynamics) for wide output spike margins on "
-            f"{f['calibration_episodes'] - f['validation_episodes']} separate calibration "
-            f"episodes (environment seeds from {f['calibration_seed']}, disjoint from the "
-            "evaluation episodes above), with the reference network's own decisions as labels; "
-            f"on {f['validation_episodes']} more held-out calibration episodes the untuned "
-            f"network agreed {va['untuned']:.3f} and {kept} weights were kept "
-            f"({va['fine_tuned']:.3f}). "
-            "The agreement above is measured on the evaluation episodes, which the "
-            "fine-tuning never saw.",
+            f"Before the port the network was fitted to the target's dynamics ({f['through']}, "
+            f"through its twin) on {f['calibration_episodes'] - f['validation_episodes']} "
+            f"separate calibration episodes (environment seeds from {f['calibration_seed']}, "
+            "disjoint from the evaluation episodes above), with the reference network's own "
+            f"decisions as labels: the refractory period the chip executes (agreement on the "
+            f"{f['decisions']} fit decisions: {tried}; {rf['chosen_ms']:g} ms chosen), then "
+            f"{f['iterations']} steps widening the output spike margins. On "
+            f"{f['validation_episodes']} more held-out calibration episodes the untuned network "
+            f"agreed {va['untuned']:.3f}, at the chosen refractory period "
+            f"{va['refractory_chosen']:.3f}, after the margin steps (their best held-out step, "
+            f"or none) {va['fine_tuned']:.3f}; {kept} network was ported (refractory period "
+            f"{rf['kept_ms']:g} ms). The agreement above is measured on the evaluation "
+            "episodes, which the fit never saw.",
             "",
         ]
     p = r["plan_agreement"]

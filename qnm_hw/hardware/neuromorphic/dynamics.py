@@ -223,6 +223,14 @@ class Dynamics(abc.ABC):
         """``spec`` with the constants these dynamics imply, stating them (``spec.dynamics``)."""
         return spec.replace(dynamics=self.name)
 
+    def refractory_choices(self, spec: NetworkSpec) -> tuple[float, ...]:
+        """Refractory periods (s) a port onto these dynamics may give ``spec``, its own first.
+
+        Dynamics that execute the refractory period as the spec states it offer only that one;
+        a target that rounds it (Loihi: whole steps) offers the roundings a port chooses among.
+        """
+        return (spec.tau_ref,)
+
     @abc.abstractmethod
     def window(
         self,

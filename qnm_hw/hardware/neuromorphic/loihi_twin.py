@@ -473,6 +473,25 @@ class LoihiTwin(Dynamics):
         self.mapping = mapping
         self._cache: tuple[bytes, ChipParams] | None = None
 
+    def refractory_choices(self, spec: NetworkSpec) -> tuple[float, ...]:
+        """The spec's refractory period and the one a whole step shorter.
+
+        Nengo's LIF spikes at a sub-step time and is dead for exactly ``tau_ref`` after it, a
+        period of ``tau_ref + tau_rc log(1 + 1/(J - 1))``; the chip spikes at the end of a step
+        and holds the voltage for ``round(tau_ref / dt)`` whole steps (refractory delay one
+        more, nengo-loihi's ``configure_lif``), a period of ``ceil(period / dt)`` steps
+        (nengo-loihi's own rate model of its LIF, ``nengo_loihi.neurons.loihi_lif_rates``): up
+        to one step longer than Nengo's, so neurons near their maximum rate lose spikes. A
+        refractory period one step shorter gives ``ceil(period / dt) - 1`` steps instead, up to
+        one step shorter. Which of the two reproduces a network's decisions better depends on
+        its rates; a port chooses on calibration decisions
+        (:func:`qnm_hw.agent.learner.choose_refractory`). Measured on the demo's nengo-cpu policy
+        (48 calibration episodes, 9600 decisions): 0.929 agreement at 2 ms (delay 3), 0.936 at
+        1 ms (delay 2).
+        """
+        k = int(np.round(spec.tau_ref / spec.dt))
+        return (spec.tau_ref,) + ((float((k - 1) * spec.dt),) if k >= 1 else ())
+
     def _chip(self, p: WindowParams, spec: NetworkSpec, device: str) -> ChipParams:
         """The discretised parameters, as the chip build would compute them.
 

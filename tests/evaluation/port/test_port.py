@@ -41,6 +41,11 @@ def test_port_onto_noisy_aer_and_the_loihi_emulator(bundle_copy, tmp_path):
     assert f["through"] == "loihi" and f["calibration_seed"] != rep["seed"] and f["decisions"] > 0
     va = f["validation_agreement"]  # held-out calibration episodes pick the weights
     assert f["validation_decisions"] > 0 and va["fine_tuned"] >= va["untuned"]
+    # The chip's refractory period is chosen on the fit decisions among its whole-step roundings.
+    rf = f["refractory"]
+    assert set(rf["fit_agreement"]) == {"2 ms", "1 ms"}
+    assert rf["fit_agreement"][f"{rf['chosen_ms']:g} ms"] == max(rf["fit_agreement"].values())
+    assert rf["kept_ms"] in (rf["chosen_ms"], 2.0)
     assert rep["reference"]["neuro"].endswith("(nengo-lif)")
     assert 0.0 <= rep["action_agreement"] <= 1.0
     assert rep["plan_agreement"]["tvd_mean"] > 0

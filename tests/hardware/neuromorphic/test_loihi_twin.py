@@ -6,7 +6,7 @@ import torch
 from neuro_helpers import observations, teacher
 
 from qnm_hw.agent.guard import guard_for
-from qnm_hw.agent.learner import SpikingQNetwork, margin_finetune
+from qnm_hw.agent.learner import SpikingQNetwork, choose_refractory, margin_finetune
 from qnm_hw.core.registry import load_profile
 from qnm_hw.env.layout import OBS_LAYOUT
 from qnm_hw.hardware.neuromorphic import NetworkSpec
@@ -62,6 +62,32 @@ def test_twin_equals_emulator_on_random_networks(seed):
     d = _compare(spec, _inputs(np.random.default_rng(seed), 4 * N_AGENTS, 41))
     assert d["out_spikes"] > 50 and d["guard_spikes"] > 0  # the comparison exercises both
     assert (d["out"], d["hidden"], d["guard"]) == (0, 0, 0), d
+
+
+def test_twin_equals_emulator_with_a_refractory_period_a_step_shorter():
+    """The port's other refractory choice (1 ms: delay 2) runs on the emulator as on the twin."""
+    spec = _with_offsets(NetworkSpec.random(41, 48, 9, seed=2, guard=guard_for(41, 9)), 2)
+    assert LoihiTwin(LoihiMapping()).refractory_choices(spec) == (0.002, 0.001)
+    fast = spec.replace(tau_ref=0.001).with_guard(spec.guard)
+    d = _compare(fast, _inputs(np.random.default_rng(2), 4 * N_AGENTS, 41))
+    assert d["out_spikes"] > 50 and d["guard_spikes"] > 0
+    assert (d["out"], d["hidden"], d["guard"]) == (0, 0, 0), d
+
+
+def test_port_chooses_the_refractory_period_that_keeps_the_decisions():
+    """Decisions the chip makes at 1 ms: from a 2 ms spec the choice finds 1 ms again."""
+    spec = _with_offsets(NetworkSpec.random(41, 48, 9, seed=1, guard=guard_for(41, 9)), 1)
+    twin = LoihiTwin(LoihiMapping())
+    x = _inputs(np.random.default_rng(1), 200, 41)
+    fast = spec.replace(tau_ref=0.001).with_guard(spec.guard)
+    with torch.no_grad():
+        q, _ = SpikingQNetwork(fast, dynamics=twin)(torch.from_numpy(x), surrogate=False)
+    chosen, scores = choose_refractory(spec, x, q.numpy().argmax(1), twin)
+    assert chosen.tau_ref == 0.001 and scores[0.001] == 1.0 and scores[0.002] < 0.9
+    # Its guard is re-sized for the faster maximum rate, as the learner sizes it.
+    np.testing.assert_array_equal(chosen.guard.w_out, fast.guard.w_out)
+    # Dynamics that execute the refractory period as stated offer no other choice.
+    assert SpikingQNetwork(spec).dynamics.refractory_choices(spec) == (spec.tau_ref,)
 
 
 def test_twin_equals_emulator_without_guard_and_with_options():
