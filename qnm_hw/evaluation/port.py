@@ -358,6 +358,14 @@ def _finetune(
     dynamics (:func:`margin_finetune`). The last VALIDATION_EPISODES are held out: the network
     that agrees best with the reference there is kept, the untuned one included (it wins a
     tie), so the fit cannot make the port worse on held-out calibration decisions.
+
+    nengo-loihi's own users close the same gap by training with the chip's neuron model
+    (``nengo_loihi.neurons.LoihiLIF`` in NengoDL, whose rate rounds the period up to whole
+    steps; nengo-loihi issue #248 on its NengoDL builders); the twin is that model, integer for
+    integer. Measured on the demo's nengo-cpu policy (``bench/port_diagnosis.py``): the
+    refractory choice raises held-out agreement 0.892 -> 0.912; none of seven weight fine-tune
+    objectives (margin hinge, soft-target and MSE distillation of the spike counts, a tie-aware
+    ranking hinge, L2-SP) beat its start on held-out decisions.
     """
     cal_cfg = _config(bundle.config, *REFERENCE, CALIBRATION_EPISODES, seed + 7919, [])
     cal_algo, _, cal_traces = _evaluate(
