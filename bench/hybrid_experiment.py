@@ -190,8 +190,21 @@ def training_curves(work: Path, seeds: list[int], episodes: int) -> dict[str, An
         } | {
             **{rate: [r[rate] for r in rows] for rate in RATES.values()},
             "demo_episodes": cfg.neuro.demo_episodes,
+            "evaluations": _eval_points(Path(cfg.out), cfg),
         }
     return curves
+
+
+def _eval_points(run_dir: Path, config: Any) -> dict[str, list[float]]:
+    """Means per in-training evaluation point (exploration off): failovers, who decided."""
+    path = run_dir / "eval.csv"
+    if not path.is_file():
+        return {}
+    rows = _with_rates(_read(path), config)
+    points = sorted({r["after_episode"] for r in rows})
+    keys = ("decided_neuro", *RATES.values(), "violation_rate", "return")
+    at = {p: [r for r in rows if r["after_episode"] == p] for p in points}
+    return {"after_episode": points} | {k: [_mean(at[p], k) for p in points] for k in keys}
 
 
 def stage_ablate(work: Path, seeds: list[int], episodes: int, names: list[str]) -> dict[str, Any]:
@@ -318,6 +331,7 @@ def markdown(res: dict[str, Any]) -> str:
     for seed, c in res.get("curves", {}).items():
         lines.append(_training_row(seed, c))
     lines += _paper_curve_lines(res.get("curves", {}))
+    lines += _eval_point_lines(res.get("curves", {}))
     lines += ["", "## Ablations: ablated minus full hybrid, final evaluation", ""]
     lines += [
         "Mean over seeds of the per-seed difference, its 95% t-interval over seeds (unadjusted) "
@@ -378,6 +392,25 @@ def _paper_curve_lines(curves: dict[str, Any]) -> list[str]:
             )
             cells.append(f"{_f(first)} -> {_f(last)}")
         lines.append(f"| {seed} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def _eval_point_lines(curves: dict[str, Any]) -> list[str]:
+    """Failovers and who decided at each in-training evaluation point (exploration off)."""
+    lines = [
+        "",
+        "## Evaluation points during training (exploration off, the same evaluation episodes)",
+        "",
+        "| seed | after episode | network decided | failovers | network-undecided failovers "
+        "| flat-plan failovers | violation rate | return |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    keys = ("decided_neuro", *RATES.values(), "violation_rate", "return")
+    for seed, c in curves.items():
+        ev = c.get("evaluations", {})
+        for i, after in enumerate(ev.get("after_episode", [])):
+            cells = " | ".join(_f(ev[k][i]) for k in keys)
+            lines.append(f"| {seed} | {int(after)} | {cells} |")
     return lines
 
 
