@@ -373,16 +373,22 @@ def _training_row(seed: str, c: dict[str, Any]) -> str:
     )
 
 
+def _table_head(title: str, columns: list[str]) -> list[str]:
+    """A markdown section title and table header."""
+    return ["", f"## {title}", "", "| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
+
+
 def _paper_curve_lines(curves: dict[str, Any]) -> list[str]:
     """The paper's training claims (KL falls, spike entropy stays high): first vs last 5."""
-    lines = [
-        "",
-        "## Training: the paper's curves (mean of the first 5 vs the last 5 episodes)",
-        "",
-        "| seed | KL(pi_quantum \\|\\| pi_prior) | spike entropy (bits) "
-        "| training violation rate |",
-        "|---|---|---|---|",
-    ]
+    lines = _table_head(
+        "Training: the paper's curves (mean of the first 5 vs the last 5 episodes)",
+        [
+            "seed",
+            "KL(pi_quantum \\|\\| pi_prior)",
+            "spike entropy (bits)",
+            "training violation rate",
+        ],
+    )
     for seed, c in curves.items():
         cells = []
         for k in ("kl", "spike_entropy", "violation_rate"):
@@ -397,14 +403,11 @@ def _paper_curve_lines(curves: dict[str, Any]) -> list[str]:
 
 def _eval_point_lines(curves: dict[str, Any]) -> list[str]:
     """Failovers and who decided at each in-training evaluation point (exploration off)."""
-    lines = [
-        "",
-        "## Evaluation points during training (exploration off, the same evaluation episodes)",
-        "",
-        "| seed | after episode | network decided | failovers | network-undecided failovers "
-        "| flat-plan failovers | violation rate | return |",
-        "|---|---|---|---|---|---|---|---|",
-    ]
+    lines = _table_head(
+        "Evaluation points during training (exploration off, the same evaluation episodes)",
+        ["seed", "after episode", "network decided", "failovers", "network-undecided failovers"]
+        + ["flat-plan failovers", "violation rate", "return"],
+    )
     keys = ("decided_neuro", *RATES.values(), "violation_rate", "return")
     for seed, c in curves.items():
         ev = c.get("evaluations", {})
@@ -420,13 +423,10 @@ def _paired_lines(evaluate: dict[str, Any]) -> list[str]:
     Failovers only against the untrained network (random and the prior have none): how far
     training brought them down at evaluation, where exploration is off for both.
     """
-    lines = [
-        "",
-        "## Trained hybrid minus each policy, paired by evaluation episode (95% t-interval)",
-        "",
-        "| seed | against | return | violation rate | failovers per decision |",
-        "|---|---|---|---|---|",
-    ]
+    lines = _table_head(
+        "Trained hybrid minus each policy, paired by evaluation episode (95% t-interval)",
+        ["seed", "against", "return", "violation rate", "failovers per decision"],
+    )
     for seed, s in evaluate.items():
         per = s.get("per_episode")
         if not per:
