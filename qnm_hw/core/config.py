@@ -361,6 +361,15 @@ def read_config_file(path: str | os.PathLike[str]) -> dict[str, Any]:
     return _parse_toml(text, str(path))
 
 
+#: Keys a config of an earlier version may hold, and what replaced them.
+REMOVED_KEYS: dict[tuple[str, str], str] = {
+    ("safety", "entropy_threshold"): (
+        "the flat-plan failover is a G-test against a uniform draw over the feasible plans, "
+        "its level safety.flat_plan_alpha (default 0.01)"
+    ),
+}
+
+
 def load_config(
     preset: str | None = None,
     config_file: str | os.PathLike[str] | None = None,
@@ -393,6 +402,9 @@ def load_config(
             f"{where}: [baselines.NAME] tables are now [algorithms.NAME], one per algorithm under "
             "its registered name (e.g. [algorithms.vdn-snn]); rename them"
         )
+    for (table, key), why in REMOVED_KEYS.items():
+        if isinstance(data.get(table), dict) and key in data[table]:
+            raise ConfigError(f"{where}: {table}.{key} was removed: {why}; delete the key")
     return validate_model(RunConfig, data, where)
 
 

@@ -75,6 +75,7 @@ def test_round_trip_through_toml(tmp_path):
         ("[[[\n", "malformed TOML"),
         ('preset = "huge"\n', "unknown preset"),
         ("[baselines.vdn]\nlr = 0.1\n", "are now [algorithms.NAME]"),
+        ("[safety]\nentropy_threshold = 0.9\n", "entropy_threshold was removed: the flat-plan"),
     ],
 )
 def test_bad_config_is_one_clear_error(tmp_path, text, needle):
