@@ -33,6 +33,7 @@ import numpy as np
 from bench.common import RESULTS, machine
 from qnm_hw.core.atomic import write_bytes_atomic, write_json_atomic
 from qnm_hw.core.config import ABLATIONS, ablation_overrides, load_config
+from qnm_hw.runs.driver import with_settings
 
 OUT = RESULTS / "hybrid"
 KEYS = (
@@ -58,9 +59,11 @@ PRESET = {"name": "paper"}  # --preset (demo for a smoke run of this script)
 
 
 def _config(work: Path, row: str, seed: int, episodes: int, ablations: list[str]) -> Any:
+    """A run's config as training saves it (the algorithm's resolved settings included), so
+    that a rerun of a stage reuses or resumes a run it finds instead of refusing it."""
     data = ablation_overrides(ablations)
     data.update(seed=seed, out=str(work / row / f"seed-{seed}"), train={"episodes": episodes})
-    return load_config(PRESET["name"], overrides=data)
+    return with_settings(load_config(PRESET["name"], overrides=data))
 
 
 def _train(work: Path, row: str, seed: int, episodes: int, ablations: list[str]) -> Path:
@@ -358,12 +361,12 @@ def markdown(res: dict[str, Any]) -> str:
 
 def _training_row(seed: str, c: dict[str, Any]) -> str:
     """Who decided in the last 10 training episodes; failovers against the first 5 RL ones."""
-    last = {k: _f(float(np.nanmean(v[-10:]))) for k, v in c.items() if isinstance(v, list)}
+    last = {k: _f(_nanmean(v[-10:])) for k, v in c.items() if isinstance(v, list)}
     demo = int(c.get("demo_episodes", 0))
 
     def trend(key: str) -> str:
         rl = c[key][demo:]
-        return f"{last[key]} (first 5 RL episodes: {_f(float(np.nanmean(rl[:5])))})"
+        return f"{last[key]} (first 5 RL episodes: {_f(_nanmean(rl[:5]))})"
 
     return (
         f"| {seed} | {last['decided_neuro']} | {last['decided_plan']} | "
@@ -371,6 +374,13 @@ def _training_row(seed: str, c: dict[str, Any]) -> str:
         f"{last.get('decided_shield', 'n/a')} | {trend('neuro_failover_rate')} | "
         f"{trend('quantum_failover_rate')} |"
     )
+
+
+def _nanmean(values: Any) -> float:
+    """Mean of the finite values (NaN when there are none: a demonstration-only stretch)."""
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v)]
+    return float(v.mean()) if len(v) else float("nan")
 
 
 def _table_head(title: str, columns: list[str]) -> list[str]:
@@ -393,9 +403,7 @@ def _paper_curve_lines(curves: dict[str, Any]) -> list[str]:
         cells = []
         for k in ("kl", "spike_entropy", "violation_rate"):
             v = np.asarray(c.get(k, []), dtype=float)
-            first, last = (
-                float(np.nanmean(x)) if len(x) else float("nan") for x in (v[:5], v[-5:])
-            )
+            first, last = _nanmean(v[:5]), _nanmean(v[-5:])
             cells.append(f"{_f(first)} -> {_f(last)}")
         lines.append(f"| {seed} | " + " | ".join(cells) + " |")
     return lines
