@@ -151,9 +151,10 @@ def fuse(
     action the prior scores best; a network whose every action ties (a silent output layer)
     fails over to the prior's action. Why not a majority that overrides a decided network:
     with "plan and prior agree -> they win" the trained hybrid lost 18.6 return (95% CI [10.6,
-    26.5], 3 seeds at the paper preset; its ``--ablate fusion`` row) to the network alone, and
-    the network's own argmax was the final action in only 79% of decisions; the paper's fusion
-    "dynamically weights" the modules, and a network that decided carries the weight.
+    26.5], 3 seeds at the paper preset; that design's ``--ablate fusion`` row) to the network
+    alone, and the network's own argmax was the final action in only 79% of decisions; the
+    paper's fusion "dynamically weights" the modules, and a network that decided carries the
+    weight.
 
     Args:
         smoothed: The network's smoothed action counts ``[n, n_actions]``.
