@@ -579,7 +579,7 @@ def margin_finetune(
         if labels.shape != (len(x_all),) or labels.min() < 0 or labels.max() >= n_act:
             raise ValidationError(f"labels must be [{len(x_all)}] actions in 0..{n_act - 1}")
     opt = torch.optim.Adam([net.w_h, net.b_h, net.w_o, net.b_o], lr=lr)
-    best = None if validation is None else (_agreement(net, *validation), net.to_spec())
+    best = None if validation is None else (greedy_agreement(net, *validation), net.to_spec())
     for it in range(1, iters + 1):
         idx = torch.from_numpy(rng.integers(0, len(x_all), min(batch, len(x_all))))
         _, r = net(x_all[idx])
@@ -592,7 +592,7 @@ def margin_finetune(
         (hinge + 0.1 * ce).backward()
         opt.step()
         if best is not None and it % check_every == 0:
-            score = _agreement(net, *validation)
+            score = greedy_agreement(net, *validation)
             if score > best[0]:
                 best = (score, net.to_spec())
     return net.to_spec() if best is None else best[1]
@@ -617,14 +617,14 @@ def choose_refractory(
     best = None
     for tau_ref in dynamics.refractory_choices(spec):
         cand = spec.replace(tau_ref=tau_ref).with_guard(spec.guard)
-        scores[tau_ref] = _agreement(SpikingQNetwork(cand, dynamics=dynamics), inputs, labels)
+        scores[tau_ref] = greedy_agreement(SpikingQNetwork(cand, dynamics=dynamics), inputs, labels)
         if best is None or scores[tau_ref] > best[0]:
             best = (scores[tau_ref], cand)
     return best[1], scores
 
 
-def _agreement(net: SpikingQNetwork, inputs: np.ndarray, labels: np.ndarray) -> float:
-    """Fraction of ``inputs`` on which the network's greedy action is ``labels``."""
+def greedy_agreement(net: SpikingQNetwork, inputs: np.ndarray, labels: np.ndarray) -> float:
+    """Fraction of ``inputs`` on which the network's greedy action is ``labels`` (no gradient)."""
     with torch.no_grad():
         q, _ = net(torch.from_numpy(net.spec.check_inputs(inputs)), surrogate=False)
     return float(np.mean(q.argmax(dim=1).numpy() == np.asarray(labels)))

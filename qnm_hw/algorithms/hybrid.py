@@ -139,9 +139,7 @@ def plan_actions(z: np.ndarray, obs: np.ndarray) -> np.ndarray:
 
 def fuse(
     smoothed: np.ndarray,
-    neuro_a: np.ndarray,
     votes: tuple[np.ndarray, np.ndarray, np.ndarray],
-    undecided: np.ndarray,
     margin: float,
 ) -> np.ndarray:
     """Layer 4: the network decides; the plan and the prior settle only its ties.
@@ -157,23 +155,23 @@ def fuse(
     weight.
 
     Args:
-        smoothed: The network's smoothed action counts ``[n, n_actions]``.
-        neuro_a: Its argmax ``[n]``.
+        smoothed: The network's smoothed action counts ``[n, n_actions]``; its action is the
+            argmax (lowest index on ties), and it did not decide where its top two are within
+            ``margin``.
         votes: ``(plan_a, prior_a, prior_scores)``: the plan's suggestion and the prior's
             action ``[n]``, and the prior's action scores ``[n, n_actions]``.
-        undecided: Where the network did not decide ``[n]`` (its top two within ``margin``).
         margin: Spikes within which actions tie.
 
     Returns:
         The fused actions ``[n]``.
     """
     plan_a, prior_a, prior_scores = votes
-    rows = np.arange(len(neuro_a))
+    rows = np.arange(len(smoothed))
     tied = smoothed >= smoothed.max(axis=1, keepdims=True) - margin
     pick = np.where(tied[rows, prior_a], prior_a, np.where(tied, prior_scores, -np.inf).argmax(1))
     pick = np.where(tied[rows, plan_a], plan_a, pick)
     pick = np.where(tied.all(axis=1), prior_a, pick)
-    return np.where(undecided, pick, neuro_a).astype(np.int64)
+    return np.where(tied.sum(axis=1) > 1, pick, smoothed.argmax(axis=1)).astype(np.int64)
 
 
 def who_decided(
@@ -479,7 +477,7 @@ class HybridCTDE(Algorithm, PortablePolicy):
         step: _Step,
     ) -> np.ndarray:
         """Layer 4 (:func:`fuse`), with its interventions recorded."""
-        vote = fuse(smoothed, neuro_a, votes, undecided, self.config.safety.failover_margin)
+        vote = fuse(smoothed, votes, self.config.safety.failover_margin)
         step.flag("fusion_override", vote != neuro_a, "fusion_overrides")
         step.flag("neuro_failover", undecided)
         return vote

@@ -43,10 +43,14 @@ from typing import Annotated, Any, Literal
 import numpy as np
 import pydantic
 import tomli_w
-import torch
 from pydantic import Field
 
-from qnm_hw.agent.learner import SpikingQNetwork, choose_refractory, margin_finetune
+from qnm_hw.agent.learner import (
+    SpikingQNetwork,
+    choose_refractory,
+    greedy_agreement,
+    margin_finetune,
+)
 from qnm_hw.agent.planner import mask_distribution
 from qnm_hw.agent.plans import plan_features
 from qnm_hw.algorithms.base import PortablePolicy, portable
@@ -417,9 +421,7 @@ def _labelled(ref: PortablePolicy, traces: list[dict]) -> tuple[np.ndarray, np.n
 
 def _twin_agreement(spec: Any, dynamics: Any, x: np.ndarray, labels: np.ndarray) -> float:
     """Agreement of ``spec`` run on the target's twin with ``labels`` (held-out calibration)."""
-    with torch.no_grad():
-        q, _ = SpikingQNetwork(spec, dynamics=dynamics)(torch.from_numpy(x), surrogate=False)
-    return float(np.mean(q.numpy().argmax(axis=1) == labels))
+    return greedy_agreement(SpikingQNetwork(spec, dynamics=dynamics), x, labels)
 
 
 def _both_performances(

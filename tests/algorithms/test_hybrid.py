@@ -69,14 +69,11 @@ def test_fusion_never_overrides_a_decided_network_and_settles_its_ties():
         ],
         dtype=float,
     )
-    neuro_a = smoothed.argmax(axis=1)
     plan_a = np.array([3, 2, 5, 5, 5])
     prior_a = np.array([3, 1, 2, 6, 6])
     scores = np.zeros((5, 9))
     scores[3, [1, 2]] = [2.0, 1.0]
-    top = np.sort(smoothed, axis=1)
-    undecided = top[:, -1] - top[:, -2] <= 0
-    got = fuse(smoothed, neuro_a, (plan_a, prior_a, scores), undecided, margin=0.0)
+    got = fuse(smoothed, (plan_a, prior_a, scores), margin=0.0)
     assert got.tolist() == [1, 2, 2, 1, 6]
 
 
