@@ -311,26 +311,24 @@ def markdown(res: dict[str, Any]) -> str:
         "for every policy of a seed. Command: `python -m bench.hybrid_experiment "
         f"--preset {res['preset']} --stage all --seeds {','.join(map(str, res['seeds']))} "
         f"--episodes {res['episodes']}`.",
-        "",
-        "## Final evaluation, per seed (mean over the evaluation episodes)",
-        "",
-        "| seed | policy | return | coverage | violation rate | network decided | failovers "
-        "| network-undecided failovers | flat-plan failovers | velocity violations per episode "
-        "| collisions per episode |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
+    lines += _table_head(
+        "Final evaluation, per seed (mean over the evaluation episodes)",
+        ["seed", "policy", "return", "coverage", "violation rate", "network decided"]
+        + ["failovers", "network-undecided failovers", "flat-plan failovers"]
+        + ["velocity violations per episode", "collisions per episode"],
+    )
     for seed, s in res.get("evaluate", {}).items():
         for name in ("trained", "untrained", "random", "prior"):
             v = s[name]
             cells = [_f(v.get(k), ".4g") for k in KEYS]
             lines.append(f"| {seed} | {name} | " + " | ".join(cells) + " |")
     lines += _paired_lines(res.get("evaluate", {}))
-    lines += ["", "## Training: who decided (last 10 episodes, per seed)", ""]
-    lines += [
-        "| seed | network | plan | prior | exploration | shield "
-        "| network-undecided failovers per decision | flat-plan failovers per decision |"
-    ]
-    lines += ["|---|---|---|---|---|---|---|---|"]
+    lines += _table_head(
+        "Training: who decided (last 10 episodes, per seed)",
+        ["seed", "network", "plan", "prior", "exploration", "shield"]
+        + ["network-undecided failovers per decision", "flat-plan failovers per decision"],
+    )
     for seed, c in res.get("curves", {}).items():
         lines.append(_training_row(seed, c))
     lines += _paper_curve_lines(res.get("curves", {}))
