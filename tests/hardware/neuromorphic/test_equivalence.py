@@ -76,3 +76,21 @@ def test_update_weights_in_place(nengo_runner_factory):
     np.testing.assert_array_equal(after_n, after_t)
     # Decisions are independent: the same input gives the same answer again.
     np.testing.assert_array_equal(ng.decide(x).spike_counts, after_n)
+
+
+def test_stacked_weights_rewrite_in_place_through_zeros(nengo_runner_factory):
+    """The stacked network's block-diagonal weights keep every entry, so zeros can come back."""
+    spec = NetworkSpec.random(41, 64, 9, seed=6, guard=guard_for(41, 9))
+    x = observations(np.random.default_rng(6), 10)
+    ng = nengo_runner_factory(spec, 10)
+    tl = load_backend("torch-lif").build(spec, 10)
+    w = spec.w_hidden.copy()
+    w[:, ::2] = 0.0
+    for new in (spec.replace(w_hidden=w), spec.replace(w_hidden=spec.w_hidden * 1.5)):
+        new = new.with_guard(spec.guard)
+        ng.update_weights(new)
+        tl.update_weights(new)
+        dn, dt = ng.decide(x, raster=True), tl.decide(x, raster=True)
+        np.testing.assert_array_equal(dn.spike_counts, dt.spike_counts)
+        np.testing.assert_array_equal(dn.hidden_raster, dt.hidden_raster)
+    assert dn.spike_counts.sum() > 50
