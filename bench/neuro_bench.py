@@ -1,6 +1,8 @@
 """One decision (20 ms at dt 1 ms) for 10 agents on every neuromorphic path, in one run.
 
-Cases: Nengo one network (ours) vs 10 separate Nengo simulators (naive); the Loihi emulator with
+Cases: Nengo one network (ours) vs 10 separate Nengo simulators (naive); that network with its
+agents stacked, one ensemble per population (ours, nengo-cpu's layout) vs one ensemble per agent
+and population (the earlier layout), with the same spike counts checked; the Loihi emulator with
 inputs as compartment biases (ours) vs nengo-loihi's standard Node input (naive); torch-lif
 batched vs the batched numpy LIF (the practical limit); the Loihi emulator's bit-exact torch twin
 (``loihi-twin``) vs torch-lif (goal: within 2x) and vs the emulator it reproduces. Also:
@@ -22,6 +24,7 @@ from qnm_hw.agent.guard import guard_for
 from qnm_hw.core.registry import load_profile
 from qnm_hw.hardware.neuromorphic import NetworkSpec, load_backend
 from qnm_hw.hardware.neuromorphic.loihi import LoihiBackend, LoihiOptions
+from qnm_hw.hardware.neuromorphic.nengo_cpu import NengoRunner
 from qnm_hw.hardware.neuromorphic.numpy_lif import numpy_window
 
 N_AGENTS = 10
@@ -42,6 +45,7 @@ def main() -> None:
     x[:, 9:27] = rng.uniform(0, 0.55, (N_AGENTS, 18))
 
     nengo_one, b_nengo = _timed_build(lambda: load_backend("nengo-cpu").build(spec, N_AGENTS))
+    nengo_per_agent = NengoRunner(spec, N_AGENTS, "nengo-cpu", 0, stacked=False)
     nengo_sep, b_sep = _timed_build(
         lambda: [load_backend("nengo-cpu").build(spec, 1) for _ in range(N_AGENTS)]
     )
@@ -55,6 +59,7 @@ def main() -> None:
 
     t = {
         "nengo_one": median_time(lambda: nengo_one.decide(x), repeats=15, warmup=2),
+        "nengo_per_agent": median_time(lambda: nengo_per_agent.decide(x), repeats=15, warmup=2),
         "nengo_separate": median_time(
             lambda: [r.decide(x[i : i + 1]) for i, r in enumerate(nengo_sep)], repeats=15, warmup=2
         ),
@@ -65,6 +70,9 @@ def main() -> None:
         "twin": median_time(lambda: twin.decide(x), repeats=31, warmup=3),
     }
     same = np.array_equal(twin.decide(x).spike_counts, emu.decide(x).spike_counts)
+    same_nengo = np.array_equal(
+        nengo_one.decide(x).spike_counts, nengo_per_agent.decide(x).spike_counts
+    )
     new = spec.replace(w_out=spec.w_out * 1.01).with_guard(spec.guard)
     sync = {
         "nengo_in_place": median_time(lambda: nengo_one.update_weights(new), repeats=9),
@@ -81,6 +89,14 @@ def main() -> None:
             "ours": ms(t["nengo_one"]),
             "peer": ms(t["nengo_separate"]),
             "ratio": t["nengo_separate"] / t["nengo_one"],
+            "unit": "ms",
+        },
+        {
+            "case": f"nengo: stacked vs per-agent populations (same spike counts: {same_nengo})",
+            "ours": ms(t["nengo_one"]),
+            "peer": ms(t["nengo_per_agent"]),
+            "peer_name": "one ensemble per agent and population",
+            "ratio": t["nengo_per_agent"] / t["nengo_one"],
             "unit": "ms",
         },
         {

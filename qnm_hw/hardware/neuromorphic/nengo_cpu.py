@@ -65,17 +65,20 @@ class NengoRunner(Runner):
     and ensemble bias signals in place: no rebuild.
     """
 
-    def __init__(self, spec: NetworkSpec, n_agents: int, backend: str, seed: int):
+    def __init__(
+        self, spec: NetworkSpec, n_agents: int, backend: str, seed: int, *, stacked: bool = True
+    ):
+        """Build the network (``stacked``: one ensemble per population; else one per agent)."""
         super().__init__(spec, n_agents, backend)
         self._x = np.zeros(n_agents * spec.n_in)
         with nengo.Network(seed=seed) as net:
             inp = nengo.Node(lambda t: self._x, size_out=self._x.size, label="inputs")
             one = nengo.Node(1.0, label="one") if has_constants(spec) else None
-            (self._group,) = build_agents(spec, n_agents, inp, one, stacked=True)
-            g = self._group
-            self._p_out = nengo.Probe(g.output.neurons)
-            self._p_hid = nengo.Probe(g.hidden.neurons)
-            self._p_grd = nengo.Probe(g.guard.neurons) if g.guard is not None else None
+            self._groups = build_agents(spec, n_agents, inp, one, stacked=stacked)
+            probe = lambda e: None if e is None else nengo.Probe(e.neurons)  # noqa: E731
+            self._probes = [
+                (probe(g.output), probe(g.hidden), probe(g.guard)) for g in self._groups
+            ]
         self._net = net
         self.sim = quiet_build(
             lambda: nengo.Simulator(net, dt=spec.dt, progress_bar=False, optimize=True)
@@ -92,31 +95,39 @@ class NengoRunner(Runner):
         """Write weights and biases into the built simulator's signals (no rebuild)."""
         super().update_weights(spec)
         tr = transforms(self.spec)
-        sig, model, g = self.sim.signals, self.sim.model, self._group
-        for name, conn in g.conns.items():
-            held = sig[model.sig[conn]["weights"]]
-            if scipy.sparse.issparse(held):  # block-diagonal: its data is the blocks in order
-                _writable(held.data)[...] = block_data(tr[name], g.copies)
-            else:  # the constants' column, one per agent
-                _writable(held)[...] = np.tile(tr[name], (g.copies, 1)).reshape(held.shape)
-        pops = ((g.hidden, "bias_hidden"), (g.output, "bias_out"), (g.guard, "bias_guard"))
-        for ens, key in pops:
-            if ens is not None:
-                _writable(sig[model.sig[ens.neurons]["bias"]])[...] = np.tile(tr[key], g.copies)
+        sig, model = self.sim.signals, self.sim.model
+        for g in self._groups:
+            for name, conn in g.conns.items():
+                held = sig[model.sig[conn]["weights"]]
+                if scipy.sparse.issparse(held):  # block-diagonal: its data is the blocks in order
+                    _writable(held.data)[...] = block_data(tr[name], g.copies)
+                else:  # a dense block, or the constants' column once per agent
+                    w = tr[name] if g.copies == 1 else np.tile(tr[name], (g.copies, 1))
+                    _writable(held)[...] = w.reshape(held.shape)
+            pops = ((g.hidden, "bias_hidden"), (g.output, "bias_out"), (g.guard, "bias_guard"))
+            for ens, key in pops:
+                if ens is not None:
+                    bias = np.tile(tr[key], g.copies)
+                    _writable(sig[model.sig[ens.neurons]["bias"]])[...] = bias
 
     def _run(self, x: np.ndarray, raster: bool):
         self._reset()
         self._x[:] = x.reshape(-1)
         self.sim.run_steps(self.spec.steps)
         d, n = self.sim.data, self.n_agents
-        counts = (d[self._p_out] > 0).sum(0).reshape(n, -1)
-        hid = (d[self._p_hid] > 0).reshape(self.spec.steps, n, -1).transpose(1, 0, 2)
-        guard = (
-            (d[self._p_grd] > 0).reshape(self.spec.steps, n, -1).sum((0, 2))
-            if self._p_grd is not None
-            else np.zeros(n)
-        )
+
+        def spikes(k: int) -> np.ndarray:  # [agents, steps, neurons] of population k
+            pairs = zip(self._groups, self._probes, strict=True)
+            return np.concatenate([self._spikes(d[p[k]], g.copies) for g, p in pairs])
+
+        counts = spikes(0).sum(1)
+        hid = spikes(1)
+        guard = spikes(2).sum((1, 2)) if self.spec.guard is not None else np.zeros(n)
         return counts, hid.sum((1, 2)), guard, hid.astype(np.uint8) if raster else None
+
+    def _spikes(self, data: np.ndarray, copies: int) -> np.ndarray:
+        """A probe's ``[steps, copies * n]`` output as spikes ``[copies, steps, n]``."""
+        return (data > 0).reshape(self.spec.steps, copies, -1).transpose(1, 0, 2)
 
     def close(self) -> None:
         """Close the simulator."""

@@ -5,7 +5,9 @@ import pytest
 from neuro_helpers import observations
 
 from qnm_hw.agent.guard import guard_for
+from qnm_hw.env.layout import OBS_LAYOUT
 from qnm_hw.hardware.neuromorphic import NetworkSpec, load_backend
+from qnm_hw.hardware.neuromorphic.nengo_cpu import NengoRunner
 from qnm_hw.hardware.neuromorphic.numpy_lif import numpy_window
 
 
@@ -94,3 +96,30 @@ def test_stacked_weights_rewrite_in_place_through_zeros(nengo_runner_factory):
         np.testing.assert_array_equal(dn.spike_counts, dt.spike_counts)
         np.testing.assert_array_equal(dn.hidden_raster, dt.hidden_raster)
     assert dn.spike_counts.sum() > 50
+
+
+def test_stacked_network_equals_one_ensemble_per_agent():
+    """Known answer: the stacked layout is the per-agent network, spike for spike (c != 0 too)."""
+    base = NetworkSpec.random(41, 64, 9, seed=7, guard=guard_for(41, 9))
+    rng = np.random.default_rng(7)
+    spec = base.replace(
+        c_hidden=rng.normal(0, 0.5, base.n_hidden).astype(np.float32),
+        c_out=rng.normal(0, 0.5, base.n_out).astype(np.float32),
+    ).with_guard(base.guard)
+    x = observations(rng, 6)
+    x[::2, OBS_LAYOUT["obstacle_proximity"].start] = 0.9  # half the agents next to an obstacle
+    stacked = NengoRunner(spec, 6, "nengo-cpu", 0)
+    per_agent = NengoRunner(spec, 6, "nengo-cpu", 0, stacked=False)
+    assert len(stacked._groups) == 1 and len(per_agent._groups) == 6
+    new = spec.replace(w_out=spec.w_out * 2.0, c_out=spec.c_out - 0.2).with_guard(spec.guard)
+    for s in (None, new):
+        if s is not None:
+            stacked.update_weights(s)
+            per_agent.update_weights(s)
+        a, b = stacked.decide(x, raster=True), per_agent.decide(x, raster=True)
+        np.testing.assert_array_equal(a.spike_counts, b.spike_counts)
+        np.testing.assert_array_equal(a.hidden_raster, b.hidden_raster)
+        np.testing.assert_array_equal(a.guard_spikes, b.guard_spikes)
+        assert a.spike_counts.sum() > 50 and np.all(a.guard_spikes[::2] > 0)
+    stacked.close()
+    per_agent.close()
