@@ -2,7 +2,7 @@
 
 The agents are stacked (:func:`~qnm_hw.hardware.neuromorphic.nengo_net.build_agents`): each
 population is one ensemble holding every agent, its weights block-diagonal, so a time step is 21
-operators for 10 agents instead of 141 (the decision 1.9x faster, the same spike counts).
+operators for 10 agents instead of 141 (the decision 2-3x faster, the same spike counts).
 """
 
 from __future__ import annotations

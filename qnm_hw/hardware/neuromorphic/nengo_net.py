@@ -12,8 +12,9 @@ on Loihi an agent's population fits a core), or stacked (each population one ens
 every agent, agent-major, the weights block-diagonal ``nengo.transforms.Sparse``). Nengo's
 optimiser merges the neuron updates of same-typed ensembles but not the synapse filters, one per
 connection and agent: for 10 agents the per-agent layout runs 141 operators per time step, the
-stacked one 21, and a 20-step decision takes 3.9 ms instead of 7.5 ms with the same spike counts
-(``python -m bench.neuro_bench``, "nengo: stacked vs per-agent populations"). The sparse
+stacked one 21, and a 20-step decision took 10.1 ms instead of 30.0 ms (2.98x at load ~4; 3.9
+against 7.5 ms on a quieter machine) with the same spike counts (``python -m bench.neuro_bench``,
+"nengo: stacked vs per-agent populations"). The sparse
 matrices store every entry of each block, zeros included, so their ``data`` is the dense blocks
 in row order (rewritable in place) and each output sums its inputs in the same order as the
 dense product.
