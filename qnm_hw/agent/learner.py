@@ -231,6 +231,9 @@ class DQNConfig:
         demo_ratio: Share of each minibatch drawn from the demonstrations once the agent has
             replay of its own.
         demo_size: Demonstration buffer capacity (transitions).
+        count_margin: Spike-count margin the greedy action should win by on every replay row
+            (0: off; :meth:`SpikingDQN.count_margin_loss`).
+        count_margin_weight: Weight of that hinge (per spike short of the margin).
     """
 
     n_in: int
@@ -257,6 +260,8 @@ class DQNConfig:
     demo_weight: float = 1.0
     demo_ratio: float = 0.25
     demo_size: int = 50_000
+    count_margin: float = 0.0
+    count_margin_weight: float = 0.1
 
 
 class ReplayBuffer:
@@ -438,6 +443,31 @@ class SpikingDQN:
         margin.scatter_(1, actions[:, None], 0.0)
         return ((q + margin).max(dim=1).values - q.gather(1, actions[:, None])[:, 0]).mean()
 
+    def count_margin_loss(self, out_counts: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
+        """Hinge on the greedy action's spike-count lead, pushing only the other actions down.
+
+        ``mean relu(min(c[a*], m) - (c[a*] - max_{a != a*} c[a]))`` with ``a*`` the network's
+        own greedy action (argmax Q), ``c`` the per-action spike counts and ``m`` the
+        ``count_margin``; ``a*`` and ``c[a*]`` carry no gradient. It labels nothing: the
+        decision stays the network's, the actions within ``m`` spikes of it are pushed down,
+        so it survives a target whose spike counts differ from the trained dynamics' by a
+        few spikes (the Loihi emulator's whole-step refractory period: on the demo's policy,
+        decisions won by 0-2 spikes keep 0.55-0.89 of their actions on the chip, by 4 or
+        more 0.99, ``bench/results/ports/``).
+
+        Why only down: pushing ``c[a*]`` up as well raises ``Q(a*)`` against the TD target
+        and feeds back through the greedy choice; on the demo preset (seed 0, margin 4) that
+        version collapsed the policy at weight 0.5 (return 62 -> 27) and 1.0 (-> 8), this one
+        kept it (60 at weight 1.0). The clamp at ``c[a*]`` asks a winner with fewer than
+        ``m`` spikes only for silence of the others, not for spikes below zero.
+        """
+        c = self.q.action_counts(out_counts)
+        greedy = q.detach().argmax(dim=1)
+        own = c.gather(1, greedy[:, None])[:, 0].detach()
+        others = c.masked_fill(torch.nn.functional.one_hot(greedy, c.shape[1]).bool(), -1e9)
+        need = torch.clamp(own, max=self.config.count_margin)
+        return torch.relu(need - (own - others.max(dim=1).values)).mean()
+
     def update(self, *, demo_only: bool = False) -> dict[str, float]:
         """One gradient step on a replay minibatch; {} until there is a batch to learn from.
 
@@ -466,6 +496,8 @@ class SpikingDQN:
         loss = td + c.beta * energy
         margin = self.margin_loss(q[:n_demo], act[:n_demo]) if n_demo else torch.zeros(())
         loss = loss + c.demo_weight * margin
+        lead = self.count_margin_loss(r.out_counts, q) if c.count_margin else torch.zeros(())
+        loss = loss + c.count_margin_weight * lead
         self.opt.zero_grad()
         loss.backward()
         self.opt.step()
@@ -477,6 +509,7 @@ class SpikingDQN:
             "td_loss": float(td.detach()),
             "energy": float(energy.detach()),
             "margin_loss": float(margin.detach()),
+            "count_margin_loss": float(lead.detach()),
             "q_mean": float(q.detach().mean()),
         }
 

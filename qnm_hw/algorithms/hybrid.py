@@ -351,6 +351,8 @@ class HybridCTDE(Algorithm, PortablePolicy):
                 demo_weight=nc.demo_weight,
                 demo_ratio=nc.demo_ratio,
                 demo_size=nc.replay_size,
+                count_margin=nc.count_margin,
+                count_margin_weight=nc.count_margin_weight,
             ),
             dynamics=self.dynamics,
         )

@@ -162,6 +162,11 @@ class NeuroConfig(Section):
         demo_ratio: Share of each later minibatch drawn from the demonstrations.
         demo_epsilon: Exploration rate right after the warm start (decays to epsilon_end);
             a warm-started network explores from there, not from epsilon_start.
+        count_margin: Spike-count margin the network's greedy action should win by on every
+            replay row (a hinge beside the TD loss; 0 = off). It keeps the decisions apart by
+            more spikes than a chip with other dynamics changes (the Loihi emulator; README
+            "Porting a trained policy").
+        count_margin_weight: Weight of that hinge, per spike short of the margin.
     """
 
     backend: str = "nengo-cpu"
@@ -187,6 +192,8 @@ class NeuroConfig(Section):
     demo_weight: Annotated[float, Field(ge=0.0, le=1000.0)] = 1.0
     demo_ratio: Prob = 0.25
     demo_epsilon: Prob = 0.2
+    count_margin: Annotated[float, Field(ge=0.0, le=1000.0)] = 0.0
+    count_margin_weight: Annotated[float, Field(ge=0.0, le=1000.0)] = 0.1
 
 
 class TrainConfig(Section):

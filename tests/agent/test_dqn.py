@@ -33,7 +33,14 @@ def test_learns_contextual_bandit():
         out = agent.update()
         if out:
             losses.append(out["td_loss"])
-            assert set(out) == {"loss", "td_loss", "energy", "margin_loss", "q_mean"}
+            assert set(out) == {
+                "loss",
+                "td_loss",
+                "energy",
+                "margin_loss",
+                "count_margin_loss",
+                "q_mean",
+            }
     after = np.mean(agent.act(x_eval, explore=False) == c_eval)
     assert after >= 0.8, (before, after)  # chance is 1/3
     assert np.mean(losses[-30:]) < np.mean(losses[:30])
@@ -106,3 +113,49 @@ def test_dueling_learner_keeps_the_advantage_scale_and_learns_the_value_scale():
     q = dqn.q_values(x)
     with load_backend("torch-lif").build(spec, 64) as r:  # the runner decodes the same Q
         np.testing.assert_allclose(r.decide(x).q_values, q, rtol=1e-5, atol=1e-5)
+
+
+def test_count_margin_loss_is_the_hinge_on_the_greedy_actions_spike_lead():
+    dqn = SpikingDQN(DQNConfig(n_in=4, n_out=3, n_hidden=8, population=2, count_margin=3.0))
+    # Per-action counts (pairs summed): 3,0,2 (lead 1: 2 short), 0,7,0 (lead 7), 2,2,0 (a tie,
+    # the lower index greedy: 2 short, a 2-spike winner asks no more than silence), 1,0,0.
+    out = torch.tensor(
+        [[2, 1, 0, 0, 1, 1], [0, 0, 4, 3, 0, 0], [1, 1, 2, 0, 0, 0], [1, 0, 0, 0, 0, 0]],
+        dtype=torch.float64,
+        requires_grad=True,
+    )
+    q = dqn.q.action_counts(out.detach())  # the greedy action: argmax, the lower index on a tie
+    loss = dqn.count_margin_loss(out, q)
+    assert float(loss.detach()) == pytest.approx((2 + 0 + 2 + 0) / 4)
+    loss.backward()
+    grad = out.grad[:, ::2]  # d loss / d action count: that of each neuron of its group
+    # Only the runner-up of a thin decision is pushed down; the greedy action is left alone.
+    np.testing.assert_allclose(grad.numpy(), [[0, 0, 0.25], [0, 0, 0], [0, 0.25, 0], [0, 0, 0]])
+
+
+def _margins_after_training(count_margin: float) -> tuple[float, float]:
+    """Mean greedy spike lead and accuracy on a held-out bandit after 150 updates."""
+    cfg = DQNConfig(
+        n_in=3, n_out=3, n_hidden=32, population=4, dueling=True, eps_decay_steps=600,
+        target_every=50, seed=0, count_margin=count_margin, count_margin_weight=0.1,
+    )  # fmt: skip
+    agent = SpikingDQN(cfg)
+    rng = np.random.default_rng(0)
+    for _ in range(150):
+        x, c = bandit(rng, 8)
+        a = agent.act(x)
+        agent.observe(x, a, (a == c).astype(np.float32), x, np.ones(8))
+        agent.update()
+    x_eval, c_eval = bandit(np.random.default_rng(99), 300)
+    with torch.no_grad():
+        q, r = agent.q(torch.from_numpy(x_eval), surrogate=False)
+    counts = np.sort(agent.q.action_counts(r.out_counts).numpy(), axis=1)
+    accuracy = np.mean(q.numpy().argmax(axis=1) == c_eval)
+    return float(np.mean(counts[:, -1] - counts[:, -2])), float(accuracy)
+
+
+def test_count_margin_widens_the_decisions_spike_margins_and_keeps_the_policy():
+    lead_off, acc_off = _margins_after_training(0.0)
+    lead_on, acc_on = _margins_after_training(4.0)
+    assert lead_on > lead_off + 0.5, (lead_off, lead_on)  # measured 4.96 -> 6.00
+    assert acc_on >= 0.9 and acc_off >= 0.9, (acc_off, acc_on)  # chance is 1/3

@@ -9,7 +9,7 @@ import pytest
 
 from qnm_hw.agent.prior import unsafe_actions
 from qnm_hw.algorithms.hybrid import HybridCTDE, fuse, who_decided
-from qnm_hw.core.config import ablation_overrides
+from qnm_hw.core.config import ablation_overrides, load_config
 from qnm_hw.core.errors import ConfigError
 from qnm_hw.runs import driver as runs
 from qnm_hw.runs.driver import make_env
@@ -94,6 +94,15 @@ def test_demonstrations_then_rl(tiny_config, tmp_path):
         sources = ("neuro", "plan", "prior", "explore", "shield")
         shares = sum(float(row[f"decided_{k}"]) for k in sources)
         assert shares == pytest.approx(1.0)
+
+
+def test_count_margin_reaches_the_learner_and_trains(tiny_config, tmp_path):
+    cfg = _config(tiny_config, tmp_path, neuro={"count_margin": 4.0, "count_margin_weight": 0.3})
+    rows = _rows(runs.train(cfg) / "metrics.csv")
+    hinge = [float(r["loss_count_margin_loss"]) for r in rows if r["loss_count_margin_loss"]]
+    assert hinge and max(hinge) > 0.0  # thin decisions met the hinge in training
+    with pytest.raises(ConfigError, match="count_margin"):
+        load_config("demo", overrides={"neuro": {"count_margin": -1.0}})
 
 
 def test_planner_raises_the_probability_of_a_plan_with_a_positive_advantage(tiny_config, tmp_path):
