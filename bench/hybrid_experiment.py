@@ -171,7 +171,7 @@ def stage_evaluate(work: Path, seeds: list[int], episodes: int) -> dict[str, Any
             name: {k: [row.get(k, float("nan")) for row in r] for k in KEYS}
             for name, r in rows.items()
         }
-        write_json_atomic(path, _finite(summary))
+        write_json_atomic(path, finite(summary))
         out[str(seed)] = summary
         print(f"evaluated seed {seed}: {summary}", flush=True)
     return out
@@ -254,12 +254,12 @@ def _holm_over_family(out: dict[str, Any]) -> None:
         out[n].setdefault("p_holm", {})[k] = q
 
 
-def _finite(obj: Any) -> Any:
+def finite(obj: Any) -> Any:
     """``obj`` with every non-finite float as None (JSON has no NaN)."""
     if isinstance(obj, dict):
-        return {k: _finite(v) for k, v in obj.items()}
+        return {k: finite(v) for k, v in obj.items()}
     if isinstance(obj, list | tuple):
-        return [_finite(v) for v in obj]
+        return [finite(v) for v in obj]
     if isinstance(obj, float) and not math.isfinite(obj):
         return None
     return obj
@@ -274,7 +274,7 @@ def _f(v: Any, spec: str = ".3g") -> str:
 def write_results(result: dict[str, Any], out: Path = OUT) -> None:
     """The json, the markdown table and the who-decided figure, from what has finished."""
     out.mkdir(parents=True, exist_ok=True)
-    write_json_atomic(out / "experiment.json", _finite(result))
+    write_json_atomic(out / "experiment.json", finite(result))
     write_bytes_atomic(out / "experiment.md", markdown(result).encode())
     curves = result.get("curves", {})
     if curves:

@@ -1,0 +1,253 @@
+"""The paper's claims, each judged from the paper-scale comparison's own runs (issue 15).
+
+Reads a comparison folder made by ``qnm-hw compare --preset paper ... --out DIR``: the hybrid's
+finished runs (``DIR/runs/hybrid/seed-K/metrics.csv`` and ``eval.csv``) and, once written,
+``DIR/compare.json`` (the paired Wilcoxon tests, Holm over the whole family). Writes
+``bench/results/paper-compare/claims.{json,md}``; rerun it as more seeds finish.
+
+Each claim's test and its verdict rule were written down before any of these runs' results
+were read (95% t-intervals over seeds; a claim is *reproduced* or *refuted* only when the
+interval is clear of the line, otherwise *inconclusive*):
+
+* **violations near zero after ~80 episodes**: per seed, the mean violation rate of the greedy
+  evaluations after episode 80 (10 episodes per point, on seeds disjoint from training).
+  Near zero = at most the run's own cost budget ``safety.delta`` (0.02 in the paper preset):
+  reproduced when the interval's upper end is at most delta, refuted when its lower end is
+  above it.
+* **KL(pi_quantum || pi_prior) falls**: per seed, the mean KL of the last 10 training episodes
+  minus that of the first 10: reproduced when the interval lies below 0, refuted above 0.
+* **spike entropy stays high**: per seed, the mean spike entropy (bits over the action
+  groups; at most log2 of their number) of the last 10 training episodes, and its change from
+  the first 10 episodes in which the network ran (after the prior's demonstrations). High = at
+  least 75% of the maximum: reproduced when the final interval's lower end is at least that and
+  the change's lower end is above -10% of the maximum; refuted when the final interval's upper
+  end is below 75%.
+* **the hybrid beats QMIX, MAPPO, MADDPG and VDN+SNN on reward, p < 0.01**: the comparison's
+  paired tests on evaluation return, Holm-adjusted over its whole family: reproduced when the
+  hybrid's IQM is higher than each baseline's with adjusted p < 0.01 for all four; refuted when
+  any of them is better with adjusted p < 0.05. The Lagrangian baselines (qmix-lag, mappo-lag)
+  are reported beside them.
+* **the hybrid beats them on diversity, p < 0.05**: not judged: the comparison has no
+  state-conditioned diversity metric (the across-agent JS divergence it had rewarded agents each
+  stuck on a different constant action).
+
+Usage: ``.venv/bin/python -m bench.paper_claims [DIR]`` (default ``runs/paper-compare``).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bench.common import RESULTS
+from bench.hybrid_experiment import finite, t_interval
+from qnm_hw.core.atomic import write_bytes_atomic, write_json_atomic
+from qnm_hw.env.layout import N_ACTIONS
+from qnm_hw.evaluation.compare.tasks import is_finished
+from qnm_hw.runs.driver import load_run_config
+
+OUT = RESULTS / "paper-compare"
+BASELINES = ("qmix", "mappo", "maddpg", "vdn-snn")
+LAGRANGIAN = ("qmix-lag", "mappo-lag")
+WINDOW = 10  # training episodes averaged at each end of a curve
+AFTER = 80  # "after ~80 episodes"
+HIGH = 0.75  # "high" spike entropy, as a fraction of its maximum
+FALL = 0.10  # the largest fall, as a fraction of the maximum, that still "stays"
+
+
+def _rows(path: Path) -> list[dict[str, float]]:
+    """A run's CSV as floats (an empty cell is NaN)."""
+    with path.open(newline="") as f:
+        return [{k: float(v) if v else math.nan for k, v in r.items()} for r in csv.DictReader(f)]
+
+
+def hybrid_runs(folder: Path) -> list[Path]:
+    """The hybrid's finished runs in a comparison folder, by seed."""
+    runs = sorted((folder / "runs" / "hybrid").glob("seed-*"), key=lambda p: int(p.name[5:]))
+    return [p for p in runs if is_finished(p, load_run_config(p).train.episodes)]
+
+
+def _interval(values: list[float]) -> dict[str, Any]:
+    """Per-seed values with their mean and 95% t-interval over seeds."""
+    mean, low, high = t_interval(values)
+    return {"per_seed": values, "mean": mean, "ci": [low, high]}
+
+
+def _verdict(reproduced: bool, refuted: bool) -> str:
+    return "reproduced" if reproduced else "refuted" if refuted else "inconclusive"
+
+
+def violations_claim(evals: list[list[dict[str, float]]], delta: float) -> dict[str, Any]:
+    """Greedy-evaluation violation rate after episode AFTER (per seed) against the budget delta."""
+    rates = [
+        float(np.mean([r["violation_rate"] for r in rows if r["after_episode"] > AFTER]))
+        for rows in evals
+    ]
+    res = _interval(rates)
+    low, high = res["ci"]
+    return {**res, "delta": delta, "verdict": _verdict(high <= delta, low > delta)}
+
+
+def kl_claim(metrics: list[list[dict[str, float]]]) -> dict[str, Any]:
+    """Last WINDOW training episodes' KL minus the first WINDOW's, per seed."""
+    changes = []
+    for rows in metrics:
+        kl = [r["kl"] for r in rows]
+        changes.append(float(np.mean(kl[-WINDOW:]) - np.mean(kl[:WINDOW])))
+    res = _interval(changes)
+    low, high = res["ci"]
+    return {**res, "verdict": _verdict(high < 0, low > 0)}
+
+
+def spike_entropy_claim(metrics: list[list[dict[str, float]]], n_groups: int) -> dict[str, Any]:
+    """Final spike entropy against HIGH x its maximum, and its change since the network ran."""
+    top = math.log2(n_groups)
+    final, change = [], []
+    for rows in metrics:
+        h = [r["spike_entropy"] for r in rows]
+        ran = [v for v in h if np.isfinite(v)]  # NaN while the prior demonstrates
+        final.append(float(np.mean(ran[-WINDOW:])))
+        change.append(float(np.mean(ran[-WINDOW:]) - np.mean(ran[:WINDOW])))
+    end, moved = _interval(final), _interval(change)
+    reproduced = end["ci"][0] >= HIGH * top and moved["ci"][0] > -FALL * top
+    verdict = _verdict(reproduced, end["ci"][1] < HIGH * top)
+    return {"max_bits": top, "final": end, "change": moved, "verdict": verdict}
+
+
+def reward_claim(compare: dict[str, Any] | None) -> dict[str, Any]:
+    """The comparison's Holm-adjusted return tests of the hybrid against each baseline."""
+    if compare is None or compare.get("reference") != "hybrid":
+        return {"verdict": "inconclusive", "why": "the comparison has not been analysed yet"}
+    iqm = {a: s["iqm"] for a, s in compare["summaries"]["return"].items() if s is not None}
+    rows = {}
+    for algo in BASELINES + LAGRANGIAN:
+        t = compare["tests"]["return"].get(algo)
+        if t is not None:
+            better = iqm["hybrid"] > iqm[algo]
+            rows[algo] = {
+                "iqm": iqm[algo],
+                "p": t["p_value"],
+                "p_holm": t["p_holm"],
+                "hybrid_higher": better,
+            }
+    paper = [rows.get(a) for a in BASELINES]
+    reproduced = all(r is not None and r["hybrid_higher"] and r["p_holm"] < 0.01 for r in paper)
+    refuted = any(r is not None and not r["hybrid_higher"] and r["p_holm"] < 0.05 for r in paper)
+    family = compare["correction"]["tests"]
+    return {
+        "hybrid_iqm": iqm["hybrid"],
+        "vs": rows,
+        "family": family,
+        "smallest_holm_p": min(1.0, family * 2.0 ** (1 - compare["seeds"])),
+        "verdict": _verdict(reproduced, refuted),
+    }
+
+
+def claims(folder: Path) -> dict[str, Any]:
+    """Every claim's numbers and verdict from the comparison folder."""
+    runs = hybrid_runs(folder)
+    if not runs:
+        raise SystemExit(f"{folder} has no finished hybrid run yet; rerun when one has finished")
+    path = folder / "compare.json"
+    compare = json.loads(path.read_text()) if path.is_file() else None
+    config = load_run_config(runs[0])
+    metrics = [_rows(run / "metrics.csv") for run in runs]
+    return {
+        "seeds": [int(p.name[5:]) for p in runs],
+        "episodes": config.train.episodes,
+        "violations_after_80": violations_claim(
+            [_rows(run / "eval.csv") for run in runs], config.safety.delta
+        ),
+        "kl_falls": kl_claim(metrics),
+        "spike_entropy_high": spike_entropy_claim(metrics, N_ACTIONS),
+        "reward_p_0_01": reward_claim(compare),
+        "diversity": {"verdict": "inconclusive", "why": "no state-conditioned diversity metric"},
+    }
+
+
+def _ci(res: dict[str, Any], spec: str = ".3g") -> str:
+    low, high = res["ci"]
+    return f"{res['mean']:{spec}} [{low:{spec}}, {high:{spec}}]"
+
+
+def _seeds(res: dict[str, Any]) -> str:
+    return " / ".join(f"{v:.3g}" for v in res["per_seed"])
+
+
+def markdown(res: dict[str, Any]) -> str:
+    """The claims table (one row per claim: what was measured, the numbers, the verdict)."""
+    v, k, h, r = (
+        res[x] for x in ("violations_after_80", "kl_falls", "spike_entropy_high", "reward_p_0_01")
+    )
+    rows = [
+        (
+            "violations near zero after ~80 episodes",
+            f"greedy evaluation violation rate after episode {AFTER}, per seed {_seeds(v)}; "
+            f"mean {_ci(v)} against delta = {v['delta']:g}",
+            v["verdict"],
+        ),
+        (
+            "KL(pi_quantum || pi_prior) falls",
+            f"last {WINDOW} minus first {WINDOW} training episodes, per seed {_seeds(k)}; "
+            f"mean {_ci(k)}",
+            k["verdict"],
+        ),
+        (
+            "spike entropy stays high",
+            f"last {WINDOW} training episodes {_ci(h['final'])} bits of {h['max_bits']:.3g} "
+            f"(high: >= {HIGH:.0%}); change since the network first ran {_ci(h['change'])}",
+            h["verdict"],
+        ),
+        (
+            "hybrid beats QMIX/MAPPO/MADDPG/VDN+SNN on reward, p < 0.01",
+            _reward_text(r),
+            r["verdict"],
+        ),
+        (
+            "hybrid beats them on diversity, p < 0.05",
+            res["diversity"]["why"],
+            res["diversity"]["verdict"],
+        ),
+    ]
+    head = [
+        "# The paper's claims at the paper preset",
+        "",
+        f"Hybrid runs: seeds {', '.join(map(str, res['seeds']))} ({res['episodes']} episodes "
+        "each); intervals are 95% t-intervals over seeds. Rules: `bench/paper_claims.py`.",
+        "",
+        "| claim | measured | verdict |",
+        "|---|---|---|",
+    ]
+    return "\n".join(head + [f"| {a} | {b} | {c} |" for a, b, c in rows]) + "\n"
+
+
+def _reward_text(r: dict[str, Any]) -> str:
+    if "vs" not in r:
+        return r["why"]
+    parts = [f"{a}: IQM {t['iqm']:.3g}, Holm p {t['p_holm']:.3g}" for a, t in r["vs"].items()]
+    return (
+        f"hybrid IQM {r['hybrid_iqm']:.3g}; "
+        + "; ".join(parts)
+        + f" (family of {r['family']} tests: the smallest Holm p possible is "
+        f"{r['smallest_holm_p']:.3g})"
+    )
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Judge the claims from a comparison folder and write ``claims.{json,md}``."""
+    args = sys.argv[1:] if argv is None else argv
+    res = claims(Path(args[0]) if args else Path("runs/paper-compare"))
+    write_json_atomic(OUT / "claims.json", finite(res))
+    text = markdown(res)
+    write_bytes_atomic(OUT / "claims.md", text.encode("utf-8"))
+    print(text)
+
+
+if __name__ == "__main__":
+    main()

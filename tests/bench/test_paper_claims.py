@@ -1,0 +1,81 @@
+"""bench.paper_claims: each claim's verdict rule, on known per-seed curves and tests."""
+
+import math
+
+from bench import paper_claims as pc
+
+NAN = float("nan")
+
+
+def _evals(before: float, after: float) -> list[dict[str, float]]:
+    """Evaluation points every 10 episodes: ``before`` up to episode 80, ``after`` beyond."""
+    return [
+        {"after_episode": e, "violation_rate": before if e <= 80 else after}
+        for e in range(10, 201, 10)
+    ]
+
+
+def _curve(key: str, first: float, last: float, demos: int = 0) -> list[dict[str, float]]:
+    """200 training episodes: NaN during ``demos``, then ``first`` moving linearly to ``last``."""
+    rows = [{key: NAN} for _ in range(demos)]
+    n = 200 - demos
+    return rows + [{key: first + (last - first) * i / (n - 1)} for i in range(n)]
+
+
+def test_violations_only_count_after_episode_80_against_delta():
+    ok = pc.violations_claim([_evals(0.5, a) for a in (0.001, 0.002, 0.004)], delta=0.02)
+    assert ok["verdict"] == "reproduced" and math.isclose(ok["per_seed"][1], 0.002)
+    high = pc.violations_claim([_evals(0.0, a) for a in (0.05, 0.06, 0.07)], delta=0.02)
+    assert high["verdict"] == "refuted"
+    spread = pc.violations_claim([_evals(0.0, a) for a in (0.0, 0.01, 0.05)], delta=0.02)
+    assert spread["verdict"] == "inconclusive"  # the interval straddles delta
+
+
+def test_kl_falls_is_the_last_window_minus_the_first():
+    falls = pc.kl_claim([_curve("kl", 1.0 + s / 10, 0.4) for s in range(3)])
+    assert falls["verdict"] == "reproduced"
+    assert all(c < -0.5 for c in falls["per_seed"])
+    assert pc.kl_claim([_curve("kl", 0.4, 1.0 + s / 10) for s in range(3)])["verdict"] == "refuted"
+
+
+def test_spike_entropy_skips_the_demonstrations_and_judges_level_and_fall():
+    top = math.log2(9)
+    high = pc.spike_entropy_claim(
+        [_curve("spike_entropy", 3.0, 2.9 + s / 50, 10) for s in range(3)], 9
+    )
+    assert high["verdict"] == "reproduced" and math.isclose(high["max_bits"], top)
+    assert all(abs(c + 0.1) < 0.05 for c in high["change"]["per_seed"])  # NaN rows skipped
+    low = pc.spike_entropy_claim(
+        [_curve("spike_entropy", 3.0, 1.0 + s / 50, 10) for s in range(3)], 9
+    )
+    assert low["verdict"] == "refuted"
+    fell = pc.spike_entropy_claim(
+        [_curve("spike_entropy", 3.17, 2.5 + s / 50, 10) for s in range(3)], 9
+    )
+    assert fell["verdict"] == "inconclusive"  # still >= 75% of the maximum, but it fell > 10%
+
+
+def _compare(iqms: dict[str, float], p_holm: dict[str, float]) -> dict:
+    summaries = {a: {"iqm": v} for a, v in iqms.items()}
+    tests = {a: {"p_value": p / 4, "p_holm": p} for a, p in p_holm.items()}
+    return {
+        "reference": "hybrid",
+        "seeds": 10,
+        "summaries": {"return": summaries},
+        "tests": {"return": tests},
+        "correction": {"tests": 64},
+    }
+
+
+def test_reward_claim_needs_every_baseline_beaten_at_holm_p_below_0_01():
+    base = {"qmix": 50.0, "mappo": 60.0, "maddpg": 10.0, "vdn-snn": 40.0}
+    wins = pc.reward_claim(_compare({"hybrid": 80.0, **base}, dict.fromkeys(base, 0.005)))
+    assert wins["verdict"] == "reproduced"
+    assert math.isclose(wins["smallest_holm_p"], 64 * 2.0**-9)  # 10 pairs: min p is 2 / 2^10
+    weak = pc.reward_claim(
+        _compare({"hybrid": 80.0, **base}, {**dict.fromkeys(base, 0.005), "mappo": 0.03})
+    )
+    assert weak["verdict"] == "inconclusive"
+    lost = pc.reward_claim(_compare({"hybrid": 55.0, **base}, dict.fromkeys(base, 0.04)))
+    assert lost["verdict"] == "refuted"  # MAPPO is better at Holm p < 0.05
+    assert pc.reward_claim(None)["verdict"] == "inconclusive"
