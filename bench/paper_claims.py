@@ -59,6 +59,7 @@ WINDOW = 10  # training episodes averaged at each end of a curve
 AFTER = 80  # "after ~80 episodes"
 HIGH = 0.75  # "high" spike entropy, as a fraction of its maximum
 FALL = 0.10  # the largest fall, as a fraction of the maximum, that still "stays"
+CURVE_KEYS = ("violation_rate", "kl", "spike_entropy", "lagrange", "epsilon")
 
 
 def _rows(path: Path) -> list[dict[str, float]]:
@@ -149,6 +150,30 @@ def reward_claim(compare: dict[str, Any] | None) -> dict[str, Any]:
     }
 
 
+def _mean_finite(values: list[float]) -> float:
+    v = [x for x in values if np.isfinite(x)]
+    return float(np.mean(v)) if v else math.nan
+
+
+def training_table(
+    metrics: list[list[dict[str, float]]], evals: list[list[dict[str, float]]]
+) -> list[dict[str, float]]:
+    """Means over seeds of WINDOW-episode windows (every 50th, and the last), with the greedy
+    evaluation after each window's last episode."""
+    n = min(len(m) for m in metrics)
+    rows = []
+    for start in sorted({*range(0, n - WINDOW + 1, 50), n - WINDOW}):
+        end = start + WINDOW
+        row = {"first": start + 1, "last": end}
+        for key in CURVE_KEYS:
+            row[key] = _mean_finite([_mean_finite([r[key] for r in m[start:end]]) for m in metrics])
+        for key in ("return", "violation_rate"):
+            at = [_mean_finite([r[key] for r in e if r["after_episode"] == end]) for e in evals]
+            row[f"eval_{key}"] = _mean_finite(at)
+        rows.append(row)
+    return rows
+
+
 def claims(folder: Path) -> dict[str, Any]:
     """Every claim's numbers and verdict from the comparison folder."""
     runs = hybrid_runs(folder)
@@ -158,12 +183,12 @@ def claims(folder: Path) -> dict[str, Any]:
     compare = json.loads(path.read_text()) if path.is_file() else None
     config = load_run_config(runs[0])
     metrics = [_rows(run / "metrics.csv") for run in runs]
+    evals = [_rows(run / "eval.csv") for run in runs]
     return {
         "seeds": [int(p.name[5:]) for p in runs],
         "episodes": config.train.episodes,
-        "violations_after_80": violations_claim(
-            [_rows(run / "eval.csv") for run in runs], config.safety.delta
-        ),
+        "training": training_table(metrics, evals),
+        "violations_after_80": violations_claim(evals, config.safety.delta),
         "kl_falls": kl_claim(metrics),
         "spike_entropy_high": spike_entropy_claim(metrics, N_ACTIONS),
         "reward_p_0_01": reward_claim(compare),
@@ -224,7 +249,25 @@ def markdown(res: dict[str, Any]) -> str:
         "| claim | measured | verdict |",
         "|---|---|---|",
     ]
-    return "\n".join(head + [f"| {a} | {b} | {c} |" for a, b, c in rows]) + "\n"
+    lines = head + [f"| {a} | {b} | {c} |" for a, b, c in rows]
+    return "\n".join(lines + [""] + _training_lines(res["training"])) + "\n"
+
+
+def _training_lines(table: list[dict[str, float]]) -> list[str]:
+    cols = [*CURVE_KEYS, "eval_return", "eval_violation_rate"]
+    lines = [
+        "## Training, mean over seeds",
+        "",
+        "Training columns are means over the window's episodes (exploration on); `eval_*` is the "
+        "greedy evaluation after its last episode (10 episodes, seeds disjoint from training).",
+        "",
+        "| episodes | " + " | ".join(cols) + " |",
+        "|---" * (len(cols) + 1) + "|",
+    ]
+    for r in table:
+        vals = " | ".join(f"{r[c]:.3g}" for c in cols)
+        lines.append(f"| {r['first']}-{r['last']} | {vals} |")
+    return lines
 
 
 def _reward_text(r: dict[str, Any]) -> str:

@@ -79,3 +79,20 @@ def test_reward_claim_needs_every_baseline_beaten_at_holm_p_below_0_01():
     lost = pc.reward_claim(_compare({"hybrid": 55.0, **base}, dict.fromkeys(base, 0.04)))
     assert lost["verdict"] == "refuted"  # MAPPO is better at Holm p < 0.05
     assert pc.reward_claim(None)["verdict"] == "inconclusive"
+
+
+def test_training_table_windows_and_the_evaluation_after_each():
+    keys = pc.CURVE_KEYS
+    metrics = [[{k: float(e) for k in keys} for e in range(1, 201)] for _ in range(2)]
+    evals = [
+        [{"after_episode": e, "return": e / 10, "violation_rate": 0.0} for e in range(10, 201, 10)]
+    ] * 2
+    table = pc.training_table(metrics, evals)
+    assert [(r["first"], r["last"]) for r in table] == [
+        (1, 10),
+        (51, 60),
+        (101, 110),
+        (151, 160),
+        (191, 200),
+    ]
+    assert table[1]["kl"] == 55.5 and table[-1]["eval_return"] == 20.0
