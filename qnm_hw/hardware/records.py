@@ -251,6 +251,8 @@ def _check_mitigation(job: dict[str, Any], where: str) -> None:
         b = _dict(b, where, "a mitigation budget")
         _num(b.get("shots"), where, "budget shots", 1, 1e9)
         rec = _list(b.get("recommended"), None, where, "recommended")
+        if not all(isinstance(r, str) for r in rec):
+            raise _fail(where, "recommended must be a list of technique names, such as ['zne']")
         if "+".join(rec or ["raw"]) not in MITIGATION_STRATEGIES:
             raise _fail(where, f"recommended {rec!r} is not one of {MITIGATION_STRATEGIES}")
         for name, s in _dict(b.get("strategies"), where, "strategies").items():

@@ -45,6 +45,9 @@ NONSENSE = {
     "bad recommendation": lambda r: r["jobs"]["mitigation"]["results"]["budgets"][0].__setitem__(
         "recommended", ["pray"]
     ),
+    "recommendation not names (the fuzz test found a TypeError)": lambda r: r["jobs"]["mitigation"][
+        "results"
+    ]["budgets"][0].__setitem__("recommended", [1]),
     "t1 of zero": lambda r: r["t1"].__setitem__(0, 0.0),
     "not a record": lambda r: r.__setitem__("format", "something-else"),
 }
