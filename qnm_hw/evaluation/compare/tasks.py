@@ -24,10 +24,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import pydantic
 import torch
 
-from qnm_hw.core.config import load_config, read_config_file
-from qnm_hw.core.errors import FileFormatError, UserError
+from qnm_hw.core.config import RunConfig, load_config, read_config_file
+from qnm_hw.core.errors import ConfigError, FileFormatError, UserError
 from qnm_hw.runs.directory import RunDirectory
 from qnm_hw.runs.driver import evaluate_run, train
 
@@ -75,7 +76,19 @@ def is_finished(run_dir: str | Path, episodes: int) -> bool:
 
 
 def _same_config(run_dir: Path, wanted: dict[str, Any]) -> bool:
+    """Whether the run's saved config is ``wanted``, keys added since it was saved at defaults.
+
+    A key added to the config later (an option whose default keeps the earlier behaviour) is
+    absent from the files of runs saved before it; validating the saved table fills it with the
+    config model's default -- not a preset's -- so such runs stay reusable, while a preset that
+    sets the new key otherwise still refuses them. A saved file that no longer validates (a
+    removed key) is a different config.
+    """
     saved = read_config_file(run_dir / "config.toml")
+    try:
+        saved = RunConfig.model_validate(saved).model_dump(mode="json")
+    except (pydantic.ValidationError, ConfigError):
+        return False
     return _normalise(saved) == _normalise(wanted)
 
 

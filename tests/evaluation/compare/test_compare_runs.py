@@ -113,3 +113,21 @@ def test_bad_input_is_refused_before_anything_runs(tmp_path, tiny):
     with pytest.raises(UserError, match="unknown executor"):
         run_comparison(["vdn"], 1, tmp_path, executor="slurm", overrides=tiny)
     assert not (tmp_path / "runs").exists()
+
+
+def test_a_run_saved_before_a_key_existed_is_reused_if_the_key_is_at_its_default(compared):
+    """A key added later is absent from older run files: at its model default it is the same run."""
+    out, _, _, tiny = compared
+    saved = out / "runs" / "vdn" / "seed-0" / "config.toml"
+    text = saved.read_text()
+    assert "flat_plan_alpha = 0.01" in text  # a key with a model default
+    saved.write_text(text.replace("flat_plan_alpha = 0.01\n", ""))
+    seen = []
+    run_comparison(
+        ["vdn"], 1, out, episodes=2, executor="sequential", overrides=tiny, on_result=seen.append
+    )
+    assert [o.result["status"] for o in seen if o.task.algo == "vdn"] == ["reused"]
+    saved.write_text(text.replace("flat_plan_alpha = 0.01\n", "flat_plan_alpha = 0.05\n"))
+    with pytest.raises(UserError, match="different config"):
+        run_comparison(["vdn"], 1, out, episodes=2, executor="sequential", overrides=tiny)
+    saved.write_text(text)
