@@ -8,7 +8,8 @@ equal. Each trained policy is exported as a bundle and, on the port's reference 
 run's evaluation seeds, disjoint from its training seeds): return, coverage and violation rate,
 and on the same recorded decisions the greedy action of the untuned network on the Loihi
 emulator's bit-exact twin at each refractory period the port may choose (nengo-loihi's rounding
-of 2 ms, and 1 ms), and the reference's spike-count margins (the lead of its greedy action).
+of 2 ms, and 1 ms), and the reference's spike counts: the lead of its greedy action (its
+margin), and the counts of the greedy and the runner-up action.
 
 Per metric: the mean paired difference ``on - off`` over seeds with a 95% t-interval and the
 exact two-sided Wilcoxon signed-rank p (scipy). The full port with its fine-tune step is
@@ -43,7 +44,16 @@ from qnm_hw.hardware.neuromorphic import load_backend
 from qnm_hw.runs.driver import with_settings
 
 OUT = RESULTS / "ports" / "nengo_count_margin_training"
-METRICS = ("return", "coverage", "violation_rate", "agreement_2ms", "agreement_1ms", "thin_0_1")
+METRICS = (
+    "return",
+    "coverage",
+    "violation_rate",
+    "agreement_2ms",
+    "agreement_1ms",
+    "thin_0_1",
+    "winner_spikes",
+    "runner_up_spikes",
+)
 
 
 def _train(work: Path, arm: str, seed: int, neuro: dict[str, float]) -> Path:
@@ -91,6 +101,8 @@ def measure(bundle_dir: Path, episodes: int) -> dict[str, Any]:
         res[f"agreement_{tau_ref * 1e3:g}ms"] = float(np.mean(_greedy(spec, twin, x)[0] == labels))
     res["thin_0_1"] = float(np.mean(lead <= 1))
     res["lead_mean"] = float(lead.mean())
+    res["winner_spikes"] = float(top[:, -1].mean())
+    res["runner_up_spikes"] = float(top[:, -2].mean())
     res["decisions"] = int(len(labels))
     return res
 
@@ -120,7 +132,9 @@ def _markdown(r: dict[str, Any]) -> str:
         f"`count_margin_weight = {r['on']['count_margin_weight']}` (on) against the preset "
         f"(off); {r['episodes']} evaluation episodes per seed on the port's reference backends; "
         "agreement = the untuned network on the emulator's bit-exact twin against the network "
-        "as trained, per decision; thin = share of decisions won by 0 or 1 spike.",
+        "as trained, per decision; thin = share of decisions won by 0 or 1 spike; winner and "
+        "runner-up spikes = the mean spike count of the greedy action's population and of the "
+        "next one's (8 neurons, 20 steps), on the network as trained.",
         "",
         "| metric | off | on | on - off | 95% CI | Wilcoxon p |",
         "| --- | --- | --- | --- | --- | --- |",

@@ -75,10 +75,13 @@ def _noisy(spec, rel: float, rng: np.random.Generator):
     return s.with_guard(spec.guard)
 
 
-def _data(bundle, folder: Path):
-    """The port's calibration episodes, split as the port splits them (fit, held out)."""
+def _data(bundle, folder: Path, n: int = port.CALIBRATION_EPISODES):
+    """The port's calibration episodes, split as the port splits them (fit, held out).
+
+    ``n`` other than the port's: the same episode seeds, the last VALIDATION_EPISODES of the
+    ``n`` held out.
+    """
     ref_neuro = port._reference_profile(bundle, folder)
-    n = port.CALIBRATION_EPISODES
     cfg = port._config(
         bundle.config, port.REFERENCE[0], ref_neuro, n, bundle.config.seed + 7919, []
     )

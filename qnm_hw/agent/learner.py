@@ -451,15 +451,17 @@ class SpikingDQN:
         ``count_margin``; ``a*`` and ``c[a*]`` carry no gradient. It labels nothing: the
         decision stays the network's, the actions within ``m`` spikes of it are pushed down,
         so it survives a target whose spike counts differ from the trained dynamics' by a
-        few spikes (the Loihi emulator's whole-step refractory period: on the demo's policy,
-        decisions won by 0-2 spikes keep 0.55-0.89 of their actions on the chip, by 4 or
-        more 0.99, ``bench/results/ports/``).
+        few spikes (the Loihi emulator's whole-step refractory period, which bites near the
+        maximum rate): the demo's Nengo-trained policies agree with their chip twin on 0.895
+        of decisions, 0.960 trained with margin 4 at weight 0.3, at the same return (5 paired
+        seeds, ``bench/results/ports/nengo_count_margin_training.md``).
 
         Why only down: pushing ``c[a*]`` up as well raises ``Q(a*)`` against the TD target
         and feeds back through the greedy choice; on the demo preset (seed 0, margin 4) that
         version collapsed the policy at weight 0.5 (return 62 -> 27) and 1.0 (-> 8), this one
-        kept it (60 at weight 1.0). The clamp at ``c[a*]`` asks a winner with fewer than
-        ``m`` spikes only for silence of the others, not for spikes below zero.
+        kept it (60 at weight 1.0, where it falls silent on 13% of decisions: keep the weight
+        low). The clamp at ``c[a*]`` asks a winner with fewer than ``m`` spikes only for
+        silence of the others, not for spikes below zero.
         """
         c = self.q.action_counts(out_counts)
         greedy = q.detach().argmax(dim=1)

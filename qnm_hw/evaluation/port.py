@@ -369,7 +369,14 @@ def _finetune(
     integer. Measured on the demo's nengo-cpu policy (``bench/port_diagnosis.py``): the
     refractory choice raises held-out agreement 0.892 -> 0.912; none of seven weight fine-tune
     objectives (margin hinge, soft-target and MSE distillation of the spike counts, a tie-aware
-    ranking hinge, L2-SP) beat its start on held-out decisions.
+    ranking hinge, L2-SP) beat its start on held-out decisions. The optimisation is not what
+    fails (``bench/port_finetune_fit.py``): the port's objective fits its 7200 fit decisions
+    (0.900 -> 0.928 in 400 Adam steps) while held-out agreement falls (0.912 -> 0.868); the
+    same with the discretisation scales frozen (0.900 -> 0.927, 0.912 -> 0.873); on 228
+    calibration episodes instead of 36 the fit decisions fall as well (0.900 -> 0.881, held
+    out 0.905 -> 0.881): a weight step flips more of the policy's thin decisions than it
+    fixes. What makes a Nengo-trained policy port is training it with a spike-count margin
+    (``neuro.count_margin``: 0.967 on the demo's seed 0, README "Porting a trained policy").
     """
     cal_cfg = _config(bundle.config, *REFERENCE, CALIBRATION_EPISODES, seed + 7919, [])
     cal_algo, _, cal_traces = _evaluate(
