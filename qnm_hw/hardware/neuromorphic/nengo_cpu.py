@@ -101,9 +101,8 @@ class NengoRunner(Runner):
                 held = sig[model.sig[conn]["weights"]]
                 if scipy.sparse.issparse(held):  # block-diagonal: its data is the blocks in order
                     _writable(held.data)[...] = block_data(tr[name], g.copies)
-                else:  # a dense block, or the constants' column once per agent
-                    w = tr[name] if g.copies == 1 else np.tile(tr[name], (g.copies, 1))
-                    _writable(held)[...] = w.reshape(held.shape)
+                else:  # a dense block (one agent), or the constants' column once per agent
+                    _writable(held)[...] = np.tile(tr[name], (g.copies, 1)).reshape(held.shape)
             pops = ((g.hidden, "bias_hidden"), (g.output, "bias_out"), (g.guard, "bias_guard"))
             for ens, key in pops:
                 if ens is not None:
