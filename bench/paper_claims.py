@@ -36,7 +36,6 @@ Usage: ``.venv/bin/python -m bench.paper_claims [DIR]`` (default ``runs/paper-co
 
 from __future__ import annotations
 
-import csv
 import json
 import math
 import sys
@@ -49,6 +48,7 @@ from bench.common import RESULTS
 from bench.hybrid_experiment import finite, t_interval
 from qnm_hw.core.atomic import write_bytes_atomic, write_json_atomic
 from qnm_hw.env.layout import N_ACTIONS
+from qnm_hw.evaluation.compare.runner import as_float, read_rows
 from qnm_hw.evaluation.compare.tasks import is_finished
 from qnm_hw.runs.driver import load_run_config
 
@@ -63,9 +63,8 @@ CURVE_KEYS = ("violation_rate", "kl", "spike_entropy", "lagrange", "epsilon")
 
 
 def _rows(path: Path) -> list[dict[str, float]]:
-    """A run's CSV as floats (an empty cell is NaN)."""
-    with path.open(newline="") as f:
-        return [{k: float(v) if v else math.nan for k, v in r.items()} for r in csv.DictReader(f)]
+    """A run's CSV as floats (an empty cell is NaN), read as the comparison reads it."""
+    return [{k: as_float(v) for k, v in r.items()} for r in read_rows(path)]
 
 
 def hybrid_runs(folder: Path) -> list[Path]:

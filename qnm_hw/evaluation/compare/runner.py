@@ -348,14 +348,16 @@ class ResultsLog:
 
 
 # -- reading runs back ------------------------------------------------------------------------
-def _read_rows(path: Path) -> list[dict[str, str]]:
+def read_rows(path: Path) -> list[dict[str, str]]:
+    """A run's metrics CSV as string rows, read bounded (a missing file is a UserError)."""
     if not path.is_file():
         raise UserError(f"{path} is missing; rerun the comparison to finish that run")
     text = read_text_regular(path, MAX_CSV_BYTES, "metrics file")
     return list(csv.DictReader(io.StringIO(text, newline="")))
 
 
-def _num(value: str | None) -> float:
+def as_float(value: str | None) -> float:
+    """A CSV cell as a float; empty or unparsable is NaN."""
     try:
         return float(value) if value not in (None, "") else float("nan")
     except ValueError:
@@ -363,7 +365,7 @@ def _num(value: str | None) -> float:
 
 
 def _mean_of(rows: list[dict[str, str]], column: str) -> float:
-    vals = np.array([_num(r.get(column)) for r in rows])
+    vals = np.array([as_float(r.get(column)) for r in rows])
     return float(vals.mean()) if len(vals) and np.isfinite(vals).all() else float("nan")
 
 
@@ -371,7 +373,7 @@ def _greedy_curve(evals: list[dict[str, str]], column: str) -> float:
     """(first - last) / first of the per-evaluation means of ``column`` (0 if undefined)."""
     points: dict[int, list[float]] = {}
     for r in evals:
-        points.setdefault(int(_num(r["after_episode"])), []).append(_num(r.get(column)))
+        points.setdefault(int(as_float(r["after_episode"])), []).append(as_float(r.get(column)))
     curve = [float(np.mean(points[k])) for k in sorted(points)]
     return entropy_reduction_rate(curve)
 
@@ -384,12 +386,12 @@ def run_metrics(run_dir: str | Path) -> dict[str, float]:
     back to its final in-training evaluation for ``eval`` and has no ``unseen`` values.
     """
     run_dir = Path(run_dir)
-    evals = _read_rows(run_dir / "eval.csv")
-    last = max(int(_num(r["after_episode"])) for r in evals)
-    rows = {"eval": [r for r in evals if int(_num(r["after_episode"])) == last], "unseen": []}
+    evals = read_rows(run_dir / "eval.csv")
+    last = max(int(as_float(r["after_episode"])) for r in evals)
+    rows = {"eval": [r for r in evals if int(as_float(r["after_episode"])) == last], "unseen": []}
     for source, name in PROTOCOL_FILES.items():
         if (run_dir / name).is_file():
-            rows[source] = _read_rows(run_dir / name)
+            rows[source] = read_rows(run_dir / name)
     out: dict[str, float] = {}
     for m in METRICS:
         if m.source == "curve":
