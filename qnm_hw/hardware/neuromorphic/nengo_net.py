@@ -146,14 +146,22 @@ def build_agents(
             of one per agent (``n_agents`` groups).
     """
     per = n_agents if stacked else 1
-    return [_add_group(spec, k, per, inp, one) for k in range(0, n_agents, per)]
+    tr = transforms(spec)
+    return [_add_group(spec, tr, k, per, inp, one) for k in range(0, n_agents, per)]
 
 
 def _add_group(
-    spec: NetworkSpec, k: int, copies: int, inp: nengo.Node | None, one: nengo.Node | None
+    spec: NetworkSpec,
+    tr: dict[str, np.ndarray],
+    k: int,
+    copies: int,
+    inp: nengo.Node | None,
+    one: nengo.Node | None,
 ) -> AgentObjects:
-    """Agents ``k .. k + copies - 1`` as one group of populations (see :func:`build_agents`)."""
-    tr = transforms(spec)
+    """Agents ``k .. k + copies - 1`` as one group of populations (see :func:`build_agents`).
+
+    ``tr`` holds the spec's :func:`transforms` (computed once for every group).
+    """
     syn = nengo.Lowpass(spec.tau_syn)
     lif = lif_type(spec)
     name = f"[{k}]" if copies == 1 else f"[{k}:{k + copies}]"
