@@ -359,12 +359,12 @@ def markdown(res: dict[str, Any]) -> str:
 
 def _training_row(seed: str, c: dict[str, Any]) -> str:
     """Who decided in the last 10 training episodes; failovers against the first 5 RL ones."""
-    last = {k: _f(_nanmean(v[-10:])) for k, v in c.items() if isinstance(v, list)}
+    last = {k: _f(nanmean(v[-10:])) for k, v in c.items() if isinstance(v, list)}
     demo = int(c.get("demo_episodes", 0))
 
     def trend(key: str) -> str:
         rl = c[key][demo:]
-        return f"{last[key]} (first 5 RL episodes: {_f(_nanmean(rl[:5]))})"
+        return f"{last[key]} (first 5 RL episodes: {_f(nanmean(rl[:5]))})"
 
     return (
         f"| {seed} | {last['decided_neuro']} | {last['decided_plan']} | "
@@ -374,7 +374,7 @@ def _training_row(seed: str, c: dict[str, Any]) -> str:
     )
 
 
-def _nanmean(values: Any) -> float:
+def nanmean(values: Any) -> float:
     """Mean of the finite values (NaN when there are none: a demonstration-only stretch)."""
     v = np.asarray(values, dtype=float)
     v = v[np.isfinite(v)]
@@ -401,7 +401,7 @@ def _paper_curve_lines(curves: dict[str, Any]) -> list[str]:
         cells = []
         for k in ("kl", "spike_entropy", "violation_rate"):
             v = np.asarray(c.get(k, []), dtype=float)
-            first, last = _nanmean(v[:5]), _nanmean(v[-5:])
+            first, last = nanmean(v[:5]), nanmean(v[-5:])
             cells.append(f"{_f(first)} -> {_f(last)}")
         lines.append(f"| {seed} | " + " | ".join(cells) + " |")
     return lines

@@ -45,7 +45,7 @@ from typing import Any
 import numpy as np
 
 from bench.common import RESULTS
-from bench.hybrid_experiment import finite, t_interval
+from bench.hybrid_experiment import finite, nanmean, t_interval
 from qnm_hw.core.atomic import write_bytes_atomic, write_json_atomic
 from qnm_hw.env.layout import N_ACTIONS
 from qnm_hw.evaluation.compare.runner import as_float, read_rows
@@ -149,11 +149,6 @@ def reward_claim(compare: dict[str, Any] | None) -> dict[str, Any]:
     }
 
 
-def _mean_finite(values: list[float]) -> float:
-    v = [x for x in values if np.isfinite(x)]
-    return float(np.mean(v)) if v else math.nan
-
-
 def training_table(
     metrics: list[list[dict[str, float]]], evals: list[list[dict[str, float]]]
 ) -> list[dict[str, float]]:
@@ -165,10 +160,10 @@ def training_table(
         end = start + WINDOW
         row = {"first": start + 1, "last": end}
         for key in CURVE_KEYS:
-            row[key] = _mean_finite([_mean_finite([r[key] for r in m[start:end]]) for m in metrics])
+            row[key] = nanmean([nanmean([r[key] for r in m[start:end]]) for m in metrics])
         for key in ("return", "violation_rate"):
-            at = [_mean_finite([r[key] for r in e if r["after_episode"] == end]) for e in evals]
-            row[f"eval_{key}"] = _mean_finite(at)
+            at = [nanmean([r[key] for r in e if r["after_episode"] == end]) for e in evals]
+            row[f"eval_{key}"] = nanmean(at)
         rows.append(row)
     return rows
 
