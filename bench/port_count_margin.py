@@ -34,6 +34,7 @@ import torch
 from scipy import stats
 
 from bench.common import RESULTS, machine
+from bench.hybrid_experiment import t_interval
 from qnm_hw.agent.learner import SpikingQNetwork
 from qnm_hw.algorithms.base import portable
 from qnm_hw.core.atomic import write_bytes_atomic, write_json_atomic
@@ -112,13 +113,13 @@ def paired(off: list[dict], on: list[dict]) -> dict[str, Any]:
     out = {}
     for k in METRICS:
         d = np.array([b[k] - a[k] for a, b in zip(off, on, strict=True)])
-        half = stats.t.ppf(0.975, len(d) - 1) * d.std(ddof=1) / np.sqrt(len(d)) if len(d) > 1 else 0
+        mean, low, high = t_interval(list(d)) if len(d) > 1 else (float(d.mean()),) * 3
         p = float(stats.wilcoxon(d).pvalue) if len(d) > 1 and np.any(d != 0) else 1.0
         out[k] = {
             "off_mean": float(np.mean([a[k] for a in off])),
             "on_mean": float(np.mean([b[k] for b in on])),
-            "delta_mean": float(d.mean()),
-            "ci95": [float(d.mean() - half), float(d.mean() + half)],
+            "delta_mean": mean,
+            "ci95": [low, high],
             "wilcoxon_p": p,
         }
     return out

@@ -36,7 +36,12 @@ import numpy as np
 import torch
 
 from bench.port_diagnosis import _data
-from qnm_hw.agent.learner import SpikingQNetwork, choose_refractory, greedy_agreement
+from qnm_hw.agent.learner import (
+    SpikingQNetwork,
+    choose_refractory,
+    finetune_loss,
+    greedy_agreement,
+)
 from qnm_hw.core.atomic import write_json_atomic
 from qnm_hw.evaluation import port
 from qnm_hw.evaluation.bundle import load_bundle
@@ -71,16 +76,6 @@ class FrozenScaleTwin(lt.LoihiTwin):
         return chip
 
 
-def _loss(net: SpikingQNetwork, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
-    """The port's fine-tune objective (margin 2 spikes + 0.1 cross-entropy)."""
-    _, r = net(x)
-    c = net.action_counts(r.out_counts)
-    own = c.gather(1, y[:, None])[:, 0]
-    other = c.masked_fill(torch.nn.functional.one_hot(y, c.shape[1]).bool(), -1e9)
-    hinge = torch.relu(2.0 - (own - other.max(1).values)).mean()
-    return hinge + 0.1 * torch.nn.functional.cross_entropy(c, y)
-
-
 def trajectory(start, twin, train_dyn, fit, val, a) -> list[dict[str, Any]]:
     """Agreement every ``a.every`` steps of one fine-tune run."""
     torch.manual_seed(0)
@@ -102,7 +97,7 @@ def trajectory(start, twin, train_dyn, fit, val, a) -> list[dict[str, Any]]:
             print(row, flush=True)
         if it < a.iters:
             idx = torch.from_numpy(rng.integers(0, len(x), a.batch))
-            loss = _loss(net, x[idx], y[idx])
+            loss = finetune_loss(net, x[idx], y[idx], margin=2.0)  # the port's margin
             opt.zero_grad()
             loss.backward()
             opt.step()

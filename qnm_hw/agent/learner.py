@@ -565,6 +565,22 @@ class SpikingDQN:
         self.n_updates = int(meta["n_updates"])
 
 
+def finetune_loss(
+    net: SpikingQNetwork, x: torch.Tensor, labels: torch.Tensor, margin: float
+) -> torch.Tensor:
+    """:func:`margin_finetune`'s objective on a batch of inputs and labels.
+
+    The spike-count margin hinge ``relu(margin - (count[label] - max_other))`` plus 0.1 x the
+    cross-entropy of the counts.
+    """
+    _, r = net(x)
+    c = net.action_counts(r.out_counts)
+    own = c.gather(1, labels[:, None])[:, 0]
+    other = c.masked_fill(torch.nn.functional.one_hot(labels, c.shape[1]).bool(), -1e9)
+    hinge = torch.relu(margin - (own - other.max(1).values)).mean()
+    return hinge + 0.1 * torch.nn.functional.cross_entropy(c, labels)
+
+
 def margin_finetune(
     spec: NetworkSpec,
     inputs: np.ndarray,
@@ -617,14 +633,9 @@ def margin_finetune(
     best = None if validation is None else (greedy_agreement(net, *validation), net.to_spec())
     for it in range(1, iters + 1):
         idx = torch.from_numpy(rng.integers(0, len(x_all), min(batch, len(x_all))))
-        _, r = net(x_all[idx])
-        c, y = net.action_counts(r.out_counts), labels[idx]
-        own = c.gather(1, y[:, None])[:, 0]
-        other = c.masked_fill(torch.nn.functional.one_hot(y, c.shape[1]).bool(), -1e9)
-        hinge = torch.relu(margin - (own - other.max(1).values)).mean()
-        ce = torch.nn.functional.cross_entropy(c, y)
+        loss = finetune_loss(net, x_all[idx], labels[idx], margin)
         opt.zero_grad()
-        (hinge + 0.1 * ce).backward()
+        loss.backward()
         opt.step()
         if best is not None and it % check_every == 0:
             score = greedy_agreement(net, *validation)
