@@ -27,9 +27,15 @@ interval is clear of the line, otherwise *inconclusive*):
   hybrid's IQM is higher than each baseline's with adjusted p < 0.01 for all four; refuted when
   any of them is better with adjusted p < 0.05. The Lagrangian baselines (qmix-lag, mappo-lag)
   are reported beside them.
-* **the hybrid beats them on diversity, p < 0.05**: not judged: the comparison has no
-  state-conditioned diversity metric (the across-agent JS divergence it had rewarded agents each
-  stuck on a different constant action).
+* **the hybrid beats them on diversity, p < 0.05**: the same rule on ``state_diversity``, the
+  state-conditioned diversity I(agent; action | situation) of the protocol's evaluation
+  episodes (:func:`qnm_hw.agent.information.conditional_mutual_information`): reproduced when
+  the hybrid is higher than each of the four with adjusted p < 0.05, refuted when any of them
+  is higher with adjusted p < 0.05. This metric replaced the across-agent JS divergence, which
+  rewarded agents each stuck on a different constant action and credited a shared policy with
+  the differences of the states its agents were in. The rule is the reward rule's; it was
+  written after one seed's values (hybrid and MAPPO, seed 0) had been seen while checking that
+  re-evaluating a finished run reproduces its protocol.
 
 Usage: ``.venv/bin/python -m bench.paper_claims [DIR]`` (default ``runs/paper-compare``).
 """
@@ -120,14 +126,20 @@ def spike_entropy_claim(metrics: list[list[dict[str, float]]], n_groups: int) ->
     return {"max_bits": top, "final": end, "change": moved, "verdict": verdict}
 
 
-def reward_claim(compare: dict[str, Any] | None) -> dict[str, Any]:
-    """The comparison's Holm-adjusted return tests of the hybrid against each baseline."""
+def beats_claim(compare: dict[str, Any] | None, metric: str, alpha: float) -> dict[str, Any]:
+    """The comparison's Holm-adjusted tests of the hybrid against each baseline on ``metric``.
+
+    Reproduced when the hybrid's IQM is higher than each of :data:`BASELINES`' with adjusted
+    p < ``alpha``; refuted when any of them is higher with adjusted p < 0.05.
+    """
     if compare is None or compare.get("reference") != "hybrid":
         return {"verdict": "inconclusive", "why": "the comparison has not been analysed yet"}
-    iqm = {a: s["iqm"] for a, s in compare["summaries"]["return"].items() if s is not None}
+    if metric not in compare["tests"]:
+        return {"verdict": "inconclusive", "why": f"the comparison has no {metric} tests"}
+    iqm = {a: s["iqm"] for a, s in compare["summaries"][metric].items() if s is not None}
     rows = {}
     for algo in BASELINES + LAGRANGIAN:
-        t = compare["tests"]["return"].get(algo)
+        t = compare["tests"][metric].get(algo)
         if t is not None:
             better = iqm["hybrid"] > iqm[algo]
             rows[algo] = {
@@ -137,12 +149,15 @@ def reward_claim(compare: dict[str, Any] | None) -> dict[str, Any]:
                 "hybrid_higher": better,
             }
     paper = [rows.get(a) for a in BASELINES]
-    reproduced = all(r is not None and r["hybrid_higher"] and r["p_holm"] < 0.01 for r in paper)
+    reproduced = all(r is not None and r["hybrid_higher"] and r["p_holm"] < alpha for r in paper)
     refuted = any(r is not None and not r["hybrid_higher"] and r["p_holm"] < 0.05 for r in paper)
     family = compare["correction"]["tests"]
     return {
+        "metric": metric,
+        "alpha": alpha,
         "hybrid_iqm": iqm["hybrid"],
         "vs": rows,
+        "missing": [a for a in BASELINES if a not in rows],
         "family": family,
         "smallest_holm_p": min(1.0, family * 2.0 ** (1 - compare["seeds"])),
         "verdict": _verdict(reproduced, refuted),
@@ -185,8 +200,8 @@ def claims(folder: Path) -> dict[str, Any]:
         "violations_after_80": violations_claim(evals, config.safety.delta),
         "kl_falls": kl_claim(metrics),
         "spike_entropy_high": spike_entropy_claim(metrics, N_ACTIONS),
-        "reward_p_0_01": reward_claim(compare),
-        "diversity": {"verdict": "inconclusive", "why": "no state-conditioned diversity metric"},
+        "reward_p_0_01": beats_claim(compare, "return", 0.01),
+        "diversity_p_0_05": beats_claim(compare, "state_diversity", 0.05),
     }
 
 
@@ -201,8 +216,15 @@ def _seeds(res: dict[str, Any]) -> str:
 
 def markdown(res: dict[str, Any]) -> str:
     """The claims table (one row per claim: what was measured, the numbers, the verdict)."""
-    v, k, h, r = (
-        res[x] for x in ("violations_after_80", "kl_falls", "spike_entropy_high", "reward_p_0_01")
+    v, k, h, r, d = (
+        res[x]
+        for x in (
+            "violations_after_80",
+            "kl_falls",
+            "spike_entropy_high",
+            "reward_p_0_01",
+            "diversity_p_0_05",
+        )
     )
     rows = [
         (
@@ -225,13 +247,13 @@ def markdown(res: dict[str, Any]) -> str:
         ),
         (
             "hybrid beats QMIX/MAPPO/MADDPG/VDN+SNN on reward, p < 0.01",
-            _reward_text(r),
+            _beats_text(r),
             r["verdict"],
         ),
         (
             "hybrid beats them on diversity, p < 0.05",
-            res["diversity"]["why"],
-            res["diversity"]["verdict"],
+            _beats_text(d),
+            d["verdict"],
         ),
     ]
     head = [
@@ -264,13 +286,15 @@ def _training_lines(table: list[dict[str, float]]) -> list[str]:
     return lines
 
 
-def _reward_text(r: dict[str, Any]) -> str:
+def _beats_text(r: dict[str, Any]) -> str:
     if "vs" not in r:
         return r["why"]
     parts = [f"{a}: IQM {t['iqm']:.3g}, Holm p {t['p_holm']:.3g}" for a, t in r["vs"].items()]
+    missing = f"; not run yet: {', '.join(r['missing'])}" if r["missing"] else ""
     return (
-        f"hybrid IQM {r['hybrid_iqm']:.3g}; "
+        f"{r['metric']}: hybrid IQM {r['hybrid_iqm']:.3g}; "
         + "; ".join(parts)
+        + missing
         + f" (family of {r['family']} tests: the smallest Holm p possible is "
         f"{r['smallest_holm_p']:.3g})"
     )

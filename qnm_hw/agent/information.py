@@ -90,6 +90,60 @@ def mutual_information(x: np.ndarray, y: np.ndarray) -> float:
     return max(0.0, mi - bias)
 
 
+def conditional_mutual_information(
+    x: np.ndarray, y: np.ndarray, given: np.ndarray, *, shuffles: int = 20, seed: int = 0
+) -> float:
+    """Shuffle-corrected plug-in estimate of I(X; Y | S) (nats) from paired discrete samples.
+
+    The plug-in value H(X,S) + H(Y,S) - H(X,Y,S) - H(S) is biased upwards when a stratum of S
+    holds few samples (it reads sampling noise as dependence). The correction subtracts its
+    mean over ``shuffles`` copies in which X is permuted *within* each stratum of S, which
+    keeps every stratum's X and Y histograms and breaks only their pairing (the shuffle
+    correction of Panzeri et al. 2007, "Correcting for the sampling bias problem in spike
+    train information measures", J Neurophysiol). The estimate is 0 in expectation when X and
+    Y are independent given S; it is not clipped, so unbiased noise averages out over episodes.
+    Where X and Y do depend, it subtracts a bias the data no longer have (about
+    ``(|X| - 1)(|Y| - 1) / (2 n_s)`` per stratum): it errs low, never high.
+    The permutations draw from a fixed ``seed``: the same samples give the same value.
+
+    Args:
+        x: Labels of X, one per sample (the agent's index, for diversity).
+        y: Labels of Y, one per sample (the action).
+        given: Labels of the condition S, one per sample (the situation).
+        shuffles: Permutations averaged for the correction (0: the plug-in value).
+        seed: Seed of the permutations.
+    """
+    x, y, s = (np.unique(np.asarray(v).ravel(), return_inverse=True)[1] for v in (x, y, given))
+    if not len(x) == len(y) == len(s):
+        raise ValueError("x, y and given must have the same number of samples")
+    if len(x) == 0:
+        return 0.0
+    plugin = _plugin_cmi(x, y, s)
+    if shuffles == 0:
+        return plugin
+    rng = np.random.default_rng(seed)
+    by_stratum = np.argsort(s, kind="stable")
+    null = np.empty(shuffles)
+    for k in range(shuffles):
+        shuffled = np.empty_like(x)
+        # Sorting by (stratum, random key) permutes uniformly within each stratum's block.
+        shuffled[by_stratum] = x[np.lexsort((rng.random(len(x)), s))]
+        null[k] = _plugin_cmi(shuffled, y, s)
+    return float(plugin - null.mean())
+
+
+def _plugin_cmi(x: np.ndarray, y: np.ndarray, s: np.ndarray) -> float:
+    """Plug-in I(X; Y | S) of non-negative integer labels (nats)."""
+    kx, ky = x.max() + 1, y.max() + 1
+    xs = s * kx + x
+    return _h(xs) + _h(s * ky + y) - _h(xs * ky + y) - _h(s)
+
+
+def _h(codes: np.ndarray) -> float:
+    """Plug-in entropy (nats) of non-negative integer codes."""
+    return float(entropy(np.bincount(codes) / len(codes)))
+
+
 def situation_symbols(obs: np.ndarray, threat_level: float = 0.5) -> np.ndarray:
     """Map ``forest_uav_v0`` observations to a small, interpretable alphabet for I(O; A).
 

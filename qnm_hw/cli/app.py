@@ -241,7 +241,7 @@ def _print_summary(run_dir: Path) -> None:
         "collisions",
         "kl",
         "spike_entropy",
-        "js_diversity",
+        "state_diversity",
         "mutual_info",
         "failovers",
     ):

@@ -32,7 +32,11 @@ SUMMARY_KEYS = (
     ("kl", "KL(pi_quantum || pi_prior)"),
     ("spike_entropy", "output spike entropy (bits)"),
     ("action_entropy", "action entropy (nats)"),
-    ("js_diversity", "JS action diversity (nats)"),
+    (
+        "js_diversity",
+        "JS divergence of the agents' action histograms (nats; not state-conditioned)",
+    ),
+    ("state_diversity", "state-conditioned diversity I(agent; action | situation) (nats)"),
     ("mutual_info", "I(O; A) (nats)"),
     ("failovers", "failovers to the prior"),
     ("neuro_failovers", "failovers: the spiking network did not decide"),

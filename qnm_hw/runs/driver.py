@@ -208,6 +208,19 @@ class EpisodeResult:
     trace: dict[str, np.ndarray] = field(default_factory=dict)
 
 
+#: Columns of every episode's metrics row, whatever the algorithm (a comparison redoes a
+#: protocol evaluation whose file lacks one: it was written before that column existed).
+EPISODE_COLUMNS = (
+    "return",
+    "coverage",
+    "violation_rate",
+    "action_entropy",
+    "policy_entropy",
+    "state_diversity",
+    "mutual_info",
+)
+
+
 @dataclass
 class _EpisodeLog:
     """What one episode records step by step, and the metrics computed from it at the end."""
@@ -215,6 +228,7 @@ class _EpisodeLog:
     actions: list[np.ndarray] = field(default_factory=list)
     probs: list[np.ndarray] = field(default_factory=list)
     symbols: list[np.ndarray] = field(default_factory=list)
+    agent_ids: list[np.ndarray] = field(default_factory=list)
     counters: dict[str, float] = field(default_factory=lambda: defaultdict(float))
     timings: dict[str, list[float]] = field(default_factory=lambda: defaultdict(list))
     gauges: dict[str, list[float]] = field(default_factory=lambda: defaultdict(list))
@@ -226,6 +240,7 @@ class _EpisodeLog:
         self.actions.append(np.where(alive, res.actions, -1))
         self.probs.append(res.action_probs[alive])
         self.symbols.append(info.situation_symbols(obs[alive]))
+        self.agent_ids.append(np.flatnonzero(alive))
         for key, value in res.counters.items():
             self.counters[key] += float(value)
         for key, value in res.timings.items():
@@ -262,7 +277,13 @@ class _EpisodeLog:
         )
         metrics["policy_entropy"] = float(info.entropy(np.concatenate(self.probs)).mean())
         metrics["js_diversity"] = info.js_divergence(dists)
-        metrics["mutual_info"] = info.mutual_information(np.concatenate(self.symbols), actions)
+        symbols = np.concatenate(self.symbols)
+        metrics["mutual_info"] = info.mutual_information(symbols, actions)
+        # Behavioural diversity conditioned on the state: what an agent's identity tells about
+        # its action beyond its situation (0 when all follow one state-conditioned policy).
+        metrics["state_diversity"] = info.conditional_mutual_information(
+            np.concatenate(self.agent_ids), actions, symbols
+        )
         for key, value in sorted(self.counters.items()):
             metrics[key] = value
         for key, values in sorted(self.gauges.items()):

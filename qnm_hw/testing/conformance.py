@@ -49,7 +49,7 @@ from qnm_hw.hardware.neuromorphic.nir_io import read_spec, write_spec
 from qnm_hw.hardware.quantum.truth import HardwareTruth, two_qubit_gate
 from qnm_hw.hardware.records import new_record, validate_record
 from qnm_hw.runs.directory import RunDirectory
-from qnm_hw.runs.driver import env_spec, make_env, run_episode
+from qnm_hw.runs.driver import EPISODE_COLUMNS, env_spec, make_env, run_episode
 
 
 def _q_backend(backend):
@@ -314,9 +314,10 @@ def check_algorithm(
     try:
         first = build()
         _check_steps(first, env, spec, name, steps)
-        # A learning episode through the real loop: the cost channel is reported.
+        # A learning episode through the real loop: the cost channel and every column a
+        # comparison reads from any algorithm are reported.
         metrics = run_episode(env, first, seed=1, episode=0, explore=True, learn=True).metrics
-        for key in ("violations", "violation_rate"):
+        for key in ("violations", *EPISODE_COLUMNS):
             assert key in metrics and math.isfinite(metrics[key]), f"{name}: no finite {key}"
         with tempfile.TemporaryDirectory() as tmp:
             rd = RunDirectory(Path(tmp) / "run")

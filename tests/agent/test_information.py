@@ -58,3 +58,37 @@ def test_uniform_fit_p_is_the_g_test():
     one = np.zeros((1, 64), dtype=bool)
     one[0, 3] = True  # one feasible plan: forced, never flat
     assert info.uniform_fit_p(np.eye(64)[[3]], one, shots=500)[0] == 0.0
+
+
+def test_conditional_mutual_information_known_answers():
+    """I(agent; action | situation): 0 for one shared state-conditioned policy, log k for
+    agents each keeping their own action, and the shuffle correction removes the plug-in bias."""
+    rng = np.random.default_rng(0)
+    n = 3000
+    agent, situation = rng.integers(0, 10, n), rng.integers(0, 35, n)
+    shared = (3 * situation + rng.integers(0, 2, n)) % 9  # every agent: the same policy
+    own = agent % 3  # each agent its own constant action, whatever the situation
+    plugin = info.conditional_mutual_information(agent, shared, situation, shuffles=0)
+    corrected = info.conditional_mutual_information(agent, shared, situation)
+    assert plugin > 0.02  # sparse strata read noise as dependence
+    assert abs(corrected) < 0.01
+    # I = H(own | S) - H(own | agent, S) = H(agent mod 3) - 0. The correction is conservative
+    # here: it subtracts the null's bias (about (10 - 1)(3 - 1) / (2 n_s) = 0.1 nats).
+    top = float(info.entropy(np.bincount(own) / n))
+    assert top - 0.15 < info.conditional_mutual_information(agent, own, situation) < top
+    # Deterministic: the permutations draw from a fixed seed.
+    assert corrected == info.conditional_mutual_information(agent, shared, situation)
+
+
+def test_conditional_mutual_information_ignores_diversity_the_state_explains():
+    """Agents in different situations act differently under one policy: the across-agent JS
+    of their action histograms calls that diversity, the state-conditioned measure does not."""
+    rng = np.random.default_rng(1)
+    agent = np.repeat(np.arange(4), 500)
+    situation = agent * 2 + rng.integers(0, 2, agent.size)  # each agent sees its own region
+    action = situation % 9  # one policy of the situation only
+    hist = np.stack([np.bincount(action[agent == i], minlength=9) / 500 for i in range(4)])
+    assert info.js_divergence(hist) > 1.0
+    assert abs(info.conditional_mutual_information(agent, action, situation)) < 1e-9
+    with pytest.raises(ValueError, match="same number"):
+        info.conditional_mutual_information(agent, action[:-1], situation)

@@ -55,30 +55,53 @@ def test_spike_entropy_skips_the_demonstrations_and_judges_level_and_fall():
     assert fell["verdict"] == "inconclusive"  # still >= 75% of the maximum, but it fell > 10%
 
 
-def _compare(iqms: dict[str, float], p_holm: dict[str, float]) -> dict:
+def _compare(iqms: dict[str, float], p_holm: dict[str, float], metric: str = "return") -> dict:
     summaries = {a: {"iqm": v} for a, v in iqms.items()}
     tests = {a: {"p_value": p / 4, "p_holm": p} for a, p in p_holm.items()}
     return {
         "reference": "hybrid",
         "seeds": 10,
-        "summaries": {"return": summaries},
-        "tests": {"return": tests},
+        "summaries": {metric: summaries},
+        "tests": {metric: tests},
         "correction": {"tests": 64},
     }
 
 
+BASE = {"qmix": 50.0, "mappo": 60.0, "maddpg": 10.0, "vdn-snn": 40.0}
+
+
 def test_reward_claim_needs_every_baseline_beaten_at_holm_p_below_0_01():
-    base = {"qmix": 50.0, "mappo": 60.0, "maddpg": 10.0, "vdn-snn": 40.0}
-    wins = pc.reward_claim(_compare({"hybrid": 80.0, **base}, dict.fromkeys(base, 0.005)))
+    wins = pc.beats_claim(
+        _compare({"hybrid": 80.0, **BASE}, dict.fromkeys(BASE, 0.005)), "return", 0.01
+    )
     assert wins["verdict"] == "reproduced"
     assert math.isclose(wins["smallest_holm_p"], 64 * 2.0**-9)  # 10 pairs: min p is 2 / 2^10
-    weak = pc.reward_claim(
-        _compare({"hybrid": 80.0, **base}, {**dict.fromkeys(base, 0.005), "mappo": 0.03})
+    weak = pc.beats_claim(
+        _compare({"hybrid": 80.0, **BASE}, {**dict.fromkeys(BASE, 0.005), "mappo": 0.03}),
+        "return",
+        0.01,
     )
     assert weak["verdict"] == "inconclusive"
-    lost = pc.reward_claim(_compare({"hybrid": 55.0, **base}, dict.fromkeys(base, 0.04)))
+    lost = pc.beats_claim(
+        _compare({"hybrid": 55.0, **BASE}, dict.fromkeys(BASE, 0.04)), "return", 0.01
+    )
     assert lost["verdict"] == "refuted"  # MAPPO is better at Holm p < 0.05
-    assert pc.reward_claim(None)["verdict"] == "inconclusive"
+    assert pc.beats_claim(None, "return", 0.01)["verdict"] == "inconclusive"
+
+
+def test_diversity_claim_is_the_same_rule_at_p_below_0_05_on_its_own_metric():
+    iqms = {"hybrid": 0.3, **{a: v / 1000 for a, v in BASE.items()}}
+    wins = _compare(iqms, dict.fromkeys(BASE, 0.03), "state_diversity")
+    assert pc.beats_claim(wins, "state_diversity", 0.05)["verdict"] == "reproduced"
+    assert pc.beats_claim(wins, "state_diversity", 0.01)["verdict"] == "inconclusive"
+    partial = _compare(
+        {k: v for k, v in iqms.items() if k != "qmix"}, {"mappo": 0.03}, "state_diversity"
+    )
+    res = pc.beats_claim(partial, "state_diversity", 0.05)
+    assert res["verdict"] == "inconclusive" and "qmix" in res["missing"]  # not run yet
+    assert "not run yet: qmix" in pc._beats_text(res)
+    absent = pc.beats_claim(wins, "return", 0.05)  # a comparison analysed before the metric
+    assert absent["verdict"] == "inconclusive" and "no return tests" in absent["why"]
 
 
 def test_training_table_windows_and_the_evaluation_after_each():

@@ -95,6 +95,13 @@ METRICS: tuple[Metric, ...] = (
         False,
     ),
     Metric(
+        "state_diversity",
+        "state-conditioned diversity I(agent; action | situation) (nats)",
+        "eval",
+        "state_diversity",
+        True,
+    ),
+    Metric(
         "entropy_reduction",
         "action-entropy reduction, greedy evaluations",
         "curve",

@@ -27,10 +27,12 @@ from typing import Any
 import pydantic
 import torch
 
+from qnm_hw.core.atomic import read_text_regular
 from qnm_hw.core.config import RunConfig, load_config, read_config_file
 from qnm_hw.core.errors import ConfigError, FileFormatError, UserError
+from qnm_hw.evaluation.plots import MAX_CSV_BYTES
 from qnm_hw.runs.directory import RunDirectory
-from qnm_hw.runs.driver import evaluate_run, train
+from qnm_hw.runs.driver import EPISODE_COLUMNS, evaluate_run, train
 
 #: The protocol's evaluation files in each run directory: the training world, unseen worlds.
 PROTOCOL_FILES = {"eval": "evaluations/protocol.csv", "unseen": "evaluations/protocol-unseen.csv"}
@@ -122,8 +124,20 @@ def check_compatible(task: RunTask) -> bool:
 
 
 def protocol_evaluated(run_dir: str | Path) -> bool:
-    """Whether both protocol evaluation files exist."""
-    return all((Path(run_dir) / name).is_file() for name in PROTOCOL_FILES.values())
+    """Whether both protocol evaluation files exist with every column an episode now writes.
+
+    A file written before a column of :data:`~qnm_hw.runs.driver.EPISODE_COLUMNS` existed
+    (``state_diversity``) is stale: the evaluation is redone from the final checkpoint, which
+    gives the same episodes (same seeds) with the new column beside the old ones.
+    """
+    for name in PROTOCOL_FILES.values():
+        path = Path(run_dir) / name
+        if not path.is_file():
+            return False
+        header = read_text_regular(path, MAX_CSV_BYTES, "protocol file").partition("\n")[0]
+        if not set(EPISODE_COLUMNS) <= set(header.split(",")):
+            return False
+    return True
 
 
 def evaluate_protocol(run_dir: str | Path, episodes: int) -> None:
@@ -141,7 +155,9 @@ def run_task(task: RunTask) -> dict[str, Any]:
     """Run one task to completion (the function every executor calls, in a worker).
 
     Returns:
-        ``{"algo", "seed", "out", "status": "reused" | "resumed" | "trained", "wall_s", "pid"}``.
+        ``{"algo", "seed", "out", "status", "wall_s", "pid"}``; status is ``reused``,
+        ``evaluated`` (trained before; its protocol evaluation was missing or stale),
+        ``resumed`` or ``trained``.
 
     Raises:
         UserError: the folder holds a run with a different config (choose another ``--out``).
@@ -160,5 +176,5 @@ def run_task(task: RunTask) -> dict[str, Any]:
         train(config, resume=partial)
     if not evaluated:
         evaluate_protocol(out, task.eval_episodes)
-    status = "resumed" if partial else "trained"
+    status = "evaluated" if finished else "resumed" if partial else "trained"
     return {**base, "status": status, "wall_s": time.perf_counter() - t0}

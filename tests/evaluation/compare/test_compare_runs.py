@@ -131,3 +131,33 @@ def test_a_run_saved_before_a_key_existed_is_reused_if_the_key_is_at_its_default
     with pytest.raises(UserError, match="different config"):
         run_comparison(["vdn"], 1, out, episodes=2, executor="sequential", overrides=tiny)
     saved.write_text(text)
+
+
+def test_a_protocol_evaluated_before_a_column_existed_is_redone_with_the_same_episodes(compared):
+    """A protocol file without ``state_diversity`` is stale: the finished run is not retrained,
+    its protocol is evaluated again from the final checkpoint, and the old columns agree."""
+    import csv
+
+    out, _, _, tiny = compared
+    run = out / "runs" / "vdn" / "seed-0"
+    metrics_before = (run / "metrics.csv").read_bytes()
+    path = run / "evaluations" / "protocol.csv"
+    rows = list(csv.DictReader(path.read_text().splitlines()))
+    assert "state_diversity" in rows[0]
+    cols = [c for c in rows[0] if c != "state_diversity"]
+    with path.open("w", newline="") as f:  # as an older qnm-hw wrote it
+        writer = csv.DictWriter(f, fieldnames=cols, extrasaction="ignore")
+        writer.writeheader()
+        writer.writerows(rows)
+    seen = []
+    run_comparison(
+        ["vdn"], 1, out, episodes=2, executor="sequential", overrides=tiny, on_result=seen.append
+    )
+    assert [o.result["status"] for o in seen if o.task.algo == "vdn"] == ["evaluated"]
+    again = list(csv.DictReader(path.read_text().splitlines()))
+    timing = ("episode_time_s", "decision_latency_ms")  # wall clock, not results
+    for old, new in zip(rows, again, strict=True):
+        assert {k: v for k, v in new.items() if not k.endswith(timing)} == {
+            k: v for k, v in old.items() if not k.endswith(timing)
+        }
+    assert (run / "metrics.csv").read_bytes() == metrics_before  # not retrained
