@@ -27,15 +27,16 @@ interval is clear of the line, otherwise *inconclusive*):
   hybrid's IQM is higher than each baseline's with adjusted p < 0.01 for all four; refuted when
   any of them is better with adjusted p < 0.05. The Lagrangian baselines (qmix-lag, mappo-lag)
   are reported beside them.
-* **the hybrid beats them on diversity, p < 0.05**: the same rule on ``state_diversity``, the
-  state-conditioned diversity I(agent; action | situation) of the protocol's evaluation
-  episodes (:func:`qnm_hw.agent.information.conditional_mutual_information`): reproduced when
-  the hybrid is higher than each of the four with adjusted p < 0.05, refuted when any of them
-  is higher with adjusted p < 0.05. This metric replaced the across-agent JS divergence, which
-  rewarded agents each stuck on a different constant action and credited a shared policy with
-  the differences of the states its agents were in. The rule is the reward rule's; it was
-  written after one seed's values (hybrid and MAPPO, seed 0) had been seen while checking that
-  re-evaluating a finished run reproduces its protocol.
+* **the hybrid beats them on diversity, p < 0.05**: the same rule on ``snd``, the behavioural
+  diversity of the protocol's evaluation episodes on the training world: every agent's policy
+  probed on the same observations, corrected for each policy's own sampling noise
+  (:mod:`qnm_hw.runs.diversity`): reproduced when the hybrid is higher than each of the four
+  with adjusted p < 0.05, refuted when any of them is higher with adjusted p < 0.05. It
+  replaced two metrics that do not measure policy diversity: the across-agent JS divergence of
+  action histograms (it credits a shared policy with the differences of its agents' states)
+  and I(agent; action | situation) (the prior, one shared rule, scored 0.205 nats on it). The
+  rule is the reward rule's; it was written after the hybrid's seed-0 values on both had been
+  seen (while checking that re-evaluating a finished run reproduces its protocol).
 
 Usage: ``.venv/bin/python -m bench.paper_claims [DIR]`` (default ``runs/paper-compare``).
 """
@@ -201,7 +202,7 @@ def claims(folder: Path) -> dict[str, Any]:
         "kl_falls": kl_claim(metrics),
         "spike_entropy_high": spike_entropy_claim(metrics, N_ACTIONS),
         "reward_p_0_01": beats_claim(compare, "return", 0.01),
-        "diversity_p_0_05": beats_claim(compare, "state_diversity", 0.05),
+        "diversity_p_0_05": beats_claim(compare, "snd", 0.05),
     }
 
 

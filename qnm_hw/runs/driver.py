@@ -33,6 +33,7 @@ from qnm_hw.core.errors import FileFormatError, UserError
 from qnm_hw.core.registry import check_backend
 from qnm_hw.env import forest_uav_v0
 from qnm_hw.runs.directory import RunDirectory
+from qnm_hw.runs.diversity import DiversityProbe
 from qnm_hw.runs.tensorboard import ScalarLog, check_available
 
 _TRAIN, _EVAL = 0, 1
@@ -304,6 +305,7 @@ def run_episode(
     explore: bool,
     learn: bool,
     record: bool = False,
+    probe: DiversityProbe | None = None,
 ) -> EpisodeResult:
     """Run one episode of ``algo`` on ``env``.
 
@@ -316,6 +318,8 @@ def run_episode(
         explore: Exploration on (training) or off (evaluation).
         learn: Call ``observe``/``end_episode`` (training) or not (evaluation).
         record: Keep the per-step decision trace.
+        probe: Measure the behavioural diversity (column ``snd``) on this episode's
+            observations with a second instance of the algorithm (:mod:`~qnm_hw.runs.diversity`).
     """
     t0 = time.perf_counter()
     env.reset(seed=seed)
@@ -324,7 +328,11 @@ def run_episode(
     algo.begin_episode(obs, explore=explore, episode=episode, record=record)
     ret = np.zeros(obs.shape[0])
     log = _EpisodeLog()
+    if probe is not None:
+        probe.begin()
     while alive.any():
+        if probe is not None:
+            probe.step(obs, alive)
         state = env.state() if learn else None
         t_act = time.perf_counter()
         res = algo.act(obs, explore=explore)
@@ -353,6 +361,8 @@ def run_episode(
         obs = next_obs
         alive = ~(terminated | truncated)
     metrics = log.metrics(env, ret, algo.spec.n_actions)
+    if probe is not None:
+        metrics["snd"] = probe.value()
     if learn:
         metrics.update(algo.end_episode(metrics))
     metrics["episode_time_s"] = time.perf_counter() - t0
@@ -383,8 +393,12 @@ def evaluate_episodes(
     after_episode: int,
     record_first: bool = False,
     progress: ProgressFn | None = None,
+    probe: DiversityProbe | None = None,
 ) -> tuple[list[dict[str, float]], dict[str, np.ndarray]]:
-    """Evaluation without exploration on the run's fixed evaluation seeds."""
+    """Evaluation without exploration on the run's fixed evaluation seeds.
+
+    ``probe`` measures the behavioural diversity of each episode (see :func:`run_episode`).
+    """
     rows, trace = [], {}
     total = config.train.eval_episodes
     if progress is not None:
@@ -398,6 +412,7 @@ def evaluate_episodes(
             explore=False,
             learn=False,
             record=record_first and k == 0,
+            probe=probe,
         )
         rows.append({"after_episode": after_episode, "eval_episode": k, **res.metrics})
         trace = trace or res.trace
@@ -589,6 +604,7 @@ def evaluate_run(
     progress: ProgressFn | None = None,
     env_options: dict[str, Any] | None = None,
     name: str | None = None,
+    diversity: bool = False,
 ) -> tuple[list[dict[str, float]], Path]:
     """Evaluate a trained run's newest checkpoint, optionally on other backends.
 
@@ -604,6 +620,9 @@ def evaluate_run(
         env_options: Environment options to change (e.g. ``{"world_seed": None}``: unseen
             worlds, a new forest every episode).
         name: Stem of the CSV under ``evaluations/`` (default: ``<quantum>+<neuro>``).
+        diversity: Also measure the behavioural diversity (column ``snd``) with a second
+            instance restored from the same checkpoint (:mod:`~qnm_hw.runs.diversity`); the
+            other columns are the same as without it.
 
     Returns:
         The per-episode rows and the CSV they were written to (``evaluations/``).
@@ -637,14 +656,18 @@ def evaluate_run(
         if latest is None:
             raise UserError(f"{run_dir} has no verified checkpoint to evaluate; train it first")
         env = make_env(config)
-        algo = make_algorithm(config, env_spec(env))
+        algos = [make_algorithm(config, env_spec(env)) for _ in range(1 + diversity)]
         try:
-            restore_checkpoint(algo, rd, *latest)
+            for algo in algos:
+                restore_checkpoint(algo, rd, *latest)
+            episode = config.train.episodes
+            probe = DiversityProbe(algos[1], episode=episode) if diversity else None
             rows, _ = evaluate_episodes(
-                env, algo, config, after_episode=config.train.episodes, progress=progress
+                env, algos[0], config, after_episode=episode, progress=progress, probe=probe
             )
         finally:
-            algo.close()
+            for algo in algos:
+                algo.close()
         if name is None:
             q_name, n_name = Path(config.quantum.backend).stem, Path(config.neuro.backend).stem
             name = f"{q_name}+{n_name}{'' if safety else '-nosafety'}"

@@ -91,13 +91,11 @@ def test_reward_claim_needs_every_baseline_beaten_at_holm_p_below_0_01():
 
 def test_diversity_claim_is_the_same_rule_at_p_below_0_05_on_its_own_metric():
     iqms = {"hybrid": 0.3, **{a: v / 1000 for a, v in BASE.items()}}
-    wins = _compare(iqms, dict.fromkeys(BASE, 0.03), "state_diversity")
-    assert pc.beats_claim(wins, "state_diversity", 0.05)["verdict"] == "reproduced"
-    assert pc.beats_claim(wins, "state_diversity", 0.01)["verdict"] == "inconclusive"
-    partial = _compare(
-        {k: v for k, v in iqms.items() if k != "qmix"}, {"mappo": 0.03}, "state_diversity"
-    )
-    res = pc.beats_claim(partial, "state_diversity", 0.05)
+    wins = _compare(iqms, dict.fromkeys(BASE, 0.03), "snd")
+    assert pc.beats_claim(wins, "snd", 0.05)["verdict"] == "reproduced"
+    assert pc.beats_claim(wins, "snd", 0.01)["verdict"] == "inconclusive"
+    partial = _compare({k: v for k, v in iqms.items() if k != "qmix"}, {"mappo": 0.03}, "snd")
+    res = pc.beats_claim(partial, "snd", 0.05)
     assert res["verdict"] == "inconclusive" and "qmix" in res["missing"]  # not run yet
     assert "not run yet: qmix" in pc._beats_text(res)
     absent = pc.beats_claim(wins, "return", 0.05)  # a comparison analysed before the metric

@@ -95,10 +95,10 @@ METRICS: tuple[Metric, ...] = (
         False,
     ),
     Metric(
-        "state_diversity",
-        "state-conditioned diversity I(agent; action | situation) (nats)",
+        "snd",
+        "behavioural diversity (SND: excess disagreement on the same observations)",
         "eval",
-        "state_diversity",
+        "snd",
         True,
     ),
     Metric(

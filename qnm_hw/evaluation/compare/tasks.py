@@ -123,26 +123,34 @@ def check_compatible(task: RunTask) -> bool:
     return partial
 
 
-def protocol_evaluated(run_dir: str | Path) -> bool:
-    """Whether both protocol evaluation files exist with every column an episode now writes.
+#: Columns each protocol file must hold: what every episode writes, and on the training
+#: world the behavioural diversity (:mod:`qnm_hw.runs.diversity`).
+PROTOCOL_COLUMNS = {"eval": (*EPISODE_COLUMNS, "snd"), "unseen": EPISODE_COLUMNS}
 
-    A file written before a column of :data:`~qnm_hw.runs.driver.EPISODE_COLUMNS` existed
-    (``state_diversity``) is stale: the evaluation is redone from the final checkpoint, which
-    gives the same episodes (same seeds) with the new column beside the old ones.
+
+def protocol_evaluated(run_dir: str | Path) -> bool:
+    """Whether both protocol evaluation files exist with every column of :data:`PROTOCOL_COLUMNS`.
+
+    A file written before one of them existed (``state_diversity``, ``snd``) is stale: the
+    evaluation is redone from the final checkpoint, which gives the same episodes (same seeds)
+    with the new columns beside the old ones.
     """
-    for name in PROTOCOL_FILES.values():
+    for key, name in PROTOCOL_FILES.items():
         path = Path(run_dir) / name
         if not path.is_file():
             return False
         header = read_text_regular(path, MAX_CSV_BYTES, "protocol file").partition("\n")[0]
-        if not set(EPISODE_COLUMNS) <= set(header.split(",")):
+        if not set(PROTOCOL_COLUMNS[key]) <= set(header.split(",")):
             return False
     return True
 
 
 def evaluate_protocol(run_dir: str | Path, episodes: int) -> None:
-    """The protocol's evaluations of a finished run: training world, then unseen worlds."""
-    evaluate_run(run_dir, episodes=episodes, name=Path(PROTOCOL_FILES["eval"]).stem)
+    """The protocol's evaluations of a finished run: training world, then unseen worlds.
+
+    The training-world evaluation also measures the behavioural diversity (``snd``).
+    """
+    evaluate_run(run_dir, episodes=episodes, name=Path(PROTOCOL_FILES["eval"]).stem, diversity=True)
     evaluate_run(
         run_dir,
         episodes=episodes,

@@ -134,7 +134,7 @@ def test_a_run_saved_before_a_key_existed_is_reused_if_the_key_is_at_its_default
 
 
 def test_a_protocol_evaluated_before_a_column_existed_is_redone_with_the_same_episodes(compared):
-    """A protocol file without ``state_diversity`` is stale: the finished run is not retrained,
+    """A protocol file without ``state_diversity`` and ``snd`` is stale: the run is not retrained,
     its protocol is evaluated again from the final checkpoint, and the old columns agree."""
     import csv
 
@@ -143,8 +143,8 @@ def test_a_protocol_evaluated_before_a_column_existed_is_redone_with_the_same_ep
     metrics_before = (run / "metrics.csv").read_bytes()
     path = run / "evaluations" / "protocol.csv"
     rows = list(csv.DictReader(path.read_text().splitlines()))
-    assert "state_diversity" in rows[0]
-    cols = [c for c in rows[0] if c != "state_diversity"]
+    assert {"state_diversity", "snd"} <= set(rows[0])
+    cols = [c for c in rows[0] if c not in ("state_diversity", "snd")]
     with path.open("w", newline="") as f:  # as an older qnm-hw wrote it
         writer = csv.DictWriter(f, fieldnames=cols, extrasaction="ignore")
         writer.writeheader()
@@ -155,6 +155,7 @@ def test_a_protocol_evaluated_before_a_column_existed_is_redone_with_the_same_ep
     )
     assert [o.result["status"] for o in seen if o.task.algo == "vdn"] == ["evaluated"]
     again = list(csv.DictReader(path.read_text().splitlines()))
+    assert all(r["snd"] != "" for r in again)  # the behavioural diversity probe ran
     timing = ("episode_time_s", "decision_latency_ms")  # wall clock, not results
     for old, new in zip(rows, again, strict=True):
         assert {k: v for k, v in new.items() if not k.endswith(timing)} == {
