@@ -280,8 +280,9 @@ class _EpisodeLog:
         metrics["js_diversity"] = info.js_divergence(dists)
         symbols = np.concatenate(self.symbols)
         metrics["mutual_info"] = info.mutual_information(symbols, actions)
-        # Behavioural diversity conditioned on the state: what an agent's identity tells about
-        # its action beyond its situation (0 when all follow one state-conditioned policy).
+        # What an agent's identity tells about its action beyond its situation. Logged, not
+        # compared: observations within a situation still differ, so one shared policy scores
+        # above 0 (the prior 0.205 at the paper preset); runs.diversity measures policies.
         metrics["state_diversity"] = info.conditional_mutual_information(
             np.concatenate(self.agent_ids), actions, symbols
         )
