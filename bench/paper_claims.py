@@ -21,7 +21,9 @@ interval is clear of the line, otherwise *inconclusive*):
   the first 10 episodes in which the network ran (after the prior's demonstrations). High = at
   least 75% of the maximum: reproduced when the final interval's lower end is at least that and
   the change's lower end is above -10% of the maximum; refuted when the final interval's upper
-  end is below 75%.
+  end is below 75%. The same level and change on the greedy evaluations (no exploration, so the
+  change is not the epsilon schedule's) are reported beside the verdict, not judged: they were
+  added after the verdict had been read.
 * **the hybrid beats QMIX, MAPPO, MADDPG and VDN+SNN on reward, p < 0.01**: the comparison's
   paired tests on evaluation return, Holm-adjusted over its whole family: reproduced when the
   hybrid's IQM is higher than each baseline's with adjusted p < 0.01 for all four; refuted when
@@ -67,6 +69,7 @@ AFTER = 80  # "after ~80 episodes"
 HIGH = 0.75  # "high" spike entropy, as a fraction of its maximum
 FALL = 0.10  # the largest fall, as a fraction of the maximum, that still "stays"
 CURVE_KEYS = ("violation_rate", "kl", "spike_entropy", "lagrange", "epsilon")
+EVAL_KEYS = ("return", "violation_rate", "spike_entropy")  # greedy evaluation columns
 
 
 def _rows(path: Path) -> list[dict[str, float]]:
@@ -112,8 +115,18 @@ def kl_claim(metrics: list[list[dict[str, float]]]) -> dict[str, Any]:
     return {**res, "verdict": _verdict(high < 0, low > 0)}
 
 
-def spike_entropy_claim(metrics: list[list[dict[str, float]]], n_groups: int) -> dict[str, Any]:
-    """Final spike entropy against HIGH x its maximum, and its change since the network ran."""
+def spike_entropy_claim(
+    metrics: list[list[dict[str, float]]],
+    n_groups: int,
+    evals: list[list[dict[str, float]]] | None = None,
+) -> dict[str, Any]:
+    """Final spike entropy against HIGH x its maximum, and its change since the network ran.
+
+    With ``evals``, the same two numbers on the greedy evaluations (the last point's episodes,
+    and its change from the first point's) are reported beside them: at equal exploration (none),
+    so the change is not the epsilon schedule's. They are not part of the verdict, whose rule was
+    written on the training episodes before any run was read.
+    """
     top = math.log2(n_groups)
     final, change = [], []
     for rows in metrics:
@@ -124,7 +137,23 @@ def spike_entropy_claim(metrics: list[list[dict[str, float]]], n_groups: int) ->
     end, moved = _interval(final), _interval(change)
     reproduced = end["ci"][0] >= HIGH * top and moved["ci"][0] > -FALL * top
     verdict = _verdict(reproduced, end["ci"][1] < HIGH * top)
-    return {"max_bits": top, "final": end, "change": moved, "verdict": verdict}
+    res = {"max_bits": top, "final": end, "change": moved, "verdict": verdict}
+    if evals is not None:
+        res["greedy"] = _greedy_entropy(evals)
+    return res
+
+
+def _greedy_entropy(evals: list[list[dict[str, float]]]) -> dict[str, Any]:
+    """Per seed, the last evaluation point's mean spike entropy and its change from the first."""
+    final, change = [], []
+    for rows in evals:
+        points = sorted({r["after_episode"] for r in rows})
+        at = [
+            nanmean([r["spike_entropy"] for r in rows if r["after_episode"] == e]) for e in points
+        ]
+        final.append(at[-1])
+        change.append(at[-1] - at[0])
+    return {"final": _interval(final), "change": _interval(change)}
 
 
 def beats_claim(compare: dict[str, Any] | None, metric: str, alpha: float) -> dict[str, Any]:
@@ -177,7 +206,7 @@ def training_table(
         row = {"first": start + 1, "last": end}
         for key in CURVE_KEYS:
             row[key] = nanmean([nanmean([r[key] for r in m[start:end]]) for m in metrics])
-        for key in ("return", "violation_rate"):
+        for key in EVAL_KEYS:
             at = [nanmean([r[key] for r in e if r["after_episode"] == end]) for e in evals]
             row[f"eval_{key}"] = nanmean(at)
         rows.append(row)
@@ -200,7 +229,7 @@ def claims(folder: Path) -> dict[str, Any]:
         "training": training_table(metrics, evals),
         "violations_after_80": violations_claim(evals, config.safety.delta),
         "kl_falls": kl_claim(metrics),
-        "spike_entropy_high": spike_entropy_claim(metrics, N_ACTIONS),
+        "spike_entropy_high": spike_entropy_claim(metrics, N_ACTIONS, evals),
         "reward_p_0_01": beats_claim(compare, "return", 0.01),
         "diversity_p_0_05": beats_claim(compare, "snd", 0.05),
     }
@@ -243,7 +272,8 @@ def markdown(res: dict[str, Any]) -> str:
         (
             "spike entropy stays high",
             f"last {WINDOW} training episodes {_ci(h['final'])} bits of {h['max_bits']:.3g} "
-            f"(high: >= {HIGH:.0%}); change since the network first ran {_ci(h['change'])}",
+            f"(high: >= {HIGH:.0%}); change since the network first ran {_ci(h['change'])}"
+            + _greedy_text(h),
             h["verdict"],
         ),
         (
@@ -271,7 +301,7 @@ def markdown(res: dict[str, Any]) -> str:
 
 
 def _training_lines(table: list[dict[str, float]]) -> list[str]:
-    cols = [*CURVE_KEYS, "eval_return", "eval_violation_rate"]
+    cols = [*CURVE_KEYS, *(f"eval_{k}" for k in EVAL_KEYS)]
     lines = [
         "## Training, mean over seeds",
         "",
@@ -285,6 +315,16 @@ def _training_lines(table: list[dict[str, float]]) -> list[str]:
         vals = " | ".join(f"{r[c]:.3g}" for c in cols)
         lines.append(f"| {r['first']}-{r['last']} | {vals} |")
     return lines
+
+
+def _greedy_text(h: dict[str, Any]) -> str:
+    if "greedy" not in h:
+        return ""
+    g = h["greedy"]
+    return (
+        f"; greedy evaluations (no exploration; reported, not judged): last point "
+        f"{_ci(g['final'])} bits, change since the first point {_ci(g['change'])}"
+    )
 
 
 def _beats_text(r: dict[str, Any]) -> str:

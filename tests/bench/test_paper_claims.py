@@ -55,6 +55,20 @@ def test_spike_entropy_skips_the_demonstrations_and_judges_level_and_fall():
     assert fell["verdict"] == "inconclusive"  # still >= 75% of the maximum, but it fell > 10%
 
 
+def test_spike_entropy_on_greedy_evaluations_is_reported_beside_the_verdict():
+    evals = [
+        [{"after_episode": e, "spike_entropy": 2.0 + e / 200 + s / 100} for e in range(10, 201, 10)]
+        for s in range(3)
+    ]
+    curves = [_curve("spike_entropy", 3.0, 2.9 + s / 50, 10) for s in range(3)]
+    res = pc.spike_entropy_claim(curves, 9, evals)
+    assert res["verdict"] == pc.spike_entropy_claim(curves, 9)["verdict"]  # not judged
+    g = res["greedy"]
+    assert math.isclose(g["final"]["per_seed"][1], 3.01)  # the last point, after episode 200
+    assert all(math.isclose(c, 0.95) for c in g["change"]["per_seed"])  # minus the first (10)
+    assert "greedy evaluations" in pc._greedy_text(res) and pc._greedy_text({}) == ""
+
+
 def _compare(iqms: dict[str, float], p_holm: dict[str, float], metric: str = "return") -> dict:
     summaries = {a: {"iqm": v} for a, v in iqms.items()}
     tests = {a: {"p_value": p / 4, "p_holm": p} for a, p in p_holm.items()}
@@ -106,7 +120,10 @@ def test_training_table_windows_and_the_evaluation_after_each():
     keys = pc.CURVE_KEYS
     metrics = [[{k: float(e) for k in keys} for e in range(1, 201)] for _ in range(2)]
     evals = [
-        [{"after_episode": e, "return": e / 10, "violation_rate": 0.0} for e in range(10, 201, 10)]
+        [
+            {"after_episode": e, "return": e / 10, "violation_rate": 0.0, "spike_entropy": 2.0}
+            for e in range(10, 201, 10)
+        ]
     ] * 2
     table = pc.training_table(metrics, evals)
     assert [(r["first"], r["last"]) for r in table] == [
@@ -117,3 +134,4 @@ def test_training_table_windows_and_the_evaluation_after_each():
         (191, 200),
     ]
     assert table[1]["kl"] == 55.5 and table[-1]["eval_return"] == 20.0
+    assert table[-1]["eval_spike_entropy"] == 2.0
