@@ -223,18 +223,24 @@ def stage_ablate(work: Path, seeds: list[int], episodes: int, names: list[str]) 
             cfg = _config(work, "hybrid", seed, episodes, [])
             a, b = final_eval(Path(run_dir), cfg), final_eval(Path(base_dir), cfg)
             per_seed[str(seed)] = {k: _mean(a, k) - _mean(b, k) for k in KEYS}
-        diffs = {k: t_interval([v[k] for v in per_seed.values()]) for k in KEYS}
-        p = {k: _t_test_p([v[k] for v in per_seed.values()]) for k in ABLATION_METRICS}
-        out[name] = {"seeds": sorted(per_seed), "per_seed": per_seed, "diff": diffs, "p": p}
-    _holm_over_family(out)
+        out[name] = ablation_row(per_seed, KEYS)
+    holm_over_family(out)
     return out
+
+
+def ablation_row(per_seed: dict[str, dict[str, float]], keys: tuple[str, ...]) -> dict[str, Any]:
+    """One ablation's per-seed differences: mean and 95% t-interval per key, and the paired
+    t-test's p for each of :data:`ABLATION_METRICS` (before the family's Holm adjustment)."""
+    diffs = {k: t_interval([v[k] for v in per_seed.values()]) for k in keys}
+    p = {k: t_test_p([v[k] for v in per_seed.values()]) for k in ABLATION_METRICS}
+    return {"seeds": sorted(per_seed, key=int), "per_seed": per_seed, "diff": diffs, "p": p}
 
 
 #: The metrics of the ablation table: one family of tests (ablations x these), Holm-adjusted.
 ABLATION_METRICS = ("return", "violation_rate", "coverage")
 
 
-def _t_test_p(diffs: list[float]) -> float:
+def t_test_p(diffs: list[float]) -> float:
     """Two-sided paired t-test p-value over seeds (NaN for fewer than 2 or no spread)."""
     from scipy import stats
 
@@ -244,7 +250,7 @@ def _t_test_p(diffs: list[float]) -> float:
     return float(stats.ttest_1samp(d, 0.0).pvalue)
 
 
-def _holm_over_family(out: dict[str, Any]) -> None:
+def holm_over_family(out: dict[str, Any]) -> None:
     """Holm-adjust every (ablation, metric) p-value over the whole table, in place."""
     from qnm_hw.evaluation.compare.statistics import holm
 
@@ -334,7 +340,12 @@ def markdown(res: dict[str, Any]) -> str:
     lines += _paper_curve_lines(res.get("curves", {}))
     lines += _eval_point_lines(res.get("curves", {}))
     lines += ["", "## Ablations: ablated minus full hybrid, final evaluation", ""]
-    lines += [
+    return "\n".join(lines + ablation_lines(res.get("ablate", {}))) + "\n"
+
+
+def ablation_lines(ablate: dict[str, Any]) -> list[str]:
+    """The ablation table: each row's differences with their intervals and Holm p."""
+    lines = [
         "Mean over seeds of the per-seed difference, its 95% t-interval over seeds (unadjusted) "
         "and the paired t-test's p-value Holm-adjusted over the whole table (every ablation x "
         "return, violation rate, coverage).",
@@ -343,7 +354,7 @@ def markdown(res: dict[str, Any]) -> str:
         "| coverage [95% CI] (Holm p) |",
     ]
     lines += ["|---|---|---|---|---|"]
-    for name, a in res.get("ablate", {}).items():
+    for name, a in ablate.items():
         holm_p = a.get("p_holm", {})
         cell = {
             k: "{} [{}, {}]".format(*(_f(x) for x in a["diff"][k]))
@@ -354,7 +365,7 @@ def markdown(res: dict[str, Any]) -> str:
             f"| {name} | {','.join(a['seeds']) or 'none finished'} | {cell['return']} | "
             f"{cell['violation_rate']} | {cell['coverage']} |"
         )
-    return "\n".join(lines) + "\n"
+    return lines
 
 
 def _training_row(seed: str, c: dict[str, Any]) -> str:
