@@ -60,6 +60,8 @@ def _episode(seed: int = 0) -> dict[str, list[float]]:
             if np.all(terminated | truncated):
                 break
         out["planner"] = [algo.planner_energy_j]
+        q = cfg.quantum  # the counts behind planner_energy_j, recorded beside it
+        out["planner_ops"] = algo.planner.classical_ops(q.shots, q.replan_every)
         out["spec"] = [
             spec.n_in,
             spec.n_hidden,
@@ -85,7 +87,7 @@ def _fixed_snn_j(dec, spec) -> float:
 
 def main() -> None:
     ep = _episode()
-    m = {k: float(np.mean(v)) for k, v in ep.items() if k not in ("spec",)}
+    m = {k: float(np.mean(v)) for k, v in ep.items() if k not in ("spec", "planner_ops")}
     hybrid = m["snn"] + m["planner"]
     ratio = m["snn"] / m["dense"]
     verdict = "reproduced" if ratio < CLAIM_RATIO else "refuted"
@@ -138,6 +140,7 @@ def main() -> None:
             "snn": m["snn"],
             "dense_same_size": m["dense"],
             "planner_classical": m["planner"],
+            "planner_classical_ops": ep["planner_ops"],
             "hybrid": hybrid,
             "snn_spike_independent": m["fixed"],
             "hybrid_gauge": m["gauge"],
