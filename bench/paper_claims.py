@@ -58,12 +58,13 @@ from bench.hybrid_experiment import finite, nanmean, t_interval
 from qnm_hw.core.atomic import write_bytes_atomic, write_json_atomic
 from qnm_hw.env.layout import N_ACTIONS
 from qnm_hw.evaluation.compare.runner import as_float, read_rows
-from qnm_hw.evaluation.compare.tasks import is_finished
+from qnm_hw.evaluation.compare.tasks import PROTOCOL_FILES, is_finished
 from qnm_hw.runs.driver import load_run_config
 
 OUT = RESULTS / "paper-compare"
 BASELINES = ("qmix", "mappo", "maddpg", "vdn-snn")
 LAGRANGIAN = ("qmix-lag", "mappo-lag")
+LOGGED = ("state_diversity", "js_diversity")  # protocol columns reported, never compared
 WINDOW = 10  # training episodes averaged at each end of a curve
 AFTER = 80  # "after ~80 episodes"
 HIGH = 0.75  # "high" spike entropy, as a fraction of its maximum
@@ -194,6 +195,21 @@ def beats_claim(compare: dict[str, Any] | None, metric: str, alpha: float) -> di
     }
 
 
+def logged_columns(folder: Path, rows: list[str]) -> dict[str, dict[str, float]]:
+    """Per comparison row, the mean over its seeds of each :data:`LOGGED` column of the
+    training-world protocol (the episodes compare reads), to show what those measures give a
+    shared policy."""
+    out: dict[str, dict[str, float]] = {key: {} for key in LOGGED}
+    for row in rows:
+        files = [s / PROTOCOL_FILES["eval"] for s in (folder / "runs" / row).glob("seed-*")]
+        per_seed = [_rows(f) for f in files if f.is_file()]
+        for key in LOGGED:
+            if per_seed and all(key in rows[0] for rows in per_seed if rows):
+                means = [nanmean([r[key] for r in rows]) for rows in per_seed if rows]
+                out[key][row] = nanmean(means)
+    return out
+
+
 def training_table(
     metrics: list[list[dict[str, float]]], evals: list[list[dict[str, float]]]
 ) -> list[dict[str, float]]:
@@ -232,6 +248,7 @@ def claims(folder: Path) -> dict[str, Any]:
         "spike_entropy_high": spike_entropy_claim(metrics, N_ACTIONS, evals),
         "reward_p_0_01": beats_claim(compare, "return", 0.01),
         "diversity_p_0_05": beats_claim(compare, "snd", 0.05),
+        "logged": logged_columns(folder, compare["algos"] if compare else []),
     }
 
 
@@ -297,7 +314,28 @@ def markdown(res: dict[str, Any]) -> str:
         "|---|---|---|",
     ]
     lines = head + [f"| {a} | {b} | {c} |" for a, b, c in rows]
-    return "\n".join(lines + [""] + _training_lines(res["training"])) + "\n"
+    lines += [""] + _training_lines(res["training"])
+    return "\n".join(lines + [""] + _logged_lines(res.get("logged", {}))) + "\n"
+
+
+def _logged_lines(logged: dict[str, dict[str, float]]) -> list[str]:
+    rows = sorted({row for values in logged.values() for row in values})
+    if not rows:
+        return []
+    lines = [
+        "## Logged, not compared",
+        "",
+        "Means over seeds of the training-world protocol episodes. Neither isolates policy "
+        "diversity: the prior is one rule shared by every agent, and random is one shared "
+        "uniform policy (the compared measure is `snd`).",
+        "",
+        "| row | " + " | ".join(logged) + " |",
+        "|---" * (len(logged) + 1) + "|",
+    ]
+    for row in rows:
+        cells = " | ".join(f"{logged[k].get(row, math.nan):.3g}" for k in logged)
+        lines.append(f"| {row} | {cells} |")
+    return lines
 
 
 def _training_lines(table: list[dict[str, float]]) -> list[str]:

@@ -135,3 +135,22 @@ def test_training_table_windows_and_the_evaluation_after_each():
     ]
     assert table[1]["kl"] == 55.5 and table[-1]["eval_return"] == 20.0
     assert table[-1]["eval_spike_entropy"] == 2.0
+
+
+def _protocol(folder, row: str, seed: int, text: str) -> None:
+    path = folder / "runs" / row / f"seed-{seed}" / "evaluations" / "protocol.csv"
+    path.parent.mkdir(parents=True)
+    path.write_text(text)
+
+
+def test_logged_columns_average_each_rows_protocol_over_its_seeds(tmp_path):
+    _protocol(tmp_path, "prior", 0, "state_diversity,js_diversity\n0.2,0.4\n0.4,0.6\n")
+    _protocol(tmp_path, "prior", 1, "state_diversity,js_diversity\n0.1,0.2\n")
+    _protocol(tmp_path, "old", 0, "return\n1.0\n")  # written before the columns existed
+    _protocol(tmp_path, "hybrid~shield", 0, "state_diversity,js_diversity\n9,9\n")
+    logged = pc.logged_columns(tmp_path, ["prior", "old"])  # only the comparison's rows
+    assert math.isclose(logged["state_diversity"]["prior"], (0.3 + 0.1) / 2)
+    assert math.isclose(logged["js_diversity"]["prior"], (0.5 + 0.2) / 2)
+    assert "old" not in logged["state_diversity"] and "hybrid~shield" not in logged["js_diversity"]
+    assert "| prior | 0.2 | 0.35 |" in pc._logged_lines(logged)
+    assert pc._logged_lines({k: {} for k in pc.LOGGED}) == []
