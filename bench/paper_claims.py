@@ -57,7 +57,7 @@ from bench.common import RESULTS
 from bench.hybrid_experiment import finite, nanmean, t_interval
 from qnm_hw.core.atomic import write_bytes_atomic, write_json_atomic
 from qnm_hw.env.layout import N_ACTIONS
-from qnm_hw.evaluation.compare.runner import as_float, read_rows
+from qnm_hw.evaluation.compare.runner import RESULTS_FILE, ResultsLog, as_float, read_rows
 from qnm_hw.evaluation.compare.tasks import PROTOCOL_FILES, is_finished
 from qnm_hw.runs.driver import load_run_config
 
@@ -210,6 +210,31 @@ def logged_columns(folder: Path, rows: list[str]) -> dict[str, dict[str, float]]
     return out
 
 
+def run_minutes(folder: Path, rows: list[str]) -> dict[str, dict[str, float]]:
+    """Per comparison row, the wall minutes of the runs trained in one attempt (status
+    ``trained`` in the comparison's results log): min, median and max over those seeds.
+
+    A run cut by a stop logs only the attempt that finished it (status ``resumed``), so its
+    total is unknown and it is left out.
+    """
+    per_run = {
+        (r["algo"], r["seed"]): r["wall_s"] / 60
+        for r in ResultsLog(folder / RESULTS_FILE).read()
+        if r["status"] == "trained" and r["algo"] in rows
+    }
+    out = {}
+    for row in rows:
+        minutes = [m for (a, _), m in per_run.items() if a == row]
+        if minutes:
+            out[row] = {
+                "runs": len(minutes),
+                "min": min(minutes),
+                "median": float(np.median(minutes)),
+                "max": max(minutes),
+            }
+    return out
+
+
 def training_table(
     metrics: list[list[dict[str, float]]], evals: list[list[dict[str, float]]]
 ) -> list[dict[str, float]]:
@@ -237,6 +262,7 @@ def claims(folder: Path) -> dict[str, Any]:
     path = folder / "compare.json"
     compare = json.loads(path.read_text()) if path.is_file() else None
     config = load_run_config(runs[0])
+    rows = compare["algos"] if compare else []
     metrics = [_rows(run / "metrics.csv") for run in runs]
     evals = [_rows(run / "eval.csv") for run in runs]
     return {
@@ -248,7 +274,8 @@ def claims(folder: Path) -> dict[str, Any]:
         "spike_entropy_high": spike_entropy_claim(metrics, N_ACTIONS, evals),
         "reward_p_0_01": beats_claim(compare, "return", 0.01),
         "diversity_p_0_05": beats_claim(compare, "snd", 0.05),
-        "logged": logged_columns(folder, compare["algos"] if compare else []),
+        "logged": logged_columns(folder, rows),
+        "run_minutes": run_minutes(folder, rows),
     }
 
 
@@ -315,7 +342,28 @@ def markdown(res: dict[str, Any]) -> str:
     ]
     lines = head + [f"| {a} | {b} | {c} |" for a, b, c in rows]
     lines += [""] + _training_lines(res["training"])
-    return "\n".join(lines + [""] + _logged_lines(res.get("logged", {}))) + "\n"
+    lines += [""] + _logged_lines(res.get("logged", {}))
+    return "\n".join(lines + [""] + _minutes_lines(res.get("run_minutes", {}))) + "\n"
+
+
+def _minutes_lines(minutes: dict[str, dict[str, float]]) -> list[str]:
+    if not minutes:
+        return []
+    lines = [
+        "## Wall time of a run",
+        "",
+        "Minutes per run trained in one attempt (runs cut by a stop and resumed are left out: "
+        "only their last attempt is logged), on this 2-core machine with two runs at a time "
+        "beside other jobs; the evaluations during training and the protocol's included.",
+        "",
+        "| row | runs | min | median | max |",
+        "|---|---|---|---|---|",
+    ]
+    for row, m in sorted(minutes.items()):
+        lines.append(
+            f"| {row} | {m['runs']} | {m['min']:.2g} | {m['median']:.2g} | {m['max']:.2g} |"
+        )
+    return lines
 
 
 def _logged_lines(logged: dict[str, dict[str, float]]) -> list[str]:

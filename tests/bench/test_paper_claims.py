@@ -1,5 +1,6 @@
 """bench.paper_claims: each claim's verdict rule, on known per-seed curves and tests."""
 
+import json
 import math
 
 from bench import paper_claims as pc
@@ -154,3 +155,17 @@ def test_logged_columns_average_each_rows_protocol_over_its_seeds(tmp_path):
     assert "old" not in logged["state_diversity"] and "hybrid~shield" not in logged["js_diversity"]
     assert "| prior | 0.2 | 0.35 |" in pc._logged_lines(logged)
     assert pc._logged_lines({k: {} for k in pc.LOGGED}) == []
+
+
+def test_run_minutes_count_only_runs_trained_in_one_attempt(tmp_path):
+    records = [
+        {"algo": "hybrid", "seed": 0, "status": "trained", "wall_s": 600.0},
+        {"algo": "hybrid", "seed": 1, "status": "trained", "wall_s": 1800.0},
+        {"algo": "hybrid", "seed": 2, "status": "resumed", "wall_s": 60.0},  # total unknown
+        {"algo": "hybrid", "seed": 0, "status": "reused", "wall_s": 0.1},
+        {"algo": "hybrid~shield", "seed": 0, "status": "trained", "wall_s": 60.0},
+    ]
+    (tmp_path / "results.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
+    minutes = pc.run_minutes(tmp_path, ["hybrid", "prior"])
+    assert minutes == {"hybrid": {"runs": 2, "min": 10.0, "median": 20.0, "max": 30.0}}
+    assert "| hybrid | 2 | 10 | 20 | 30 |" in pc._minutes_lines(minutes)
