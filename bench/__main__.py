@@ -13,7 +13,7 @@ import re
 import sys
 from pathlib import Path
 
-from bench.common import RESULTS, machine
+from bench.common import RESULTS, git, machine
 from qnm_hw.core.atomic import write_bytes_atomic
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -60,6 +60,10 @@ def summary_table() -> str:
                 f"{row.get('goal', '')} |"
             )
     m = machine()
+    lines += [
+        "",
+        "Measured: " + "; ".join(_measured(p) for p in sorted(RESULTS.glob("*.json"))) + ".",
+    ]
     lines.append("")
     lines.append(
         f"Machine: {m['cpu_count']} cores, {m['processor']}, {m['platform']}, "
@@ -68,6 +72,17 @@ def summary_table() -> str:
         "Regenerate with `make bench`."
     )
     return "\n".join(lines) + "\n"
+
+
+def _measured(path: Path) -> str:
+    """``name`` with its commit, date and load; for a file saved before they were recorded, the
+    commit that last changed it."""
+    data = json.loads(path.read_text())
+    at = data.get("measured")
+    if at:
+        return f"{data['name']} at {at['commit']} on {at['date']}, load {at['load_1min']:g}"
+    committed = git("log", "-1", "--format=%h on %ad", "--date=short", "--", str(path))
+    return f"{data['name']} committed in {committed or 'an unknown commit'}"
 
 
 def update_readme(table: str) -> None:

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import datetime
 import os
 import platform
 import statistics
+import subprocess
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -37,8 +39,32 @@ def machine() -> dict[str, Any]:
     }
 
 
+def git(*args: str) -> str:
+    """``git ARGS`` in this checkout, stripped; "" where there is no git or no repository."""
+    try:
+        proc = subprocess.run(
+            ["git", "-C", str(RESULTS.parent), *args],
+            capture_output=True,
+            text=True,
+            timeout=10,
+            check=False,
+        )
+    except (OSError, subprocess.TimeoutExpired):
+        return ""
+    return proc.stdout.strip() if proc.returncode == 0 else ""
+
+
+def measured() -> dict[str, Any]:
+    """When, at which commit and under what load the figures were taken: a figure is only
+    comparable with another taken at the same load (this machine is shared)."""
+    return {
+        "commit": git("describe", "--always", "--dirty", "--abbrev=7"),
+        "date": datetime.date.today().isoformat(),
+        "load_1min": round(os.getloadavg()[0], 2),
+    }
+
+
 def save_result(name: str, rows: list[dict[str, Any]], **extra: Any) -> Path:
     """Write ``bench/results/<name>.json`` atomically (rows of case, ours, peer, ratio, unit)."""
-    return write_json_atomic(
-        RESULTS / f"{name}.json", {"name": name, "machine": machine(), "rows": rows, **extra}
-    )
+    data = {"name": name, "machine": machine(), "measured": measured(), "rows": rows, **extra}
+    return write_json_atomic(RESULTS / f"{name}.json", data)
