@@ -678,11 +678,15 @@ def evidence(
     out: Annotated[
         Path, typer.Option("--out", help="Folder for the runs and evidence.json.")
     ] = Path("runs/evidence"),
+    eval_episodes: Annotated[
+        int,
+        typer.Option("--eval-episodes", min=1, help="Evaluation episodes of every policy."),
+    ] = 10,
 ) -> None:
     """Evidence of learning: trained vs untrained, random and safety-off, same eval episodes."""
     from qnm_hw.evaluation.evidence import evidence as run_evidence
 
-    rows = run_evidence(out, seeds, preset or "demo")
+    rows = run_evidence(out, seeds, preset or "demo", eval_episodes=eval_episodes)
     table = Table(title=f"evidence of learning ({out / 'evidence.json'})")
     for key in rows[0]:
         table.add_column(key)

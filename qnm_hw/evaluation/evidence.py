@@ -1,14 +1,18 @@
 """Evidence of learning: a trained policy against its references on the same evaluation seeds.
 
-For each seed, a run is trained, then evaluated without exploration on the run's fixed
-evaluation seeds, next to three references evaluated on exactly the same episodes:
+For each seed, a run is trained, then evaluated without exploration on ``eval_episodes`` of the
+run's fixed evaluation seeds (disjoint from training), next to three references evaluated on
+exactly the same episodes:
 
 * ``random`` — the uniform-random policy;
 * ``untrained`` — the same algorithm, freshly initialised (its weights before any update);
 * ``safety_off`` — the trained policy with every safety layer switched off (amplitude
   masking, spiking guard, fusion/failover, smoothing).
 
-``qnm-hw evidence --seeds 3`` prints the table; ``OUT/evidence.json`` keeps the rows.
+``qnm-hw evidence --seeds 3`` prints the table; ``OUT/evidence.json`` keeps the rows. The
+evaluation is 10 episodes per policy by default, as in ``compare``'s protocol, not the preset's
+``eval_episodes`` (1 in the demo preset, where one episode's coverage decided the verdict: at
+that size seed 1's trained policy covered 0.366 of the forest against random's 0.379).
 """
 
 from __future__ import annotations
@@ -49,10 +53,27 @@ def _eval(config: RunConfig, restore_from: Path | None = None) -> dict[str, floa
     }
 
 
+def _with_eval_episodes(config: RunConfig, episodes: int) -> RunConfig:
+    """``config`` evaluating ``episodes`` episodes (its evaluation seeds are the same)."""
+    train_ = config.train.model_copy(update={"eval_episodes": episodes})
+    return config.model_copy(update={"train": train_})
+
+
 def evidence(
-    out: Path, seeds: int = 3, preset: str = "demo", overrides: dict[str, Any] | None = None
+    out: Path,
+    seeds: int = 3,
+    preset: str = "demo",
+    overrides: dict[str, Any] | None = None,
+    eval_episodes: int = 10,
 ) -> list[dict[str, Any]]:
     """Train ``seeds`` runs under ``out``, evaluate them against the references.
+
+    Args:
+        out: Folder for the runs and ``evidence.json``.
+        seeds: Trained runs, one per master seed ``0 .. seeds - 1``.
+        preset: The runs' preset.
+        overrides: Config keys to change (training and evaluation alike).
+        eval_episodes: Evaluation episodes of every policy, the same ones for all four.
 
     Returns the rows, also written to ``out/evidence.json``.
     """
@@ -63,12 +84,13 @@ def evidence(
         run_dir = out / f"seed-{seed}"
         shutil.rmtree(run_dir, ignore_errors=True)
         base = {**(overrides or {}), "seed": seed, "out": str(run_dir)}
-        config = load_config(preset, overrides=base)
-        train(config)
+        train(load_config(preset, overrides=base))
+        config = _with_eval_episodes(load_config(preset, overrides=base), eval_episodes)
         trained = _eval(config, restore_from=run_dir)
         untrained = _eval(config)
-        random = _eval(load_config(preset, overrides={**base, "algo": "random"}))
-        off_rows, _ = evaluate_run(run_dir, safety=False)
+        random_config = load_config(preset, overrides={**base, "algo": "random"})
+        random = _eval(_with_eval_episodes(random_config, eval_episodes))
+        off_rows, _ = evaluate_run(run_dir, safety=False, episodes=eval_episodes)
         off = float(np.mean([r["violation_rate"] for r in off_rows]))
         rows.append(
             {

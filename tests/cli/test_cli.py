@@ -39,6 +39,7 @@ def test_show_config_prints_resolved_toml_with_flags(cli):
         (("nosuchcommand",), "no such command"),
         (("run", "--episodes", "0"), "--episodes"),
         (("evidence", "--seeds", "0"), "--seeds"),
+        (("evidence", "--eval-episodes", "0"), "--eval-episodes"),
         (("evidence", "--preset", "huge", "--out", "/nonexistent/e"), "unknown preset"),
     ],
 )
