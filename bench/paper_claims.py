@@ -346,61 +346,48 @@ def markdown(res: dict[str, Any]) -> str:
     return "\n".join(lines + [""] + _minutes_lines(res.get("run_minutes", {}))) + "\n"
 
 
+def _section(title: str, note: str, columns: list[str], rows: list[list[str]]) -> list[str]:
+    """A markdown section: its title, a note on what the table holds, the table."""
+    head = ["## " + title, "", note, "", "| " + " | ".join(columns) + " |"]
+    return head + ["|---" * len(columns) + "|"] + ["| " + " | ".join(r) + " |" for r in rows]
+
+
 def _minutes_lines(minutes: dict[str, dict[str, float]]) -> list[str]:
     if not minutes:
         return []
-    lines = [
-        "## Wall time of a run",
-        "",
+    note = (
         "Minutes per run trained in one attempt (runs cut by a stop and resumed are left out: "
         "only their last attempt is logged), on this 2-core machine with two runs at a time "
-        "beside other jobs; the evaluations during training and the protocol's included.",
-        "",
-        "| row | runs | min | median | max |",
-        "|---|---|---|---|---|",
+        "beside other jobs; the evaluations during training and the protocol's included."
+    )
+    rows = [
+        [row, str(m["runs"]), *(f"{m[k]:.2g}" for k in ("min", "median", "max"))]
+        for row, m in sorted(minutes.items())
     ]
-    for row, m in sorted(minutes.items()):
-        lines.append(
-            f"| {row} | {m['runs']} | {m['min']:.2g} | {m['median']:.2g} | {m['max']:.2g} |"
-        )
-    return lines
+    return _section("Wall time of a run", note, ["row", "runs", "min", "median", "max"], rows)
 
 
 def _logged_lines(logged: dict[str, dict[str, float]]) -> list[str]:
-    rows = sorted({row for values in logged.values() for row in values})
-    if not rows:
+    names = sorted({row for values in logged.values() for row in values})
+    if not names:
         return []
-    lines = [
-        "## Logged, not compared",
-        "",
+    note = (
         "Means over seeds of the training-world protocol episodes. Neither isolates policy "
         "diversity: the prior is one rule shared by every agent, and random is one shared "
-        "uniform policy (the compared measure is `snd`).",
-        "",
-        "| row | " + " | ".join(logged) + " |",
-        "|---" * (len(logged) + 1) + "|",
-    ]
-    for row in rows:
-        cells = " | ".join(f"{logged[k].get(row, math.nan):.3g}" for k in logged)
-        lines.append(f"| {row} | {cells} |")
-    return lines
+        "uniform policy (the compared measure is `snd`)."
+    )
+    rows = [[row, *(f"{logged[k].get(row, math.nan):.3g}" for k in logged)] for row in names]
+    return _section("Logged, not compared", note, ["row", *logged], rows)
 
 
 def _training_lines(table: list[dict[str, float]]) -> list[str]:
     cols = [*CURVE_KEYS, *(f"eval_{k}" for k in EVAL_KEYS)]
-    lines = [
-        "## Training, mean over seeds",
-        "",
+    note = (
         "Training columns are means over the window's episodes (exploration on); `eval_*` is the "
-        "greedy evaluation after its last episode (10 episodes, seeds disjoint from training).",
-        "",
-        "| episodes | " + " | ".join(cols) + " |",
-        "|---" * (len(cols) + 1) + "|",
-    ]
-    for r in table:
-        vals = " | ".join(f"{r[c]:.3g}" for c in cols)
-        lines.append(f"| {r['first']}-{r['last']} | {vals} |")
-    return lines
+        "greedy evaluation after its last episode (10 episodes, seeds disjoint from training)."
+    )
+    rows = [[f"{r['first']}-{r['last']}", *(f"{r[c]:.3g}" for c in cols)] for r in table]
+    return _section("Training, mean over seeds", note, ["episodes", *cols], rows)
 
 
 def _greedy_text(h: dict[str, Any]) -> str:
