@@ -12,7 +12,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from qnm_hw.core.atomic import write_json_atomic
+from qnm_hw.core.atomic import write_bytes_atomic, write_json_atomic
 
 RESULTS = Path(__file__).parent / "results"
 
@@ -68,3 +68,10 @@ def save_result(name: str, rows: list[dict[str, Any]], **extra: Any) -> Path:
     """Write ``bench/results/<name>.json`` atomically (rows of case, ours, peer, ratio, unit)."""
     data = {"name": name, "machine": machine(), "measured": measured(), "rows": rows, **extra}
     return write_json_atomic(RESULTS / f"{name}.json", data)
+
+
+def save_report(folder: Path, stem: str, data: Any, text: str) -> None:
+    """Write ``folder/<stem>.json`` (``data``, JSON-safe) and ``folder/<stem>.md`` atomically."""
+    folder.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(folder / f"{stem}.json", data)
+    write_bytes_atomic(folder / f"{stem}.md", text.encode("utf-8"))

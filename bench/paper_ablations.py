@@ -22,7 +22,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from bench.common import RESULTS
+from bench.common import RESULTS, save_report
 from bench.hybrid_experiment import (
     ABLATION_METRICS,
     ablation_lines,
@@ -30,7 +30,7 @@ from bench.hybrid_experiment import (
     finite,
     holm_over_family,
 )
-from qnm_hw.core.atomic import write_bytes_atomic, write_json_atomic
+from qnm_hw.core.atomic import write_bytes_atomic
 
 OUT = RESULTS / "paper-compare" / "ablations"
 KEYS = (*ABLATION_METRICS, "return_unseen", "snd")  # the last two reported, not tested
@@ -75,12 +75,10 @@ def main(argv: list[str] | None = None) -> None:
     args = sys.argv[1:] if argv is None else argv
     folder = Path(args[0]) if args else Path("runs/paper-compare")
     res = ablations(json.loads((folder / "compare.json").read_text()))
-    OUT.mkdir(parents=True, exist_ok=True)
+    text = markdown(res)
+    save_report(OUT, "ablations", finite(res), text)
     for name in COPIED:
         write_bytes_atomic(OUT / name, (folder / name).read_bytes())
-    write_json_atomic(OUT / "ablations.json", finite(res))
-    text = markdown(res)
-    write_bytes_atomic(OUT / "ablations.md", text.encode("utf-8"))
     print(text)
 
 

@@ -53,9 +53,8 @@ from typing import Any
 
 import numpy as np
 
-from bench.common import RESULTS
+from bench.common import RESULTS, save_report
 from bench.hybrid_experiment import finite, nanmean, t_interval
-from qnm_hw.core.atomic import write_bytes_atomic, write_json_atomic
 from qnm_hw.env.layout import N_ACTIONS
 from qnm_hw.evaluation.compare.runner import RESULTS_FILE, ResultsLog, as_float, read_rows
 from qnm_hw.evaluation.compare.tasks import PROTOCOL_FILES, is_finished
@@ -418,9 +417,8 @@ def main(argv: list[str] | None = None) -> None:
     """Judge the claims from a comparison folder and write ``claims.{json,md}``."""
     args = sys.argv[1:] if argv is None else argv
     res = claims(Path(args[0]) if args else Path("runs/paper-compare"))
-    write_json_atomic(OUT / "claims.json", finite(res))
     text = markdown(res)
-    write_bytes_atomic(OUT / "claims.md", text.encode("utf-8"))
+    save_report(OUT, "claims", finite(res), text)
     print(text)
 
 
