@@ -7,7 +7,7 @@ exactly the same episodes:
 * ``random`` — the uniform-random policy;
 * ``untrained`` — the same algorithm, freshly initialised (its weights before any update);
 * ``safety_off`` — the trained policy with every safety layer switched off (amplitude
-  masking, spiking guard, fusion/failover, smoothing).
+  masking, spiking guard, fusion/failover, smoothing, the shield).
 
 ``qnm-hw evidence --seeds 3`` prints the table; ``OUT/evidence.json`` keeps the rows. The
 evaluation is 10 episodes per policy by default, as in ``compare``'s protocol, not the preset's
@@ -30,6 +30,7 @@ from qnm_hw.runs.driver import (
     env_spec,
     evaluate_episodes,
     evaluate_run,
+    evaluation_config,
     make_algorithm,
     make_env,
     train,
@@ -51,12 +52,6 @@ def _eval(config: RunConfig, restore_from: Path | None = None) -> dict[str, floa
     return {
         k: float(np.mean([r[k] for r in rows])) for k in ("coverage", "violation_rate", "return")
     }
-
-
-def _with_eval_episodes(config: RunConfig, episodes: int) -> RunConfig:
-    """``config`` evaluating ``episodes`` episodes (its evaluation seeds are the same)."""
-    train_ = config.train.model_copy(update={"eval_episodes": episodes})
-    return config.model_copy(update={"train": train_})
 
 
 def evidence(
@@ -85,11 +80,11 @@ def evidence(
         shutil.rmtree(run_dir, ignore_errors=True)
         base = {**(overrides or {}), "seed": seed, "out": str(run_dir)}
         train(load_config(preset, overrides=base))
-        config = _with_eval_episodes(load_config(preset, overrides=base), eval_episodes)
+        config = evaluation_config(load_config(preset, overrides=base), episodes=eval_episodes)
         trained = _eval(config, restore_from=run_dir)
         untrained = _eval(config)
         random_config = load_config(preset, overrides={**base, "algo": "random"})
-        random = _eval(_with_eval_episodes(random_config, eval_episodes))
+        random = _eval(evaluation_config(random_config, episodes=eval_episodes))
         off_rows, _ = evaluate_run(run_dir, safety=False, episodes=eval_episodes)
         off = float(np.mean([r["violation_rate"] for r in off_rows]))
         rows.append(

@@ -594,6 +594,40 @@ def resume(
     return train(config, resume=True, progress=progress, checkpoint=checkpoint)
 
 
+def evaluation_config(
+    config: RunConfig,
+    *,
+    quantum: str | None = None,
+    neuro: str | None = None,
+    episodes: int | None = None,
+    seed: int | None = None,
+    safety: bool = True,
+    env_options: dict[str, Any] | None = None,
+) -> RunConfig:
+    """A run's config as :func:`evaluate_run` evaluates it (arguments as there), validated."""
+    update: dict[str, Any] = {"quantum": {}, "neuro": {}, "train": {}, "safety": {}, "env": {}}
+    if env_options:
+        update["env"]["options"] = {**config.env.options, **env_options}
+    if quantum is not None:
+        update["quantum"]["backend"] = quantum
+    if neuro is not None:
+        update["neuro"]["backend"] = neuro
+    if episodes is not None:
+        update["train"]["eval_episodes"] = episodes
+    if seed is not None:
+        update["seed"] = seed
+    if not safety:
+        update["quantum"]["amplitude_masking"] = False
+        update["safety"].update(spiking_guard=False, fusion=False, smoothing=1, shield=False)
+    data = config.model_dump(mode="json")
+    for key, value in update.items():
+        if isinstance(value, dict):
+            data[key].update(value)
+        else:
+            data[key] = value
+    return load_config(preset=None, overrides=data)
+
+
 def evaluate_run(
     run_dir: str | Path,
     *,
@@ -616,7 +650,7 @@ def evaluate_run(
         episodes: Evaluation episodes (default: the run's ``eval_episodes``).
         seed: Master seed of the evaluation episodes (default: the run's).
         safety: False switches every safety layer off (masking, guard, fusion, smoothing,
-            Lagrangian shaping is a training-time layer and has no effect here).
+            the shield; Lagrangian shaping is a training-time layer and has no effect here).
         progress: Called per evaluation episode (phase ``evaluation``, :data:`ProgressFn`).
         env_options: Environment options to change (e.g. ``{"world_seed": None}``: unseen
             worlds, a new forest every episode).
@@ -629,28 +663,15 @@ def evaluate_run(
         The per-episode rows and the CSV they were written to (``evaluations/``).
     """
     rd = RunDirectory(run_dir)
-    config = load_run_config(run_dir)
-    update: dict[str, Any] = {"quantum": {}, "neuro": {}, "train": {}, "safety": {}, "env": {}}
-    if env_options:
-        update["env"]["options"] = {**config.env.options, **env_options}
-    if quantum is not None:
-        update["quantum"]["backend"] = quantum
-    if neuro is not None:
-        update["neuro"]["backend"] = neuro
-    if episodes is not None:
-        update["train"]["eval_episodes"] = episodes
-    if seed is not None:
-        update["seed"] = seed
-    if not safety:
-        update["quantum"]["amplitude_masking"] = False
-        update["safety"].update(spiking_guard=False, fusion=False, smoothing=1)
-    data = config.model_dump(mode="json")
-    for key, value in update.items():
-        if isinstance(value, dict):
-            data[key].update(value)
-        else:
-            data[key] = value
-    config = load_config(preset=None, overrides=data)
+    config = evaluation_config(
+        load_run_config(run_dir),
+        quantum=quantum,
+        neuro=neuro,
+        episodes=episodes,
+        seed=seed,
+        safety=safety,
+        env_options=env_options,
+    )
     _set_threads()
     with rd.locked():
         latest = rd.load_latest()
