@@ -19,11 +19,6 @@ def test_trained_hybrid_beats_random_and_untrained_on_coverage(rows):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=False,
-    reason="issue 12 finding: with the DQfD-trained network the safety layers no longer lower "
-    "the evaluation violation rate on the demo preset (seed 0: 0.295 with them, 0.255 without)",
-)
 def test_safety_layers_lower_violations(rows):
     mean = {k: np.mean([r[k] for r in rows]) for k in rows[0] if k != "seed"}
     assert mean["trained_violation_rate"] < mean["safety_off_violation_rate"], mean
