@@ -79,8 +79,9 @@ def evidence(
         run_dir = out / f"seed-{seed}"
         shutil.rmtree(run_dir, ignore_errors=True)
         base = {**(overrides or {}), "seed": seed, "out": str(run_dir)}
-        train(load_config(preset, overrides=base))
-        config = evaluation_config(load_config(preset, overrides=base), episodes=eval_episodes)
+        trained_config = load_config(preset, overrides=base)
+        train(trained_config)
+        config = evaluation_config(trained_config, episodes=eval_episodes)
         trained = _eval(config, restore_from=run_dir)
         untrained = _eval(config)
         random_config = load_config(preset, overrides={**base, "algo": "random"})
