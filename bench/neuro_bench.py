@@ -82,6 +82,11 @@ def main() -> None:
         "emu_rebuild": median_time(lambda: emu.update_weights(new), repeats=3),
         "torch": median_time(lambda: tl.update_weights(new), repeats=9),
     }
+    # Operators Nengo's simulator runs per step: the cost the stacked layout removes.
+    operators = {
+        "nengo_one": len(nengo_one.sim.step_order),
+        "nengo_per_agent": len(nengo_per_agent.sim.step_order),
+    }
     ms = lambda s: s * 1e3  # noqa: E731
     rows = [
         {
@@ -92,7 +97,10 @@ def main() -> None:
             "unit": "ms",
         },
         {
-            "case": f"nengo: stacked vs per-agent populations (same spike counts: {same_nengo})",
+            "case": (
+                f"nengo: stacked vs per-agent populations (same spike counts: {same_nengo}; "
+                f"{operators['nengo_one']} vs {operators['nengo_per_agent']} operators per step)"
+            ),
             "ours": ms(t["nengo_one"]),
             "peer": ms(t["nengo_per_agent"]),
             "peer_name": "one ensemble per agent and population",
@@ -156,13 +164,14 @@ def main() -> None:
         f"builds (once): nengo {b_nengo:.2f}s, 10 nengo {b_sep:.2f}s, emu {b_emu:.2f}s, "
         f"emu naive {b_emu_naive:.2f}s, torch {b_torch * 1e3:.1f}ms"
     )
-    for r in [nengo_one, emu, emu_naive, tl, twin, *nengo_sep]:
+    for r in [nengo_one, nengo_per_agent, emu, emu_naive, tl, twin, *nengo_sep]:
         r.close()
     save_result(
         "neuro",
         rows,
         decide_ms={k: ms(v) for k, v in t.items()},
         sync_ms={k: ms(v) for k, v in sync.items()},
+        operators=operators,
         build_s={
             "nengo_one": b_nengo,
             "nengo_separate": b_sep,
