@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import time
 import warnings
+from collections import Counter
 
 import numpy as np
 import torch
@@ -82,11 +83,13 @@ def main() -> None:
         "emu_rebuild": median_time(lambda: emu.update_weights(new), repeats=3),
         "torch": median_time(lambda: tl.update_weights(new), repeats=9),
     }
-    # Operators Nengo's simulator runs per step: the cost the stacked layout removes.
+    # Operators Nengo's simulator runs per step, by type: the cost the stacked layout removes.
+    # The per-agent total changes between processes: the optimiser merges in set order.
     operators = {
-        "nengo_one": len(nengo_one.sim.step_order),
-        "nengo_per_agent": len(nengo_per_agent.sim.step_order),
+        name: dict(Counter(type(op).__name__ for op in r.sim.step_order))
+        for name, r in (("nengo_one", nengo_one), ("nengo_per_agent", nengo_per_agent))
     }
+    n_ops = {name: sum(counts.values()) for name, counts in operators.items()}
     ms = lambda s: s * 1e3  # noqa: E731
     rows = [
         {
@@ -99,7 +102,7 @@ def main() -> None:
         {
             "case": (
                 f"nengo: stacked vs per-agent populations (same spike counts: {same_nengo}; "
-                f"{operators['nengo_one']} vs {operators['nengo_per_agent']} operators per step)"
+                f"{n_ops['nengo_one']} vs {n_ops['nengo_per_agent']} operators per step)"
             ),
             "ours": ms(t["nengo_one"]),
             "peer": ms(t["nengo_per_agent"]),
