@@ -22,7 +22,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 
 from qnm_hw.agent import information as info
 from qnm_hw.algorithms.base import Algorithm, EnvSpec, Transition, load_algorithm
@@ -31,6 +30,7 @@ from qnm_hw.core.checkpoint import Checkpoint
 from qnm_hw.core.config import RunConfig, load_config, read_config_file, save_config
 from qnm_hw.core.errors import FileFormatError, UserError
 from qnm_hw.core.registry import check_backend
+from qnm_hw.core.threads import limit_threads
 from qnm_hw.env import forest_uav_v0
 from qnm_hw.runs.directory import RunDirectory
 from qnm_hw.runs.diversity import DiversityProbe
@@ -72,14 +72,6 @@ def env_spec(env: Any) -> EnvSpec:
         v_max=int(cfg.v_max),
         v_safe=int(cfg.v_safe),
     )
-
-
-def _set_threads() -> None:
-    # The networks are small: torch's intra-op threads only add synchronisation, and they
-    # contend with BLAS and the simulators on small machines (measured here: a [32, 128]
-    # log1p took 116 us with 2 threads, 11 us with 1, and 340 us after a numpy matmul).
-
-    torch.set_num_threads(1)
 
 
 def with_run_dir(config: RunConfig) -> RunConfig:
@@ -197,8 +189,15 @@ def with_settings(config: RunConfig) -> RunConfig:
 
 
 def make_algorithm(config: RunConfig, spec: EnvSpec) -> Algorithm:
-    """Instantiate the configured algorithm."""
-    return load_algorithm(config.algo)(config, spec)
+    """Instantiate the configured algorithm, then limit this process to one thread per library.
+
+    The limit comes after the build, so that it also reaches the runtimes the backends load
+    (:func:`~qnm_hw.core.threads.limit_threads`: on a busy machine numpy's default threads made
+    the planner's exact distribution 50x slower).
+    """
+    algo = load_algorithm(config.algo)(config, spec)
+    limit_threads()
+    return algo
 
 
 @dataclass
@@ -461,7 +460,6 @@ def train(
         raise UserError("a checkpoint to start from is for resuming; use `qnm-hw resume`")
     check_start(config, resume=resume, replace=replace, checkpoint=checkpoint, restart=restart)
     config = with_settings(config)
-    _set_threads()
     rd = RunDirectory(config.out)
     folder_existed = rd.path.exists()
     with rd.locked():
@@ -672,7 +670,6 @@ def evaluate_run(
         safety=safety,
         env_options=env_options,
     )
-    _set_threads()
     with rd.locked():
         latest = rd.load_latest()
         if latest is None:

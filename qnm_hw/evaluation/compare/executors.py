@@ -7,10 +7,11 @@ change what is on disk.
 * ``sequential``: in this process (the baseline of the speed-up benchmark, and ``--jobs 1``).
 * ``local``: a :class:`concurrent.futures.ProcessPoolExecutor` with the *spawn* start method
   (no state forked from the parent: torch and BLAS start clean), default one worker per core,
-  each with one torch thread. A worker that dies breaks the pool; the executor then starts a
-  new pool and resubmits the unfinished tasks, up to ``max_retries`` times. Workers die with
-  the process that started them (Linux ``PR_SET_PDEATHSIG``): a compare killed with SIGKILL
-  leaves no orphan still training (and holding a run lock) when it is started again.
+  each with one thread per numerical library. A worker that dies breaks the pool; the executor
+  then starts a new pool and resubmits the unfinished tasks, up to ``max_retries`` times.
+  Workers die with the process that started them (Linux ``PR_SET_PDEATHSIG``): a compare
+  killed with SIGKILL leaves no orphan still training (and holding a run lock) when it is
+  started again.
 * ``ray``: Ray core tasks (``num_cpus=1`` each). Connects to an existing cluster at
   ``address`` (``qnm-hw compare --ray-address HOST:PORT``, else ``RAY_ADDRESS`` when set; the
   cluster's nodes must see the same output folder, e.g. a shared filesystem, and have qnm-hw
@@ -37,9 +38,8 @@ from dataclasses import dataclass
 from multiprocessing import active_children, get_context
 from typing import Any, ClassVar
 
-import torch
-
 from qnm_hw.core.errors import BackendUnavailable, UserError
+from qnm_hw.core.threads import limit_threads
 
 EXECUTORS = ("sequential", "local", "ray")
 
@@ -117,11 +117,11 @@ def _die_with_parent() -> None:
 
 def _init_worker() -> None:
     _die_with_parent()
-    # Set before torch is imported in this fresh (spawned) process, so it takes effect.
+    # One core per run: the pool parallelises across runs. The variables reach the runtimes
+    # this worker loads later (Aer's OpenMP); limit_threads those already loaded.
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     os.environ.setdefault("MKL_NUM_THREADS", "1")
-
-    torch.set_num_threads(1)
+    limit_threads()
 
 
 class LocalExecutor(Executor):
