@@ -110,15 +110,8 @@ def final_eval(run_dir: Path, config: Any) -> list[dict[str, float]]:
 
 def evaluate_policy(config: Any, algo_name: str) -> list[dict[str, float]]:
     """An untrained algorithm on the config's evaluation episodes (no training at all)."""
-    from qnm_hw.runs.driver import (
-        _set_threads,
-        env_spec,
-        evaluate_episodes,
-        make_algorithm,
-        make_env,
-    )
+    from qnm_hw.runs.driver import env_spec, evaluate_episodes, make_algorithm, make_env
 
-    _set_threads()
     cfg = config.model_copy(update={"algo": algo_name})
     env = make_env(cfg)
     algo = make_algorithm(cfg, env_spec(env))

@@ -32,7 +32,7 @@ from qnm_hw.algorithms.base import Transition
 from qnm_hw.core.atomic import write_json_atomic
 from qnm_hw.core.config import load_config
 from qnm_hw.runs.directory import RunDirectory
-from qnm_hw.runs.driver import _set_threads, env_spec, make_algorithm, make_env
+from qnm_hw.runs.driver import env_spec, make_algorithm, make_env
 
 
 def _cpu_ms(fn: Callable[[], Any], repeats: int) -> float:
@@ -78,8 +78,8 @@ def _warm_up(env: Any, algo: Any, steps: int) -> np.ndarray:
 
 
 def measure(repeats: int, warmup: int) -> list[dict[str, Any]]:
-    """Median CPU ms per call of each part, with calls per step."""
-    _set_threads()
+    """Median CPU ms per call of each part, with calls per step (one thread per library,
+    as in a run: :func:`make_algorithm` sets it)."""
     with tempfile.TemporaryDirectory(prefix="qnm-modules-") as tmp:
         cfg = load_config("paper", overrides={"out": str(Path(tmp) / "run")})
         t0 = time.process_time()
