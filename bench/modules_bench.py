@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from bench.common import RESULTS, machine
+from bench.common import RESULTS, machine, measured
 from qnm_hw.agent import prior as prior_policy
 from qnm_hw.agent.plans import plan_costs, plan_features, plan_prior
 from qnm_hw.algorithms.base import Transition
@@ -174,6 +174,7 @@ def main(argv: list[str] | None = None) -> None:
         RESULTS / "modules.json",
         {
             "name": "modules",
+            "measured": measured(),
             "machine": machine(),
             "parts": rows,
             "command": f"python -m bench.modules_bench --repeats {args.repeats} "
