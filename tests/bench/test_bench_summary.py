@@ -36,3 +36,21 @@ def test_summary_names_each_files_measurement_or_its_last_commit(tmp_path):
     assert summary._measured(old) == "old committed in an unknown commit"
     shipped = sorted(common.RESULTS.glob("*.json"))[0]  # saved before dates were recorded
     assert " on 20" in summary._measured(shipped)
+
+
+def test_dirty_means_changed_code_not_rewritten_results_or_readme(tmp_path, monkeypatch):
+    def run(*args):
+        subprocess.run(["git", "-C", str(tmp_path), *args], check=True, capture_output=True)
+
+    (tmp_path / "bench" / "results").mkdir(parents=True)
+    for name in ("code.py", "README.md", "bench/results/x.json"):
+        (tmp_path / name).write_text("0\n")
+    run("init", "-q")
+    run("add", "-A")
+    run("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-q", "-m", "c")
+    monkeypatch.setattr(common, "RESULTS", tmp_path / "bench" / "results")
+    (tmp_path / "README.md").write_text("1\n")
+    (tmp_path / "bench" / "results" / "x.json").write_text("1\n")
+    assert not common.measured()["commit"].endswith("-dirty")
+    (tmp_path / "code.py").write_text("1\n")
+    assert common.measured()["commit"].endswith("-dirty")
