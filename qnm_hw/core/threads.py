@@ -20,9 +20,9 @@ from threadpoolctl import threadpool_limits
 def limit_threads() -> None:
     """Set every loaded BLAS/OpenMP runtime and torch's intra-op pool to one thread.
 
-    Process-wide and lasting: call it where a run or an evaluation starts. Runtimes loaded
-    later are not affected, so call it after the simulators are imported (the modules that
-    call it import them).
+    Process-wide and lasting. Runtimes loaded later are not affected, so it is called once the
+    simulators are loaded: by :func:`qnm_hw.runs.driver.make_algorithm`, after the build,
+    which every run, evaluation and comparison worker goes through.
     """
     threadpool_limits(limits=1)
     # Measured here: a [32, 128] log1p took 116 us with 2 torch threads and 11 us with 1.

@@ -39,7 +39,6 @@ from multiprocessing import active_children, get_context
 from typing import Any, ClassVar
 
 from qnm_hw.core.errors import BackendUnavailable, UserError
-from qnm_hw.core.threads import limit_threads
 
 EXECUTORS = ("sequential", "local", "ray")
 
@@ -117,11 +116,10 @@ def _die_with_parent() -> None:
 
 def _init_worker() -> None:
     _die_with_parent()
-    # One core per run: the pool parallelises across runs. The variables reach the runtimes
-    # this worker loads later (Aer's OpenMP); limit_threads those already loaded.
+    # One core per run: the pool parallelises across runs. The variables reach the OpenMP
+    # runtimes this worker loads later; the run's make_algorithm limits those already loaded.
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     os.environ.setdefault("MKL_NUM_THREADS", "1")
-    limit_threads()
 
 
 class LocalExecutor(Executor):

@@ -29,7 +29,6 @@ import pydantic
 from qnm_hw.core.atomic import read_text_regular
 from qnm_hw.core.config import RunConfig, load_config, read_config_file
 from qnm_hw.core.errors import ConfigError, FileFormatError, UserError
-from qnm_hw.core.threads import limit_threads
 from qnm_hw.evaluation.plots import MAX_CSV_BYTES
 from qnm_hw.runs.directory import RunDirectory
 from qnm_hw.runs.driver import EPISODE_COLUMNS, evaluate_run, train
@@ -170,7 +169,6 @@ def run_task(task: RunTask) -> dict[str, Any]:
     Raises:
         UserError: the folder holds a run with a different config (choose another ``--out``).
     """
-    limit_threads()  # one core per run: the executor parallelises across runs
     t0 = time.perf_counter()
     out = Path(task.out)
     config = load_config(preset=None, overrides=task.config)
