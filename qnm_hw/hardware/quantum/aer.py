@@ -71,6 +71,52 @@ class AerOptions(QuantumOptions):
     fusion_threshold: int | None = pydantic.Field(None, ge=1)
 
 
+class SerialisedOnceNoiseModel(NoiseModel):
+    """A :class:`NoiseModel` that Aer serialises once, not on every ``run``.
+
+    ``AerSimulator.run`` hands its noise model to C++ as ``to_dict(serializable=True)``, a JSON
+    round trip of every error, on each call (qiskit-aer issue #2379, open). For the planner's
+    10-qubit device that round trip was 24 ms of a ~60 ms noisy run of 10 parameter sets
+    (py-spy over a paper-preset run: 5.5 s of the worker's 20 s). The serialised form of an
+    unchanged model is the same dict, so it is kept; every method that changes the model drops
+    it, so a later ``run`` sees the change. Aer only reads the dict.
+    """
+
+    _serialised: dict | None = None
+
+    def to_dict(self, serializable: bool = False) -> dict:
+        """Aer's dict form; the serialisable one is computed once per state of the model."""
+        if not serializable:
+            return super().to_dict()
+        if self._serialised is None:
+            self._serialised = super().to_dict(serializable=True)
+        return self._serialised
+
+    def reset(self) -> None:  # noqa: D102 - NoiseModel's, dropping the kept dict
+        self._serialised = None
+        super().reset()
+
+    def add_basis_gates(self, *args, **kwargs) -> None:  # noqa: D102
+        self._serialised = None
+        super().add_basis_gates(*args, **kwargs)
+
+    def add_all_qubit_quantum_error(self, *args, **kwargs) -> None:  # noqa: D102
+        self._serialised = None
+        super().add_all_qubit_quantum_error(*args, **kwargs)
+
+    def add_quantum_error(self, *args, **kwargs) -> None:  # noqa: D102
+        self._serialised = None
+        super().add_quantum_error(*args, **kwargs)
+
+    def add_all_qubit_readout_error(self, *args, **kwargs) -> None:  # noqa: D102
+        self._serialised = None
+        super().add_all_qubit_readout_error(*args, **kwargs)
+
+    def add_readout_error(self, *args, **kwargs) -> None:  # noqa: D102
+        self._serialised = None
+        super().add_readout_error(*args, **kwargs)
+
+
 def noise_model_from_device(device: Device, *, as_kraus: bool = True):
     """The Aer noise model of a device: what ``NoiseModel.from_backend`` builds, plus readout.
 
@@ -78,8 +124,9 @@ def noise_model_from_device(device: Device, *, as_kraus: bool = True):
     durations and T1/T2) come from ``qiskit_aer.noise.device.basic_device_gate_errors``, the
     function ``NoiseModel.from_backend`` uses. With ``as_kraus`` each error is stored as a single
     Kraus channel: the same channel, but Aer otherwise re-parses the mixture-of-circuits form on
-    every ``run`` (measured here: 170 ms of a 240 ms noisy run of 10 parameter sets). Readout
-    errors are the device's confusion matrices, set with ``add_readout_error``.
+    every ``run`` (measured here: 170 ms of a 240 ms noisy run of 10 parameter sets); and the
+    model is a :class:`SerialisedOnceNoiseModel`, which Aer serialises once. Readout errors are
+    the device's confusion matrices, set with ``add_readout_error``.
     """
     target = device.target
     # Without T1/T2 (a calibration record may omit them) there is no thermal relaxation.
@@ -90,7 +137,7 @@ def noise_model_from_device(device: Device, *, as_kraus: bool = True):
         basis = [
             n for n in target.operation_names if isinstance(target.operation_from_name(n), Gate)
         ]
-        nm = NoiseModel(basis_gates=basis)
+        nm = SerialisedOnceNoiseModel(basis_gates=basis)
         for name, qubits, err in basic_device_gate_errors(target=target, thermal_relaxation=relax):
             nm.add_quantum_error(QuantumError(Kraus(err)), name, qubits)
     for q, m in enumerate(device.confusions):

@@ -114,6 +114,42 @@ def test_kraus_noise_model_equals_from_backend():
     np.testing.assert_allclose(p1["probabilities"], p2["probabilities"], atol=1e-8)
 
 
+def test_noise_model_is_serialised_once_across_runs(noisy_backend, monkeypatch):
+    """Aer serialises its noise model on every run (qiskit-aer #2379); ours only once."""
+    from qiskit_aer.noise import NoiseModel
+
+    calls = []
+    plain = NoiseModel.to_dict
+
+    def counting(self, serializable=False):
+        calls.append(serializable)
+        return plain(self, serializable)
+
+    monkeypatch.setattr(NoiseModel, "to_dict", counting)
+    noisy_backend.noise_model._serialised = None
+    qc = QuantumCircuit(2)
+    qc.h(0)
+    qc.cx(0, 1)
+    first = noisy_backend.probabilities(qc)
+    for _ in range(3):
+        np.testing.assert_array_equal(noisy_backend.probabilities(qc), first)
+    assert calls == [True]
+
+
+def test_serialised_noise_model_follows_changes():
+    from qiskit_aer.noise import NoiseModel, ReadoutError
+
+    nm = noise_model_from_device(default_device())
+    fresh = lambda: NoiseModel.to_dict(nm, serializable=True)  # noqa: E731 - the uncached form
+    before = nm.to_dict(serializable=True)
+    assert before == fresh() and nm.to_dict(serializable=True) is before
+    nm.add_readout_error(ReadoutError([[0.5, 0.5], [0.5, 0.5]]), [3])
+    after = nm.to_dict(serializable=True)
+    assert after == fresh() and after != before
+    nm.reset()
+    assert nm.to_dict(serializable=True) == {"errors": []}
+
+
 def test_fake_device_profile_option(tmp_path):
     prof = tmp_path / "aer-fake.toml"
     prof.write_text(
