@@ -40,14 +40,15 @@ interval is clear of the line, otherwise *inconclusive*):
   rule is the reward rule's; it was written after the hybrid's seed-0 values on both had been
   seen (while checking that re-evaluating a finished run reproduces its protocol).
 
-Usage: ``.venv/bin/python -m bench.paper_claims [DIR]`` (default ``runs/paper-compare``).
+Usage: ``.venv/bin/python -m bench.paper_claims [DIR] [--out OUT]`` (default ``runs/paper-compare``,
+written to ``bench/results/paper-compare``).
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import math
-import sys
 from pathlib import Path
 from typing import Any
 
@@ -415,10 +416,13 @@ def _beats_text(r: dict[str, Any]) -> str:
 
 def main(argv: list[str] | None = None) -> None:
     """Judge the claims from a comparison folder and write ``claims.{json,md}``."""
-    args = sys.argv[1:] if argv is None else argv
-    res = claims(Path(args[0]) if args else Path("runs/paper-compare"))
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("folder", nargs="?", default="runs/paper-compare", type=Path)
+    ap.add_argument("--out", type=Path, default=OUT, help=f"where to write (default {OUT})")
+    args = ap.parse_args(argv)
+    res = claims(args.folder)
     text = markdown(res)
-    save_report(OUT, "claims", finite(res), text)
+    save_report(args.out, "claims", finite(res), text)
     print(text)
 
 
