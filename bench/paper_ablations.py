@@ -12,13 +12,15 @@ over the whole table (every ablation x return, violation rate, coverage). That r
 fixed at 30 episodes before these runs; nothing here was chosen after they were read.
 
 Writes ``bench/results/paper-compare/ablations/`` (``ablations.{json,md}`` and the comparison's
-own ``compare.{json,md,png}``). Usage: ``.venv/bin/python -m bench.paper_ablations DIR``.
+own ``compare.{json,md,png}``), with each row's wall minutes per run from the results log of the
+folder the runs were made in (``--runs``; default ``DIR``). Usage:
+``.venv/bin/python -m bench.paper_ablations DIR [--runs RUNS_DIR]``.
 """
 
 from __future__ import annotations
 
+import argparse
 import json
-import sys
 from pathlib import Path
 from typing import Any
 
@@ -30,7 +32,9 @@ from bench.hybrid_experiment import (
     finite,
     holm_over_family,
 )
+from bench.paper_claims import minutes_lines, run_minutes
 from qnm_hw.core.atomic import write_bytes_atomic
+from qnm_hw.evaluation.compare.runner import RESULTS_FILE
 
 OUT = RESULTS / "paper-compare" / "ablations"
 KEYS = (*ABLATION_METRICS, "return_unseen", "snd")  # the last two reported, not tested
@@ -67,14 +71,22 @@ def markdown(res: dict[str, Any]) -> str:
         "the unseen worlds). Rule: `bench/paper_ablations.py`.",
         "",
     ]
-    return "\n".join(lines + ablation_lines(res["ablate"])) + "\n"
+    minutes = minutes_lines(res.get("run_minutes", {}))
+    return "\n".join(lines + ablation_lines(res["ablate"]) + [""] + minutes) + "\n"
 
 
 def main(argv: list[str] | None = None) -> None:
     """Write the ablation table and copy the comparison's own artefacts beside it."""
-    args = sys.argv[1:] if argv is None else argv
-    folder = Path(args[0]) if args else Path("runs/paper-compare")
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("folder", nargs="?", default="runs/paper-compare", type=Path)
+    ap.add_argument("--runs", type=Path, help="the folder whose results log has the runs")
+    args = ap.parse_args(argv)
+    folder = args.folder
     res = ablations(json.loads((folder / "compare.json").read_text()))
+    log = args.runs or folder
+    if (log / RESULTS_FILE).is_file():
+        rows = [f"hybrid~{name}" for name in res["ablate"]]
+        res["run_minutes"] = run_minutes(log, rows)
     text = markdown(res)
     save_report(OUT, "ablations", finite(res), text)
     for name in COPIED:

@@ -343,7 +343,7 @@ def markdown(res: dict[str, Any]) -> str:
     lines = head + [f"| {a} | {b} | {c} |" for a, b, c in rows]
     lines += [""] + _training_lines(res["training"])
     lines += [""] + _logged_lines(res.get("logged", {}))
-    return "\n".join(lines + [""] + _minutes_lines(res.get("run_minutes", {}))) + "\n"
+    return "\n".join(lines + [""] + minutes_lines(res.get("run_minutes", {}))) + "\n"
 
 
 def _section(title: str, note: str, columns: list[str], rows: list[list[str]]) -> list[str]:
@@ -352,7 +352,8 @@ def _section(title: str, note: str, columns: list[str], rows: list[list[str]]) -
     return head + ["|---" * len(columns) + "|"] + ["| " + " | ".join(r) + " |" for r in rows]
 
 
-def _minutes_lines(minutes: dict[str, dict[str, float]]) -> list[str]:
+def minutes_lines(minutes: dict[str, dict[str, float]]) -> list[str]:
+    """The markdown section of :func:`run_minutes` (none without runs)."""
     if not minutes:
         return []
     note = (

@@ -62,3 +62,25 @@ def test_main_writes_the_table_and_copies_the_comparison(tmp_path, monkeypatch):
     assert "| shield | 0,1,2,3 | 10.5 [" in (out / "ablations.md").read_text()
     saved = json.loads((out / "ablations.json").read_text())
     assert saved["ablate"]["shield"]["p"]["violation_rate"] is None  # NaN stored as null
+
+
+def test_main_adds_each_rows_run_minutes_from_the_runs_results_log(tmp_path, monkeypatch):
+    folder, runs = tmp_path / "cmp", tmp_path / "runs"
+    folder.mkdir()
+    runs.mkdir()
+    (folder / "compare.json").write_text(json.dumps(_compare()))
+    (folder / "compare.md").write_text("# c\n")
+    (folder / "compare.png").write_bytes(b"\x89PNG")
+    log = [
+        {"algo": "hybrid~shield", "seed": 0, "status": "trained", "wall_s": 600.0},
+        {"algo": "hybrid~shield", "seed": 1, "status": "trained", "wall_s": 1200.0},
+        {"algo": "prior", "seed": 0, "status": "trained", "wall_s": 60.0},  # not an ablation row
+    ]
+    (runs / "results.jsonl").write_text("".join(json.dumps(r) + "\n" for r in log))
+    monkeypatch.setattr(pa, "OUT", tmp_path / "out")
+    pa.main([str(folder), "--runs", str(runs)])
+    saved = json.loads((tmp_path / "out" / "ablations.json").read_text())
+    assert saved["run_minutes"] == {
+        "hybrid~shield": {"runs": 2, "min": 10.0, "median": 15.0, "max": 20.0}
+    }
+    assert "| hybrid~shield | 2 | 10 | 15 | 20 |" in (tmp_path / "out" / "ablations.md").read_text()

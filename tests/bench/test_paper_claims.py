@@ -168,4 +168,4 @@ def test_run_minutes_count_only_runs_trained_in_one_attempt(tmp_path):
     (tmp_path / "results.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
     minutes = pc.run_minutes(tmp_path, ["hybrid", "prior"])
     assert minutes == {"hybrid": {"runs": 2, "min": 10.0, "median": 20.0, "max": 30.0}}
-    assert "| hybrid | 2 | 10 | 20 | 30 |" in pc._minutes_lines(minutes)
+    assert "| hybrid | 2 | 10 | 20 | 30 |" in pc.minutes_lines(minutes)
