@@ -3,6 +3,7 @@ import pytest
 from qiskit import QuantumCircuit
 from qiskit.circuit import Parameter
 from qiskit.quantum_info import SparsePauliOp
+from qiskit_aer.noise import NoiseModel, ReadoutError
 
 from qnm_hw.core.errors import ConfigError, ValidationError
 from qnm_hw.hardware.mitigation import Stack, as_stack
@@ -114,10 +115,9 @@ def test_kraus_noise_model_equals_from_backend():
     np.testing.assert_allclose(p1["probabilities"], p2["probabilities"], atol=1e-8)
 
 
-def test_noise_model_is_serialised_once_across_runs(noisy_backend, monkeypatch):
+def test_noise_model_is_serialised_once_across_runs(monkeypatch):
     """Aer serialises its noise model on every run (qiskit-aer #2379); ours only once."""
-    from qiskit_aer.noise import NoiseModel
-
+    backend = load_backend("aer-noisy")
     calls = []
     plain = NoiseModel.to_dict
 
@@ -126,19 +126,16 @@ def test_noise_model_is_serialised_once_across_runs(noisy_backend, monkeypatch):
         return plain(self, serializable)
 
     monkeypatch.setattr(NoiseModel, "to_dict", counting)
-    noisy_backend.noise_model._serialised = None
     qc = QuantumCircuit(2)
     qc.h(0)
     qc.cx(0, 1)
-    first = noisy_backend.probabilities(qc)
+    first = backend.probabilities(qc)
     for _ in range(3):
-        np.testing.assert_array_equal(noisy_backend.probabilities(qc), first)
+        np.testing.assert_array_equal(backend.probabilities(qc), first)
     assert calls == [True]
 
 
 def test_serialised_noise_model_follows_changes():
-    from qiskit_aer.noise import NoiseModel, ReadoutError
-
     nm = noise_model_from_device(default_device())
     fresh = lambda: NoiseModel.to_dict(nm, serializable=True)  # noqa: E731 - the uncached form
     before = nm.to_dict(serializable=True)
