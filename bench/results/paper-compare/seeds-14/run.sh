@@ -4,7 +4,7 @@
 # allow 0.009); reported as such, beside the 10-seed analysis, which stays the primary one.
 # Resumable: rerun after a stop; finished (variant, seed) runs are reused.
 set -uo pipefail
-cd /work/wt/exp
+# Run from the repository root (where .venv and runs/ are).
 Q=".venv/bin/qnm-hw compare --preset paper --jobs 2 --out runs/paper-compare"
 ALL=mappo,mappo-lag,maddpg,prior,random,hybrid,vdn-snn,qmix,qmix-lag
 nice -n 10 $Q --seeds 14 --algos $ALL || exit 1
