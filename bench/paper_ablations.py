@@ -84,6 +84,8 @@ def main(argv: list[str] | None = None) -> None:
     folder = args.folder
     res = ablations(json.loads((folder / "compare.json").read_text()))
     log = args.runs or folder
+    if args.runs is not None and not (log / RESULTS_FILE).is_file():
+        raise SystemExit(f"{log / RESULTS_FILE} does not exist; --runs takes a compare --out DIR")
     if (log / RESULTS_FILE).is_file():
         rows = [f"hybrid~{name}" for name in res["ablate"]]
         res["run_minutes"] = run_minutes(log, rows)

@@ -84,3 +84,13 @@ def test_main_adds_each_rows_run_minutes_from_the_runs_results_log(tmp_path, mon
         "hybrid~shield": {"runs": 2, "min": 10.0, "median": 15.0, "max": 20.0}
     }
     assert "| hybrid~shield | 2 | 10 | 15 | 20 |" in (tmp_path / "out" / "ablations.md").read_text()
+
+
+def test_runs_without_a_results_log_is_refused(tmp_path, monkeypatch):
+    folder = tmp_path / "cmp"
+    folder.mkdir()
+    (folder / "compare.json").write_text(json.dumps(_compare()))
+    monkeypatch.setattr(pa, "OUT", tmp_path / "out")
+    with pytest.raises(SystemExit, match="results.jsonl does not exist"):
+        pa.main([str(folder), "--runs", str(tmp_path / "nowhere")])
+    assert not (tmp_path / "out").exists()  # nothing half-written
