@@ -20,8 +20,15 @@ that claims the same maths is checked with ``--same-as COMMIT``: that commit's t
 the old one, under ``.bench-old/COMMIT``) runs once with the same seed and settings, and every
 non-wall-clock column must match ours.
 
+The most an update speed-up could give: ``--floor`` also runs our tree, in the same rounds, with
+the spiking DQN's learning switched off (no pre-training, ``updates_per_step = 0``) and the
+rest unchanged (the rollout: the Nengo decision, the circuits, the env, the shield; the
+planner's own training; evaluation, checkpoints, the report). Its ratio against
+:data:`OLD_COMMIT` bounds what any faster, fewer or overlapped DQN update could reach, since
+every such lever leaves this part to run.
+
 Usage: ``.venv/bin/python -m bench.speedup_bench [--episodes 3] [--rounds 3] [--seed 0]
-[--same-as COMMIT]``
+[--same-as COMMIT] [--floor]``
 """
 
 from __future__ import annotations
@@ -92,19 +99,33 @@ def _tree_python(tree: Path) -> Path:
     return Path(sys.executable) if tree == ROOT else tree / ".venv" / "bin" / "python"
 
 
-def _run(tree: Path, out: Path, episodes: int, seed: int) -> tuple[float, float]:
+# The old preset's evaluation schedule, pinned, so both sides do the same work whatever the
+# preset says now (a later preset evaluates 10 episodes per point).
+PIN = 'preset = "paper"\n\n[train]\neval_every = 10\neval_episodes = 1\n'
+# Added for the --floor side: the spiking DQN makes no update (pre-training or per step).
+NO_LEARNING = "updates_per_step = 0\n\n[neuro]\npretrain_updates = 0\n"
+
+
+def _run(
+    tree: Path, out: Path, episodes: int, seed: int, *, learning: bool = True
+) -> tuple[float, float]:
     """Wall and CPU seconds of one ``qnm-hw run --preset paper`` of ``tree``'s code.
 
     CPU time (user + system of the child, all its threads) is the figure that survives a
     shared machine: wall time there mostly measures the other tenants.
+
+    Args:
+        tree: The source tree whose code runs.
+        out: The run folder (replaced).
+        episodes: Training episodes.
+        seed: Master seed.
+        learning: False: the spiking DQN makes no update (the ``--floor`` side).
     """
     shutil.rmtree(out, ignore_errors=True)
     env = dict(os.environ)
     python = _tree_python(tree)
-    # The old preset's evaluation schedule, pinned, so both sides do the same work whatever
-    # the preset says now (a later preset evaluates 10 episodes per point).
     pin = out.with_suffix(".toml")
-    pin.write_text('preset = "paper"\n\n[train]\neval_every = 10\neval_episodes = 1\n')
+    pin.write_text(PIN if learning else PIN + NO_LEARNING)
     args = ["run", "--config", str(pin), "--episodes", str(episodes), "--seed", str(seed)]
     t0, c0 = time.perf_counter(), _children_cpu()
     proc = subprocess.run(
@@ -157,16 +178,19 @@ def _say(label: str, diffs: dict[str, list[str]]) -> None:
 
 def _rows(args: argparse.Namespace, walls: dict, cpus: dict) -> list[dict]:
     case = f"paper preset, {args.episodes} episodes (aer-noisy + nengo-cpu)"
+    sides = {"new": "", "floor": ", no DQN updates (the floor)"}
     return [
         {
-            "case": f"{case}, wall" if unit == "s" else f"{case}, CPU time",
-            "ours": statistics.median(fig["new"]),
+            "case": case + (", wall" if unit == "s" else ", CPU time") + label,
+            "ours": statistics.median(fig[side]),
             "peer": statistics.median(fig["old"]),
             "peer_name": f"commit {OLD_COMMIT}",
-            "ratio": statistics.median(fig["old"]) / statistics.median(fig["new"]),
+            "ratio": statistics.median(fig["old"]) / statistics.median(fig[side]),
             "unit": unit,
             "goal": ">= 3x",
         }
+        for side, label in sides.items()
+        if walls.get(side)
         for fig, unit in ((walls, "s"), (cpus, "CPU s"))
     ]
 
@@ -180,16 +204,22 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument(
         "--same-as", metavar="COMMIT", help="also check our results equal this commit's"
     )
+    ap.add_argument(
+        "--floor", action="store_true", help="also time ours with no DQN updates (the bound)"
+    )
     args = ap.parse_args(argv)
     old = old_tree()
-    walls: dict[str, list[float]] = {"old": [], "new": []}
-    cpus: dict[str, list[float]] = {"old": [], "new": []}
+    sides = [("old", old, True), ("new", ROOT, True)]
+    if args.floor:
+        sides.append(("floor", ROOT, False))
+    walls: dict[str, list[float]] = {side: [] for side, _, _ in sides}
+    cpus: dict[str, list[float]] = {side: [] for side, _, _ in sides}
     same: dict[str, list[str]] | None = None
     with tempfile.TemporaryDirectory(prefix="qnm-speedup-") as tmp:
-        outs = {"old": Path(tmp) / "old", "new": Path(tmp) / "new"}
+        outs = {side: Path(tmp) / side for side, _, _ in sides}
         for r in range(args.rounds):
-            for side, tree in (("old", old), ("new", ROOT)):
-                wall, cpu = _run(tree, outs[side], args.episodes, args.seed)
+            for side, tree, learning in sides:
+                wall, cpu = _run(tree, outs[side], args.episodes, args.seed, learning=learning)
                 walls[side].append(wall)
                 cpus[side].append(cpu)
                 print(f"round {r} {side}: wall {wall:.1f} s, CPU {cpu:.1f} s", flush=True)
@@ -202,13 +232,16 @@ def main(argv: list[str] | None = None) -> None:
     print(f"paper preset, {args.episodes} episodes, medians of {args.rounds} alternating rounds:")
     for row in rows:
         print(
-            f"  {row['unit']:>5}: {OLD_COMMIT} {row['peer']:.1f}, ours {row['ours']:.1f}, "
-            f"speed-up {row['ratio']:.2f}x"
+            f"  {row['case']}: {OLD_COMMIT} {row['peer']:.1f}, ours {row['ours']:.1f} "
+            f"{row['unit']}, speed-up {row['ratio']:.2f}x"
         )
     _say(f"vs {OLD_COMMIT}", diffs)
     if same is not None:
         _say(f"vs {args.same_as}", same)
     command = f"python -m bench.speedup_bench --episodes {args.episodes} --rounds {args.rounds}"
+    command += (f" --same-as {args.same_as}" if args.same_as else "") + (
+        " --floor" if args.floor else ""
+    )
     # The default run is bench/results/speedup.json; other lengths are kept beside it.
     save_result(
         "speedup" if args.episodes == 3 else f"speedup_{args.episodes}ep",
@@ -218,7 +251,7 @@ def main(argv: list[str] | None = None) -> None:
         cpus=cpus,
         differing_columns=diffs,
         same_as=None if same is None else {"commit": args.same_as, "differing_columns": same},
-        command=command + (f" --same-as {args.same_as}" if args.same_as else ""),
+        command=command,
     )
 
 
