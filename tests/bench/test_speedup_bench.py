@@ -1,5 +1,7 @@
 """bench.speedup_bench: the pinned configs of its sides."""
 
+import argparse
+
 from bench import speedup_bench as sb
 from qnm_hw.core.config import load_config
 
@@ -24,7 +26,7 @@ def test_the_floor_side_is_the_paper_preset_without_dqn_updates(tmp_path):
 
 
 def test_rows_give_the_floor_its_own_ratio_against_the_old_commit():
-    args = type("A", (), {"episodes": 200})()
+    args = argparse.Namespace(episodes=200)
     walls = {"old": [300.0], "new": [200.0], "floor": [100.0]}
     cpus = {"old": [600.0], "new": [150.0], "floor": [120.0]}
     rows = {r["case"]: r["ratio"] for r in sb._rows(args, walls, cpus)}
