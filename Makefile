@@ -22,8 +22,10 @@ install: $(STAMP)
 demo: $(STAMP)
 	$(BIN)/qnm-hw run --preset demo --out runs/demo --replace
 
+# One worker per core, at most 4 (each imports torch, Qiskit and Nengo, about 1 GiB); whole files
+# go to one worker (--dist loadfile), so a file's module fixtures are built once.
 test: $(STAMP)
-	$(BIN)/python -m pytest -q -m "not slow" -p no:cacheprovider
+	$(BIN)/python -m pytest -q -m "not slow" -p no:cacheprovider -n auto --maxprocesses 4 --dist loadfile
 
 test-slow: $(STAMP)
 	$(BIN)/python -m pytest -q -m slow -p no:cacheprovider
