@@ -5,7 +5,9 @@ nengo-cpu), plays ``--warmup`` exploring steps so the replay holds batches, then
 of a training step on the same observations ``--repeats`` times and reports the median CPU
 time of one call (process CPU time, all threads: the Aer and backend-caller threads count) and
 its share of a step (calls per step: the quantum plan runs every ``replan_every`` = 5 steps,
-the planner's gradient step and the checkpoint once per 50-step episode).
+the planner's gradient step and the checkpoint once per 50-step episode). Then times, in wall
+clock, the plans on a second thread beside the DQN update and beside a pure-Python loop: whether
+the circuits can run beside the learner on the second core (qiskit-aer's ``run`` keeps the GIL).
 
 Usage: ``.venv/bin/python -m bench.modules_bench [--repeats 20] [--warmup 60]``; prints the
 markdown table of the README's "Where the time goes" section and writes
@@ -18,6 +20,7 @@ import argparse
 import statistics
 import sys
 import tempfile
+import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -42,6 +45,43 @@ def _cpu_ms(fn: Callable[[], Any], repeats: int) -> float:
         fn()
         times.append((time.process_time() - t0) * 1e3)
     return statistics.median(times)
+
+
+def _wall_ms(fn: Callable[[], Any], repeats: int) -> float:
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append((time.perf_counter() - t0) * 1e3)
+    return statistics.median(times)
+
+
+def _python_loop() -> int:
+    """Pure-Python work (bytecode, so the interpreter can hand the GIL over between steps)."""
+    total = 0
+    for i in range(1_000_000):
+        total += i
+    return total
+
+
+def paired_wall(name: str, first: Callable[[], Any], second: Callable[[], Any], repeats: int):
+    """Median wall ms of ``first`` and ``second`` alone and of ``first`` on a second thread
+    beside ``second`` (the overlap lever: the next plans begun on the backend thread while the
+    update runs), the three timed in turn in every round so that drift hits them alike.
+    ``hidden`` is the share of the shorter one that the pair hides: 1 when they run side by
+    side on two cores, 0 when they take their sum (one holds the GIL), below 0 when they take
+    longer than their sum."""
+
+    def together() -> None:
+        worker = threading.Thread(target=first)
+        worker.start()
+        second()
+        worker.join()
+
+    rounds = [[_wall_ms(fn, 1) for fn in (first, second, together)] for _ in range(repeats)]
+    a, b, both = (statistics.median(column) for column in zip(*rounds, strict=True))
+    hidden = (a + b - both) / min(a, b)
+    return {"pair": name, "first_ms": a, "second_ms": b, "together_ms": both, "hidden": hidden}
 
 
 class _EnvSteps:
@@ -77,9 +117,10 @@ def _warm_up(env: Any, algo: Any, steps: int) -> np.ndarray:
     return obs
 
 
-def measure(repeats: int, warmup: int) -> list[dict[str, Any]]:
+def measure(repeats: int, warmup: int) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
     """Median CPU ms per call of each part, with calls per step (one thread per library,
-    as in a run: :func:`make_algorithm` sets it)."""
+    as in a run: :func:`make_algorithm` sets it), and the wall-clock pairs of
+    :func:`paired_wall`."""
     with tempfile.TemporaryDirectory(prefix="qnm-modules-") as tmp:
         cfg = load_config("paper", overrides={"out": str(Path(tmp) / "run")})
         t0 = time.process_time()
@@ -91,15 +132,15 @@ def measure(repeats: int, warmup: int) -> list[dict[str, Any]]:
         x = np.concatenate([obs, plan_features(algo._z)], axis=1).astype(np.float32)
         every, cycles = cfg.quantum.replan_every, cfg.env.max_cycles
         rd = RunDirectory(Path(tmp) / "ckpt")
+
+        def plans() -> Any:
+            return algo.planner.sample(inp, algo.qbackend, 500, mitigation=algo.mitigation)
+
         parts: list[tuple[str, Callable[[], Any], float]] = [
             ("env: step (10 agents)", _EnvSteps(env), 1.0),
             ("planner: plan scoring + prior", lambda: plan_prior(*plan_costs(obs)), 1.0),
             ("planner: inputs (prepare)", lambda: algo.planner.prepare(obs), 1.0),
-            (
-                "quantum: aer-noisy plans + readout mitigation",
-                lambda: algo.planner.sample(inp, algo.qbackend, 500, mitigation=algo.mitigation),
-                1.0 / every,
-            ),
+            ("quantum: aer-noisy plans + readout mitigation", plans, 1.0 / every),
             ("quantum: exact KL gauge (statevector)", lambda: algo.planner.distribution(inp), 1.0),
             ("neuro: nengo-cpu decision", lambda: algo.runner.decide(x), 1.0),
             ("prior actions", lambda: prior_policy.prior_actions(obs), 1.0),
@@ -139,9 +180,15 @@ def measure(repeats: int, warmup: int) -> list[dict[str, Any]]:
                     "ms_per_step": ms * per_step,
                 }
             )
+        pairs = [
+            paired_wall(
+                "aer-noisy plans beside the spiking-DQN update", plans, algo.dqn.update, repeats
+            ),
+            paired_wall("aer-noisy plans beside a pure-Python loop", plans, _python_loop, repeats),
+        ]
         algo.close()
         env.close()
-    return rows
+    return rows, pairs
 
 
 def table(rows: list[dict[str, Any]]) -> str:
@@ -167,9 +214,14 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--repeats", type=int, default=20, help="timed calls per part")
     ap.add_argument("--warmup", type=int, default=60, help="exploring steps before timing")
     args = ap.parse_args(argv)
-    rows = measure(args.repeats, args.warmup)
+    rows, pairs = measure(args.repeats, args.warmup)
     text = table(rows)
     print(text)
+    for p in pairs:
+        print(
+            f"{p['pair']}: {p['first_ms']:.1f} and {p['second_ms']:.1f} ms alone, "
+            f"{p['together_ms']:.1f} ms on two threads (hidden share {p['hidden']:.2f})"
+        )
     write_json_atomic(
         RESULTS / "modules.json",
         {
@@ -177,9 +229,10 @@ def main(argv: list[str] | None = None) -> None:
             "measured": measured(),
             "machine": machine(),
             "parts": rows,
+            "threads": pairs,
             "command": f"python -m bench.modules_bench --repeats {args.repeats} "
             f"--warmup {args.warmup}",
-            "statistic": "median process CPU time of one call",
+            "statistic": "median process CPU time of one call; threads: median wall time",
         },
     )
 
