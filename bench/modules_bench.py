@@ -38,21 +38,15 @@ from qnm_hw.runs.directory import RunDirectory
 from qnm_hw.runs.driver import env_spec, make_algorithm, make_env
 
 
-def _cpu_ms(fn: Callable[[], Any], repeats: int) -> float:
+def _median_ms(
+    fn: Callable[[], Any], repeats: int, clock: Callable[[], float] = time.process_time
+) -> float:
+    """Median milliseconds of one call of ``fn`` on ``clock`` (process CPU time by default)."""
     times = []
     for _ in range(repeats):
-        t0 = time.process_time()
+        t0 = clock()
         fn()
-        times.append((time.process_time() - t0) * 1e3)
-    return statistics.median(times)
-
-
-def _wall_ms(fn: Callable[[], Any], repeats: int) -> float:
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append((time.perf_counter() - t0) * 1e3)
+        times.append((clock() - t0) * 1e3)
     return statistics.median(times)
 
 
@@ -78,7 +72,10 @@ def paired_wall(name: str, first: Callable[[], Any], second: Callable[[], Any], 
         second()
         worker.join()
 
-    rounds = [[_wall_ms(fn, 1) for fn in (first, second, together)] for _ in range(repeats)]
+    rounds = [
+        [_median_ms(fn, 1, time.perf_counter) for fn in (first, second, together)]
+        for _ in range(repeats)
+    ]
     a, b, both = (statistics.median(column) for column in zip(*rounds, strict=True))
     hidden = (a + b - both) / min(a, b)
     return {"pair": name, "first_ms": a, "second_ms": b, "together_ms": both, "hidden": hidden}
@@ -171,7 +168,7 @@ def measure(repeats: int, warmup: int) -> tuple[list[dict[str, Any]], list[dict[
         ]
         for name, fn, per_step in parts:
             fn()  # first-call costs are start-up, not steady state
-            ms = _cpu_ms(fn, repeats)
+            ms = _median_ms(fn, repeats)
             rows.append(
                 {
                     "part": name,
