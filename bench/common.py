@@ -17,15 +17,21 @@ from qnm_hw.core.atomic import write_bytes_atomic, write_json_atomic
 RESULTS = Path(__file__).parent / "results"
 
 
-def median_time(fn: Callable[[], Any], repeats: int = 7, warmup: int = 1) -> float:
-    """Median wall time of ``fn()`` in seconds over ``repeats`` runs after ``warmup`` runs."""
+def median_time(
+    fn: Callable[[], Any],
+    repeats: int = 7,
+    warmup: int = 1,
+    clock: Callable[[], float] = time.perf_counter,
+) -> float:
+    """Median time of ``fn()`` in seconds on ``clock`` (wall time by default; pass
+    ``time.process_time`` for CPU time) over ``repeats`` runs after ``warmup`` runs."""
     for _ in range(warmup):
         fn()
     times = []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0 = clock()
         fn()
-        times.append(time.perf_counter() - t0)
+        times.append(clock() - t0)
     return statistics.median(times)
 
 

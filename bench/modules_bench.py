@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from bench.common import RESULTS, machine, measured
+from bench.common import RESULTS, machine, measured, median_time
 from qnm_hw.agent import prior as prior_policy
 from qnm_hw.agent.plans import plan_costs, plan_features, plan_prior
 from qnm_hw.algorithms.base import Transition
@@ -36,18 +36,6 @@ from qnm_hw.core.atomic import write_json_atomic
 from qnm_hw.core.config import load_config
 from qnm_hw.runs.directory import RunDirectory
 from qnm_hw.runs.driver import env_spec, make_algorithm, make_env
-
-
-def _median_ms(
-    fn: Callable[[], Any], repeats: int, clock: Callable[[], float] = time.process_time
-) -> float:
-    """Median milliseconds of one call of ``fn`` on ``clock`` (process CPU time by default)."""
-    times = []
-    for _ in range(repeats):
-        t0 = clock()
-        fn()
-        times.append((clock() - t0) * 1e3)
-    return statistics.median(times)
 
 
 def _python_loop() -> int:
@@ -58,7 +46,9 @@ def _python_loop() -> int:
     return total
 
 
-def paired_wall(name: str, first: Callable[[], Any], second: Callable[[], Any], repeats: int):
+def paired_wall(
+    name: str, first: Callable[[], Any], second: Callable[[], Any], repeats: int
+) -> dict[str, Any]:
     """Median wall ms of ``first`` and ``second`` alone and of ``first`` on a second thread
     beside ``second`` (the overlap lever: the next plans begun on the backend thread while the
     update runs), the three timed in turn in every round so that drift hits them alike.
@@ -73,7 +63,7 @@ def paired_wall(name: str, first: Callable[[], Any], second: Callable[[], Any], 
         worker.join()
 
     rounds = [
-        [_median_ms(fn, 1, time.perf_counter) for fn in (first, second, together)]
+        [1e3 * median_time(fn, 1, warmup=0) for fn in (first, second, together)]
         for _ in range(repeats)
     ]
     a, b, both = (statistics.median(column) for column in zip(*rounds, strict=True))
@@ -167,8 +157,8 @@ def measure(repeats: int, warmup: int) -> tuple[list[dict[str, Any]], list[dict[
             }
         ]
         for name, fn, per_step in parts:
-            fn()  # first-call costs are start-up, not steady state
-            ms = _median_ms(fn, repeats)
+            # the warm-up call: first-call costs are start-up, not steady state
+            ms = 1e3 * median_time(fn, repeats, warmup=1, clock=time.process_time)
             rows.append(
                 {
                     "part": name,
