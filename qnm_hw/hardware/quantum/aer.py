@@ -117,16 +117,20 @@ class SerialisedOnceNoiseModel(NoiseModel):
         super().add_readout_error(*args, **kwargs)
 
 
-def noise_model_from_device(device: Device, *, as_kraus: bool = True):
+def noise_model_from_device(
+    device: Device, *, as_kraus: bool = True, serialise_once: bool = True
+) -> NoiseModel:
     """The Aer noise model of a device: what ``NoiseModel.from_backend`` builds, plus readout.
 
     Gate errors (depolarising composed with thermal relaxation, from the Target's errors,
     durations and T1/T2) come from ``qiskit_aer.noise.device.basic_device_gate_errors``, the
     function ``NoiseModel.from_backend`` uses. With ``as_kraus`` each error is stored as a single
     Kraus channel: the same channel, but Aer otherwise re-parses the mixture-of-circuits form on
-    every ``run`` (measured here: 170 ms of a 240 ms noisy run of 10 parameter sets); and the
-    model is a :class:`SerialisedOnceNoiseModel`, which Aer serialises once. Readout errors are
-    the device's confusion matrices, set with ``add_readout_error``.
+    every ``run`` (measured here: 170 ms of a 240 ms noisy run of 10 parameter sets); and with
+    ``serialise_once`` the model is a :class:`SerialisedOnceNoiseModel`, which Aer serialises
+    once (without it, Aer's own class holding the same errors: the lever's other side in
+    ``bench/levers_bench.py``). Readout errors are the device's confusion matrices, set with
+    ``add_readout_error``.
     """
     target = device.target
     # Without T1/T2 (a calibration record may omit them) there is no thermal relaxation.
@@ -137,7 +141,8 @@ def noise_model_from_device(device: Device, *, as_kraus: bool = True):
         basis = [
             n for n in target.operation_names if isinstance(target.operation_from_name(n), Gate)
         ]
-        nm = SerialisedOnceNoiseModel(basis_gates=basis)
+        cls = SerialisedOnceNoiseModel if serialise_once else NoiseModel
+        nm = cls(basis_gates=basis)
         for name, qubits, err in basic_device_gate_errors(target=target, thermal_relaxation=relax):
             nm.add_quantum_error(QuantumError(Kraus(err)), name, qubits)
     for q, m in enumerate(device.confusions):

@@ -1,14 +1,19 @@
 import numpy as np
 import pytest
-from qiskit import QuantumCircuit
+from qiskit import QuantumCircuit, transpile
 from qiskit.circuit import Parameter
 from qiskit.quantum_info import SparsePauliOp
+from qiskit_aer import AerSimulator
 from qiskit_aer.noise import NoiseModel, ReadoutError
 
 from qnm_hw.core.errors import ConfigError, ValidationError
 from qnm_hw.hardware.mitigation import Stack, as_stack
 from qnm_hw.hardware.quantum import QuantumBackend, load_backend
-from qnm_hw.hardware.quantum.aer import AerBackend, noise_model_from_device
+from qnm_hw.hardware.quantum.aer import (
+    AerBackend,
+    SerialisedOnceNoiseModel,
+    noise_model_from_device,
+)
 from qnm_hw.hardware.quantum.ansatz import qaoa_ansatz
 from qnm_hw.hardware.quantum.devices import BAD_EDGE, BAD_QUBIT, default_device
 
@@ -101,8 +106,6 @@ def test_kraus_noise_model_equals_from_backend():
     device = default_device()
     fast = noise_model_from_device(device)
     ref = noise_model_from_device(device, as_kraus=False)
-    from qiskit import transpile
-    from qiskit_aer import AerSimulator
 
     qc = QuantumCircuit(10)
     qc.h(0)
@@ -145,6 +148,24 @@ def test_serialised_noise_model_follows_changes():
     assert after == fresh() and after != before
     nm.reset()
     assert nm.to_dict(serializable=True) == {"errors": []}
+
+
+def test_stock_noise_model_holds_the_same_errors_and_is_serialised_every_run():
+    """``serialise_once=False`` (the lever's other side): Aer's class, the same channel."""
+    device = default_device()
+    ours = noise_model_from_device(device)
+    stock = noise_model_from_device(device, serialise_once=False)
+    assert type(stock) is NoiseModel and isinstance(ours, SerialisedOnceNoiseModel)
+    assert stock.to_dict(serializable=True) is not stock.to_dict(serializable=True)
+    qc = QuantumCircuit(10)
+    qc.h(0)
+    qc.cx(0, 1)
+    isa = transpile(qc, target=device.target, optimization_level=0, initial_layout=range(10))
+    isa.save_probabilities([0, 1])
+    run = lambda nm: AerSimulator(method="density_matrix", noise_model=nm).run(isa).result()  # noqa: E731
+    np.testing.assert_array_equal(
+        run(stock).data()["probabilities"], run(ours).data()["probabilities"]
+    )
 
 
 def test_fake_device_profile_option(tmp_path):
