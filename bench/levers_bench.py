@@ -224,6 +224,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--warmup", type=int, default=60, help="exploring steps before timing")
     ap.add_argument("--no-compile", action="store_true", help="skip torch.compile (~2 min)")
     args = ap.parse_args(argv)
+    if args.repeats < 1 or args.warmup < 1:
+        ap.error("--repeats and --warmup must be at least 1")
     levers = measure(args.repeats, args.warmup, not args.no_compile)
     for lv in levers:
         print(

@@ -56,3 +56,11 @@ class _Learner:
 def test_lockstep_names_the_first_update_whose_losses_differ():
     assert lb.lockstep(_Learner([1.0, 2.0, 3.0]), _Learner([1.0, 2.0, 3.5]), 3) == 2
     assert lb.lockstep(_Learner([1.0, 2.0]), _Learner([1.0, 2.0]), 2) is None
+
+
+@pytest.mark.parametrize("flag", ["--repeats", "--warmup"])
+def test_a_count_below_one_is_a_usage_error_before_anything_runs(flag, capsys):
+    with pytest.raises(SystemExit) as exc:
+        lb.main([flag, "0"])
+    assert exc.value.code == 2
+    assert "must be at least 1" in capsys.readouterr().err
