@@ -35,6 +35,24 @@ def median_time(
     return statistics.median(times)
 
 
+def interleaved_ms(
+    fns: dict[str, Callable[[], Any]], repeats: int, warmup: int = 1
+) -> dict[str, dict[str, float]]:
+    """Median wall and process CPU ms of each of ``fns``, called in turn in every round (so
+    drift in the machine's speed hits them alike) after ``warmup`` calls of each in turn."""
+    for _ in range(warmup):
+        for fn in fns.values():
+            fn()
+    times: dict[str, dict[str, list[float]]] = {k: {"wall": [], "cpu": []} for k in fns}
+    for _ in range(repeats):
+        for name, fn in fns.items():
+            w, c = time.perf_counter(), time.process_time()
+            fn()
+            times[name]["wall"].append(1e3 * (time.perf_counter() - w))
+            times[name]["cpu"].append(1e3 * (time.process_time() - c))
+    return {k: {clock: statistics.median(v) for clock, v in t.items()} for k, t in times.items()}
+
+
 def machine() -> dict[str, Any]:
     """A short description of the machine the figures come from."""
     return {

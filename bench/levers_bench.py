@@ -32,7 +32,6 @@ from __future__ import annotations
 import argparse
 import copy
 import os
-import statistics
 import sys
 import tempfile
 import time
@@ -45,8 +44,8 @@ import numpy as np
 import torch
 from threadpoolctl import threadpool_limits
 
-from bench.common import save_result
-from bench.modules_bench import _warm_up
+from bench.common import interleaved_ms, save_result
+from bench.modules_bench import warm_up
 from qnm_hw.core.config import load_config
 from qnm_hw.hardware.quantum.aer import noise_model_from_device
 from qnm_hw.runs.driver import env_spec, make_algorithm, make_env
@@ -54,16 +53,8 @@ from qnm_hw.runs.driver import env_spec, make_algorithm, make_env
 
 def paired(ours: Callable[[], Any], peer: Callable[[], Any], repeats: int) -> dict[str, float]:
     """Median wall and CPU ms of each side, the two called in turn after one warm-up call each."""
-    ours(), peer()
-    keys = ("ours_wall", "ours_cpu", "peer_wall", "peer_cpu")
-    times: dict[str, list[float]] = {k: [] for k in keys}
-    for _ in range(repeats):
-        for side, fn in (("ours", ours), ("peer", peer)):
-            w, c = time.perf_counter(), time.process_time()
-            fn()
-            times[f"{side}_wall"].append(1e3 * (time.perf_counter() - w))
-            times[f"{side}_cpu"].append(1e3 * (time.process_time() - c))
-    return {k: statistics.median(v) for k, v in times.items()}
+    got = interleaved_ms({"ours": ours, "peer": peer}, repeats)
+    return {f"{side}_{clock}": ms for side, t in got.items() for clock, ms in t.items()}
 
 
 def compared(a: Any, b: Any) -> dict[str, Any]:
@@ -184,7 +175,7 @@ def measure(repeats: int, warmup: int, with_compile: bool) -> list[dict[str, Any
         env = make_env(cfg)
         algo = make_algorithm(cfg, env_spec(env))
         try:
-            obs = _warm_up(env, algo, warmup)
+            obs = warm_up(env, algo, warmup)
             inp = algo.planner.prepare(obs)
             batch, _ = algo.dqn._minibatch(False)
             obs_t, nxt_t = torch.from_numpy(batch["obs"]), torch.from_numpy(batch["next_obs"])

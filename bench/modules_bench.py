@@ -17,7 +17,6 @@ markdown table of the README's "Where the time goes" section and writes
 from __future__ import annotations
 
 import argparse
-import statistics
 import sys
 import tempfile
 import threading
@@ -28,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from bench.common import RESULTS, machine, measured, median_time
+from bench.common import RESULTS, interleaved_ms, machine, measured, median_time
 from qnm_hw.agent import prior as prior_policy
 from qnm_hw.agent.plans import plan_costs, plan_features, plan_prior
 from qnm_hw.algorithms.base import Transition
@@ -62,11 +61,8 @@ def paired_wall(
         second()
         worker.join()
 
-    rounds = [
-        [1e3 * median_time(fn, 1, warmup=0) for fn in (first, second, together)]
-        for _ in range(repeats)
-    ]
-    a, b, both = (statistics.median(column) for column in zip(*rounds, strict=True))
+    got = interleaved_ms({"a": first, "b": second, "both": together}, repeats, warmup=0)
+    a, b, both = (got[k]["wall"] for k in ("a", "b", "both"))
     hidden = (a + b - both) / min(a, b)
     return {"pair": name, "first_ms": a, "second_ms": b, "together_ms": both, "hidden": hidden}
 
@@ -84,7 +80,9 @@ class _EnvSteps:
         self.done = bool((out[3] | out[4]).all())
 
 
-def _warm_up(env: Any, algo: Any, steps: int) -> np.ndarray:
+def warm_up(env: Any, algo: Any, steps: int) -> np.ndarray:
+    """Play ``steps`` exploring training steps of ``algo`` (so its replay holds batches);
+    returns the last observations."""
     env.reset(seed=1)
     obs = env.observe_all()
     algo.begin_episode(obs, explore=True, episode=0)
@@ -114,7 +112,7 @@ def measure(repeats: int, warmup: int) -> tuple[list[dict[str, Any]], list[dict[
         env = make_env(cfg)
         algo = make_algorithm(cfg, env_spec(env))
         startup = (time.process_time() - t0) * 1e3
-        obs = _warm_up(env, algo, warmup)
+        obs = warm_up(env, algo, warmup)
         inp = algo.planner.prepare(obs)
         x = np.concatenate([obs, plan_features(algo._z)], axis=1).astype(np.float32)
         every, cycles = cfg.quantum.replan_every, cfg.env.max_cycles

@@ -483,7 +483,7 @@ class SpikingDQN:
         b, n_demo = drawn
         obs, nxt = torch.from_numpy(b["obs"]), torch.from_numpy(b["next_obs"])
         # inference_mode, not no_grad: no version counters or view tracking, the same values,
-        # the target window 8% faster (bench/results/levers.json). The TD target it gives is
+        # the target window 7-9% faster (bench/results/levers.json). The TD target it gives is
         # only read by the loss (a subtraction, which saves nothing for backward).
         with torch.inference_mode():
             q_next, _ = self.target(nxt, surrogate=False)

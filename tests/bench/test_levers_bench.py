@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from bench import levers_bench as lb
+from bench.common import interleaved_ms
 from qnm_hw.hardware.quantum import load_backend
 
 
@@ -13,6 +14,13 @@ def test_paired_calls_both_sides_in_turn_and_keeps_each_sides_median():
     assert calls == ["o", "p"] * 4  # one warm-up call each, then alternating rounds
     assert set(out) == {"ours_wall", "ours_cpu", "peer_wall", "peer_cpu"}
     assert all(v >= 0.0 for v in out.values())
+
+
+def test_interleaved_without_warm_up_calls_each_in_turn_per_round():
+    calls = []
+    out = interleaved_ms({"a": lambda: calls.append("a"), "b": lambda: calls.append("b")}, 2, 0)
+    assert calls == ["a", "b", "a", "b"]
+    assert set(out) == {"a", "b"} and all(set(t) == {"wall", "cpu"} for t in out.values())
 
 
 def test_compared_is_bit_for_bit():
