@@ -102,20 +102,26 @@ def test_noisy_exact_probabilities_are_the_mean_of_counts(noisy_backend):
     assert exact[1:7].sum() > 0.01  # noise (readout included) leaks out of |000>,|111>
 
 
-def test_kraus_noise_model_equals_from_backend():
-    device = default_device()
-    fast = noise_model_from_device(device)
-    ref = noise_model_from_device(device, as_kraus=False)
-
+def _noisy_ghz_probabilities(device, noise_model):
+    """Aer's density-matrix probabilities of qubits 0, 1, 2, 9 after a GHZ-like circuit on the
+    device's own layout, under ``noise_model``."""
     qc = QuantumCircuit(10)
     qc.h(0)
     for a, b in [(0, 1), (1, 2), (0, 9)]:
         qc.cx(a, b)
     isa = transpile(qc, target=device.target, optimization_level=0, initial_layout=range(10))
     isa.save_probabilities([0, 1, 2, 9])
-    p1 = AerSimulator(method="density_matrix", noise_model=fast).run(isa).result().data()
-    p2 = AerSimulator(method="density_matrix", noise_model=ref).run(isa).result().data()
-    np.testing.assert_allclose(p1["probabilities"], p2["probabilities"], atol=1e-8)
+    sim = AerSimulator(method="density_matrix", noise_model=noise_model)
+    return sim.run(isa).result().data()["probabilities"]
+
+
+def test_kraus_noise_model_equals_from_backend():
+    device = default_device()
+    fast = noise_model_from_device(device)
+    ref = noise_model_from_device(device, as_kraus=False)
+    np.testing.assert_allclose(
+        _noisy_ghz_probabilities(device, fast), _noisy_ghz_probabilities(device, ref), atol=1e-8
+    )
 
 
 def test_noise_model_is_serialised_once_across_runs(monkeypatch):
@@ -157,14 +163,8 @@ def test_stock_noise_model_holds_the_same_errors_and_is_serialised_every_run():
     stock = noise_model_from_device(device, serialise_once=False)
     assert type(stock) is NoiseModel and isinstance(ours, SerialisedOnceNoiseModel)
     assert stock.to_dict(serializable=True) is not stock.to_dict(serializable=True)
-    qc = QuantumCircuit(10)
-    qc.h(0)
-    qc.cx(0, 1)
-    isa = transpile(qc, target=device.target, optimization_level=0, initial_layout=range(10))
-    isa.save_probabilities([0, 1])
-    run = lambda nm: AerSimulator(method="density_matrix", noise_model=nm).run(isa).result()  # noqa: E731
     np.testing.assert_array_equal(
-        run(stock).data()["probabilities"], run(ours).data()["probabilities"]
+        _noisy_ghz_probabilities(device, stock), _noisy_ghz_probabilities(device, ours)
     )
 
 
