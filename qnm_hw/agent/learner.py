@@ -311,6 +311,32 @@ class ReplayBuffer:
         return buf
 
 
+def initial_network(c: DQNConfig) -> NetworkSpec:
+    """The network a :class:`SpikingDQN` of config ``c`` starts from (seeded, with its guard).
+
+    The one description of the untrained network: the learner starts from it, and the
+    neuromorphic calibration jobs calibrate for it when no trained policy is given.
+    """
+    return NetworkSpec.random(
+        c.n_in,
+        c.n_hidden,
+        c.n_out,
+        seed=c.seed,
+        guard=guard_for(
+            c.n_in,
+            c.n_out,
+            c.guard,
+            population=c.population,
+            value_group=c.dueling,
+            velocity_threshold=c.guard_velocity,
+        ),
+        steps=c.steps,
+        population=c.population,
+        value_group=c.dueling,
+        decode_scale=c.advantage_scale if c.dueling else 1.0,
+    )
+
+
 class SpikingDQN:
     """DQN over the spiking Q-network: replay, target network, epsilon-greedy, energy penalty."""
 
@@ -334,24 +360,7 @@ class SpikingDQN:
         torch.manual_seed(c.seed)
         self.rng = np.random.default_rng(c.seed)
         if spec is None:
-            spec = NetworkSpec.random(
-                c.n_in,
-                c.n_hidden,
-                c.n_out,
-                seed=c.seed,
-                guard=guard_for(
-                    c.n_in,
-                    c.n_out,
-                    c.guard,
-                    population=c.population,
-                    value_group=c.dueling,
-                    velocity_threshold=c.guard_velocity,
-                ),
-                steps=c.steps,
-                population=c.population,
-                value_group=c.dueling,
-                decode_scale=c.advantage_scale if c.dueling else 1.0,
-            )
+            spec = initial_network(c)
         self.q = SpikingQNetwork(spec, alpha=c.alpha, dynamics=dynamics)
         self.target = SpikingQNetwork(spec, alpha=c.alpha, dynamics=dynamics)
         self.target.load_state_dict(self.q.state_dict())

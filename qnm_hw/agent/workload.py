@@ -2,33 +2,50 @@
 
 A calibration job runs a network on recorded inputs. The default inputs are what the hybrid
 policy feeds its spiking network in the forest: rows ``[observation, plan features]`` from
-rollouts of the rule-based prior, with the prior's plan; the default network is a demo-sized,
-seeded stand-in with the forest guard. Both are the agent's knowledge, so they live here and
-the command line hands them to :func:`qnm_hw.calibration.run_calibration` as a
-:class:`~qnm_hw.calibration.jobs.Workload`.
+rollouts of the rule-based prior, with the prior's plan; the default network is the one the
+run being calibrated for would start training from (its sizes, readout, guard and seed).
+Both are the agent's knowledge, so they live here and the command line hands them to
+:func:`qnm_hw.calibration.run_calibration` as a :class:`~qnm_hw.calibration.jobs.Workload`.
 """
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
 
-from qnm_hw.agent.guard import default_guard
+from qnm_hw.agent.learner import DQNConfig, initial_network
 from qnm_hw.agent.plans import PLAN_FEATURE_DIM, plan_costs, plan_features, plan_prior
 from qnm_hw.agent.prior import prior_actions
+from qnm_hw.core.errors import ValidationError
 from qnm_hw.env import forest_uav_v0
 from qnm_hw.env.layout import OBS_DIM
 from qnm_hw.hardware.neuromorphic.spec import NetworkSpec
 
 
 class PriorRollouts:
-    """The default calibration workload: prior-policy rollouts and a stand-in network."""
+    """The default calibration workload: prior-policy rollouts and the run's untrained network.
 
-    @staticmethod
-    def network(settings: dict[str, Any]) -> NetworkSpec:
-        """The job's stand-in network (see :func:`settings_network`)."""
-        return settings_network(settings)
+    Args:
+        learner: The spiking DQN's settings of the run being calibrated for (the hybrid's
+            :func:`qnm_hw.algorithms.hybrid.learner_config`): the network is the one that run
+            would start training from (:func:`~qnm_hw.agent.learner.initial_network`), so the
+            record fits its sizes, readout and guard.
+    """
+
+    def __init__(self, learner: DQNConfig) -> None:
+        if learner.n_in != OBS_DIM + PLAN_FEATURE_DIM:
+            raise ValidationError(
+                f"the calibration workload feeds {OBS_DIM + PLAN_FEATURE_DIM} inputs "
+                f"(observation + plan features), but the learner takes {learner.n_in}"
+            )
+        self.learner = learner
+
+    def network(self, settings: dict[str, Any]) -> NetworkSpec:
+        """The run's initial network; the job's non-null ``network`` settings override it."""
+        chosen = {k: v for k, v in settings.items() if v is not None}
+        return initial_network(replace(self.learner, **chosen))
 
     @staticmethod
     def inputs(settings: dict[str, Any]) -> np.ndarray:
@@ -59,15 +76,3 @@ def recorded_inputs(settings: dict[str, Any]) -> np.ndarray:
     if len(x) > limit:  # an even spread over the episodes, not just the first steps
         x = x[np.linspace(0, len(x) - 1, limit).astype(int)]
     return x
-
-
-def settings_network(settings: dict[str, Any]) -> NetworkSpec:
-    """The job's stand-in network (when no policy is given): demo-sized, seeded, with guard."""
-    n_in = OBS_DIM + PLAN_FEATURE_DIM
-    return NetworkSpec.random(
-        n_in,
-        int(settings.get("n_hidden", 128)),
-        seed=int(settings.get("seed", 0)),
-        steps=int(settings.get("steps", 20)),
-        guard=default_guard(n_in),
-    )

@@ -252,6 +252,47 @@ class _Step:
             self.counters[counter] += float(np.sum(where))
 
 
+def learner_config(config: Any, spec: EnvSpec) -> DQNConfig:
+    """The hybrid's spiking-DQN settings for a run config on an environment.
+
+    Epsilon decays over the episodes after the demonstrations. The one mapping from the
+    ``[neuro]``/``[train]`` sections to :class:`DQNConfig`: the learner is built from it, and
+    ``qnm-hw calibrate --neuro`` calibrates for the network it describes
+    (:func:`qnm_hw.agent.learner.initial_network`).
+    """
+    nc, t = config.neuro, config.train
+    rl_episodes = max(1, t.episodes - nc.demo_episodes)
+    eps_start = nc.demo_epsilon if nc.demo_episodes > 0 else t.epsilon_start
+    return DQNConfig(
+        n_in=spec.obs_dim + PLAN_FEATURE_DIM,
+        n_out=spec.n_actions,
+        n_hidden=nc.n_hidden,
+        gamma=t.gamma,
+        lr=nc.lr,
+        batch_size=t.batch_size,
+        buffer_size=nc.replay_size,
+        target_every=nc.target_update_every,
+        eps_start=eps_start,
+        eps_end=min(t.epsilon_end, eps_start),
+        eps_decay_steps=max(1, rl_episodes * config.env.max_cycles * spec.n_agents),
+        beta=nc.spike_energy_beta,
+        alpha=nc.surrogate_alpha,
+        guard=nc.guard,
+        guard_velocity=safe_speed_threshold(spec.v_max, spec.v_safe),
+        steps=nc.steps_per_decision,
+        seed=config.seed,
+        population=nc.population,
+        dueling=nc.dueling,
+        advantage_scale=nc.advantage_scale,
+        demo_margin=nc.demo_margin,
+        demo_weight=nc.demo_weight,
+        demo_ratio=nc.demo_ratio,
+        demo_size=nc.replay_size,
+        count_margin=nc.count_margin,
+        count_margin_weight=nc.count_margin_weight,
+    )
+
+
 class HybridCTDE(Algorithm, PortablePolicy):
     """Quantum latent planner + spiking Q-network, trained centrally, executed per agent."""
 
@@ -321,41 +362,8 @@ class HybridCTDE(Algorithm, PortablePolicy):
         return self.ncall.resource
 
     def _make_learner(self, config: Any, spec: EnvSpec) -> Any:
-        """The spiking DQN; epsilon decays over the episodes after the demonstrations."""
-        nc, t = config.neuro, config.train
-        rl_episodes = max(1, t.episodes - nc.demo_episodes)
-        eps_start = nc.demo_epsilon if nc.demo_episodes > 0 else t.epsilon_start
-        return SpikingDQN(
-            DQNConfig(
-                n_in=self.n_in,
-                n_out=spec.n_actions,
-                n_hidden=nc.n_hidden,
-                gamma=t.gamma,
-                lr=nc.lr,
-                batch_size=t.batch_size,
-                buffer_size=nc.replay_size,
-                target_every=nc.target_update_every,
-                eps_start=eps_start,
-                eps_end=min(t.epsilon_end, eps_start),
-                eps_decay_steps=max(1, rl_episodes * config.env.max_cycles * self.n),
-                beta=nc.spike_energy_beta,
-                alpha=nc.surrogate_alpha,
-                guard=nc.guard,
-                guard_velocity=safe_speed_threshold(spec.v_max, spec.v_safe),
-                steps=nc.steps_per_decision,
-                seed=config.seed,
-                population=nc.population,
-                dueling=nc.dueling,
-                advantage_scale=nc.advantage_scale,
-                demo_margin=nc.demo_margin,
-                demo_weight=nc.demo_weight,
-                demo_ratio=nc.demo_ratio,
-                demo_size=nc.replay_size,
-                count_margin=nc.count_margin,
-                count_margin_weight=nc.count_margin_weight,
-            ),
-            dynamics=self.dynamics,
-        )
+        """The spiking DQN (:func:`learner_config`), trained through the backend's dynamics."""
+        return SpikingDQN(learner_config(config, spec), dynamics=self.dynamics)
 
     def _mitigation_plan(self) -> Stack:
         """The mitigation stack plan distributions go through (the one mitigation route).

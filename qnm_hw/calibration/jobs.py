@@ -97,11 +97,15 @@ class MitigationSettings(Section):
 
 
 class NetworkSettings(Section):
-    """The stand-in network of a neuromorphic job (when no policy is given)."""
+    """Overrides of the network a neuromorphic job calibrates for when no policy is given.
 
-    n_hidden: Count = 128
-    steps: Count = 20
-    seed: NonNegInt = 0
+    That network is the workload's (the command line: the untrained network of the run
+    config given by ``--preset``/``--config``/``--seed``); a field left out keeps its value.
+    """
+
+    n_hidden: Count | None = None
+    steps: Count | None = None
+    seed: NonNegInt | None = None
 
 
 class ObservationSettings(Section):
@@ -283,7 +287,7 @@ class Workload(Protocol):
     """Where a neuromorphic job's network and inputs come from when the caller gives none.
 
     Calibration knows nothing of the forest or the agent; the default workload (prior rollouts
-    and a stand-in network, :class:`qnm_hw.agent.workload.PriorRollouts`) is handed in.
+    and the run's untrained network, :class:`qnm_hw.agent.workload.PriorRollouts`) is handed in.
     """
 
     def network(self, settings: dict[str, Any]) -> NetworkSpec:
@@ -330,7 +334,8 @@ def run_calibration(
     Args:
         backend_name: Profile name or path.
         kind: ``quantum`` or ``neuromorphic``.
-        job: A job name, a job TOML path, or ``all``.
+        job: A job name, a job TOML path, or ``all`` (every job of the kind that applies to
+            the backend: :func:`~qnm_hw.calibration.neuro_jobs.not_applicable`).
         out: Record path (default: ``user_records_dir()/<name>.json``; never the package).
         force: Replace an existing record this run cannot extend (stale or corrupt).
         network: Neuromorphic jobs: the :class:`NetworkSpec` to calibrate for (default: from
@@ -346,6 +351,8 @@ def run_calibration(
     """
     specs = job_list(kind, job)
     backend = _bare_backend(backend_name, kind)
+    if job == "all":  # every job that applies to this backend (quantization: Loihi only)
+        specs = [s for s in specs if neuro_jobs.not_applicable(s["name"], backend) is None]
     try:
         path = Path(out) if out is not None else default_record_path(backend)
         check_output_path(path, folder=False, what="record file", example=f"{backend.name}.json")

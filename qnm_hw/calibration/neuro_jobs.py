@@ -2,8 +2,9 @@
 
 Both run a network on recorded inputs, handed in by the caller: the network to calibrate
 for and a batch of its inputs. Calibration knows nothing of the forest or the agent; the
-command line takes the default workload (prior rollouts in ``forest_uav_v0``, a stand-in
-network) from :mod:`qnm_hw.agent.workload`, a port check its own policy and observations.
+command line takes the default workload (prior rollouts in ``forest_uav_v0``, the run
+config's untrained network) from :mod:`qnm_hw.agent.workload`, a port check its own policy
+and observations.
 
 * ``quantization`` (nengo-loihi profiles) — the Loihi mapping discretises each bias-driven
   layer against the largest current it may see (``scale_factors`` x the per-neuron bound, see
@@ -41,6 +42,32 @@ def network_digest(spec: NetworkSpec) -> str:
     return h.hexdigest()
 
 
+def not_applicable(job: str, backend) -> str | None:
+    """Why neuromorphic job ``job`` does not apply to ``backend``; None where it does.
+
+    ``quantization`` fits the Loihi mapping's scale factors, so it applies to nengo-loihi
+    profiles only; ``timing`` applies to every profile. ``--job all`` runs the jobs that apply.
+    """
+    if job == "quantization" and backend.profile.implementation != "nengo-loihi":
+        return (
+            f"the quantization job applies to nengo-loihi profiles (loihi-emu, loihi), not "
+            f"{backend.name!r} ({backend.profile.implementation})"
+        )
+    return None
+
+
+def network_summary(spec: NetworkSpec) -> dict[str, Any]:
+    """What a job's record says of the network it ran: digest and sizes."""
+    return {
+        "sha256": network_digest(spec),
+        "n_in": spec.n_in,
+        "n_hidden": spec.n_hidden,
+        "n_out": spec.n_out,
+        "n_guard": spec.n_guard,
+        "steps": spec.steps,
+    }
+
+
 def greedy(runner, x: np.ndarray) -> tuple[np.ndarray, list]:
     """Greedy actions for every row of ``x`` through a runner of ``runner.n_agents`` agents."""
     n = runner.n_agents
@@ -60,11 +87,9 @@ def quantization_job(
     backend, settings: dict[str, Any], spec: NetworkSpec, inputs: np.ndarray
 ) -> dict[str, Any]:
     """Grid search of per-layer scale factors for action agreement; see module docstring."""
-    if backend.profile.implementation != "nengo-loihi":
-        raise ConfigError(
-            f"the quantization job applies to nengo-loihi profiles (loihi-emu, loihi), not "
-            f"{backend.name!r} ({backend.profile.implementation}); run --job timing instead"
-        )
+    reason = not_applicable("quantization", backend)
+    if reason is not None:
+        raise ConfigError(f"{reason}; run --job timing instead")
     batch = int(settings.get("batch", 50))
     reference = load_backend(settings.get("reference", "nengo-cpu"))
     ref_runner = reference.build(spec, batch)
@@ -101,14 +126,7 @@ def quantization_job(
             "agreement": best["agreement"],
             "agreement_unscaled": None if unscaled is None else unscaled["agreement"],
             "reference": reference.name,
-            "network": {
-                "sha256": network_digest(spec),
-                "n_in": spec.n_in,
-                "n_hidden": spec.n_hidden,
-                "n_out": spec.n_out,
-                "n_guard": spec.n_guard,
-                "steps": spec.steps,
-            },
+            "network": network_summary(spec),
         },
     }
 
@@ -144,6 +162,7 @@ def timing_job(
             "latency_ms_per_agent": float(np.median(lat_a) / n_agents),
             "energy_j_per_decision_loihi_model": float(np.mean(e_chip)),
             "energy_j_per_decision_cpu_dense_model": float(np.mean(e_cpu)),
+            "network": network_summary(spec),
             "energy_note": "modelled from operation counts (qnm_hw.hardware.neuromorphic.energy), "
             "not measured",
         },

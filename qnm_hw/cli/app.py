@@ -469,26 +469,31 @@ def calibrate(
         Path | None,
         typer.Option("--bundle", help="Neuro jobs: calibrate for this bundle's network."),
     ] = None,
+    preset: Annotated[
+        str | None,
+        typer.Option("--preset", help="Neuro jobs: the run preset whose network to calibrate for."),
+    ] = None,
+    config: Annotated[
+        Path | None,
+        typer.Option("--config", help="Neuro jobs: the run config whose network to calibrate for."),
+    ] = None,
+    seed: Annotated[
+        int | None, typer.Option("--seed", help="Neuro jobs: that run's master seed.", min=0)
+    ] = None,
 ) -> None:
     """Run calibration jobs on a backend and write a record.
 
-    Quantum jobs: readout, gates, mitigation. Neuromorphic jobs: quantization, timing. The
-    record goes to --out, else to the user data folder (never into the package); apply it to
-    a run with --calibration FILE.
+    Quantum jobs: readout, gates, mitigation. Neuromorphic jobs: quantization, timing, for the
+    network of --bundle, else for the untrained network a run of --preset/--config/--seed
+    (default: the demo preset) starts from. The record goes to --out, else to the user data
+    folder (never into the package); apply it to a run with --calibration FILE.
     """
-    from qnm_hw.agent.workload import PriorRollouts
     from qnm_hw.calibration import run_calibration
 
     if (quantum is None) == (neuro is None):
         raise ConfigError("give exactly one of --quantum NAME or --neuro NAME")
     kind, name = ("quantum", quantum) if quantum is not None else ("neuromorphic", neuro)
-    network = None
-    if bundle is not None:
-        if kind != "neuromorphic":
-            raise ConfigError("--bundle gives the network for neuromorphic jobs; drop it here")
-        from qnm_hw.evaluation.bundle import load_bundle
-
-        network = load_bundle(bundle).spec
+    network, workload = _calibration_network(kind, bundle, (preset, config, seed))
     _on_interrupt(lambda: "no record was written (an earlier one is intact); run it again")
     reporter = Reporter()
     progress = PhasedProgress(
@@ -502,7 +507,7 @@ def calibrate(
             out,
             force=force,
             network=network,
-            workload=PriorRollouts(),
+            workload=workload,
             progress=progress,
         )
     finally:
@@ -515,6 +520,43 @@ def calibrate(
     _console().print(table)
     if "mitigation" in rec["jobs"] and (job in ("mitigation", "all") or job.endswith(".toml")):
         _console().print(_rmse_table(rec["jobs"]["mitigation"]["results"]))
+
+
+def _calibration_network(kind: str, bundle: Path | None, run_flags: tuple) -> tuple[Any, Any]:
+    """The neuromorphic jobs' network: the bundle's, or the run config's untrained one.
+
+    Returns ``(network, workload)``: the bundle's :class:`NetworkSpec` (or None) and the
+    default :class:`~qnm_hw.agent.workload.PriorRollouts` over the hybrid's learner settings
+    for the run config ``run_flags`` = ``(preset, config, seed)`` names (None for quantum jobs).
+    """
+    given = [
+        f
+        for f, v in zip(("--preset", "--config", "--seed"), run_flags, strict=True)
+        if v is not None
+    ]
+    if kind != "neuromorphic":
+        if bundle is not None or given:
+            flags = ", ".join((["--bundle"] if bundle is not None else []) + given)
+            raise ConfigError(f"{flags} choose the network for neuromorphic jobs; drop them here")
+        return None, None
+    if bundle is not None:
+        if given:
+            raise ConfigError(f"--bundle gives the network; drop {', '.join(given)}")
+        from qnm_hw.evaluation.bundle import load_bundle
+
+        return load_bundle(bundle).spec, None
+    from qnm_hw.agent.workload import PriorRollouts
+    from qnm_hw.algorithms.hybrid import learner_config
+    from qnm_hw.runs.driver import env_spec, make_env
+
+    preset, config, seed = run_flags
+    cfg = resolve_config(preset, config, None, None, None, seed, None, None)
+    env = make_env(cfg)
+    try:
+        spec = env_spec(env)
+    finally:
+        env.close()
+    return None, PriorRollouts(learner_config(cfg, spec))
 
 
 def _rmse_table(res: dict[str, Any]) -> Table:
