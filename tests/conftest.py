@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
 import sys
 import time
+from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -105,11 +107,44 @@ def kill_when(
     return True
 
 
-def pytest_terminal_summary(terminalreporter, exitstatus, config):  # noqa: ARG001
-    """Report how many fuzzed inputs each kind of hostile-input test tried."""
+#: Counts handed back by pytest-xdist workers (the controller runs no test itself).
+_FROM_WORKERS: dict[str, Counter] = {"fuzz": Counter(), "matrix": Counter()}
+
+
+def _tallies() -> dict[str, dict[str, int]]:
+    """This process's counts: hostile inputs tried per kind, matrix cells run and skipped."""
+    from tests.cli.matrix import TALLY
     from tests.fuzz_mutations import FUZZ_CASES
 
-    if FUZZ_CASES:
-        total = sum(FUZZ_CASES.values())
-        parts = ", ".join(f"{k} {v}" for k, v in sorted(FUZZ_CASES.items()))
+    return {"fuzz": dict(FUZZ_CASES), "matrix": dict(TALLY)}
+
+
+def pytest_sessionfinish(session, exitstatus):  # noqa: ARG001
+    """On an xdist worker, hand this worker's counts to the controller."""
+    if hasattr(session.config, "workeroutput"):
+        session.config.workeroutput["tallies"] = json.dumps(_tallies())
+
+
+@pytest.hookimpl(optionalhook=True)
+def pytest_testnodedown(node, error):  # noqa: ARG001
+    """On the xdist controller, add up what each worker counted."""
+    for key, counts in json.loads(getattr(node, "workeroutput", {}).get("tallies", "{}")).items():
+        _FROM_WORKERS[key].update(counts)
+
+
+def pytest_terminal_summary(terminalreporter, exitstatus, config):  # noqa: ARG001
+    """Report how many fuzzed inputs each kind of hostile-input test tried, and matrix cells."""
+    from tests.cli.matrix import cells
+
+    local = _tallies()
+    fuzz = Counter(local["fuzz"]) + _FROM_WORKERS["fuzz"]
+    if fuzz:
+        total = sum(fuzz.values())
+        parts = ", ".join(f"{k} {v}" for k, v in sorted(fuzz.items()))
         terminalreporter.write_line(f"hostile/malformed inputs tried: {total} ({parts})")
+    matrix = Counter(local["matrix"]) + _FROM_WORKERS["matrix"]
+    if matrix:
+        terminalreporter.write_line(
+            f"command-by-backend matrix: {matrix['run']} cells run, {matrix['skipped']} skipped "
+            f"(cannot run here), of {len(cells())} (the rest: make test-slow)"
+        )
