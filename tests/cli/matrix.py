@@ -11,9 +11,10 @@ command's recipe below; a new command has none, so its cell fails until one is w
 new profile or job joins every recipe without an edit.
 
 Cells of a profile that cannot run here are skipped with the backend's ``availability()``
-reason. Cells that cost a minute or more (IBM's local mode, jobs at their shipped sizes,
-``evidence``) are in the slow tier. The number of cells run and skipped is printed at the
-end of the suite (``tests/conftest.py``).
+reason. The fast tier runs every command at the reference pair and every profile through
+``run``, ``port``, ``calibrate`` and ``show-config``; the slow tier the rest, and the cells
+that cost a minute or more (IBM's local mode, jobs at their shipped sizes, ``evidence``).
+The number of cells run and skipped is printed at the end of the suite (``tests/conftest.py``).
 """
 
 from __future__ import annotations
@@ -41,6 +42,8 @@ REFERENCE = {"quantum": "aer-statevector", "neuromorphic": "torch-lif"}
 SLOW_PROFILES = {"ibm-local"}
 #: Commands that train a preset whole (no tiny config flag).
 SLOW_COMMANDS = {"evidence"}
+#: Commands whose cells on every profile are in the fast tier (each exercises the backend).
+FAST_ON_EVERY_PROFILE = {"run", "port", "calibrate", "show-config"}
 #: Commands that act on a run, bundle or config folder naming both backends.
 ON_A_RUN = {"resume", "report", "export", "compare"}
 
@@ -112,12 +115,19 @@ class Cell:
 
     @property
     def slow(self) -> bool:
+        """In the slow tier: a minute or more, or a profile already covered by a fast cell.
+
+        The fast tier covers every command at the reference pair and every profile through
+        ``run``, ``port`` and ``calibrate``; the other commands' cells on the other profiles
+        (5-25 s each here) run in ``make test-slow``.
+        """
         if self.command in SLOW_COMMANDS or self.profile in SLOW_PROFILES:
             return True
         if self.command == "calibrate" and self.job in ("all", ""):
             # Shipped sizes: the quantum jobs take minutes, the Loihi quantization grid ~1 min.
             return self.kind == "quantum" or _implementation(self.profile) == "nengo-loihi"
-        return False
+        at_reference = self.profile is None or self.profile in REFERENCE.values()
+        return not (at_reference or self.command in FAST_ON_EVERY_PROFILE)
 
 
 def commands() -> dict[str, Any]:
@@ -149,13 +159,15 @@ def _pairs(kinds: list[str]) -> list[tuple[str | None, str | None, str | None]]:
     """``(quantum, neuro, kind)`` for each profile of each kind, the other kind's reference."""
     if not kinds:
         return [(None, None, None)]
-    out = []
+    out, seen = [], set()
     for p in sorted(profiles().values(), key=lambda p: (p.kind, p.name)):
         if p.kind not in kinds:
             continue
         q = p.name if p.kind == "quantum" else REFERENCE["quantum"]
         n = p.name if p.kind == "neuromorphic" else REFERENCE["neuromorphic"]
-        out.append((q, n, p.kind))
+        if len(kinds) == 1 or (q, n) not in seen:  # the reference pair once
+            out.append((q, n, p.kind))
+        seen.add((q, n))
     return out
 
 

@@ -21,7 +21,7 @@ def test_the_matrix_covers_every_command_and_every_profile_of_each_kind_it_takes
     all_cells = cells()
     assert {c.command for c in all_cells} == set(commands())
     for name in ("run", "train", "evaluate", "port", "show-config", "export", "compare"):
-        covered = {c.profile for c in all_cells if c.command == name}
+        covered = {p for c in all_cells if c.command == name for p in (c.quantum, c.neuro)}
         assert covered == {p.name for p in list_profiles()}, name
     calibrate = {(c.profile, c.job) for c in all_cells if c.command == "calibrate"}
     assert ("loihi-emu", "quantization") in calibrate and ("aer-noisy", "") in calibrate
