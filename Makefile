@@ -34,8 +34,8 @@ bench: $(STAMP)
 	$(BIN)/python -m bench
 
 lint: $(STAMP)
-	$(BIN)/ruff check qnm_hw tests bench
-	$(BIN)/ruff format --check qnm_hw tests bench
+	$(BIN)/ruff check qnm_hw tests bench examples
+	$(BIN)/ruff format --check qnm_hw tests bench examples
 	$(BIN)/lint-imports --no-cache
 
 clean:

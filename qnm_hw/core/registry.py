@@ -6,9 +6,17 @@ An *implementation* is a :class:`Backend` subclass published under the entry-poi
 ``qnm_hw.backends`` (see ``pyproject.toml``), so a third-party package adds a backend by
 declaring an entry point of its own: there is no list kept in sync by hand.
 
-Profiles are looked up, in order, in the folders of ``$QNM_HW_BACKENDS_PATH``
-(``os.pathsep``-separated) and in the profiles shipped with the package; a profile can also
-be given as a path to a TOML file.
+Profiles are looked up, in order, among those registered in this process, in the folders of
+``$QNM_HW_BACKENDS_PATH`` (``os.pathsep``-separated) and in the profiles shipped with the
+package; a profile can also be given as a path to a TOML file.
+
+In-process, without packaging (as Qiskit and PennyLane take a backend or device object):
+:func:`register_implementation` adds a class under a name, :func:`register_profile` a profile
+of it, and :func:`create_backend` also takes a :class:`Backend` instance or subclass. What this
+means for trust: a profile only *names* an implementation, an entry point an installed package
+declared or a class the user's own Python registered; reading a profile, a config or a bundle
+never imports a module it names. Registrations live in this process only: a subprocess
+(``compare``'s local or Ray executors, the CLI) sees the entry points and profile files alone.
 """
 
 from __future__ import annotations
@@ -31,6 +39,9 @@ from qnm_hw.core.errors import BackendUnavailable, ConfigError
 ENTRY_POINT_GROUP = "qnm_hw.backends"
 KINDS = ("quantum", "neuromorphic")
 _PROFILE_KEYS = {"name", "kind", "implementation", "description", "options"}
+#: Implementations and profiles registered in this process (:func:`register_implementation`).
+_LOCAL_IMPLEMENTATIONS: dict[str, type[Backend]] = {}
+_LOCAL_PROFILES: dict[str, Profile] = {}
 
 
 class BackendOptions(pydantic.BaseModel):
@@ -173,9 +184,12 @@ def load_implementation(name: str) -> type[Backend]:
         ConfigError: no such entry point.
         BackendUnavailable: it exists but fails to import (a plugin's missing dependency).
     """
+    if name in _LOCAL_IMPLEMENTATIONS:
+        return _LOCAL_IMPLEMENTATIONS[name]
     eps = _entry_points()
     if name not in eps:
-        raise ConfigError(f"unknown implementation {name!r}; known: {', '.join(sorted(eps))}")
+        known = ", ".join(implementation_names())
+        raise ConfigError(f"unknown implementation {name!r}; known: {known}")
     try:
         cls = eps[name].load()
     except Exception as err:  # a broken plugin must not take the whole registry down
@@ -191,8 +205,53 @@ def load_implementation(name: str) -> type[Backend]:
 
 
 def implementation_names() -> list[str]:
-    """Names of all registered implementations (entry points), without importing them."""
-    return sorted(_entry_points())
+    """Names of all registered implementations (entry points and in-process), without importing."""
+    return sorted(set(_entry_points()) | set(_LOCAL_IMPLEMENTATIONS))
+
+
+def register_implementation(name: str, cls: type[Backend]) -> None:
+    """Make ``cls`` the implementation ``name`` in this process, as an entry point would.
+
+    Raises:
+        ConfigError: ``cls`` is not a :class:`Backend` subclass, or ``name`` is an installed
+            entry point's or already another class's (names are never rebound).
+    """
+    if not (isinstance(cls, type) and issubclass(cls, Backend)) or not hasattr(cls, "kind"):
+        raise ConfigError(
+            f"implementation {name!r} must be a QuantumBackend or "
+            f"NeuromorphicBackend subclass, got {cls!r}"
+        )
+    if name in _entry_points() or _LOCAL_IMPLEMENTATIONS.get(name, cls) is not cls:
+        raise ConfigError(f"implementation name {name!r} is taken; register under another name")
+    _LOCAL_IMPLEMENTATIONS[name] = cls
+
+
+def register_profile(
+    name: str, implementation: str, options: dict[str, Any] | None = None, description: str = ""
+) -> Profile:
+    """Add a profile of a registered implementation to this process (checked now).
+
+    The profile is then found by name everywhere a profile name is taken (``run`` configs,
+    :func:`qnm_hw.hardware.quantum.load_backend`, the conformance kit), before profile files.
+
+    Raises:
+        ConfigError: an unknown implementation, invalid options, or a name already used.
+    """
+    cls = load_implementation(implementation)
+    profile = Profile(
+        name,
+        cls.kind,
+        implementation,
+        description,
+        dict(options or {}),
+        source="registered in this process",
+    )
+    resolve(profile)
+    taken = {p.name for p in list_profiles()} - {name if name in _LOCAL_PROFILES else ""}
+    if name in taken or _LOCAL_PROFILES.get(name, profile) != profile:
+        raise ConfigError(f"backend profile {name!r} already exists; register under another name")
+    _LOCAL_PROFILES[name] = profile
+    return profile
 
 
 def profile_dirs() -> list[Path]:
@@ -246,7 +305,7 @@ def _read_profile_file(path: Path) -> Profile:
 
 def list_profiles() -> list[Profile]:
     """Every profile found, first occurrence of a name winning (user folders shadow shipped)."""
-    seen: dict[str, Profile] = {}
+    seen: dict[str, Profile] = dict(_LOCAL_PROFILES)
     for folder in profile_dirs():
         if not folder.is_dir():
             continue
@@ -263,6 +322,8 @@ def list_profiles() -> list[Profile]:
 def load_profile(name_or_path: str | os.PathLike[str]) -> Profile:
     """Find a profile by name, or read it from a path to a TOML file."""
     text = os.fspath(name_or_path)
+    if text in _LOCAL_PROFILES:
+        return _LOCAL_PROFILES[text]
     if text.endswith(".toml") or os.sep in text:
         path = Path(text)
         if not os.path.lexists(path):
@@ -323,7 +384,32 @@ def check_backend(
     return profile, cls, options
 
 
-def create_backend(name_or_path: str | os.PathLike[str], kind: str) -> Backend:
-    """Check a profile with :func:`check_backend`, then build its backend."""
+BackendLike = Union[str, os.PathLike, "Backend", type["Backend"]]
+
+
+def create_backend(name_or_path: BackendLike, kind: str) -> Backend:
+    """Build the backend of a profile (checked with :func:`check_backend`).
+
+    Also takes a :class:`Backend` instance (returned as it is) or subclass (built with its
+    default options under a profile named after the class), after checking its kind.
+    """
+    if isinstance(name_or_path, Backend | type) and not isinstance(name_or_path, os.PathLike):
+        return _in_process_backend(name_or_path, kind)
     profile, cls, options = check_backend(name_or_path, kind)
     return cls(profile, options)
+
+
+def _in_process_backend(given: Backend | type, kind: str) -> Backend:
+    cls = given if isinstance(given, type) else type(given)
+    if not issubclass(cls, Backend) or getattr(cls, "kind", None) != kind:
+        raise ConfigError(f"{cls.__name__} is not a {kind} backend; a {kind} backend is needed")
+    if isinstance(given, Backend):
+        return given
+    options = cls.Options()
+    avail = cls.availability(options)
+    if not avail.ok:
+        raise BackendUnavailable(f"{cls.__name__}: {avail.reason}")
+    name = cls.__name__.lower()
+    return cls(
+        Profile(name, kind, f"<class {cls.__qualname__}>", source="in-process class"), options
+    )

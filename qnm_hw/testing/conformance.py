@@ -4,7 +4,7 @@ As Nengo runs one test suite on every simulator and PettingZoo ships ``parallel_
 
     from qnm_hw.testing.conformance import check_quantum_backend, check_neuromorphic_backend
     check_quantum_backend("my-device")            # raises AssertionError naming the failure
-    check_neuromorphic_backend("my-chip", exact=False)
+    check_neuromorphic_backend("my-chip")        # a profile name, a Backend instance or class
 
 Quantum: Qiskit bit order (qubit 0 rightmost), batch shapes, counts that sum to the shots,
 known-answer distributions (exact backends to 1e-9, sampled ones within 5 sigma on ideal
@@ -53,16 +53,15 @@ from qnm_hw.runs.driver import EPISODE_COLUMNS, env_spec, make_env, run_episode
 
 
 def _q_backend(backend):
-    if isinstance(backend, str):
-        return quantum.load_backend(backend)
-    return backend
+    """A profile name or path, a backend class or an instance -> the backend."""
+    return quantum.load_backend(backend)
 
 
 def check_quantum_backend(backend, *, shots: int = 2000, noisy: bool | None = None) -> None:
     """Run the quantum conformance checks on a backend (instance, profile name or path).
 
     Args:
-        backend: A :class:`~qnm_hw.hardware.quantum.backend.QuantumBackend` or a profile.
+        backend: A :class:`~qnm_hw.hardware.quantum.backend.QuantumBackend`, its class or a profile.
         shots: Shots for the sampled checks.
         noisy: Whether outcomes may deviate beyond shot noise (default: from the profile's
             ``device`` option: anything but "none" is noisy).
@@ -197,10 +196,11 @@ def check_neuromorphic_backend(backend, *, n_agents: int = 8) -> None:
     silences a move into an adjacent obstacle.
 
     Args:
-        backend: A :class:`~qnm_hw.hardware.neuromorphic.backend.NeuromorphicBackend` or a profile.
+        backend: A :class:`~qnm_hw.hardware.neuromorphic.backend.NeuromorphicBackend`, its class
+            or a profile.
         n_agents: Agents in the built network.
     """
-    b = neuromorphic.load_backend(backend) if isinstance(backend, str) else backend
+    b = neuromorphic.load_backend(backend)  # a profile, a class or an instance
     rng = np.random.default_rng(0)
     spec = _conformance_spec(OBS_DIM, 3)
     x = rng.uniform(0.0, 1.0, (n_agents, OBS_DIM)).astype(np.float32)

@@ -9,15 +9,16 @@
 
 from __future__ import annotations
 
-import os
-
-from qnm_hw.core.registry import create_backend
+from qnm_hw.core.registry import BackendLike, create_backend
 from qnm_hw.hardware.neuromorphic.backend import Decision, NeuromorphicBackend, Runner
 from qnm_hw.hardware.neuromorphic.spec import GuardSpec, NetworkSpec
 
 
-def load_backend(name_or_path: str | os.PathLike[str]) -> NeuromorphicBackend:
+def load_backend(name_or_path: BackendLike) -> NeuromorphicBackend:
     """The neuromorphic backend of a profile (name or path to a TOML file).
+
+    A :class:`NeuromorphicBackend` instance is returned as it is, a subclass built with its
+    default options (:func:`qnm_hw.core.registry.create_backend`).
 
     Raises:
         ConfigError: unknown or malformed profile, or not a neuromorphic one.

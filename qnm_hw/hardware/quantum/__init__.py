@@ -13,14 +13,14 @@ from __future__ import annotations
 
 import os
 
-from qnm_hw.core.registry import create_backend
+from qnm_hw.core.registry import BackendLike, create_backend
 from qnm_hw.hardware.quantum.backend import CompiledCircuit, QuantumBackend, QuantumOptions
 from qnm_hw.hardware.quantum.truth import HardwareTruth
 from qnm_hw.hardware.records import load_record, resolve_record_path
 
 
 def load_backend(
-    name_or_path: str | os.PathLike[str],
+    name_or_path: BackendLike,
     *,
     calibration: str | os.PathLike[str] | None = None,
     use_profile_calibration: bool = True,
@@ -28,7 +28,8 @@ def load_backend(
     """Build the quantum backend of a profile name (``backends/<name>.toml``) or TOML path.
 
     Args:
-        name_or_path: Profile name or path.
+        name_or_path: Profile name or path; or a :class:`QuantumBackend` instance (only an
+            explicit ``calibration`` is applied to it) or subclass (its default options).
         calibration: A calibration record to apply (overrides the profile's ``calibration``).
         use_profile_calibration: Apply the record the profile names (False: the device as it
             reports itself, which is what a calibration job measures).
@@ -42,7 +43,7 @@ def load_backend(
     backend = create_backend(name_or_path, "quantum")
     assert isinstance(backend, QuantumBackend)
     named = calibration
-    if named is None and use_profile_calibration:
+    if named is None and use_profile_calibration and not isinstance(name_or_path, QuantumBackend):
         named = backend.options.calibration
     if named:
         path = resolve_record_path(os.fspath(named), backend.profile.source)
