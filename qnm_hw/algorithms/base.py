@@ -144,6 +144,15 @@ class Algorithm(abc.ABC):
             cls.Config, config.algorithms.get(cls.name, {}), f"[algorithms.{cls.name}]"
         )
 
+    @classmethod
+    def notes(cls, config: RunConfig) -> list[str]:
+        """What a user should know before a run of ``config`` starts (one line each).
+
+        Printed by the command line before training; e.g. a setting that makes the run
+        learn nothing. None by default.
+        """
+        return []
+
     def begin_episode(  # noqa: B027
         self, obs: np.ndarray, *, explore: bool, episode: int, record: bool = False
     ) -> None:

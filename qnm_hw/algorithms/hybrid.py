@@ -300,6 +300,19 @@ class HybridCTDE(Algorithm, PortablePolicy):
     seed_stream = 11  # the planner's initial parameters
     backend_kinds = ("quantum", "neuromorphic")
 
+    @classmethod
+    def notes(cls, config: Any) -> list[str]:
+        """Says so when every training episode is a demonstration (the network never acts)."""
+        demos, episodes = config.neuro.demo_episodes, config.train.episodes
+        if demos < episodes:
+            return []
+        return [
+            f"all {episodes} training episode(s) are the prior's demonstrations "
+            f"([neuro] demo_episodes = {demos}): the spiking network is pre-trained on them "
+            "but never acts or learns from its own actions, so any backend pair trains the "
+            f"same; give --episodes above {demos} or lower [neuro] demo_episodes"
+        ]
+
     def __init__(self, config: Any, spec: EnvSpec) -> None:
         super().__init__(config, spec)
 

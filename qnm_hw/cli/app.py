@@ -181,6 +181,7 @@ def _train_with_progress(
     restart: bool = False,
 ) -> Path:
     """Train with labelled progress (training, evaluation, then reporting if ``report``)."""
+    from qnm_hw.algorithms.base import load_algorithm
     from qnm_hw.evaluation.report import write_report
     from qnm_hw.runs.driver import check_start, with_run_dir
     from qnm_hw.runs.driver import train as train_run
@@ -202,6 +203,8 @@ def _train_with_progress(
             )
         elif resume:
             reporter.line(f"resuming {cfg.out} after episode {first} of {total}")
+        for note in load_algorithm(cfg.algo).notes(cfg) if first < total else []:
+            reporter.line(f"note: {note}")
 
     try:
         run_dir = train_run(
@@ -224,14 +227,14 @@ def _train_with_progress(
 
 def _print_summary(run_dir: Path) -> None:
     from qnm_hw.evaluation.plots import read_csv
+    from qnm_hw.evaluation.report import final_evaluation
 
-    evals = read_csv(Path(run_dir) / "eval.csv")
-    if not evals:
+    final, n, after = final_evaluation(read_csv(Path(run_dir) / "eval.csv"))
+    if not n:
         return
-    # The final evaluation is every row after the last training episode; show their mean.
-    final = evals["after_episode"] == evals["after_episode"][-1]
-    n = int(final.sum())
-    table = Table(title=f"final evaluation, mean of {n} episode{'s' if n > 1 else ''}")
+    # The same means as report.md's final-evaluation column (one summary, one function).
+    episodes = f"{n} episode{'s' if n > 1 else ''}"
+    table = Table(title=f"final evaluation, mean of {episodes} after training episode {after}")
     table.add_column("metric")
     table.add_column("value")
     for key in (
@@ -245,8 +248,8 @@ def _print_summary(run_dir: Path) -> None:
         "mutual_info",
         "failovers",
     ):
-        if key in evals:
-            table.add_row(key, f"{evals[key][final].mean():.4g}")
+        if key in final:
+            table.add_row(key, f"{final[key]:.4g}")
     _console().print(table)
     _console().print(f"run folder: {run_dir}")
 

@@ -253,6 +253,31 @@ def _trace_figures(trace: dict[str, np.ndarray], config: Any, out: Path) -> list
     return figs
 
 
+def final_evaluation(evals: dict[str, np.ndarray]) -> tuple[dict[str, float], int, int]:
+    """The final evaluation's means: every ``eval.csv`` row after the last evaluated episode.
+
+    The one summary of a run's final evaluation (``report.md`` and what ``qnm-hw run`` prints).
+
+    Returns:
+        ``({metric: mean over those episodes}, how many episodes, after which episode)``;
+        ``({}, 0, 0)`` without evaluations.
+    """
+    if "after_episode" not in evals or not len(evals["after_episode"]):
+        return {}, 0, 0
+    rows = evals["after_episode"] == evals["after_episode"][-1]
+    means = {
+        k: float(np.mean(v[rows]))
+        for k, v in evals.items()
+        if k not in ("after_episode", "eval_episode") and np.issubdtype(v.dtype, np.number)
+    }
+    return means, int(rows.sum()), int(evals["after_episode"][-1])
+
+
+def _cell(text: str) -> str:
+    """A markdown table cell: a ``|`` in the text would end the cell."""
+    return text.replace("|", "\\|")
+
+
 def write_report(run_dir: str | Path, progress: ReportProgress | None = None) -> Path:
     """Regenerate every figure and ``report.md`` of a run directory."""
     run_dir = Path(run_dir)
@@ -273,13 +298,17 @@ def write_report(run_dir: str | Path, progress: ReportProgress | None = None) ->
         "| metric | first training episode | last training episode | final evaluation |",
         "|---|---|---|---|",
     ]
+    final, n_final, after = final_evaluation(evals)
+    lines[-2] = lines[-2].replace(
+        "final evaluation |", f"final evaluation (mean of {n_final} after episode {after}) |"
+    )
     for key, label in SUMMARY_KEYS:
         if key not in train and key not in evals:
             continue
         first = train[key][0] if key in train and len(train[key]) else float("nan")
         last = train[key][-1] if key in train and len(train[key]) else float("nan")
-        final = evals[key][-1] if key in evals and len(evals[key]) else float("nan")
-        lines.append(f"| {label} | {_fmt(first)} | {_fmt(last)} | {_fmt(final)} |")
+        cells = (_cell(label), _fmt(first), _fmt(last), _fmt(final.get(key, float("nan"))))
+        lines.append("| " + " | ".join(cells) + " |")
     lines += ["", f"Safety threshold delta = {config.safety.delta} violations per agent-step."]
     if "action_entropy" in train and len(train["action_entropy"]) > 1:
         rate = entropy_reduction_rate(train["action_entropy"])
@@ -293,7 +322,7 @@ def write_report(run_dir: str | Path, progress: ReportProgress | None = None) ->
         "",
         "`config.toml` (resolved config), `metrics.csv` (one row per training episode), "
         "`eval.csv` (evaluations without exploration), `trace.npz` (per-step decision trace of "
-        "the final evaluation), `causal_graph.json`, `checkpoints/` (verified, atomic).",
+        "the final evaluation's first episode), `causal_graph.json`, `checkpoints/` (verified, atomic).",
         "",
         f"Regenerate with `qnm-hw report --run {run_dir}`.",
         "",
