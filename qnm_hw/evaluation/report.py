@@ -322,7 +322,8 @@ def write_report(run_dir: str | Path, progress: ReportProgress | None = None) ->
         "",
         "`config.toml` (resolved config), `metrics.csv` (one row per training episode), "
         "`eval.csv` (evaluations without exploration), `trace.npz` (per-step decision trace of "
-        "the final evaluation's first episode), `causal_graph.json`, `checkpoints/` (verified, atomic).",
+        "the final evaluation's first episode), `causal_graph.json`, `checkpoints/` (verified, "
+        "atomic).",
         "",
         f"Regenerate with `qnm-hw report --run {run_dir}`.",
         "",
