@@ -28,7 +28,13 @@ from rich.table import Table
 
 from qnm_hw.agent.plans import PLAN_FEATURE_DIM
 from qnm_hw.cli.progress import PhasedProgress, Reporter
-from qnm_hw.core.config import ABLATIONS, ablation_overrides, load_config
+from qnm_hw.core.config import (
+    ABLATIONS,
+    ablation_overrides,
+    dotted_overrides,
+    load_config,
+    merge_tables,
+)
 from qnm_hw.core.errors import BackendUnavailable, ConfigError, UserError
 from qnm_hw.core.registry import availability, list_profiles
 from qnm_hw.core.secrets import redact
@@ -89,6 +95,14 @@ OutOpt = Annotated[
     ),
 ]
 RunDirOpt = Annotated[Path, typer.Option("--run", help="Run directory.")]
+SetOpt = Annotated[
+    list[str] | None,
+    typer.Option(
+        "--set",
+        help="Override one config key, SECTION.KEY=VALUE (TOML value; repeatable), e.g. "
+        "--set neuro.lr=0.003 --set env.options.tree_density=0.05.",
+    ),
+]
 CalibrationOpt = Annotated[
     Path | None,
     typer.Option(
@@ -148,9 +162,16 @@ def resolve_config(  # noqa: ANN201
     tensorboard=False,  # noqa: ANN001
     calibration=None,  # noqa: ANN001
     ablate=None,  # noqa: ANN001
+    sets=None,  # noqa: ANN001
 ):
-    """Build the validated run config from the shared flags (``--ablate`` applied last)."""
-    data = _overrides(quantum, neuro, algo, seed, episodes, out, tensorboard, calibration)
+    """Build the validated run config from the shared flags.
+
+    Order: preset < ``--config`` < ``--set`` pairs < the named flags < ``--ablate``.
+    """
+    data = merge_tables(
+        dotted_overrides(sets or []),
+        _overrides(quantum, neuro, algo, seed, episodes, out, tensorboard, calibration),
+    )
     names = [a.strip() for a in (ablate or "").split(",") if a.strip()]
     return load_config(preset, config, ablation_overrides(names, onto=data))
 
@@ -311,10 +332,20 @@ def show_config(
     episodes: EpisodesOpt = None,
     out: OutOpt = None,
     calibration: CalibrationOpt = None,
+    set_: SetOpt = None,
 ) -> None:
     """Print the resolved, validated run config as TOML."""
     cfg = resolve_config(
-        preset, config, quantum, neuro, algo, seed, episodes, out, calibration=calibration
+        preset,
+        config,
+        quantum,
+        neuro,
+        algo,
+        seed,
+        episodes,
+        out,
+        calibration=calibration,
+        sets=set_,
     )
     typer.echo(cfg.to_toml(), nl=False)
 
@@ -351,10 +382,22 @@ def run(
     tensorboard: TensorBoardOpt = False,
     calibration: CalibrationOpt = None,
     ablate: AblateOpt = None,
+    set_: SetOpt = None,
 ) -> None:
     """Train, evaluate and report (the main job; `make demo`)."""
     cfg = resolve_config(
-        preset, config, quantum, neuro, algo, seed, episodes, out, tensorboard, calibration, ablate
+        preset,
+        config,
+        quantum,
+        neuro,
+        algo,
+        seed,
+        episodes,
+        out,
+        tensorboard,
+        calibration,
+        ablate,
+        set_,
     )
     run_dir = _train_with_progress(cfg, replace=replace, report=True)
     _print_summary(run_dir)
@@ -374,10 +417,22 @@ def train(
     tensorboard: TensorBoardOpt = False,
     calibration: CalibrationOpt = None,
     ablate: AblateOpt = None,
+    set_: SetOpt = None,
 ) -> None:
     """Train only (no report; `qnm-hw report --run DIR` draws it later)."""
     cfg = resolve_config(
-        preset, config, quantum, neuro, algo, seed, episodes, out, tensorboard, calibration, ablate
+        preset,
+        config,
+        quantum,
+        neuro,
+        algo,
+        seed,
+        episodes,
+        out,
+        tensorboard,
+        calibration,
+        ablate,
+        set_,
     )
     run_dir = _train_with_progress(cfg, replace=replace)
     _print_summary(run_dir)
@@ -483,6 +538,7 @@ def calibrate(
     seed: Annotated[
         int | None, typer.Option("--seed", help="Neuro jobs: that run's master seed.", min=0)
     ] = None,
+    set_: SetOpt = None,
 ) -> None:
     """Run calibration jobs on a backend and write a record.
 
@@ -496,7 +552,7 @@ def calibrate(
     if (quantum is None) == (neuro is None):
         raise ConfigError("give exactly one of --quantum NAME or --neuro NAME")
     kind, name = ("quantum", quantum) if quantum is not None else ("neuromorphic", neuro)
-    network, workload = _calibration_network(kind, bundle, (preset, config, seed))
+    network, workload = _calibration_network(kind, bundle, (preset, config, seed, set_))
     _on_interrupt(lambda: "no record was written (an earlier one is intact); run it again")
     reporter = Reporter()
     progress = PhasedProgress(
@@ -530,12 +586,13 @@ def _calibration_network(kind: str, bundle: Path | None, run_flags: tuple) -> tu
 
     Returns ``(network, workload)``: the bundle's :class:`NetworkSpec` (or None) and the
     default :class:`~qnm_hw.agent.workload.PriorRollouts` over the hybrid's learner settings
-    for the run config ``run_flags`` = ``(preset, config, seed)`` names (None for quantum jobs).
+    for the run config ``run_flags`` = ``(preset, config, seed, sets)`` names (None for
+    quantum jobs).
     """
     given = [
         f
-        for f, v in zip(("--preset", "--config", "--seed"), run_flags, strict=True)
-        if v is not None
+        for f, v in zip(("--preset", "--config", "--seed", "--set"), run_flags, strict=True)
+        if v not in (None, [], ())
     ]
     if kind != "neuromorphic":
         if bundle is not None or given:
@@ -552,8 +609,8 @@ def _calibration_network(kind: str, bundle: Path | None, run_flags: tuple) -> tu
     from qnm_hw.algorithms.hybrid import learner_config
     from qnm_hw.runs.driver import env_spec, make_env
 
-    preset, config, seed = run_flags
-    cfg = resolve_config(preset, config, None, None, None, seed, None, None)
+    preset, config, seed, sets = run_flags
+    cfg = resolve_config(preset, config, None, None, None, seed, None, None, sets=sets)
     env = make_env(cfg)
     try:
         spec = env_spec(env)

@@ -334,13 +334,45 @@ class RunConfig(Section):
         return tomli_w.dumps(self.model_dump(mode="json", exclude_none=True))
 
 
-def _merge(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:
+def merge_tables(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:
+    """``base`` with ``override``'s keys, nested tables merged key by key (a new dict)."""
     out = dict(base)
     for key, value in override.items():
         if isinstance(value, dict) and isinstance(out.get(key), dict):
-            out[key] = _merge(out[key], value)
+            out[key] = merge_tables(out[key], value)
         else:
             out[key] = value
+    return out
+
+
+_merge = merge_tables
+
+
+def dotted_overrides(pairs: list[str] | tuple[str, ...]) -> dict[str, Any]:
+    """``["neuro.lr=0.003", "env.options.tree_density=0.05"]`` -> a nested override table.
+
+    Each value is read as a TOML value (``3``, ``0.5``, ``true``, ``"text"``, ``[1, 2]``); a
+    bare word that is not one (``aer-noisy``) is taken as a string. Later pairs win.
+
+    Raises:
+        ConfigError: a pair that is not ``SECTION.KEY=VALUE`` (or ``KEY=VALUE``).
+    """
+    out: dict[str, Any] = {}
+    for pair in pairs:
+        key, sep, text = pair.partition("=")
+        parts = key.strip().split(".")
+        if not sep or not all(p.strip() for p in parts):
+            raise ConfigError(
+                f"--set expects SECTION.KEY=VALUE (e.g. neuro.lr=0.003), got {pair!r}"
+            )
+        try:
+            value = tomllib.loads(f"v = {text.strip()}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = text.strip()
+        nested: Any = value
+        for part in reversed(parts):
+            nested = {part.strip(): nested}
+        out = _merge(out, nested)
     return out
 
 

@@ -69,13 +69,25 @@ def _alternatives(line: str) -> list[str]:
     return [f"{h} {p}".strip() for h in heads for p in parts]
 
 
+def _bracket_choices(line: str) -> list[str]:
+    """``[--bundle B | --preset P]`` -> one line per choice inside the brackets."""
+    m = re.search(r"\[([^\[\]]* \| [^\[\]]*)\]", line)
+    if m is None:
+        return [line]
+    out = []
+    for choice in m.group(1).split(" | "):
+        out += _bracket_choices(line[: m.start()] + f"[{choice}]" + line[m.end() :])
+    return out
+
+
 def _expanded(line: str) -> list[str]:
     """Optional parts kept (first choice of ``a|b``), ``[flags]`` and a trailing ``...`` dropped.
 
     A ``...`` standing for an option's value (``--algos ...``) becomes a placeholder.
     """
     out = []
-    for alt in _alternatives(line):
+    alts = [b for a in _alternatives(line.replace("\\|", "|")) for b in _bracket_choices(a)]
+    for alt in alts:
         alt = re.sub(r"\[(flags|\.\.\.)\]", "", alt)
         alt = re.sub(r"\[([^\]]*)\]", r"\1", alt)
         alt = re.sub(r"([^\s|]+)(\|[^\s|]+)+", r"\1", alt)
