@@ -723,14 +723,20 @@ def port(
 ) -> None:
     """Port a bundle onto target backends and check it still behaves the same.
 
+    A half not named stays on the backend the bundle was trained on.
     Exit codes: 0 verdict pass; 3 verdict fail (the report says which check); 2 bad input, or
     verdict incomplete because a target cannot run here (e.g. loihi without Intel NxSDK) -- the
     report is still written with everything else measured.
     """
-    from qnm_hw.evaluation.port import PortThresholds, port_check
+    from qnm_hw.evaluation.bundle import load_bundle
+    from qnm_hw.evaluation.port import PortThresholds, port_check, remedy
 
-    if quantum is None or neuro is None:
-        raise ConfigError("port needs both --quantum TARGET and --neuro TARGET")
+    if quantum is None and neuro is None:
+        raise ConfigError("port needs a target: --quantum TARGET and/or --neuro TARGET")
+    if quantum is None or neuro is None:  # the unchanged half: the bundle's own backend
+        trained = load_bundle(bundle).config
+        quantum = quantum or trained.quantum.backend
+        neuro = neuro or trained.neuro.backend
     _on_interrupt(lambda: "the bundle is untouched and no verdict was written; run it again")
     progress = PhasedProgress(Reporter(), {}, _stats)
     try:
@@ -768,8 +774,8 @@ def port(
 
         failed = [k for k, c in r["checks"].items() if c["ok"] is False]
         raise PortCheckFailed(
-            f"port verdict fail ({', '.join(failed)} outside threshold); report: "
-            f"{result.markdown_path}"
+            f"port verdict fail ({', '.join(failed)} outside threshold); to try: "
+            f"{remedy(failed[0], quantum, neuro, bundle)}; report: {result.markdown_path}"
         )
 
 

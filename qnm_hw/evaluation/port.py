@@ -770,3 +770,25 @@ def _markdown(r: dict[str, Any]) -> str:
             f"{c['two_qubit_gates']} two-qubit gates.",
         ]
     return "\n".join(lines) + "\n"
+
+
+def remedy(check: str, quantum: str, neuro: str, bundle: str | Path) -> str:
+    """What to try when check ``check`` of a port onto ``quantum`` + ``neuro`` failed."""
+    if check == "action_agreement":
+        return (
+            f"retrain with [neuro] count_margin = 4 and count_margin_weight = 0.3 (decisions the "
+            f"target's rounding cannot flip: 0.960 agreement on loihi-emu over 5 demo seeds, "
+            f"return within noise), or fit {neuro}'s mapping to this policy with qnm-hw "
+            f"calibrate --neuro {neuro} --bundle {bundle} --out R.json and name R.json as its "
+            f"profile's calibration"
+        )
+    if check == "plan_tvd":
+        return (
+            f"calibrate the quantum target (qnm-hw calibrate --quantum {quantum} --out R.json) "
+            f'and name R.json as its profile\'s calibration, so mitigation = "auto" corrects '
+            f"its readout"
+        )
+    return (
+        "the policy's safety changed on the target: fix the action agreement first, and give "
+        "more --episodes (the interval at 3 episodes is wide)"
+    )

@@ -8,7 +8,7 @@ import subprocess
 import pytest
 
 from qnm_hw.evaluation.bundle import load_bundle, manifest_digest
-from qnm_hw.evaluation.port import PortThresholds, port_check, read_validation
+from qnm_hw.evaluation.port import PortThresholds, port_check, read_validation, remedy
 from tests.conftest import assert_clean_user_error
 from tests.evaluation.port.conftest import ibm_fake_profile
 
@@ -133,13 +133,12 @@ def test_cli_port_to_loihi_stops_with_nxsdk_and_writes_the_rest(cli, bundle_copy
     assert "planner runs every 5 steps" in md
 
 
-def test_cli_port_fail_exits_3(cli, bundle_copy, tmp_path):
+def test_cli_port_fail_exits_3_and_names_the_remedy(cli, bundle_copy, tmp_path):
+    """Only --neuro given: the quantum half stays on the bundle's own (aer-statevector)."""
     r = cli(
         "port",
         "--bundle",
         str(bundle_copy),
-        "--quantum",
-        "aer-statevector",
         "--neuro",
         "torch-lif",
         "--episodes",
@@ -151,6 +150,23 @@ def test_cli_port_fail_exits_3(cli, bundle_copy, tmp_path):
     )
     assert r.code == 3, r.stderr
     assert "verdict: fail" in r.stdout and "plan_tvd" in r.stderr and "Traceback" not in r.stderr
+    assert "to try: calibrate the quantum target (qnm-hw calibrate --quantum aer-statevector" in (
+        r.stderr
+    )
+    rep = json.loads((tmp_path / "p" / "port_report.json").read_text())
+    assert rep["target"]["quantum"] == "aer-statevector"
+
+
+@pytest.mark.parametrize("check", ["action_agreement", "plan_tvd", "violation_rate_increase"])
+def test_every_check_has_a_remedy_naming_its_target(check):
+    text = remedy(check, "aer-noisy", "loihi-emu", "B")
+    assert text and ("loihi-emu" in text or "aer-noisy" in text or "episodes" in text)
+    if check == "action_agreement":
+        assert "count_margin = 4" in text and "calibrate --neuro loihi-emu --bundle B" in text
+
+
+def test_cli_port_needs_a_target(cli, bundle_copy):
+    assert_clean_user_error(cli("port", "--bundle", str(bundle_copy)), "needs a target")
 
 
 PAIRS = [
