@@ -31,6 +31,7 @@ from qnm_hw.cli.progress import PhasedProgress, Reporter
 from qnm_hw.core.config import (
     ABLATIONS,
     ablation_overrides,
+    commented_toml,
     dotted_overrides,
     load_config,
     merge_tables,
@@ -333,6 +334,9 @@ def show_config(
     out: OutOpt = None,
     calibration: CalibrationOpt = None,
     set_: SetOpt = None,
+    comments: Annotated[
+        bool, typer.Option("--comments", help="Each key's description as a comment above it.")
+    ] = False,
 ) -> None:
     """Print the resolved, validated run config as TOML."""
     cfg = resolve_config(
@@ -347,7 +351,7 @@ def show_config(
         calibration=calibration,
         sets=set_,
     )
-    typer.echo(cfg.to_toml(), nl=False)
+    typer.echo(commented_toml(cfg) if comments else cfg.to_toml(), nl=False)
 
 
 TensorBoardOpt = Annotated[

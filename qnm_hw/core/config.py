@@ -11,8 +11,11 @@ Resolution order: preset (default ``demo``) < ``--config FILE`` < command-line f
 
 from __future__ import annotations
 
+import inspect
 import math
 import os
+import re
+import textwrap
 import tomllib
 from importlib import resources
 from pathlib import Path
@@ -450,3 +453,43 @@ def load_config(
 def save_config(config: RunConfig, path: str | os.PathLike[str]) -> Path:
     """Write the resolved config atomically as TOML."""
     return write_bytes_atomic(path, config.to_toml().encode("utf-8"))
+
+
+def attribute_docs(model: type) -> dict[str, str]:
+    """``{field: description}`` from a class docstring's Google-style ``Attributes:`` block."""
+    doc = inspect.cleandoc(model.__doc__ or "")
+    block = doc.split("Attributes:", 1)[1] if "Attributes:" in doc else ""
+    docs: dict[str, str] = {}
+    name = None
+    for line in block.splitlines():
+        if line and not line.startswith(" "):
+            break  # the next section of the docstring
+        m = re.match(r"^    (\w+): (.*)$", line)
+        if m:
+            name, docs[m.group(1)] = m.group(1), m.group(2).strip()
+        elif name is not None and line.strip():
+            docs[name] += " " + line.strip()
+    return docs
+
+
+def commented_toml(config: RunConfig) -> str:
+    """:meth:`RunConfig.to_toml` with each key's description as a comment above it.
+
+    The descriptions are the config models' own docstrings; the text loads back to the same
+    config (comments only).
+    """
+    tables = {"": attribute_docs(RunConfig)}
+    for name, info in RunConfig.model_fields.items():
+        if isinstance(info.annotation, type) and issubclass(info.annotation, Section):
+            tables[name] = attribute_docs(info.annotation)
+    lines, table = [], ""
+    for line in config.to_toml().splitlines():
+        header = re.match(r"^\[([^\]]+)\]$", line)
+        key = re.match(r"^([A-Za-z0-9_-]+) = ", line)
+        if header:
+            table = header.group(1)
+        elif key and tables.get(table, {}).get(key.group(1)):
+            text = re.sub(r"``([^`]*)``", r"\1", tables[table][key.group(1)])
+            lines += [f"# {chunk}" for chunk in textwrap.wrap(text, 96)]
+        lines.append(line)
+    return "\n".join(lines) + "\n"
