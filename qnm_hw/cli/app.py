@@ -37,7 +37,7 @@ from qnm_hw.core.config import (
     merge_tables,
 )
 from qnm_hw.core.errors import BackendUnavailable, ConfigError, UserError
-from qnm_hw.core.registry import availability, list_profiles
+from qnm_hw.core.registry import availability, list_profiles, load_profile
 from qnm_hw.core.secrets import redact
 
 if TYPE_CHECKING:  # annotation only: the hardware layer is imported when a command runs
@@ -351,7 +351,19 @@ def show_config(
         calibration=calibration,
         sets=set_,
     )
+    _check_profiles(cfg)
     typer.echo(commented_toml(cfg) if comments else cfg.to_toml(), nl=False)
+
+
+def _check_profiles(cfg: Any) -> None:
+    """The config's two backend profiles exist and are of their kind (runnable here or not)."""
+    for kind, name in (("quantum", cfg.quantum.backend), ("neuromorphic", cfg.neuro.backend)):
+        profile = load_profile(name)
+        if profile.kind != kind:
+            raise ConfigError(
+                f"backend {profile.name!r} is a {profile.kind} backend; a {kind} backend is "
+                "needed here"
+            )
 
 
 TensorBoardOpt = Annotated[
@@ -807,12 +819,17 @@ def evidence(
     _console().print(table)
 
 
-def _comparison_progress(reporter: Reporter) -> tuple[Any, Any, Any]:
-    """``on_plan`` and ``on_result`` callbacks driving one overall bar, and its closer."""
+def _comparison_progress(reporter: Reporter, note: str | None) -> tuple[Any, Any, Any]:
+    """``on_plan`` and ``on_result`` callbacks driving one overall bar, and its closer.
+
+    ``note`` is printed once the runs are planned (after every check passed).
+    """
     overall: list[Any] = []  # the phase context and the phase, once the runs are planned
     finished = 0
 
     def planned(tasks: list[Any]) -> None:
+        if note is not None:
+            reporter.line(note)
         cm = reporter.phase("comparison", len(tasks), "run")
         overall.extend((cm, cm.__enter__()))
 
@@ -851,9 +868,10 @@ def _print_comparison(result: dict[str, Any], seeds: int, folder: Path, metrics:
 
 @app.command()
 def compare(
-    algos: Annotated[str, typer.Option("--algos", help="Comma-separated algorithms.")] = (
-        "hybrid,qmix,vdn,vdn-snn,mappo,maddpg"
-    ),
+    algos: Annotated[
+        str,
+        typer.Option("--algos", help="Comma-separated algorithms (random and prior are added)."),
+    ] = ("hybrid,qmix,vdn,vdn-snn,mappo,maddpg"),
     seeds: Annotated[int, typer.Option("--seeds", help="Seeds per algorithm.", min=1)] = 10,
     preset: PresetOpt = None,
     episodes: EpisodesOpt = None,
@@ -892,9 +910,15 @@ def compare(
     resume from their checkpoints.
     """
     from qnm_hw.evaluation.compare.executors import EXECUTORS
-    from qnm_hw.evaluation.compare.runner import METRICS, parse_algos, run_comparison
+    from qnm_hw.evaluation.compare.runner import (
+        METRICS,
+        REFERENCE_ROWS,
+        parse_algos,
+        run_comparison,
+    )
 
     names = parse_algos(algos, ablate)
+    added = [r for r in REFERENCE_ROWS if r not in names]
     if executor not in EXECUTORS:
         raise UserError(f"unknown executor {executor!r}; choose local or ray (or sequential)")
     folder = out if out is not None else Path("runs/compare")
@@ -905,7 +929,11 @@ def compare(
             "reused and partial ones resume from their checkpoints"
         )
     )
-    planned, done, close = _comparison_progress(Reporter())
+    note = (
+        f"note: compare adds the reference row(s) {', '.join(added)}: every table ranks the "
+        "algorithms against them on the same seeds"
+    )
+    planned, done, close = _comparison_progress(Reporter(), note if added else None)
     try:
         result = run_comparison(
             names,

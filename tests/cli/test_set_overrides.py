@@ -48,3 +48,49 @@ def test_show_config_applies_set_below_the_named_flags(cli):
 )
 def test_set_values_get_the_config_checks(cli, value, needle):
     assert_clean_user_error(cli("show-config", "--set", value), needle)
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (("--quantum", "no-such"), "unknown backend"),
+        (("--quantum", "torch-lif"), "quantum backend"),
+    ],
+)
+def test_show_config_refuses_a_backend_that_does_not_exist_or_is_of_the_other_kind(
+    cli, args, needle
+):
+    assert_clean_user_error(cli("show-config", *args), needle)
+
+
+def test_show_config_prints_a_valid_config_whose_backend_cannot_run_here(cli):
+    assert cli("show-config", "--neuro", "loihi").code == 0  # NxSDK missing: still a config
+
+
+def test_compare_says_which_reference_rows_it_adds(cli, tmp_path):
+    r = cli(
+        "compare",
+        "--algos",
+        "random",
+        "--seeds",
+        "1",
+        "--config",
+        str(_tiny(tmp_path)),
+        "--episodes",
+        "1",
+        "--eval-episodes",
+        "1",
+        "--executor",
+        "sequential",
+        "--out",
+        str(tmp_path / "cmp"),
+    )
+    assert r.code == 0, r.stderr
+    note = [ln for ln in (r.stdout + r.stderr).splitlines() if ln.startswith("note: compare adds")]
+    assert note and "prior" in note[0] and "random," not in note[0]
+
+
+def _tiny(tmp_path):
+    from tests.runs.conftest import write_tiny
+
+    return write_tiny(tmp_path / "tiny.toml", episodes=1)
