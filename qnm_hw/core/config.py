@@ -281,6 +281,9 @@ ABLATIONS: dict[str, dict[str, Any]] = {
     "guard": {"safety": {"spiking_guard": False}},
     "lagrangian": {"safety": {"lagrangian": False}},
     "shield": {"safety": {"shield": False}},
+    # The controls of issue 33's protocol: what the KL regulariser and the demonstrations buy.
+    "kl": {"safety": {"kl_weight": 0.0}},
+    "demos": {"neuro": {"demo_episodes": 0}},
 }
 
 
