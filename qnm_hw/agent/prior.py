@@ -21,7 +21,8 @@ Each motor action gets a score a person can read off:
   often than a random policy. With the lot, each step separates such a pair with probability
   1/2, and the rule stays a pure function of the observation (reproducible, no RNG state).
 
-The hybrid's **shield** (:func:`unsafe_actions`) takes the same hazards as hard constraints,
+The **shield** (:func:`qnm_hw.safety.shield.unsafe_actions`, worn by the hybrid and by any
+algorithm as ``ALGO+shield``) takes the same hazards as hard constraints,
 with the move's speed: the moves whose violation one step ahead the observation already shows
 (an obstacle or no-fly voxel within the cells the move covers, another UAV within one more,
 repeating a move at the velocity limit, speeding past ``v_safe``: beyond the sensor radius an
@@ -37,12 +38,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from qnm_hw.core.errors import ValidationError
-from qnm_hw.env.layout import DIRECTION_ACTIONS, N_ACTIONS, OBS_DIM, OBS_LAYOUT
+from qnm_hw.env.layout import (
+    DIRECTION_ACTIONS,
+    DIRECTION_AXIS,
+    DIRECTION_SIGN,
+    N_ACTIONS,
+    OBS_LAYOUT,
+    check_obs,
+)
 
 HOVER, LAND, EVADE = 0, 7, 8
-_SIGN = np.array([1.0, -1.0, 1.0, -1.0, 1.0, -1.0])  # x+, x-, y+, y-, z+, z-
-_AXIS = np.array([0, 0, 1, 1, 2, 2])
+_SIGN, _AXIS = DIRECTION_SIGN, DIRECTION_AXIS
 _BLOCKED = -10.0  # below every other score: a blocked move is never the best
 
 
@@ -61,18 +67,6 @@ class PriorWeights:
     temperature: float = 1.0
     blocked_proximity: float = 0.75
     blocked_agent_proximity: float = 0.5
-
-
-def check_obs(obs: np.ndarray) -> np.ndarray:
-    """Validate a batch of observations: shape [n, OBS_DIM], finite."""
-    obs = np.asarray(obs, dtype=np.float32)
-    if obs.ndim != 2 or obs.shape[1] != OBS_DIM:
-        raise ValidationError(
-            f"observations must have shape [n_agents, {OBS_DIM}], got {obs.shape}"
-        )
-    if not np.isfinite(obs).all():
-        raise ValidationError("observations contain NaN or infinity; check the environment output")
-    return obs
 
 
 def action_scores(obs: np.ndarray, w: PriorWeights = PriorWeights()) -> np.ndarray:
@@ -127,49 +121,6 @@ def _blocked(obs: np.ndarray, w: PriorWeights) -> np.ndarray:
     return (near >= w.blocked_proximity) | (
         obs[:, OBS_LAYOUT["agent_proximity"]] >= w.blocked_agent_proximity
     )
-
-
-def unsafe_actions(
-    obs: np.ndarray, *, sensor_radius: int = 3, v_max: int = 3, v_safe: int = 1
-) -> np.ndarray:
-    """The shield: actions whose violation the observation predicts, bool ``[n, 9]``.
-
-    A move along direction k advances ``s'`` cells (``min(s + 1, v_max)`` if the UAV already
-    moves along k at speed s, else 1), so it is unsafe when it commands a speed beyond
-    ``v_max`` (s = v_max), when the nearest obstacle or no-fly voxel (with its margin) along k
-    is at most ``s'`` cells away (collision / no-fly violation), another UAV at most ``s' + 1``
-    (it may advance too), or when ``s' > v_safe`` (velocity violation: the forest counts one
-    when the UAV ends the step faster than ``v_safe`` with an obstacle within r ahead, and the
-    ``s'`` cells it advances bring unseen cells into that range, so the move is unsafe in some
-    forest consistent with the observation; see
-    :func:`qnm_hw.agent.guard.safe_speed_threshold` for the measured reason). Distances come
-    from the proximities ``1 - d / (r + 1)``. Hover, land and evade are never unsafe here
-    (hover brakes to rest in the cell, so a safe action always exists).
-
-    Args:
-        obs: Observations ``[n, OBS_DIM]``.
-        sensor_radius: The environment's sensor radius r (rays of r cells).
-        v_max: The velocity limit, cells per step.
-        v_safe: The safe speed near obstacles.
-    """
-    obs = check_obs(obs).astype(np.float64)
-    r1 = sensor_radius + 1.0
-
-    def dist(field: str) -> np.ndarray:
-        prox = obs[:, OBS_LAYOUT[field]]
-        return np.where(prox > 0, np.rint(r1 * (1.0 - prox)), np.inf)
-
-    speed = np.rint(np.clip(obs[:, OBS_LAYOUT["velocity"]][:, _AXIS] * _SIGN, 0.0, None) * v_max)
-    advance = np.where(speed > 0, np.minimum(speed + 1, v_max), 1.0)
-    moves = (
-        (speed >= v_max)
-        | (np.minimum(dist("obstacle_proximity"), dist("nofly_proximity")) <= advance)
-        | (dist("agent_proximity") <= advance + 1)
-        | (advance > v_safe)
-    )
-    out = np.zeros((len(obs), N_ACTIONS), dtype=bool)
-    out[:, list(DIRECTION_ACTIONS)] = moves
-    return out
 
 
 def action_distribution(obs: np.ndarray, temperature: float = 0.25) -> np.ndarray:

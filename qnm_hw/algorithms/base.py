@@ -23,6 +23,7 @@ from qnm_hw.core.checkpoint import Checkpoint
 from qnm_hw.core.config import RunConfig, Section
 from qnm_hw.core.errors import ConfigError, UserError
 from qnm_hw.core.registry import validate_model
+from qnm_hw.safety.shield import Shield
 
 if TYPE_CHECKING:
     # Annotations of PortablePolicy only: importing them would load Qiskit for every algorithm.
@@ -49,6 +50,10 @@ class EnvSpec:
     sensor_radius: int = 3
     v_max: int = 3
     v_safe: int = 1
+
+    def shield(self) -> Shield:
+        """The shield of this environment (:class:`qnm_hw.safety.shield.Shield`)."""
+        return Shield(self.sensor_radius, self.v_max, self.v_safe)
 
 
 @dataclass

@@ -29,7 +29,7 @@ One decision, for all agents at once (:meth:`HybridCTDE.act`, in named steps):
    has the measured reason).
 4. Exploration (training only): epsilon-greedy, linear to 0.05 over the run.
 5. **Shield** (layer 6, ``safety.shield``): an action unsafe in some forest consistent with
-   the observation (:func:`qnm_hw.agent.prior.unsafe_actions`: a move into an adjacent
+   the observation (:func:`qnm_hw.safety.shield.unsafe_actions`: a move into an adjacent
    obstacle, no-fly cell or UAV, or one that would end the step faster than ``v_safe``) is
    replaced by the best-ranked safe action (the network's smoothed counts; the prior's scores
    where the network did not decide). Why: the trained hybrid of the population readout
@@ -576,7 +576,7 @@ class HybridCTDE(Algorithm, PortablePolicy):
         """The shield (last safety layer): replace actions the observation shows unsafe.
 
         A post-posed shield (Alshiekh et al. 2018, "Safe Reinforcement Learning via
-        Shielding", AAAI): an action :func:`~qnm_hw.agent.prior.unsafe_actions` flags (a move
+        Shielding", AAAI): an action :func:`~qnm_hw.safety.shield.unsafe_actions` flags (a move
         into an adjacent obstacle, no-fly cell or UAV, or one that speeds up into a velocity
         violation) is replaced by the best-ranked safe action (hover is always safe); this
         applies to exploration too (safe exploration). ``probs`` rows of shielded agents
@@ -588,22 +588,14 @@ class HybridCTDE(Algorithm, PortablePolicy):
         Returns:
             ``(actions [n], shielded [n] bool)``.
         """
-        shielded = np.zeros(self.n, dtype=bool)
         self._vetoed[:] = -1
         if not self.config.safety.shield:
-            return actions, shielded
-        e = self.spec
-        unsafe = prior_policy.unsafe_actions(
-            obs, sensor_radius=e.sensor_radius, v_max=e.v_max, v_safe=e.v_safe
-        )
-        shielded = unsafe[np.arange(self.n), actions]
-        if shielded.any():
-            self._vetoed[shielded] = actions[shielded]
-            safe_best = np.where(unsafe, -np.inf, ranking).argmax(axis=1)
-            actions = np.where(shielded, safe_best, actions).astype(np.int64)
-            probs[shielded] = np.eye(N_ACTIONS)[actions[shielded]]
+            return actions, np.zeros(self.n, dtype=bool)
+        executed, shielded = self.spec.shield().apply(obs, actions, ranking)
+        self._vetoed[shielded] = actions[shielded]
+        probs[shielded] = np.eye(N_ACTIONS)[executed[shielded]]
         step.flag("shield", shielded, "shield_interventions")
-        return actions, shielded
+        return executed, shielded
 
     def _decision_gauges(self, dec: Any, gauges: dict[str, float], trace: dict) -> None:
         """Gauges and trace entries of the spiking decision."""

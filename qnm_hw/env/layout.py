@@ -8,6 +8,10 @@ Directions are always listed in action order: x+, x-, y+, y-, z+, z-.
 
 from __future__ import annotations
 
+import numpy as np
+
+from qnm_hw.core.errors import ValidationError
+
 ACTIONS: tuple[str, ...] = (
     "hover",  # 0: brake towards zero velocity, stay in the cell
     "x+",  # 1
@@ -23,6 +27,9 @@ N_ACTIONS = len(ACTIONS)
 DIRECTIONS: tuple[str, ...] = ("x+", "x-", "y+", "y-", "z+", "z-")
 #: Action index of each direction in DIRECTIONS.
 DIRECTION_ACTIONS: tuple[int, ...] = (1, 2, 3, 4, 5, 6)
+#: Per direction: the velocity axis it moves along (0 x, 1 y, 2 z) and its sign.
+DIRECTION_AXIS = np.array([0, 0, 1, 1, 2, 2])
+DIRECTION_SIGN = np.array([1.0, -1.0, 1.0, -1.0, 1.0, -1.0])
 
 #: Ordered observation fields: (name, width, meaning). All float32, normalised.
 OBS_FIELDS: tuple[tuple[str, int, str], ...] = (
@@ -70,3 +77,15 @@ def _slices() -> dict[str, slice]:
 OBS_LAYOUT: dict[str, slice] = _slices()
 OBS_DIM: int = sum(width for _, width, _ in OBS_FIELDS)
 SENSOR_RADIUS_DEFAULT = 3
+
+
+def check_obs(obs: np.ndarray) -> np.ndarray:
+    """Validate a batch of observations: shape [n, OBS_DIM], finite."""
+    obs = np.asarray(obs, dtype=np.float32)
+    if obs.ndim != 2 or obs.shape[1] != OBS_DIM:
+        raise ValidationError(
+            f"observations must have shape [n_agents, {OBS_DIM}], got {obs.shape}"
+        )
+    if not np.isfinite(obs).all():
+        raise ValidationError("observations contain NaN or infinity; check the environment output")
+    return obs

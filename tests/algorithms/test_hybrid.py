@@ -7,12 +7,12 @@ import csv
 import numpy as np
 import pytest
 
-from qnm_hw.agent.prior import unsafe_actions
 from qnm_hw.algorithms.hybrid import HybridCTDE, fuse, who_decided
 from qnm_hw.core.config import ablation_overrides, load_config
 from qnm_hw.core.errors import ConfigError
 from qnm_hw.runs import driver as runs
 from qnm_hw.runs.driver import make_env
+from qnm_hw.safety.shield import unsafe_actions
 
 FAST = {
     "quantum": {"backend": "aer-statevector", "shots": 100},
