@@ -32,6 +32,9 @@ if TYPE_CHECKING:
     from qnm_hw.hardware.quantum.backend import QuantumBackend
 
 ENTRY_POINT_GROUP = "qnm_hw.algorithms"
+#: ``NAME+shield`` is the registered algorithm NAME wearing the shield
+#: (:mod:`qnm_hw.algorithms.shielded`): every algorithm has one, none is registered by hand.
+SHIELD_SUFFIX = "+shield"
 
 
 @dataclass(frozen=True)
@@ -130,6 +133,8 @@ class Algorithm(abc.ABC):
     learns: ClassVar[bool] = True
     #: Backend kinds whose configured profiles the run checks before it starts.
     backend_kinds: ClassVar[tuple[str, ...]] = ()
+    #: It wears the shield itself (the hybrid, ``[safety] shield``): no ``NAME+shield`` row.
+    shields_itself: ClassVar[bool] = False
 
     def __init__(self, config: RunConfig, spec: EnvSpec) -> None:
         self.config = config
@@ -143,11 +148,15 @@ class Algorithm(abc.ABC):
         )
 
     @classmethod
+    def table(cls) -> str:
+        """The name of its ``[algorithms.NAME]`` table: its own (a shielded row: its learner's)."""
+        return cls.name
+
+    @classmethod
     def settings(cls, config: RunConfig) -> Any:
         """This algorithm's validated ``[algorithms.NAME]`` table (raises ConfigError)."""
-        return validate_model(
-            cls.Config, config.algorithms.get(cls.name, {}), f"[algorithms.{cls.name}]"
-        )
+        name = cls.table()
+        return validate_model(cls.Config, config.algorithms.get(name, {}), f"[algorithms.{name}]")
 
     def begin_episode(  # noqa: B027
         self, obs: np.ndarray, *, explore: bool, episode: int, record: bool = False
@@ -167,6 +176,25 @@ class Algorithm(abc.ABC):
 
     def observe(self, transition: Transition) -> dict[str, float]:
         """Learn from one step (training only); returns losses to log."""
+        return {}
+
+    def on_shielded(self, executed: np.ndarray, vetoed: np.ndarray) -> None:  # noqa: B027
+        """A shield replaced the last :meth:`act`'s proposals where ``vetoed`` by ``executed``.
+
+        Called at decision time, before the environment steps, whenever a shield vetoed some
+        proposal; an on-policy learner records the executed actions' log-probabilities here
+        (the environment executes ``executed``, and :meth:`observe` gets it).
+        """
+
+    def observe_vetoed(self, transition: Transition, vetoed: np.ndarray) -> dict[str, float]:
+        """Learn from the shield-vetoed proposals of the step :meth:`observe` just got.
+
+        Shield-aware learning (Alshiekh et al. 2018; ElSayed-Aly et al. 2021 for MARL): the
+        environment executed the shield's actions; ``transition`` is that step with the vetoed
+        agents' proposals in ``actions`` and the reward less ``[safety] shield_penalty`` where
+        ``vetoed`` (everything else as observed), so the learner learns that the proposal is
+        punished instead of never seeing it. The default learns nothing (reference rows).
+        """
         return {}
 
     def end_episode(self, episode_metrics: dict[str, float]) -> dict[str, float]:
@@ -230,16 +258,30 @@ def portable(algo: Algorithm) -> PortablePolicy:
 
 @cache
 def algorithm_names() -> tuple[str, ...]:
-    """Every registered algorithm name."""
+    """Every registered algorithm name (each also runs shielded, as ``NAME+shield``)."""
     return tuple(sorted(ep.name for ep in metadata.entry_points(group=ENTRY_POINT_GROUP)))
 
 
+def is_algorithm_name(name: str) -> bool:
+    """``name`` is a registered algorithm or ``REGISTERED+shield``."""
+    return name.removesuffix(SHIELD_SUFFIX) in algorithm_names()
+
+
 def load_algorithm(name: str) -> type[Algorithm]:
-    """The :class:`Algorithm` class registered as ``name``."""
+    """The :class:`Algorithm` class registered as ``name``; ``NAME+shield``: NAME, shielded."""
+    base = name.removesuffix(SHIELD_SUFFIX)
     eps = {ep.name: ep for ep in metadata.entry_points(group=ENTRY_POINT_GROUP)}
-    if name not in eps:
-        raise ConfigError(f"unknown algorithm {name!r}; choose one of {', '.join(sorted(eps))}")
-    cls = eps[name].load()
+    if base not in eps:
+        raise ConfigError(
+            f"unknown algorithm {name!r}; choose one of {', '.join(sorted(eps))} "
+            f"(each also as NAME{SHIELD_SUFFIX})"
+        )
+    cls = eps[base].load()
     if not (isinstance(cls, type) and issubclass(cls, Algorithm)):
-        raise ConfigError(f"entry point {name} = {eps[name].value} is not an Algorithm")
-    return cls
+        raise ConfigError(f"entry point {base} = {eps[base].value} is not an Algorithm")
+    if base == name:
+        return cls
+    # shielded imports this module (the wrapper is an Algorithm), so it cannot be imported above.
+    from qnm_hw.algorithms.shielded import shielded_class
+
+    return shielded_class(cls)

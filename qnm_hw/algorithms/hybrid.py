@@ -257,6 +257,7 @@ class HybridCTDE(Algorithm, PortablePolicy):
 
     name = "hybrid"
     seed_stream = 11  # the planner's initial parameters
+    shields_itself = True  # [safety] shield; its vetoed proposals are learned from in observe
     backend_kinds = ("quantum", "neuromorphic")
 
     def __init__(self, config: Any, spec: EnvSpec) -> None:

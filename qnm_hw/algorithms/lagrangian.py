@@ -51,10 +51,15 @@ class CostLagrangian:
         self._cost = 0.0
         self._agent_steps = 0
 
-    def shape(self, tr: Transition) -> Transition:
-        """The transition with ``rewards - lambda * costs``; the episode's cost is counted."""
-        self._cost += float(np.asarray(tr.costs)[tr.alive].sum())
-        self._agent_steps += int(np.count_nonzero(tr.alive))
+    def shape(self, tr: Transition, *, count: bool = True) -> Transition:
+        """The transition with ``rewards - lambda * costs``.
+
+        The episode's cost is counted unless ``count`` is False (a shield's vetoed proposal:
+        its step was counted already).
+        """
+        if count:
+            self._cost += float(np.asarray(tr.costs)[tr.alive].sum())
+            self._agent_steps += int(np.count_nonzero(tr.alive))
         shaped = np.asarray(tr.rewards, dtype=np.float64) - self.value * np.asarray(tr.costs)
         return dataclasses.replace(tr, rewards=shaped)
 
@@ -92,6 +97,10 @@ class LagrangianShaped:
     def observe(self, tr: Transition) -> dict[str, float]:
         """Hand the shaped step to the learner."""
         return super().observe(self.lagrangian.shape(tr))
+
+    def observe_vetoed(self, tr: Transition, vetoed: np.ndarray) -> dict[str, float]:
+        """The penalised proposal, shaped like its executed step (its cost not counted twice)."""
+        return super().observe_vetoed(self.lagrangian.shape(tr, count=False), vetoed)
 
     def end_episode(self, episode_metrics: dict[str, float]) -> dict[str, float]:
         """The learner's end of episode, then the multiplier's dual step."""

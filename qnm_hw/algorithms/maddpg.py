@@ -162,6 +162,11 @@ class MADDPG(Algorithm):
             losses = self.update() or losses
         return losses
 
+    def observe_vetoed(self, tr: Transition, vetoed: np.ndarray) -> dict[str, float]:
+        """Store the penalised proposal as a joint step of its own (no extra update)."""
+        self.replay.add(tr)
+        return {}
+
     def update(self) -> dict[str, float]:
         """One critic and one actor step on a replay minibatch ({} until it holds a batch)."""
         t, hp, n, k = self.config.train, self.hp, self.n, self.k

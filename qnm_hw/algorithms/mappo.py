@@ -143,16 +143,18 @@ class MAPPO(Algorithm):
         self.n_updates = 0
         self._rollout: dict[str, list[np.ndarray]] = {}
         self._logp = np.zeros(self.n)
+        self._logp_proposed = np.zeros(self.n)
+        self._probs = np.full((self.n, spec.n_actions), 1.0 / spec.n_actions)
 
     # -- execution (decentralised) ----------------------------------------------------------
-    def _probs(self, obs: np.ndarray) -> np.ndarray:
+    def _policy(self, obs: np.ndarray) -> np.ndarray:
         with torch.no_grad():
             logits = self.actor(agent_inputs(obs, self.n))
         return torch.softmax(logits.double(), dim=-1).numpy()
 
     def act(self, obs: np.ndarray, *, explore: bool) -> ActResult:
         """Sample from the policy in training, its argmax in evaluation."""
-        probs = self._probs(obs)
+        probs = self._policy(obs)
         if explore:  # inverse-CDF sampling, one uniform per agent, from the checkpointed RNG
             u = self.rng.random(self.n)[:, None]
             actions = np.minimum((probs.cumsum(axis=1) < u).sum(axis=1), probs.shape[1] - 1)
@@ -160,16 +162,24 @@ class MAPPO(Algorithm):
             actions = probs.argmax(axis=1)
         actions = actions.astype(np.int64)
         self._logp = np.log(np.maximum(probs[np.arange(self.n), actions], 1e-300))
+        self._logp_proposed, self._probs = self._logp.copy(), probs
         return ActResult(actions, probs, gauges={"energy_per_decision_j": self.energy_j})
+
+    def on_shielded(self, executed: np.ndarray, vetoed: np.ndarray) -> None:
+        """The rollout records the executed actions' log-probabilities under the policy.
+
+        The proposals' stay in ``_logp_proposed``: they were the policy's own samples, so the
+        penalised proposal rows of the PPO batch (:meth:`observe_vetoed`) have a true ratio.
+        """
+        self._logp = np.log(np.maximum(self._probs[np.arange(self.n), executed], 1e-300))
 
     # -- learning (centralised) ---------------------------------------------------------------
     def begin_episode(
         self, obs: np.ndarray, *, explore: bool, episode: int, record: bool = False
     ) -> None:
         """Start an empty rollout."""
-        self._rollout = {
-            k: [] for k in ("obs", "state", "actions", "logp", "rewards", "alive", "terminated")
-        }
+        keys = ("obs", "state", "actions", "logp", "rewards", "alive", "terminated")
+        self._rollout = {k: [] for k in (*keys, "proposed", "logp_proposed", "penalty")}
 
     def observe(self, tr: Transition) -> dict[str, float]:
         """Append the step to the episode's rollout (learning happens in :meth:`end_episode`)."""
@@ -181,7 +191,24 @@ class MAPPO(Algorithm):
         r["rewards"].append(tr.rewards)
         r["alive"].append(tr.alive)
         r["terminated"].append(tr.terminated)
+        r["proposed"].append(np.asarray(tr.actions).copy())
+        r["logp_proposed"].append(self._logp_proposed.copy())
+        r["penalty"].append(np.zeros(self.n))
         self._last_state = tr.next_state
+        return {}
+
+    def observe_vetoed(self, tr: Transition, vetoed: np.ndarray) -> dict[str, float]:
+        """Mark the last step's vetoed proposals: PPO rows of their own, advantage less the penalty.
+
+        The penalty is the executed step's reward minus ``tr``'s (the shield's
+        ``shield_penalty`` where vetoed); :meth:`end_episode` adds, for every vetoed agent-step,
+        the row (o, proposal, log pi_old(proposal)) with the executed row's GAE advantage minus
+        the penalty, so the clipped surrogate lowers the proposal's probability by at most the
+        trust region per rollout.
+        """
+        r = self._rollout
+        r["proposed"][-1] = np.asarray(tr.actions).copy()
+        r["penalty"][-1] = np.where(vetoed, r["rewards"][-1] - np.asarray(tr.rewards), 0.0)
         return {}
 
     def _values(self, states: np.ndarray) -> torch.Tensor:
@@ -191,6 +218,42 @@ class MAPPO(Algorithm):
             [s[:, None, :].expand(-1, self.n, -1), torch.eye(self.n).expand(len(s), -1, -1)], -1
         )
         return self.critic(x)[..., 0]
+
+    def _batch(self, stack: dict[str, np.ndarray], adv: np.ndarray) -> dict[str, Any]:
+        """The PPO batch: every alive agent-step, then the penalised vetoed proposals.
+
+        Advantages are normalised by the executed rows' mean and SD; the first ``n_exec`` rows
+        are also the critic's.
+        """
+        d = self.spec.obs_dim + self.n
+        mask = stack["alive"].reshape(-1)
+        penalty = stack["penalty"].reshape(-1)
+        prop = mask & (penalty > 0)
+        obs_all = agent_inputs(stack["obs"], self.n).reshape(-1, d)
+        adv_flat = adv.reshape(-1)
+        adv_exec = torch.as_tensor(adv_flat[mask], dtype=torch.float32)
+        adv_prop = torch.as_tensor(adv_flat[prop] - penalty[prop], dtype=torch.float32)
+        mean, sd = adv_exec.mean(), adv_exec.std(unbiased=False) + 1e-8
+
+        def rows(key: str, dtype: Any = None) -> torch.Tensor:
+            return torch.as_tensor(stack[key].reshape(-1)[mask], dtype=dtype)
+
+        return {
+            "mask": torch.from_numpy(mask),
+            "n_exec": int(mask.sum()),
+            "obs": torch.cat([obs_all[mask], obs_all[prop]]),
+            "actions": torch.cat(
+                [rows("actions"), torch.as_tensor(stack["proposed"].reshape(-1)[prop])]
+            ),
+            "logp_old": torch.cat(
+                [
+                    rows("logp", torch.float32),
+                    torch.as_tensor(stack["logp_proposed"].reshape(-1)[prop], dtype=torch.float32),
+                ]
+            ),
+            "adv": torch.cat([(adv_exec - mean) / sd, (adv_prop - mean) / sd]),
+            "vetoed_rows": int(prop.sum()),
+        }
 
     def end_episode(self, episode_metrics: dict[str, float]) -> dict[str, float]:
         """PPO epochs on the episode's rollout."""
@@ -202,51 +265,60 @@ class MAPPO(Algorithm):
         with torch.no_grad():
             values = self._values(states).double().numpy()  # [T + 1, n]
         adv = gae(stack["rewards"], values, stack["terminated"].astype(float), gamma, hp.gae_lambda)
-        returns = adv + values[:-1]
-        mask = stack["alive"].reshape(-1)
-        obs_in = agent_inputs(stack["obs"], self.n).reshape(-1, self.spec.obs_dim + self.n)[mask]
-        state_t = torch.as_tensor(stack["state"], dtype=torch.float32)
-        actions = torch.as_tensor(stack["actions"].reshape(-1)[mask])
-        logp_old = torch.as_tensor(stack["logp"].reshape(-1)[mask], dtype=torch.float32)
-        adv_t = torch.as_tensor(adv.reshape(-1)[mask], dtype=torch.float32)
-        adv_t = (adv_t - adv_t.mean()) / (adv_t.std(unbiased=False) + 1e-8)
-        ret_t = torch.as_tensor(returns.reshape(-1)[mask], dtype=torch.float32)
-        v_old = torch.as_tensor(values[:-1].reshape(-1)[mask], dtype=torch.float32)
-        n_rows = len(actions)
+        b = self._batch(stack, adv)
+        b["state"] = torch.as_tensor(stack["state"], dtype=torch.float32)
+        b["ret"] = torch.as_tensor((adv + values[:-1]).reshape(-1)[b["mask"]], dtype=torch.float32)
+        b["v_old"] = torch.as_tensor(values[:-1].reshape(-1)[b["mask"]], dtype=torch.float32)
         logs: dict[str, list[float]] = {"policy_loss": [], "value_loss": [], "entropy": []}
         clip_frac: list[float] = []
         for _ in range(hp.epochs):
-            order = torch.from_numpy(self.rng.permutation(n_rows))
+            order = torch.from_numpy(self.rng.permutation(len(b["actions"])))
             for idx in torch.tensor_split(order, hp.minibatches):
-                dist = torch.distributions.Categorical(logits=self.actor(obs_in[idx]))
-                logp = dist.log_prob(actions[idx])
-                entropy = dist.entropy().mean()
-                policy_loss = ppo_clip_loss(logp, logp_old[idx], adv_t[idx], hp.clip)
-                self.opt_actor.zero_grad()
-                (policy_loss - hp.entropy_coef * entropy).backward()
-                grad_norm_clip(self.actor.parameters(), hp.grad_clip)
-                self.opt_actor.step()
-                v = self._values(state_t).reshape(-1)[torch.from_numpy(mask)][idx]
-                v_clip = v_old[idx] + torch.clamp(v - v_old[idx], -hp.clip, hp.clip)
-                huber = torch.nn.functional.huber_loss
-                value_loss = torch.max(
-                    huber(v, ret_t[idx], delta=hp.huber_delta, reduction="none"),
-                    huber(v_clip, ret_t[idx], delta=hp.huber_delta, reduction="none"),
-                ).mean()
-                self.opt_critic.zero_grad()
-                (hp.value_coef * value_loss).backward()
-                grad_norm_clip(self.critic.parameters(), hp.grad_clip)
-                self.opt_critic.step()
+                policy_loss, entropy, frac = self._actor_step(b, idx)
+                value_loss = self._critic_step(b, idx[idx < b["n_exec"]])
                 self.n_updates += 1
-                ratio = torch.exp(logp.detach() - logp_old[idx])
-                clip_frac.append(float(((ratio - 1).abs() > hp.clip).float().mean()))
-                logs["policy_loss"].append(float(policy_loss.detach()))
-                logs["value_loss"].append(float(value_loss.detach()))
-                logs["entropy"].append(float(entropy.detach()))
+                clip_frac.append(frac)
+                logs["policy_loss"].append(policy_loss)
+                logs["value_loss"].append(value_loss)
+                logs["entropy"].append(entropy)
         self._rollout = {}
         out = {f"ppo_{k}": float(np.mean(v)) for k, v in logs.items()}
         out["ppo_clip_fraction"] = float(np.mean(clip_frac))
+        if b["vetoed_rows"]:
+            out["ppo_vetoed_rows"] = float(b["vetoed_rows"])
         return out
+
+    def _actor_step(self, b: dict[str, Any], idx: torch.Tensor) -> tuple[float, float, float]:
+        """One clipped-surrogate step on rows ``idx``: (policy loss, entropy, clip fraction)."""
+        hp = self.hp
+        dist = torch.distributions.Categorical(logits=self.actor(b["obs"][idx]))
+        logp = dist.log_prob(b["actions"][idx])
+        entropy = dist.entropy().mean()
+        policy_loss = ppo_clip_loss(logp, b["logp_old"][idx], b["adv"][idx], hp.clip)
+        self.opt_actor.zero_grad()
+        (policy_loss - hp.entropy_coef * entropy).backward()
+        grad_norm_clip(self.actor.parameters(), hp.grad_clip)
+        self.opt_actor.step()
+        ratio = torch.exp(logp.detach() - b["logp_old"][idx])
+        frac = float(((ratio - 1).abs() > hp.clip).float().mean())
+        return float(policy_loss.detach()), float(entropy.detach()), frac
+
+    def _critic_step(self, b: dict[str, Any], idx: torch.Tensor) -> float:
+        """One clipped Huber value step on the executed rows ``idx``."""
+        hp = self.hp
+        v = self._values(b["state"]).reshape(-1)[b["mask"]][idx]
+        v_old, ret = b["v_old"][idx], b["ret"][idx]
+        v_clip = v_old + torch.clamp(v - v_old, -hp.clip, hp.clip)
+        huber = torch.nn.functional.huber_loss
+        value_loss = torch.max(
+            huber(v, ret, delta=hp.huber_delta, reduction="none"),
+            huber(v_clip, ret, delta=hp.huber_delta, reduction="none"),
+        ).mean()
+        self.opt_critic.zero_grad()
+        (hp.value_coef * value_loss).backward()
+        grad_norm_clip(self.critic.parameters(), hp.grad_clip)
+        self.opt_critic.step()
+        return float(value_loss.detach())
 
     # -- checkpoints -----------------------------------------------------------------------
     def _torch_state(self) -> TorchState:

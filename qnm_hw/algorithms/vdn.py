@@ -161,6 +161,15 @@ class VDN(Algorithm):
             losses = self.update() or losses
         return losses
 
+    def observe_vetoed(self, tr: Transition, vetoed: np.ndarray) -> dict[str, float]:
+        """Store the penalised proposal as a joint step of its own (Alshiekh et al. 2018).
+
+        No extra update and no step counted: exploration and target schedules stay the
+        unshielded learner's; the replay holds both the executed and the proposed joint action.
+        """
+        self.replay.add(tr)
+        return {}
+
     def _q(self, net: torch.nn.Module, obs: torch.Tensor, *, train: bool) -> torch.Tensor:
         b = obs.shape[0]
         x = agent_inputs(obs, self.n).reshape(b * self.n, self.n_in)

@@ -184,7 +184,7 @@ def preflight(config: RunConfig) -> None:
 def with_settings(config: RunConfig) -> RunConfig:
     """``config`` with the algorithm's resolved settings, so ``config.toml`` says what ran."""
     cls = load_algorithm(config.algo)
-    tables = {**config.algorithms, cls.name: cls.settings(config).model_dump(mode="json")}
+    tables = {**config.algorithms, cls.table(): cls.settings(config).model_dump(mode="json")}
     return config.model_copy(update={"algorithms": tables})
 
 

@@ -13,6 +13,11 @@ def test_registered_algorithm_conforms(name):
     check_algorithm(name)
 
 
+@pytest.mark.parametrize("name", ["mappo+shield", "qmix+shield", "maddpg+shield", "random+shield"])
+def test_a_shielded_row_conforms(name):
+    check_algorithm(name)
+
+
 class ForgetsItsCheckpoint(RandomPolicy):
     def restore(self, ckpt):
         pass

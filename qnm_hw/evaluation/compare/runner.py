@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 
 from qnm_hw.agent.information import entropy_reduction_rate
-from qnm_hw.algorithms.base import algorithm_names
+from qnm_hw.algorithms.base import algorithm_names, is_algorithm_name, load_algorithm
 from qnm_hw.core.atomic import (
     check_output_path,
     read_text_regular,
@@ -156,11 +156,14 @@ def parse_algos(text: str, ablate: str | None = None) -> list[str]:
     known = algorithm_names()
     for row in names:
         ablation_overrides(split_variant(row)[1])  # an unknown ablation is a ConfigError
-    unknown = [a for a in names if split_variant(a)[0] not in known]
+    unknown = [a for a in names if not is_algorithm_name(split_variant(a)[0])]
     if unknown:
         raise UserError(
             f"unknown algorithm(s) in --algos: {', '.join(unknown)}; choose from {', '.join(known)}"
+            " (each also as NAME+shield)"
         )
+    for row in names:  # hybrid+shield: the hybrid shields itself, and the error says so
+        load_algorithm(split_variant(row)[0])
     return list(dict.fromkeys(names))
 
 
