@@ -143,6 +143,7 @@ class RunDirectory:
         "trace.npz",
         "causal_graph.json",
         "report.md",
+        "provenance.json",
     )
     RUN_FOLDERS = ("checkpoints", "figures", "tensorboard")
 

@@ -13,6 +13,7 @@ state is checkpointed.
 
 from __future__ import annotations
 
+import json
 import os
 import time
 from collections import defaultdict
@@ -24,11 +25,12 @@ from typing import Any
 import numpy as np
 
 from qnm_hw.agent import information as info
-from qnm_hw.algorithms.base import Algorithm, EnvSpec, Transition, load_algorithm
+from qnm_hw.algorithms.base import SHIELD_SUFFIX, Algorithm, EnvSpec, Transition, load_algorithm
 from qnm_hw.core.atomic import check_output_path, write_json_atomic, write_npz_atomic
 from qnm_hw.core.checkpoint import Checkpoint
 from qnm_hw.core.config import RunConfig, load_config, read_config_file, save_config
 from qnm_hw.core.errors import FileFormatError, UserError
+from qnm_hw.core.provenance import run_provenance
 from qnm_hw.core.registry import check_backend
 from qnm_hw.core.threads import limit_threads
 from qnm_hw.env import forest_uav_v0
@@ -480,6 +482,7 @@ def train(
                 rd.discard_unstarted(remove_folder=not folder_existed)
             raise
         try:
+            record_provenance(rd, config, resumed=resume)
             latest = start_from or (rd.load_latest() if resume else None)
             if resume and latest is None and rd.checkpoint_tags():
                 # Verified before, yet none loads (its bytes changed since, or does not parse).
@@ -489,6 +492,42 @@ def train(
             algo.close()
             env.close()
     return rd.path
+
+
+#: Each train() call of a run appends one session: commit, library versions, config hash, time.
+PROVENANCE_FILE = "provenance.json"
+
+
+def is_shielded(config: RunConfig) -> bool:
+    """Whether the run's actions pass the shield: an ``ALGO+shield`` row, or the hybrid's own."""
+    cls = load_algorithm(config.algo)
+    return config.algo.endswith(SHIELD_SUFFIX) or (cls.shields_itself and config.safety.shield)
+
+
+def record_provenance(rd: RunDirectory, config: RunConfig, *, resumed: bool) -> None:
+    """Append this session to the run's ``provenance.json`` (a fresh run starts the list).
+
+    The first session is the commit the run was trained on; a resumed run's later sessions say
+    where it continued, so a comparison can flag a row whose runs mix commits.
+    """
+    path = rd.path / PROVENANCE_FILE
+    sessions = json.loads(path.read_text())["sessions"] if resumed and path.is_file() else []
+    sessions.append({**run_provenance(config.model_dump(mode="json")), "resumed": resumed})
+    write_json_atomic(
+        path,
+        {
+            "algo": config.algo,
+            "seed": config.seed,
+            "shielded": is_shielded(config),
+            "sessions": sessions,
+        },
+    )
+
+
+def read_provenance(run_dir: str | Path) -> dict[str, Any] | None:
+    """A run's ``provenance.json``, or None (a run trained before runs recorded it)."""
+    path = Path(run_dir) / PROVENANCE_FILE
+    return json.loads(path.read_text()) if path.is_file() else None
 
 
 def _train_loop(

@@ -40,6 +40,7 @@ from qnm_hw.core.atomic import (
 )
 from qnm_hw.core.config import ablation_overrides, load_config
 from qnm_hw.core.errors import UserError
+from qnm_hw.core.provenance import library_versions, source_commit
 from qnm_hw.evaluation.compare.executors import EXECUTORS, Outcome, make_executor
 from qnm_hw.evaluation.compare.figure import comparison_figure
 from qnm_hw.evaluation.compare.statistics import holm, summarize, wilcoxon_paired
@@ -51,7 +52,7 @@ from qnm_hw.evaluation.compare.tasks import (
     run_task,
 )
 from qnm_hw.evaluation.plots import MAX_CSV_BYTES
-from qnm_hw.runs.driver import with_settings
+from qnm_hw.runs.driver import read_provenance, with_settings
 
 REFERENCE_ROWS = ("random", "prior")
 MAX_SEEDS = 1000
@@ -484,6 +485,7 @@ def analyse(
             "method": "stratified percentile bootstrap over runs (rliable)",
         },
         "runs": runs or [],
+        "provenance": comparison_provenance(out, algos, seeds),
     }
     for m in METRICS:
         write_bytes_atomic(out / "tables" / f"{m.key}.csv", _table_csv(m, algos, summaries))
@@ -491,6 +493,50 @@ def analyse(
     comparison_figure(result, out / "compare.png")
     write_bytes_atomic(out / "compare.md", summary_markdown(result).encode("utf-8"))
     return result
+
+
+def comparison_provenance(out: str | Path, algos: list[str], seeds: int) -> dict[str, Any]:
+    """The analysis's commit and library versions; per row, the commits its runs were made on.
+
+    A row is ``other_commit`` when any of its runs was trained or resumed on a commit other than
+    the analysis's, or has no ``provenance.json`` (trained before runs recorded one).
+    """
+    here = source_commit()
+    rows: dict[str, Any] = {}
+    for row in algos:
+        recs = [read_provenance(Path(out) / "runs" / row / f"seed-{k}") for k in range(seeds)]
+        done = [r for r in recs if r is not None]
+        trained = sorted({r["sessions"][0]["commit"] or "unknown" for r in done})
+        resumed = sorted({s["commit"] or "unknown" for r in done for s in r["sessions"][1:]})
+        missing = len(recs) - len(done)
+        rows[row] = {
+            "trained_on": trained,
+            "resumed_on": resumed,
+            "runs_without_provenance": missing,
+            "shielded": sorted({bool(r["shielded"]) for r in done}),
+            "other_commit": bool(missing) or any(c != here["commit"] for c in trained + resumed),
+        }
+    return {"analysis": {**here, "library_versions": library_versions()}, "rows": rows}
+
+
+def _provenance_lines(result: dict[str, Any]) -> list[str]:
+    """``compare.md``'s provenance: the analysis commit, and every row made on another."""
+    prov = result.get("provenance")
+    if not prov:
+        return []
+    here = prov["analysis"]
+    lines = ["## Provenance", "", f"Analysis at commit {here['commit'] or 'unknown'}"]
+    lines[-1] += " (tracked files modified)." if here["commit_dirty"] else "."
+    flagged = {row: p for row, p in prov["rows"].items() if p["other_commit"]}
+    for row, p in flagged.items():
+        shas = ", ".join(c[:7] for c in p["trained_on"] + p["resumed_on"]) or "none recorded"
+        gap = p["runs_without_provenance"]
+        lines.append(
+            f"- **{row}** (other commit: {shas}" + (f"; {gap} runs unrecorded)" if gap else ")")
+        )
+    if not flagged:
+        lines.append("Every row's runs were trained on this commit.")
+    return [*lines, ""]
 
 
 def paired_tests(
@@ -667,7 +713,7 @@ def summary_markdown(result: dict[str, Any]) -> str:
             f"With {seeds} pairs the two-sided Wilcoxon test cannot reach p < 0.05 "
             "(its smallest p-value is 2 / 2^n); use --seeds 10 as the paper does.",
         ]
-    lines += ["", "## Tables", ""]
+    lines += ["", *_provenance_lines(result), "## Tables", ""]
     for key, m in metrics.items():
         lines += _metric_tables(result, key, m)
     lines += ["![comparison](compare.png)", ""]
