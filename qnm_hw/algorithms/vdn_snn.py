@@ -1,9 +1,13 @@
 """VDN+SNN: VDN whose agent networks are the spiking Q-network, without a quantum layer.
 
 Q_tot = sum_i Q_i(o_i, a_i) as in :mod:`~qnm_hw.algorithms.vdn`; each Q_i is read out of the
-spike counts of :class:`~qnm_hw.agent.learner.SpikingQNetwork` (input - 128 LIF - 9 LIF,
-the hybrid's network and window, ``[neuro]`` settings) over one decision window, and trained
-through the window by backpropagation with the fast-sigmoid surrogate gradient. The loss adds
+spike counts of :class:`~qnm_hw.agent.learner.SpikingQNetwork` over one decision window: the
+hybrid's network, window and readout, from the same ``[neuro]`` settings (input - 128 LIF -
+population-coded output, ``population`` = 8 LIF neurons per action, and the dueling readout's
+value group, ``dueling``), so VDN+SNN is the hybrid without the quantum layer, as the paper
+defines it (issue 33: with one output neuron per action and no dueling, the readout this
+project measured at 45-57% tied decisions, it scored below random). Trained through the
+window by backpropagation with the fast-sigmoid surrogate gradient. The loss adds
 the paper's spike-energy term, exactly as the hybrid's spiking DQN does::
 
     L = TD(Q_tot) + beta * mean_b spikes_b / (N_neurons * steps)      beta = [neuro] 0.05
@@ -125,9 +129,13 @@ class VDNSNN(VDN):
         self.runner.close()
 
     def make_agent(self) -> torch.nn.Module:
-        """The spiking Q-network (random init as the hybrid's, guard per config)."""
+        """The hybrid's spiking Q-network and readout (``[neuro]``: population, dueling).
+
+        Random init as the hybrid's; the guard per ``[algorithms.vdn-snn] guard``.
+        """
         nc = self.config.neuro
         seed = int(self.rng.integers(0, 2**31))
+        readout = {"population": nc.population, "value_group": nc.dueling}
         spec = NetworkSpec.random(
             self.n_in,
             nc.n_hidden,
@@ -138,8 +146,11 @@ class VDNSNN(VDN):
                 self.spec.n_actions,
                 self.hp.guard,
                 velocity_threshold=safe_speed_threshold(self.spec.v_max, self.spec.v_safe),
+                **readout,
             ),
             steps=nc.steps_per_decision,
+            decode_scale=nc.advantage_scale if nc.dueling else 1.0,
+            **readout,
         )
         return SpikingQNetwork(spec, alpha=nc.surrogate_alpha)
 

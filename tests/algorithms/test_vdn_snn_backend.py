@@ -30,3 +30,21 @@ def test_rollouts_run_on_the_configured_backend():
     np.testing.assert_allclose(on_nengo.trace["q_values"], on_torch.trace["q_values"], atol=1e-5)
     # ... and each backend's decision latency is reported.
     assert on_nengo.metrics["neuro_latency_ms"] > 0 and on_torch.metrics["neuro_latency_ms"] > 0
+
+
+def test_its_network_and_readout_are_the_hybrids():
+    """Population-coded output and the dueling value group, from the same [neuro] settings."""
+    for neuro, out_neurons in (({}, (9 + 1) * 8), ({"population": 1, "dueling": False}, 9)):
+        cfg = tiny_config("vdn-snn", neuro={"backend": "torch-lif", **neuro})
+        env = make_env(cfg)
+        algo = VDNSNN(cfg, env_spec(env))
+        try:
+            spec = algo.agent.spec
+            assert spec.population == cfg.neuro.population
+            assert spec.value_group == cfg.neuro.dueling
+            assert spec.w_out.shape[0] == out_neurons
+            q = algo.act(np.zeros((algo.n, algo.spec.obs_dim), np.float32), explore=False)
+            assert q.trace["q_values"].shape == (algo.n, 9)
+        finally:
+            algo.close()
+            env.close()
