@@ -21,10 +21,21 @@ Learning, per replay minibatch of joint steps (each agent's own reward r_i):
 * Polyak target updates with tau 0.01.
 
 Hyperparameters (``[algorithms.maddpg]``, from Lowe et al.'s paper and code): Adam lr 0.01 for
-actor and critic, tau 0.01, 2x64 ReLU MLPs, Gumbel temperature 1, gradient clip 0.5. From
-``[train]`` (shared by every algorithm): gamma (Lowe et al. 0.95), batch size (theirs 1024),
-updates per step (theirs: one update every 100 steps). Exploration is the Gumbel sampling of the
-policy; evaluation acts on the argmax of the logits. The safety cost is a metric only.
+actor and critic, tau 0.01, 2x64 ReLU MLPs, Gumbel temperature 1, gradient clip 0.5, minibatch
+1024 and one update every 100 environment steps (their ``train.py``: ``batch_size`` 1024,
+``t % 100 == 0``); issue 33: at ``[train]``'s batch 32 and an update every step it scored below
+random. From ``[train]``: gamma (Lowe et al. 0.95) and ``updates_per_step``, here the updates
+made at each update step (1, theirs). Exploration is the Gumbel sampling of the policy;
+evaluation acts on the argmax of the logits. The safety cost is a metric only.
+
+Deviations from the source, each with its reason:
+
+* learning starts once the replay holds one minibatch; theirs waits for ``batch_size *
+  max_episode_len`` steps (25,600), more than the paper preset's whole run (10,000);
+* parameter sharing with the one-hot id (one actor, one critic) instead of a network per agent:
+  the agents are identical and the comparison's other learners share theirs;
+* replay capacity 50,000 joint steps (theirs 1e6): five paper-preset runs' worth;
+* the critic sees the global ``state()`` rather than the concatenated observations.
 """
 
 from __future__ import annotations
@@ -91,6 +102,8 @@ class MADDPGConfig(Section):
         actor_reg: Weight of the squared-logit regulariser on the actor (1e-3).
         grad_clip: Gradient-norm clip (0.5).
         buffer_size: Replay capacity in joint steps (Lowe et al.: 1e6).
+        batch_size: Minibatch of joint steps per update (1024; not ``[train]``'s).
+        update_every: Environment steps between updates (100).
     """
 
     actor_lr: Annotated[float, Field(gt=0.0, le=10.0)] = 1e-2
@@ -101,6 +114,8 @@ class MADDPGConfig(Section):
     actor_reg: Annotated[float, Field(ge=0.0, le=100.0)] = 1e-3
     grad_clip: Annotated[float, Field(gt=0.0, le=1e6)] = 0.5
     buffer_size: PosInt = 50_000
+    batch_size: PosInt = 1024
+    update_every: PosInt = 100
 
 
 class MADDPG(Algorithm):
@@ -127,6 +142,7 @@ class MADDPG(Algorithm):
         self.replay = JointReplay(hp.buffer_size, self.n, spec.obs_dim, spec.state_dim)
         self.energy_j = dense_energy_j(dense_macs(self.actor))
         self.n_updates = 0
+        self.n_steps = 0
 
     # -- execution (decentralised) ----------------------------------------------------------
     def act(self, obs: np.ndarray, *, explore: bool) -> ActResult:
@@ -155,11 +171,13 @@ class MADDPG(Algorithm):
         return net(x)[..., 0]
 
     def observe(self, tr: Transition) -> dict[str, float]:
-        """Store the joint step, then ``updates_per_step`` updates."""
+        """Store the joint step; every ``update_every``-th step, ``updates_per_step`` updates."""
         self.replay.add(tr)
+        self.n_steps += 1
         losses: dict[str, float] = {}
-        for _ in range(self.config.train.updates_per_step):
-            losses = self.update() or losses
+        if self.n_steps % self.hp.update_every == 0:
+            for _ in range(self.config.train.updates_per_step):
+                losses = self.update() or losses
         return losses
 
     def observe_vetoed(self, tr: Transition, vetoed: np.ndarray) -> dict[str, float]:
@@ -170,10 +188,10 @@ class MADDPG(Algorithm):
     def update(self) -> dict[str, float]:
         """One critic and one actor step on a replay minibatch ({} until it holds a batch)."""
         t, hp, n, k = self.config.train, self.hp, self.n, self.k
-        if self.replay.size < t.batch_size:
+        if self.replay.size < hp.batch_size:
             return {}
-        b = self.replay.sample(self.rng, t.batch_size)
-        bs = t.batch_size
+        b = self.replay.sample(self.rng, hp.batch_size)
+        bs = hp.batch_size
         alive, live_next = b["alive"], 1.0 - b["terminated"]
         taken = torch.nn.functional.one_hot(b["actions"], k).float() * alive[..., None]
         # Critic: TD target from the target actor's (hard Gumbel) actions.
@@ -231,8 +249,8 @@ class MADDPG(Algorithm):
 
     def checkpoint(self) -> Checkpoint:
         """Networks, targets, optimiser moments, replay and the RNG state."""
-        return save_learner(self, self._torch_state(), ("n_updates",), self.replay)
+        return save_learner(self, self._torch_state(), ("n_updates", "n_steps"), self.replay)
 
     def restore(self, ckpt: Checkpoint) -> None:
         """Inverse of :meth:`checkpoint`."""
-        load_learner(self, ckpt, self._torch_state(), ("n_updates",), self.replay)
+        load_learner(self, ckpt, self._torch_state(), ("n_updates", "n_steps"), self.replay)

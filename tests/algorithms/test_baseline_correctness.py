@@ -6,12 +6,14 @@ import numpy as np
 import pytest
 import torch
 
-from qnm_hw.algorithms.maddpg import gumbel_noise, gumbel_softmax_st
+from qnm_hw.algorithms.base import Transition, load_algorithm
+from qnm_hw.algorithms.maddpg import MADDPGConfig, gumbel_noise, gumbel_softmax_st
 from qnm_hw.algorithms.mappo import gae, ppo_clip_loss
 from qnm_hw.algorithms.networks import MLP, agent_inputs, dense_macs
 from qnm_hw.algorithms.qmix import QMixer
 from qnm_hw.algorithms.vdn import SumMixer
 from qnm_hw.hardware.neuromorphic.energy import dense_energy_j
+from qnm_hw.runs.driver import env_spec, make_env
 
 
 # -- QMIX / VDN mixing ---------------------------------------------------------------------------
@@ -134,3 +136,31 @@ def test_dense_energy_counts_every_mac_of_the_mlp():
     mlp = MLP(43, 9, (64, 64))
     assert dense_macs(mlp) == 43 * 64 + 64 * 64 + 64 * 9
     assert dense_energy_j(1000) == pytest.approx(1000 * (3.7 + 0.9 + 5.0) * 1e-12)
+
+
+def test_maddpg_updates_at_its_sources_cadence_and_batch(tiny_config, tmp_path):
+    """Lowe et al.'s code: one update of a 1024-step minibatch every 100 environment steps."""
+    assert (MADDPGConfig().batch_size, MADDPGConfig().update_every) == (1024, 100)
+    tables = {"maddpg": {"batch_size": 4, "update_every": 3}}
+    cfg = tiny_config("maddpg", 1, out=str(tmp_path / "m"), algorithms=tables)
+    env = make_env(cfg)
+    algo = load_algorithm("maddpg")(cfg, env_spec(env))
+    try:
+        n, spec = algo.n, algo.spec
+        obs = np.zeros((n, spec.obs_dim), np.float32)
+        sampled = []
+        real_sample = algo.replay.sample
+        algo.replay.sample = lambda rng, size: sampled.append(size) or real_sample(rng, size)
+        tr = Transition(
+            obs=obs, state=np.zeros(spec.state_dim, np.float32), actions=np.zeros(n, np.int64),
+            rewards=np.zeros(n), costs=np.zeros(n), next_obs=obs,
+            next_state=np.zeros(spec.state_dim, np.float32), terminated=np.zeros(n, bool),
+            truncated=np.zeros(n, bool), alive=np.ones(n, bool),
+        )  # fmt: skip
+        logged = [bool(algo.observe(tr)) for _ in range(11)]
+        # Steps 3, 6, 9 are update steps; at step 3 the replay holds 3 < 4 rows: no update yet.
+        assert logged == [False] * 5 + [True] + [False] * 2 + [True] + [False] * 2
+        assert algo.n_updates == 2 and sampled == [4, 4] and algo.n_steps == 11
+    finally:
+        algo.close()
+        env.close()
