@@ -15,12 +15,29 @@ Choices (PyMARL ``qmix.yaml`` defaults, Samvelyan et al. 2019, unless said):
   the episode, we use a feed-forward MLP on the current observation, whose sensors already
   carry the local history the task needs, and sample single joint steps from the replay);
 * RMSprop lr 5e-4, alpha 0.99, eps 1e-5, gradient-norm clip 10, double-Q targets;
-* target network copied every 200 learner updates (PyMARL: every 200 episodes);
+* target network copied every 200 episodes (PyMARL's ``target_update_interval``;
+  ``target_update_unit = "updates"`` counts learner updates instead);
+* epsilon linear from ``[train]``'s start to its end (1.0 -> 0.05) over 50,000 environment
+  steps (PyMARL's ``epsilon_anneal_time``; ``epsilon_anneal_steps = 0``: over the run);
 * from ``[train]`` (shared by every algorithm of a comparison): gamma, batch size, updates per
-  step, epsilon linear 1.0 -> 0.05 over the run's steps (PyMARL: over 50 000 steps);
+  step;
 * time-limit truncation is not terminal (PyMARL bootstraps at its ``episode_limit``); an agent
   that crashed (terminated) contributes Q_i = 0 from then on;
 * the safety cost is a metric only: the reward is not shaped.
+
+PyMARL's two schedule values belong to its 2M-step runs; the paper preset's run is 10,000
+environment steps (200 episodes of 50), in which the one copy comes after the last episode
+(the TD target is the initial network throughout) and epsilon ends at 0.81. Kept as the
+source's anyway (issue 33: every baseline at its source's settings; the protocol's tuning, not
+this file, decides otherwise): on the tiny forest (30 episodes of 30 steps, 5 evaluation
+episodes, seeds 0/1/2) they moved coverage by no consistent sign against the earlier copy every
+200 updates and epsilon over the run (QMIX 0.65/0.86/0.64 against 0.71/0.86/0.62, VDN
+0.46/0.70/0.67 against 0.57/0.57/0.71, random 0.42/0.36/0.35).
+
+Deviations from PyMARL, each with its reason: a feed-forward agent network instead of its GRU
+(above); single joint steps sampled from the replay instead of whole episodes (no recurrent
+state to unroll); replay capacity 50,000 joint steps instead of 5,000 episodes (the same order
+of steps at these budgets).
 
 Subclasses change one piece each: :mod:`~qnm_hw.algorithms.qmix` the mixer,
 :mod:`~qnm_hw.algorithms.vdn_snn` the agent network.
@@ -29,7 +46,7 @@ Subclasses change one piece each: :mod:`~qnm_hw.algorithms.qmix` the mixer,
 from __future__ import annotations
 
 import copy
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 import numpy as np
 import torch
@@ -62,8 +79,10 @@ class VDNConfig(Section):
         optim_alpha: RMSprop smoothing (PyMARL 0.99).
         optim_eps: RMSprop epsilon (PyMARL 1e-5).
         hidden: Agent network hidden width (PyMARL ``rnn_hidden_dim`` 64; here a 2-layer MLP).
-        target_update_every: Learner updates between target copies (PyMARL: 200 episodes;
-            counted in updates here because the budgets are ~10^2 episodes).
+        target_update_every: Units of ``target_update_unit`` between target copies (PyMARL 200).
+        target_update_unit: ``episodes`` (PyMARL's ``target_update_interval``) or ``updates``.
+        epsilon_anneal_steps: Environment steps over which epsilon falls from ``[train]``'s
+            start to its end (PyMARL 50,000; 0: the run's steps).
         grad_clip: Gradient-norm clip (PyMARL 10).
         double_q: Double Q-learning targets (PyMARL ``double_q: True``).
         buffer_size: Replay capacity in joint steps (PyMARL: 5000 episodes).
@@ -74,9 +93,15 @@ class VDNConfig(Section):
     optim_eps: Annotated[float, Field(gt=0.0, le=1.0)] = 1e-5
     hidden: PosInt = 64
     target_update_every: PosInt = 200
+    target_update_unit: Literal["updates", "episodes"] = "episodes"
+    epsilon_anneal_steps: Annotated[int, Field(ge=0, le=10**9)] = 50_000
     grad_clip: Annotated[float, Field(gt=0.0, le=1e6)] = 10.0
     double_q: bool = True
     buffer_size: PosInt = 50_000
+
+
+#: The integer counters a VDN-family checkpoint holds.
+COUNTERS = ("n_steps", "n_updates", "n_episodes")
 
 
 class VDN(Algorithm):
@@ -102,6 +127,7 @@ class VDN(Algorithm):
         self.total_steps = max(1, config.train.episodes * config.env.max_cycles)
         self.n_steps = 0
         self.n_updates = 0
+        self.n_episodes = 0
 
     # -- the pieces subclasses replace ---------------------------------------------------------
     def make_agent(self) -> torch.nn.Module:
@@ -134,7 +160,8 @@ class VDN(Algorithm):
     def epsilon(self) -> float:
         """Exploration rate: linear over the run's environment steps."""
         t = self.config.train
-        return linear_schedule(t.epsilon_start, t.epsilon_end, self.n_steps / self.total_steps)
+        span = self.hp.epsilon_anneal_steps or self.total_steps
+        return linear_schedule(t.epsilon_start, t.epsilon_end, min(1.0, self.n_steps / span))
 
     def act(self, obs: np.ndarray, *, explore: bool) -> ActResult:
         """Greedy on each agent's own Q_i (epsilon-greedy in training)."""
@@ -202,9 +229,8 @@ class VDN(Algorithm):
         norm = grad_norm_clip(self.params, self.hp.grad_clip)
         self.opt.step()
         self.n_updates += 1
-        if self.n_updates % self.hp.target_update_every == 0:
-            hard_update(self.target_agent, self.agent)
-            hard_update(self.target_mixer, self.mixer)
+        if self._target_unit() == "updates" and self.n_updates % self.hp.target_update_every == 0:
+            self._copy_targets()
         return {
             "loss": float(loss.detach()),
             "td_loss": float(td.detach()),
@@ -212,8 +238,19 @@ class VDN(Algorithm):
             "grad_norm": norm,
         }
 
+    def _target_unit(self) -> str:
+        return self.hp.target_update_unit
+
+    def _copy_targets(self) -> None:
+        hard_update(self.target_agent, self.agent)
+        hard_update(self.target_mixer, self.mixer)
+
     def end_episode(self, episode_metrics: dict[str, float]) -> dict[str, float]:
-        """Log the exploration rate."""
+        """Count the episode (targets copied here in PyMARL's episode unit); log epsilon."""
+        self.n_episodes += 1
+        every = self.hp.target_update_every
+        if self._target_unit() == "episodes" and self.n_episodes % every == 0:
+            self._copy_targets()
         return {"epsilon": self.epsilon}
 
     # -- checkpoints -----------------------------------------------------------------------
@@ -230,11 +267,11 @@ class VDN(Algorithm):
 
     def checkpoint(self) -> Checkpoint:
         """Networks, targets, optimiser moments, replay and the RNG state."""
-        return save_learner(self, self._torch_state(), ("n_steps", "n_updates"), self.replay)
+        return save_learner(self, self._torch_state(), COUNTERS, self.replay)
 
     def restore(self, ckpt: Checkpoint) -> None:
         """Inverse of :meth:`checkpoint`."""
-        load_learner(self, ckpt, self._torch_state(), ("n_steps", "n_updates"), self.replay)
+        load_learner(self, ckpt, self._torch_state(), COUNTERS, self.replay)
 
 
 class SumMixer(torch.nn.Module):

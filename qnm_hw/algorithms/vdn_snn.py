@@ -28,7 +28,7 @@ backend's actual spike counts (the hybrid's spiking network reports the same mod
 
 from __future__ import annotations
 
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 import numpy as np
 import torch
@@ -51,6 +51,10 @@ class VDNSNNConfig(Section):
     Attributes:
         lr: Adam learning rate (the paper's spiking Q-learning, 0.001).
         target_update_every: Learner updates between target copies (as ``[neuro]``, 200).
+        target_update_unit: ``updates`` (the hybrid's spiking DQN counts updates) or
+            ``episodes``.
+        epsilon_anneal_steps: As VDN's; 0 (over the run's steps, the paper's linear schedule,
+            which the hybrid's network follows too).
         grad_clip: Gradient-norm clip (PyMARL 10).
         guard: Attach the inhibitory safety guard (off: the guard is one of the hybrid's
             safety layers, and the paper's VDN+SNN has no safety layers).
@@ -61,6 +65,8 @@ class VDNSNNConfig(Section):
 
     lr: Annotated[float, Field(gt=0.0, le=10.0)] = 1e-3
     target_update_every: PosInt = 200
+    target_update_unit: Literal["updates", "episodes"] = "updates"
+    epsilon_anneal_steps: Annotated[int, Field(ge=0, le=10**9)] = 0
     grad_clip: Annotated[float, Field(gt=0.0, le=1e6)] = 10.0
     guard: bool = False
     buffer_size: PosInt = 50_000

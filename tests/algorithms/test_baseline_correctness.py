@@ -164,3 +164,52 @@ def test_maddpg_updates_at_its_sources_cadence_and_batch(tiny_config, tmp_path):
     finally:
         algo.close()
         env.close()
+
+
+def test_qmix_and_vdn_schedules_are_pymarls(tiny_config, tmp_path):
+    """Target copied every 200 episodes, epsilon 1.0 -> 0.05 over 50,000 environment steps."""
+    cfg = tiny_config("qmix", 1, out=str(tmp_path / "q"))
+    env = make_env(cfg)
+    qmix = load_algorithm("qmix")(cfg, env_spec(env))
+    try:
+        assert (qmix.hp.target_update_unit, qmix.hp.target_update_every) == ("episodes", 200)
+        qmix.n_steps = 25_000
+        assert qmix.epsilon == pytest.approx(1.0 - 0.95 * 0.5)
+        qmix.n_steps = 60_000
+        assert qmix.epsilon == pytest.approx(0.05)
+        with torch.no_grad():
+            for p in qmix.agent.parameters():
+                p.add_(1.0)  # the online network moves; the target keeps the old weights
+        target = [p.clone() for p in qmix.target_agent.parameters()]
+        for _ in range(199):
+            qmix.end_episode({})
+        assert _same(target, qmix.target_agent.parameters())
+        qmix.end_episode({})  # the 200th episode: copy
+        assert _same(qmix.agent.parameters(), qmix.target_agent.parameters())
+    finally:
+        qmix.close()
+        env.close()
+
+
+def test_the_update_unit_and_the_run_long_epsilon_remain_settings(tiny_config, tmp_path):
+    tables = {"vdn": {"target_update_unit": "updates", "epsilon_anneal_steps": 0}}
+    cfg = tiny_config("vdn", 10, out=str(tmp_path / "v"), algorithms=tables)
+    env = make_env(cfg)
+    vdn = load_algorithm("vdn")(cfg, env_spec(env))
+    try:
+        vdn.n_steps = vdn.total_steps // 2
+        assert vdn.epsilon == pytest.approx(1.0 - 0.95 * 0.5, abs=0.01)
+        with torch.no_grad():
+            for p in vdn.agent.parameters():
+                p.add_(1.0)
+        before = [p.clone() for p in vdn.target_agent.parameters()]
+        for _ in range(300):
+            vdn.end_episode({})  # episodes no longer copy the target
+        assert _same(before, vdn.target_agent.parameters())
+    finally:
+        vdn.close()
+        env.close()
+
+
+def _same(a, b) -> bool:
+    return all(torch.equal(x, y) for x, y in zip(list(a), list(b), strict=True))
