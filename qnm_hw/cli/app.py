@@ -737,12 +737,18 @@ def _print_comparison(result: dict[str, Any], seeds: int, folder: Path, metrics:
     Console(width=max(140, Console().width)).print(table)
 
 
+FirstSeedOpt = Annotated[
+    int, typer.Option("--first-seed", help="First master seed (FIRST .. FIRST+SEEDS-1).", min=0)
+]
+
+
 @app.command()
 def compare(
     algos: Annotated[str, typer.Option("--algos", help="Comma-separated algorithms.")] = (
         "hybrid,qmix,vdn,vdn-snn,mappo,maddpg"
     ),
     seeds: Annotated[int, typer.Option("--seeds", help="Seeds per algorithm.", min=1)] = 10,
+    first_seed: FirstSeedOpt = 0,
     preset: PresetOpt = None,
     episodes: EpisodesOpt = None,
     executor: Annotated[
@@ -808,6 +814,7 @@ def compare(
             config_file=config,
             eval_episodes=eval_episodes,
             ray_address=ray_address,
+            first_seed=first_seed,
         )
     finally:
         close()

@@ -73,7 +73,7 @@ def test_a_comparison_flags_rows_made_on_another_commit(tmp_path):
     _fake_run(tmp_path, "qmix+shield", 0, [here])
     _fake_run(tmp_path, "qmix+shield", 1, [here, "0" * 40])  # resumed on another commit
     _fake_run(tmp_path, "random", 0, [here])  # seed 1 has no record
-    prov = comparison_provenance(tmp_path, ["mappo", "qmix+shield", "random"], 2)
+    prov = comparison_provenance(tmp_path, ["mappo", "qmix+shield", "random"], range(2))
     rows = prov["rows"]
     assert not rows["mappo"]["other_commit"] and rows["mappo"]["shielded"] == [False]
     assert rows["qmix+shield"]["other_commit"] and rows["qmix+shield"]["resumed_on"] == ["0" * 40]

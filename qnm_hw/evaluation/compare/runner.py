@@ -23,7 +23,7 @@ from __future__ import annotations
 import csv
 import io
 import json
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -185,29 +185,33 @@ def plan_tasks(
     overrides: dict[str, Any] | None = None,
     config_file: str | Path | None = None,
     eval_episodes: int = PROTOCOL_EPISODES,
+    first_seed: int = 0,
 ) -> list[RunTask]:
     """Every (algorithm, seed) run of the comparison, with its validated config.
 
     Args:
         algos: Algorithms to compare (the reference rows are appended).
-        seeds: Runs per algorithm; run k has master seed k.
+        seeds: Runs per algorithm; run k has master seed k, k from ``first_seed``.
         out: Comparison folder.
         preset: ``demo`` or ``paper``.
         episodes: Training episodes of every run (default: the preset's).
         overrides: Further config table applied to every run (e.g. a small env in tests).
         config_file: A run-config TOML applied to every run (below ``overrides``).
         eval_episodes: Episodes of each protocol evaluation of every run.
+        first_seed: The first master seed (a protocol's reported seeds need not start at 0).
 
     Raises:
         UserError: bad seeds or any config error, before anything runs.
     """
     if not 1 <= seeds <= MAX_SEEDS:
         raise UserError(f"--seeds must be between 1 and {MAX_SEEDS}, got {seeds}")
+    if not 0 <= first_seed <= 2**31:
+        raise UserError(f"--first-seed must be between 0 and 2^31, got {first_seed}")
     rows = list(dict.fromkeys([*algos, *REFERENCE_ROWS]))
     tasks = []
     for row in rows:
         algo, ablations = split_variant(row)
-        for k in range(seeds):
+        for k in range(first_seed, first_seed + seeds):
             run_dir = Path(out) / "runs" / row / f"seed-{k}"
             data = _merge(overrides or {}, ablation_overrides(ablations))
             data = _merge(data, {"algo": algo, "seed": k, "out": str(run_dir)})
@@ -265,6 +269,7 @@ def run_comparison(
     config_file: str | Path | None = None,
     eval_episodes: int = PROTOCOL_EPISODES,
     ray_address: str | None = None,
+    first_seed: int = 0,
 ) -> dict[str, Any]:
     """Run (or reuse) every run of the comparison, then :func:`analyse` it.
 
@@ -291,6 +296,7 @@ def run_comparison(
         config_file: Run-config TOML applied to every run.
         eval_episodes: Episodes of each protocol evaluation (training world, unseen worlds).
         ray_address: ``--executor ray`` only: an existing cluster to connect to.
+        first_seed: The first master seed (seeds ``first_seed .. first_seed + seeds - 1``).
 
     Returns:
         The comparison's numbers (also written to ``compare.json``).
@@ -311,6 +317,7 @@ def run_comparison(
         overrides=overrides,
         config_file=config_file,
         eval_episodes=eval_episodes,
+        first_seed=first_seed,
     )
     ex = make_executor(executor, jobs, ray_address=ray_address)
     for task in tasks:  # a folder holding other runs is refused before anything runs
@@ -321,7 +328,7 @@ def run_comparison(
     rows = list(dict.fromkeys([*algos, *REFERENCE_ROWS]))
     reference = "hybrid" if "hybrid" in algos else algos[0]
     runs = [run_record(o, out) for o in outcomes if o.result is not None]
-    return analyse(out, rows, seeds, reference=reference, runs=runs)
+    return analyse(out, rows, seeds, reference=reference, runs=runs, first_seed=first_seed)
 
 
 #: The comparison's log of finished runs, one JSON object a line, in the order they ended.
@@ -412,11 +419,16 @@ def run_metrics(run_dir: str | Path) -> dict[str, float]:
     return out
 
 
-def collect(out: str | Path, algos: list[str], seeds: int) -> dict[str, dict[str, np.ndarray]]:
+def collect(
+    out: str | Path, algos: list[str], seeds: int, first_seed: int = 0
+) -> dict[str, dict[str, np.ndarray]]:
     """``values[algo][metric]``: one value per seed (index k = seed k)."""
     values: dict[str, dict[str, np.ndarray]] = {}
     for algo in algos:
-        per_seed = [run_metrics(Path(out) / "runs" / algo / f"seed-{k}") for k in range(seeds)]
+        per_seed = [
+            run_metrics(Path(out) / "runs" / algo / f"seed-{k}")
+            for k in range(first_seed, first_seed + seeds)
+        ]
         values[algo] = {m.key: np.array([r[m.key] for r in per_seed]) for m in METRICS}
     return values
 
@@ -431,6 +443,7 @@ def analyse(
     runs: list[dict[str, Any]] | None = None,
     bootstrap_reps: int = 2000,
     bootstrap_seed: int = 0,
+    first_seed: int = 0,
 ) -> dict[str, Any]:
     """Tables, paired tests, figure, JSON and summary of finished runs.
 
@@ -442,9 +455,10 @@ def analyse(
         runs: Per-run execution records to keep in the JSON.
         bootstrap_reps: Bootstrap resamples per interval.
         bootstrap_seed: Seed of the bootstrap (so the CIs are reproducible).
+        first_seed: The first run's master seed (runs ``first_seed .. + seeds - 1``).
     """
     out = Path(out)
-    values = collect(out, algos, seeds)
+    values = collect(out, algos, seeds, first_seed)
     summaries: dict[str, dict[str, Any]] = {}
     for m in METRICS:
         summaries[m.key] = {}
@@ -457,6 +471,7 @@ def analyse(
         "algos": algos,
         "reference": reference,
         "seeds": seeds,
+        "first_seed": first_seed,
         "metrics": [
             {
                 "key": m.key,
@@ -485,7 +500,7 @@ def analyse(
             "method": "stratified percentile bootstrap over runs (rliable)",
         },
         "runs": runs or [],
-        "provenance": comparison_provenance(out, algos, seeds),
+        "provenance": comparison_provenance(out, algos, range(first_seed, first_seed + seeds)),
     }
     for m in METRICS:
         write_bytes_atomic(out / "tables" / f"{m.key}.csv", _table_csv(m, algos, summaries))
@@ -495,7 +510,9 @@ def analyse(
     return result
 
 
-def comparison_provenance(out: str | Path, algos: list[str], seeds: int) -> dict[str, Any]:
+def comparison_provenance(
+    out: str | Path, algos: list[str], seeds: Iterable[int]
+) -> dict[str, Any]:
     """The analysis's commit and library versions; per row, the commits its runs were made on.
 
     A row is ``other_commit`` when any of its runs was trained or resumed on a commit other than
@@ -504,7 +521,7 @@ def comparison_provenance(out: str | Path, algos: list[str], seeds: int) -> dict
     here = source_commit()
     rows: dict[str, Any] = {}
     for row in algos:
-        recs = [read_provenance(Path(out) / "runs" / row / f"seed-{k}") for k in range(seeds)]
+        recs = [read_provenance(Path(out) / "runs" / row / f"seed-{k}") for k in seeds]
         done = [r for r in recs if r is not None]
         trained = sorted({r["sessions"][0]["commit"] or "unknown" for r in done})
         resumed = sorted({s["commit"] or "unknown" for r in done for s in r["sessions"][1:]})

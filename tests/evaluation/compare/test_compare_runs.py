@@ -162,3 +162,27 @@ def test_a_protocol_evaluated_before_a_column_existed_is_redone_with_the_same_ep
             k: v for k, v in old.items() if not k.endswith(timing)
         }
     assert (run / "metrics.csv").read_bytes() == metrics_before  # not retrained
+
+
+def test_a_comparison_can_start_at_any_seed_and_records_provenance(tmp_path):
+    """--first-seed: the protocol's reported seeds (1000..) and validation seeds (100..)."""
+    from qnm_hw.env.config import TINY_KWARGS
+    from qnm_hw.evaluation.compare.runner import plan_tasks
+
+    kw = dict(TINY_KWARGS)
+    size, n, cycles = kw.pop("size"), kw.pop("n_agents"), kw.pop("max_cycles")
+    tiny = {"env": {"size": list(size), "n_agents": n, "max_cycles": cycles, "options": kw}}
+    tasks = plan_tasks(["random+shield"], 2, tmp_path, episodes=1, overrides=tiny, first_seed=100)
+    assert sorted({t.seed for t in tasks}) == [100, 101]
+    assert {t.out.rsplit("/", 1)[1] for t in tasks} == {"seed-100", "seed-101"}
+    result = run_comparison(
+        ["random+shield"], 2, tmp_path, episodes=1, executor="sequential", overrides=tiny,
+        eval_episodes=1, first_seed=100,
+    )  # fmt: skip
+    assert result["first_seed"] == 100 and len(result["values"]["random+shield"]["return"]) == 2
+    rows = result["provenance"]["rows"]
+    assert rows["random+shield"]["shielded"] == [True] and rows["random"]["shielded"] == [False]
+    assert not any(r["other_commit"] for r in rows.values())
+    assert "Every row's runs were trained on this commit." in (tmp_path / "compare.md").read_text()
+    with pytest.raises(UserError, match="first-seed"):
+        plan_tasks(["random"], 1, tmp_path, first_seed=-1)
