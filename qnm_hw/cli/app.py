@@ -866,6 +866,11 @@ def _print_comparison(result: dict[str, Any], seeds: int, folder: Path, metrics:
     Console(width=max(140, Console().width)).print(table)
 
 
+FirstSeedOpt = Annotated[
+    int, typer.Option("--first-seed", help="First master seed (FIRST .. FIRST+SEEDS-1).", min=0)
+]
+
+
 @app.command()
 def compare(
     algos: Annotated[
@@ -873,6 +878,7 @@ def compare(
         typer.Option("--algos", help="Comma-separated algorithms (random and prior are added)."),
     ] = ("hybrid,qmix,vdn,vdn-snn,mappo,maddpg"),
     seeds: Annotated[int, typer.Option("--seeds", help="Seeds per algorithm.", min=1)] = 10,
+    first_seed: FirstSeedOpt = 0,
     preset: PresetOpt = None,
     episodes: EpisodesOpt = None,
     executor: Annotated[
@@ -948,6 +954,7 @@ def compare(
             config_file=config,
             eval_episodes=eval_episodes,
             ray_address=ray_address,
+            first_seed=first_seed,
         )
     finally:
         close()

@@ -245,7 +245,7 @@ class SafetyConfig(Section):
             network fails over to the prior.
         shield: Replace an action the observation shows unsafe (a move into an adjacent
             obstacle, no-fly cell or UAV, or a move ending faster than v_safe) by the
-            best-ranked safe one (:func:`qnm_hw.agent.prior.unsafe_actions`).
+            best-ranked safe one (:func:`qnm_hw.safety.shield.unsafe_actions`).
         shield_penalty: Reward taken off the vetoed action's learning transition (the
             collision penalty's weight by default: the shield predicted a violation).
         flat_plan_alpha: An agent's plan distribution counts as flat (decohered), and the agent
@@ -284,6 +284,9 @@ ABLATIONS: dict[str, dict[str, Any]] = {
     "guard": {"safety": {"spiking_guard": False}},
     "lagrangian": {"safety": {"lagrangian": False}},
     "shield": {"safety": {"shield": False}},
+    # The controls of issue 33's protocol: what the KL regulariser and the demonstrations buy.
+    "kl": {"safety": {"kl_weight": 0.0}},
+    "demos": {"neuro": {"demo_episodes": 0}},
 }
 
 
