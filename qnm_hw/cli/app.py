@@ -769,17 +769,7 @@ def port(
     finally:
         progress.close()
     r = result.report
-    table = Table(title=f"port check {r['target']['quantum']} + {r['target']['neuro']}")
-    table.add_column("check")
-    table.add_column("value")
-    table.add_column("threshold")
-    table.add_column("ok")
-    for name, c in r["checks"].items():
-        value = "n/a" if c["value"] is None else f"{c['value']:.4g}"
-        ok = "n/a" if c["ok"] is None else ("yes" if c["ok"] else "no")
-        table.add_row(name, value, f"{c['threshold']:.4g}", ok)
-    _console().print(table)
-    _console().print(f"verdict: {result.verdict}; report: {result.markdown_path}")
+    _print_port_checks(result)
     if result.verdict == "incomplete":
         raise BackendUnavailable(
             f"{'; '.join(result.unavailable)} (port verdict incomplete; the rest of the report "
@@ -793,6 +783,20 @@ def port(
             f"port verdict fail ({', '.join(failed)} outside threshold); to try: "
             f"{remedy(failed[0], quantum, neuro, bundle)}; report: {result.markdown_path}"
         )
+
+
+def _print_port_checks(result: Any) -> None:
+    """The port's checks as a table, then its verdict line."""
+    r = result.report
+    table = Table(title=f"port check {r['target']['quantum']} + {r['target']['neuro']}")
+    for column in ("check", "value", "threshold", "ok"):
+        table.add_column(column)
+    for name, c in r["checks"].items():
+        value = "n/a" if c["value"] is None else f"{c['value']:.4g}"
+        ok = "n/a" if c["ok"] is None else ("yes" if c["ok"] else "no")
+        table.add_row(name, value, f"{c['threshold']:.4g}", ok)
+    _console().print(table)
+    _console().print(f"verdict: {result.verdict}; report: {result.markdown_path}")
 
 
 @app.command()
@@ -817,6 +821,17 @@ def evidence(
     for r in rows:
         table.add_row(*(f"{v:.3f}" if isinstance(v, float) else str(v) for v in r.values()))
     _console().print(table)
+
+
+def _added_rows_note(names: list[str], reference: tuple[str, ...]) -> str | None:
+    """The line saying which reference rows compare adds to ``names`` (None: none)."""
+    added = [r for r in reference if r not in names]
+    if not added:
+        return None
+    return (
+        f"note: compare adds the reference row(s) {', '.join(added)}: every table ranks the "
+        "algorithms against them on the same seeds"
+    )
 
 
 def _comparison_progress(reporter: Reporter, note: str | None) -> tuple[Any, Any, Any]:
@@ -871,19 +886,38 @@ FirstSeedOpt = Annotated[
 ]
 
 
+AlgosOpt = Annotated[
+    str, typer.Option("--algos", help="Comma-separated algorithms (random and prior are added).")
+]
+ExecutorOpt = Annotated[str, typer.Option("--executor", help="local, ray or sequential.")]
+CompareEvalOpt = Annotated[
+    int,
+    typer.Option(
+        "--eval-episodes", help="Protocol evaluation episodes per run and world set.", min=1
+    ),
+]
+RayAddressOpt = Annotated[
+    str | None,
+    typer.Option("--ray-address", help="Existing Ray cluster HOST:PORT (--executor ray)."),
+]
+CompareAblateOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--ablate",
+        help="Comma-separated ablations; each adds the row hybrid~NAME "
+        f"({', '.join(ABLATIONS)}). Rows may also be named in --algos.",
+    ),
+]
+
+
 @app.command()
 def compare(
-    algos: Annotated[
-        str,
-        typer.Option("--algos", help="Comma-separated algorithms (random and prior are added)."),
-    ] = ("hybrid,qmix,vdn,vdn-snn,mappo,maddpg"),
+    algos: AlgosOpt = "hybrid,qmix,vdn,vdn-snn,mappo,maddpg",
     seeds: Annotated[int, typer.Option("--seeds", help="Seeds per algorithm.", min=1)] = 10,
     first_seed: FirstSeedOpt = 0,
     preset: PresetOpt = None,
     episodes: EpisodesOpt = None,
-    executor: Annotated[
-        str, typer.Option("--executor", help="local, ray or sequential.")
-    ] = "local",
+    executor: ExecutorOpt = "local",
     out: Annotated[
         Path | None, typer.Option("--out", help="Comparison folder (default: runs/compare).")
     ] = None,
@@ -891,24 +925,9 @@ def compare(
         int | None, typer.Option("--jobs", help="Parallel runs (default: cores).", min=1)
     ] = None,
     config: ConfigOpt = None,
-    eval_episodes: Annotated[
-        int,
-        typer.Option(
-            "--eval-episodes", help="Protocol evaluation episodes per run and world set.", min=1
-        ),
-    ] = 10,
-    ray_address: Annotated[
-        str | None,
-        typer.Option("--ray-address", help="Existing Ray cluster HOST:PORT (--executor ray)."),
-    ] = None,
-    ablate: Annotated[
-        str | None,
-        typer.Option(
-            "--ablate",
-            help="Comma-separated ablations; each adds the row hybrid~NAME "
-            f"({', '.join(ABLATIONS)}). Rows may also be named in --algos.",
-        ),
-    ] = None,
+    eval_episodes: CompareEvalOpt = 10,
+    ray_address: RayAddressOpt = None,
+    ablate: CompareAblateOpt = None,
 ) -> None:
     """Run every (algorithm, seed) and compare with paired Wilcoxon tests.
 
@@ -924,7 +943,6 @@ def compare(
     )
 
     names = parse_algos(algos, ablate)
-    added = [r for r in REFERENCE_ROWS if r not in names]
     if executor not in EXECUTORS:
         raise UserError(f"unknown executor {executor!r}; choose local or ray (or sequential)")
     folder = out if out is not None else Path("runs/compare")
@@ -935,11 +953,7 @@ def compare(
             "reused and partial ones resume from their checkpoints"
         )
     )
-    note = (
-        f"note: compare adds the reference row(s) {', '.join(added)}: every table ranks the "
-        "algorithms against them on the same seeds"
-    )
-    planned, done, close = _comparison_progress(Reporter(), note if added else None)
+    planned, done, close = _comparison_progress(Reporter(), _added_rows_note(names, REFERENCE_ROWS))
     try:
         result = run_comparison(
             names,

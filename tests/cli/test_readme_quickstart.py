@@ -22,7 +22,11 @@ def readme_blocks() -> list[str]:
 def test_the_readme_has_the_two_blocks():
     blocks = readme_blocks()
     assert len(blocks) == 2
-    assert "train(cfg, replace=True)" in blocks[0] and "evaluate_run" in blocks[0] and "trace.npz" in blocks[0]
+    assert (
+        "train(cfg, replace=True)" in blocks[0]
+        and "evaluate_run" in blocks[0]
+        and "trace.npz" in blocks[0]
+    )
     assert "PettingZooWrapper" in blocks[1]
 
 
