@@ -10,6 +10,9 @@ A bundle is a folder::
     planner.qasm     the same template as self-contained OpenQASM 3 (no include: runs verbatim
                      in Amazon Braket's simulator); the manifest's ``angle_map`` section says,
                      as data, how an observation binds its inputs (qnm_hw.agent.angle_map)
+    planner_stdgates.qasm, planner.qasm2
+                     the same in the dialects Cirq and pytket read (OpenQASM 3 with stdgates,
+                     OpenQASM 2 as one parametrised gate; :mod:`qnm_hw.evaluation.qasm_dialects`)
     planner.json     the planner's parameters per agent and its settings (state_dict, JSON)
     policy.json      the prior and safety settings the policy runs with
 
@@ -53,6 +56,7 @@ from qnm_hw.core.config import SafetyConfig, load_config
 from qnm_hw.core.errors import FileFormatError, UserError
 from qnm_hw.core.provenance import library_versions, utc_now
 from qnm_hw.env.layout import ACTIONS, OBS_DIM, OBS_LAYOUT
+from qnm_hw.evaluation.qasm_dialects import planner_qasm2, planner_qasm_stdgates
 from qnm_hw.hardware.neuromorphic import load_backend as load_neuro_backend
 from qnm_hw.hardware.neuromorphic.nir_io import spec_from_bytes, write_spec
 from qnm_hw.hardware.neuromorphic.spec import MAX_NEURONS
@@ -79,9 +83,13 @@ FILES = {
     "network": "network.nir",
     "planner_qpy": "planner.qpy",
     "planner_qasm": "planner.qasm",
+    "planner_qasm_stdgates": "planner_stdgates.qasm",
+    "planner_qasm2": "planner.qasm2",
     "planner_params": "planner.json",
     "policy": "policy.json",
 }
+#: Roles a bundle of an earlier export may lack (verified when listed, never required).
+OPTIONAL_ROLES = {"planner_qasm_stdgates", "planner_qasm2"}
 
 
 # ------------------------------------------------------------------------ the manifest model
@@ -98,7 +106,15 @@ Text = Annotated[str, Field(max_length=4096)]
 class FileEntry(_Strict):
     """One bundle file: its role, hash and size."""
 
-    role: Literal["network", "planner_qpy", "planner_qasm", "planner_params", "policy"]
+    role: Literal[
+        "network",
+        "planner_qpy",
+        "planner_qasm",
+        "planner_qasm_stdgates",
+        "planner_qasm2",
+        "planner_params",
+        "policy",
+    ]
     sha256: Annotated[str, Field(pattern=r"^[0-9a-f]{64}$")]
     bytes: Annotated[int, Field(ge=0, le=MAX_FILE_BYTES)]
 
@@ -456,6 +472,11 @@ def _write_files(folder: Path, config: Any, spec: Any, planner_state: dict, temp
 
     write_atomic(folder / FILES["planner_qpy"], qpy_writer)
     write_bytes_atomic(folder / FILES["planner_qasm"], planner_qasm(template).encode("utf-8"))
+    for role, text in (
+        ("planner_qasm_stdgates", planner_qasm_stdgates(template)),
+        ("planner_qasm2", planner_qasm2(template)),
+    ):
+        write_bytes_atomic(folder / FILES[role], text.encode("utf-8"))
     write_json_atomic(folder / FILES["planner_params"], planner_state)
     write_json_atomic(folder / FILES["policy"], policy_settings(config, planner_state))
     return {
@@ -535,7 +556,7 @@ def read_manifest(path: str | Path) -> dict[str, Any]:
     except pydantic.ValidationError as err:
         raise _model_error(bundle, "manifest.json", err) from None
     roles = {entry.role: name for name, entry in model.files.items()}
-    missing = sorted(set(FILES) - set(roles))
+    missing = sorted(set(FILES) - OPTIONAL_ROLES - set(roles))
     if missing or len(roles) != len(model.files):
         raise _fail(bundle, f"manifest must list one file per role; lacks {missing or 'none'}")
     if m["layout"] != layout_description():
