@@ -1,7 +1,7 @@
-"""Run every benchmark, then write ``bench/results/summary.md`` and the README's table.
+"""Run every benchmark, then write ``bench/results/summary.md`` and docs/performance.md's table.
 
 Usage: ``python -m bench [NAME ...]`` (names like ``env``, ``quantum``, ``neuro``);
-``python -m bench --summary`` only regenerates the summary and the README table from the
+``python -m bench --summary`` only regenerates the summary and the docs table from the
 results already in ``bench/results/``.
 """
 
@@ -86,8 +86,8 @@ def _measured(path: Path) -> str:
 
 
 def update_readme(table: str) -> None:
-    """Replace the README's performance table (between the bench markers)."""
-    readme = ROOT / "README.md"
+    """Replace the performance table of docs/performance.md (between the bench markers)."""
+    readme = ROOT / "docs" / "performance.md"
     text = readme.read_text(encoding="utf-8")
     if BEGIN not in text or END not in text:
         return

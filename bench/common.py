@@ -78,13 +78,13 @@ def git(*args: str) -> str:
     return proc.stdout.strip() if proc.returncode == 0 else ""
 
 
-_NOT_CODE = (":(top,exclude)bench/results", ":(top,exclude)README.md")
+_NOT_CODE = (":(top,exclude)bench/results", ":(top,exclude)README.md", ":(top,exclude)docs")
 
 
 def measured() -> dict[str, Any]:
     """When, at which commit and under what load the figures were taken: a figure is only
     comparable with another taken at the same load (this machine is shared)."""
-    # "-dirty" marks uncommitted code: results and README are rewritten by the benches.
+    # "-dirty" marks uncommitted code: results, README and docs are rewritten by the benches.
     changed = git("status", "--porcelain", "--untracked-files=no", "--", ":/", *_NOT_CODE)
     commit = git("rev-parse", "--short=7", "HEAD")
     return {

@@ -24,7 +24,7 @@ from tests.conftest import ROOT
 #: Lines that only say "some command" (no flags to check).
 GENERIC = {"...", "COMMAND --help"}
 #: Documented lines that run in seconds here, run for real.
-RUN_AS_IS = {"--version", "backends", "backends --json", "show-config"}
+RUN_AS_IS = {"--version", "backends", "backends --json", "show-config --comments"}
 
 
 def documents() -> list:
