@@ -5,7 +5,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: install demo test test-slow bench lint clean
+.PHONY: install demo test test-slow bench lint docs clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -37,6 +37,11 @@ lint: $(STAMP)
 	$(BIN)/ruff check qnm_hw tests bench examples
 	$(BIN)/ruff format --check qnm_hw tests bench examples
 	$(BIN)/lint-imports --no-cache
+
+# The documentation site (docs/ and the API reference from the docstrings) in build/site;
+# --strict: a broken link, a missing page or a docstring griffe cannot read fails the build.
+docs: $(STAMP)
+	$(BIN)/mkdocs build --strict --quiet
 
 clean:
 	rm -rf $(VENV) build dist *.egg-info

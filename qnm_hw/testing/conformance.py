@@ -40,6 +40,7 @@ from qnm_hw.agent.guard import default_guard
 from qnm_hw.algorithms.base import Algorithm, EnvSpec, Transition, load_algorithm
 from qnm_hw.core.config import RunConfig, load_config
 from qnm_hw.core.errors import ConfigError, ValidationError
+from qnm_hw.core.registry import BackendLike
 from qnm_hw.env.config import TINY_KWARGS
 from qnm_hw.env.layout import ACTIONS, OBS_DIM, OBS_LAYOUT
 from qnm_hw.hardware import neuromorphic, quantum
@@ -57,7 +58,9 @@ def _q_backend(backend):
     return quantum.load_backend(backend)
 
 
-def check_quantum_backend(backend, *, shots: int = 2000, noisy: bool | None = None) -> None:
+def check_quantum_backend(
+    backend: BackendLike, *, shots: int = 2000, noisy: bool | None = None
+) -> None:
     """Run the quantum conformance checks on a backend (instance, profile name or path).
 
     Args:
@@ -186,7 +189,7 @@ def _conformance_spec(n_in: int, seed: int) -> NetworkSpec:
     )
 
 
-def check_neuromorphic_backend(backend, *, n_agents: int = 8) -> None:
+def check_neuromorphic_backend(backend: BackendLike, *, n_agents: int = 8) -> None:
     """Run the neuromorphic conformance checks on a backend (instance or profile).
 
     A backend executes what it declares: its spike counts equal those of its own
