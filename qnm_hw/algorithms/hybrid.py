@@ -30,9 +30,10 @@ One decision, for all agents at once (:meth:`HybridCTDE.act`, in named steps):
 4. Exploration (training only): epsilon-greedy, linear to 0.05 over the run.
 5. **Shield** (layer 6, ``safety.shield``): an action unsafe in some forest consistent with
    the observation (:func:`qnm_hw.safety.shield.unsafe_actions`: a move into an adjacent
-   obstacle, no-fly cell or UAV, or one that would end the step faster than ``v_safe``) is
-   replaced by the best-ranked safe action (the network's smoothed counts; the prior's scores
-   where the network did not decide). Why: the trained hybrid of the population readout
+   obstacle, no-fly cell or UAV, one that would end the step faster than ``v_safe``, or an
+   evade that may repeat such a move along the current heading) is replaced by the
+   best-ranked safe action (the network's smoothed counts; the prior's scores where the
+   network did not decide). Why: the trained hybrid of the population readout
    violated twice as often as the prior at the paper preset (0.108 vs 0.054 per agent-step,
    seed 0), and smoothing over past decisions can outvote the guard's veto; with a shield
    that blocked speeding only where an obstacle was in sight, 95% of the remaining violations

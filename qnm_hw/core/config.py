@@ -244,8 +244,9 @@ class SafetyConfig(Section):
         fusion: The quantum plan and the prior settle the spiking network's ties; a silent
             network fails over to the prior.
         shield: Replace an action the observation shows unsafe (a move into an adjacent
-            obstacle, no-fly cell or UAV, or a move ending faster than v_safe) by the
-            best-ranked safe one (:func:`qnm_hw.safety.shield.unsafe_actions`).
+            obstacle, no-fly cell or UAV, a move ending faster than v_safe, or an evade
+            that may repeat such a move) by the best-ranked safe one
+            (:func:`qnm_hw.safety.shield.unsafe_actions`).
         shield_penalty: Reward taken off the vetoed action's learning transition (the
             collision penalty's weight by default: the shield predicted a violation).
         flat_plan_alpha: An agent's plan distribution counts as flat (decohered), and the agent

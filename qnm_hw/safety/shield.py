@@ -3,8 +3,9 @@
 "Safe Reinforcement Learning via Shielding" (AAAI 2018): the policy proposes, the shield checks
 each proposal against a safety specification and replaces an unsafe one by a safe action; the
 environment executes the shield's choice. Here the specification is read off each agent's own
-observation (:func:`unsafe_actions`: a move into an adjacent obstacle, no-fly cell or UAV, or one
-that ends the step faster than ``v_safe``), so the shield is factored per agent and needs no
+observation (:func:`unsafe_actions`: a move into an adjacent obstacle, no-fly cell or UAV, one
+that ends the step faster than ``v_safe``, or an ``evade`` that may repeat the current heading's
+move), so the shield is factored per agent and needs no
 communication, as ElSayed-Aly et al. 2021 ("Safe Multi-Agent Reinforcement Learning via
 Shielding", AAMAS) factor theirs. Hover is never unsafe, so a safe action always exists.
 
@@ -19,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from qnm_hw.env.layout import (
+    ACTIONS,
     DIRECTION_ACTIONS,
     DIRECTION_AXIS,
     DIRECTION_SIGN,
@@ -26,6 +28,10 @@ from qnm_hw.env.layout import (
     OBS_LAYOUT,
     check_obs,
 )
+
+EVADE = ACTIONS.index("evade")
+#: The three proximity fields (obstacle, no-fly, agent): the threats ``evade`` reacts to.
+_PROXIMITY = slice(OBS_LAYOUT["obstacle_proximity"].start, OBS_LAYOUT["agent_proximity"].stop)
 
 
 def unsafe_actions(
@@ -42,8 +48,17 @@ def unsafe_actions(
     ``s'`` cells it advances bring unseen cells into that range, so the move is unsafe in some
     forest consistent with the observation; see
     :func:`qnm_hw.agent.guard.safe_speed_threshold` for the measured reason). Distances come
-    from the proximities ``1 - d / (r + 1)``. Hover, land and evade are never unsafe here
-    (hover brakes to rest in the cell, so a safe action always exists).
+    from the proximities ``1 - d / (r + 1)``.
+
+    ``evade`` is a move too (``forest_uav_v0``): with a threat sensed (any nonzero proximity)
+    it moves to the free neighbour the environment scores safest, with the move's speed rule,
+    so an evade towards the current heading speeds up like a repeated move. The observation
+    cannot tell which neighbour it picks (the choice reads rays from the neighbours), so evade
+    is unsafe when a threat is sensed and the repeat of the current heading's move is unsafe
+    (at rest or with nothing sensed it moves one cell or hovers: safe, its neighbour being free
+    when it moves). Hover and land are never unsafe (hover brakes to rest in the cell, so a
+    safe action always exists). Not seen by any rule here: UAVs that enter the same cell from
+    off the axis rays (a UAV one cell diagonally away).
 
     Args:
         obs: Observations ``[n, OBS_DIM]``.
@@ -69,6 +84,8 @@ def unsafe_actions(
     )
     out = np.zeros((len(obs), N_ACTIONS), dtype=bool)
     out[:, list(DIRECTION_ACTIONS)] = moves
+    sensed = (obs[:, _PROXIMITY] > 0).any(axis=1)  # evade moves only on a sensed threat
+    out[:, EVADE] = sensed & (moves & (speed > 0)).any(axis=1)
     return out
 
 

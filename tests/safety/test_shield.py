@@ -4,7 +4,7 @@ import numpy as np
 
 from qnm_hw.env import forest_uav_v0
 from qnm_hw.env.layout import DIRECTION_ACTIONS, OBS_DIM, OBS_LAYOUT
-from qnm_hw.safety.shield import Shield, replace_unsafe, unsafe_actions
+from qnm_hw.safety.shield import EVADE, Shield, replace_unsafe, unsafe_actions
 
 
 def _move_violations(seed: int, steps: int = 300) -> tuple[int, int]:
@@ -52,10 +52,66 @@ def test_shield_known_answers():
     assert not un[0, x_pos] and un[1, x_pos]
     assert un[2, y_neg] and not un[2, y_pos]
     assert un[3, z_pos] and un[4, y_pos] and un[5, x_pos]
-    assert not un[:, [0, 7, 8]].any()  # hover, land, evade are never unsafe
-    assert un.sum() == 5  # one unsafe move in each of rows 1-5
+    assert not un[:, [0, 7]].any()  # hover and land are never unsafe
+    # Row 1 senses a threat while moving x+ at speed 1: evade may repeat x+ (speed 2, into the
+    # obstacle) and is unsafe; rows 2 and 5 sense nothing (evade hovers), 0, 3, 4 are at rest.
+    assert un[:, EVADE].tolist() == [False, True, False, False, False, False]
+    assert un.sum() == 6  # one unsafe move in each of rows 1-5, and row 1's evade
     # With v_safe = v_max speeding up is no violation: row 5's repeat (to speed 2) is safe.
     assert not unsafe_actions(obs, sensor_radius=3, v_max=3, v_safe=3)[5].any()
+
+
+def test_evade_is_unsafe_where_it_may_repeat_an_unsafe_move():
+    """Known answer (the gap of issue 33's ``mappo+shield`` run: evade was never unsafe).
+
+    ``forest_uav_v0``'s evade moves, with a threat sensed, to the neighbour it scores safest at
+    the move's speed rule: along the current heading it speeds up as a repeated move does.
+    """
+    obs = np.zeros((4, OBS_DIM), dtype=np.float32)
+    v, a = OBS_LAYOUT["velocity"].start, OBS_LAYOUT["agent_proximity"].start
+    obs[:3, v] = 1 / 3  # rows 0-2: speed 1 along x+
+    obs[0, a + 2] = 0.25  # row 0: a UAV 3 cells along y+ (a threat): evade may take x+ at 2
+    obs[2, OBS_LAYOUT["nofly_proximity"].start + 5] = 0.25  # row 2: a no-fly voxel below
+    obs[3, a + 2] = 0.25  # row 3: the same threat, at rest: evade moves one cell, safe
+    un = unsafe_actions(obs, sensor_radius=3, v_max=3, v_safe=1)
+    assert un[:, EVADE].tolist() == [True, False, True, False]  # row 1: nothing sensed, hovers
+    # With v_safe = v_max = 3 a repeat to speed 2 with nothing within 2 cells ahead is safe.
+    assert not unsafe_actions(obs, sensor_radius=3, v_max=3, v_safe=3)[:, EVADE].any()
+
+
+def _always_evade(seed: int, shield: bool) -> tuple[int, int, int]:
+    """Ten UAVs in the paper's forest that always propose evade, behind the shield or not.
+
+    Returns ``(agent-steps, velocity violations, shield interventions)``.
+    """
+    env = forest_uav_v0.parallel_env(max_cycles=50)
+    cfg = env.unwrapped.config
+    guard = Shield(cfg.sensor_radius, cfg.v_max, cfg.v_safe)
+    env.reset(seed=seed)
+    obs = env.unwrapped.observe_all()
+    ranking = np.eye(9)[np.full(cfg.n_agents, EVADE)]  # evade first, then hover
+    steps = fast = vetoes = 0
+    for _ in range(50):
+        acts, vetoed = guard.apply(obs, np.full(cfg.n_agents, EVADE), ranking)
+        if not shield:
+            acts, vetoed = np.full(cfg.n_agents, EVADE), vetoed & False
+        obs, _, _, term, trunc = env.unwrapped.step_array(acts)
+        codes = env.unwrapped.violation_codes
+        steps, fast = steps + len(codes), fast + int(np.count_nonzero(codes & 4))
+        vetoes += int(vetoed.sum())
+        if term.all() or trunc.all():
+            break
+    env.close()
+    return steps, fast, vetoes
+
+
+def test_a_policy_that_always_evades_keeps_the_velocity_limit_behind_the_shield():
+    """Measured before the fix: 35 velocity violations in 2,500 agent-steps, 0 interventions."""
+    bare = [_always_evade(seed, shield=False) for seed in range(3)]
+    shielded = [_always_evade(seed, shield=True) for seed in range(3)]
+    assert sum(b[1] for b in bare) > 0  # evade alone does speed into violations here
+    assert sum(s[1] for s in shielded) == 0
+    assert sum(s[2] for s in shielded) > 0  # and it is the shield that stopped them
 
 
 def test_shield_safe_moves_never_collide_or_enter_no_fly_in_the_real_forest():
