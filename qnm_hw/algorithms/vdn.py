@@ -15,24 +15,40 @@ Choices (PyMARL ``qmix.yaml`` defaults, Samvelyan et al. 2019, unless said):
   the episode, we use a feed-forward MLP on the current observation, whose sensors already
   carry the local history the task needs, and sample single joint steps from the replay);
 * RMSprop lr 5e-4, alpha 0.99, eps 1e-5, gradient-norm clip 10, double-Q targets;
-* target network copied every 200 episodes (PyMARL's ``target_update_interval``;
-  ``target_update_unit = "updates"`` counts learner updates instead);
-* epsilon linear from ``[train]``'s start to its end (1.0 -> 0.05) over 50,000 environment
-  steps (PyMARL's ``epsilon_anneal_time``; ``epsilon_anneal_steps = 0``: over the run);
+* target network copied every 200 episodes and epsilon linear from ``[train]``'s start to its
+  end (1.0 -> 0.05) over 50,000 environment steps (PyMARL's ``target_update_interval`` and
+  ``epsilon_anneal_time``), each **scaled to the run's budget by its share of PyMARL's run**
+  (``schedule = "budget"``, below; ``"literal"`` takes the numbers as written;
+  ``target_update_unit = "updates"`` counts learner updates instead of episodes,
+  ``epsilon_anneal_steps = 0`` anneals over the run);
 * from ``[train]`` (shared by every algorithm of a comparison): gamma, batch size, updates per
   step;
 * time-limit truncation is not terminal (PyMARL bootstraps at its ``episode_limit``); an agent
   that crashed (terminated) contributes Q_i = 0 from then on;
 * the safety cost is a metric only: the reward is not shaped.
 
-PyMARL's two schedule values belong to its 2M-step runs; the paper preset's run is 10,000
-environment steps (200 episodes of 50), in which the one copy comes after the last episode
-(the TD target is the initial network throughout) and epsilon ends at 0.81. Kept as the
-source's anyway (issue 33: every baseline at its source's settings; the protocol's tuning, not
-this file, decides otherwise): on the tiny forest (30 episodes of 30 steps, 5 evaluation
-episodes, seeds 0/1/2) they moved coverage by no consistent sign against the earlier copy every
-200 updates and epsilon over the run (QMIX 0.65/0.86/0.64 against 0.71/0.86/0.62, VDN
-0.46/0.70/0.67 against 0.57/0.57/0.71, random 0.42/0.36/0.35).
+The schedule, decided before any run of issue 33's protocol. PyMARL's two values belong to its
+``t_max`` of 2,050,000 environment steps. Taken literally at the paper preset's 10,000 steps
+(200 episodes of 50) the one target copy comes after the last episode, so every TD target is the
+initial network's, and epsilon ends at 0.81: a learner that cannot learn, which issue 33 forbids
+(every learned baseline must beat random). Scaled by the source's own proportions: epsilon
+anneals over 50,000 / 2,050,000 = 2.4% of the run's steps (244 of 10,000: about five episodes,
+then 0.05, as PyMARL spends 97.6% of its run at 0.05); the target is copied every 200 of
+PyMARL's episodes, 200 / (2,050,000 / 60) = 0.59% of its run's episodes (60 steps: SMAC 3m's
+``episode_limit``, the shortest of SMAC's maps; 8m's and 3s5z's, 120 and 150, give 1.2% and
+1.5%, 2-3 of the paper preset's episodes, and most battles end before the limit, which shortens
+it again), so 1.2 of the paper preset's episodes, rounded to 1, with a floor of one copy per
+episode (in the ``updates`` unit, one episode's updates). PyMARL's learner makes one update per
+episode, so the same share of its updates is the same interval. Another rule considered: epsilon
+over the run (the paper's linear schedule, the hybrid's) keeps 50% random actions halfway
+through, where PyMARL explores at 0.05 for all but 2.4%; kept selectable
+(``epsilon_anneal_steps=0``), and the protocol's tuning, not this file, may choose among listed
+alternatives. Measured on the tiny forest (30 episodes of 30 steps, final greedy coverage over 5
+evaluation episodes, seeds 0/1/2; there the budget schedule anneals over 22 steps and copies
+every episode): QMIX budget 0.73/0.88/0.67, literal 0.65/0.86/0.64; VDN budget 0.67/0.48/0.41,
+literal 0.46/0.70/0.67; random 0.42/0.36/0.35 (earlier, a copy every 200 updates and epsilon
+over the run: QMIX 0.71/0.86/0.62, VDN 0.57/0.57/0.71). Neither budget is the paper preset's:
+what the schedule gives there is for the protocol's validation runs to show.
 
 Deviations from PyMARL, each with its reason: a feed-forward agent network instead of its GRU
 (above); single joint steps sampled from the replay instead of whole episodes (no recurrent
@@ -70,6 +86,12 @@ from qnm_hw.core.checkpoint import Checkpoint
 from qnm_hw.core.config import PosInt, Prob, Section
 from qnm_hw.hardware.neuromorphic.energy import dense_energy_j
 
+#: PyMARL's QMIX/VDN run that the two schedule values belong to (``qmix.yaml``): its
+#: environment steps, and the episode length its 200-episode target interval is counted in (SMAC
+#: 3m's ``episode_limit``; see the module docstring).
+PYMARL_T_MAX = 2_050_000
+PYMARL_EPISODE_STEPS = 60
+
 
 class VDNConfig(Section):
     """``[algorithms.vdn]``: PyMARL's defaults (Rashid et al. 2018; Samvelyan et al. 2019).
@@ -79,10 +101,16 @@ class VDNConfig(Section):
         optim_alpha: RMSprop smoothing (PyMARL 0.99).
         optim_eps: RMSprop epsilon (PyMARL 1e-5).
         hidden: Agent network hidden width (PyMARL ``rnn_hidden_dim`` 64; here a 2-layer MLP).
-        target_update_every: Units of ``target_update_unit`` between target copies (PyMARL 200).
+        target_update_every: Units of ``target_update_unit`` between target copies in PyMARL's
+            run (200; see ``schedule``).
         target_update_unit: ``episodes`` (PyMARL's ``target_update_interval``) or ``updates``.
-        epsilon_anneal_steps: Environment steps over which epsilon falls from ``[train]``'s
-            start to its end (PyMARL 50,000; 0: the run's steps).
+        epsilon_anneal_steps: Environment steps of PyMARL's run over which epsilon falls from
+            ``[train]``'s start to its end (50,000; see ``schedule``; 0: the run's steps).
+        schedule: ``budget``: the two values above scaled to this run's budget by their share
+            of PyMARL's run (2,050,000 steps of 60-step episodes): epsilon over 2.4% of the
+            run's steps, a copy every 0.59% of its episodes (or updates), at least one
+            episode apart; ``literal``: the values as written (at 10,000 steps, no copy before
+            the last episode and epsilon 0.81 at the end).
         grad_clip: Gradient-norm clip (PyMARL 10).
         double_q: Double Q-learning targets (PyMARL ``double_q: True``).
         buffer_size: Replay capacity in joint steps (PyMARL: 5000 episodes).
@@ -95,6 +123,7 @@ class VDNConfig(Section):
     target_update_every: PosInt = 200
     target_update_unit: Literal["updates", "episodes"] = "episodes"
     epsilon_anneal_steps: Annotated[int, Field(ge=0, le=10**9)] = 50_000
+    schedule: Literal["budget", "literal"] = "budget"
     grad_clip: Annotated[float, Field(gt=0.0, le=1e6)] = 10.0
     double_q: bool = True
     buffer_size: PosInt = 50_000
@@ -125,6 +154,7 @@ class VDN(Algorithm):
         self.opt = self.make_optimizer()
         self.replay = JointReplay(self.hp.buffer_size, self.n, spec.obs_dim, spec.state_dim)
         self.total_steps = max(1, config.train.episodes * config.env.max_cycles)
+        self.epsilon_span, self.target_interval = self._schedule()
         self.n_steps = 0
         self.n_updates = 0
         self.n_episodes = 0
@@ -155,13 +185,33 @@ class VDN(Algorithm):
         """Per-decision gauges: the dense-network energy model of the agent network."""
         return {"energy_per_decision_j": dense_energy_j(dense_macs(self.agent))}
 
+    def _schedule(self) -> tuple[int, int]:
+        """``(epsilon anneal in environment steps, units between target copies)`` of this run.
+
+        ``schedule = "budget"`` scales the settings (PyMARL's run's values) by their share of
+        :data:`PYMARL_T_MAX` (the target interval by its share of PyMARL's episodes, one update
+        each), floored at one episode; ``literal`` takes them as written.
+        """
+        hp, t = self.hp, self.config.train
+        anneal, every = hp.epsilon_anneal_steps, hp.target_update_every
+        if hp.schedule == "literal":
+            return anneal or self.total_steps, every
+        span = max(1, round(self.total_steps * anneal / PYMARL_T_MAX)) if anneal else 0
+        share = every * PYMARL_EPISODE_STEPS / PYMARL_T_MAX
+        if self._target_unit() == "episodes":
+            total, floor = t.episodes, 1
+        else:
+            total = self.total_steps * t.updates_per_step
+            floor = max(1, self.config.env.max_cycles * t.updates_per_step)
+        return span or self.total_steps, max(floor, round(share * total))
+
     # -- execution (decentralised) ----------------------------------------------------------
     @property
     def epsilon(self) -> float:
-        """Exploration rate: linear over the run's environment steps."""
+        """Exploration rate: linear over :attr:`epsilon_span` environment steps."""
         t = self.config.train
-        span = self.hp.epsilon_anneal_steps or self.total_steps
-        return linear_schedule(t.epsilon_start, t.epsilon_end, min(1.0, self.n_steps / span))
+        frac = min(1.0, self.n_steps / self.epsilon_span)
+        return linear_schedule(t.epsilon_start, t.epsilon_end, frac)
 
     def act(self, obs: np.ndarray, *, explore: bool) -> ActResult:
         """Greedy on each agent's own Q_i (epsilon-greedy in training)."""
@@ -229,7 +279,7 @@ class VDN(Algorithm):
         norm = grad_norm_clip(self.params, self.hp.grad_clip)
         self.opt.step()
         self.n_updates += 1
-        if self._target_unit() == "updates" and self.n_updates % self.hp.target_update_every == 0:
+        if self._target_unit() == "updates" and self.n_updates % self.target_interval == 0:
             self._copy_targets()
         return {
             "loss": float(loss.detach()),
@@ -248,8 +298,7 @@ class VDN(Algorithm):
     def end_episode(self, episode_metrics: dict[str, float]) -> dict[str, float]:
         """Count the episode (targets copied here in PyMARL's episode unit); log epsilon."""
         self.n_episodes += 1
-        every = self.hp.target_update_every
-        if self._target_unit() == "episodes" and self.n_episodes % every == 0:
+        if self._target_unit() == "episodes" and self.n_episodes % self.target_interval == 0:
             self._copy_targets()
         return {"epsilon": self.epsilon}
 

@@ -55,6 +55,8 @@ class VDNSNNConfig(Section):
             ``episodes``.
         epsilon_anneal_steps: As VDN's; 0 (over the run's steps, the paper's linear schedule,
             which the hybrid's network follows too).
+        schedule: ``literal`` only: the hybrid's schedule is the run's own already (copies in
+            updates, epsilon over the run), with nothing of PyMARL's run to scale.
         grad_clip: Gradient-norm clip (PyMARL 10).
         guard: Attach the inhibitory safety guard (off: the guard is one of the hybrid's
             safety layers, and the paper's VDN+SNN has no safety layers).
@@ -67,6 +69,7 @@ class VDNSNNConfig(Section):
     target_update_every: PosInt = 200
     target_update_unit: Literal["updates", "episodes"] = "updates"
     epsilon_anneal_steps: Annotated[int, Field(ge=0, le=10**9)] = 0
+    schedule: Literal["literal"] = "literal"
     grad_clip: Annotated[float, Field(gt=0.0, le=1e6)] = 10.0
     guard: bool = False
     buffer_size: PosInt = 50_000

@@ -6,14 +6,18 @@ import numpy as np
 import pytest
 import torch
 
-from qnm_hw.algorithms.base import Transition, load_algorithm
+from qnm_hw.algorithms.base import EnvSpec, Transition, load_algorithm
 from qnm_hw.algorithms.maddpg import MADDPGConfig, gumbel_noise, gumbel_softmax_st
 from qnm_hw.algorithms.mappo import gae, ppo_clip_loss
 from qnm_hw.algorithms.networks import MLP, agent_inputs, dense_macs
 from qnm_hw.algorithms.qmix import QMixer
 from qnm_hw.algorithms.vdn import SumMixer
+from qnm_hw.core.config import load_config
+from qnm_hw.env.layout import OBS_DIM
 from qnm_hw.hardware.neuromorphic.energy import dense_energy_j
 from qnm_hw.runs.driver import env_spec, make_env
+
+AGENTS = tuple(f"uav_{i}" for i in range(10))
 
 
 # -- QMIX / VDN mixing ---------------------------------------------------------------------------
@@ -166,20 +170,19 @@ def test_maddpg_updates_at_its_sources_cadence_and_batch(tiny_config, tmp_path):
         env.close()
 
 
-def test_qmix_and_vdn_schedules_are_pymarls(tiny_config, tmp_path):
-    """Target copied every 200 episodes, epsilon 1.0 -> 0.05 over 50,000 environment steps."""
-    cfg = tiny_config("qmix", 1, out=str(tmp_path / "q"))
+def test_qmix_and_vdn_literal_schedules_are_pymarls(tiny_config, tmp_path):
+    """``schedule = "literal"``: a copy every 200 episodes, epsilon over 50,000 steps."""
+    tables = {"qmix": {"schedule": "literal"}}
+    cfg = tiny_config("qmix", 1, out=str(tmp_path / "q"), algorithms=tables)
     env = make_env(cfg)
     qmix = load_algorithm("qmix")(cfg, env_spec(env))
     try:
-        assert (qmix.hp.target_update_unit, qmix.hp.target_update_every) == ("episodes", 200)
+        assert (qmix.hp.target_update_unit, qmix.target_interval) == ("episodes", 200)
         qmix.n_steps = 25_000
         assert qmix.epsilon == pytest.approx(1.0 - 0.95 * 0.5)
         qmix.n_steps = 60_000
         assert qmix.epsilon == pytest.approx(0.05)
-        with torch.no_grad():
-            for p in qmix.agent.parameters():
-                p.add_(1.0)  # the online network moves; the target keeps the old weights
+        _bump(qmix.agent)  # the online network moves; the target keeps the old weights
         target = [p.clone() for p in qmix.target_agent.parameters()]
         for _ in range(199):
             qmix.end_episode({})
@@ -191,8 +194,70 @@ def test_qmix_and_vdn_schedules_are_pymarls(tiny_config, tmp_path):
         env.close()
 
 
+PAPER_SPEC = EnvSpec(n_agents=10, obs_dim=OBS_DIM, state_dim=90, n_actions=9, agents=AGENTS)
+
+
+@pytest.mark.parametrize("algo", ["qmix", "vdn"])
+def test_the_default_schedule_is_pymarls_scaled_to_the_paper_presets_budget(algo):
+    """10,000 steps: epsilon over 2.4% of them (244), a copy every episode (the floor)."""
+    scaled = load_algorithm(algo)(load_config("paper", overrides={"algo": algo}), PAPER_SPEC)
+    literal = load_algorithm(algo)(
+        load_config(
+            "paper", overrides={"algo": algo, "algorithms": {algo: {"schedule": "literal"}}}
+        ),
+        PAPER_SPEC,
+    )
+    try:
+        assert scaled.hp.schedule == "budget" and scaled.total_steps == 10_000
+        assert (scaled.epsilon_span, scaled.target_interval) == (244, 1)
+        assert round(10_000 * 50_000 / 2_050_000) == 244  # PyMARL's share, as the docstring says
+        scaled.n_steps = 122
+        assert scaled.epsilon == pytest.approx(1.0 - 0.95 * 122 / 244)
+        # The literal values at this budget: no copy within the run, epsilon 0.81 at its end.
+        assert (literal.epsilon_span, literal.target_interval) == (50_000, 200)
+        literal.n_steps = 10_000
+        assert literal.epsilon == pytest.approx(0.81)
+    finally:
+        scaled.close()
+        literal.close()
+
+
+def test_the_budget_schedule_scales_with_the_run_and_keeps_its_floor(tiny_config, tmp_path):
+    """2,000 episodes of 30 steps: a copy every 12 episodes; the updates unit floors at one
+    episode's updates; epsilon_anneal_steps = 0 still anneals over the run."""
+    big = tiny_config("vdn", 2000, out=str(tmp_path / "b"))
+    tables = {"vdn": {"target_update_unit": "updates", "epsilon_anneal_steps": 0}}
+    small = tiny_config("vdn", 20, out=str(tmp_path / "s"), algorithms=tables)
+    env = make_env(big)
+    spec = env_spec(env)
+    a, b = load_algorithm("vdn")(big, spec), load_algorithm("vdn")(small, spec)
+    try:
+        share = 200 * 60 / 2_050_000
+        assert a.target_interval == round(share * 2000) == 12
+        assert a.epsilon_span == round(2000 * 30 * 50_000 / 2_050_000) == 1463
+        assert b.target_interval == 30 and b.epsilon_span == b.total_steps == 600
+        _bump(a.agent)
+        before = [p.clone() for p in a.target_agent.parameters()]
+        for _ in range(11):
+            a.end_episode({})
+        assert _same(before, a.target_agent.parameters())
+        a.end_episode({})  # the 12th episode: copy
+        assert _same(a.agent.parameters(), a.target_agent.parameters())
+    finally:
+        a.close()
+        b.close()
+        env.close()
+
+
+def _bump(net: torch.nn.Module) -> None:
+    with torch.no_grad():
+        for p in net.parameters():
+            p.add_(1.0)
+
+
 def test_the_update_unit_and_the_run_long_epsilon_remain_settings(tiny_config, tmp_path):
     tables = {"vdn": {"target_update_unit": "updates", "epsilon_anneal_steps": 0}}
+    tables["vdn"]["schedule"] = "literal"
     cfg = tiny_config("vdn", 10, out=str(tmp_path / "v"), algorithms=tables)
     env = make_env(cfg)
     vdn = load_algorithm("vdn")(cfg, env_spec(env))
