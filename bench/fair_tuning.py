@@ -1,0 +1,267 @@
+"""The fair-instrument protocol's tuning: every configuration of every tuned row on the
+validation seeds, and the choice by the protocol's rule (issue 33, item 3).
+
+Reads ``[tuning]`` and ``[seeds] validation`` of ``bench/results/protocol/fair-instrument.toml``.
+For each tuned row and each of its listed configurations (the same number per row), the row is
+trained on every validation seed through the comparison machinery: the configuration is written
+as a run-config TOML (``ROOT/ROW/config-I/configuration.toml``), the runs are planned by
+:func:`qnm_hw.evaluation.compare.runner.plan_tasks` with that file and ``first_seed`` = the
+first validation seed, run by a compare executor with :func:`~qnm_hw.evaluation.compare.tasks.
+run_task` (so a finished run is reused, an interrupted one resumes, and a folder holding runs of
+another config is refused), logged to the folder's ``results.jsonl`` and analysed into its
+``compare.json``. The folder is an ordinary compare folder of that one row::
+
+    qnm-hw compare --preset paper --config ROOT/ROW/config-I/configuration.toml \\
+        --first-seed 100 --seeds 5 --algos ROW --out ROOT/ROW/config-I
+
+reproduces it (and adds the reference rows). The reference rows ``random`` and ``prior`` are
+not run here: no configuration changes them and the choice does not read them.
+
+Choice (``select_by``): the highest mean validation return; for a row that wears a shield or a
+Lagrangian (the hybrid; any ``+shield`` or ``-lag`` row), among the configurations whose mean
+validation violation rate is at most delta (the protocol's constrained family), if any. A tie
+goes to the earlier configuration (the source default is listed first). No choice is made for a
+row until every configuration has finished on every validation seed.
+
+Writes ``bench/results/fair/tuning.json``: every configuration, its per-seed and mean validation
+numbers, the choice and why, the protocol's sha256 and the commit.
+
+Usage: ``python -m bench.fair_tuning [--rows hybrid,qmix] [--root runs/fair-tuning]
+[--executor local --jobs 2]`` (resumable: rerun the same command).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import tomli_w
+
+from bench.fair_analysis import OUT, PROTOCOL, load_protocol
+from qnm_hw.algorithms.base import SHIELD_SUFFIX, load_algorithm
+from qnm_hw.core.atomic import write_bytes_atomic, write_json_atomic
+from qnm_hw.core.provenance import library_versions, source_commit
+from qnm_hw.evaluation.compare.executors import make_executor
+from qnm_hw.evaluation.compare.runner import (
+    RESULTS_FILE,
+    ResultsLog,
+    analyse,
+    plan_tasks,
+    run_metrics,
+    run_record,
+    split_variant,
+)
+from qnm_hw.evaluation.compare.tasks import check_compatible, is_finished, run_task
+
+ROOT = Path("runs/fair-tuning")
+CONFIG_FILE = "configuration.toml"
+
+
+def validation_seeds(protocol: dict[str, Any]) -> tuple[int, int]:
+    """``(first_seed, count)`` of the validation seeds (a contiguous range, as compare takes)."""
+    seeds = sorted(protocol["seeds"]["validation"])
+    if seeds != list(range(seeds[0], seeds[0] + len(seeds))):
+        raise ValueError(f"validation seeds must be contiguous for --first-seed, got {seeds}")
+    return seeds[0], len(seeds)
+
+
+def is_constrained(row: str) -> bool:
+    """Whether ``row`` wears a shield or a Lagrangian (the rule's violation filter applies)."""
+    algo = split_variant(row)[0]
+    base = algo.removesuffix(SHIELD_SUFFIX)
+    return (
+        algo.endswith(SHIELD_SUFFIX) or base.endswith("-lag") or load_algorithm(base).shields_itself
+    )
+
+
+def run_configuration(
+    row: str,
+    overrides: dict[str, Any],
+    folder: Path,
+    seeds: tuple[int, int],
+    *,
+    preset: str | None,
+    episodes: int | None = None,
+    extra: dict[str, Any] | None = None,
+    executor: str = "local",
+    jobs: int | None = None,
+    eval_episodes: int = 10,
+) -> list[str]:
+    """Train ``row`` with one configuration on every validation seed into ``folder``.
+
+    Args:
+        row: The tuned row.
+        overrides: The configuration (a run-config table), written as ``configuration.toml``.
+        folder: The configuration's compare folder.
+        seeds: ``(first_seed, count)``.
+        preset: The protocol's preset (tests pass a small config through ``extra``).
+        episodes: Training episodes (default: the preset's).
+        extra: A config table applied to every run above the configuration (tests only).
+        executor: A compare executor (``local``, ``sequential``, ``ray``).
+        jobs: Parallel runs.
+        eval_episodes: Protocol evaluation episodes per run and world set.
+
+    Returns:
+        One line per failed run (empty when every run finished).
+    """
+    folder.mkdir(parents=True, exist_ok=True)
+    config_file = folder / CONFIG_FILE
+    write_bytes_atomic(config_file, tomli_w.dumps(overrides).encode("utf-8"))
+    first, count = seeds
+    tasks = plan_tasks(
+        [row], count, folder, preset=preset, episodes=episodes, overrides=extra,
+        config_file=config_file, first_seed=first, eval_episodes=eval_episodes,
+    )  # fmt: skip
+    tasks = [t for t in tasks if t.algo == row]  # the reference rows are not needed here
+    for task in tasks:
+        check_compatible(task)
+    log = ResultsLog(folder / RESULTS_FILE)
+
+    def finished(o: Any) -> None:
+        if o.result is not None:
+            log.append(run_record(o, folder))
+
+    outcomes = make_executor(executor, jobs).map(run_task, tasks, finished)
+    failed = [f"{o.task.algo} seed {o.task.seed}: {o.error}" for o in outcomes if o.error]
+    if not failed:
+        analyse(folder, [row], count, reference=row, first_seed=first)
+    return failed
+
+
+def configuration_numbers(folder: Path, row: str, seeds: tuple[int, int], episodes: int) -> dict:
+    """Per-seed and mean validation return and violation rate of one configuration's runs."""
+    first, count = seeds
+    ret, rate, done = [], [], 0
+    for k in range(first, first + count):
+        run_dir = folder / "runs" / row / f"seed-{k}"
+        if run_dir.is_dir() and is_finished(run_dir, episodes):
+            m = run_metrics(run_dir)
+            done += 1
+        else:
+            m = {"return": math.nan, "violation_rate": math.nan}
+        ret.append(m["return"])
+        rate.append(m["violation_rate"])
+    complete = done == count and all(math.isfinite(v) for v in ret + rate)
+    return {
+        "seeds": list(range(first, first + count)),
+        "return": ret,
+        "violation_rate": rate,
+        "finished": done,
+        "complete": complete,
+        "mean_return": float(np.mean(ret)) if complete else None,
+        "mean_violation_rate": float(np.mean(rate)) if complete else None,
+    }
+
+
+def choose(configs: list[dict[str, Any]], constrained: bool, delta: float) -> dict[str, Any]:
+    """The protocol's ``select_by``: best mean return (among those within delta, if any, for a
+    constrained row); ties to the earlier configuration; none until every one is complete."""
+    if not all(c["complete"] for c in configs):
+        missing = [c["index"] for c in configs if not c["complete"]]
+        return {"chosen": None, "why": f"incomplete: configurations {missing}"}
+    pool = list(configs)
+    why = "highest mean validation return"
+    if constrained:
+        within = [c for c in configs if c["mean_violation_rate"] <= delta]
+        if within:
+            pool, why = within, f"highest mean validation return among those with rate <= {delta}"
+        else:
+            why += f" (no configuration has mean validation violation rate <= {delta})"
+    best = max(pool, key=lambda c: (c["mean_return"], -c["index"]))
+    return {"chosen": best["index"], "overrides": best["overrides"], "why": why}
+
+
+def tune(
+    *,
+    rows: list[str] | None = None,
+    root: str | Path = ROOT,
+    out: str | Path = OUT,
+    protocol_path: str | Path = PROTOCOL,
+    preset: str | None = None,
+    episodes: int | None = None,
+    extra: dict[str, Any] | None = None,
+    executor: str = "local",
+    jobs: int | None = None,
+    eval_episodes: int | None = None,
+) -> dict[str, Any]:
+    """Run (or reuse) every configuration of every tuned row; write ``tuning.json``.
+
+    ``preset`` and ``eval_episodes`` default to the protocol's; ``episodes``, ``extra`` and
+    ``eval_episodes`` exist for tests (a tiny forest), and the record says when they were used.
+    """
+    protocol, sha = load_protocol(protocol_path)
+    tuning = protocol["tuning"]
+    preset = preset or protocol["preset"]
+    test = {"episodes": episodes, "extra": extra, "eval_episodes": eval_episodes}
+    eval_episodes = eval_episodes or protocol["eval_episodes"]
+    seeds = validation_seeds(protocol)
+    delta = next(f["delta"] for f in protocol["family"] if f["kind"] == "budget")
+    result: dict[str, Any] = {
+        "protocol_sha256": sha,
+        "select_by": tuning["select_by"],
+        "validation_seeds": list(range(seeds[0], seeds[0] + seeds[1])),
+        "preset": preset,
+        "test_overrides": test if any(v is not None for v in test.values()) else None,
+        "provenance": {**source_commit(), "library_versions": library_versions()},
+        "rows": {},
+    }
+    for row in rows or tuning["tuned_rows"]:
+        result["rows"][row] = tune_row(
+            row, tuning["configurations"][row], Path(root) / row, seeds, delta,
+            preset=preset, episodes=episodes, extra=extra, executor=executor, jobs=jobs,
+            eval_episodes=eval_episodes,
+        )  # fmt: skip
+    write_json_atomic(Path(out) / "tuning.json", result)
+    return result
+
+
+def tune_row(
+    row: str,
+    configurations: list[dict[str, Any]],
+    root: Path,
+    seeds: tuple[int, int],
+    delta: float,
+    **run: Any,
+) -> dict[str, Any]:
+    """Every configuration of one row, its numbers, and the choice."""
+    configs = []
+    for i, overrides in enumerate(configurations):
+        folder = root / f"config-{i}"
+        failed = run_configuration(row, overrides, folder, seeds, **run)
+        tasks = plan_tasks(
+            [row], 1, folder, preset=run["preset"], episodes=run["episodes"],
+            overrides=run["extra"], config_file=folder / CONFIG_FILE, first_seed=seeds[0],
+        )  # fmt: skip
+        episodes = tasks[0].config["train"]["episodes"]
+        numbers = configuration_numbers(folder, row, seeds, episodes)
+        configs.append(
+            {"index": i, "overrides": overrides, "folder": str(folder), "failed": failed, **numbers}
+        )
+    constrained = is_constrained(row)
+    return {
+        "constrained": constrained,
+        "configurations": configs,
+        **choose(configs, constrained, delta),
+    }
+
+
+def main(argv: list[str] | None = None) -> None:
+    """``python -m bench.fair_tuning``."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--rows", default=None, help="comma-separated tuned rows (default: all)")
+    ap.add_argument("--root", type=Path, default=ROOT)
+    ap.add_argument("--out", type=Path, default=OUT)
+    ap.add_argument("--executor", default="local")
+    ap.add_argument("--jobs", type=int, default=None)
+    args = ap.parse_args(argv)
+    rows = [r.strip() for r in args.rows.split(",")] if args.rows else None
+    res = tune(rows=rows, root=args.root, out=args.out, executor=args.executor, jobs=args.jobs)
+    for row, r in res["rows"].items():
+        print(f"{row}: configuration {r['chosen']} ({r['why']})")
+
+
+if __name__ == "__main__":
+    main()
