@@ -46,6 +46,7 @@ import numpy as np
 from scipy import stats
 
 from bench.common import RESULTS
+from bench.fair_untrained import UNTRAINED_FILE, evaluate_controls
 from qnm_hw.core.atomic import write_bytes_atomic, write_json_atomic
 from qnm_hw.core.provenance import config_sha256, library_versions, source_commit
 from qnm_hw.env.layout import N_ACTIONS
@@ -233,10 +234,6 @@ def untrained_values(folder: Path, seeds: list[int]) -> dict[str, np.ndarray]:
         for c in cols:
             out[c].append(_column_mean(rows, c) if rows else math.nan)
     return {c: np.array(v) for c, v in out.items()}
-
-
-#: Where the untrained control's protocol evaluation of a hybrid run lies.
-UNTRAINED_FILE = "evaluations/untrained.csv"
 
 
 def read_values(
@@ -543,6 +540,7 @@ def analyse_protocol(
     protocol_path: str | Path = PROTOCOL,
     out: str | Path = OUT,
     seeds: list[int] | None = None,
+    untrained: bool = False,
 ) -> dict[str, Any]:
     """Every family of the protocol on the comparisons in ``folders``; writes verdicts.{json,md}.
 
@@ -553,10 +551,15 @@ def analyse_protocol(
         out: Folder of ``verdicts.json`` and ``verdicts.md``.
         seeds: The paired seeds (default: the protocol's reported ones; another set is
             recorded as such, and the report says its verdicts do not govern anything).
+        untrained: First evaluate the ``hybrid@untrained`` control of every finished hybrid
+            run that lacks it (:func:`bench.fair_untrained.evaluate_controls`).
     """
     protocol, sha = load_protocol(protocol_path)
     wanted = reported_seeds(protocol)
     seeds = wanted if seeds is None else list(seeds)
+    if untrained:
+        for folder in folders:
+            evaluate_controls(folder, seeds, protocol["eval_episodes"])
     values, where = read_values([Path(f) for f in folders], protocol_rows(protocol), seeds)
     delta = next(f["delta"] for f in protocol["family"] if f["kind"] == "budget")
     families = [judge_family(f, values, delta) for f in protocol["family"]]
@@ -654,6 +657,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--protocol", type=Path, default=PROTOCOL)
     ap.add_argument("--first-seed", type=int, default=None)
     ap.add_argument("--seeds", type=int, default=None)
+    ap.add_argument("--untrained", action="store_true", help="evaluate hybrid@untrained first")
     args = ap.parse_args(argv)
     seeds = None
     if args.first_seed is not None or args.seeds is not None:
@@ -661,7 +665,10 @@ def main(argv: list[str] | None = None) -> None:
         first = protocol["seeds"]["reported_first"] if args.first_seed is None else args.first_seed
         count = protocol["seeds"]["reported_count"] if args.seeds is None else args.seeds
         seeds = list(range(first, first + count))
-    res = analyse_protocol(args.folders, protocol_path=args.protocol, out=args.out, seeds=seeds)
+    res = analyse_protocol(
+        args.folders, protocol_path=args.protocol, out=args.out, seeds=seeds,
+        untrained=args.untrained,
+    )  # fmt: skip
     for fam in res["families"]:
         print(f"{fam['id']}: {fam['verdict']}" + (f" ({fam['why']})" if fam.get("why") else ""))
 
