@@ -418,6 +418,8 @@ def constrained_family(fam: dict[str, Any], values: dict[str, Any]) -> dict[str,
     delta = fam["delta"]
     keeps = {}
     for row, v in values.items():
+        if row == UNTRAINED:  # a control, not a row of the comparison
+            continue
         keeps[row] = {
             "training": every_seed(v.get("violation_rate"), lambda x: x <= delta),
             "unseen": every_seed(v.get("violation_rate_unseen"), lambda x: x <= delta),

@@ -208,6 +208,9 @@ def tune(
         "provenance": {**source_commit(), "library_versions": library_versions()},
         "rows": {},
     }
+    unknown = [r for r in rows or [] if r not in tuning["configurations"]]
+    if unknown:
+        raise ValueError(f"not tuned rows of the protocol: {unknown}; {tuning['tuned_rows']}")
     for row in rows or tuning["tuned_rows"]:
         result["rows"][row] = tune_row(
             row, tuning["configurations"][row], Path(root) / row, seeds, delta,

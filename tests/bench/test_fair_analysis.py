@@ -120,10 +120,38 @@ def test_the_constrained_headline_names_the_rows_that_keep_delta_on_every_seed()
         for i, (row, r) in enumerate(rate.items())
     }
     values["qmix+shield"]["violation_rate"][3] = 0.05  # one seed above delta: it does not keep
+    values[fa.UNTRAINED] = {"violation_rate": np.zeros(n)}  # a control, not a row
     res = fa.judge_family(FAMILY["constrained"], values, DELTA)
-    assert res["kept"] == ["hybrid", "mappo+shield"]
+    assert res["kept"] == ["hybrid", "mappo+shield"] and fa.UNTRAINED not in res["keeps"]
     (t,) = res["tests"]  # the return of each delta-keeping row against the hybrid
     assert t["b"] == "mappo+shield" and t["verdict"] == "hybrid higher"
+
+
+def test_violations_are_credited_to_learning_only_below_random_behind_the_shield():
+    n = 10
+    late = 0.002 + np.abs(_noise(50, n, 0.0005))
+    hybrid = {"violation_after_80": late, "violation_rate": np.full(n, 0.002)}
+    below = {"violation_rate": np.full(n, 0.002) + 0.001 + np.abs(_noise(51, n, 0.0005))}
+    same = {"violation_rate": np.full(n, 0.002) + _noise(52, n, 0.0005)}
+    off = {"violation_rate": np.full(n, 0.05)}
+    for control, who in ((below, "learning"), (same, "the shield")):
+        values = {"hybrid": hybrid, "random+shield": control, "hybrid~shield": off}
+        res = fa.judge_family(FAMILY["violations"], values, DELTA)
+        assert res["verdict"] == "supported" and res["attribution"] == who
+        assert res["level"]["upper95"] <= DELTA
+    values["hybrid"] = {**hybrid, "violation_after_80": late + 0.05}
+    assert fa.judge_family(FAMILY["violations"], values, DELTA)["verdict"] == "refuted"
+
+
+def test_a_kl_fall_no_larger_than_the_weight_0_control_is_the_regulariser():
+    n = 10
+    control = {"kl_change": -0.2 + _noise(60, n, 0.02)}
+    learned = {"hybrid": {"kl_change": -0.8 + _noise(61, n, 0.02)}, "hybrid~kl": control}
+    assert fa.judge_family(FAMILY["kl"], learned, DELTA)["verdict"] == "supported"
+    wiggle = np.array([1.0, -1.0] * (n // 2)) * np.repeat(np.arange(1, n // 2 + 1), 2) * 0.01
+    plain = {"hybrid": {"kl_change": control["kl_change"] + wiggle}, "hybrid~kl": control}
+    res = fa.judge_family(FAMILY["kl"], plain, DELTA)
+    assert res["verdict"] == "inconclusive" and res["why"] == "the regulariser, not learning"
 
 
 def test_a_row_not_run_makes_its_family_inconclusive_and_says_which():
