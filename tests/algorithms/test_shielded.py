@@ -26,7 +26,7 @@ from qnm_hw.core.errors import ConfigError
 from qnm_hw.env.layout import DIRECTION_ACTIONS, N_ACTIONS, OBS_DIM, OBS_LAYOUT
 from qnm_hw.evaluation.compare.runner import parse_algos
 from qnm_hw.runs.driver import env_spec, make_env, preflight
-from qnm_hw.safety.shield import unsafe_actions
+from qnm_hw.safety.shield import EVADE, unsafe_actions
 
 X_POS = DIRECTION_ACTIONS[0]
 SPEC = EnvSpec(n_agents=2, obs_dim=OBS_DIM, state_dim=3, n_actions=N_ACTIONS, agents=("a", "b"))
@@ -126,6 +126,33 @@ def test_no_veto_no_proposal(shielded_stub):
     shielded_stub.observe(_transition(res.actions))
     assert [k for k, _, _ in shielded_stub.inner.seen] == ["executed"]
     assert not shielded_stub.inner.shielded and res.gauges["decided_shield"] == 0.0
+
+
+class AlwaysEvade(AlwaysXPlus):
+    """Proposes evade for every agent (the greedy policy of issue 33's gap), hover next."""
+
+    name = "always-evade"
+
+    def act(self, obs, *, explore):
+        n = len(obs)
+        q = np.zeros((n, N_ACTIONS))
+        q[:, EVADE], q[:, 0] = 2.0, 1.0
+        probs = np.full((n, N_ACTIONS), 1.0 / N_ACTIONS)
+        return ActResult(np.full(n, EVADE, dtype=np.int64), probs, trace={"q_values": q})
+
+
+def test_an_evade_that_may_speed_up_into_a_violation_is_vetoed():
+    """Agent 0 moves x+ at speed 1 with a UAV in sight: evade may repeat x+ at speed 2 (a
+    velocity violation); agent 1 at rest with the same threat evades one cell: allowed."""
+    cfg = load_config("demo", overrides={"safety": {"shield_penalty": 5.0}})
+    algo = shielded_class(AlwaysEvade)(cfg, SPEC)
+    obs = np.zeros((2, OBS_DIM), dtype=np.float32)
+    obs[:, OBS_LAYOUT["energy"]] = 1.0
+    obs[:, OBS_LAYOUT["agent_proximity"].start + 2] = 0.25  # a UAV 3 cells along y+
+    obs[0, OBS_LAYOUT["velocity"].start] = 1 / 3
+    res = algo.act(obs, explore=False)
+    assert res.actions.tolist() == [0, EVADE]  # agent 0's evade replaced by hover
+    assert res.counters["shield_interventions"] == 1.0
 
 
 def _real(name: str, tiny_config, tmp_path):
