@@ -206,3 +206,10 @@ def test_the_analysis_reads_a_real_comparison_folder(tmp_path):
     prov.write_text(json.dumps(data))
     fa.analyse_protocol([folder], out=out, seeds=[0, 1])
     assert "| random (other commit: ddddddd" in (out / "verdicts.md").read_text()
+
+
+def test_every_row_a_family_compares_is_run_or_is_the_untrained_control():
+    """(Revision 4 of the protocol: hybrid~shield was compared but never run.)"""
+    run = set(PROTOCOL["rows"]["run"]) | {fa.UNTRAINED}
+    compared = {r for f in PROTOCOL["family"] for pair in f.get("comparisons", []) for r in pair}
+    assert compared <= run, sorted(compared - run)
