@@ -24,7 +24,9 @@ goes to the earlier configuration (the source default is listed first). No choic
 row until every configuration has finished on every validation seed.
 
 Writes ``bench/results/fair/tuning.json``: every configuration, its per-seed and mean validation
-numbers, the choice and why, the protocol's sha256 and the commit.
+numbers, the choice and why, the protocol's sha256 and the commit; once every row has its
+choice, ``bench/results/fair/chosen.toml``, all choices in one run config for the reported
+comparison (:func:`chosen_config`; derived rows take their parent's).
 
 Usage: ``python -m bench.fair_tuning [--rows hybrid,qmix] [--root runs/fair-tuning]
 [--executor local --jobs 2]`` (resumable: rerun the same command).
@@ -58,6 +60,9 @@ from qnm_hw.evaluation.compare.tasks import check_compatible, is_finished, run_t
 
 ROOT = Path("runs/fair-tuning")
 CONFIG_FILE = "configuration.toml"
+#: Every row's chosen configuration in one run-config file, for the reported comparison
+#: (``qnm-hw compare --config bench/results/fair/chosen.toml --first-seed 1000 --seeds 24``).
+CHOSEN_FILE = "chosen.toml"
 
 
 def validation_seeds(protocol: dict[str, Any]) -> tuple[int, int]:
@@ -217,6 +222,10 @@ def tune(
             preset=preset, episodes=episodes, extra=extra, executor=executor, jobs=jobs,
             eval_episodes=eval_episodes,
         )  # fmt: skip
+    if all(r["chosen"] is not None for r in result["rows"].values()):
+        chosen = chosen_config(result, protocol["rows"]["run"])
+        write_bytes_atomic(Path(out) / CHOSEN_FILE, tomli_w.dumps(chosen).encode("utf-8"))
+        result["chosen_config"] = str(Path(out) / CHOSEN_FILE)
     write_json_atomic(Path(out) / "tuning.json", result)
     return result
 
@@ -249,6 +258,44 @@ def tune_row(
         "configurations": configs,
         **choose(configs, constrained, delta),
     }
+
+
+def _merge_strict(base: dict[str, Any], over: dict[str, Any], where: str = "") -> dict[str, Any]:
+    """``base`` and ``over`` merged; a key the two set to different values is an error."""
+    out = dict(base)
+    for key, value in over.items():
+        path = f"{where}.{key}" if where else key
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _merge_strict(out[key], value, path)
+        elif key in out and out[key] != value:
+            raise ValueError(f"two chosen configurations set {path}: {out[key]!r} and {value!r}")
+        else:
+            out[key] = value
+    return out
+
+
+def chosen_config(result: dict[str, Any], run_rows: list[str]) -> dict[str, Any]:
+    """One run-config table of every tuned row's chosen configuration, for the reported compare.
+
+    Derived rows take their parent's choice: ``+shield`` and ``~`` rows read their parent's
+    tables already; a ``-lag`` row reads its own ``[algorithms.NAME-lag]`` table, so the
+    parent's chosen table is copied there (``run_rows``: the protocol's rows to run).
+
+    Raises:
+        ValueError: a row has no choice yet, or two choices set one key differently.
+    """
+    merged: dict[str, Any] = {}
+    for row, r in result["rows"].items():
+        if r["chosen"] is None:
+            raise ValueError(f"{row} has no chosen configuration yet ({r['why']})")
+        merged = _merge_strict(merged, r["overrides"])
+    tables = merged.get("algorithms", {})
+    for row in run_rows:
+        base = split_variant(row)[0].removesuffix(SHIELD_SUFFIX)
+        parent = base.removesuffix("-lag")
+        if base != parent and parent in tables:
+            merged = _merge_strict(merged, {"algorithms": {base: tables[parent]}})
+    return merged
 
 
 def main(argv: list[str] | None = None) -> None:

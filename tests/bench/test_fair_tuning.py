@@ -45,6 +45,28 @@ def test_no_choice_until_every_configuration_is_complete():
     assert res["chosen"] is None and "incomplete" in res["why"]
 
 
+def test_the_chosen_configurations_make_one_config_the_derived_rows_share():
+    result = {
+        "rows": {
+            "hybrid": {"chosen": 1, "overrides": {"neuro": {"lr": 0.0005}}},
+            "mappo": {"chosen": 2, "overrides": {"algorithms": {"mappo": {"lr": 0.0014}}}},
+            "qmix": {"chosen": 0, "overrides": {"algorithms": {"qmix": {"schedule": "budget"}}}},
+        }
+    }
+    rows = ["hybrid", "hybrid~kl", "mappo+shield", "mappo-lag", "qmix+shield"]
+    merged = fair_tuning.chosen_config(result, rows)
+    assert merged["neuro"] == {"lr": 0.0005}
+    assert merged["algorithms"]["mappo-lag"] == merged["algorithms"]["mappo"] == {"lr": 0.0014}
+    assert "qmix+shield" not in merged["algorithms"]  # a shielded row reads its learner's table
+    clash = {"rows": {**result["rows"], "x": {"chosen": 0, "overrides": {"neuro": {"lr": 0.1}}}}}
+    with pytest.raises(ValueError, match="neuro.lr"):
+        fair_tuning.chosen_config(clash, rows)
+    result["rows"]["qmix"]["chosen"] = None
+    result["rows"]["qmix"]["why"] = "incomplete"
+    with pytest.raises(ValueError, match="qmix"):
+        fair_tuning.chosen_config(result, rows)
+
+
 def test_which_rows_the_violation_filter_applies_to():
     assert fair_tuning.is_constrained("hybrid") and fair_tuning.is_constrained("mappo+shield")
     assert fair_tuning.is_constrained("mappo-lag") and not fair_tuning.is_constrained("qmix")
@@ -81,6 +103,8 @@ def test_a_tiny_tuning_run_records_every_configuration_chooses_by_the_rule_and_r
     assert row["chosen"] == int(np.argmax(means)) and not row["constrained"]
     assert row["overrides"] == protocol["tuning"]["configurations"]["vdn"][row["chosen"]]
     assert saved["test_overrides"]["episodes"] == 2 and saved["protocol_sha256"]
+    chosen = tomllib.loads((tmp_path / "fair" / "chosen.toml").read_text())
+    assert chosen == row["overrides"]
     cfg1 = tmp_path / "tuning" / "vdn" / "config-1"
     assert "lr = 0.002" in (cfg1 / "runs" / "vdn" / "seed-100" / "config.toml").read_text()
     assert (cfg1 / "compare.json").is_file()
