@@ -43,12 +43,13 @@ episode, so the same share of its updates is the same interval. Another rule con
 over the run (the paper's linear schedule, the hybrid's) keeps 50% random actions halfway
 through, where PyMARL explores at 0.05 for all but 2.4%; kept selectable
 (``epsilon_anneal_steps=0``), and the protocol's tuning, not this file, may choose among listed
-alternatives. Measured on the tiny forest (30 episodes of 30 steps, final greedy coverage over 5
-evaluation episodes, seeds 0/1/2; there the budget schedule anneals over 22 steps and copies
-every episode): QMIX budget 0.73/0.88/0.67, literal 0.65/0.86/0.64; VDN budget 0.67/0.48/0.41,
-literal 0.46/0.70/0.67; random 0.42/0.36/0.35 (earlier, a copy every 200 updates and epsilon
-over the run: QMIX 0.71/0.86/0.62, VDN 0.57/0.57/0.71). Neither budget is the paper preset's:
-what the schedule gives there is for the protocol's validation runs to show.
+alternatives. Measured on the tiny forest (``python -m bench.qmix_schedule``; 30 episodes of 30
+steps, final greedy coverage over 5 evaluation episodes, seeds 0/1/2; there the budget schedule
+anneals over 22 steps and copies every episode): QMIX budget 0.73/0.88/0.67, literal
+0.65/0.86/0.64; VDN budget 0.67/0.48/0.41, literal 0.46/0.70/0.67; random 0.42/0.36/0.35
+(earlier, a copy every 200 updates and epsilon over the run: QMIX 0.71/0.86/0.62, VDN
+0.57/0.57/0.71). Neither budget is the paper preset's: what the schedule gives there is for the
+protocol's validation runs to show.
 
 Deviations from PyMARL, each with its reason: a feed-forward agent network instead of its GRU
 (above); single joint steps sampled from the replay instead of whole episodes (no recurrent
