@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import re
 import shlex
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -148,3 +149,124 @@ def test_a_documented_quick_command_runs(cli, line):
     result = cli(*shlex.split(line))
     assert result.code == 0, result.stderr
     assert result.stdout.strip()
+
+
+# -- every documented line, run for real (slow tier) -------------------------------------------
+#: Values that size a run, set to the least each accepts, so a line runs in seconds to a minute.
+SMALLEST = {"--seeds": "1", "--episodes": "1", "--eval-episodes": "1", "--jobs": "1"}
+#: Flags added where a line has none: the tiny run config of the matrix.
+TINY_FLAGS = {
+    "run": ("--config", "--episodes"),
+    "train": ("--config", "--episodes"),
+    "compare": ("--config", "--episodes", "--eval-episodes"),
+    "evidence": ("--eval-episodes",),
+    "evaluate": ("--episodes",),
+    "port": ("--episodes",),
+}
+
+
+def _quantum_of(argv: list[str]) -> str:
+    value = argv[argv.index("--quantum") + 1] if "--quantum" in argv else "aer-noisy"
+    return value if value in ("aer-statevector", "aer-noisy", "ibm-local") else "aer-noisy"
+
+
+def _value(option: str, value: str, argv: list[str], fx: dict) -> str:
+    """A documented option's value as run here: fixtures for runs, bundles, files and jobs."""
+    quantum = _quantum_of(argv)
+    table = {
+        "--run": lambda: str(fx["run"]()),
+        "--bundle": lambda: str(fx["bundle"]),
+        "--config": lambda: str(fx["config"]),
+        "--out": lambda: (
+            str(fx["tmp"] / f"out-{len(list(fx['tmp'].iterdir()))}" / "o.json")
+            if value.endswith(".json")
+            else str(fx["tmp"] / f"out-{len(list(fx['tmp'].iterdir()))}")
+        ),
+        "--calibration": lambda: str(fx["records"] / f"{quantum}.json"),
+        "--checkpoint": lambda: "ep-000001",
+        "--preset": lambda: value if value in ("demo", "paper") else "demo",
+        "--quantum": lambda: quantum,
+        "--neuro": lambda: value if re.fullmatch(r"[a-z][a-z-]+", value) else "torch-lif",
+        "--algos": lambda: "random" if re.fullmatch(r"[A-Z.]+", value) else value,
+        "--seed": lambda: "1",
+    }
+    if option in SMALLEST:
+        return SMALLEST[option]
+    if option == "--job":  # a named job at the matrix's tiny settings; `all` as documented
+        return value if value == "all" else str(fx["job"](argv, value))
+    return table[option]() if option in table else value
+
+
+def runnable(argv: list[str], fx: dict) -> list[str]:
+    """A documented invocation with its values made real and its sizes made tiny."""
+    out = [argv[0]]
+    for i, token in enumerate(argv[1:], start=1):
+        previous = argv[i - 1]
+        is_value = previous.startswith("--") and not token.startswith("--")
+        out.append(_value(previous, token, argv, fx) if is_value else token)
+    for flag in TINY_FLAGS.get(argv[0], ()):
+        if flag not in argv:
+            out += [flag, str(fx["config"]) if flag == "--config" else SMALLEST[flag]]
+    if "--calibration" in argv and "--quantum" not in argv:  # the tiny config's is ideal
+        out += ["--quantum", "aer-noisy"]
+    return out
+
+
+def distinct_invocations() -> list[tuple[str, list[str]]]:
+    """:func:`invocations` less those that differ only in a placeholder's name."""
+    seen, out = set(), []
+    for line, argv in invocations():
+        key = tuple("X" if re.fullmatch(r"[A-Z][A-Z_]*", t) else t for t in argv)
+        if key not in seen:
+            seen.add(key)
+            out.append((line, argv))
+    return out
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("line", "argv"), distinct_invocations(), ids=lambda v: str(v)[:60])
+def test_a_documented_command_line_runs(line, argv, documented_fixtures, cli):
+    cwd = documented_fixtures["tmp"]()  # a fresh folder: runs and comparisons default to it
+    args = runnable(argv, {**documented_fixtures, "tmp": cwd})
+    result = cli(*args, cwd=cwd)
+    assert "Traceback" not in result.stderr, (line, args, result.stderr[-2000:])
+    ok = {0, 3} if argv[0] == "port" else {0}  # 3: a port verdict that failed, still a result
+    assert result.code in ok, (line, args, result.stderr[-2000:])
+
+
+@pytest.fixture(scope="module")
+def documented_fixtures(tmp_path_factory):
+    """Tiny runs, a bundle, records and job files the documented lines are given."""
+    import shutil
+
+    from qnm_hw.hardware.records import shipped_records_dir
+    from tests.cli.matrix import REFERENCE, Runs, tiny_job
+
+    root = tmp_path_factory.mktemp("documented")
+    runs = Runs(root)
+    records = root / "records"
+    shutil.copytree(shipped_records_dir(), records)
+    counter = iter(range(10_000))
+
+    def fresh() -> Path:
+        return Path(tmp_path_factory.mktemp(f"line{next(counter)}"))
+
+    def run_copy() -> Path:
+        return runs.copy_of_run(REFERENCE["quantum"], REFERENCE["neuromorphic"], fresh())
+
+    def job(argv: list[str], value: str) -> Path:
+        neuro = "--neuro" in argv
+        name = value if value in ("quantization", "timing", "readout", "gates") else None
+        name = name or ("timing" if neuro else "readout")
+        return tiny_job(name, fresh())
+
+    config = runs.config(REFERENCE["quantum"], REFERENCE["neuromorphic"])
+    return {
+        "root": root,
+        "run": run_copy,
+        "bundle": runs.bundle(),
+        "records": records,
+        "config": config,
+        "job": job,
+        "tmp": fresh,
+    }

@@ -71,7 +71,7 @@ def test_run_writes_the_whole_run_directory(cli, tiny_config, tmp_path):
         assert key in rows[0], key
     assert float(rows[0]["shots"]) > 0
     report = (out / "report.md").read_text()
-    assert "KL(pi_quantum || pi_prior)" in report and "figures/trajectories.png" in report
+    assert "KL(pi_quantum \\|\\| pi_prior)" in report and "figures/trajectories.png" in report
     with np.load(out / "trace.npz", allow_pickle=False) as tr:
         assert tr["z_probs"].shape[-1] == 64 and tr["actions"].shape[1] == 2
         np.testing.assert_allclose(tr["z_probs"].sum(-1), 1.0, atol=1e-4)
