@@ -310,9 +310,12 @@ def show_config(
     calibration: CalibrationOpt = None,
 ) -> None:
     """Print the resolved, validated run config as TOML."""
+    from qnm_hw.runs.driver import check_settings
+
     cfg = resolve_config(
         preset, config, quantum, neuro, algo, seed, episodes, out, calibration=calibration
     )
+    check_settings(cfg)  # the settings a run refuses, refused here too
     typer.echo(cfg.to_toml(), nl=False)
 
 

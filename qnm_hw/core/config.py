@@ -24,10 +24,12 @@ from pydantic import Field
 
 from qnm_hw.core.atomic import read_text_regular, write_bytes_atomic
 from qnm_hw.core.errors import ConfigError
-from qnm_hw.core.registry import validate_model
+from qnm_hw.core.registry import NestedValueError, validate_model
 
 PRESETS = ("demo", "paper")
 MAX_CONFIG_BYTES = 1 << 20
+#: Deepest nesting of tables and lists inside a setting that is checked.
+MAX_DEPTH = 32
 
 
 class Section(pydantic.BaseModel):
@@ -38,10 +40,36 @@ class Section(pydantic.BaseModel):
     @pydantic.field_validator("*", mode="before")
     @classmethod
     def _finite(cls, value: Any) -> Any:
-        # TOML admits nan and inf; no setting of ours means anything with them.
-        if isinstance(value, float) and not math.isfinite(value):
-            raise ValueError("must be a finite number")
+        # TOML admits nan and inf; no setting of ours means anything with them, at any depth
+        # (the free tables [env.options] and [algorithms.NAME] included).
+        where = non_finite(value)
+        if where is not None:
+            raise NestedValueError(where, "must be a finite number, not nan or inf")
         return value
+
+
+def non_finite(value: Any, depth: int = 0) -> str | None:
+    """The dotted key of a NaN or infinity anywhere inside ``value`` (``""``: ``value`` itself).
+
+    None when every number in it is finite. Tables nested deeper than :data:`MAX_DEPTH` count
+    as not finite (no setting is that deep; the walk stays bounded).
+    """
+    if isinstance(value, float):
+        return None if math.isfinite(value) else ""
+    if depth > MAX_DEPTH:
+        return "(nested too deeply)"
+    items = (
+        value.items()
+        if isinstance(value, dict)
+        else enumerate(value)
+        if isinstance(value, list | tuple)
+        else ()
+    )
+    for key, item in items:
+        inner = non_finite(item, depth + 1)
+        if inner is not None:
+            return f"{key}.{inner}" if inner else str(key)
+    return None
 
 
 PosInt = Annotated[int, Field(ge=1, le=10_000_000)]

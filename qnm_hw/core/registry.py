@@ -134,6 +134,11 @@ def _format_pydantic(err: pydantic.ValidationError, model: Any = None) -> str:
     for e in err.errors():
         loc = ".".join(str(p) for p in e["loc"]) or "(root)"
         msg = e["msg"]
+        error = e.get("ctx", {}).get("error")
+        if e["type"] == "value_error" and error is not None:
+            msg = str(error)  # our validators' own words, without pydantic's prefix
+            key = getattr(error, "key", "")  # a nested key the error is about (NestedValueError)
+            loc = f"{loc}.{key}" if key else loc
         if e["type"] == "extra_forbidden":
             msg = "unknown key (check the spelling; see the README for valid keys)"
         path, annotation = _field_of(model, tuple(e["loc"]))
@@ -144,6 +149,14 @@ def _format_pydantic(err: pydantic.ValidationError, model: Any = None) -> str:
             msg = f"must be {_describe(annotation)}; got {e['input']!r}"
         parts.setdefault(loc, f"{loc}: {msg}")
     return "; ".join(parts.values())
+
+
+class NestedValueError(ValueError):
+    """A validator's error about a key nested inside the field it validates (``key``: dotted)."""
+
+    def __init__(self, key: str, message: str) -> None:
+        super().__init__(message)
+        self.key = key
 
 
 def validate_model(model: type[pydantic.BaseModel], data: Any, where: str) -> Any:

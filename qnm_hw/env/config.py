@@ -15,6 +15,24 @@ from typing import Any
 from qnm_hw.core.errors import ConfigError
 from qnm_hw.env.layout import SENSOR_RADIUS_DEFAULT
 
+#: Bounds of every integer option, (lowest, highest): the counts and speeds of a world that
+#: builds in bounded memory and time (the paper's setting is far inside them).
+_INT_BOUNDS: dict[str, tuple[int, int]] = {
+    "n_agents": (1, 256),
+    "max_cycles": (1, 100_000),
+    "n_dynamic_obstacles": (0, 10_000),
+    "n_target_zones": (0, 100),
+    "n_nofly_zones": (0, 100),
+    "n_hot_spots": (0, 100),
+    "v_max": (1, 16),
+    "v_safe": (1, 16),
+    "nofly_margin": (0, 64),
+    "footprint_radius": (0, 6),
+    "coverage_max_height": (0, 512),
+}
+MAX_ENERGY = 1e9
+MAX_REWARD_WEIGHT = 1e6
+
 
 @dataclass(frozen=True)
 class RewardWeights:
@@ -54,8 +72,12 @@ class RewardWeights:
             )
         for f in dataclasses.fields(cls):
             v = getattr(out, f.name)
-            if not math.isfinite(v) or v < 0:
-                raise ConfigError(f"reward_weights.{f.name} must be a finite number >= 0, got {v}")
+            if not math.isfinite(v) or not 0 <= v <= MAX_REWARD_WEIGHT:
+                raise ConfigError(
+                    f"reward_weights.{f.name} must be a finite number in "
+                    f"[0, {MAX_REWARD_WEIGHT:g}], "
+                    f"got {v}"
+                )
         if out.target_bonus < 1:
             raise ConfigError(
                 f"reward_weights.target_bonus must be >= 1 (target cells are worth more), "
@@ -67,7 +89,13 @@ class RewardWeights:
 def _number(name: str, v: Any) -> float:
     if isinstance(v, bool) or not isinstance(v, int | float):
         raise ConfigError(f"{name} must be a number, got {v!r}")
-    return float(v)
+    try:
+        out = float(v)
+    except OverflowError:
+        out = math.inf
+    if not math.isfinite(out):
+        raise ConfigError(f"{name} must be a finite number, got {v!r}")
+    return out
 
 
 def _int(name: str, v: Any, lo: int, hi: int | None = None) -> int:
@@ -143,21 +171,9 @@ class ForestConfig:
         kw = dict(kwargs)
         if "size" in kw:
             kw["size"] = _size(kw["size"])
-        for name, lo in (
-            ("n_agents", 1),
-            ("max_cycles", 1),
-            ("n_dynamic_obstacles", 0),
-            ("n_target_zones", 0),
-            ("n_nofly_zones", 0),
-            ("n_hot_spots", 0),
-            ("v_max", 1),
-            ("v_safe", 1),
-            ("nofly_margin", 0),
-            ("footprint_radius", 0),
-            ("coverage_max_height", 0),
-        ):
+        for name, (lo, hi) in _INT_BOUNDS.items():
             if name in kw:
-                kw[name] = _int(name, kw[name], lo)
+                kw[name] = _int(name, kw[name], lo, hi)
         if "sensor_radius" in kw:
             # The ray lookup table has 8**r entries (see sensing.py): r <= 6 keeps it small.
             kw["sensor_radius"] = _int("sensor_radius", kw["sensor_radius"], 1, 6)
@@ -168,15 +184,17 @@ class ForestConfig:
             kw["tree_density"] = td
         if "energy_capacity" in kw:
             e = _number("energy_capacity", kw["energy_capacity"])
-            if not math.isfinite(e) or e <= 0:
-                raise ConfigError(f"energy_capacity must be a finite number > 0, got {e}")
+            if not math.isfinite(e) or not 0 < e <= MAX_ENERGY:
+                raise ConfigError(
+                    f"energy_capacity must be a finite number in (0, {MAX_ENERGY:g}], got {e}"
+                )
             kw["energy_capacity"] = e
         if "crash_terminates" in kw and not isinstance(kw["crash_terminates"], bool):
             raise ConfigError(
                 f"crash_terminates must be True or False, got {kw['crash_terminates']!r}"
             )
         if kw.get("world_seed") is not None:
-            kw["world_seed"] = _int("world_seed", kw["world_seed"], 0)
+            kw["world_seed"] = _int("world_seed", kw["world_seed"], 0, 2**63 - 1)
         kw["reward_weights"] = RewardWeights.coerce(kw.get("reward_weights"))
         if kw.get("render_mode") not in (None, "rgb_array"):
             raise ConfigError(f"render_mode must be None or 'rgb_array', got {kw['render_mode']!r}")
@@ -187,7 +205,13 @@ class ForestConfig:
     def _check_relations(self) -> None:
         if self.v_safe > self.v_max:
             raise ConfigError(f"v_safe ({self.v_safe}) must be <= v_max ({self.v_max})")
-        X, Y, _ = self.size
+        X, Y, Z = self.size
+        if self.n_agents + self.n_dynamic_obstacles > X * Y * (Z - 1):
+            raise ConfigError(
+                f"{self.n_agents} agents and {self.n_dynamic_obstacles} dynamic obstacles do not "
+                f"fit the {X * Y * (Z - 1)} airborne cells of a {X}x{Y}x{Z} world; use fewer or "
+                "a larger size"
+            )
         if self.sensor_radius >= min(X, Y):
             raise ConfigError(
                 f"sensor_radius ({self.sensor_radius}) must be smaller than the world's width "
@@ -209,7 +233,7 @@ class ForestConfig:
 def _size(v: Any) -> tuple[int, int, int]:
     if isinstance(v, str | bytes) or not hasattr(v, "__len__") or len(v) != 3:
         raise ConfigError(f"size must be three integers (X, Y, Z) such as (40, 40, 10), got {v!r}")
-    X, Y, Z = (_int("size", s, 1) for s in v)
+    X, Y, Z = (_int("size", s, 1, 4_000_000) for s in v)
     if X < 6 or Y < 6 or Z < 4:
         raise ConfigError(f"size must be at least (6, 6, 4), got {(X, Y, Z)}")
     if X * Y * Z > 4_000_000:

@@ -28,10 +28,11 @@ from qnm_hw.algorithms.base import Algorithm, EnvSpec, Transition, load_algorith
 from qnm_hw.core.atomic import check_output_path, write_json_atomic, write_npz_atomic
 from qnm_hw.core.checkpoint import Checkpoint
 from qnm_hw.core.config import RunConfig, load_config, read_config_file, save_config
-from qnm_hw.core.errors import FileFormatError, UserError
+from qnm_hw.core.errors import ConfigError, FileFormatError, UserError
 from qnm_hw.core.registry import check_backend
 from qnm_hw.core.threads import limit_threads
 from qnm_hw.env import forest_uav_v0
+from qnm_hw.env.config import ForestConfig
 from qnm_hw.runs.directory import RunDirectory
 from qnm_hw.runs.diversity import DiversityProbe
 from qnm_hw.runs.tensorboard import ScalarLog, check_available
@@ -165,17 +166,34 @@ def restore_checkpoint(algo: Algorithm, rd: RunDirectory, tag: str, ckpt: Any) -
     return runner
 
 
-def preflight(config: RunConfig) -> None:
-    """Check the algorithm and the backends it uses can run here, before anything is written.
+def check_settings(config: RunConfig) -> None:
+    """Check every setting the run config's own model cannot (raises ConfigError).
 
-    The algorithm's settings (every ``[algorithms.NAME]`` table against its algorithm's model)
-    and the checks of building the backends (:func:`qnm_hw.core.registry.check_backend`),
-    without the build.
+    The one check of the free tables, shared by ``show-config`` and every command that starts
+    a run, so both refuse the same things: each ``[algorithms.NAME]`` table against its
+    algorithm's model, and ``[env.options]`` (with the ``[env]`` keys) against the
+    environment's bounds (:class:`~qnm_hw.env.config.ForestConfig`), before anything is built.
     """
     cls = load_algorithm(config.algo)
     for name in config.algorithms:  # a table of an unknown algorithm is a typo: say so
         load_algorithm(name).settings(config)
     cls.settings(config)
+    e = config.env
+    fields = {"size": e.size, "n_agents": e.n_agents, "max_cycles": e.max_cycles}
+    try:
+        ForestConfig.from_kwargs({**fields, "sensor_radius": e.sensor_radius, **e.options})
+    except ConfigError as err:
+        raise ConfigError(f"[env.options]: {err}") from None
+
+
+def preflight(config: RunConfig) -> None:
+    """Check the algorithm and the backends it uses can run here, before anything is written.
+
+    The settings (:func:`check_settings`) and the checks of building the backends
+    (:func:`qnm_hw.core.registry.check_backend`), without the build.
+    """
+    check_settings(config)
+    cls = load_algorithm(config.algo)
     names = {"quantum": config.quantum.backend, "neuromorphic": config.neuro.backend}
     for kind in cls.backend_kinds:
         check_backend(names[kind], kind)
@@ -463,19 +481,21 @@ def train(
     rd = RunDirectory(config.out)
     folder_existed = rd.path.exists()
     with rd.locked():
-        check_start(config, resume=resume, replace=replace, restart=restart)  # under the lock
-        if replace and not resume:
-            rd.clear_run()
-        if resume and restart:
-            rd.discard_checkpoints()
-        start_from = rd.rewind_to(checkpoint) if checkpoint is not None else None
         fresh = not (rd.path / "config.toml").exists()
-        save_config(config, rd.path / "config.toml")
         try:
+            check_start(config, resume=resume, replace=replace, restart=restart)  # under the lock
+            if replace and not resume:
+                rd.clear_run()
+                fresh = True
+            if resume and restart:
+                rd.discard_checkpoints()
+            start_from = rd.rewind_to(checkpoint) if checkpoint is not None else None
+            save_config(config, rd.path / "config.toml")
             env = make_env(config)
             algo = make_algorithm(config, env_spec(env))
         except Exception:
-            # Not on KeyboardInterrupt/SystemExit: an interrupted start stays resumable.
+            # A run that cannot start leaves nothing behind: no config, no lock, no folder it
+            # made. Not on KeyboardInterrupt/SystemExit: an interrupted start stays resumable.
             if fresh:
                 rd.discard_unstarted(remove_folder=not folder_existed)
             raise

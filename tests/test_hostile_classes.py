@@ -1,0 +1,146 @@
+"""Hostile inputs, by class (issue 39): each class has its rule, one place that enforces it, and
+a test here with several inputs of the class (each input counted in the suite's summary).
+
+6. Numbers: every numeric setting at every depth is finite and bounded; ``show-config`` and
+   ``train`` refuse the same things; a run that fails at set-up leaves nothing behind.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+import typing
+
+import annotated_types as at
+import pytest
+import tomli_w
+
+from qnm_hw.algorithms.base import algorithm_names, load_algorithm
+from qnm_hw.core import config as C
+from qnm_hw.core.config import load_config
+from qnm_hw.core.errors import ConfigError
+from qnm_hw.env.config import _INT_BOUNDS, ForestConfig
+from qnm_hw.runs import driver
+from tests.conftest import assert_clean_user_error
+from tests.fuzz_mutations import FUZZ_CASES
+from tests.runs.conftest import write_tiny
+
+
+def _case(kind: str) -> None:
+    FUZZ_CASES[f"issue-39 class {kind}"] += 1
+
+
+# --------------------------------------------------------------------- 6. numbers
+NAN, INF = math.nan, math.inf
+#: (override table, the dotted key the one-line error must name)
+_NON_FINITE = [
+    ({"algorithms": {"vdn": {"lr": NAN}}}, "algorithms.vdn.lr"),
+    ({"algorithms": {"mappo": {"clip": INF}}}, "algorithms.mappo.clip"),
+    ({"algorithms": {"qmix": {"hidden": [64, -INF]}}}, "algorithms.qmix.hidden.1"),
+    ({"env": {"options": {"tree_density": NAN}}}, "env.options.tree_density"),
+    ({"env": {"options": {"reward_weights": {"collision": -INF}}}}, "reward_weights.collision"),
+    ({"env": {"options": {"energy_capacity": NAN}}}, "env.options.energy_capacity"),
+    ({"train": {"gamma": NAN}}, "train.gamma"),
+    ({"safety": {"timeout_s": INF}}, "safety.timeout_s"),
+]
+
+
+@pytest.mark.parametrize(("table", "key"), _NON_FINITE)
+def test_a_non_finite_number_at_any_depth_is_one_line_naming_its_key(table, key):
+    _case("6: non-finite settings")
+    with pytest.raises(ConfigError, match="finite number") as err:
+        load_config("demo", overrides=table)
+    assert key in str(err.value) and "\n" not in str(err.value)
+
+
+_OUT_OF_BOUNDS = [
+    ({"env": {"options": {"n_hot_spots": 1_000_000_000}}}, "n_hot_spots"),
+    ({"env": {"options": {"n_dynamic_obstacles": 10**7}}}, "n_dynamic_obstacles"),
+    ({"env": {"options": {"v_max": 10**9}}}, "v_max"),
+    ({"env": {"options": {"energy_capacity": 1e300}}}, "energy_capacity"),
+    ({"env": {"options": {"reward_weights": {"coverage": 1e40}}}}, "reward_weights.coverage"),
+    ({"env": {"options": {"world_seed": 2**63}}}, "world_seed"),
+    ({"env": {"options": {"n_dynamic_obstacles": 9000}}, "env_size": [12, 12, 5]}, "do not fit"),
+    ({"algorithms": {"vdn": {"lr": 1e6}}}, "algorithms.vdn"),
+    ({"algorithms": {"mappo": {"grad_clip": 1e300}}}, "algorithms.mappo"),
+]
+
+
+@pytest.mark.parametrize(("table", "needle"), _OUT_OF_BOUNDS)
+def test_an_unbounded_number_in_a_free_table_is_refused_before_a_run(table, needle):
+    _case("6: unbounded settings")
+    table = dict(table)
+    if "env_size" in table:
+        table["env"] = {**table["env"], "size": table.pop("env_size")}
+    cfg = load_config("demo", overrides=table)  # the free tables are checked by their owner
+    with pytest.raises(ConfigError, match=needle) as err:
+        driver.check_settings(cfg)
+    assert "\n" not in str(err.value)
+
+
+def _unbounded_fields(model: typing.Any) -> list[str]:
+    out = []
+    for name, f in model.model_fields.items():
+        if f.annotation in (int, float):
+            low = any(isinstance(m, at.Ge | at.Gt) for m in f.metadata)
+            high = any(isinstance(m, at.Le | at.Lt) for m in f.metadata)
+            if not (low and high):
+                out.append(f"{model.__name__}.{name}")
+    return out
+
+
+def test_every_numeric_setting_has_both_bounds():
+    models = [C.EnvConfig, C.QuantumConfig, C.NeuroConfig, C.TrainConfig, C.SafetyConfig]
+    models += [C.RunConfig] + [load_algorithm(n).Config for n in algorithm_names()]
+    assert [f for m in models for f in _unbounded_fields(m)] == []
+    ints = {f.name for f in ForestConfig.__dataclass_fields__.values() if f.type == "int"}
+    assert ints - {"sensor_radius"} <= set(_INT_BOUNDS)
+
+
+_CLI_CASES = {
+    "vdn-nan": {"algorithms": {"vdn": {"lr": NAN}}},
+    "tree-nan": {"env": {"options": {"tree_density": NAN}}},
+    "hot-spots": {"env": {"options": {"n_hot_spots": 1_000_000_000}}},
+    "reward-inf": {"env": {"options": {"reward_weights": {"energy": INF}}}},
+    "vdn-huge": {"algorithms": {"vdn": {"lr": 1e300}}},
+}
+
+
+@pytest.mark.parametrize("name", sorted(_CLI_CASES))
+def test_show_config_and_train_refuse_the_same_things_and_train_leaves_nothing(cli, tmp_path, name):
+    _case("6: show-config and train agree")
+    tiny = tomllib.loads(write_tiny(tmp_path / "tiny.toml", episodes=1).read_text())
+    cfg = tmp_path / "hostile.toml"
+    cfg.write_text(tomli_w.dumps(C._merge(tiny, _CLI_CASES[name])))
+    shown = cli("show-config", "--config", str(cfg))
+    assert_clean_user_error(shown)
+    trained = cli("train", "--config", str(cfg), "--out", str(tmp_path / "run"))
+    assert_clean_user_error(trained)
+    assert trained.stderr == shown.stderr
+    assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.parametrize("where", ["make_env", "make_algorithm", "save_config"])
+@pytest.mark.parametrize("folder_existed", [False, True])
+def test_a_run_that_fails_at_set_up_leaves_nothing_behind(
+    tmp_path, monkeypatch, where, folder_existed
+):
+    _case("6: failed set-up")
+    out = tmp_path / "run"
+    if folder_existed:
+        out.mkdir()
+        (out / "notes.txt").write_text("mine")
+    cfg = load_config(
+        config_file=write_tiny(tmp_path / "tiny.toml", episodes=1), overrides={"out": str(out)}
+    )
+
+    def broken(*args, **kwargs):
+        raise ConfigError(f"{where} cannot start")
+
+    monkeypatch.setattr(driver, where, broken)
+    with pytest.raises(ConfigError, match="cannot start"):
+        driver.train(cfg)
+    if folder_existed:
+        assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]
+    else:
+        assert not out.exists()
