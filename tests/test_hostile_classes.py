@@ -1,6 +1,9 @@
 """Hostile inputs, by class (issue 39): each class has its rule, one place that enforces it, and
 a test here with several inputs of the class (each input counted in the suite's summary).
 
+1. Parsers: every JSON and TOML document is read with bounded nesting
+   (:mod:`qnm_hw.core.parsing`); a bundle's QPY header is read by us before qiskit's reader
+   (:mod:`qnm_hw.evaluation.qpy_header`; its cases are in tests/evaluation/port/test_bundle.py).
 6. Numbers: every numeric setting at every depth is finite and bounded; ``show-config`` and
    ``train`` refuse the same things; a run that fails at set-up leaves nothing behind.
 """
@@ -16,11 +19,18 @@ import pytest
 import tomli_w
 
 from qnm_hw.algorithms.base import algorithm_names, load_algorithm
+from qnm_hw.calibration.jobs import load_job
 from qnm_hw.core import config as C
-from qnm_hw.core.config import load_config
-from qnm_hw.core.errors import ConfigError
+from qnm_hw.core.config import load_config, read_config_file
+from qnm_hw.core.errors import ConfigError, UserError
+from qnm_hw.core.parsing import MAX_DEPTH, depth
+from qnm_hw.core.registry import parse_profile
 from qnm_hw.env.config import _INT_BOUNDS, ForestConfig
+from qnm_hw.evaluation.bundle import read_manifest
+from qnm_hw.hardware.quantum.devices import load_calibration_device
+from qnm_hw.hardware.records import read_record
 from qnm_hw.runs import driver
+from qnm_hw.runs.directory import RunDirectory
 from tests.conftest import assert_clean_user_error
 from tests.fuzz_mutations import FUZZ_CASES
 from tests.runs.conftest import write_tiny
@@ -28,6 +38,64 @@ from tests.runs.conftest import write_tiny
 
 def _case(kind: str) -> None:
     FUZZ_CASES[f"issue-39 class {kind}"] += 1
+
+
+# --------------------------------------------------------------------- 1. parsers
+def _deep(n: int, toml: bool) -> str:
+    return ("a = " if toml else "") + "[" * n + "]" * n
+
+
+def _bundle(tmp_path, text):
+    (tmp_path / "b").mkdir()
+    (tmp_path / "b" / "manifest.json").write_text(text)
+    return read_manifest(tmp_path / "b")
+
+
+def _checkpoint(tmp_path, text):
+    folder = tmp_path / "run" / "checkpoints" / "ep-000001"
+    folder.mkdir(parents=True)
+    (folder / "MANIFEST.json").write_text(text)
+    return RunDirectory(tmp_path / "run").verify_checkpoint("ep-000001")
+
+
+def _file(reader, name):
+    def read(tmp_path, text):
+        (tmp_path / name).write_text(text)
+        return reader(tmp_path / name if reader is not load_job else str(tmp_path / name))
+
+    return read
+
+
+_JSON_READERS = {
+    "bundle manifest": _bundle,
+    "checkpoint manifest": _checkpoint,
+    "calibration record": _file(read_record, "rec.json"),
+    "device record": _file(load_calibration_device, "dev.json"),
+}
+_TOML_READERS = {
+    "run config": _file(read_config_file, "cfg.toml"),
+    "backend profile": lambda tmp_path, text: parse_profile(text, "p.toml"),
+    "calibration job": _file(load_job, "job.toml"),
+}
+
+
+@pytest.mark.parametrize("levels", [100_000, 2_000, MAX_DEPTH + 1])
+@pytest.mark.parametrize("reader", sorted(_JSON_READERS) + sorted(_TOML_READERS))
+def test_every_json_and_toml_reader_bounds_nesting(tmp_path, reader, levels):
+    _case("1: nesting bombs")
+    toml = reader in _TOML_READERS
+    read = (_TOML_READERS if toml else _JSON_READERS)[reader]
+    with pytest.raises(UserError, match="nest") as err:
+        read(tmp_path, _deep(levels, toml))
+    assert "\n" not in str(err.value)
+
+
+def test_the_depth_walk_is_bounded_and_iterative():
+    doc: list = []
+    for _ in range(100_000):
+        doc = [doc]
+    assert depth(doc) == MAX_DEPTH + 1  # stops counting past the limit, no RecursionError
+    assert depth({"a": [1, {"b": 2}]}) == 3 and depth(5) == 0
 
 
 # --------------------------------------------------------------------- 6. numbers

@@ -18,7 +18,6 @@ runs: the profile, its kind and availability, the job names and settings, the ou
 from __future__ import annotations
 
 import os
-import tomllib
 from collections.abc import Callable
 from importlib import resources
 from pathlib import Path
@@ -31,6 +30,7 @@ from qnm_hw.calibration import neuro_jobs, quantum_jobs
 from qnm_hw.core.atomic import check_output_path, read_text_regular
 from qnm_hw.core.config import Section
 from qnm_hw.core.errors import BackendUnavailable, ConfigError, FileFormatError, ValidationError
+from qnm_hw.core.parsing import loads_toml
 from qnm_hw.core.provenance import library_versions, utc_now
 from qnm_hw.core.registry import load_profile, resolve, validate_model
 from qnm_hw.hardware import records
@@ -165,10 +165,7 @@ def load_job(name_or_path: str) -> dict[str, Any]:
             known = ", ".join(sorted(x.stem for x in jobs_dir().glob("*.toml")))
             raise ConfigError(f"unknown calibration job {name_or_path!r}; known: {known}, all")
     text = read_text_regular(p, MAX_JOB_BYTES, "calibration job file", ConfigError)
-    try:
-        data = tomllib.loads(text)
-    except (RecursionError, tomllib.TOMLDecodeError) as err:
-        raise ConfigError(f"calibration job {p}: cannot parse TOML ({err})") from None
+    data = loads_toml(text, f"calibration job {p}", ConfigError)
     bad = set(data) - _JOB_KEYS
     if bad:
         raise ConfigError(f"calibration job {p}: unknown keys {sorted(bad)}; allowed {_JOB_KEYS}")

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import math
 import os
-import tomllib
 from importlib import resources
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -24,6 +23,7 @@ from pydantic import Field
 
 from qnm_hw.core.atomic import read_text_regular, write_bytes_atomic
 from qnm_hw.core.errors import ConfigError
+from qnm_hw.core.parsing import loads_toml
 from qnm_hw.core.registry import NestedValueError, validate_model
 
 PRESETS = ("demo", "paper")
@@ -373,12 +373,7 @@ def _merge(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:
 
 
 def _parse_toml(text: str, where: str) -> dict[str, Any]:
-    try:
-        return tomllib.loads(text)
-    except tomllib.TOMLDecodeError as err:
-        raise ConfigError(f"{where}: malformed TOML ({err}); fix the syntax") from None
-    except RecursionError:
-        raise ConfigError(f"{where}: TOML nested too deeply to be a run config") from None
+    return loads_toml(text, where, ConfigError)
 
 
 def preset_dict(name: str) -> dict[str, Any]:

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import abc
 import os
-import tomllib
 from dataclasses import dataclass, field
 from functools import cache
 from importlib import metadata, resources
@@ -27,6 +26,7 @@ import pydantic
 
 from qnm_hw.core.atomic import read_text_regular
 from qnm_hw.core.errors import BackendUnavailable, ConfigError
+from qnm_hw.core.parsing import loads_toml
 
 ENTRY_POINT_GROUP = "qnm_hw.backends"
 KINDS = ("quantum", "neuromorphic")
@@ -217,12 +217,7 @@ def profile_dirs() -> list[Path]:
 
 def parse_profile(text: str, source: str) -> Profile:
     """Parse and check the shape of a profile's TOML text."""
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as err:
-        raise ConfigError(f"{source}: malformed TOML ({err}); fix the syntax") from None
-    except RecursionError:
-        raise ConfigError(f"{source}: TOML nested too deeply to be a profile") from None
+    data = loads_toml(text, source, ConfigError)
     unknown = set(data) - _PROFILE_KEYS
     if unknown:
         raise ConfigError(

@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import hashlib
 import io
-import json
 import os
 import shutil
 import tempfile
@@ -51,8 +50,10 @@ from qnm_hw.core.atomic import (
 )
 from qnm_hw.core.config import SafetyConfig, load_config
 from qnm_hw.core.errors import FileFormatError, UserError
+from qnm_hw.core.parsing import loads_json
 from qnm_hw.core.provenance import library_versions, utc_now
 from qnm_hw.env.layout import ACTIONS, OBS_DIM, OBS_LAYOUT
+from qnm_hw.evaluation.qpy_header import QpyHeaderError, read_qpy_header
 from qnm_hw.hardware.neuromorphic import load_backend as load_neuro_backend
 from qnm_hw.hardware.neuromorphic.nir_io import spec_from_bytes, write_spec
 from qnm_hw.hardware.neuromorphic.spec import MAX_NEURONS
@@ -297,10 +298,6 @@ def layout_description() -> dict[str, Any]:
     }
 
 
-def _reject_constant(name: str) -> float:
-    raise ValueError(f"{name} is not a number JSON allows")
-
-
 def _is_pickle(head: bytes) -> bool:
     return len(head) >= 2 and head[0] == 0x80 and head[1] in (2, 3, 4, 5)
 
@@ -310,12 +307,7 @@ def _json_bytes(data: bytes, path: Path, what: str) -> Any:
         raise FileFormatError(
             f"{path} is a Python pickle, not JSON; refused (loading a pickle runs code)"
         )
-    try:
-        return json.loads(data.decode("utf-8"), parse_constant=_reject_constant)
-    except (UnicodeDecodeError, ValueError) as err:
-        raise FileFormatError(
-            f"{path}: {what} is not valid JSON ({type(err).__name__}); re-export the bundle"
-        ) from None
+    return loads_json(data, f"bundle file {path} ({what})")
 
 
 def _reference_algorithm(config: Any):
@@ -585,7 +577,8 @@ def load_bundle(path: str | Path) -> Bundle:
     state, planner = _planner(bundle, raw["planner_params"], config)
     if config.env.model_dump(mode="json") != m["environment"]["config"]:
         raise _fail(bundle, "the manifest's environment config differs from its training config")
-    template = _circuit(bundle, raw["planner_qpy"], planner.template)
+    qubits = m["planner"]["circuit_qubits"]
+    template = _circuit(bundle, raw["planner_qpy"], planner.template, qubits)
     try:
         qasm = raw["planner_qasm"].decode("utf-8")
     except UnicodeDecodeError:
@@ -643,10 +636,38 @@ def _planner(bundle: Path, raw: bytes, config: Any) -> tuple[dict[str, Any], Any
     return state, planner
 
 
-def _circuit(bundle: Path, raw: bytes, expected: Any) -> Any:
+def _check_qpy_header(bundle: Path, raw: bytes, expected: Any, manifest_qubits: int) -> None:
+    """planner.qpy's header (read by us) declares the manifest's and the template's circuit.
+
+    Before qiskit's reader sees the file: it allocates what the header declares, and a
+    declared 2^32-1 qubits aborts the process (:mod:`qnm_hw.evaluation.qpy_header`).
+    """
+    try:
+        h = read_qpy_header(raw)
+    except QpyHeaderError as err:
+        raise _fail(bundle, f"planner.qpy is refused before parsing: {err}") from None
+    if h.num_qubits != manifest_qubits or manifest_qubits != expected.num_qubits:
+        raise _fail(
+            bundle,
+            f"planner.qpy declares {h.num_qubits} qubits, the manifest {manifest_qubits} and the "
+            f"planner settings {expected.num_qubits}; refused before parsing",
+        )
+    declared = (h.num_clbits, h.num_instructions, h.num_vars)
+    if declared != (expected.num_clbits, len(expected.data), 0) or any(
+        size > h.num_qubits + h.num_clbits for size in h.register_sizes
+    ):
+        raise _fail(
+            bundle,
+            f"planner.qpy declares (clbits, instructions, vars) {declared}, registers "
+            f"{list(h.register_sizes)}: not the planner's template; refused before parsing",
+        )
+
+
+def _circuit(bundle: Path, raw: bytes, expected: Any, manifest_qubits: int) -> Any:
     """planner.qpy parsed from its verified bytes; it must be the planner's template."""
     if raw[: len(_QPY_MAGIC)] != _QPY_MAGIC:
         raise _fail(bundle, "planner.qpy is not a QPY file")
+    _check_qpy_header(bundle, raw, expected, manifest_qubits)
     try:
         circuits = qpy.load(io.BytesIO(raw))
     except Exception as err:  # qpy raises many types on damaged input

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Callable
 from pathlib import Path
@@ -13,7 +12,7 @@ from scipy import stats
 
 from qnm_hw.agent.information import entropy_reduction_rate
 from qnm_hw.core.atomic import load_npz_bytes, read_regular, read_text_regular, write_bytes_atomic
-from qnm_hw.core.errors import FileFormatError
+from qnm_hw.core.parsing import loads_json
 from qnm_hw.env import plotting
 from qnm_hw.env.layout import ACTIONS, N_ACTIONS
 from qnm_hw.evaluation import plots
@@ -105,10 +104,7 @@ def make_figures(
     graph = run_dir / "causal_graph.json"
     if graph.is_file():
         text = read_text_regular(graph, MAX_TRACE_BYTES, "causal graph")
-        try:
-            data = json.loads(text)
-        except ValueError:
-            raise FileFormatError(f"{graph} is not valid JSON; rerun the training") from None
+        data = loads_json(text, f"causal graph {graph} (rerun the training)")
         plot_causal_graph(data, out / "causal_graph.png")
         figs.append(("causal_graph.png", "Causal decision graph from counterfactual interventions"))
     step(3)

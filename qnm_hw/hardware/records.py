@@ -41,6 +41,7 @@ from typing import TYPE_CHECKING, Any
 
 from qnm_hw.core.atomic import dumps_json, read_regular, write_json_atomic
 from qnm_hw.core.errors import ConfigError, FileFormatError
+from qnm_hw.core.parsing import loads_json
 from qnm_hw.core.provenance import library_versions, utc_now
 
 if TYPE_CHECKING:
@@ -304,10 +305,6 @@ def validate_record(rec: Any, where: str = "(in memory)") -> dict[str, Any]:
     return rec
 
 
-def _reject_constant(name: str) -> float:
-    raise ValueError(f"{name} is not a number JSON allows")
-
-
 def read_record(path: str | Path) -> dict[str, Any]:
     """Read and validate a record file (no identity check; see :func:`load_record`)."""
     p = Path(path)
@@ -316,11 +313,7 @@ def read_record(path: str | Path) -> dict[str, Any]:
             f"calibration record {p} does not exist; write it with `qnm-hw calibrate`"
         )
     raw = read_regular(p, MAX_RECORD_BYTES, "calibration record")
-    try:
-        data = json.loads(raw.decode("utf-8"), parse_constant=_reject_constant)
-    except (UnicodeDecodeError, ValueError) as err:
-        raise _fail(str(p), f"is not valid JSON ({type(err).__name__}: {str(err)[:80]})") from None
-    return validate_record(data, str(p))
+    return validate_record(loads_json(raw, f"calibration record {p}"), str(p))
 
 
 def staleness(rec: dict[str, Any], backend: Backend) -> str | None:

@@ -24,7 +24,6 @@ import errno
 import fcntl
 import hashlib
 import io
-import json
 import os
 import shutil
 import stat
@@ -50,6 +49,7 @@ from qnm_hw.core.atomic import (
 )
 from qnm_hw.core.checkpoint import Checkpoint
 from qnm_hw.core.errors import FileFormatError, UserError
+from qnm_hw.core.parsing import loads_json
 
 CHECKPOINT_FORMAT = 1
 _FILES = ("tensors.safetensors", "arrays.npz", "state.json")
@@ -234,10 +234,9 @@ class RunDirectory:
     def _manifest_hashes(self, tag: str) -> dict[str, str]:
         folder = self.ckpt_dir / tag
         try:
-            manifest = json.loads(
-                read_regular(folder / "MANIFEST.json", MAX_MANIFEST_BYTES, "checkpoint manifest")
-            )
-        except (UserError, ValueError) as err:
+            raw = read_regular(folder / "MANIFEST.json", MAX_MANIFEST_BYTES, "checkpoint manifest")
+            manifest = loads_json(raw, "MANIFEST.json")
+        except UserError as err:
             raise FileFormatError(f"checkpoint {folder}: unreadable manifest ({err})") from None
         if not isinstance(manifest, dict) or manifest.get("format") != CHECKPOINT_FORMAT:
             raise FileFormatError(f"checkpoint {folder}: unknown checkpoint format")
@@ -279,7 +278,7 @@ class RunDirectory:
         where = f"checkpoint {folder}"
         try:
             tensors = load_tensors(raw["tensors.safetensors"])
-            state = json.loads(raw["state.json"].decode("utf-8"))
+            state = loads_json(raw["state.json"], "state.json")
         except Exception as err:  # safetensors raises its own error type on damaged headers
             raise FileFormatError(f"{where}: {err.__class__.__name__}: {err}") from None
         arrays = load_npz_bytes(raw["arrays.npz"], MAX_CHECKPOINT_FILE_BYTES, where)

@@ -23,7 +23,6 @@ A *calibration record* (JSON, written by the calibration job) describes a device
 
 from __future__ import annotations
 
-import json
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -37,6 +36,7 @@ from qiskit.transpiler import InstructionProperties, Target
 
 from qnm_hw.core.atomic import read_regular
 from qnm_hw.core.errors import ConfigError, FileFormatError
+from qnm_hw.core.parsing import loads_json
 
 #: Largest calibration record read as a device description (the record reader's bound).
 MAX_DEVICE_RECORD_BYTES = 8 << 20
@@ -259,10 +259,7 @@ def load_calibration_device(path: str | Path) -> Device:
     if not os.path.lexists(p):
         raise ConfigError(f"calibration record {p} does not exist; run the calibration job")
     raw = read_regular(p, MAX_DEVICE_RECORD_BYTES, "calibration record")
-    try:
-        record = json.loads(raw.decode("utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as err:
-        raise FileFormatError(f"calibration record {p} is not valid JSON ({err})") from None
+    record = loads_json(raw, f"calibration record {p}")
     if not isinstance(record, dict):
         raise FileFormatError(f"calibration record {p} must hold a JSON object")
     return calibration_device(record, str(p))

@@ -33,6 +33,7 @@ from qiskit import QuantumCircuit
 
 from qnm_hw.core.atomic import read_regular, write_atomic
 from qnm_hw.core.errors import BackendUnavailable, ConfigError, UserError
+from qnm_hw.core.parsing import loads_json
 from qnm_hw.core.registry import Availability
 from qnm_hw.hardware.quantum.backend import QuantumBackend, QuantumOptions
 from qnm_hw.hardware.quantum.truth import HardwareTruth
@@ -105,8 +106,8 @@ def _has_saved_account(options: IBMRuntimeOptions) -> bool:
     if not path.is_file():
         return False
     try:
-        accounts = json.loads(read_regular(path, 1 << 20, "IBM account file"))
-    except (UserError, UnicodeDecodeError, json.JSONDecodeError):
+        accounts = loads_json(read_regular(path, 1 << 20, "IBM account file"), "IBM account file")
+    except UserError:
         return False
     return isinstance(accounts, dict) and any(
         isinstance(a, dict) and a.get("channel", options.channel) == options.channel

@@ -4,6 +4,7 @@ import hashlib
 import json
 import pickle
 import re
+import struct
 
 import h5py
 import numpy as np
@@ -158,7 +159,39 @@ def _fifo_file(b):
     os.mkfifo(b / "planner.json")
 
 
+def _qpy_field(offset, fmt, value):
+    """planner.qpy with one header field overwritten (QPY 17 offsets), manifest rehashed."""
+
+    def edit(b):
+        raw = bytearray((b / "planner.qpy").read_bytes())
+        assert raw[6] == 17, "these offsets are QPY version 17's"
+        struct.pack_into(fmt, raw, offset, value)
+        (b / "planner.qpy").write_bytes(bytes(raw))
+        _rehash(b, "planner.qpy")
+
+    return edit
+
+
+#: planner.qpy headers that make qiskit's reader allocate or loop (the first aborted the
+#: process with SIGABRT): each is refused by our own header check before qpy.load.
+QPY_HOSTILE = {
+    "qpy num_qubits 2^32-1": (_qpy_field(33, "!I", 2**32 - 1), "declares 4294967295 qubits"),
+    "qpy num_qubits 7": (_qpy_field(33, "!I", 7), "declares 7 qubits"),
+    "qpy num_clbits 2^32-1": (_qpy_field(37, "!I", 2**32 - 1), "refused before parsing"),
+    "qpy num_instructions 2^64-1": (_qpy_field(53, "!Q", 2**64 - 1), "more than the file"),
+    "qpy num_registers 2^32-1": (_qpy_field(49, "!I", 2**32 - 1), "more than the file"),
+    "qpy metadata_size 2^63": (_qpy_field(41, "!Q", 2**63), "more than the file"),
+    "qpy num_vars 2^31": (_qpy_field(61, "!I", 2**31), "refused before parsing"),
+    "qpy two programs": (_qpy_field(10, "!Q", 2), "holds 2 programs"),
+    "qpy 2^64-1 programs": (_qpy_field(10, "!Q", 2**64 - 1), "programs, not 1"),
+    "qpy program table offset": (_qpy_field(20, "!Q", 2**40), "program table points"),
+    "qpy unknown version": (_qpy_field(6, "!B", 99), "QPY version 99"),
+    "qpy not a circuit": (_qpy_field(19, "!c", b"s"), "not a circuit"),
+    "qpy register of 2^32-1 bits": (_qpy_field(89, "!I", 2**32 - 1), "register"),
+}
+
 HOSTILE = {
+    **QPY_HOSTILE,
     "manifest network is a string": (
         lambda b: _edit_manifest(b, lambda m: m.__setitem__("network", "x")),
         "network: Input should be a valid dictionary",
@@ -223,7 +256,9 @@ def test_hostile_bundles_are_refused(bundle_copy, case):
         load_bundle(bundle_copy)
 
 
-@pytest.mark.parametrize("case", ["manifest network is a string", "NIR decompression bomb"])
+@pytest.mark.parametrize(
+    "case", ["manifest network is a string", "NIR decompression bomb", "qpy num_qubits 2^32-1"]
+)
 def test_cli_refuses_hostile_bundles_of_each_class_with_exit_2(cli, bundle_copy, case):
     FUZZ_CASES["hostile bundles via CLI"] += 1
     edit, needle = HOSTILE[case]
