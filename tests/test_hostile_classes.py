@@ -4,6 +4,10 @@ a test here with several inputs of the class (each input counted in the suite's 
 1. Parsers: every JSON and TOML document is read with bounded nesting
    (:mod:`qnm_hw.core.parsing`); a bundle's QPY header is read by us before qiskit's reader
    (:mod:`qnm_hw.evaluation.qpy_header`; its cases are in tests/evaluation/port/test_bundle.py).
+3. Removal: a run (and a sweep, a port) removes only what it wrote: checkpoint tags matched
+   exactly and ``lstat``-checked (:meth:`qnm_hw.runs.directory.RunDirectory.checkpoint_tags`),
+   a ``checkpoints`` symlink refused (``_checkpoint_folder``), stale temporaries matched to the
+   exact pattern written (:func:`qnm_hw.core.atomic.stale_temporaries`).
 6. Numbers: every numeric setting at every depth is finite and bounded; ``show-config`` and
    ``train`` refuse the same things; a run that fails at set-up leaves nothing behind.
 """
@@ -11,16 +15,21 @@ a test here with several inputs of the class (each input counted in the suite's 
 from __future__ import annotations
 
 import math
+import os
 import tomllib
 import typing
 
 import annotated_types as at
+import numpy as np
 import pytest
 import tomli_w
+import torch
 
 from qnm_hw.algorithms.base import algorithm_names, load_algorithm
 from qnm_hw.calibration.jobs import load_job
 from qnm_hw.core import config as C
+from qnm_hw.core.atomic import write_json_atomic
+from qnm_hw.core.checkpoint import Checkpoint
 from qnm_hw.core.config import load_config, read_config_file
 from qnm_hw.core.errors import ConfigError, UserError
 from qnm_hw.core.parsing import MAX_DEPTH, depth
@@ -96,6 +105,85 @@ def test_the_depth_walk_is_bounded_and_iterative():
         doc = [doc]
     assert depth(doc) == MAX_DEPTH + 1  # stops counting past the limit, no RecursionError
     assert depth({"a": [1, {"b": 2}]}) == 3 and depth(5) == 0
+
+
+# --------------------------------------------------------------------- 3. removal
+def _ckpt() -> Checkpoint:
+    return Checkpoint(tensors={"w": torch.zeros(2)}, arrays={"a": np.zeros(2)}, state={"k": 1})
+
+
+#: What a user may keep in RUN/checkpoints/: none of it is a checkpoint of the run.
+_NOT_CHECKPOINTS = ["aaa-notes", "ep-1", "ep-000001-mine", "ep-000001.tmp-mine", "backup.tmp"]
+
+
+def _plant(folder, outside):
+    for name in _NOT_CHECKPOINTS:
+        (folder / name).mkdir(parents=True)
+        (folder / name / "keep.txt").write_text("mine")
+    (outside / "ep-000000").mkdir(parents=True)
+    (outside / "ep-000000" / "keep.txt").write_text("mine")
+    os.symlink(outside / "ep-000000", folder / "ep-000000")  # sorts first, links elsewhere
+    (folder / "ep-000009").write_text("a file named like a tag")
+
+
+def _untouched(folder, outside):
+    for name in _NOT_CHECKPOINTS:
+        assert (folder / name / "keep.txt").read_text() == "mine", name
+    assert (outside / "ep-000000" / "keep.txt").read_text() == "mine"
+    assert (folder / "ep-000009").is_file()
+
+
+@pytest.mark.parametrize("action", ["prune", "rewind", "restart", "replace", "lock"])
+def test_a_run_removes_only_checkpoints_it_wrote(tmp_path, action):
+    _case("3: folders a run did not write")
+    rd, outside = RunDirectory(tmp_path / "run"), tmp_path / "elsewhere"
+    _plant(rd.ckpt_dir, outside)
+    with rd.locked():
+        for ep in range(1, 5):
+            rd.save_checkpoint(f"ep-{ep:06d}", _ckpt(), keep=2)
+        assert rd.checkpoint_tags() == ["ep-000003", "ep-000004"]
+        if action == "rewind":
+            rd.rewind_to("ep-000003")
+            assert rd.checkpoint_tags() == ["ep-000003"]
+        elif action == "restart":
+            rd.discard_checkpoints()
+            assert rd.checkpoint_tags() == []
+        elif action == "replace":
+            rd.clear_run()
+    with rd.locked():  # a new writer clears stale temporaries: exactly those
+        pass
+    _untouched(rd.ckpt_dir, outside)
+
+
+@pytest.mark.parametrize("command", ["train", "resume"])
+def test_a_checkpoints_symlink_is_refused_never_followed(cli, tmp_path, command):
+    _case("3: checkpoints symlink")
+    out, target = tmp_path / "run", tmp_path / "target"
+    (target / "aaa").mkdir(parents=True)
+    (target / "ep-000001").mkdir()
+    out.mkdir()
+    os.symlink(target, out / "checkpoints")
+    cfg = write_tiny(tmp_path / "tiny.toml", episodes=1)
+    args = ["--config", str(cfg), "--out", str(out)] if command == "train" else ["--run", str(out)]
+    if command == "resume":
+        (out / "config.toml").write_text(cfg.read_text())
+    assert_clean_user_error(cli(command, *args), "symbolic link")
+    assert sorted(p.name for p in target.iterdir()) == ["aaa", "ep-000001"]
+    assert not list((target / "ep-000001").iterdir())
+
+
+def test_clean_ups_remove_only_the_temporaries_of_the_pattern_written(tmp_path):
+    _case("3: temporaries")
+    keep = [".x.json.mine.tmp", ".x.json.abcdefgh.tmp.bak", ".x.json.toolongname.tmp"]
+    for name in keep:
+        (tmp_path / name).write_text("mine")
+    (tmp_path / "target").mkdir()
+    os.symlink(tmp_path / "target", tmp_path / ".x.json.abcdefgh.tmp")  # a link, not ours
+    (tmp_path / ".x.json.stale123.tmp").write_text("a killed writer's")
+    write_json_atomic(tmp_path / "x.json", {"a": 1})
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
+        [*keep, "target", ".x.json.abcdefgh.tmp", "x.json"]
+    )
 
 
 # --------------------------------------------------------------------- 6. numbers

@@ -118,6 +118,30 @@ def check_output_path(
     return p
 
 
+#: The random part :mod:`tempfile` puts in a name (``mkstemp``/``mkdtemp``: 8 characters).
+_TEMP_PART = r"[a-z0-9_]{8}"
+
+
+def stale_temporaries(folder: Path, name: str, *, folders: bool = False) -> list[Path]:
+    """The temporaries this module (or ``mkdtemp`` with the same pattern) left for ``name``.
+
+    Only names of exactly the pattern written, ``.NAME.XXXXXXXX.tmp``, and only entries that
+    ``lstat`` shows are regular files (``folders``: folders), never followed: a clean-up
+    removes what a killed writer of ours left, nothing a user put there.
+    """
+    pattern = re.compile(rf"\.{re.escape(name)}\.{_TEMP_PART}\.tmp")
+    want = stat.S_ISDIR if folders else stat.S_ISREG
+    out = []
+    for stale in folder.glob(f".{glob.escape(name)}.*.tmp"):
+        try:
+            mode = os.lstat(stale).st_mode
+        except FileNotFoundError:
+            continue
+        if pattern.fullmatch(stale.name) and want(mode):
+            out.append(stale)
+    return out
+
+
 def write_atomic(path: str | os.PathLike[str], writer: Callable[[Path], None]) -> Path:
     """Write a file atomically through ``writer(tmp_path)``, which must create ``tmp_path``.
 
@@ -131,7 +155,7 @@ def write_atomic(path: str | os.PathLike[str], writer: Callable[[Path], None]) -
     path.parent.mkdir(parents=True, exist_ok=True)
     # A writer killed mid-write leaves its temp file (never a partial ``path``): clear those.
     # Writers of one path are serialised by the caller (run directories hold a lock).
-    for stale in path.parent.glob(f".{glob.escape(path.name)}.*.tmp"):
+    for stale in stale_temporaries(path.parent, path.name):
         stale.unlink(missing_ok=True)
     try:
         fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)

@@ -44,6 +44,7 @@ from qnm_hw.core.atomic import (
     dir_mode,
     read_regular,
     sha256_file,
+    stale_temporaries,
     write_atomic,
     write_bytes_atomic,
     write_json_atomic,
@@ -476,7 +477,7 @@ def export_bundle(run_dir: str | Path, out: str | Path) -> Path:
     tag, spec, planner_state, template, angle_map = _trained_policy(run_dir, config)
     out.parent.mkdir(parents=True, exist_ok=True)
     # A killed export leaves its temporary folder (never the bundle): clear those first.
-    for stale in out.parent.glob(f".{out.name}.*.tmp"):
+    for stale in stale_temporaries(out.parent, out.name, folders=True):
         shutil.rmtree(stale, ignore_errors=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
     try:

@@ -17,7 +17,6 @@ that size seed 1's trained policy covered 0.366 of the forest against random's 0
 
 from __future__ import annotations
 
-import shutil
 from pathlib import Path
 from typing import Any
 
@@ -72,15 +71,15 @@ def evidence(
 
     Returns the rows, also written to ``out/evidence.json``.
     """
-    load_config(preset, overrides=overrides)  # a bad preset or override: refused before any rmtree
+    load_config(preset, overrides=overrides)  # a bad preset or override: refused before any run
     check_output_path(out, folder=True, what="evidence folder")
     rows = []
     for seed in range(seeds):
         run_dir = out / f"seed-{seed}"
-        shutil.rmtree(run_dir, ignore_errors=True)
         base = {**(overrides or {}), "seed": seed, "out": str(run_dir)}
         trained_config = load_config(preset, overrides=base)
-        train(trained_config)
+        # replace: the previous run's own files go, nothing else in the folder (issue 39).
+        train(trained_config, replace=True)
         config = evaluation_config(trained_config, episodes=eval_episodes)
         trained = _eval(config, restore_from=run_dir)
         untrained = _eval(config)

@@ -25,6 +25,7 @@ import fcntl
 import hashlib
 import io
 import os
+import re
 import shutil
 import stat
 from collections.abc import Iterator
@@ -57,6 +58,19 @@ _FILES = ("tensors.safetensors", "arrays.npz", "state.json")
 MAX_CHECKPOINT_FILE_BYTES = 4 << 30
 MAX_STATE_BYTES = 256 << 20
 MAX_MANIFEST_BYTES = 1 << 20
+
+
+#: A checkpoint's name, exactly (``ep-000012``); and the temporary folder it is written in.
+CHECKPOINT_TAG = re.compile(r"ep-[0-9]{6,}")
+_CHECKPOINT_TMP = re.compile(r"ep-[0-9]{6,}\.tmp-[0-9]+")
+
+
+def _is_folder(path: Path) -> bool:
+    """``path`` is a real folder (``lstat``: a symbolic link to one is not)."""
+    try:
+        return stat.S_ISDIR(os.lstat(path).st_mode)
+    except OSError:
+        return False
 
 
 class RunLocked(UserError):
@@ -149,23 +163,51 @@ class RunDirectory:
     def clear_run(self) -> None:
         """Remove the run's own files (call under :meth:`locked`); leave everything else.
 
-        ``evaluations/`` and any file a user put in the folder stay, so replacing a run (``make
-        demo``) never deletes what the run did not write.
+        ``evaluations/`` and any file a user put in the folder (or in ``checkpoints/``) stay,
+        so replacing a run (``make demo``) never deletes what the run did not write.
         """
         for name in self.RUN_FILES:
             (self.path / name).unlink(missing_ok=True)
-        for name in self.RUN_FOLDERS:
-            shutil.rmtree(self.path / name, ignore_errors=True)
+        self.discard_checkpoints()
+        if self._checkpoint_folder() and not any(self.ckpt_dir.iterdir()):
+            self.ckpt_dir.rmdir()
+        for name in self.RUN_FOLDERS[1:]:
+            if _is_folder(self.path / name):  # never through a symbolic link
+                shutil.rmtree(self.path / name, ignore_errors=True)
 
     def discard_checkpoints(self) -> None:
-        """Remove every checkpoint (``resume --restart``: the run trains again from 0)."""
-        shutil.rmtree(self.ckpt_dir, ignore_errors=True)
+        """Remove every checkpoint (``resume --restart``: the run trains again from 0).
+
+        Only the checkpoints and ``LATEST``: anything else a user put in ``checkpoints/`` stays.
+        """
+        for tag in self.checkpoint_tags():
+            shutil.rmtree(self.ckpt_dir / tag, ignore_errors=True)
+        if self._checkpoint_folder():
+            (self.ckpt_dir / "LATEST").unlink(missing_ok=True)
+
+    def _checkpoint_folder(self) -> bool:
+        """Whether ``checkpoints/`` exists; a symbolic link (or a file) there is refused.
+
+        Never followed: checkpoints written through it would land, and be pruned, in a folder
+        this run did not make.
+        """
+        if not os.path.lexists(self.ckpt_dir):
+            return False
+        if not _is_folder(self.ckpt_dir):
+            kind = "a symbolic link" if self.ckpt_dir.is_symlink() else "not a folder"
+            raise UserError(
+                f"{self.ckpt_dir} is {kind}; a run's checkpoints are a plain folder it made "
+                "(never followed): move it away and run again"
+            )
+        return True
 
     def _remove_partial(self) -> None:
-        # A kill during a checkpoint leaves a .tmp folder that was never renamed: discard it.
-        if self.ckpt_dir.is_dir():
-            for stray in self.ckpt_dir.glob("*.tmp*"):
-                shutil.rmtree(stray, ignore_errors=True)
+        # A kill during a checkpoint leaves its temporary folder, never renamed: discard it
+        # (exactly that name, a real folder: nothing else).
+        if self._checkpoint_folder():
+            for stray in self.ckpt_dir.iterdir():
+                if _CHECKPOINT_TMP.fullmatch(stray.name) and _is_folder(stray):
+                    shutil.rmtree(stray, ignore_errors=True)
 
     # -- files -----------------------------------------------------------------------------
     def write_text(self, name: str, text: str) -> Path:
@@ -191,14 +233,18 @@ class RunDirectory:
         A write that fails (disk full, interrupted) removes its temporary folder again; the
         previous checkpoints and ``LATEST`` are untouched until the new one is complete.
         """
-        self.ckpt_dir.mkdir(parents=True, exist_ok=True)
+        if not CHECKPOINT_TAG.fullmatch(tag):
+            raise ValueError(f"not a checkpoint tag: {tag!r}")
+        if not self._checkpoint_folder():
+            self.ckpt_dir.mkdir(parents=True)
         final = self.ckpt_dir / tag
         tmp = self.ckpt_dir / f"{tag}.tmp-{os.getpid()}"
-        shutil.rmtree(tmp, ignore_errors=True)
+        if _is_folder(tmp):
+            shutil.rmtree(tmp)
         tmp.mkdir()
         try:
             self._write_checkpoint_files(tmp, tag, ckpt)
-            if final.exists():
+            if _is_folder(final):
                 shutil.rmtree(final)
             os.replace(tmp, final)
         except BaseException:
@@ -224,12 +270,16 @@ class RunDirectory:
         write_bytes_atomic(tmp / "MANIFEST.json", dumps_json(manifest).encode("utf-8"))
 
     def checkpoint_tags(self) -> list[str]:
-        """Names of complete-looking checkpoints, oldest first."""
-        if not self.ckpt_dir.is_dir():
+        """Names of complete-looking checkpoints, oldest first.
+
+        Exactly the tags a run writes (``ep-NNNNNN``), and only real folders (``lstat``): a
+        user's folder, a symbolic link or a file in ``checkpoints/`` is never a checkpoint, so
+        pruning, rewinding and ``--restart`` never remove it.
+        """
+        if not self._checkpoint_folder():
             return []
-        return sorted(
-            p.name for p in self.ckpt_dir.iterdir() if p.is_dir() and ".tmp" not in p.name
-        )
+        tags = [p.name for p in self.ckpt_dir.iterdir() if CHECKPOINT_TAG.fullmatch(p.name)]
+        return sorted(t for t in tags if _is_folder(self.ckpt_dir / t))
 
     def _manifest_hashes(self, tag: str) -> dict[str, str]:
         folder = self.ckpt_dir / tag
