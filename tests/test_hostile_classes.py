@@ -4,6 +4,10 @@ a test here with several inputs of the class (each input counted in the suite's 
 1. Parsers: every JSON and TOML document is read with bounded nesting
    (:mod:`qnm_hw.core.parsing`); a bundle's QPY header is read by us before qiskit's reader
    (:mod:`qnm_hw.evaluation.qpy_header`; its cases are in tests/evaluation/port/test_bundle.py).
+2. Paths: a write never replaces or writes through anything but a regular file
+   (:func:`qnm_hw.core.atomic.refuse_special`, in ``write_atomic``); an IBM job journal must be
+   a journal of ours, read bounded (:func:`qnm_hw.hardware.quantum.ibm_runtime.read_journal`);
+   a name that becomes a path component is one name (:func:`qnm_hw.core.atomic.check_name`).
 3. Removal: a run (and a sweep, a port) removes only what it wrote: checkpoint tags matched
    exactly and ``lstat``-checked (:meth:`qnm_hw.runs.directory.RunDirectory.checkpoint_tags`),
    a ``checkpoints`` symlink refused (``_checkpoint_folder``), stale temporaries matched to the
@@ -16,8 +20,10 @@ from __future__ import annotations
 
 import math
 import os
+import socket
 import tomllib
 import typing
+from pathlib import Path
 
 import annotated_types as at
 import numpy as np
@@ -28,7 +34,7 @@ import torch
 from qnm_hw.algorithms.base import algorithm_names, load_algorithm
 from qnm_hw.calibration.jobs import load_job
 from qnm_hw.core import config as C
-from qnm_hw.core.atomic import write_json_atomic
+from qnm_hw.core.atomic import check_name, write_bytes_atomic, write_json_atomic
 from qnm_hw.core.checkpoint import Checkpoint
 from qnm_hw.core.config import load_config, read_config_file
 from qnm_hw.core.errors import ConfigError, UserError
@@ -37,6 +43,7 @@ from qnm_hw.core.registry import parse_profile
 from qnm_hw.env.config import _INT_BOUNDS, ForestConfig
 from qnm_hw.evaluation.bundle import read_manifest
 from qnm_hw.hardware.quantum.devices import load_calibration_device
+from qnm_hw.hardware.quantum.ibm_runtime import read_journal
 from qnm_hw.hardware.records import read_record
 from qnm_hw.runs import driver
 from qnm_hw.runs.directory import RunDirectory
@@ -105,6 +112,128 @@ def test_the_depth_walk_is_bounded_and_iterative():
         doc = [doc]
     assert depth(doc) == MAX_DEPTH + 1  # stops counting past the limit, no RecursionError
     assert depth({"a": [1, {"b": 2}]}) == 3 and depth(5) == 0
+
+
+# --------------------------------------------------------------------- 2. paths
+def _special_target(tmp_path, kind):
+    path = tmp_path / "target"
+    if kind == "symlink":
+        (tmp_path / "victim").write_text("keep me")
+        os.symlink(tmp_path / "victim", path)
+    elif kind == "dangling symlink":
+        os.symlink(tmp_path / "nowhere", path)
+    elif kind == "fifo":
+        os.mkfifo(path)
+    elif kind == "folder":
+        path.mkdir()
+    elif kind == "char device":
+        os.symlink("/dev/null", tmp_path / "dev")
+        return Path("/dev/null")
+    elif kind == "socket":
+        with socket.socket(socket.AF_UNIX) as sock:
+            sock.bind(str(path))  # the socket file stays after the close
+    return path
+
+
+_SPECIAL = ["symlink", "dangling symlink", "fifo", "folder", "char device", "socket"]
+
+
+@pytest.mark.parametrize("kind", _SPECIAL)
+@pytest.mark.parametrize("writer", ["bytes", "json"])
+def test_a_write_never_replaces_or_follows_a_special_file(tmp_path, kind, writer):
+    _case("2: writes onto special files")
+    path = _special_target(tmp_path, kind)
+    before = os.lstat(path)
+    with pytest.raises(UserError, match="not a regular file; refused") as err:
+        if writer == "bytes":
+            write_bytes_atomic(path, b"x")
+        else:
+            write_json_atomic(path, {"a": 1})
+    assert "\n" not in str(err.value)
+    after = os.lstat(path)
+    assert (after.st_mode, after.st_ino) == (before.st_mode, before.st_ino)
+    if kind == "symlink":
+        assert (tmp_path / "victim").read_text() == "keep me"
+    assert not (tmp_path / "nowhere").exists()
+
+
+def _journal_profile(tmp_path, journal):
+    path = tmp_path / "ibm-journal.toml"
+    path.write_text(
+        'name = "ibm-journal"\nkind = "quantum"\nimplementation = "ibm-runtime"\n[options]\n'
+        f'local_fake_backend = "FakeNairobiV2"\nmode = "job"\nshots = 100\njournal = "{journal}"\n'
+    )
+    return path
+
+
+@pytest.mark.parametrize("kind", ["fifo", "char device", "symlink", "a user's file"])
+def test_calibrate_refuses_a_journal_that_is_not_a_journal_at_set_up(cli, tmp_path, kind):
+    _case("2: IBM job journals")
+    if kind == "a user's file":
+        journal = tmp_path / "notes.txt"
+        journal.write_text("my notes\n")
+    else:
+        journal = _special_target(tmp_path, kind)
+    before = os.lstat(journal)
+    out = tmp_path / "rec.json"
+    r = cli("calibrate", "--quantum", str(_journal_profile(tmp_path, journal)), "--out", str(out))
+    assert_clean_user_error(r, "journal")
+    assert (os.lstat(journal).st_mode, os.lstat(journal).st_ino) == (before.st_mode, before.st_ino)
+    assert not out.exists()
+    if kind == "a user's file":
+        assert journal.read_text() == "my notes\n"
+    if kind == "symlink":
+        assert (tmp_path / "victim").read_text() == "keep me"
+
+
+@pytest.mark.parametrize(
+    ("content", "needle"),
+    [
+        (b"[1, 2]\n", "not a job journal"),
+        (b'{"job_id": 5}\n', "not a job journal"),
+        (b'{"job_id": "a"}\n{"job_id": "b', "not valid JSON"),
+        (b"[" * 100_000 + b"\n", "nests too deeply"),
+        (b"\xff\xfe\n", "journal"),
+        (None, "limit"),  # a sparse file past the bound: never read whole
+    ],
+)
+def test_a_journal_is_read_bounded_and_must_hold_job_entries(tmp_path, content, needle):
+    _case("2: IBM job journals")
+    path = tmp_path / "journal.jsonl"
+    if content is None:
+        with open(path, "wb") as fh:
+            fh.truncate(1 << 40)
+    else:
+        path.write_bytes(content)
+    with pytest.raises(ConfigError, match=needle):
+        read_journal(path)
+
+
+_BAD_NAMES = ["../../../escaped-port", "a/b", "..", ".hidden", "", "x" * 200, "nul\x00", "a\\b"]
+
+
+@pytest.mark.parametrize("name", _BAD_NAMES)
+def test_a_name_that_becomes_a_path_is_one_name(tmp_path, name):
+    _case("2: names as paths")
+    text = tomli_w.dumps({"name": name, "kind": "quantum", "implementation": "aer"})
+    with pytest.raises(ConfigError, match="cannot name a file or folder|non-empty") as err:
+        parse_profile(text, "p.toml")
+    assert "\n" not in str(err.value)
+    with pytest.raises(UserError, match="cannot name"):
+        check_name(name, "bundle name")
+
+
+def test_a_profile_named_as_a_path_is_refused_by_the_cli_and_writes_nothing(cli, tmp_path):
+    _case("2: names as paths")
+    work = tmp_path / "a" / "b" / "c"
+    work.mkdir(parents=True)
+    profile = work / "escape.toml"
+    profile.write_text('name = "../../../escaped-port"\nkind = "quantum"\nimplementation = "aer"\n')
+    r = cli("calibrate", "--quantum", str(profile), "--job", "readout", "--out", "r.json", cwd=work)
+    assert_clean_user_error(r, "cannot name a file or folder")
+    assert sorted(p.name for p in tmp_path.rglob("*")) == ["a", "b", "c", "escape.toml"]
+    for good in ["aer-noisy", "ibm_fake.v2+x", "my policy"]:
+        assert check_name(good, "name") == good
 
 
 # --------------------------------------------------------------------- 3. removal

@@ -118,6 +118,46 @@ def check_output_path(
     return p
 
 
+#: A name that becomes one component of a path the platform writes: a profile, bundle or run
+#: name. No separator, no control character, not starting with a dot (so never ``..`` and
+#: never hidden), at most 128 characters.
+_NAME = re.compile(r"[^./\\\x00-\x1f\x7f][^/\\\x00-\x1f\x7f]{0,127}")
+
+
+def check_name(value: str, what: str, error: type[UserError] = UserError) -> str:
+    """``value`` if it is safe as one path component (:data:`_NAME`), else ``error``.
+
+    Every name that becomes part of a path goes through here, so a profile called
+    ``../../../escaped-port`` is refused instead of writing outside the folder it names.
+    """
+    if not isinstance(value, str) or not _NAME.fullmatch(value):
+        raise error(
+            f"{what} {repr(value)[:80]} cannot name a file or folder: one name, no / or \\ "
+            "or control characters, not starting with a dot, at most 128 characters"
+        )
+    return value
+
+
+def refuse_special(path: Path, what: str = "file") -> None:
+    """Refuse to write ``path`` if it exists and is not a regular file (``lstat``, not followed).
+
+    A write replaces its target: a symbolic link, a FIFO, a device (``/dev/zero`` for a root
+    user), a socket or a folder there is never replaced or written through.
+    """
+    try:
+        mode = os.lstat(path).st_mode
+    except FileNotFoundError:
+        return
+    except OSError:
+        return  # unreadable: the write itself reports it, naming the file
+    if not stat.S_ISREG(mode):
+        kind = "symbolic link" if stat.S_ISLNK(mode) else _kind(mode) or "not a regular file"
+        raise UserError(
+            f"{what} {path} is a {kind}, not a regular file; refused (never replaced or written "
+            "through): give the path of a regular file, or one that does not exist"
+        )
+
+
 #: The random part :mod:`tempfile` puts in a name (``mkstemp``/``mkdtemp``: 8 characters).
 _TEMP_PART = r"[a-z0-9_]{8}"
 
@@ -152,6 +192,7 @@ def write_atomic(path: str | os.PathLike[str], writer: Callable[[Path], None]) -
             permission...), with ``filename`` the target ``path``.
     """
     path = Path(path)
+    refuse_special(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     # A writer killed mid-write leaves its temp file (never a partial ``path``): clear those.
     # Writers of one path are serialised by the caller (run directories hold a lock).

@@ -24,7 +24,7 @@ from typing import Annotated, Any, ClassVar, Literal, Union, get_args, get_origi
 
 import pydantic
 
-from qnm_hw.core.atomic import read_text_regular
+from qnm_hw.core.atomic import check_name, read_text_regular
 from qnm_hw.core.errors import BackendUnavailable, ConfigError
 from qnm_hw.core.parsing import loads_toml
 
@@ -226,6 +226,7 @@ def parse_profile(text: str, source: str) -> Profile:
     for key in ("name", "kind", "implementation"):
         if not isinstance(data.get(key), str) or not data[key]:
             raise ConfigError(f"{source}: profile needs a non-empty string '{key}'")
+    check_name(data["name"], f"{source}: profile name", ConfigError)  # it names report folders
     if data["kind"] not in KINDS:
         raise ConfigError(f"{source}: kind must be one of {list(KINDS)}, got {data['kind']!r}")
     options = data.get("options", {})

@@ -57,6 +57,7 @@ from qnm_hw.algorithms.base import PortablePolicy, portable
 from qnm_hw.calibration import recommend
 from qnm_hw.core import registry
 from qnm_hw.core.atomic import (
+    check_name,
     check_output_path,
     read_regular,
     write_bytes_atomic,
@@ -336,6 +337,10 @@ def _port_folder(bundle_path: str | Path, quantum: str, neuro: str, out: str | P
 def _report_folder(bundle_path: str | Path, out: str | Path | None, q: str, n: str) -> Path:
     """Where the port writes (created now, before the evaluation, so a bad --out fails fast)."""
     bundle = Path(bundle_path).resolve()
+    if out is None:  # names become path components: each must be one name, never ../
+        names = (bundle.name, "bundle name"), (q, "quantum profile name"), (n, "neuro profile name")
+        for name, what in names:
+            check_name(name, what)
     folder = Path(out) if out is not None else Path("ports") / bundle.name / f"{q}+{n}"
     resolved = folder.resolve()
     if resolved == bundle or bundle in resolved.parents:

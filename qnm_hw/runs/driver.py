@@ -25,7 +25,7 @@ import numpy as np
 
 from qnm_hw.agent import information as info
 from qnm_hw.algorithms.base import Algorithm, EnvSpec, Transition, load_algorithm
-from qnm_hw.core.atomic import check_output_path, write_json_atomic, write_npz_atomic
+from qnm_hw.core.atomic import check_name, check_output_path, write_json_atomic, write_npz_atomic
 from qnm_hw.core.checkpoint import Checkpoint
 from qnm_hw.core.config import RunConfig, load_config, read_config_file, save_config
 from qnm_hw.core.errors import ConfigError, FileFormatError, UserError
@@ -86,6 +86,7 @@ def with_run_dir(config: RunConfig) -> RunConfig:
     stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
     quantum, neuro = Path(config.quantum.backend).stem, Path(config.neuro.backend).stem
     name = f"{config.algo}-{quantum}-{neuro}-s{config.seed}-{stamp}"
+    check_name(name, "run name (from the algorithm and backend names; or choose --out)")
     return config.model_copy(update={"out": str(Path("runs") / name)})
 
 

@@ -31,7 +31,7 @@ from typing import Any, ClassVar, Literal
 import numpy as np
 from qiskit import QuantumCircuit
 
-from qnm_hw.core.atomic import read_regular, write_atomic
+from qnm_hw.core.atomic import read_regular, refuse_special, write_atomic
 from qnm_hw.core.errors import BackendUnavailable, ConfigError, UserError
 from qnm_hw.core.parsing import loads_json
 from qnm_hw.core.registry import Availability
@@ -97,6 +97,41 @@ def _is_network_failure(err: BaseException) -> bool:
     return False
 
 
+#: Largest job journal read (a job id line is ~200 bytes: 80 000 jobs).
+MAX_JOURNAL_BYTES = 16 << 20
+
+
+def read_journal(path: Path) -> list[dict[str, Any]]:
+    """The entries of a job journal ([] when there is none yet), read bounded.
+
+    The journal is rewritten (atomically) with every job, so it must be a journal of ours: a
+    regular file (never a symbolic link, FIFO or device, ``lstat``), at most
+    :data:`MAX_JOURNAL_BYTES`, each line a JSON object with a ``job_id``. Anything else (a
+    user's file named by mistake or by a hostile profile) is refused, never appended to.
+
+    Raises:
+        ConfigError: the path holds something that is not a job journal.
+    """
+    if not os.path.lexists(path):
+        return []
+    try:
+        refuse_special(path, "IBM job journal")
+        raw = read_regular(path, MAX_JOURNAL_BYTES, "IBM job journal", ConfigError)
+        entries = [
+            loads_json(line, f"IBM job journal {path} (not a job journal: refused)", ConfigError)
+            for line in raw.decode("utf-8").splitlines()
+            if line.strip()
+        ]
+    except (UserError, UnicodeDecodeError) as err:
+        raise ConfigError(f"journal: {err}") from None
+    if not all(isinstance(e, dict) and isinstance(e.get("job_id"), str) for e in entries):
+        raise ConfigError(
+            f"journal {path} is not a job journal (a line is not a job entry); refused, never "
+            "appended to: name a new file or an existing journal"
+        )
+    return entries
+
+
 def _account_file(options: IBMRuntimeOptions) -> Path:
     return Path(options.account_file) if options.account_file else DEFAULT_ACCOUNT_FILE
 
@@ -140,6 +175,8 @@ class IBMRuntimeBackend(QuantumBackend):
         super().__init__(profile, options)
         self._mode_obj: Any = None
         self._journal = Path(options.journal) if options.journal else None
+        if self._journal is not None:
+            read_journal(self._journal)  # at set-up: a journal that is not ours is refused
         self.service = None
         if options.local_fake_backend:
             from qiskit_ibm_runtime import fake_provider  # optional [ibm] extra
@@ -216,10 +253,7 @@ class IBMRuntimeBackend(QuantumBackend):
 
     def recorded_jobs(self) -> list[dict[str, Any]]:
         """The journal's entries (empty without a journal)."""
-        if self._journal is None or not self._journal.is_file():
-            return []
-        lines = self._journal.read_text(encoding="utf-8").splitlines()
-        return [json.loads(line) for line in lines if line.strip()]
+        return [] if self._journal is None else read_journal(self._journal)
 
     def _record(self, job, n_pubs: int, shots: Sequence[int]) -> None:
         if self._journal is None:
@@ -233,7 +267,7 @@ class IBMRuntimeBackend(QuantumBackend):
             "shots": list(shots),
             "submitted_at": _dt.datetime.now(_dt.UTC).isoformat(),
         }
-        old = self._journal.read_text(encoding="utf-8") if self._journal.is_file() else ""
+        old = "".join(json.dumps(e, sort_keys=True) + "\n" for e in read_journal(self._journal))
         text = old + json.dumps(entry, sort_keys=True) + "\n"
         write_atomic(self._journal, lambda p: p.write_text(text, encoding="utf-8"))
 
