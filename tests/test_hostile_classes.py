@@ -12,15 +12,21 @@ a test here with several inputs of the class (each input counted in the suite's 
    exactly and ``lstat``-checked (:meth:`qnm_hw.runs.directory.RunDirectory.checkpoint_tags`),
    a ``checkpoints`` symlink refused (``_checkpoint_folder``), stale temporaries matched to the
    exact pattern written (:func:`qnm_hw.core.atomic.stale_temporaries`).
+4. Bounds: every hash is bounded in bytes before it starts (:func:`qnm_hw.core.atomic.
+   sha256_file`: a size over the bound is refused by ``fstat``, never read), a checkpoint's
+   files by their manifest sizes (``RunDirectory._limits``).
 6. Numbers: every numeric setting at every depth is finite and bounded; ``show-config`` and
    ``train`` refuse the same things; a run that fails at set-up leaves nothing behind.
 """
 
 from __future__ import annotations
 
+import json
 import math
 import os
+import shutil
 import socket
+import time
 import tomllib
 import typing
 from pathlib import Path
@@ -34,10 +40,10 @@ import torch
 from qnm_hw.algorithms.base import algorithm_names, load_algorithm
 from qnm_hw.calibration.jobs import load_job
 from qnm_hw.core import config as C
-from qnm_hw.core.atomic import check_name, write_bytes_atomic, write_json_atomic
+from qnm_hw.core.atomic import check_name, sha256_file, write_bytes_atomic, write_json_atomic
 from qnm_hw.core.checkpoint import Checkpoint
 from qnm_hw.core.config import load_config, read_config_file
-from qnm_hw.core.errors import ConfigError, UserError
+from qnm_hw.core.errors import ConfigError, FileFormatError, UserError
 from qnm_hw.core.parsing import MAX_DEPTH, depth
 from qnm_hw.core.registry import parse_profile
 from qnm_hw.env.config import _INT_BOUNDS, ForestConfig
@@ -313,6 +319,70 @@ def test_clean_ups_remove_only_the_temporaries_of_the_pattern_written(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
         [*keep, "target", ".x.json.abcdefgh.tmp", "x.json"]
     )
+
+
+# --------------------------------------------------------------------- 4. bounds
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("bounded-run")
+    cfg = load_config(
+        config_file=write_tiny(folder / "tiny.toml", episodes=2),
+        overrides={"out": str(folder / "run")},
+    )
+    return driver.train(cfg)
+
+
+def _sparse(path, size=1 << 40):
+    path.unlink()
+    with open(path, "wb") as fh:
+        fh.truncate(size)  # 1 TiB that takes no disk: hashing it whole would take hours
+
+
+@pytest.mark.parametrize(
+    "case",
+    ["newest tensors", "newest arrays", "newest state", "every tensors", "old manifest", "fifo"],
+)
+def test_resume_never_hashes_or_reads_a_file_past_its_bound(cli, finished, tmp_path, case):
+    _case("4: bounded hashes")
+    run = tmp_path / "run"
+    shutil.copytree(finished, run)
+    (run / ".lock").unlink(missing_ok=True)
+    tags = RunDirectory(run).checkpoint_tags()
+    hit = tags if case == "every tensors" else tags[-1:]
+    name = {"newest arrays": "arrays.npz", "newest state": "state.json"}.get(
+        case, "tensors.safetensors"
+    )
+    for tag in hit:
+        path = run / "checkpoints" / tag / name
+        if case == "fifo":
+            path.unlink()
+            os.mkfifo(path)
+        else:
+            _sparse(path)
+        if case == "old manifest":  # written before checkpoints recorded sizes
+            m = json.loads((path.parent / "MANIFEST.json").read_text())
+            del m["bytes"]
+            (path.parent / "MANIFEST.json").write_text(json.dumps(m))
+    start = time.monotonic()
+    r = cli("resume", "--run", str(run), timeout=300)
+    assert time.monotonic() - start < 120, "a bounded check takes seconds"
+    if case == "every tensors":
+        assert_clean_user_error(r, "none of its 2 checkpoints verifies")
+    else:  # the newest is skipped for the previous one, which verifies
+        assert r.code == 0, r.stderr
+
+
+@pytest.mark.parametrize("kind", ["sparse", "symlink", "fifo", "folder"])
+def test_sha256_file_is_bounded_and_regular_only(tmp_path, kind):
+    _case("4: bounded hashes")
+    path = tmp_path / "f"
+    if kind == "sparse":
+        path.write_bytes(b"")
+        _sparse(path)
+    else:
+        path = _special_target(tmp_path, kind)
+    with pytest.raises(FileFormatError, match="limit|symbolic link|not a regular|FIFO|folder"):
+        sha256_file(path, 1 << 20, "checkpoint file")
 
 
 # --------------------------------------------------------------------- 6. numbers

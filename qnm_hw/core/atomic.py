@@ -253,11 +253,44 @@ def write_json_atomic(path: str | os.PathLike[str], obj: Any) -> Path:
     return write_bytes_atomic(path, dumps_json(obj).encode("utf-8"))
 
 
-def sha256_file(path: str | os.PathLike[str]) -> str:
-    """Hex SHA-256 of a file's bytes."""
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
+def sha256_file(
+    path: str | os.PathLike[str],
+    limit: int = 1 << 40,
+    what: str = "file",
+    error: type[UserError] = FileFormatError,
+) -> str:
+    """Hex SHA-256 of a regular file's bytes, bounded: at most ``limit`` of them are hashed.
+
+    Opened without following a symbolic link and without blocking (a FIFO), checked with
+    ``fstat`` on the open descriptor, and refused *before* hashing when its size is over
+    ``limit`` (a sparse 1 TiB file is never read), the bound also held while reading.
+
+    Raises:
+        FileFormatError: (or ``error``) a link, not a regular file, unreadable, or over
+            ``limit``.
+    """
+    path = Path(path)
+    flags = os.O_RDONLY | os.O_NONBLOCK | os.O_NOFOLLOW | getattr(os, "O_CLOEXEC", 0)
+    try:
+        fd = os.open(path, flags)
+    except OSError as err:
+        if err.errno == errno.ELOOP:
+            raise error(f"{what} {path} is a symbolic link; refused (never followed)") from None
+        raise _read_error(path, what, err, error) from None
+    st = os.fstat(fd)
+    kind = _kind(st.st_mode)
+    if kind is not None or st.st_size > limit:
+        os.close(fd)
+        if kind is not None:
+            raise _not_regular(path, what, kind, error)
+        raise error(f"{what} {path} is larger than the {_size_words(limit)} limit; not hashed")
+    os.set_blocking(fd, True)
+    with os.fdopen(fd, "rb") as fh:
+        h, total = hashlib.sha256(), 0
+        for chunk in iter(lambda: fh.read(_CHUNK), b""):
+            total += len(chunk)
+            if total > limit:
+                raise error(f"{what} {path} grew past the {_size_words(limit)} limit while hashed")
             h.update(chunk)
     return h.hexdigest()
 
@@ -327,9 +360,15 @@ def read_regular(
             raise _not_regular(path, what, "folder", error) from None
         raise _read_error(path, what, err, error) from None
     try:
-        kind = _kind(os.fstat(fd).st_mode)
+        st = os.fstat(fd)
+        kind = _kind(st.st_mode)
         if kind is not None:
             raise _not_regular(path, what, kind, error)
+        if st.st_size > limit:  # refused before reading (a sparse 1 TiB file costs nothing)
+            raise error(
+                f"{what} {path} is larger than the {_size_words(limit)} limit; "
+                "is this the right file?"
+            )
         os.set_blocking(fd, True)
         chunks, total = [], 0
         while True:

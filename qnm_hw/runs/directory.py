@@ -266,6 +266,7 @@ class RunDirectory:
             "format": CHECKPOINT_FORMAT,
             "tag": tag,
             "sha256": {name: sha256_file(tmp / name) for name in _FILES},
+            "bytes": {name: os.lstat(tmp / name).st_size for name in _FILES},
         }
         write_bytes_atomic(tmp / "MANIFEST.json", dumps_json(manifest).encode("utf-8"))
 
@@ -281,7 +282,24 @@ class RunDirectory:
         tags = [p.name for p in self.ckpt_dir.iterdir() if CHECKPOINT_TAG.fullmatch(p.name)]
         return sorted(t for t in tags if _is_folder(self.ckpt_dir / t))
 
-    def _manifest_hashes(self, tag: str) -> dict[str, str]:
+    @staticmethod
+    def _limits(manifest: dict[str, Any]) -> dict[str, int]:
+        """The most bytes each checkpoint file may have.
+
+        Its manifest size (checkpoints since issue 39 record them), never more than the bound.
+        """
+        sizes = manifest.get("bytes")
+        sizes = sizes if isinstance(sizes, dict) else {}
+        out = {}
+        for name in _FILES:
+            bound = MAX_STATE_BYTES if name == "state.json" else MAX_CHECKPOINT_FILE_BYTES
+            size = sizes.get(name)
+            ok = isinstance(size, int) and not isinstance(size, bool) and 0 <= size <= bound
+            out[name] = size if ok else bound
+        return out
+
+    def _manifest_hashes(self, tag: str) -> tuple[dict[str, str], dict[str, int]]:
+        """Each file's hash and size bound, from the checkpoint's manifest."""
         folder = self.ckpt_dir / tag
         try:
             raw = read_regular(folder / "MANIFEST.json", MAX_MANIFEST_BYTES, "checkpoint manifest")
@@ -293,22 +311,31 @@ class RunDirectory:
         hashes = manifest.get("sha256")
         if not isinstance(hashes, dict) or set(hashes) != set(_FILES):
             raise FileFormatError(f"checkpoint {folder}: manifest does not list its files")
-        return hashes
+        return hashes, self._limits(manifest)
 
     def verify_checkpoint(self, tag: str) -> None:
-        """Raise :class:`FileFormatError` unless every file matches the manifest."""
+        """Raise :class:`FileFormatError` unless every file matches the manifest.
+
+        Bounded: each file's size is compared with its manifest size (or the file bound)
+        before a byte of it is hashed, so a sparse 1 TiB file costs one ``fstat``.
+        """
         folder = self.ckpt_dir / tag
-        for name, digest in self._manifest_hashes(tag).items():
-            path = folder / name
-            if path.is_symlink() or not path.is_file() or sha256_file(path) != digest:
+        hashes, sizes = self._manifest_hashes(tag)
+        for name, digest in hashes.items():
+            try:
+                actual = sha256_file(folder / name, sizes[name], "checkpoint file")
+            except UserError as err:
+                raise FileFormatError(f"checkpoint {folder}: {err}") from None
+            if actual != digest:
                 raise FileFormatError(f"checkpoint {folder}: {name} does not match its hash")
 
     def _verified_bytes(self, tag: str) -> dict[str, bytes]:
         """Each checkpoint file read once (bounded) and checked against the manifest."""
         folder = self.ckpt_dir / tag
         data = {}
-        for name, digest in self._manifest_hashes(tag).items():
-            limit = MAX_STATE_BYTES if name == "state.json" else MAX_CHECKPOINT_FILE_BYTES
+        hashes, sizes = self._manifest_hashes(tag)
+        for name, digest in hashes.items():
+            limit = sizes[name]
             path = folder / name
             if path.is_symlink():
                 raise FileFormatError(f"checkpoint {folder}: {name} is a symbolic link")
