@@ -15,6 +15,10 @@ a test here with several inputs of the class (each input counted in the suite's 
 4. Bounds: every hash is bounded in bytes before it starts (:func:`qnm_hw.core.atomic.
    sha256_file`: a size over the bound is refused by ``fstat``, never read), a checkpoint's
    files by their manifest sizes (``RunDirectory._limits``).
+5. Locks and logs: every writer of a folder holds its lock (:func:`qnm_hw.runs.directory.
+   folder_lock`: runs, reports, comparisons; ``RunDirectory.reading`` for export), and an
+   append-only log is parsed and rewritten whole, its torn last line dropped, never glued
+   (:func:`qnm_hw.core.parsing.loads_json_lines`).
 6. Numbers: every numeric setting at every depth is finite and bounded; ``show-config`` and
    ``train`` refuse the same things; a run that fails at set-up leaves nothing behind.
 """
@@ -48,11 +52,12 @@ from qnm_hw.core.parsing import MAX_DEPTH, depth
 from qnm_hw.core.registry import parse_profile
 from qnm_hw.env.config import _INT_BOUNDS, ForestConfig
 from qnm_hw.evaluation.bundle import read_manifest
+from qnm_hw.evaluation.compare.runner import ResultsLog, run_comparison
 from qnm_hw.hardware.quantum.devices import load_calibration_device
 from qnm_hw.hardware.quantum.ibm_runtime import read_journal
 from qnm_hw.hardware.records import read_record
 from qnm_hw.runs import driver
-from qnm_hw.runs.directory import RunDirectory
+from qnm_hw.runs.directory import RunDirectory, RunLocked, folder_lock
 from tests.conftest import assert_clean_user_error
 from tests.fuzz_mutations import FUZZ_CASES
 from tests.runs.conftest import write_tiny
@@ -197,7 +202,7 @@ def test_calibrate_refuses_a_journal_that_is_not_a_journal_at_set_up(cli, tmp_pa
     [
         (b"[1, 2]\n", "not a job journal"),
         (b'{"job_id": 5}\n', "not a job journal"),
-        (b'{"job_id": "a"}\n{"job_id": "b', "not valid JSON"),
+        (b'not json\n{"job_id": "b"}\n', "not valid JSON"),
         (b"[" * 100_000 + b"\n", "nests too deeply"),
         (b"\xff\xfe\n", "journal"),
         (None, "limit"),  # a sparse file past the bound: never read whole
@@ -383,6 +388,79 @@ def test_sha256_file_is_bounded_and_regular_only(tmp_path, kind):
         path = _special_target(tmp_path, kind)
     with pytest.raises(FileFormatError, match="limit|symbolic link|not a regular|FIFO|folder"):
         sha256_file(path, 1 << 20, "checkpoint file")
+
+
+# --------------------------------------------------------------------- 5. locks and logs
+def _snapshot(folder):
+    return {p: p.stat().st_mtime_ns for p in folder.rglob("*") if p.name != ".lock"}
+
+
+@pytest.mark.parametrize("command", ["report", "export", "evaluate", "resume"])
+def test_no_writer_touches_a_run_another_process_holds(cli, finished, tmp_path, command):
+    _case("5: writers under another's lock")
+    run = tmp_path / "run"
+    shutil.copytree(finished, run)
+    (run / ".lock").unlink(missing_ok=True)
+    before = _snapshot(run)
+    args = {"export": ["--out", str(tmp_path / "bundle")]}.get(command, [])
+    with RunDirectory(run).locked():
+        r = cli(command, "--run", str(run), *args)
+    lines = [ln for ln in r.stderr.splitlines() if ln.startswith("qnm-hw:")]
+    assert r.code == 2 and len(lines) == 1 and "in use by another qnm-hw process" in lines[0]
+    assert _snapshot(run) == before
+    assert not (tmp_path / "bundle").exists()
+
+
+def test_a_comparison_refuses_a_folder_another_comparison_holds(tmp_path):
+    _case("5: writers under another's lock")
+    calls = []
+    with folder_lock(tmp_path / "cmp", "comparison folder"):
+        with pytest.raises(RunLocked, match="comparison folder"):
+            run_comparison(
+                ["random"],
+                1,
+                tmp_path / "cmp",
+                episodes=1,
+                executor="sequential",
+                task_fn=lambda task: calls.append(task) or {},
+            )
+    assert calls == []
+
+
+_RECORD = b'{"algo": "random", "seed": 0, "status": "trained"}\n'
+
+
+@pytest.mark.parametrize(
+    ("log", "kept"),
+    [
+        (_RECORD + b'{"algo": "vdn", "se', 1),  # torn last line: dropped, never glued
+        (_RECORD * 2 + b"\x00\x00\x00", 2),  # a tail of NULs (a disk that lost the tail)
+        (_RECORD + b'{"algo": "vdn"}', 2),  # complete but no final newline: kept
+        (b"", 0),
+    ],
+)
+def test_an_append_after_a_torn_line_repairs_the_log(tmp_path, log, kept):
+    _case("5: torn logs")
+    path = tmp_path / "results.jsonl"
+    path.write_bytes(log)
+    ResultsLog(path).append({"algo": "qmix", "seed": 1})
+    lines = path.read_bytes().split(b"\n")
+    assert lines[-1] == b"" and all(json.loads(ln) for ln in lines[:-1])
+    assert len(lines) - 1 == kept + 1 and json.loads(lines[-2])["algo"] == "qmix"
+
+
+@pytest.mark.parametrize("log", [b"garbage\n" + _RECORD, _RECORD + b"[1, 2]\n", None])
+def test_a_log_that_is_not_ours_is_refused_never_appended_to(tmp_path, log):
+    _case("5: torn logs")
+    path = tmp_path / "results.jsonl"
+    if log is None:
+        os.mkfifo(path)
+    else:
+        path.write_bytes(log)
+    with pytest.raises(UserError):
+        ResultsLog(path).append({"algo": "qmix"})
+    if log is not None:
+        assert path.read_bytes() == log
 
 
 # --------------------------------------------------------------------- 6. numbers

@@ -74,3 +74,30 @@ def loads_toml(text: str, where: str, error: type[UserError]) -> dict[str, Any]:
     except RecursionError:
         raise error(f"{where}: TOML nested too deeply to be a file of ours; refused") from None
     return _check_depth(doc, where, error)
+
+
+def loads_json_lines(
+    data: bytes, where: str, error: type[UserError] = FileFormatError
+) -> list[dict[str, Any]]:
+    """The records of an append-only JSON-lines log; a torn last line is dropped (repaired).
+
+    A log is rewritten whole with each record, so its last line is torn only when a copy or
+    a disk cut it short: that line (no final newline, not JSON) is left out, and the next
+    append rewrites the log without it. Any other line that is not a JSON object is refused:
+    the log is not one of ours, and a record is never glued onto it.
+    """
+    lines = data.split(b"\n")
+    tail = lines.pop()  # after the final newline: b"" unless the last line is torn
+    out = [
+        loads_json(line, f"{where} line {i + 1}", error)
+        for i, line in enumerate(lines)
+        if line.strip()
+    ]
+    if tail.strip():
+        try:
+            out.append(loads_json(tail, where, error))
+        except UserError:
+            pass  # torn: dropped
+    if not all(isinstance(r, dict) for r in out):
+        raise error(f"{where}: a line is not a JSON record; refused (not a log of ours)")
+    return out

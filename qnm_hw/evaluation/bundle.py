@@ -474,7 +474,8 @@ def export_bundle(run_dir: str | Path, out: str | Path) -> Path:
     if out.exists():
         raise UserError(f"{out} already exists; choose another --out (bundles are never merged)")
     config = load_run_config(run_dir)
-    tag, spec, planner_state, template, angle_map = _trained_policy(run_dir, config)
+    with RunDirectory(run_dir).reading():  # never a checkpoint a writer is pruning
+        tag, spec, planner_state, template, angle_map = _trained_policy(run_dir, config)
     out.parent.mkdir(parents=True, exist_ok=True)
     # A killed export leaves its temporary folder (never the bundle): clear those first.
     for stale in stale_temporaries(out.parent, out.name, folders=True):

@@ -17,6 +17,7 @@ from qnm_hw.env import plotting
 from qnm_hw.env.layout import ACTIONS, N_ACTIONS
 from qnm_hw.evaluation import plots
 from qnm_hw.evaluation.plots import plot_causal_graph
+from qnm_hw.runs.directory import RunDirectory
 from qnm_hw.runs.driver import episode_seed, load_run_config, make_env
 
 #: Largest decision trace (``trace.npz``, uncompressed) or causal graph a report reads.
@@ -250,9 +251,18 @@ def _trace_figures(trace: dict[str, np.ndarray], config: Any, out: Path) -> list
 
 
 def write_report(run_dir: str | Path, progress: ReportProgress | None = None) -> Path:
-    """Regenerate every figure and ``report.md`` of a run directory."""
+    """Regenerate every figure and ``report.md`` of a run directory, under the run's lock.
+
+    A run another process is writing (training, resuming, evaluating) is refused with one
+    line (:class:`~qnm_hw.runs.directory.RunLocked`), never reported half-way.
+    """
     run_dir = Path(run_dir)
     config = load_run_config(run_dir)
+    with RunDirectory(run_dir).locked():
+        return _write_report(run_dir, config, progress)
+
+
+def _write_report(run_dir: Path, config: Any, progress: ReportProgress | None) -> Path:
     figs = make_figures(run_dir, config, progress)
     evals = plots.read_csv(run_dir / "eval.csv")
     train = plots.read_csv(run_dir / "metrics.csv")

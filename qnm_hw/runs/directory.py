@@ -77,13 +77,15 @@ class RunLocked(UserError):
     """Another process is writing this run directory."""
 
 
-def _open_lock(path: Path) -> io.TextIOWrapper:
+def _open_lock(path: Path, write: bool = True) -> io.TextIOWrapper:
     """Open (or create) the lock file, never through a symlink and only if it is a file.
 
     ``O_NOFOLLOW``: a ``.lock`` that is a symlink would otherwise have its target truncated
     and overwritten with a process id. ``O_NONBLOCK``: a FIFO planted there must not hang.
+    ``write=False``: open an existing lock read-only (a shared lock of a reader).
     """
-    flags = os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_NONBLOCK | os.O_CLOEXEC
+    flags = os.O_NOFOLLOW | os.O_NONBLOCK | os.O_CLOEXEC
+    flags |= os.O_RDWR | os.O_CREAT if write else os.O_RDONLY
     try:
         fd = os.open(path, flags, 0o666)
     except OSError as err:
@@ -97,7 +99,42 @@ def _open_lock(path: Path) -> io.TextIOWrapper:
         os.close(fd)
         raise UserError(f"{path} is not a plain file; remove it and run again")
     os.set_blocking(fd, True)
-    return open(fd, "a+", encoding="utf-8")  # noqa: SIM115 - held for the lock's duration
+    return open(fd, "a+" if write else "r", encoding="utf-8")  # noqa: SIM115 - held while locked
+
+
+def _locked_error(path: Path, what: str, fh: io.TextIOWrapper) -> RunLocked:
+    fh.seek(0)
+    owner = fh.read(32).strip() or "unknown"
+    return RunLocked(
+        f"{what} {path} is in use by another qnm-hw process (pid {owner}); wait for it to "
+        "finish or choose another --out"
+    )
+
+
+@contextmanager
+def folder_lock(folder: Path, what: str) -> Iterator[io.TextIOWrapper]:
+    """Hold ``folder/.lock`` exclusively (``flock``): the one lock of every writer of a folder.
+
+    A run directory (:meth:`RunDirectory.locked`), a comparison folder, a report: a second
+    writer is refused with one line naming the holder's pid, never interleaved.
+    """
+    folder.mkdir(parents=True, exist_ok=True)
+    fh = _open_lock(folder / ".lock")
+    try:
+        fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        err = _locked_error(folder, what, fh)
+        fh.close()
+        raise err from None
+    fh.seek(0)
+    fh.truncate()
+    fh.write(str(os.getpid()))
+    fh.flush()
+    try:
+        yield fh
+    finally:
+        fcntl.flock(fh.fileno(), fcntl.LOCK_UN)
+        fh.close()
 
 
 class RunDirectory:
@@ -112,29 +149,34 @@ class RunDirectory:
     @contextmanager
     def locked(self) -> Iterator[RunDirectory]:
         """Hold the run's lock; a second writer is refused instead of interleaving."""
-        self.path.mkdir(parents=True, exist_ok=True)
-        fh = _open_lock(self.path / ".lock")
+        with folder_lock(self.path, "run directory") as fh:
+            self._lock_fh = fh
+            try:
+                self._remove_partial()
+                yield self
+            finally:
+                self._lock_fh = None
+
+    @contextmanager
+    def reading(self) -> Iterator[RunDirectory]:
+        """Read the run while no writer holds its lock (a shared lock; nothing is written).
+
+        For readers that must not see a run mid-write (``export`` reading a checkpoint while
+        a resumed run prunes it). A run that was never locked has no ``.lock``: nothing to
+        wait for. A read-only run folder can be read.
+        """
+        lock = self.path / ".lock"
+        if not os.path.lexists(lock):
+            yield self
+            return
+        fh = _open_lock(lock, write=False)
         try:
-            fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            fh.seek(0)
-            owner = fh.read().strip() or "unknown"
-            fh.close()
-            raise RunLocked(
-                f"run directory {self.path} is in use by another qnm-hw process (pid {owner}); "
-                "wait for it to finish or choose another --out"
-            ) from None
-        fh.seek(0)
-        fh.truncate()
-        fh.write(str(os.getpid()))
-        fh.flush()
-        self._lock_fh = fh
-        try:
-            self._remove_partial()
+            try:
+                fcntl.flock(fh.fileno(), fcntl.LOCK_SH | fcntl.LOCK_NB)
+            except BlockingIOError:
+                raise _locked_error(self.path, "run directory", fh) from None
             yield self
         finally:
-            self._lock_fh = None
-            fcntl.flock(fh.fileno(), fcntl.LOCK_UN)
             fh.close()
 
     def discard_unstarted(self, *, remove_folder: bool) -> None:

@@ -23,6 +23,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+import os
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,12 +35,14 @@ from qnm_hw.agent.information import entropy_reduction_rate
 from qnm_hw.algorithms.base import algorithm_names
 from qnm_hw.core.atomic import (
     check_output_path,
+    read_regular,
     read_text_regular,
     write_bytes_atomic,
     write_json_atomic,
 )
 from qnm_hw.core.config import ablation_overrides, load_config
 from qnm_hw.core.errors import UserError
+from qnm_hw.core.parsing import loads_json_lines
 from qnm_hw.evaluation.compare.executors import EXECUTORS, Outcome, make_executor
 from qnm_hw.evaluation.compare.figure import comparison_figure
 from qnm_hw.evaluation.compare.statistics import holm, summarize, wilcoxon_paired
@@ -51,6 +54,7 @@ from qnm_hw.evaluation.compare.tasks import (
     run_task,
 )
 from qnm_hw.evaluation.plots import MAX_CSV_BYTES
+from qnm_hw.runs.directory import folder_lock
 from qnm_hw.runs.driver import with_settings
 
 REFERENCE_ROWS = ("random", "prior")
@@ -313,11 +317,12 @@ def run_comparison(
         check_compatible(task)
     if on_plan is not None:
         on_plan(tasks)
-    outcomes = _run_all(ex, task_fn, tasks, out, on_result)
-    rows = list(dict.fromkeys([*algos, *REFERENCE_ROWS]))
-    reference = "hybrid" if "hybrid" in algos else algos[0]
-    runs = [run_record(o, out) for o in outcomes if o.result is not None]
-    return analyse(out, rows, seeds, reference=reference, runs=runs)
+    with folder_lock(Path(out), "comparison folder"):  # one writer of results.jsonl, tables
+        outcomes = _run_all(ex, task_fn, tasks, out, on_result)
+        rows = list(dict.fromkeys([*algos, *REFERENCE_ROWS]))
+        reference = "hybrid" if "hybrid" in algos else algos[0]
+        runs = [run_record(o, out) for o in outcomes if o.result is not None]
+        return analyse(out, rows, seeds, reference=reference, runs=runs)
 
 
 #: The comparison's log of finished runs, one JSON object a line, in the order they ended.
@@ -335,6 +340,10 @@ def run_record(o: Outcome, out: str | Path) -> dict[str, Any]:
     return {**r, "attempts": o.attempts}
 
 
+#: Largest comparison log read (a record is ~1 KB).
+MAX_RESULTS_BYTES = 64 << 20
+
+
 class ResultsLog:
     """``results.jsonl``: records appended by rewriting the file atomically."""
 
@@ -342,16 +351,25 @@ class ResultsLog:
         self.path = path
 
     def read(self) -> list[dict[str, Any]]:
-        """The records so far ([] when there is no file)."""
-        if not self.path.is_file():
+        """The records so far ([] when there is no file), read bounded.
+
+        A torn last line (a copy cut short, a disk that lost the tail) is dropped: its run is
+        logged again when it is reused. Any other line that is not a JSON record is refused.
+        """
+        if not os.path.lexists(self.path):
             return []
-        return [json.loads(line) for line in self.path.read_text("utf-8").splitlines() if line]
+        raw = read_regular(self.path, MAX_RESULTS_BYTES, "comparison log")
+        return loads_json_lines(raw, f"comparison log {self.path}")
 
     def append(self, record: dict[str, Any]) -> None:
-        """Add one record (atomic: the old file or the new one, never a torn line)."""
-        old = self.path.read_bytes() if self.path.is_file() else b""
-        line = json.dumps(_json_safe(record), sort_keys=True).encode("utf-8") + b"\n"
-        write_bytes_atomic(self.path, old + line)
+        """Add one record: the whole log rewritten from its parsed records, atomically.
+
+        Rewritten, not concatenated: a torn last line is repaired (dropped), never glued to
+        the new record.
+        """
+        records = [*self.read(), _json_safe(record)]
+        text = "".join(json.dumps(r, sort_keys=True) + "\n" for r in records)
+        write_bytes_atomic(self.path, text.encode("utf-8"))
 
 
 # -- reading runs back ------------------------------------------------------------------------

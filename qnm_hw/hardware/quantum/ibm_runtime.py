@@ -33,7 +33,7 @@ from qiskit import QuantumCircuit
 
 from qnm_hw.core.atomic import read_regular, refuse_special, write_atomic
 from qnm_hw.core.errors import BackendUnavailable, ConfigError, UserError
-from qnm_hw.core.parsing import loads_json
+from qnm_hw.core.parsing import loads_json, loads_json_lines
 from qnm_hw.core.registry import Availability
 from qnm_hw.hardware.quantum.backend import QuantumBackend, QuantumOptions
 from qnm_hw.hardware.quantum.truth import HardwareTruth
@@ -117,12 +117,9 @@ def read_journal(path: Path) -> list[dict[str, Any]]:
     try:
         refuse_special(path, "IBM job journal")
         raw = read_regular(path, MAX_JOURNAL_BYTES, "IBM job journal", ConfigError)
-        entries = [
-            loads_json(line, f"IBM job journal {path} (not a job journal: refused)", ConfigError)
-            for line in raw.decode("utf-8").splitlines()
-            if line.strip()
-        ]
-    except (UserError, UnicodeDecodeError) as err:
+        where = f"IBM job journal {path} (not a job journal: refused)"
+        entries = loads_json_lines(raw, where, ConfigError)  # a torn last line: dropped
+    except UserError as err:
         raise ConfigError(f"journal: {err}") from None
     if not all(isinstance(e, dict) and isinstance(e.get("job_id"), str) for e in entries):
         raise ConfigError(
