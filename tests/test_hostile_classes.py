@@ -19,6 +19,9 @@ a test here with several inputs of the class (each input counted in the suite's 
    folder_lock`: runs, reports, comparisons; ``RunDirectory.reading`` for export), and an
    append-only log is parsed and rewritten whole, its torn last line dropped, never glued
    (:func:`qnm_hw.core.parsing.loads_json_lines`).
+7. Backends: a backend that cannot start is a ConfigError at set-up (exit 2, nothing left
+   behind), e.g. :func:`qnm_hw.hardware.quantum.ibm_runtime._fake_device`; a run that failed
+   over on most decisions says so at its end (:func:`qnm_hw.cli.app._failover_warning`).
 6. Numbers: every numeric setting at every depth is finite and bounded; ``show-config`` and
    ``train`` refuse the same things; a run that fails at set-up leaves nothing behind.
 """
@@ -43,6 +46,7 @@ import torch
 
 from qnm_hw.algorithms.base import algorithm_names, load_algorithm
 from qnm_hw.calibration.jobs import load_job
+from qnm_hw.cli.app import _failover_warning
 from qnm_hw.core import config as C
 from qnm_hw.core.atomic import check_name, sha256_file, write_bytes_atomic, write_json_atomic
 from qnm_hw.core.checkpoint import Checkpoint
@@ -54,7 +58,7 @@ from qnm_hw.env.config import _INT_BOUNDS, ForestConfig
 from qnm_hw.evaluation.bundle import read_manifest
 from qnm_hw.evaluation.compare.runner import ResultsLog, run_comparison
 from qnm_hw.hardware.quantum.devices import load_calibration_device
-from qnm_hw.hardware.quantum.ibm_runtime import read_journal
+from qnm_hw.hardware.quantum.ibm_runtime import _fake_device, read_journal
 from qnm_hw.hardware.records import read_record
 from qnm_hw.runs import driver
 from qnm_hw.runs.directory import RunDirectory, RunLocked, folder_lock
@@ -577,3 +581,81 @@ def test_a_run_that_fails_at_set_up_leaves_nothing_behind(
         assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]
     else:
         assert not out.exists()
+
+
+# --------------------------------------------------------------------- 7. backends
+_NOT_DEVICES = ["FakeProviderForBackendV2", "FakeBackendV2", "FakeNope", "os.system", ""]
+
+
+@pytest.mark.parametrize("name", _NOT_DEVICES)
+def test_a_fake_backend_that_is_not_a_device_is_refused_when_built(name):
+    _case("7: backends that cannot start")
+    pytest.importorskip("qiskit_ibm_runtime")
+    with pytest.raises(ConfigError, match="local_fake_backend") as err:
+        _fake_device(name)
+    assert "\n" not in str(err.value)
+
+
+def test_a_fake_device_is_built():
+    pytest.importorskip("qiskit_ibm_runtime")
+    assert _fake_device("FakeNairobiV2").num_qubits == 7
+
+
+def _fake_profile(tmp_path, name):
+    path = tmp_path / "ibm-x.toml"
+    path.write_text(
+        'name = "ibm-x"\nkind = "quantum"\nimplementation = "ibm-runtime"\n[options]\n'
+        f'local_fake_backend = "{name}"\nmode = "job"\nshots = 100\n'
+    )
+    return path
+
+
+@pytest.mark.parametrize("name", ["FakeProviderForBackendV2", "FakeNope"])
+@pytest.mark.parametrize("command", ["train", "calibrate"])
+def test_train_and_calibrate_refuse_a_backend_that_cannot_start(cli, tmp_path, name, command):
+    _case("7: backends that cannot start")
+    pytest.importorskip("qiskit_ibm_runtime")
+    profile = str(_fake_profile(tmp_path, name))
+    out = tmp_path / "out"
+    if command == "train":
+        tiny = tomllib.loads(write_tiny(tmp_path / "tiny.toml", episodes=1).read_text())
+        cfg = tmp_path / "no-mitigation.toml"
+        cfg.write_text(tomli_w.dumps(C._merge(tiny, {"quantum": {"mitigation": []}})))
+        r = cli("train", "--config", str(cfg), "--quantum", profile, "--out", str(out))
+    else:
+        r = cli("calibrate", "--quantum", profile, "--job", "readout", "--out", str(out))
+    # One error line (train prints its run folder first), exit 2, nothing left behind.
+    errors = [ln for ln in r.stderr.splitlines() if ln.startswith("qnm-hw:")]
+    assert r.code == 2 and len(errors) == 1 and "Traceback" not in r.stderr, r.stderr
+    assert f"local_fake_backend {name!r}" in errors[0]
+    assert not out.exists()
+
+
+@pytest.mark.parametrize(("failovers", "warned"), [(0.0, False), (16.0, False), (36.0, True)])
+def test_a_run_that_failed_over_on_most_decisions_says_so(finished, failovers, warned):
+    _case("7: failover warnings")
+    # the tiny run: 2 agents x 20 steps = 40 decisions per episode
+    evals = {
+        "failovers": np.array([failovers]),
+        "quantum_failures": np.array([8.0]),
+        "quantum_failovers": np.array([failovers]),
+    }
+    line = _failover_warning(finished, evals, np.array([True]))
+    assert (line is not None) == warned
+    if warned:
+        assert "90% of the final evaluation's decisions failed over" in line
+        assert "quantum 8 failures" in line and "\n" not in line
+
+
+def test_a_backend_failing_every_call_trains_to_the_end_and_says_so(cli, tmp_path):
+    _case("7: failover warnings")
+    dead = tmp_path / "dead-q.toml"
+    dead.write_text(
+        'name = "dead-q"\nkind = "quantum"\nimplementation = "faulty-quantum"\n[options]\n'
+        'inner = "aer-statevector"\nfail_rate = 1.0\nfault_seed = 3\n'
+    )
+    cfg = write_tiny(tmp_path / "tiny.toml", episodes=1)
+    cfg.write_text(cfg.read_text() + "[safety]\nretries = 0\n")
+    r = cli("train", "--config", str(cfg), "--quantum", str(dead), "--out", str(tmp_path / "r"))
+    assert r.code == 0, r.stderr  # failover is for faults during a run
+    assert "failed over to the prior" in r.stdout

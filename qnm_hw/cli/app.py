@@ -248,7 +248,39 @@ def _print_summary(run_dir: Path) -> None:
         if key in evals:
             table.add_row(key, f"{evals[key][final].mean():.4g}")
     _console().print(table)
+    warning = _failover_warning(run_dir, evals, final)
+    if warning:
+        _console().print(warning)
     _console().print(f"run folder: {run_dir}")
+
+
+#: Share of the final evaluation's decisions failed over to the prior above which a run says
+#: so at its end (a backend failing on every call must not look like a result).
+FAILOVER_WARNING_SHARE = 0.5
+
+
+def _failover_warning(run_dir: Path, evals: dict[str, Any], final: Any) -> str | None:
+    """One line when most of the final evaluation's decisions failed over to the prior."""
+    from qnm_hw.runs.driver import load_run_config
+
+    if "failovers" not in evals:
+        return None
+    env = load_run_config(run_dir).env
+    decisions = env.n_agents * env.max_cycles  # an upper bound: episodes may end earlier
+    share = float(evals["failovers"][final].mean()) / decisions
+    if share <= FAILOVER_WARNING_SHARE:
+        return None
+    parts = [
+        f"{kind} {evals[f'{kind}_{what}'][final].mean():.4g} {what}"
+        for kind in ("quantum", "neuro")
+        for what in ("failures", "failovers")
+        if f"{kind}_{what}" in evals
+    ]
+    return (
+        f"warning: at least {share:.0%} of the final evaluation's decisions failed over to the "
+        f"prior (per episode: {', '.join(parts)}); these numbers are mostly the prior's: check "
+        "the backends (`qnm-hw backends`) and the run's metrics.csv"
+    )
 
 
 @app.command()

@@ -129,6 +129,37 @@ def read_journal(path: Path) -> list[dict[str, Any]]:
     return entries
 
 
+def _fake_device(name: str) -> Any:
+    """The fake-provider device ``name`` names, built and checked at set-up.
+
+    Only a device: a class of ``qiskit_ibm_runtime.fake_provider`` that builds a BackendV2
+    with qubits and a Target. Anything else there (``FakeProviderForBackendV2``, the abstract
+    ``FakeBackendV2``) is a ConfigError now, not a run whose every quantum call fails over to
+    the prior (failover is for faults during a run).
+    """
+    from qiskit.providers import BackendV2
+    from qiskit_ibm_runtime import fake_provider  # optional [ibm] extra
+
+    cls = getattr(fake_provider, name, None) if name.isidentifier() else None
+    why = "is not a qiskit_ibm_runtime.fake_provider class"
+    if isinstance(cls, type) and not issubclass(cls, BackendV2):
+        why = "is a fake_provider class but not a device (not a BackendV2)"
+    device = None
+    if isinstance(cls, type) and issubclass(cls, BackendV2):
+        try:
+            device = cls()
+            if device.target is None or device.num_qubits < 1:
+                device, why = None, "builds a backend without qubits or a Target"
+        except Exception as err:  # an abstract or broken class: say which
+            why = f"cannot be built as a device ({type(err).__name__}: {str(err)[:120]})"
+    if device is None:
+        raise ConfigError(
+            f"local_fake_backend {name!r} {why}; name a fake device such as FakeManilaV2 or "
+            "FakeTorino"
+        )
+    return device
+
+
 def _account_file(options: IBMRuntimeOptions) -> Path:
     return Path(options.account_file) if options.account_file else DEFAULT_ACCOUNT_FILE
 
@@ -176,15 +207,7 @@ class IBMRuntimeBackend(QuantumBackend):
             read_journal(self._journal)  # at set-up: a journal that is not ours is refused
         self.service = None
         if options.local_fake_backend:
-            from qiskit_ibm_runtime import fake_provider  # optional [ibm] extra
-
-            cls = getattr(fake_provider, options.local_fake_backend, None)
-            if not isinstance(cls, type):
-                raise ConfigError(
-                    f"local_fake_backend {options.local_fake_backend!r} is not a "
-                    "qiskit_ibm_runtime.fake_provider class (e.g. FakeManilaV2)"
-                )
-            self.device = cls()
+            self.device = _fake_device(options.local_fake_backend)
         else:
             self.service, self.device = self._connect(options)
 
