@@ -30,6 +30,7 @@ from typing import Any, ClassVar, Literal
 
 import numpy as np
 from qiskit import QuantumCircuit
+from qiskit.providers import BackendV2
 
 from qnm_hw.core.atomic import read_regular, refuse_special, write_atomic
 from qnm_hw.core.errors import BackendUnavailable, ConfigError, UserError
@@ -137,7 +138,6 @@ def _fake_device(name: str) -> Any:
     ``FakeBackendV2``) is a ConfigError now, not a run whose every quantum call fails over to
     the prior (failover is for faults during a run).
     """
-    from qiskit.providers import BackendV2
     from qiskit_ibm_runtime import fake_provider  # optional [ibm] extra
 
     cls = getattr(fake_provider, name, None) if name.isidentifier() else None
