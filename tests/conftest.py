@@ -105,6 +105,23 @@ def kill_when(
     return True
 
 
+def pytest_sessionfinish(session, exitstatus):  # noqa: ARG001
+    """Under xdist, a worker hands its count of hostile inputs to the controller."""
+    from tests.fuzz_mutations import FUZZ_CASES
+
+    workeroutput = getattr(session.config, "workeroutput", None)
+    if workeroutput is not None:
+        workeroutput["fuzz_cases"] = dict(FUZZ_CASES)
+
+
+@pytest.hookimpl(optionalhook=True)
+def pytest_testnodedown(node, error):  # noqa: ARG001
+    """The controller adds up the workers' counts (``make test`` runs ``-n auto``)."""
+    from tests.fuzz_mutations import FUZZ_CASES
+
+    FUZZ_CASES.update(getattr(node, "workeroutput", {}).get("fuzz_cases", {}))
+
+
 def pytest_terminal_summary(terminalreporter, exitstatus, config):  # noqa: ARG001
     """Report how many fuzzed inputs each kind of hostile-input test tried."""
     from tests.fuzz_mutations import FUZZ_CASES
