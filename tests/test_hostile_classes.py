@@ -557,6 +557,17 @@ def test_show_config_and_train_refuse_the_same_things_and_train_leaves_nothing(c
     assert not (tmp_path / "run").exists()
 
 
+@pytest.mark.parametrize("name", ["hot-spots", "vdn-huge"])
+def test_compare_refuses_them_before_any_run(cli, tmp_path, name):
+    _case("6: show-config and train agree")
+    cfg = tmp_path / "hostile.toml"
+    cfg.write_text(tomli_w.dumps(_CLI_CASES[name]))
+    out = tmp_path / "cmp"
+    r = cli("compare", "--config", str(cfg), "--algos", "random", "--seeds", "1", "--out", str(out))
+    assert_clean_user_error(r)
+    assert not out.exists()
+
+
 @pytest.mark.parametrize("where", ["make_env", "make_algorithm", "save_config"])
 @pytest.mark.parametrize("folder_existed", [False, True])
 def test_a_run_that_fails_at_set_up_leaves_nothing_behind(

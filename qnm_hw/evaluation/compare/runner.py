@@ -55,7 +55,7 @@ from qnm_hw.evaluation.compare.tasks import (
 )
 from qnm_hw.evaluation.plots import MAX_CSV_BYTES
 from qnm_hw.runs.directory import folder_lock
-from qnm_hw.runs.driver import with_settings
+from qnm_hw.runs.driver import check_settings, with_settings
 
 REFERENCE_ROWS = ("random", "prior")
 MAX_SEEDS = 1000
@@ -214,6 +214,7 @@ def plan_tasks(
             if episodes is not None:
                 data = _merge(data, {"train": {"episodes": episodes}})
             config = load_config(preset, config_file, overrides=data)
+            check_settings(config)  # what train refuses, refused before any run starts
             # As train() will save it: with the algorithm's resolved settings, so a rerun matches.
             config = with_settings(config)
             dump = config.model_dump(mode="json")
