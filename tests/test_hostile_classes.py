@@ -50,7 +50,7 @@ from qnm_hw.cli.app import _failover_warning
 from qnm_hw.core import config as C
 from qnm_hw.core.atomic import check_name, sha256_file, write_bytes_atomic, write_json_atomic
 from qnm_hw.core.checkpoint import Checkpoint
-from qnm_hw.core.config import load_config, read_config_file
+from qnm_hw.core.config import dotted_overrides, load_config, read_config_file
 from qnm_hw.core.errors import ConfigError, FileFormatError, UserError
 from qnm_hw.core.parsing import MAX_DEPTH, depth
 from qnm_hw.core.registry import parse_profile
@@ -119,6 +119,20 @@ def test_every_json_and_toml_reader_bounds_nesting(tmp_path, reader, levels):
     with pytest.raises(UserError, match="nest") as err:
         read(tmp_path, _deep(levels, toml))
     assert "\n" not in str(err.value)
+
+
+@pytest.mark.parametrize(
+    "pair",
+    [
+        "env.options.x=" + "[" * 5000 + "]" * 5000,
+        ".".join(["a"] * 5000) + "=1",
+        "a.b=" + "[" * 70 + "]" * 70,
+    ],
+)
+def test_a_set_flag_is_bounded_too(pair):
+    _case("1: nesting bombs")
+    with pytest.raises(ConfigError, match="nested too deeply"):
+        dotted_overrides([pair])
 
 
 def test_the_depth_walk_is_bounded_and_iterative():
@@ -646,12 +660,8 @@ def test_train_and_calibrate_refuse_a_backend_that_cannot_start(cli, tmp_path, n
 def test_a_run_that_failed_over_on_most_decisions_says_so(finished, failovers, warned):
     _case("7: failover warnings")
     # the tiny run: 2 agents x 20 steps = 40 decisions per episode
-    evals = {
-        "failovers": np.array([failovers]),
-        "quantum_failures": np.array([8.0]),
-        "quantum_failovers": np.array([failovers]),
-    }
-    line = _failover_warning(finished, evals, np.array([True]))
+    final = {"failovers": failovers, "quantum_failures": 8.0, "quantum_failovers": failovers}
+    line = _failover_warning(finished, final)
     assert (line is not None) == warned
     if warned:
         assert "90% of the final evaluation's decisions failed over" in line

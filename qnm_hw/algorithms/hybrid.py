@@ -29,7 +29,7 @@ One decision, for all agents at once (:meth:`HybridCTDE.act`, in named steps):
    has the measured reason).
 4. Exploration (training only): epsilon-greedy, linear to 0.05 over the run.
 5. **Shield** (layer 6, ``safety.shield``): an action unsafe in some forest consistent with
-   the observation (:func:`qnm_hw.agent.prior.unsafe_actions`: a move into an adjacent
+   the observation (:func:`qnm_hw.safety.shield.unsafe_actions`: a move into an adjacent
    obstacle, no-fly cell or UAV, or one that would end the step faster than ``v_safe``) is
    replaced by the best-ranked safe action (the network's smoothed counts; the prior's scores
    where the network did not decide). Why: the trained hybrid of the population readout
@@ -252,12 +252,67 @@ class _Step:
             self.counters[counter] += float(np.sum(where))
 
 
+def learner_config(config: Any, spec: EnvSpec) -> DQNConfig:
+    """The hybrid's spiking-DQN settings for a run config on an environment.
+
+    Epsilon decays over the episodes after the demonstrations. The one mapping from the
+    ``[neuro]``/``[train]`` sections to :class:`DQNConfig`: the learner is built from it, and
+    ``qnm-hw calibrate --neuro`` calibrates for the network it describes
+    (:func:`qnm_hw.agent.learner.initial_network`).
+    """
+    nc, t = config.neuro, config.train
+    rl_episodes = max(1, t.episodes - nc.demo_episodes)
+    eps_start = nc.demo_epsilon if nc.demo_episodes > 0 else t.epsilon_start
+    return DQNConfig(
+        n_in=spec.obs_dim + PLAN_FEATURE_DIM,
+        n_out=spec.n_actions,
+        n_hidden=nc.n_hidden,
+        gamma=t.gamma,
+        lr=nc.lr,
+        batch_size=t.batch_size,
+        buffer_size=nc.replay_size,
+        target_every=nc.target_update_every,
+        eps_start=eps_start,
+        eps_end=min(t.epsilon_end, eps_start),
+        eps_decay_steps=max(1, rl_episodes * config.env.max_cycles * spec.n_agents),
+        beta=nc.spike_energy_beta,
+        alpha=nc.surrogate_alpha,
+        guard=nc.guard,
+        guard_velocity=safe_speed_threshold(spec.v_max, spec.v_safe),
+        steps=nc.steps_per_decision,
+        seed=config.seed,
+        population=nc.population,
+        dueling=nc.dueling,
+        advantage_scale=nc.advantage_scale,
+        demo_margin=nc.demo_margin,
+        demo_weight=nc.demo_weight,
+        demo_ratio=nc.demo_ratio,
+        demo_size=nc.replay_size,
+        count_margin=nc.count_margin,
+        count_margin_weight=nc.count_margin_weight,
+    )
+
+
 class HybridCTDE(Algorithm, PortablePolicy):
     """Quantum latent planner + spiking Q-network, trained centrally, executed per agent."""
 
     name = "hybrid"
     seed_stream = 11  # the planner's initial parameters
+    shields_itself = True  # [safety] shield; its vetoed proposals are learned from in observe
     backend_kinds = ("quantum", "neuromorphic")
+
+    @classmethod
+    def notes(cls, config: Any) -> list[str]:
+        """Says so when every training episode is a demonstration (the network never acts)."""
+        demos, episodes = config.neuro.demo_episodes, config.train.episodes
+        if demos < episodes:
+            return []
+        return [
+            f"all {episodes} training episode(s) are the prior's demonstrations "
+            f"([neuro] demo_episodes = {demos}): the spiking network is pre-trained on them "
+            "but never acts or learns from its own actions, so any backend pair trains the "
+            f"same; give --episodes above {demos} or lower [neuro] demo_episodes"
+        ]
 
     def __init__(self, config: Any, spec: EnvSpec) -> None:
         super().__init__(config, spec)
@@ -321,41 +376,8 @@ class HybridCTDE(Algorithm, PortablePolicy):
         return self.ncall.resource
 
     def _make_learner(self, config: Any, spec: EnvSpec) -> Any:
-        """The spiking DQN; epsilon decays over the episodes after the demonstrations."""
-        nc, t = config.neuro, config.train
-        rl_episodes = max(1, t.episodes - nc.demo_episodes)
-        eps_start = nc.demo_epsilon if nc.demo_episodes > 0 else t.epsilon_start
-        return SpikingDQN(
-            DQNConfig(
-                n_in=self.n_in,
-                n_out=spec.n_actions,
-                n_hidden=nc.n_hidden,
-                gamma=t.gamma,
-                lr=nc.lr,
-                batch_size=t.batch_size,
-                buffer_size=nc.replay_size,
-                target_every=nc.target_update_every,
-                eps_start=eps_start,
-                eps_end=min(t.epsilon_end, eps_start),
-                eps_decay_steps=max(1, rl_episodes * config.env.max_cycles * self.n),
-                beta=nc.spike_energy_beta,
-                alpha=nc.surrogate_alpha,
-                guard=nc.guard,
-                guard_velocity=safe_speed_threshold(spec.v_max, spec.v_safe),
-                steps=nc.steps_per_decision,
-                seed=config.seed,
-                population=nc.population,
-                dueling=nc.dueling,
-                advantage_scale=nc.advantage_scale,
-                demo_margin=nc.demo_margin,
-                demo_weight=nc.demo_weight,
-                demo_ratio=nc.demo_ratio,
-                demo_size=nc.replay_size,
-                count_margin=nc.count_margin,
-                count_margin_weight=nc.count_margin_weight,
-            ),
-            dynamics=self.dynamics,
-        )
+        """The spiking DQN (:func:`learner_config`), trained through the backend's dynamics."""
+        return SpikingDQN(learner_config(config, spec), dynamics=self.dynamics)
 
     def _mitigation_plan(self) -> Stack:
         """The mitigation stack plan distributions go through (the one mitigation route).
@@ -576,7 +598,7 @@ class HybridCTDE(Algorithm, PortablePolicy):
         """The shield (last safety layer): replace actions the observation shows unsafe.
 
         A post-posed shield (Alshiekh et al. 2018, "Safe Reinforcement Learning via
-        Shielding", AAAI): an action :func:`~qnm_hw.agent.prior.unsafe_actions` flags (a move
+        Shielding", AAAI): an action :func:`~qnm_hw.safety.shield.unsafe_actions` flags (a move
         into an adjacent obstacle, no-fly cell or UAV, or one that speeds up into a velocity
         violation) is replaced by the best-ranked safe action (hover is always safe); this
         applies to exploration too (safe exploration). ``probs`` rows of shielded agents
@@ -588,22 +610,14 @@ class HybridCTDE(Algorithm, PortablePolicy):
         Returns:
             ``(actions [n], shielded [n] bool)``.
         """
-        shielded = np.zeros(self.n, dtype=bool)
         self._vetoed[:] = -1
         if not self.config.safety.shield:
-            return actions, shielded
-        e = self.spec
-        unsafe = prior_policy.unsafe_actions(
-            obs, sensor_radius=e.sensor_radius, v_max=e.v_max, v_safe=e.v_safe
-        )
-        shielded = unsafe[np.arange(self.n), actions]
-        if shielded.any():
-            self._vetoed[shielded] = actions[shielded]
-            safe_best = np.where(unsafe, -np.inf, ranking).argmax(axis=1)
-            actions = np.where(shielded, safe_best, actions).astype(np.int64)
-            probs[shielded] = np.eye(N_ACTIONS)[actions[shielded]]
+            return actions, np.zeros(self.n, dtype=bool)
+        executed, shielded = self.spec.shield().apply(obs, actions, ranking)
+        self._vetoed[shielded] = actions[shielded]
+        probs[shielded] = np.eye(N_ACTIONS)[executed[shielded]]
         step.flag("shield", shielded, "shield_interventions")
-        return actions, shielded
+        return executed, shielded
 
     def _decision_gauges(self, dec: Any, gauges: dict[str, float], trace: dict) -> None:
         """Gauges and trace entries of the spiking decision."""

@@ -28,9 +28,16 @@ from rich.table import Table
 
 from qnm_hw.agent.plans import PLAN_FEATURE_DIM
 from qnm_hw.cli.progress import PhasedProgress, Reporter
-from qnm_hw.core.config import ABLATIONS, ablation_overrides, load_config
+from qnm_hw.core.config import (
+    ABLATIONS,
+    ablation_overrides,
+    commented_toml,
+    dotted_overrides,
+    load_config,
+    merge_tables,
+)
 from qnm_hw.core.errors import BackendUnavailable, ConfigError, UserError
-from qnm_hw.core.registry import availability, list_profiles
+from qnm_hw.core.registry import availability, list_profiles, load_profile
 from qnm_hw.core.secrets import redact
 
 if TYPE_CHECKING:  # annotation only: the hardware layer is imported when a command runs
@@ -89,6 +96,14 @@ OutOpt = Annotated[
     ),
 ]
 RunDirOpt = Annotated[Path, typer.Option("--run", help="Run directory.")]
+SetOpt = Annotated[
+    list[str] | None,
+    typer.Option(
+        "--set",
+        help="Override one config key, SECTION.KEY=VALUE (TOML value; repeatable), e.g. "
+        "--set neuro.lr=0.003 --set env.options.tree_density=0.05.",
+    ),
+]
 CalibrationOpt = Annotated[
     Path | None,
     typer.Option(
@@ -148,9 +163,16 @@ def resolve_config(  # noqa: ANN201
     tensorboard=False,  # noqa: ANN001
     calibration=None,  # noqa: ANN001
     ablate=None,  # noqa: ANN001
+    sets=None,  # noqa: ANN001
 ):
-    """Build the validated run config from the shared flags (``--ablate`` applied last)."""
-    data = _overrides(quantum, neuro, algo, seed, episodes, out, tensorboard, calibration)
+    """Build the validated run config from the shared flags.
+
+    Order: preset < ``--config`` < ``--set`` pairs < the named flags < ``--ablate``.
+    """
+    data = merge_tables(
+        dotted_overrides(sets or []),
+        _overrides(quantum, neuro, algo, seed, episodes, out, tensorboard, calibration),
+    )
     names = [a.strip() for a in (ablate or "").split(",") if a.strip()]
     return load_config(preset, config, ablation_overrides(names, onto=data))
 
@@ -181,6 +203,7 @@ def _train_with_progress(
     restart: bool = False,
 ) -> Path:
     """Train with labelled progress (training, evaluation, then reporting if ``report``)."""
+    from qnm_hw.algorithms.base import load_algorithm
     from qnm_hw.evaluation.report import write_report
     from qnm_hw.runs.driver import check_start, with_run_dir
     from qnm_hw.runs.driver import train as train_run
@@ -202,6 +225,8 @@ def _train_with_progress(
             )
         elif resume:
             reporter.line(f"resuming {cfg.out} after episode {first} of {total}")
+        for note in load_algorithm(cfg.algo).notes(cfg) if first < total else []:
+            reporter.line(f"note: {note}")
 
     try:
         run_dir = train_run(
@@ -224,14 +249,14 @@ def _train_with_progress(
 
 def _print_summary(run_dir: Path) -> None:
     from qnm_hw.evaluation.plots import read_csv
+    from qnm_hw.evaluation.report import final_evaluation
 
-    evals = read_csv(Path(run_dir) / "eval.csv")
-    if not evals:
+    final, n, after = final_evaluation(read_csv(Path(run_dir) / "eval.csv"))
+    if not n:
         return
-    # The final evaluation is every row after the last training episode; show their mean.
-    final = evals["after_episode"] == evals["after_episode"][-1]
-    n = int(final.sum())
-    table = Table(title=f"final evaluation, mean of {n} episode{'s' if n > 1 else ''}")
+    # The same means as report.md's final-evaluation column (one summary, one function).
+    episodes = f"{n} episode{'s' if n > 1 else ''}"
+    table = Table(title=f"final evaluation, mean of {episodes} after training episode {after}")
     table.add_column("metric")
     table.add_column("value")
     for key in (
@@ -245,10 +270,10 @@ def _print_summary(run_dir: Path) -> None:
         "mutual_info",
         "failovers",
     ):
-        if key in evals:
-            table.add_row(key, f"{evals[key][final].mean():.4g}")
+        if key in final:
+            table.add_row(key, f"{final[key]:.4g}")
     _console().print(table)
-    warning = _failover_warning(run_dir, evals, final)
+    warning = _failover_warning(run_dir, final)
     if warning:
         _console().print(warning)
     _console().print(f"run folder: {run_dir}")
@@ -259,22 +284,27 @@ def _print_summary(run_dir: Path) -> None:
 FAILOVER_WARNING_SHARE = 0.5
 
 
-def _failover_warning(run_dir: Path, evals: dict[str, Any], final: Any) -> str | None:
-    """One line when most of the final evaluation's decisions failed over to the prior."""
+def _failover_warning(run_dir: Path, final: dict[str, float]) -> str | None:
+    """One line when most of the final evaluation's decisions failed over to the prior.
+
+    Args:
+        run_dir: The run (its config gives the decisions per episode).
+        final: The final evaluation's per-episode means (:func:`final_evaluation`).
+    """
     from qnm_hw.runs.driver import load_run_config
 
-    if "failovers" not in evals:
+    if "failovers" not in final:
         return None
     env = load_run_config(run_dir).env
     decisions = env.n_agents * env.max_cycles  # an upper bound: episodes may end earlier
-    share = float(evals["failovers"][final].mean()) / decisions
+    share = float(final["failovers"]) / decisions
     if share <= FAILOVER_WARNING_SHARE:
         return None
     parts = [
-        f"{kind} {evals[f'{kind}_{what}'][final].mean():.4g} {what}"
+        f"{kind} {final[f'{kind}_{what}']:.4g} {what}"
         for kind in ("quantum", "neuro")
         for what in ("failures", "failovers")
-        if f"{kind}_{what}" in evals
+        if f"{kind}_{what}" in final
     ]
     return (
         f"warning: at least {share:.0%} of the final evaluation's decisions failed over to the "
@@ -340,15 +370,40 @@ def show_config(
     episodes: EpisodesOpt = None,
     out: OutOpt = None,
     calibration: CalibrationOpt = None,
+    set_: SetOpt = None,
+    comments: Annotated[
+        bool, typer.Option("--comments", help="Each key's description as a comment above it.")
+    ] = False,
 ) -> None:
     """Print the resolved, validated run config as TOML."""
     from qnm_hw.runs.driver import check_settings
 
     cfg = resolve_config(
-        preset, config, quantum, neuro, algo, seed, episodes, out, calibration=calibration
+        preset,
+        config,
+        quantum,
+        neuro,
+        algo,
+        seed,
+        episodes,
+        out,
+        calibration=calibration,
+        sets=set_,
     )
+    _check_profiles(cfg)
     check_settings(cfg)  # the settings a run refuses, refused here too
-    typer.echo(cfg.to_toml(), nl=False)
+    typer.echo(commented_toml(cfg) if comments else cfg.to_toml(), nl=False)
+
+
+def _check_profiles(cfg: Any) -> None:
+    """The config's two backend profiles exist and are of their kind (runnable here or not)."""
+    for kind, name in (("quantum", cfg.quantum.backend), ("neuromorphic", cfg.neuro.backend)):
+        profile = load_profile(name)
+        if profile.kind != kind:
+            raise ConfigError(
+                f"backend {profile.name!r} is a {profile.kind} backend; a {kind} backend is "
+                "needed here"
+            )
 
 
 TensorBoardOpt = Annotated[
@@ -383,10 +438,22 @@ def run(
     tensorboard: TensorBoardOpt = False,
     calibration: CalibrationOpt = None,
     ablate: AblateOpt = None,
+    set_: SetOpt = None,
 ) -> None:
     """Train, evaluate and report (the main job; `make demo`)."""
     cfg = resolve_config(
-        preset, config, quantum, neuro, algo, seed, episodes, out, tensorboard, calibration, ablate
+        preset,
+        config,
+        quantum,
+        neuro,
+        algo,
+        seed,
+        episodes,
+        out,
+        tensorboard,
+        calibration,
+        ablate,
+        set_,
     )
     run_dir = _train_with_progress(cfg, replace=replace, report=True)
     _print_summary(run_dir)
@@ -406,10 +473,22 @@ def train(
     tensorboard: TensorBoardOpt = False,
     calibration: CalibrationOpt = None,
     ablate: AblateOpt = None,
+    set_: SetOpt = None,
 ) -> None:
     """Train only (no report; `qnm-hw report --run DIR` draws it later)."""
     cfg = resolve_config(
-        preset, config, quantum, neuro, algo, seed, episodes, out, tensorboard, calibration, ablate
+        preset,
+        config,
+        quantum,
+        neuro,
+        algo,
+        seed,
+        episodes,
+        out,
+        tensorboard,
+        calibration,
+        ablate,
+        set_,
     )
     run_dir = _train_with_progress(cfg, replace=replace)
     _print_summary(run_dir)
@@ -504,26 +583,32 @@ def calibrate(
         Path | None,
         typer.Option("--bundle", help="Neuro jobs: calibrate for this bundle's network."),
     ] = None,
+    preset: Annotated[
+        str | None,
+        typer.Option("--preset", help="Neuro jobs: the run preset whose network to calibrate for."),
+    ] = None,
+    config: Annotated[
+        Path | None,
+        typer.Option("--config", help="Neuro jobs: the run config whose network to calibrate for."),
+    ] = None,
+    seed: Annotated[
+        int | None, typer.Option("--seed", help="Neuro jobs: that run's master seed.", min=0)
+    ] = None,
+    set_: SetOpt = None,
 ) -> None:
     """Run calibration jobs on a backend and write a record.
 
-    Quantum jobs: readout, gates, mitigation. Neuromorphic jobs: quantization, timing. The
-    record goes to --out, else to the user data folder (never into the package); apply it to
-    a run with --calibration FILE.
+    Quantum jobs: readout, gates, mitigation. Neuromorphic jobs: quantization, timing, for the
+    network of --bundle, else for the untrained network a run of --preset/--config/--seed
+    (default: the demo preset) starts from. The record goes to --out, else to the user data
+    folder (never into the package); apply it to a run with --calibration FILE.
     """
-    from qnm_hw.agent.workload import PriorRollouts
     from qnm_hw.calibration import run_calibration
 
     if (quantum is None) == (neuro is None):
         raise ConfigError("give exactly one of --quantum NAME or --neuro NAME")
     kind, name = ("quantum", quantum) if quantum is not None else ("neuromorphic", neuro)
-    network = None
-    if bundle is not None:
-        if kind != "neuromorphic":
-            raise ConfigError("--bundle gives the network for neuromorphic jobs; drop it here")
-        from qnm_hw.evaluation.bundle import load_bundle
-
-        network = load_bundle(bundle).spec
+    network, workload = _calibration_network(kind, bundle, (preset, config, seed, set_))
     _on_interrupt(lambda: "no record was written (an earlier one is intact); run it again")
     reporter = Reporter()
     progress = PhasedProgress(
@@ -537,7 +622,7 @@ def calibrate(
             out,
             force=force,
             network=network,
-            workload=PriorRollouts(),
+            workload=workload,
             progress=progress,
         )
     finally:
@@ -550,6 +635,44 @@ def calibrate(
     _console().print(table)
     if "mitigation" in rec["jobs"] and (job in ("mitigation", "all") or job.endswith(".toml")):
         _console().print(_rmse_table(rec["jobs"]["mitigation"]["results"]))
+
+
+def _calibration_network(kind: str, bundle: Path | None, run_flags: tuple) -> tuple[Any, Any]:
+    """The neuromorphic jobs' network: the bundle's, or the run config's untrained one.
+
+    Returns ``(network, workload)``: the bundle's :class:`NetworkSpec` (or None) and the
+    default :class:`~qnm_hw.agent.workload.PriorRollouts` over the hybrid's learner settings
+    for the run config ``run_flags`` = ``(preset, config, seed, sets)`` names (None for
+    quantum jobs).
+    """
+    given = [
+        f
+        for f, v in zip(("--preset", "--config", "--seed", "--set"), run_flags, strict=True)
+        if v not in (None, [], ())
+    ]
+    if kind != "neuromorphic":
+        if bundle is not None or given:
+            flags = ", ".join((["--bundle"] if bundle is not None else []) + given)
+            raise ConfigError(f"{flags} choose the network for neuromorphic jobs; drop them here")
+        return None, None
+    if bundle is not None:
+        if given:
+            raise ConfigError(f"--bundle gives the network; drop {', '.join(given)}")
+        from qnm_hw.evaluation.bundle import load_bundle
+
+        return load_bundle(bundle).spec, None
+    from qnm_hw.agent.workload import PriorRollouts
+    from qnm_hw.algorithms.hybrid import learner_config
+    from qnm_hw.runs.driver import env_spec, make_env
+
+    preset, config, seed, sets = run_flags
+    cfg = resolve_config(preset, config, None, None, None, seed, None, None, sets=sets)
+    env = make_env(cfg)
+    try:
+        spec = env_spec(env)
+    finally:
+        env.close()
+    return None, PriorRollouts(learner_config(cfg, spec))
 
 
 def _rmse_table(res: dict[str, Any]) -> Table:
@@ -656,14 +779,20 @@ def port(
 ) -> None:
     """Port a bundle onto target backends and check it still behaves the same.
 
+    A half not named stays on the backend the bundle was trained on.
     Exit codes: 0 verdict pass; 3 verdict fail (the report says which check); 2 bad input, or
     verdict incomplete because a target cannot run here (e.g. loihi without Intel NxSDK) -- the
     report is still written with everything else measured.
     """
-    from qnm_hw.evaluation.port import PortThresholds, port_check
+    from qnm_hw.evaluation.bundle import load_bundle
+    from qnm_hw.evaluation.port import PortThresholds, port_check, remedy
 
-    if quantum is None or neuro is None:
-        raise ConfigError("port needs both --quantum TARGET and --neuro TARGET")
+    if quantum is None and neuro is None:
+        raise ConfigError("port needs a target: --quantum TARGET and/or --neuro TARGET")
+    if quantum is None or neuro is None:  # the unchanged half: the bundle's own backend
+        trained = load_bundle(bundle).config
+        quantum = quantum or trained.quantum.backend
+        neuro = neuro or trained.neuro.backend
     _on_interrupt(lambda: "the bundle is untouched and no verdict was written; run it again")
     progress = PhasedProgress(Reporter(), {}, _stats)
     try:
@@ -680,17 +809,7 @@ def port(
     finally:
         progress.close()
     r = result.report
-    table = Table(title=f"port check {r['target']['quantum']} + {r['target']['neuro']}")
-    table.add_column("check")
-    table.add_column("value")
-    table.add_column("threshold")
-    table.add_column("ok")
-    for name, c in r["checks"].items():
-        value = "n/a" if c["value"] is None else f"{c['value']:.4g}"
-        ok = "n/a" if c["ok"] is None else ("yes" if c["ok"] else "no")
-        table.add_row(name, value, f"{c['threshold']:.4g}", ok)
-    _console().print(table)
-    _console().print(f"verdict: {result.verdict}; report: {result.markdown_path}")
+    _print_port_checks(result)
     if result.verdict == "incomplete":
         raise BackendUnavailable(
             f"{'; '.join(result.unavailable)} (port verdict incomplete; the rest of the report "
@@ -701,9 +820,23 @@ def port(
 
         failed = [k for k, c in r["checks"].items() if c["ok"] is False]
         raise PortCheckFailed(
-            f"port verdict fail ({', '.join(failed)} outside threshold); report: "
-            f"{result.markdown_path}"
+            f"port verdict fail ({', '.join(failed)} outside threshold); to try: "
+            f"{remedy(failed[0], quantum, neuro, bundle)}; report: {result.markdown_path}"
         )
+
+
+def _print_port_checks(result: Any) -> None:
+    """The port's checks as a table, then its verdict line."""
+    r = result.report
+    table = Table(title=f"port check {r['target']['quantum']} + {r['target']['neuro']}")
+    for column in ("check", "value", "threshold", "ok"):
+        table.add_column(column)
+    for name, c in r["checks"].items():
+        value = "n/a" if c["value"] is None else f"{c['value']:.4g}"
+        ok = "n/a" if c["ok"] is None else ("yes" if c["ok"] else "no")
+        table.add_row(name, value, f"{c['threshold']:.4g}", ok)
+    _console().print(table)
+    _console().print(f"verdict: {result.verdict}; report: {result.markdown_path}")
 
 
 @app.command()
@@ -730,12 +863,28 @@ def evidence(
     _console().print(table)
 
 
-def _comparison_progress(reporter: Reporter) -> tuple[Any, Any, Any]:
-    """``on_plan`` and ``on_result`` callbacks driving one overall bar, and its closer."""
+def _added_rows_note(names: list[str], reference: tuple[str, ...]) -> str | None:
+    """The line saying which reference rows compare adds to ``names`` (None: none)."""
+    added = [r for r in reference if r not in names]
+    if not added:
+        return None
+    return (
+        f"note: compare adds the reference row(s) {', '.join(added)}: every table ranks the "
+        "algorithms against them on the same seeds"
+    )
+
+
+def _comparison_progress(reporter: Reporter, note: str | None) -> tuple[Any, Any, Any]:
+    """``on_plan`` and ``on_result`` callbacks driving one overall bar, and its closer.
+
+    ``note`` is printed once the runs are planned (after every check passed).
+    """
     overall: list[Any] = []  # the phase context and the phase, once the runs are planned
     finished = 0
 
     def planned(tasks: list[Any]) -> None:
+        if note is not None:
+            reporter.line(note)
         cm = reporter.phase("comparison", len(tasks), "run")
         overall.extend((cm, cm.__enter__()))
 
@@ -772,17 +921,43 @@ def _print_comparison(result: dict[str, Any], seeds: int, folder: Path, metrics:
     Console(width=max(140, Console().width)).print(table)
 
 
+FirstSeedOpt = Annotated[
+    int, typer.Option("--first-seed", help="First master seed (FIRST .. FIRST+SEEDS-1).", min=0)
+]
+
+
+AlgosOpt = Annotated[
+    str, typer.Option("--algos", help="Comma-separated algorithms (random and prior are added).")
+]
+ExecutorOpt = Annotated[str, typer.Option("--executor", help="local, ray or sequential.")]
+CompareEvalOpt = Annotated[
+    int,
+    typer.Option(
+        "--eval-episodes", help="Protocol evaluation episodes per run and world set.", min=1
+    ),
+]
+RayAddressOpt = Annotated[
+    str | None,
+    typer.Option("--ray-address", help="Existing Ray cluster HOST:PORT (--executor ray)."),
+]
+CompareAblateOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--ablate",
+        help="Comma-separated ablations; each adds the row hybrid~NAME "
+        f"({', '.join(ABLATIONS)}). Rows may also be named in --algos.",
+    ),
+]
+
+
 @app.command()
 def compare(
-    algos: Annotated[str, typer.Option("--algos", help="Comma-separated algorithms.")] = (
-        "hybrid,qmix,vdn,vdn-snn,mappo,maddpg"
-    ),
+    algos: AlgosOpt = "hybrid,qmix,vdn,vdn-snn,mappo,maddpg",
     seeds: Annotated[int, typer.Option("--seeds", help="Seeds per algorithm.", min=1)] = 10,
+    first_seed: FirstSeedOpt = 0,
     preset: PresetOpt = None,
     episodes: EpisodesOpt = None,
-    executor: Annotated[
-        str, typer.Option("--executor", help="local, ray or sequential.")
-    ] = "local",
+    executor: ExecutorOpt = "local",
     out: Annotated[
         Path | None, typer.Option("--out", help="Comparison folder (default: runs/compare).")
     ] = None,
@@ -790,24 +965,9 @@ def compare(
         int | None, typer.Option("--jobs", help="Parallel runs (default: cores).", min=1)
     ] = None,
     config: ConfigOpt = None,
-    eval_episodes: Annotated[
-        int,
-        typer.Option(
-            "--eval-episodes", help="Protocol evaluation episodes per run and world set.", min=1
-        ),
-    ] = 10,
-    ray_address: Annotated[
-        str | None,
-        typer.Option("--ray-address", help="Existing Ray cluster HOST:PORT (--executor ray)."),
-    ] = None,
-    ablate: Annotated[
-        str | None,
-        typer.Option(
-            "--ablate",
-            help="Comma-separated ablations; each adds the row hybrid~NAME "
-            f"({', '.join(ABLATIONS)}). Rows may also be named in --algos.",
-        ),
-    ] = None,
+    eval_episodes: CompareEvalOpt = 10,
+    ray_address: RayAddressOpt = None,
+    ablate: CompareAblateOpt = None,
 ) -> None:
     """Run every (algorithm, seed) and compare with paired Wilcoxon tests.
 
@@ -815,7 +975,12 @@ def compare(
     resume from their checkpoints.
     """
     from qnm_hw.evaluation.compare.executors import EXECUTORS
-    from qnm_hw.evaluation.compare.runner import METRICS, parse_algos, run_comparison
+    from qnm_hw.evaluation.compare.runner import (
+        METRICS,
+        REFERENCE_ROWS,
+        parse_algos,
+        run_comparison,
+    )
 
     names = parse_algos(algos, ablate)
     if executor not in EXECUTORS:
@@ -828,7 +993,7 @@ def compare(
             "reused and partial ones resume from their checkpoints"
         )
     )
-    planned, done, close = _comparison_progress(Reporter())
+    planned, done, close = _comparison_progress(Reporter(), _added_rows_note(names, REFERENCE_ROWS))
     try:
         result = run_comparison(
             names,
@@ -843,6 +1008,7 @@ def compare(
             config_file=config,
             eval_episodes=eval_episodes,
             ray_address=ray_address,
+            first_seed=first_seed,
         )
     finally:
         close()

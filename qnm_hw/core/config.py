@@ -11,8 +11,12 @@ Resolution order: preset (default ``demo``) < ``--config FILE`` < command-line f
 
 from __future__ import annotations
 
+import inspect
 import math
 import os
+import re
+import textwrap
+import tomllib
 from importlib import resources
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -23,7 +27,8 @@ from pydantic import Field
 
 from qnm_hw.core.atomic import read_text_regular, write_bytes_atomic
 from qnm_hw.core.errors import ConfigError
-from qnm_hw.core.parsing import loads_toml
+from qnm_hw.core.parsing import MAX_DEPTH as PARSE_DEPTH
+from qnm_hw.core.parsing import depth, loads_toml
 from qnm_hw.core.registry import NestedValueError, validate_model
 
 PRESETS = ("demo", "paper")
@@ -270,7 +275,7 @@ class SafetyConfig(Section):
             network fails over to the prior.
         shield: Replace an action the observation shows unsafe (a move into an adjacent
             obstacle, no-fly cell or UAV, or a move ending faster than v_safe) by the
-            best-ranked safe one (:func:`qnm_hw.agent.prior.unsafe_actions`).
+            best-ranked safe one (:func:`qnm_hw.safety.shield.unsafe_actions`).
         shield_penalty: Reward taken off the vetoed action's learning transition (the
             collision penalty's weight by default: the shield predicted a violation).
         flat_plan_alpha: An agent's plan distribution counts as flat (decohered), and the agent
@@ -309,6 +314,9 @@ ABLATIONS: dict[str, dict[str, Any]] = {
     "guard": {"safety": {"spiking_guard": False}},
     "lagrangian": {"safety": {"lagrangian": False}},
     "shield": {"safety": {"shield": False}},
+    # The controls of issue 33's protocol: what the KL regulariser and the demonstrations buy.
+    "kl": {"safety": {"kl_weight": 0.0}},
+    "demos": {"neuro": {"demo_episodes": 0}},
 }
 
 
@@ -362,13 +370,49 @@ class RunConfig(Section):
         return tomli_w.dumps(self.model_dump(mode="json", exclude_none=True))
 
 
-def _merge(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:
+def merge_tables(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:
+    """``base`` with ``override``'s keys, nested tables merged key by key (a new dict)."""
     out = dict(base)
     for key, value in override.items():
         if isinstance(value, dict) and isinstance(out.get(key), dict):
-            out[key] = _merge(out[key], value)
+            out[key] = merge_tables(out[key], value)
         else:
             out[key] = value
+    return out
+
+
+_merge = merge_tables
+
+
+def dotted_overrides(pairs: list[str] | tuple[str, ...]) -> dict[str, Any]:
+    """``["neuro.lr=0.003", "env.options.tree_density=0.05"]`` -> a nested override table.
+
+    Each value is read as a TOML value (``3``, ``0.5``, ``true``, ``"text"``, ``[1, 2]``); a
+    bare word that is not one (``aer-noisy``) is taken as a string. Later pairs win.
+
+    Raises:
+        ConfigError: a pair that is not ``SECTION.KEY=VALUE`` (or ``KEY=VALUE``).
+    """
+    out: dict[str, Any] = {}
+    for pair in pairs:
+        key, sep, text = pair.partition("=")
+        parts = key.strip().split(".")
+        if not sep or not all(p.strip() for p in parts):
+            raise ConfigError(
+                f"--set expects SECTION.KEY=VALUE (e.g. neuro.lr=0.003), got {pair!r}"
+            )
+        try:
+            value = tomllib.loads(f"v = {text.strip()}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = text.strip()
+        except RecursionError:
+            value = None  # nested too deeply: refused below
+        if value is None or len(parts) + depth(value) > PARSE_DEPTH:
+            raise ConfigError(f"--set {key.strip()[:64]}: nested too deeply to be a setting")
+        nested: Any = value
+        for part in reversed(parts):
+            nested = {part.strip(): nested}
+        out = _merge(out, nested)
     return out
 
 
@@ -441,3 +485,43 @@ def load_config(
 def save_config(config: RunConfig, path: str | os.PathLike[str]) -> Path:
     """Write the resolved config atomically as TOML."""
     return write_bytes_atomic(path, config.to_toml().encode("utf-8"))
+
+
+def attribute_docs(model: type) -> dict[str, str]:
+    """``{field: description}`` from a class docstring's Google-style ``Attributes:`` block."""
+    doc = inspect.cleandoc(model.__doc__ or "")
+    block = doc.split("Attributes:", 1)[1] if "Attributes:" in doc else ""
+    docs: dict[str, str] = {}
+    name = None
+    for line in block.splitlines():
+        if line and not line.startswith(" "):
+            break  # the next section of the docstring
+        m = re.match(r"^    (\w+): (.*)$", line)
+        if m:
+            name, docs[m.group(1)] = m.group(1), m.group(2).strip()
+        elif name is not None and line.strip():
+            docs[name] += " " + line.strip()
+    return docs
+
+
+def commented_toml(config: RunConfig) -> str:
+    """:meth:`RunConfig.to_toml` with each key's description as a comment above it.
+
+    The descriptions are the config models' own docstrings; the text loads back to the same
+    config (comments only).
+    """
+    tables = {"": attribute_docs(RunConfig)}
+    for name, info in RunConfig.model_fields.items():
+        if isinstance(info.annotation, type) and issubclass(info.annotation, Section):
+            tables[name] = attribute_docs(info.annotation)
+    lines, table = [], ""
+    for line in config.to_toml().splitlines():
+        header = re.match(r"^\[([^\]]+)\]$", line)
+        key = re.match(r"^([A-Za-z0-9_-]+) = ", line)
+        if header:
+            table = header.group(1)
+        elif key and tables.get(table, {}).get(key.group(1)):
+            text = re.sub(r"``([^`]*)``", r"\1", tables[table][key.group(1)])
+            lines += [f"# {chunk}" for chunk in textwrap.wrap(text, 96)]
+        lines.append(line)
+    return "\n".join(lines) + "\n"

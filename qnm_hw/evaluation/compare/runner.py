@@ -24,7 +24,7 @@ import csv
 import io
 import json
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from qnm_hw.agent.information import entropy_reduction_rate
-from qnm_hw.algorithms.base import algorithm_names
+from qnm_hw.algorithms.base import algorithm_names, is_algorithm_name, load_algorithm
 from qnm_hw.core.atomic import (
     check_output_path,
     read_regular,
@@ -43,6 +43,7 @@ from qnm_hw.core.atomic import (
 from qnm_hw.core.config import ablation_overrides, load_config
 from qnm_hw.core.errors import UserError
 from qnm_hw.core.parsing import loads_json_lines
+from qnm_hw.core.provenance import library_versions, source_commit
 from qnm_hw.evaluation.compare.executors import EXECUTORS, Outcome, make_executor
 from qnm_hw.evaluation.compare.figure import comparison_figure
 from qnm_hw.evaluation.compare.statistics import holm, summarize, wilcoxon_paired
@@ -55,7 +56,7 @@ from qnm_hw.evaluation.compare.tasks import (
 )
 from qnm_hw.evaluation.plots import MAX_CSV_BYTES
 from qnm_hw.runs.directory import folder_lock
-from qnm_hw.runs.driver import check_settings, with_settings
+from qnm_hw.runs.driver import check_settings, read_provenance, with_settings
 
 REFERENCE_ROWS = ("random", "prior")
 MAX_SEEDS = 1000
@@ -160,11 +161,14 @@ def parse_algos(text: str, ablate: str | None = None) -> list[str]:
     known = algorithm_names()
     for row in names:
         ablation_overrides(split_variant(row)[1])  # an unknown ablation is a ConfigError
-    unknown = [a for a in names if split_variant(a)[0] not in known]
+    unknown = [a for a in names if not is_algorithm_name(split_variant(a)[0])]
     if unknown:
         raise UserError(
             f"unknown algorithm(s) in --algos: {', '.join(unknown)}; choose from {', '.join(known)}"
+            " (each also as NAME+shield)"
         )
+    for row in names:  # hybrid+shield: the hybrid shields itself, and the error says so
+        load_algorithm(split_variant(row)[0])
     return list(dict.fromkeys(names))
 
 
@@ -185,29 +189,33 @@ def plan_tasks(
     overrides: dict[str, Any] | None = None,
     config_file: str | Path | None = None,
     eval_episodes: int = PROTOCOL_EPISODES,
+    first_seed: int = 0,
 ) -> list[RunTask]:
     """Every (algorithm, seed) run of the comparison, with its validated config.
 
     Args:
         algos: Algorithms to compare (the reference rows are appended).
-        seeds: Runs per algorithm; run k has master seed k.
+        seeds: Runs per algorithm; run k has master seed k, k from ``first_seed``.
         out: Comparison folder.
         preset: ``demo`` or ``paper``.
         episodes: Training episodes of every run (default: the preset's).
         overrides: Further config table applied to every run (e.g. a small env in tests).
         config_file: A run-config TOML applied to every run (below ``overrides``).
         eval_episodes: Episodes of each protocol evaluation of every run.
+        first_seed: The first master seed (a protocol's reported seeds need not start at 0).
 
     Raises:
         UserError: bad seeds or any config error, before anything runs.
     """
     if not 1 <= seeds <= MAX_SEEDS:
         raise UserError(f"--seeds must be between 1 and {MAX_SEEDS}, got {seeds}")
+    if not 0 <= first_seed <= 2**31:
+        raise UserError(f"--first-seed must be between 0 and 2^31, got {first_seed}")
     rows = list(dict.fromkeys([*algos, *REFERENCE_ROWS]))
     tasks = []
     for row in rows:
         algo, ablations = split_variant(row)
-        for k in range(seeds):
+        for k in range(first_seed, first_seed + seeds):
             run_dir = Path(out) / "runs" / row / f"seed-{k}"
             data = _merge(overrides or {}, ablation_overrides(ablations))
             data = _merge(data, {"algo": algo, "seed": k, "out": str(run_dir)})
@@ -266,6 +274,7 @@ def run_comparison(
     config_file: str | Path | None = None,
     eval_episodes: int = PROTOCOL_EPISODES,
     ray_address: str | None = None,
+    first_seed: int = 0,
 ) -> dict[str, Any]:
     """Run (or reuse) every run of the comparison, then :func:`analyse` it.
 
@@ -292,6 +301,7 @@ def run_comparison(
         config_file: Run-config TOML applied to every run.
         eval_episodes: Episodes of each protocol evaluation (training world, unseen worlds).
         ray_address: ``--executor ray`` only: an existing cluster to connect to.
+        first_seed: The first master seed (seeds ``first_seed .. first_seed + seeds - 1``).
 
     Returns:
         The comparison's numbers (also written to ``compare.json``).
@@ -312,6 +322,7 @@ def run_comparison(
         overrides=overrides,
         config_file=config_file,
         eval_episodes=eval_episodes,
+        first_seed=first_seed,
     )
     ex = make_executor(executor, jobs, ray_address=ray_address)
     for task in tasks:  # a folder holding other runs is refused before anything runs
@@ -323,7 +334,7 @@ def run_comparison(
         rows = list(dict.fromkeys([*algos, *REFERENCE_ROWS]))
         reference = "hybrid" if "hybrid" in algos else algos[0]
         runs = [run_record(o, out) for o in outcomes if o.result is not None]
-        return analyse(out, rows, seeds, reference=reference, runs=runs)
+        return analyse(out, rows, seeds, reference=reference, runs=runs, first_seed=first_seed)
 
 
 #: The comparison's log of finished runs, one JSON object a line, in the order they ended.
@@ -427,11 +438,16 @@ def run_metrics(run_dir: str | Path) -> dict[str, float]:
     return out
 
 
-def collect(out: str | Path, algos: list[str], seeds: int) -> dict[str, dict[str, np.ndarray]]:
+def collect(
+    out: str | Path, algos: list[str], seeds: int, first_seed: int = 0
+) -> dict[str, dict[str, np.ndarray]]:
     """``values[algo][metric]``: one value per seed (index k = seed k)."""
     values: dict[str, dict[str, np.ndarray]] = {}
     for algo in algos:
-        per_seed = [run_metrics(Path(out) / "runs" / algo / f"seed-{k}") for k in range(seeds)]
+        per_seed = [
+            run_metrics(Path(out) / "runs" / algo / f"seed-{k}")
+            for k in range(first_seed, first_seed + seeds)
+        ]
         values[algo] = {m.key: np.array([r[m.key] for r in per_seed]) for m in METRICS}
     return values
 
@@ -446,6 +462,7 @@ def analyse(
     runs: list[dict[str, Any]] | None = None,
     bootstrap_reps: int = 2000,
     bootstrap_seed: int = 0,
+    first_seed: int = 0,
 ) -> dict[str, Any]:
     """Tables, paired tests, figure, JSON and summary of finished runs.
 
@@ -457,9 +474,10 @@ def analyse(
         runs: Per-run execution records to keep in the JSON.
         bootstrap_reps: Bootstrap resamples per interval.
         bootstrap_seed: Seed of the bootstrap (so the CIs are reproducible).
+        first_seed: The first run's master seed (runs ``first_seed .. + seeds - 1``).
     """
     out = Path(out)
-    values = collect(out, algos, seeds)
+    values = collect(out, algos, seeds, first_seed)
     summaries: dict[str, dict[str, Any]] = {}
     for m in METRICS:
         summaries[m.key] = {}
@@ -472,6 +490,7 @@ def analyse(
         "algos": algos,
         "reference": reference,
         "seeds": seeds,
+        "first_seed": first_seed,
         "metrics": [
             {
                 "key": m.key,
@@ -500,6 +519,7 @@ def analyse(
             "method": "stratified percentile bootstrap over runs (rliable)",
         },
         "runs": runs or [],
+        "provenance": comparison_provenance(out, algos, range(first_seed, first_seed + seeds)),
     }
     for m in METRICS:
         write_bytes_atomic(out / "tables" / f"{m.key}.csv", _table_csv(m, algos, summaries))
@@ -507,6 +527,52 @@ def analyse(
     comparison_figure(result, out / "compare.png")
     write_bytes_atomic(out / "compare.md", summary_markdown(result).encode("utf-8"))
     return result
+
+
+def comparison_provenance(
+    out: str | Path, algos: list[str], seeds: Iterable[int]
+) -> dict[str, Any]:
+    """The analysis's commit and library versions; per row, the commits its runs were made on.
+
+    A row is ``other_commit`` when any of its runs was trained or resumed on a commit other than
+    the analysis's, or has no ``provenance.json`` (trained before runs recorded one).
+    """
+    here = source_commit()
+    rows: dict[str, Any] = {}
+    for row in algos:
+        recs = [read_provenance(Path(out) / "runs" / row / f"seed-{k}") for k in seeds]
+        done = [r for r in recs if r is not None]
+        trained = sorted({r["sessions"][0]["commit"] or "unknown" for r in done})
+        resumed = sorted({s["commit"] or "unknown" for r in done for s in r["sessions"][1:]})
+        missing = len(recs) - len(done)
+        rows[row] = {
+            "trained_on": trained,
+            "resumed_on": resumed,
+            "runs_without_provenance": missing,
+            "shielded": sorted({bool(r["shielded"]) for r in done}),
+            "other_commit": bool(missing) or any(c != here["commit"] for c in trained + resumed),
+        }
+    return {"analysis": {**here, "library_versions": library_versions()}, "rows": rows}
+
+
+def _provenance_lines(result: dict[str, Any]) -> list[str]:
+    """``compare.md``'s provenance: the analysis commit, and every row made on another."""
+    prov = result.get("provenance")
+    if not prov:
+        return []
+    here = prov["analysis"]
+    lines = ["## Provenance", "", f"Analysis at commit {here['commit'] or 'unknown'}"]
+    lines[-1] += " (tracked files modified)." if here["commit_dirty"] else "."
+    flagged = {row: p for row, p in prov["rows"].items() if p["other_commit"]}
+    for row, p in flagged.items():
+        shas = ", ".join(c[:7] for c in p["trained_on"] + p["resumed_on"]) or "none recorded"
+        gap = p["runs_without_provenance"]
+        lines.append(
+            f"- **{row}** (other commit: {shas}" + (f"; {gap} runs unrecorded)" if gap else ")")
+        )
+    if not flagged:
+        lines.append("Every row's runs were trained on this commit.")
+    return [*lines, ""]
 
 
 def paired_tests(
@@ -683,7 +749,7 @@ def summary_markdown(result: dict[str, Any]) -> str:
             f"With {seeds} pairs the two-sided Wilcoxon test cannot reach p < 0.05 "
             "(its smallest p-value is 2 / 2^n); use --seeds 10 as the paper does.",
         ]
-    lines += ["", "## Tables", ""]
+    lines += ["", *_provenance_lines(result), "## Tables", ""]
     for key, m in metrics.items():
         lines += _metric_tables(result, key, m)
     lines += ["![comparison](compare.png)", ""]
