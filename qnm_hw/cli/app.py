@@ -273,7 +273,44 @@ def _print_summary(run_dir: Path) -> None:
         if key in final:
             table.add_row(key, f"{final[key]:.4g}")
     _console().print(table)
+    warning = _failover_warning(run_dir, final)
+    if warning:
+        _console().print(warning)
     _console().print(f"run folder: {run_dir}")
+
+
+#: Share of the final evaluation's decisions failed over to the prior above which a run says
+#: so at its end (a backend failing on every call must not look like a result).
+FAILOVER_WARNING_SHARE = 0.5
+
+
+def _failover_warning(run_dir: Path, final: dict[str, float]) -> str | None:
+    """One line when most of the final evaluation's decisions failed over to the prior.
+
+    Args:
+        run_dir: The run (its config gives the decisions per episode).
+        final: The final evaluation's per-episode means (:func:`final_evaluation`).
+    """
+    from qnm_hw.runs.driver import load_run_config
+
+    if "failovers" not in final:
+        return None
+    env = load_run_config(run_dir).env
+    decisions = env.n_agents * env.max_cycles  # an upper bound: episodes may end earlier
+    share = float(final["failovers"]) / decisions
+    if share <= FAILOVER_WARNING_SHARE:
+        return None
+    parts = [
+        f"{kind} {final[f'{kind}_{what}']:.4g} {what}"
+        for kind in ("quantum", "neuro")
+        for what in ("failures", "failovers")
+        if f"{kind}_{what}" in final
+    ]
+    return (
+        f"warning: at least {share:.0%} of the final evaluation's decisions failed over to the "
+        f"prior (per episode: {', '.join(parts)}); these numbers are mostly the prior's: check "
+        "the backends (`qnm-hw backends`) and the run's metrics.csv"
+    )
 
 
 @app.command()
@@ -339,6 +376,8 @@ def show_config(
     ] = False,
 ) -> None:
     """Print the resolved, validated run config as TOML."""
+    from qnm_hw.runs.driver import check_settings
+
     cfg = resolve_config(
         preset,
         config,
@@ -352,6 +391,7 @@ def show_config(
         sets=set_,
     )
     _check_profiles(cfg)
+    check_settings(cfg)  # the settings a run refuses, refused here too
     typer.echo(commented_toml(cfg) if comments else cfg.to_toml(), nl=False)
 
 

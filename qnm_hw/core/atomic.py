@@ -118,6 +118,70 @@ def check_output_path(
     return p
 
 
+#: A name that becomes one component of a path the platform writes: a profile, bundle or run
+#: name. No separator, no control character, not starting with a dot (so never ``..`` and
+#: never hidden), at most 128 characters.
+_NAME = re.compile(r"[^./\\\x00-\x1f\x7f][^/\\\x00-\x1f\x7f]{0,127}")
+
+
+def check_name(value: str, what: str, error: type[UserError] = UserError) -> str:
+    """``value`` if it is safe as one path component (:data:`_NAME`), else ``error``.
+
+    Every name that becomes part of a path goes through here, so a profile called
+    ``../../../escaped-port`` is refused instead of writing outside the folder it names.
+    """
+    if not isinstance(value, str) or not _NAME.fullmatch(value):
+        raise error(
+            f"{what} {repr(value)[:80]} cannot name a file or folder: one name, no / or \\ "
+            "or control characters, not starting with a dot, at most 128 characters"
+        )
+    return value
+
+
+def refuse_special(path: Path, what: str = "file") -> None:
+    """Refuse to write ``path`` if it exists and is not a regular file (``lstat``, not followed).
+
+    A write replaces its target: a symbolic link, a FIFO, a device (``/dev/zero`` for a root
+    user), a socket or a folder there is never replaced or written through.
+    """
+    try:
+        mode = os.lstat(path).st_mode
+    except FileNotFoundError:
+        return
+    except OSError:
+        return  # unreadable: the write itself reports it, naming the file
+    if not stat.S_ISREG(mode):
+        kind = "symbolic link" if stat.S_ISLNK(mode) else _kind(mode) or "not a regular file"
+        raise UserError(
+            f"{what} {path} is a {kind}, not a regular file; refused (never replaced or written "
+            "through): give the path of a regular file, or one that does not exist"
+        )
+
+
+#: The random part :mod:`tempfile` puts in a name (``mkstemp``/``mkdtemp``: 8 characters).
+_TEMP_PART = r"[a-z0-9_]{8}"
+
+
+def stale_temporaries(folder: Path, name: str, *, folders: bool = False) -> list[Path]:
+    """The temporaries this module (or ``mkdtemp`` with the same pattern) left for ``name``.
+
+    Only names of exactly the pattern written, ``.NAME.XXXXXXXX.tmp``, and only entries that
+    ``lstat`` shows are regular files (``folders``: folders), never followed: a clean-up
+    removes what a killed writer of ours left, nothing a user put there.
+    """
+    pattern = re.compile(rf"\.{re.escape(name)}\.{_TEMP_PART}\.tmp")
+    want = stat.S_ISDIR if folders else stat.S_ISREG
+    out = []
+    for stale in folder.glob(f".{glob.escape(name)}.*.tmp"):
+        try:
+            mode = os.lstat(stale).st_mode
+        except FileNotFoundError:
+            continue
+        if pattern.fullmatch(stale.name) and want(mode):
+            out.append(stale)
+    return out
+
+
 def write_atomic(path: str | os.PathLike[str], writer: Callable[[Path], None]) -> Path:
     """Write a file atomically through ``writer(tmp_path)``, which must create ``tmp_path``.
 
@@ -128,10 +192,11 @@ def write_atomic(path: str | os.PathLike[str], writer: Callable[[Path], None]) -
             permission...), with ``filename`` the target ``path``.
     """
     path = Path(path)
+    refuse_special(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     # A writer killed mid-write leaves its temp file (never a partial ``path``): clear those.
     # Writers of one path are serialised by the caller (run directories hold a lock).
-    for stale in path.parent.glob(f".{glob.escape(path.name)}.*.tmp"):
+    for stale in stale_temporaries(path.parent, path.name):
         stale.unlink(missing_ok=True)
     try:
         fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
@@ -188,11 +253,44 @@ def write_json_atomic(path: str | os.PathLike[str], obj: Any) -> Path:
     return write_bytes_atomic(path, dumps_json(obj).encode("utf-8"))
 
 
-def sha256_file(path: str | os.PathLike[str]) -> str:
-    """Hex SHA-256 of a file's bytes."""
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
+def sha256_file(
+    path: str | os.PathLike[str],
+    limit: int = 1 << 40,
+    what: str = "file",
+    error: type[UserError] = FileFormatError,
+) -> str:
+    """Hex SHA-256 of a regular file's bytes, bounded: at most ``limit`` of them are hashed.
+
+    Opened without following a symbolic link and without blocking (a FIFO), checked with
+    ``fstat`` on the open descriptor, and refused *before* hashing when its size is over
+    ``limit`` (a sparse 1 TiB file is never read), the bound also held while reading.
+
+    Raises:
+        FileFormatError: (or ``error``) a link, not a regular file, unreadable, or over
+            ``limit``.
+    """
+    path = Path(path)
+    flags = os.O_RDONLY | os.O_NONBLOCK | os.O_NOFOLLOW | getattr(os, "O_CLOEXEC", 0)
+    try:
+        fd = os.open(path, flags)
+    except OSError as err:
+        if err.errno == errno.ELOOP:
+            raise error(f"{what} {path} is a symbolic link; refused (never followed)") from None
+        raise _read_error(path, what, err, error) from None
+    st = os.fstat(fd)
+    kind = _kind(st.st_mode)
+    if kind is not None or st.st_size > limit:
+        os.close(fd)
+        if kind is not None:
+            raise _not_regular(path, what, kind, error)
+        raise error(f"{what} {path} is larger than the {_size_words(limit)} limit; not hashed")
+    os.set_blocking(fd, True)
+    with os.fdopen(fd, "rb") as fh:
+        h, total = hashlib.sha256(), 0
+        for chunk in iter(lambda: fh.read(_CHUNK), b""):
+            total += len(chunk)
+            if total > limit:
+                raise error(f"{what} {path} grew past the {_size_words(limit)} limit while hashed")
             h.update(chunk)
     return h.hexdigest()
 
@@ -262,9 +360,15 @@ def read_regular(
             raise _not_regular(path, what, "folder", error) from None
         raise _read_error(path, what, err, error) from None
     try:
-        kind = _kind(os.fstat(fd).st_mode)
+        st = os.fstat(fd)
+        kind = _kind(st.st_mode)
         if kind is not None:
             raise _not_regular(path, what, kind, error)
+        if st.st_size > limit:  # refused before reading (a sparse 1 TiB file costs nothing)
+            raise error(
+                f"{what} {path} is larger than the {_size_words(limit)} limit; "
+                "is this the right file?"
+            )
         os.set_blocking(fd, True)
         chunks, total = [], 0
         while True:

@@ -27,10 +27,14 @@ from pydantic import Field
 
 from qnm_hw.core.atomic import read_text_regular, write_bytes_atomic
 from qnm_hw.core.errors import ConfigError
-from qnm_hw.core.registry import validate_model
+from qnm_hw.core.parsing import MAX_DEPTH as PARSE_DEPTH
+from qnm_hw.core.parsing import depth, loads_toml
+from qnm_hw.core.registry import NestedValueError, validate_model
 
 PRESETS = ("demo", "paper")
 MAX_CONFIG_BYTES = 1 << 20
+#: Deepest nesting of tables and lists inside a setting that is checked.
+MAX_DEPTH = 32
 
 
 class Section(pydantic.BaseModel):
@@ -41,10 +45,36 @@ class Section(pydantic.BaseModel):
     @pydantic.field_validator("*", mode="before")
     @classmethod
     def _finite(cls, value: Any) -> Any:
-        # TOML admits nan and inf; no setting of ours means anything with them.
-        if isinstance(value, float) and not math.isfinite(value):
-            raise ValueError("must be a finite number")
+        # TOML admits nan and inf; no setting of ours means anything with them, at any depth
+        # (the free tables [env.options] and [algorithms.NAME] included).
+        where = non_finite(value)
+        if where is not None:
+            raise NestedValueError(where, "must be a finite number, not nan or inf")
         return value
+
+
+def non_finite(value: Any, depth: int = 0) -> str | None:
+    """The dotted key of a NaN or infinity anywhere inside ``value`` (``""``: ``value`` itself).
+
+    None when every number in it is finite. Tables nested deeper than :data:`MAX_DEPTH` count
+    as not finite (no setting is that deep; the walk stays bounded).
+    """
+    if isinstance(value, float):
+        return None if math.isfinite(value) else ""
+    if depth > MAX_DEPTH:
+        return "(nested too deeply)"
+    items = (
+        value.items()
+        if isinstance(value, dict)
+        else enumerate(value)
+        if isinstance(value, list | tuple)
+        else ()
+    )
+    for key, item in items:
+        inner = non_finite(item, depth + 1)
+        if inner is not None:
+            return f"{key}.{inner}" if inner else str(key)
+    return None
 
 
 PosInt = Annotated[int, Field(ge=1, le=10_000_000)]
@@ -376,6 +406,10 @@ def dotted_overrides(pairs: list[str] | tuple[str, ...]) -> dict[str, Any]:
             value = tomllib.loads(f"v = {text.strip()}")["v"]
         except tomllib.TOMLDecodeError:
             value = text.strip()
+        except RecursionError:
+            value = None  # nested too deeply: refused below
+        if value is None or len(parts) + depth(value) > PARSE_DEPTH:
+            raise ConfigError(f"--set {key.strip()[:64]}: nested too deeply to be a setting")
         nested: Any = value
         for part in reversed(parts):
             nested = {part.strip(): nested}
@@ -384,12 +418,7 @@ def dotted_overrides(pairs: list[str] | tuple[str, ...]) -> dict[str, Any]:
 
 
 def _parse_toml(text: str, where: str) -> dict[str, Any]:
-    try:
-        return tomllib.loads(text)
-    except tomllib.TOMLDecodeError as err:
-        raise ConfigError(f"{where}: malformed TOML ({err}); fix the syntax") from None
-    except RecursionError:
-        raise ConfigError(f"{where}: TOML nested too deeply to be a run config") from None
+    return loads_toml(text, where, ConfigError)
 
 
 def preset_dict(name: str) -> dict[str, Any]:

@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import abc
 import os
-import tomllib
 from dataclasses import dataclass, field
 from functools import cache
 from importlib import metadata, resources
@@ -33,8 +32,9 @@ from typing import Annotated, Any, ClassVar, Literal, Union, get_args, get_origi
 
 import pydantic
 
-from qnm_hw.core.atomic import read_text_regular
+from qnm_hw.core.atomic import check_name, read_text_regular
 from qnm_hw.core.errors import BackendUnavailable, ConfigError
+from qnm_hw.core.parsing import loads_toml
 
 ENTRY_POINT_GROUP = "qnm_hw.backends"
 KINDS = ("quantum", "neuromorphic")
@@ -145,6 +145,11 @@ def _format_pydantic(err: pydantic.ValidationError, model: Any = None) -> str:
     for e in err.errors():
         loc = ".".join(str(p) for p in e["loc"]) or "(root)"
         msg = e["msg"]
+        error = e.get("ctx", {}).get("error")
+        if e["type"] == "value_error" and error is not None:
+            msg = str(error)  # our validators' own words, without pydantic's prefix
+            key = getattr(error, "key", "")  # a nested key the error is about (NestedValueError)
+            loc = f"{loc}.{key}" if key else loc
         if e["type"] == "extra_forbidden":
             msg = "unknown key (check the spelling; see the README for valid keys)"
         path, annotation = _field_of(model, tuple(e["loc"]))
@@ -155,6 +160,14 @@ def _format_pydantic(err: pydantic.ValidationError, model: Any = None) -> str:
             msg = f"must be {_describe(annotation)}; got {e['input']!r}"
         parts.setdefault(loc, f"{loc}: {msg}")
     return "; ".join(parts.values())
+
+
+class NestedValueError(ValueError):
+    """A validator's error about a key nested inside the field it validates (``key``: dotted)."""
+
+    def __init__(self, key: str, message: str) -> None:
+        super().__init__(message)
+        self.key = key
 
 
 def validate_model(model: type[pydantic.BaseModel], data: Any, where: str) -> Any:
@@ -263,12 +276,7 @@ def profile_dirs() -> list[Path]:
 
 def parse_profile(text: str, source: str) -> Profile:
     """Parse and check the shape of a profile's TOML text."""
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as err:
-        raise ConfigError(f"{source}: malformed TOML ({err}); fix the syntax") from None
-    except RecursionError:
-        raise ConfigError(f"{source}: TOML nested too deeply to be a profile") from None
+    data = loads_toml(text, source, ConfigError)
     unknown = set(data) - _PROFILE_KEYS
     if unknown:
         raise ConfigError(
@@ -277,6 +285,7 @@ def parse_profile(text: str, source: str) -> Profile:
     for key in ("name", "kind", "implementation"):
         if not isinstance(data.get(key), str) or not data[key]:
             raise ConfigError(f"{source}: profile needs a non-empty string '{key}'")
+    check_name(data["name"], f"{source}: profile name", ConfigError)  # it names report folders
     if data["kind"] not in KINDS:
         raise ConfigError(f"{source}: kind must be one of {list(KINDS)}, got {data['kind']!r}")
     options = data.get("options", {})

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Callable
 from pathlib import Path
@@ -13,11 +12,12 @@ from scipy import stats
 
 from qnm_hw.agent.information import entropy_reduction_rate
 from qnm_hw.core.atomic import load_npz_bytes, read_regular, read_text_regular, write_bytes_atomic
-from qnm_hw.core.errors import FileFormatError
+from qnm_hw.core.parsing import loads_json
 from qnm_hw.env import plotting
 from qnm_hw.env.layout import ACTIONS, N_ACTIONS
 from qnm_hw.evaluation import plots
 from qnm_hw.evaluation.plots import plot_causal_graph
+from qnm_hw.runs.directory import RunDirectory
 from qnm_hw.runs.driver import episode_seed, load_run_config, make_env
 
 #: Largest decision trace (``trace.npz``, uncompressed) or causal graph a report reads.
@@ -105,10 +105,7 @@ def make_figures(
     graph = run_dir / "causal_graph.json"
     if graph.is_file():
         text = read_text_regular(graph, MAX_TRACE_BYTES, "causal graph")
-        try:
-            data = json.loads(text)
-        except ValueError:
-            raise FileFormatError(f"{graph} is not valid JSON; rerun the training") from None
+        data = loads_json(text, f"causal graph {graph} (rerun the training)")
         plot_causal_graph(data, out / "causal_graph.png")
         figs.append(("causal_graph.png", "Causal decision graph from counterfactual interventions"))
     step(3)
@@ -279,9 +276,18 @@ def _cell(text: str) -> str:
 
 
 def write_report(run_dir: str | Path, progress: ReportProgress | None = None) -> Path:
-    """Regenerate every figure and ``report.md`` of a run directory."""
+    """Regenerate every figure and ``report.md`` of a run directory, under the run's lock.
+
+    A run another process is writing (training, resuming, evaluating) is refused with one
+    line (:class:`~qnm_hw.runs.directory.RunLocked`), never reported half-way.
+    """
     run_dir = Path(run_dir)
     config = load_run_config(run_dir)
+    with RunDirectory(run_dir).locked():
+        return _write_report(run_dir, config, progress)
+
+
+def _write_report(run_dir: Path, config: Any, progress: ReportProgress | None) -> Path:
     figs = make_figures(run_dir, config, progress)
     evals = plots.read_csv(run_dir / "eval.csv")
     train = plots.read_csv(run_dir / "metrics.csv")

@@ -24,8 +24,8 @@ import errno
 import fcntl
 import hashlib
 import io
-import json
 import os
+import re
 import shutil
 import stat
 from collections.abc import Iterator
@@ -50,6 +50,7 @@ from qnm_hw.core.atomic import (
 )
 from qnm_hw.core.checkpoint import Checkpoint
 from qnm_hw.core.errors import FileFormatError, UserError
+from qnm_hw.core.parsing import loads_json
 
 CHECKPOINT_FORMAT = 1
 _FILES = ("tensors.safetensors", "arrays.npz", "state.json")
@@ -59,17 +60,32 @@ MAX_STATE_BYTES = 256 << 20
 MAX_MANIFEST_BYTES = 1 << 20
 
 
+#: A checkpoint's name, exactly (``ep-000012``); and the temporary folder it is written in.
+CHECKPOINT_TAG = re.compile(r"ep-[0-9]{6,}")
+_CHECKPOINT_TMP = re.compile(r"ep-[0-9]{6,}\.tmp-[0-9]+")
+
+
+def _is_folder(path: Path) -> bool:
+    """``path`` is a real folder (``lstat``: a symbolic link to one is not)."""
+    try:
+        return stat.S_ISDIR(os.lstat(path).st_mode)
+    except OSError:
+        return False
+
+
 class RunLocked(UserError):
     """Another process is writing this run directory."""
 
 
-def _open_lock(path: Path) -> io.TextIOWrapper:
+def _open_lock(path: Path, write: bool = True) -> io.TextIOWrapper:
     """Open (or create) the lock file, never through a symlink and only if it is a file.
 
     ``O_NOFOLLOW``: a ``.lock`` that is a symlink would otherwise have its target truncated
     and overwritten with a process id. ``O_NONBLOCK``: a FIFO planted there must not hang.
+    ``write=False``: open an existing lock read-only (a shared lock of a reader).
     """
-    flags = os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_NONBLOCK | os.O_CLOEXEC
+    flags = os.O_NOFOLLOW | os.O_NONBLOCK | os.O_CLOEXEC
+    flags |= os.O_RDWR | os.O_CREAT if write else os.O_RDONLY
     try:
         fd = os.open(path, flags, 0o666)
     except OSError as err:
@@ -83,7 +99,42 @@ def _open_lock(path: Path) -> io.TextIOWrapper:
         os.close(fd)
         raise UserError(f"{path} is not a plain file; remove it and run again")
     os.set_blocking(fd, True)
-    return open(fd, "a+", encoding="utf-8")  # noqa: SIM115 - held for the lock's duration
+    return open(fd, "a+" if write else "r", encoding="utf-8")  # noqa: SIM115 - held while locked
+
+
+def _locked_error(path: Path, what: str, fh: io.TextIOWrapper) -> RunLocked:
+    fh.seek(0)
+    owner = fh.read(32).strip() or "unknown"
+    return RunLocked(
+        f"{what} {path} is in use by another qnm-hw process (pid {owner}); wait for it to "
+        "finish or choose another --out"
+    )
+
+
+@contextmanager
+def folder_lock(folder: Path, what: str) -> Iterator[io.TextIOWrapper]:
+    """Hold ``folder/.lock`` exclusively (``flock``): the one lock of every writer of a folder.
+
+    A run directory (:meth:`RunDirectory.locked`), a comparison folder, a report: a second
+    writer is refused with one line naming the holder's pid, never interleaved.
+    """
+    folder.mkdir(parents=True, exist_ok=True)
+    fh = _open_lock(folder / ".lock")
+    try:
+        fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        err = _locked_error(folder, what, fh)
+        fh.close()
+        raise err from None
+    fh.seek(0)
+    fh.truncate()
+    fh.write(str(os.getpid()))
+    fh.flush()
+    try:
+        yield fh
+    finally:
+        fcntl.flock(fh.fileno(), fcntl.LOCK_UN)
+        fh.close()
 
 
 class RunDirectory:
@@ -98,29 +149,34 @@ class RunDirectory:
     @contextmanager
     def locked(self) -> Iterator[RunDirectory]:
         """Hold the run's lock; a second writer is refused instead of interleaving."""
-        self.path.mkdir(parents=True, exist_ok=True)
-        fh = _open_lock(self.path / ".lock")
+        with folder_lock(self.path, "run directory") as fh:
+            self._lock_fh = fh
+            try:
+                self._remove_partial()
+                yield self
+            finally:
+                self._lock_fh = None
+
+    @contextmanager
+    def reading(self) -> Iterator[RunDirectory]:
+        """Read the run while no writer holds its lock (a shared lock; nothing is written).
+
+        For readers that must not see a run mid-write (``export`` reading a checkpoint while
+        a resumed run prunes it). A run that was never locked has no ``.lock``: nothing to
+        wait for. A read-only run folder can be read.
+        """
+        lock = self.path / ".lock"
+        if not os.path.lexists(lock):
+            yield self
+            return
+        fh = _open_lock(lock, write=False)
         try:
-            fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            fh.seek(0)
-            owner = fh.read().strip() or "unknown"
-            fh.close()
-            raise RunLocked(
-                f"run directory {self.path} is in use by another qnm-hw process (pid {owner}); "
-                "wait for it to finish or choose another --out"
-            ) from None
-        fh.seek(0)
-        fh.truncate()
-        fh.write(str(os.getpid()))
-        fh.flush()
-        self._lock_fh = fh
-        try:
-            self._remove_partial()
+            try:
+                fcntl.flock(fh.fileno(), fcntl.LOCK_SH | fcntl.LOCK_NB)
+            except BlockingIOError:
+                raise _locked_error(self.path, "run directory", fh) from None
             yield self
         finally:
-            self._lock_fh = None
-            fcntl.flock(fh.fileno(), fcntl.LOCK_UN)
             fh.close()
 
     def discard_unstarted(self, *, remove_folder: bool) -> None:
@@ -150,23 +206,51 @@ class RunDirectory:
     def clear_run(self) -> None:
         """Remove the run's own files (call under :meth:`locked`); leave everything else.
 
-        ``evaluations/`` and any file a user put in the folder stay, so replacing a run (``make
-        demo``) never deletes what the run did not write.
+        ``evaluations/`` and any file a user put in the folder (or in ``checkpoints/``) stay,
+        so replacing a run (``make demo``) never deletes what the run did not write.
         """
         for name in self.RUN_FILES:
             (self.path / name).unlink(missing_ok=True)
-        for name in self.RUN_FOLDERS:
-            shutil.rmtree(self.path / name, ignore_errors=True)
+        self.discard_checkpoints()
+        if self._checkpoint_folder() and not any(self.ckpt_dir.iterdir()):
+            self.ckpt_dir.rmdir()
+        for name in self.RUN_FOLDERS[1:]:
+            if _is_folder(self.path / name):  # never through a symbolic link
+                shutil.rmtree(self.path / name, ignore_errors=True)
 
     def discard_checkpoints(self) -> None:
-        """Remove every checkpoint (``resume --restart``: the run trains again from 0)."""
-        shutil.rmtree(self.ckpt_dir, ignore_errors=True)
+        """Remove every checkpoint (``resume --restart``: the run trains again from 0).
+
+        Only the checkpoints and ``LATEST``: anything else a user put in ``checkpoints/`` stays.
+        """
+        for tag in self.checkpoint_tags():
+            shutil.rmtree(self.ckpt_dir / tag, ignore_errors=True)
+        if self._checkpoint_folder():
+            (self.ckpt_dir / "LATEST").unlink(missing_ok=True)
+
+    def _checkpoint_folder(self) -> bool:
+        """Whether ``checkpoints/`` exists; a symbolic link (or a file) there is refused.
+
+        Never followed: checkpoints written through it would land, and be pruned, in a folder
+        this run did not make.
+        """
+        if not os.path.lexists(self.ckpt_dir):
+            return False
+        if not _is_folder(self.ckpt_dir):
+            kind = "a symbolic link" if self.ckpt_dir.is_symlink() else "not a folder"
+            raise UserError(
+                f"{self.ckpt_dir} is {kind}; a run's checkpoints are a plain folder it made "
+                "(never followed): move it away and run again"
+            )
+        return True
 
     def _remove_partial(self) -> None:
-        # A kill during a checkpoint leaves a .tmp folder that was never renamed: discard it.
-        if self.ckpt_dir.is_dir():
-            for stray in self.ckpt_dir.glob("*.tmp*"):
-                shutil.rmtree(stray, ignore_errors=True)
+        # A kill during a checkpoint leaves its temporary folder, never renamed: discard it
+        # (exactly that name, a real folder: nothing else).
+        if self._checkpoint_folder():
+            for stray in self.ckpt_dir.iterdir():
+                if _CHECKPOINT_TMP.fullmatch(stray.name) and _is_folder(stray):
+                    shutil.rmtree(stray, ignore_errors=True)
 
     # -- files -----------------------------------------------------------------------------
     def write_text(self, name: str, text: str) -> Path:
@@ -192,14 +276,18 @@ class RunDirectory:
         A write that fails (disk full, interrupted) removes its temporary folder again; the
         previous checkpoints and ``LATEST`` are untouched until the new one is complete.
         """
-        self.ckpt_dir.mkdir(parents=True, exist_ok=True)
+        if not CHECKPOINT_TAG.fullmatch(tag):
+            raise ValueError(f"not a checkpoint tag: {tag!r}")
+        if not self._checkpoint_folder():
+            self.ckpt_dir.mkdir(parents=True)
         final = self.ckpt_dir / tag
         tmp = self.ckpt_dir / f"{tag}.tmp-{os.getpid()}"
-        shutil.rmtree(tmp, ignore_errors=True)
+        if _is_folder(tmp):
+            shutil.rmtree(tmp)
         tmp.mkdir()
         try:
             self._write_checkpoint_files(tmp, tag, ckpt)
-            if final.exists():
+            if _is_folder(final):
                 shutil.rmtree(final)
             os.replace(tmp, final)
         except BaseException:
@@ -221,46 +309,76 @@ class RunDirectory:
             "format": CHECKPOINT_FORMAT,
             "tag": tag,
             "sha256": {name: sha256_file(tmp / name) for name in _FILES},
+            "bytes": {name: os.lstat(tmp / name).st_size for name in _FILES},
         }
         write_bytes_atomic(tmp / "MANIFEST.json", dumps_json(manifest).encode("utf-8"))
 
     def checkpoint_tags(self) -> list[str]:
-        """Names of complete-looking checkpoints, oldest first."""
-        if not self.ckpt_dir.is_dir():
-            return []
-        return sorted(
-            p.name for p in self.ckpt_dir.iterdir() if p.is_dir() and ".tmp" not in p.name
-        )
+        """Names of complete-looking checkpoints, oldest first.
 
-    def _manifest_hashes(self, tag: str) -> dict[str, str]:
+        Exactly the tags a run writes (``ep-NNNNNN``), and only real folders (``lstat``): a
+        user's folder, a symbolic link or a file in ``checkpoints/`` is never a checkpoint, so
+        pruning, rewinding and ``--restart`` never remove it.
+        """
+        if not self._checkpoint_folder():
+            return []
+        tags = [p.name for p in self.ckpt_dir.iterdir() if CHECKPOINT_TAG.fullmatch(p.name)]
+        return sorted(t for t in tags if _is_folder(self.ckpt_dir / t))
+
+    @staticmethod
+    def _limits(manifest: dict[str, Any]) -> dict[str, int]:
+        """The most bytes each checkpoint file may have.
+
+        Its manifest size (checkpoints since issue 39 record them), never more than the bound.
+        """
+        sizes = manifest.get("bytes")
+        sizes = sizes if isinstance(sizes, dict) else {}
+        out = {}
+        for name in _FILES:
+            bound = MAX_STATE_BYTES if name == "state.json" else MAX_CHECKPOINT_FILE_BYTES
+            size = sizes.get(name)
+            ok = isinstance(size, int) and not isinstance(size, bool) and 0 <= size <= bound
+            out[name] = size if ok else bound
+        return out
+
+    def _manifest_hashes(self, tag: str) -> tuple[dict[str, str], dict[str, int]]:
+        """Each file's hash and size bound, from the checkpoint's manifest."""
         folder = self.ckpt_dir / tag
         try:
-            manifest = json.loads(
-                read_regular(folder / "MANIFEST.json", MAX_MANIFEST_BYTES, "checkpoint manifest")
-            )
-        except (UserError, ValueError) as err:
+            raw = read_regular(folder / "MANIFEST.json", MAX_MANIFEST_BYTES, "checkpoint manifest")
+            manifest = loads_json(raw, "MANIFEST.json")
+        except UserError as err:
             raise FileFormatError(f"checkpoint {folder}: unreadable manifest ({err})") from None
         if not isinstance(manifest, dict) or manifest.get("format") != CHECKPOINT_FORMAT:
             raise FileFormatError(f"checkpoint {folder}: unknown checkpoint format")
         hashes = manifest.get("sha256")
         if not isinstance(hashes, dict) or set(hashes) != set(_FILES):
             raise FileFormatError(f"checkpoint {folder}: manifest does not list its files")
-        return hashes
+        return hashes, self._limits(manifest)
 
     def verify_checkpoint(self, tag: str) -> None:
-        """Raise :class:`FileFormatError` unless every file matches the manifest."""
+        """Raise :class:`FileFormatError` unless every file matches the manifest.
+
+        Bounded: each file's size is compared with its manifest size (or the file bound)
+        before a byte of it is hashed, so a sparse 1 TiB file costs one ``fstat``.
+        """
         folder = self.ckpt_dir / tag
-        for name, digest in self._manifest_hashes(tag).items():
-            path = folder / name
-            if path.is_symlink() or not path.is_file() or sha256_file(path) != digest:
+        hashes, sizes = self._manifest_hashes(tag)
+        for name, digest in hashes.items():
+            try:
+                actual = sha256_file(folder / name, sizes[name], "checkpoint file")
+            except UserError as err:
+                raise FileFormatError(f"checkpoint {folder}: {err}") from None
+            if actual != digest:
                 raise FileFormatError(f"checkpoint {folder}: {name} does not match its hash")
 
     def _verified_bytes(self, tag: str) -> dict[str, bytes]:
         """Each checkpoint file read once (bounded) and checked against the manifest."""
         folder = self.ckpt_dir / tag
         data = {}
-        for name, digest in self._manifest_hashes(tag).items():
-            limit = MAX_STATE_BYTES if name == "state.json" else MAX_CHECKPOINT_FILE_BYTES
+        hashes, sizes = self._manifest_hashes(tag)
+        for name, digest in hashes.items():
+            limit = sizes[name]
             path = folder / name
             if path.is_symlink():
                 raise FileFormatError(f"checkpoint {folder}: {name} is a symbolic link")
@@ -280,7 +398,7 @@ class RunDirectory:
         where = f"checkpoint {folder}"
         try:
             tensors = load_tensors(raw["tensors.safetensors"])
-            state = json.loads(raw["state.json"].decode("utf-8"))
+            state = loads_json(raw["state.json"], "state.json")
         except Exception as err:  # safetensors raises its own error type on damaged headers
             raise FileFormatError(f"{where}: {err.__class__.__name__}: {err}") from None
         arrays = load_npz_bytes(raw["arrays.npz"], MAX_CHECKPOINT_FILE_BYTES, where)

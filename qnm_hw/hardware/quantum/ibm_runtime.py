@@ -30,9 +30,11 @@ from typing import Any, ClassVar, Literal
 
 import numpy as np
 from qiskit import QuantumCircuit
+from qiskit.providers import BackendV2
 
-from qnm_hw.core.atomic import read_regular, write_atomic
+from qnm_hw.core.atomic import read_regular, refuse_special, write_atomic
 from qnm_hw.core.errors import BackendUnavailable, ConfigError, UserError
+from qnm_hw.core.parsing import loads_json, loads_json_lines
 from qnm_hw.core.registry import Availability
 from qnm_hw.hardware.quantum.backend import QuantumBackend, QuantumOptions
 from qnm_hw.hardware.quantum.truth import HardwareTruth
@@ -96,6 +98,68 @@ def _is_network_failure(err: BaseException) -> bool:
     return False
 
 
+#: Largest job journal read (a job id line is ~200 bytes: 80 000 jobs).
+MAX_JOURNAL_BYTES = 16 << 20
+
+
+def read_journal(path: Path) -> list[dict[str, Any]]:
+    """The entries of a job journal ([] when there is none yet), read bounded.
+
+    The journal is rewritten (atomically) with every job, so it must be a journal of ours: a
+    regular file (never a symbolic link, FIFO or device, ``lstat``), at most
+    :data:`MAX_JOURNAL_BYTES`, each line a JSON object with a ``job_id``. Anything else (a
+    user's file named by mistake or by a hostile profile) is refused, never appended to.
+
+    Raises:
+        ConfigError: the path holds something that is not a job journal.
+    """
+    if not os.path.lexists(path):
+        return []
+    try:
+        refuse_special(path, "IBM job journal")
+        raw = read_regular(path, MAX_JOURNAL_BYTES, "IBM job journal", ConfigError)
+        where = f"IBM job journal {path} (not a job journal: refused)"
+        entries = loads_json_lines(raw, where, ConfigError)  # a torn last line: dropped
+    except UserError as err:
+        raise ConfigError(f"journal: {err}") from None
+    if not all(isinstance(e, dict) and isinstance(e.get("job_id"), str) for e in entries):
+        raise ConfigError(
+            f"journal {path} is not a job journal (a line is not a job entry); refused, never "
+            "appended to: name a new file or an existing journal"
+        )
+    return entries
+
+
+def _fake_device(name: str) -> Any:
+    """The fake-provider device ``name`` names, built and checked at set-up.
+
+    Only a device: a class of ``qiskit_ibm_runtime.fake_provider`` that builds a BackendV2
+    with qubits and a Target. Anything else there (``FakeProviderForBackendV2``, the abstract
+    ``FakeBackendV2``) is a ConfigError now, not a run whose every quantum call fails over to
+    the prior (failover is for faults during a run).
+    """
+    from qiskit_ibm_runtime import fake_provider  # optional [ibm] extra
+
+    cls = getattr(fake_provider, name, None) if name.isidentifier() else None
+    why = "is not a qiskit_ibm_runtime.fake_provider class"
+    if isinstance(cls, type) and not issubclass(cls, BackendV2):
+        why = "is a fake_provider class but not a device (not a BackendV2)"
+    device = None
+    if isinstance(cls, type) and issubclass(cls, BackendV2):
+        try:
+            device = cls()
+            if device.target is None or device.num_qubits < 1:
+                device, why = None, "builds a backend without qubits or a Target"
+        except Exception as err:  # an abstract or broken class: say which
+            why = f"cannot be built as a device ({type(err).__name__}: {str(err)[:120]})"
+    if device is None:
+        raise ConfigError(
+            f"local_fake_backend {name!r} {why}; name a fake device such as FakeManilaV2 or "
+            "FakeTorino"
+        )
+    return device
+
+
 def _account_file(options: IBMRuntimeOptions) -> Path:
     return Path(options.account_file) if options.account_file else DEFAULT_ACCOUNT_FILE
 
@@ -105,8 +169,8 @@ def _has_saved_account(options: IBMRuntimeOptions) -> bool:
     if not path.is_file():
         return False
     try:
-        accounts = json.loads(read_regular(path, 1 << 20, "IBM account file"))
-    except (UserError, UnicodeDecodeError, json.JSONDecodeError):
+        accounts = loads_json(read_regular(path, 1 << 20, "IBM account file"), "IBM account file")
+    except UserError:
         return False
     return isinstance(accounts, dict) and any(
         isinstance(a, dict) and a.get("channel", options.channel) == options.channel
@@ -139,17 +203,11 @@ class IBMRuntimeBackend(QuantumBackend):
         super().__init__(profile, options)
         self._mode_obj: Any = None
         self._journal = Path(options.journal) if options.journal else None
+        if self._journal is not None:
+            read_journal(self._journal)  # at set-up: a journal that is not ours is refused
         self.service = None
         if options.local_fake_backend:
-            from qiskit_ibm_runtime import fake_provider  # optional [ibm] extra
-
-            cls = getattr(fake_provider, options.local_fake_backend, None)
-            if not isinstance(cls, type):
-                raise ConfigError(
-                    f"local_fake_backend {options.local_fake_backend!r} is not a "
-                    "qiskit_ibm_runtime.fake_provider class (e.g. FakeManilaV2)"
-                )
-            self.device = cls()
+            self.device = _fake_device(options.local_fake_backend)
         else:
             self.service, self.device = self._connect(options)
 
@@ -215,10 +273,7 @@ class IBMRuntimeBackend(QuantumBackend):
 
     def recorded_jobs(self) -> list[dict[str, Any]]:
         """The journal's entries (empty without a journal)."""
-        if self._journal is None or not self._journal.is_file():
-            return []
-        lines = self._journal.read_text(encoding="utf-8").splitlines()
-        return [json.loads(line) for line in lines if line.strip()]
+        return [] if self._journal is None else read_journal(self._journal)
 
     def _record(self, job, n_pubs: int, shots: Sequence[int]) -> None:
         if self._journal is None:
@@ -232,7 +287,7 @@ class IBMRuntimeBackend(QuantumBackend):
             "shots": list(shots),
             "submitted_at": _dt.datetime.now(_dt.UTC).isoformat(),
         }
-        old = self._journal.read_text(encoding="utf-8") if self._journal.is_file() else ""
+        old = "".join(json.dumps(e, sort_keys=True) + "\n" for e in read_journal(self._journal))
         text = old + json.dumps(entry, sort_keys=True) + "\n"
         write_atomic(self._journal, lambda p: p.write_text(text, encoding="utf-8"))
 
