@@ -65,8 +65,8 @@ def test_checkpoint_round_trip(tmp_path):
     rd = RunDirectory(tmp_path / "run")
     ckpt = Checkpoint(tensors=tensors, arrays=agent.buffer.to_arrays(), state={"dqn": meta})
     with rd.locked():
-        rd.save_checkpoint("t", ckpt)
-        back = rd.load_checkpoint("t")
+        rd.save_checkpoint("ep-000001", ckpt)
+        back = rd.load_checkpoint("ep-000001")
     loaded = SpikingDQN(cfg)
     loaded.load_state_dict(back.tensors, back.state["dqn"])
     loaded.buffer = ReplayBuffer.from_arrays(back.arrays)
