@@ -36,6 +36,7 @@ from qnm_hw.cli.app import app
 from qnm_hw.core.errors import ConfigError
 from qnm_hw.core.registry import Profile, availability, list_profiles
 from tests.conftest import CliResult, run_cli
+from tests.runs.conftest import TINY_TOML
 
 REFERENCE = {"quantum": "aer-statevector", "neuromorphic": "torch-lif"}
 #: Implementations whose every run costs a minute or more here (local mode rebuilds FakeTorino).
@@ -47,35 +48,12 @@ FAST_ON_EVERY_PROFILE = {"run", "port", "calibrate", "show-config"}
 #: Commands that act on a run, bundle or config folder naming both backends.
 ON_A_RUN = {"resume", "report", "export", "compare"}
 
-TINY_RUN = """
-preset = "demo"
-[env]
-size = [12, 12, 5]
-n_agents = 2
-max_cycles = 8
-[env.options]
-n_dynamic_obstacles = 1
-n_target_zones = 1
-n_nofly_zones = 1
-n_hot_spots = 1
-tree_density = 0.03
-[quantum]
-backend = "{quantum}"
-shots = 100
-replan_every = 4
-[neuro]
-backend = "{neuro}"
-n_hidden = 16
-steps_per_decision = 5
-target_update_every = 20
-demo_episodes = 0
-pretrain_updates = 0
-[train]
-episodes = 2
-batch_size = 8
-eval_every = 2
-eval_episodes = 1
-"""
+#: The runs' tiny config: the main job's tests' (tests/runs/conftest.py), shorter, no demos.
+TINY_RUN = (
+    TINY_TOML.replace("max_cycles = 20", "max_cycles = 8")
+    .replace("demo_episodes = 1", "demo_episodes = 0")
+    .replace("pretrain_updates = 10", "pretrain_updates = 0")
+)
 
 #: Small settings per shipped job (a job not named here runs at its shipped size).
 TINY_JOBS = {
@@ -207,7 +185,7 @@ class Runs:
     def config(self, quantum: str, neuro: str) -> Path:
         path = self.root / f"tiny-{quantum}-{neuro}.toml"
         if not path.exists():
-            path.write_text(TINY_RUN.format(quantum=quantum, neuro=neuro))
+            path.write_text(TINY_RUN.format(quantum=quantum, neuro=neuro, episodes=2))
         return path
 
     def trained(self, quantum: str, neuro: str) -> tuple[Path, CliResult]:

@@ -89,3 +89,22 @@ def plan_distribution(p: np.ndarray, feasible: np.ndarray, spec: dict) -> np.nda
 def qiskit_order(p_big_endian: np.ndarray, n: int) -> np.ndarray:
     """Probabilities with qubit 0 most significant -> Qiskit's order (qubit 0 least)."""
     return np.asarray(p_big_endian).reshape((2,) * n).transpose(tuple(reversed(range(n)))).ravel()
+
+
+def qnm_hw_reference(bundle_path: Path, run_dir: Path) -> tuple[np.ndarray, np.ndarray]:
+    """Observations of a fresh episode (seed 11) and qnm-hw's exact pi(z | o) for them.
+
+    The one place the readers' tests import qnm-hw: the reference they must match.
+    """
+    from qnm_hw.agent.planner import make_planner
+    from qnm_hw.evaluation.bundle import load_bundle
+    from qnm_hw.runs.driver import load_run_config, make_env
+
+    state = load_bundle(bundle_path).planner_state
+    settings = {k: v for k, v in state["config"].items() if k in ("n_agents", "depth", "mask")}
+    planner = make_planner(state["config"]["kind"], **settings)
+    planner.load_state_dict(state)
+    env = make_env(load_run_config(run_dir))
+    obs, _ = env.reset(seed=11)
+    observations = np.stack([obs[a] for a in obs]).astype(np.float64)
+    return observations, planner.distribution(observations)

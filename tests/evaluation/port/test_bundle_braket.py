@@ -19,6 +19,7 @@ from tests.evaluation.port.bundle_reader import (  # noqa: E402
     bundle_angles,
     plan_distribution,
     qiskit_order,
+    qnm_hw_reference,
 )
 
 
@@ -39,25 +40,10 @@ def plan_distribution_from_bundle(bundle: Path, agent: int, obs: np.ndarray) -> 
 
 
 def test_braket_reproduces_the_plan_distribution_from_the_bundle_alone(exported, trained_run):
-    from qnm_hw.agent.planner import make_planner
-    from qnm_hw.evaluation.bundle import load_bundle
-    from qnm_hw.runs.driver import load_run_config, make_env
-
-    bundle = load_bundle(exported)
-    assert "include" not in bundle.qasm  # self-contained: no stdgates.inc
-    state = bundle.planner_state
-    planner = make_planner(
-        state["config"]["kind"],
-        **{k: v for k, v in state["config"].items() if k in ("n_agents", "depth", "mask")},
-    )
-    planner.load_state_dict(state)
-    env = make_env(load_run_config(trained_run))
-    obs, _ = env.reset(seed=11)
-    agents = list(obs)
-    observations = np.stack([obs[a] for a in agents]).astype(np.float64)
-    exact = planner.distribution(observations)
+    assert "include" not in (exported / "planner.qasm").read_text()  # no stdgates.inc
+    observations, exact = qnm_hw_reference(exported, trained_run)
     tvds = []
-    for i in range(len(agents)):
+    for i in range(len(observations)):
         pi = plan_distribution_from_bundle(exported, i, observations[i])
         tvds.append(0.5 * np.abs(pi - exact[i]).sum())
     assert max(tvds) <= 1e-9, tvds

@@ -22,6 +22,7 @@ from tests.evaluation.port.bundle_reader import (  # noqa: E402
     bundle_angles,
     plan_distribution,
     qiskit_order,
+    qnm_hw_reference,
 )
 
 
@@ -77,22 +78,8 @@ READERS = {
 def test_the_reader_reproduces_the_plan_distribution_from_the_bundle_alone(
     exported, trained_run, reader
 ):
-    from qnm_hw.agent.planner import make_planner
-    from qnm_hw.evaluation.bundle import load_bundle
-    from qnm_hw.runs.driver import load_run_config, make_env
-
-    bundle = load_bundle(exported)
-    state = bundle.planner_state
-    planner = make_planner(
-        state["config"]["kind"],
-        **{k: v for k, v in state["config"].items() if k in ("n_agents", "depth", "mask")},
-    )
-    planner.load_state_dict(state)
-    env = make_env(load_run_config(trained_run))
-    obs, _ = env.reset(seed=11)
-    observations = np.stack([obs[a] for a in obs]).astype(np.float64)
-    exact = planner.distribution(observations)
-    n = bundle.template.num_qubits
+    observations, exact = qnm_hw_reference(exported, trained_run)
+    n = int(re.search(r"qreg q\[(\d+)\]", (exported / "planner.qasm2").read_text()).group(1))
     tvds = []
     for i in range(len(observations)):
         angles, feasible, spec = bundle_angles(exported, i, observations[i])
