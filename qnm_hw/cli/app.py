@@ -641,9 +641,9 @@ def _calibration_network(kind: str, bundle: Path | None, run_flags: tuple) -> tu
     """The neuromorphic jobs' network: the bundle's, or the run config's untrained one.
 
     Returns ``(network, workload)``: the bundle's :class:`NetworkSpec` (or None) and the
-    default :class:`~qnm_hw.agent.workload.PriorRollouts` over the hybrid's learner settings
-    for the run config ``run_flags`` = ``(preset, config, seed, sets)`` names (None for
-    quantum jobs).
+    default :class:`~qnm_hw.agent.workload.PriorRollouts` (the recorded inputs, and without a
+    bundle the network) over the hybrid's learner settings for the run config ``run_flags`` =
+    ``(preset, config, seed, sets)`` names; ``(None, None)`` for quantum jobs.
     """
     given = [
         f
@@ -655,12 +655,13 @@ def _calibration_network(kind: str, bundle: Path | None, run_flags: tuple) -> tu
             flags = ", ".join((["--bundle"] if bundle is not None else []) + given)
             raise ConfigError(f"{flags} choose the network for neuromorphic jobs; drop them here")
         return None, None
-    if bundle is not None:
+    network = None
+    if bundle is not None:  # its network; the workload still records the inputs
         if given:
             raise ConfigError(f"--bundle gives the network; drop {', '.join(given)}")
         from qnm_hw.evaluation.bundle import load_bundle
 
-        return load_bundle(bundle).spec, None
+        network = load_bundle(bundle).spec
     from qnm_hw.agent.workload import PriorRollouts
     from qnm_hw.algorithms.hybrid import learner_config
     from qnm_hw.runs.driver import env_spec, make_env
@@ -672,7 +673,7 @@ def _calibration_network(kind: str, bundle: Path | None, run_flags: tuple) -> tu
         spec = env_spec(env)
     finally:
         env.close()
-    return None, PriorRollouts(learner_config(cfg, spec))
+    return network, PriorRollouts(learner_config(cfg, spec))
 
 
 def _rmse_table(res: dict[str, Any]) -> Table:

@@ -7,6 +7,7 @@ import subprocess
 
 import pytest
 
+from qnm_hw.calibration.neuro_jobs import network_digest
 from qnm_hw.evaluation.bundle import load_bundle, manifest_digest
 from qnm_hw.evaluation.port import PortThresholds, port_check, read_validation, remedy
 from tests.conftest import assert_clean_user_error
@@ -211,3 +212,25 @@ def test_a_read_only_bundle_ports_and_is_never_written(cli, bundle_copy, tmp_pat
         assert {p.name: p.read_bytes() for p in bundle_copy.iterdir()} == before
     finally:
         subprocess.run(["umount", "-l", str(ro)], check=False)
+
+
+def test_cli_calibrates_for_a_bundles_network(cli, bundle_copy, tmp_path):
+    """--bundle: the record is of the bundle's network, on inputs the workload records."""
+    from tests.cli.matrix import tiny_job
+
+    out = tmp_path / "r.json"
+    job = tiny_job("timing", tmp_path)
+    r = cli(
+        "calibrate",
+        "--neuro",
+        "torch-lif",
+        "--job",
+        str(job),
+        "--bundle",
+        str(bundle_copy),
+        "--out",
+        str(out),
+    )
+    assert r.code == 0, r.stderr
+    timed = json.loads(out.read_text())["jobs"]["timing"]["results"]["network"]
+    assert timed["sha256"] == network_digest(load_bundle(bundle_copy).spec)
