@@ -14,6 +14,7 @@ nav:
   - Baselines: baselines.md
   - Reliability: reliability.md
   - Layout: layout.md
+  - Design (policy object): design.md
   - Results: results.md
   - Claims: claims.md
   - Performance: performance.md

@@ -23,7 +23,6 @@ from __future__ import annotations
 import numpy as np
 
 from bench.common import save_result
-from qnm_hw.agent.plans import plan_features
 from qnm_hw.core.config import load_config
 from qnm_hw.hardware.neuromorphic.energy import (
     ENERGY_CONSTANTS,
@@ -31,6 +30,7 @@ from qnm_hw.hardware.neuromorphic.energy import (
     mac_energy_j,
     operation_counts,
 )
+from qnm_hw.hybrid.plans import plan_features
 from qnm_hw.runs.driver import env_spec, make_algorithm, make_env
 
 CLAIM_RATIO = 0.6  # "more than 40% less energy"

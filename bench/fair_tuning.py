@@ -43,7 +43,8 @@ import numpy as np
 import tomli_w
 
 from bench.fair_analysis import OUT, PROTOCOL, load_protocol
-from qnm_hw.algorithms.base import SHIELD_SUFFIX, load_algorithm
+from qnm_hw.algorithms.base import SHIELD_SUFFIX
+from qnm_hw.algorithms.registry import load_algorithm
 from qnm_hw.core.atomic import write_bytes_atomic, write_json_atomic
 from qnm_hw.core.provenance import library_versions, source_commit
 from qnm_hw.evaluation.compare.executors import make_executor

@@ -13,9 +13,9 @@ import numpy as np
 import torch
 
 from bench.common import median_time, save_result
-from qnm_hw.agent.planner import QAOAPlanner
 from qnm_hw.hardware.mitigation import as_stack
 from qnm_hw.hardware.quantum import load_backend
+from qnm_hw.hybrid.planner import QAOAPlanner
 
 SHOTS = 500
 

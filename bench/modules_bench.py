@@ -28,13 +28,13 @@ from typing import Any
 import numpy as np
 
 from bench.common import RESULTS, interleaved_ms, machine, measured, median_time
-from qnm_hw.agent import prior as prior_policy
-from qnm_hw.agent.plans import plan_costs, plan_features, plan_prior
 from qnm_hw.algorithms.base import Transition
 from qnm_hw.core.atomic import write_json_atomic
 from qnm_hw.core.config import load_config
+from qnm_hw.hybrid.plans import plan_costs, plan_features, plan_prior
 from qnm_hw.runs.directory import RunDirectory
 from qnm_hw.runs.driver import env_spec, make_algorithm, make_env
+from qnm_hw.safety import prior as prior_policy
 
 
 def _python_loop() -> int:
@@ -114,7 +114,7 @@ def measure(repeats: int, warmup: int) -> tuple[list[dict[str, Any]], list[dict[
         startup = (time.process_time() - t0) * 1e3
         obs = warm_up(env, algo, warmup)
         inp = algo.planner.prepare(obs)
-        x = np.concatenate([obs, plan_features(algo._z)], axis=1).astype(np.float32)
+        x = np.concatenate([obs, plan_features(algo.policy.z)], axis=1).astype(np.float32)
         every, cycles = cfg.quantum.replan_every, cfg.env.max_cycles
         rd = RunDirectory(Path(tmp) / "ckpt")
 
@@ -132,7 +132,7 @@ def measure(repeats: int, warmup: int) -> tuple[list[dict[str, Any]], list[dict[
             ("learner: spiking-DQN update", algo.dqn.update, 1.0),
             (
                 "learner: weight sync to the runner",
-                lambda: algo.runner.update_weights(algo._exec_spec()),
+                lambda: algo.runner.update_weights(algo.policy.exec_spec()),
                 1.0,
             ),
             (

@@ -21,12 +21,12 @@ import numpy as np
 import torch
 
 from bench.common import median_time, save_result
-from qnm_hw.agent.guard import guard_for
 from qnm_hw.core.registry import load_profile
 from qnm_hw.hardware.neuromorphic import NetworkSpec, load_backend
 from qnm_hw.hardware.neuromorphic.loihi import LoihiBackend, LoihiOptions
 from qnm_hw.hardware.neuromorphic.nengo_cpu import NengoRunner
 from qnm_hw.hardware.neuromorphic.numpy_lif import numpy_window
+from qnm_hw.spiking.guard import guard_for
 
 N_AGENTS = 10
 

@@ -16,9 +16,9 @@ from pathlib import Path
 
 import numpy as np
 
-from qnm_hw.agent.plans import plan_features
 from qnm_hw.evaluation.bundle import load_bundle
 from qnm_hw.hardware.neuromorphic import load_backend
+from qnm_hw.hybrid.plans import plan_features
 from qnm_hw.testing.nir_reader import nirtorch_decisions
 
 

@@ -2,7 +2,7 @@
 
 Paired by seed, demo preset: each seed trained twice on nengo-cpu (torch-lif), once as the
 preset stands (``off``) and once with ``[neuro] count_margin`` (``on``: the hinge
-:meth:`qnm_hw.agent.learner.SpikingDQN.count_margin_loss` beside the TD loss), everything else
+:meth:`qnm_hw.spiking.learner.SpikingDQN.count_margin_loss` beside the TD loss), everything else
 equal. Each trained policy is exported as a bundle and, on the port's reference backends
 (``aer-statevector`` + the network as trained), run for ``--episodes`` evaluation episodes (the
 run's evaluation seeds, disjoint from its training seeds): return, coverage and violation rate,
@@ -25,7 +25,6 @@ Writes ``bench/results/ports/nengo_count_margin_training.{json,md}``.
 from __future__ import annotations
 
 import argparse
-import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -35,14 +34,13 @@ from scipy import stats
 
 from bench.common import RESULTS, machine
 from bench.hybrid_experiment import t_interval
-from qnm_hw.agent.learner import SpikingQNetwork
-from qnm_hw.algorithms.base import portable
 from qnm_hw.core.atomic import write_bytes_atomic, write_json_atomic
 from qnm_hw.core.config import load_config
 from qnm_hw.evaluation import port
 from qnm_hw.evaluation.bundle import export_bundle, load_bundle
-from qnm_hw.hardware.neuromorphic import load_backend
-from qnm_hw.runs.driver import with_settings
+from qnm_hw.hardware.neuromorphic import declared_dynamics, load_backend
+from qnm_hw.runs.driver import make_env, with_settings
+from qnm_hw.spiking.learner import SpikingQNetwork
 
 OUT = RESULTS / "ports" / "nengo_count_margin_training"
 METRICS = (
@@ -82,18 +80,16 @@ def _greedy(spec: Any, dynamics: Any, x: np.ndarray) -> tuple[np.ndarray, np.nda
 def measure(bundle_dir: Path, episodes: int) -> dict[str, Any]:
     """Reference episodes of one bundle: metrics, chip agreement untuned, count margins."""
     bundle = load_bundle(bundle_dir)
-    with tempfile.TemporaryDirectory() as tmp:
-        neuro = port._reference_profile(bundle, Path(tmp))
-        cfg = port._config(
-            bundle.config, port.REFERENCE[0], neuro, episodes, bundle.config.seed, []
-        )
-        algo, rows, traces = port._evaluate(cfg, bundle, episodes)
-        try:
-            x, labels = port._labelled(portable(algo), traces)
-        finally:
-            algo.close()
+    ref, _ = port._bind(bundle, port.REFERENCE[0], port._reference_profile(bundle), [])
+    env = make_env(bundle.config)
+    try:
+        rows, traces = port._evaluate(ref, env, bundle.config.seed, episodes)
+        x, labels = port._labelled(ref, traces)
+    finally:
+        ref.close()
+        env.close()
     twin = load_backend("loihi-emu").dynamics()
-    _, counts = _greedy(bundle.spec, port.load_neuro_backend("torch-lif").dynamics(), x)
+    _, counts = _greedy(bundle.spec, declared_dynamics("torch-lif"), x)
     top = np.sort(counts, axis=1)
     lead = top[:, -1] - top[:, -2]
     res: dict[str, Any] = {k: float(np.mean([r[k] for r in rows])) for k in METRICS[:3]}

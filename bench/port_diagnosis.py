@@ -42,8 +42,6 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from qnm_hw.agent.learner import SpikingQNetwork, choose_refractory, margin_finetune
-from qnm_hw.algorithms.base import portable
 from qnm_hw.core.atomic import write_json_atomic
 from qnm_hw.evaluation import port
 from qnm_hw.evaluation.bundle import load_bundle
@@ -56,6 +54,8 @@ from qnm_hw.hardware.neuromorphic.loihi_twin import (
     discretise,
     guard_fanout_limit,
 )
+from qnm_hw.runs.driver import make_env
+from qnm_hw.spiking.learner import SpikingQNetwork, choose_refractory, margin_finetune
 
 OUT = Path(__file__).parent / "results" / "ports" / "nengo_to_loihi_diagnosis.json"
 
@@ -81,17 +81,15 @@ def _data(bundle, folder: Path, n: int = port.CALIBRATION_EPISODES):
     ``n`` other than the port's: the same episode seeds, the last VALIDATION_EPISODES of the
     ``n`` held out.
     """
-    ref_neuro = port._reference_profile(bundle, folder)
-    cfg = port._config(
-        bundle.config, port.REFERENCE[0], ref_neuro, n, bundle.config.seed + 7919, []
-    )
-    algo, _, traces = port._evaluate(cfg, bundle, n)
+    ref, _ = port._bind(bundle, port.REFERENCE[0], port._reference_profile(bundle), [])
+    env = make_env(bundle.config)
     try:
+        _, traces = port._evaluate(ref, env, bundle.config.seed + 7919, n)
         k = n - port.VALIDATION_EPISODES
-        ref = portable(algo)
         return port._labelled(ref, traces[:k]), port._labelled(ref, traces[k:])
     finally:
-        algo.close()
+        ref.close()
+        env.close()
 
 
 def _loss(kind: str, c: torch.Tensor, teacher: torch.Tensor, y: torch.Tensor) -> torch.Tensor:

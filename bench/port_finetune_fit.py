@@ -3,7 +3,7 @@
 On a Nengo-trained bundle, from the refractory period the port chooses (:func:`choose_refractory`),
 on the port's own calibration split (:func:`bench.port_diagnosis._data`: fit decisions, held-out
 decisions; labels the reference's greedy actions), the port's objective (margin hinge + 0.1 CE,
-:func:`qnm_hw.agent.learner.margin_finetune`'s loss) is trained with Adam for ``--iters`` steps
+:func:`qnm_hw.spiking.learner.margin_finetune`'s loss) is trained with Adam for ``--iters`` steps
 at ``--lr`` on minibatches of ``--batch``, twice:
 
 * ``rediscretised``: through the Loihi twin as the port trains, every step discretising the
@@ -36,17 +36,17 @@ import numpy as np
 import torch
 
 from bench.port_diagnosis import _data
-from qnm_hw.agent.learner import (
-    SpikingQNetwork,
-    choose_refractory,
-    finetune_loss,
-    greedy_agreement,
-)
 from qnm_hw.core.atomic import write_json_atomic
 from qnm_hw.evaluation import port
 from qnm_hw.evaluation.bundle import load_bundle
 from qnm_hw.hardware.neuromorphic import load_backend
 from qnm_hw.hardware.neuromorphic import loihi_twin as lt
+from qnm_hw.spiking.learner import (
+    SpikingQNetwork,
+    choose_refractory,
+    finetune_loss,
+    greedy_agreement,
+)
 
 OUT = Path(__file__).parent / "results" / "ports" / "finetune_fit.json"
 

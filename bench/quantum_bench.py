@@ -30,9 +30,9 @@ import numpy as np
 import torch
 
 from bench.common import median_time, save_result
-from qnm_hw.agent.planner import QAOAPlanner
 from qnm_hw.env.layout import OBS_DIM, OBS_LAYOUT
 from qnm_hw.hardware.quantum import load_backend
+from qnm_hw.hybrid.planner import QAOAPlanner
 
 N_AGENTS = 10
 SHOTS = 500

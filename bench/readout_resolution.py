@@ -12,7 +12,7 @@ disjoint from the demonstration episodes), the decision of the paper's network (
 For each readout: the tie rate (top two action counts equal: the argmax is decided by index
 order), the distribution of the top-1/top-2 spike margin, and agreement with the rule-based
 prior, at initialisation and after the DQfD warm start on the prior's demonstrations
-(:meth:`~qnm_hw.agent.learner.SpikingDQN.pretrain`). The decisions are computed on the
+(:meth:`~qnm_hw.spiking.learner.SpikingDQN.pretrain`). The decisions are computed on the
 torch twin, which reproduces Nengo's spike counts exactly.
 
 Usage: ``python -m bench.readout_resolution [--preset demo] [--updates 300] [--episodes 3]``;
@@ -28,12 +28,12 @@ import numpy as np
 import torch
 
 from bench.common import RESULTS, machine
-from qnm_hw.agent.learner import DQNConfig, SpikingDQN
-from qnm_hw.agent.plans import plan_costs, plan_features, plan_prior
-from qnm_hw.agent.prior import prior_actions
 from qnm_hw.core.atomic import write_bytes_atomic, write_json_atomic
 from qnm_hw.core.config import load_config
+from qnm_hw.hybrid.plans import plan_costs, plan_features, plan_prior
 from qnm_hw.runs.driver import episode_seed, make_env
+from qnm_hw.safety.prior import prior_actions
+from qnm_hw.spiking.learner import DQNConfig, SpikingDQN
 
 OUT = RESULTS / "hybrid"
 

@@ -44,7 +44,7 @@ import pytest
 import tomli_w
 import torch
 
-from qnm_hw.algorithms.base import algorithm_names, load_algorithm
+from qnm_hw.algorithms.registry import algorithm_names, load_algorithm
 from qnm_hw.calibration.jobs import load_job
 from qnm_hw.cli.app import _failover_warning
 from qnm_hw.core import config as C

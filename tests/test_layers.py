@@ -4,6 +4,7 @@
 of ``qnm_hw``; the negative cases run it on a copy of the package with one forbidden import added.
 """
 
+import json
 import shutil
 import subprocess
 import sys
@@ -40,6 +41,12 @@ def test_the_layer_contracts_hold():
         ("algorithms/base.py", "import qnm_hw.runs.driver", "qnm_hw.algorithms.base ->"),
         # the shipped testing kit imported by the package
         ("runs/driver.py", "import qnm_hw.testing.faults", "qnm_hw.runs.driver ->"),
+        # the port reaching into the hybrid past its public API
+        ("evaluation/port.py", "import qnm_hw.hybrid.policy", "qnm_hw.evaluation.port ->"),
+        # a baseline depending on the hybrid
+        ("algorithms/vdn_snn.py", "import qnm_hw.hybrid", "qnm_hw.algorithms.vdn_snn ->"),
+        # the spiking network depending on the hybrid (also a layer breach)
+        ("spiking/learner.py", "import qnm_hw.hybrid.plans", "qnm_hw.spiking.learner ->"),
     ],
 )
 def test_a_forbidden_import_breaks_the_contract(tmp_path, module, line, broken):
@@ -52,3 +59,63 @@ def test_a_forbidden_import_breaks_the_contract(tmp_path, module, line, broken):
     out = lint(tmp_path)
     assert out.returncode != 0
     assert broken in out.stdout, out.stdout
+
+
+def import_cycles(package: str = "qnm_hw", root=ROOT) -> list[list[str]]:
+    """Every set of modules of ``package`` that import each other in a circle (Tarjan's SCCs).
+
+    Type-checking-only imports count too: a circle there is a circle in the design.
+    """
+    code = (
+        "import grimp, json\n"
+        f"g = grimp.build_graph({package!r}, include_external_packages=False, cache_dir=None)\n"
+        "print(json.dumps({m: sorted(g.find_modules_directly_imported_by(m)) for m in g.modules}))"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], cwd=root, capture_output=True, text=True, timeout=120
+    )
+    assert out.returncode == 0, out.stderr
+    graph = json.loads(out.stdout)
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    cycles: list[list[str]] = []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        for w in graph[v]:
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                cycles.append(sorted(comp))
+
+    for module in sorted(graph):
+        if module not in index:
+            visit(module)
+    return cycles
+
+
+def test_no_module_of_the_package_imports_itself_in_a_circle():
+    assert import_cycles() == []
+
+
+def test_an_import_circle_is_found(tmp_path):
+    shutil.copytree(
+        ROOT / "qnm_hw", tmp_path / "qnm_hw", ignore=shutil.ignore_patterns("__pycache__")
+    )
+    # technique.py (the base every technique builds on) importing the stack: the old circle
+    with open(tmp_path / "qnm_hw" / "hardware" / "mitigation" / "technique.py", "a") as f:
+        f.write("\nimport qnm_hw.hardware.mitigation.stack  # a circle\n")
+    cycles = import_cycles(root=tmp_path)
+    assert any("qnm_hw.hardware.mitigation.technique" in c for c in cycles), cycles

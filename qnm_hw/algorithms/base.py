@@ -13,23 +13,14 @@ from __future__ import annotations
 
 import abc
 from dataclasses import dataclass, field
-from functools import cache
-from importlib import metadata
-from typing import TYPE_CHECKING, Any, ClassVar
+from typing import Any, ClassVar
 
 import numpy as np
 
 from qnm_hw.core.checkpoint import Checkpoint
 from qnm_hw.core.config import RunConfig, Section
-from qnm_hw.core.errors import ConfigError, UserError
 from qnm_hw.core.registry import validate_model
 from qnm_hw.safety.shield import Shield
-
-if TYPE_CHECKING:
-    # Annotations of PortablePolicy only: importing them would load Qiskit for every algorithm.
-    from qnm_hw.agent.planner import QuantumPlanner
-    from qnm_hw.hardware.neuromorphic.spec import NetworkSpec
-    from qnm_hw.hardware.quantum.backend import QuantumBackend
 
 ENTRY_POINT_GROUP = "qnm_hw.algorithms"
 #: ``NAME+shield`` is the registered algorithm NAME wearing the shield
@@ -143,9 +134,12 @@ class Algorithm(abc.ABC):
 
     def stream_seed(self) -> int:
         """This algorithm's seed: the master seed and :attr:`seed_stream` through SeedSequence."""
-        return int(
-            np.random.SeedSequence([self.config.seed, self.seed_stream]).generate_state(1)[0]
-        )
+        return self.seed_for(self.config.seed, self.seed_stream)
+
+    @staticmethod
+    def seed_for(master: int, stream: int) -> int:
+        """The seed of stream ``stream`` of master seed ``master`` (through SeedSequence)."""
+        return int(np.random.SeedSequence([master, stream]).generate_state(1)[0])
 
     @classmethod
     def table(cls) -> str:
@@ -225,72 +219,23 @@ class Algorithm(abc.ABC):
         """Release simulators and backends."""
 
 
-class PortablePolicy(abc.ABC):
-    """A policy that exports as a bundle and ports to other backends.
+class Policy(abc.ABC):
+    """A trained policy that acts without its learner (no replay, optimiser or schedule).
 
-    A spiking network executed per agent, driven by a quantum planner's latent plans. Bundle
-    export reads it out of a checkpoint (:meth:`policy_spec`, ``planner``); the port check
-    loads a bundle into it (:meth:`load_policy`) and compares its decisions on two backends
-    (:meth:`greedy_actions`, ``planner``, ``qbackend``). An algorithm declares it by
-    inheriting it; bundle and port use only what is declared here.
+    What evaluation, export and porting need of a policy: greedy decisions for all agents from
+    their own observations (:func:`qnm_hw.runs.driver.run_policy_episode` drives it). The
+    hybrid's is :class:`qnm_hw.hybrid.policy.HybridPolicy`.
 
     Attributes:
-        planner: The quantum planner whose plans the network executes.
-        qbackend: The quantum backend the planner samples on.
+        n_actions: Actions per agent.
     """
 
-    planner: QuantumPlanner
-    qbackend: QuantumBackend
+    n_actions: int
 
     @abc.abstractmethod
-    def policy_spec(self) -> NetworkSpec:
-        """The trained spiking network."""
+    def reset(self, *, record: bool = False) -> None:
+        """Start an episode (``record``: keep what a decision trace records)."""
 
     @abc.abstractmethod
-    def load_policy(self, spec: NetworkSpec, planner_state: dict[str, Any]) -> None:
-        """Execute a given policy from now on: a network and the planner's parameters."""
-
-    @abc.abstractmethod
-    def greedy_actions(self, obs: np.ndarray, z: np.ndarray, *, twin: bool = False) -> np.ndarray:
-        """Greedy motor actions for any number of (observation, plan) rows."""
-
-
-def portable(algo: Algorithm) -> PortablePolicy:
-    """``algo`` as a :class:`PortablePolicy`, or a UserError saying it does not export."""
-    if not isinstance(algo, PortablePolicy):
-        raise UserError(
-            f"{algo.name!r} policies do not export or port: only a PortablePolicy does "
-            "(a spiking network with a quantum planner, e.g. hybrid)"
-        )
-    return algo
-
-
-@cache
-def algorithm_names() -> tuple[str, ...]:
-    """Every registered algorithm name (each also runs shielded, as ``NAME+shield``)."""
-    return tuple(sorted(ep.name for ep in metadata.entry_points(group=ENTRY_POINT_GROUP)))
-
-
-def is_algorithm_name(name: str) -> bool:
-    """``name`` is a registered algorithm or ``REGISTERED+shield``."""
-    return name.removesuffix(SHIELD_SUFFIX) in algorithm_names()
-
-
-def load_algorithm(name: str) -> type[Algorithm]:
-    """The :class:`Algorithm` class registered as ``name``; ``NAME+shield``: NAME, shielded."""
-    base = name.removesuffix(SHIELD_SUFFIX)
-    eps = {ep.name: ep for ep in metadata.entry_points(group=ENTRY_POINT_GROUP)}
-    if base not in eps:
-        raise ConfigError(
-            f"unknown algorithm {name!r}; choose one of {', '.join(sorted(eps))} "
-            f"(each also as NAME{SHIELD_SUFFIX})"
-        )
-    cls = eps[base].load()
-    if not (isinstance(cls, type) and issubclass(cls, Algorithm)):
-        raise ConfigError(f"entry point {base} = {eps[base].value} is not an Algorithm")
-    if base == name:
-        return cls
-    # shielded imports this module (the wrapper is an Algorithm), so it cannot be imported above.
-    from qnm_hw.algorithms.shielded import shielded_class
-
-    return shielded_class(cls)
+    def act(self, obs: np.ndarray) -> ActResult:
+        """Greedy actions for all agents from their own observations ``[n, obs_dim]``."""

@@ -6,9 +6,9 @@ from typing import Any
 
 import numpy as np
 
-from qnm_hw.agent import prior
 from qnm_hw.algorithms.base import ActResult, Algorithm, EnvSpec
 from qnm_hw.core.checkpoint import Checkpoint
+from qnm_hw.safety import prior
 
 
 class RandomPolicy(Algorithm):
@@ -39,7 +39,7 @@ class RandomPolicy(Algorithm):
 
 
 class PriorPolicy(Algorithm):
-    """The interpretable potential-field prior (:mod:`qnm_hw.agent.prior`) as a policy."""
+    """The interpretable potential-field prior (:mod:`qnm_hw.safety.prior`) as a policy."""
 
     name = "prior"
     learns = False

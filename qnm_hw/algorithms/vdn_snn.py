@@ -1,7 +1,7 @@
 """VDN+SNN: VDN whose agent networks are the spiking Q-network, without a quantum layer.
 
 Q_tot = sum_i Q_i(o_i, a_i) as in :mod:`~qnm_hw.algorithms.vdn`; each Q_i is read out of the
-spike counts of :class:`~qnm_hw.agent.learner.SpikingQNetwork` over one decision window: the
+spike counts of :class:`~qnm_hw.spiking.learner.SpikingQNetwork` over one decision window: the
 hybrid's network, window and readout, from the same ``[neuro]`` settings (input - 128 LIF -
 population-coded output, ``population`` = 8 LIF neurons per action, and the dueling readout's
 value group, ``dueling``), so VDN+SNN is the hybrid without the quantum layer, as the paper
@@ -34,8 +34,6 @@ import numpy as np
 import torch
 from pydantic import Field
 
-from qnm_hw.agent.guard import guard_for, safe_speed_threshold
-from qnm_hw.agent.learner import SpikingQNetwork
 from qnm_hw.algorithms.base import ActResult
 from qnm_hw.algorithms.networks import agent_inputs
 from qnm_hw.algorithms.vdn import VDN
@@ -43,6 +41,8 @@ from qnm_hw.core.config import PosInt, Section
 from qnm_hw.hardware import neuromorphic
 from qnm_hw.hardware.neuromorphic.energy import energy_per_decision
 from qnm_hw.hardware.neuromorphic.spec import NetworkSpec
+from qnm_hw.spiking.guard import guard_for, safe_speed_threshold
+from qnm_hw.spiking.learner import SpikingQNetwork
 
 
 class VDNSNNConfig(Section):

@@ -284,7 +284,7 @@ class Workload(Protocol):
     """Where a neuromorphic job's network and inputs come from when the caller gives none.
 
     Calibration knows nothing of the forest or the agent; the default workload (prior rollouts
-    and the run's untrained network, :class:`qnm_hw.agent.workload.PriorRollouts`) is handed in.
+    and the run's untrained network, :class:`qnm_hw.hybrid.workload.PriorRollouts`) is handed in.
     """
 
     def network(self, settings: dict[str, Any]) -> NetworkSpec:
@@ -302,7 +302,7 @@ def _spec_and_inputs(
     if (network is None or inputs is None) and workload is None:
         raise ConfigError(
             "a neuromorphic calibration job needs a network and its inputs: pass network= and "
-            "inputs=, or a workload= that makes them (qnm_hw.agent.workload.PriorRollouts)"
+            "inputs=, or a workload= that makes them (qnm_hw.hybrid.workload.PriorRollouts)"
         )
     spec = network if network is not None else workload.network(settings.get("network", {}))
     x = inputs if inputs is not None else workload.inputs(settings.get("observations", {}))
@@ -339,7 +339,7 @@ def run_calibration(
             ``workload``).
         inputs: Neuromorphic jobs: recorded network inputs (default: from ``workload``).
         workload: Neuromorphic jobs: makes the network and inputs not given (the command line
-            passes :class:`qnm_hw.agent.workload.PriorRollouts`).
+            passes :class:`qnm_hw.hybrid.workload.PriorRollouts`).
         progress: ``(phase, jobs done, jobs, {"job": name of the next job})`` before the first
             job and after each (:data:`qnm_hw.runs.driver.ProgressFn`'s shape).
 

@@ -3,7 +3,7 @@
 Both run a network on recorded inputs, handed in by the caller: the network to calibrate
 for and a batch of its inputs. Calibration knows nothing of the forest or the agent; the
 command line takes the default workload (prior rollouts in ``forest_uav_v0``, the run
-config's untrained network) from :mod:`qnm_hw.agent.workload`, a port check its own policy
+config's untrained network) from :mod:`qnm_hw.hybrid.workload`, a port check its own policy
 and observations.
 
 * ``quantization`` (nengo-loihi profiles) — the Loihi mapping discretises each bias-driven

@@ -26,7 +26,6 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from qnm_hw.agent.plans import PLAN_FEATURE_DIM
 from qnm_hw.cli.progress import PhasedProgress, Reporter
 from qnm_hw.core.config import (
     ABLATIONS,
@@ -39,6 +38,7 @@ from qnm_hw.core.config import (
 from qnm_hw.core.errors import BackendUnavailable, ConfigError, UserError
 from qnm_hw.core.registry import availability, list_profiles, load_profile
 from qnm_hw.core.secrets import redact
+from qnm_hw.hybrid import PLAN_FEATURE_DIM
 
 if TYPE_CHECKING:  # annotation only: the hardware layer is imported when a command runs
     from qnm_hw.hardware.neuromorphic.spec import NetworkSpec
@@ -203,7 +203,7 @@ def _train_with_progress(
     restart: bool = False,
 ) -> Path:
     """Train with labelled progress (training, evaluation, then reporting if ``report``)."""
-    from qnm_hw.algorithms.base import load_algorithm
+    from qnm_hw.algorithms.registry import load_algorithm
     from qnm_hw.evaluation.report import write_report
     from qnm_hw.runs.driver import check_start, with_run_dir
     from qnm_hw.runs.driver import train as train_run
@@ -641,7 +641,7 @@ def _calibration_network(kind: str, bundle: Path | None, run_flags: tuple) -> tu
     """The neuromorphic jobs' network: the bundle's, or the run config's untrained one.
 
     Returns ``(network, workload)``: the bundle's :class:`NetworkSpec` (or None) and the
-    default :class:`~qnm_hw.agent.workload.PriorRollouts` (the recorded inputs, and without a
+    default :class:`~qnm_hw.hybrid.workload.PriorRollouts` (the recorded inputs, and without a
     bundle the network) over the hybrid's learner settings for the run config ``run_flags`` =
     ``(preset, config, seed, sets)`` names; ``(None, None)`` for quantum jobs.
     """
@@ -662,8 +662,7 @@ def _calibration_network(kind: str, bundle: Path | None, run_flags: tuple) -> tu
         from qnm_hw.evaluation.bundle import load_bundle
 
         network = load_bundle(bundle).spec
-    from qnm_hw.agent.workload import PriorRollouts
-    from qnm_hw.algorithms.hybrid import learner_config
+    from qnm_hw.hybrid import PriorRollouts, learner_config
     from qnm_hw.runs.driver import env_spec, make_env
 
     preset, config, seed, sets = run_flags

@@ -3,7 +3,7 @@
 A run config has one table per part of the system. Every key is checked (unknown keys are
 errors, so a typo never silently falls back to a default); ranges are checked too. Presets:
 
-* ``paper`` — every setting of the paper's experiment (DESIGN.md's table).
+* ``paper`` — every setting of the paper's experiment (the paper's hyper-parameter table).
 * ``demo`` — the same stack, small enough to finish in a few minutes on 2 cores.
 
 Resolution order: preset (default ``demo``) < ``--config FILE`` < command-line flags.
@@ -96,7 +96,8 @@ class EnvConfig(Section):
     size: tuple[Annotated[int, Field(ge=4, le=512)], ...] = (40, 40, 10)
     n_agents: Annotated[int, Field(ge=1, le=256)] = 10
     max_cycles: Annotated[int, Field(ge=1, le=100_000)] = 50
-    sensor_radius: Annotated[int, Field(ge=1, le=16)] = 3
+    # The forest's own bound (its ray lookup table has 8**r entries: qnm_hw.env.config).
+    sensor_radius: Annotated[int, Field(ge=1, le=6)] = 3
     options: dict[str, Any] = Field(default_factory=dict)
 
     @pydantic.field_validator("size")
@@ -364,6 +365,28 @@ class RunConfig(Section):
     #: Each algorithm's own settings, ``[algorithms.NAME]``, checked against the model the
     #: algorithm declares next to its code (``Algorithm.Config``) before a run starts.
     algorithms: dict[AlgoName, dict[str, Any]] = Field(default_factory=dict)
+
+    def updated(self, tables: dict[str, Any]) -> RunConfig:
+        """This config with ``tables`` merged in key by key, validated again (a new config).
+
+        The one way to derive a config (another backend, other episodes, safety off) instead
+        of dumping, editing and reloading a dict.
+
+        Raises:
+            ConfigError: the result is not a valid run config.
+        """
+        return load_config(
+            preset=None, overrides=merge_tables(self.model_dump(mode="json"), tables)
+        )
+
+    def with_backends(self, quantum: str | None = None, neuro: str | None = None) -> RunConfig:
+        """This config on other backend profiles (None: keep that side's)."""
+        tables: dict[str, Any] = {}
+        if quantum is not None:
+            tables["quantum"] = {"backend": quantum}
+        if neuro is not None:
+            tables["neuro"] = {"backend": neuro}
+        return self.updated(tables)
 
     def to_toml(self) -> str:
         """The resolved config as TOML text (loads back to an equal config)."""

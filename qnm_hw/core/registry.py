@@ -373,7 +373,7 @@ def availability(profile: Profile) -> Availability:
 
 
 def check_backend(
-    name_or_path: str | os.PathLike[str], kind: str
+    name_or_path: str | os.PathLike[str] | Profile, kind: str
 ) -> tuple[Profile, type[Backend], BackendOptions]:
     """Load a profile and check it is of ``kind`` and can run here, without building it.
 
@@ -381,7 +381,7 @@ def check_backend(
         ConfigError: the profile is unknown, malformed or of another kind.
         BackendUnavailable: it cannot run here (the message says what is missing).
     """
-    profile = load_profile(name_or_path)
+    profile = name_or_path if isinstance(name_or_path, Profile) else load_profile(name_or_path)
     if profile.kind != kind:
         raise ConfigError(
             f"backend {profile.name!r} is a {profile.kind} backend; a {kind} backend is needed here"
@@ -393,13 +393,14 @@ def check_backend(
     return profile, cls, options
 
 
-BackendLike = Union[str, os.PathLike, "Backend", type["Backend"]]
+BackendLike = Union[str, os.PathLike, Profile, "Backend", type["Backend"]]
 
 
 def create_backend(name_or_path: BackendLike, kind: str) -> Backend:
     """Build the backend of a profile (checked with :func:`check_backend`).
 
-    Also takes a :class:`Backend` instance (returned as it is) or subclass (built with its
+    Also takes a :class:`Profile` (built as a profile file of it would be, nothing written), a
+    :class:`Backend` instance (returned as it is) or subclass (built with its
     default options under a profile named after the class), after checking its kind.
     """
     if isinstance(name_or_path, Backend | type) and not isinstance(name_or_path, os.PathLike):

@@ -9,7 +9,7 @@ A bundle is a folder::
     planner.qpy      the planner's parameterised circuit template (QPY)
     planner.qasm     the same template as self-contained OpenQASM 3 (no include: runs verbatim
                      in Amazon Braket's simulator); the manifest's ``angle_map`` section says,
-                     as data, how an observation binds its inputs (qnm_hw.agent.angle_map)
+                     as data, how an observation binds its inputs (qnm_hw.hybrid.angle_map)
     planner_stdgates.qasm, planner.qasm2
                      the same in the dialects Cirq and pytket read (OpenQASM 3 with stdgates,
                      OpenQASM 2 as one parametrised gate; :mod:`qnm_hw.evaluation.qasm_dialects`)
@@ -38,10 +38,7 @@ import pydantic
 from pydantic import Field
 from qiskit import qasm3, qpy
 
-from qnm_hw.agent.angle_map import angle_map_spec
-from qnm_hw.agent.planner import make_planner
-from qnm_hw.agent.plans import N_PLANS, PLAN_FEATURE_DIM
-from qnm_hw.algorithms.base import PortablePolicy, load_algorithm, portable
+from qnm_hw.algorithms.registry import load_algorithm
 from qnm_hw.core.atomic import (
     check_output_path,
     dir_mode,
@@ -59,16 +56,13 @@ from qnm_hw.core.provenance import library_versions, utc_now
 from qnm_hw.env.layout import ACTIONS, OBS_DIM, OBS_LAYOUT
 from qnm_hw.evaluation.qasm_dialects import planner_qasm2, planner_qasm_stdgates
 from qnm_hw.evaluation.qpy_header import QpyHeaderError, read_qpy_header
-from qnm_hw.hardware.neuromorphic import load_backend as load_neuro_backend
+from qnm_hw.hardware.neuromorphic import declared_dynamics
 from qnm_hw.hardware.neuromorphic.nir_io import spec_from_bytes, write_spec
 from qnm_hw.hardware.neuromorphic.spec import MAX_NEURONS
+from qnm_hw.hybrid import N_PLANS, PLAN_FEATURE_DIM, PortablePolicy, angle_map_spec, make_planner
 from qnm_hw.runs.directory import RunDirectory
 from qnm_hw.runs.driver import (
-    env_spec,
     load_run_config,
-    make_algorithm,
-    make_env,
-    restore_checkpoint,
 )
 
 BUNDLE_FORMAT = "qnm-hw-policy-bundle"
@@ -327,19 +321,6 @@ def _json_bytes(data: bytes, path: Path, what: str) -> Any:
     return loads_json(data, f"bundle file {path} ({what})")
 
 
-def _reference_algorithm(config: Any):
-    """The hybrid built on the reference backends, for reading weights out of a checkpoint."""
-    data = config.model_dump(mode="json")
-    data["quantum"].update(backend="aer-statevector", mitigation=[])
-    data["neuro"]["backend"] = "torch-lif"
-    cfg = load_config(preset=None, overrides=data)
-    env = make_env(cfg)
-    try:
-        return make_algorithm(cfg, env_spec(env))
-    finally:
-        env.close()
-
-
 def planner_qasm(template: Any) -> str:
     """Self-contained OpenQASM 3 of the planner: every gate defined from ``U`` and ``ctrl @``.
 
@@ -356,10 +337,10 @@ def policy_settings(config: Any, planner_state: dict[str, Any]) -> dict[str, Any
     return {
         "safety": config.safety.model_dump(mode="json"),
         "prior": {
-            "plan_prior": "softmax(-C/T) over feasible plans (qnm_hw.agent.plans.plan_prior)",
+            "plan_prior": "softmax(-C/T) over feasible plans (qnm_hw.hybrid.plans.plan_prior)",
             "temperature": pc.get("prior_temperature"),
             "cost_weights": pc.get("cost_weights"),
-            "action_prior": "qnm_hw.agent.prior.prior_actions (rule-based)",
+            "action_prior": "qnm_hw.safety.prior.prior_actions (rule-based)",
         },
         "quantum": {
             "planner": q.planner,
@@ -374,8 +355,13 @@ def policy_settings(config: Any, planner_state: dict[str, Any]) -> dict[str, Any
 
 
 def _trained_policy(run_dir: str | Path, config: Any) -> tuple[str, Any, dict, Any, dict]:
-    """The newest verified checkpoint's tag, network, planner state, template and angle map."""
-    if not issubclass(load_algorithm(config.algo), PortablePolicy):
+    """The newest verified checkpoint's tag, network, planner state, template and angle map.
+
+    Read straight into a policy object: no environment, learner or backend is built, so a run
+    trained on a backend this machine lacks still exports.
+    """
+    cls = load_algorithm(config.algo)
+    if not issubclass(cls, PortablePolicy):
         raise UserError(
             f"{run_dir} trained {config.algo!r}; only a PortablePolicy (spiking network + "
             "quantum planner, e.g. hybrid) exports as a bundle"
@@ -385,19 +371,19 @@ def _trained_policy(run_dir: str | Path, config: Any) -> tuple[str, Any, dict, A
     if latest is None:
         raise UserError(f"{run_dir} has no verified checkpoint to export; train it first")
     tag, ckpt = latest
-    algo = _reference_algorithm(config)
+    # What the weights were trained through: the run's neuromorphic profile's declared
+    # dynamics (which state the constants they imply).
+    trained = declared_dynamics(config.neuro.backend)
     try:
-        restore_checkpoint(algo, rd, tag, ckpt)
-        policy = portable(algo)
-        planner = policy.planner
-        angle_map = angle_map_spec(planner)
-        # The reference learner reads the weights; what they were trained through is the run's
-        # neuromorphic backend's declared dynamics (which state the constants they imply).
-        trained = load_neuro_backend(config.neuro.backend).dynamics()
-        spec = trained.conform(policy.policy_spec())
-        return tag, spec, planner.state_dict(), planner.template, angle_map
-    finally:
-        algo.close()
+        policy = cls.policy_from_checkpoint(config, ckpt, trained)
+    except (KeyError, TypeError, ValueError) as err:
+        raise FileFormatError(
+            f"checkpoint {rd.ckpt_dir / tag} verifies but does not hold a {config.algo} policy "
+            f"({type(err).__name__}: {str(err)[:120]})"
+        ) from None
+    planner = policy.planner
+    spec = trained.conform(policy.policy_spec())
+    return tag, spec, planner.state_dict(), planner.template, angle_map_spec(planner)
 
 
 def _manifest(

@@ -42,19 +42,8 @@ from typing import Annotated, Any, Literal
 
 import numpy as np
 import pydantic
-import tomli_w
 from pydantic import Field
 
-from qnm_hw.agent.learner import (
-    SpikingQNetwork,
-    choose_refractory,
-    greedy_agreement,
-    margin_finetune,
-)
-from qnm_hw.agent.planner import mask_distribution
-from qnm_hw.agent.plans import plan_features
-from qnm_hw.algorithms.base import PortablePolicy, portable
-from qnm_hw.calibration import recommend
 from qnm_hw.core import registry
 from qnm_hw.core.atomic import (
     check_name,
@@ -63,13 +52,20 @@ from qnm_hw.core.atomic import (
     write_bytes_atomic,
     write_json_atomic,
 )
-from qnm_hw.core.config import load_config
 from qnm_hw.core.errors import ConfigError, FileFormatError, UserError
 from qnm_hw.core.provenance import utc_now
+from qnm_hw.core.registry import Profile
+from qnm_hw.core.threads import limit_threads
 from qnm_hw.evaluation.bundle import load_bundle, manifest_digest
-from qnm_hw.hardware.neuromorphic import load_backend as load_neuro_backend
-from qnm_hw.hardware.quantum import load_backend
-from qnm_hw.runs.driver import env_spec, episode_seed, make_algorithm, make_env, run_episode
+from qnm_hw.hardware.neuromorphic import declared_dynamics
+from qnm_hw.hybrid import HybridPolicy, PortablePolicy, mask_distribution, plan_features
+from qnm_hw.runs.driver import episode_seed, make_env, run_policy_episode
+from qnm_hw.spiking.learner import (
+    SpikingQNetwork,
+    choose_refractory,
+    greedy_agreement,
+    margin_finetune,
+)
 
 REFERENCE = ("aer-statevector", "torch-lif")
 
@@ -170,28 +166,24 @@ VALIDATION_EPISODES = 12
 FINETUNE_ITERS = 300
 
 
-def _config(base: Any, quantum: str, neuro: str, episodes: int, seed: int, mitigation: Any):
-    data = base.model_dump(mode="json")
-    data["quantum"].update(backend=str(quantum), mitigation=mitigation)
-    data["neuro"]["backend"] = str(neuro)
-    data["train"]["eval_episodes"] = episodes
-    data["seed"] = seed
-    return load_config(preset=None, overrides=data)
+def _bind(
+    bundle: Any, quantum: Any, neuro: Any, mitigation: Any
+) -> tuple[HybridPolicy, str | None]:
+    """The bundle's policy (fresh planner state) on ``quantum`` + ``neuro``, each built once.
 
-
-def _target_mitigation(base: Any, quantum: str) -> tuple[Any, str | None]:
-    """The bundle's mitigation setting for the target; ``auto`` without a record runs none."""
-    setting = base.quantum.mitigation
-    if setting != "auto":
-        return setting, None
-
-    backend = load_backend(quantum, calibration=base.quantum.calibration)
+    ``mitigation``: a stack, or ``auto`` (the target's calibration record's recommendation;
+    without a record it runs none, and the note says so). Returns the policy and that note.
+    """
+    policy = HybridPolicy.from_bundle(bundle)
+    policy.on(quantum, neuro, calibration=bundle.config.quantum.calibration, mitigation=[])
+    limit_threads()  # once the simulators are loaded, as every run does (make_algorithm)
+    if mitigation != "auto":
+        policy.set_mitigation(mitigation)
+        return policy, None
     try:
-        return "auto", "auto: " + recommend(backend, base.quantum.shots).name
+        return policy, "auto: " + policy.set_mitigation("auto").name
     except ConfigError as err:
-        return [], f"auto could not be resolved ({err}); ran without mitigation"
-    finally:
-        backend.close()
+        return policy, f"auto could not be resolved ({err}); ran without mitigation"
 
 
 ProgressFn = Callable[[str, int, int, dict[str, Any]], None]
@@ -203,36 +195,25 @@ only), ``target episodes``.
 
 
 def _evaluate(
-    config: Any, bundle: Any, episodes: int, progress: ProgressFn | None = None, phase: str = ""
-) -> tuple[Any, list[dict], list[dict]]:
-    """Run the bundled policy on ``config``'s backends; returns (algo, rows, traces)."""
-    env = make_env(config)
-    algo = make_algorithm(config, env_spec(env))
-    try:
-        portable(algo).load_policy(bundle.spec, bundle.planner_state)
-        rows, traces = [], []
+    policy: HybridPolicy,
+    env: Any,
+    seed: int,
+    episodes: int,
+    progress: ProgressFn | None = None,
+    phase: str = "",
+) -> tuple[list[dict], list[dict]]:
+    """Greedy episodes of a bound policy (seeds: the evaluation's of ``seed``); rows, traces."""
+    rows, traces = [], []
+    if progress is not None:
+        progress(phase, 0, episodes, {})
+    for k in range(episodes):
+        ep_seed = episode_seed(seed, k, evaluation=True)
+        res = run_policy_episode(env, policy, seed=ep_seed, record=True)
+        rows.append({"eval_episode": k, **res.metrics})
+        traces.append(res.trace)
         if progress is not None:
-            progress(phase, 0, episodes, {})
-        for k in range(episodes):
-            res = run_episode(
-                env,
-                algo,
-                seed=episode_seed(config.seed, k, evaluation=True),
-                episode=config.train.episodes,
-                explore=False,
-                learn=False,
-                record=True,
-            )
-            rows.append({"eval_episode": k, **res.metrics})
-            traces.append(res.trace)
-            if progress is not None:
-                progress(phase, k + 1, episodes, res.metrics)
-    except BaseException:
-        algo.close()
-        raise
-    finally:
-        env.close()
-    return algo, rows, traces
+            progress(phase, k + 1, episodes, res.metrics)
+    return rows, traces
 
 
 def bootstrap_ci(
@@ -291,25 +272,21 @@ def _mean(rows: list[dict], key: str) -> float | None:
     return float(np.mean(vals)) if vals else None
 
 
-def _reference_profile(bundle: Any, out: Path) -> Path:
-    """A profile executing the twin of the profile the bundle was trained on.
+def _reference_profile(bundle: Any) -> Profile:
+    """A profile executing the twin of the profile the bundle was trained on (in memory).
 
     That is the network as trained: Nengo's LIF for torch-lif/nengo-cpu, the Loihi twin for
     loihi-emu.
     """
     trained_on = str(bundle.config.neuro.backend)
-    text = tomli_w.dumps(
-        {
-            "name": f"twin-of-{Path(trained_on).stem}",
-            "kind": "neuromorphic",
-            "implementation": "twin",
-            "description": f"the differentiable twin of {trained_on} (port reference)",
-            "options": {"of": trained_on},
-        }
+    return Profile(
+        name=f"twin-of-{Path(trained_on).stem}",
+        kind="neuromorphic",
+        implementation="twin",
+        description=f"the differentiable twin of {trained_on} (port reference)",
+        options={"of": trained_on},
+        source="port reference",
     )
-    path = out / "profiles" / "reference.toml"
-    write_bytes_atomic(path, text.encode("utf-8"))
-    return path
 
 
 def _reference_name(bundle: Any) -> str:
@@ -319,7 +296,7 @@ def _reference_name(bundle: Any) -> str:
 
 def _target_dynamics(neuro: str) -> str:
     """The name of the dynamics the target profile executes (its declared twin)."""
-    return load_neuro_backend(neuro).dynamics().name
+    return declared_dynamics(neuro).name
 
 
 def _port_folder(bundle_path: str | Path, quantum: str, neuro: str, out: str | Path | None):
@@ -354,7 +331,12 @@ def _report_folder(bundle_path: str | Path, out: str | Path | None, q: str, n: s
 
 
 def _finetune(
-    bundle: Any, ref: PortablePolicy, neuro: str, seed: int, progress: ProgressFn | None
+    bundle: Any,
+    ref: PortablePolicy,
+    env: Any,
+    neuro: str,
+    seed: int,
+    progress: ProgressFn | None,
 ) -> tuple[Any, dict[str, Any]]:
     """Fit the network to the target's dynamics on separate calibration episodes.
 
@@ -383,12 +365,14 @@ def _finetune(
     fixes. What makes a Nengo-trained policy port is training it with a spike-count margin
     (``neuro.count_margin``: 0.967 on the demo's seed 0, README "Porting a trained policy").
     """
-    cal_cfg = _config(bundle.config, *REFERENCE, CALIBRATION_EPISODES, seed + 7919, [])
-    cal_algo, _, cal_traces = _evaluate(
-        cal_cfg, bundle, CALIBRATION_EPISODES, progress, "calibration episodes"
-    )
-    cal_algo.close()
-    dynamics = load_neuro_backend(neuro).dynamics()
+    cal, _ = _bind(bundle, REFERENCE[0], _reference_profile(bundle), [])
+    try:
+        _, cal_traces = _evaluate(
+            cal, env, seed + 7919, CALIBRATION_EPISODES, progress, "calibration episodes"
+        )
+    finally:
+        cal.close()
+    dynamics = declared_dynamics(neuro)
     n_fit = CALIBRATION_EPISODES - VALIDATION_EPISODES
     fit, val = _labelled(ref, cal_traces[:n_fit]), _labelled(ref, cal_traces[n_fit:])
     if progress is not None:
@@ -507,38 +491,34 @@ def _compare(
     bundle: Any,
     targets: tuple[str, str],
     missing: tuple[Any, Any],
-    n_profile: Any,
     episodes: int,
     seed: int,
     quantize: bool,
-    out: Path,
     progress: ProgressFn | None,
 ) -> dict[str, Any]:
-    """Run the bundle on the reference and the target backends: what the report compares."""
+    """Run the bundle on the reference and the target backends: what the report compares.
+
+    One environment for every phase; each policy is bound once (the reference, the calibration
+    rollouts' fresh reference, the target), so each backend is built once per phase.
+    """
     (quantum, neuro), (q_missing, n_missing) = targets, missing
     base = bundle.config
     rng = np.random.default_rng(seed)
-    reference_neuro = _reference_profile(bundle, out)
-    ref_cfg = _config(base, REFERENCE[0], reference_neuro, episodes, seed, [])
-    ref_algo, ref_rows, traces = _evaluate(
-        ref_cfg, bundle, episodes, progress, "reference episodes"
-    )
-    tgt_algo = None
+    env = make_env(base)
+    ref = tgt = None
     try:
-        ref = portable(ref_algo)
+        ref, _ = _bind(bundle, REFERENCE[0], _reference_profile(bundle), [])
+        ref_rows, traces = _evaluate(ref, env, seed, episodes, progress, "reference episodes")
         obs = np.concatenate([t["obs"].reshape(-1, t["obs"].shape[-1]) for t in traces])
         zs = np.concatenate([t["z"].reshape(-1) for t in traces])
-        neuro_target, finetune, tgt_bundle = reference_neuro if n_missing else neuro, None, bundle
+        neuro_target = _reference_profile(bundle) if n_missing else neuro
+        finetune, tgt_bundle = None, bundle
         ref_actions = ref.greedy_actions(obs, zs)
         if not n_missing and quantize and _target_dynamics(neuro) != bundle.spec.dynamics:
-            tgt_bundle, finetune = _finetune(bundle, ref, neuro, seed, progress)
+            tgt_bundle, finetune = _finetune(bundle, ref, env, neuro, seed, progress)
         q_target = REFERENCE[0] if q_missing else quantum
-        mitigation, mitigation_note = _target_mitigation(base, q_target)
-        tgt_cfg = _config(base, q_target, neuro_target, episodes, seed, mitigation)
-        tgt_algo, tgt_rows, _ = _evaluate(
-            tgt_cfg, tgt_bundle, episodes, progress, "target episodes"
-        )
-        tgt = portable(tgt_algo)
+        tgt, mitigation_note = _bind(tgt_bundle, q_target, neuro_target, base.quantum.mitigation)
+        tgt_rows, _ = _evaluate(tgt, env, seed, episodes, progress, "target episodes")
         agreement = None
         if not n_missing:
             agreement = float(np.mean(ref_actions == tgt.greedy_actions(obs, zs)))
@@ -548,10 +528,10 @@ def _compare(
             plan = _plan_agreement(ref, tgt, traces, q.replan_every, q.shots, rng)
         whole = not (q_missing or n_missing)
         return {
-            "neuro_profile_used": str(neuro_target),
+            "neuro_profile_used": str(neuro_target.name if n_missing else neuro_target),
             "mitigation": {
                 "setting": base.quantum.mitigation,
-                "target": mitigation_note or mitigation,
+                "target": mitigation_note or tgt.mitigation_setting,
             },
             "decisions_compared": int(len(obs)),
             "margin_finetuned": finetune is not None,
@@ -567,9 +547,10 @@ def _compare(
             },
         }
     finally:
-        ref_algo.close()
-        if tgt_algo is not None:
-            tgt_algo.close()
+        env.close()
+        for policy in (ref, tgt):
+            if policy is not None:
+                policy.close()
 
 
 def port_check(
@@ -614,15 +595,7 @@ def port_check(
     q_profile, q_missing, n_profile, n_missing, out = _port_folder(bundle_path, quantum, neuro, out)
     unavailable = [m for m in (q_missing, n_missing) if m]
     found = _compare(
-        bundle,
-        (quantum, neuro),
-        (q_missing, n_missing),
-        n_profile,
-        episodes,
-        seed,
-        quantize,
-        out,
-        progress,
+        bundle, (quantum, neuro), (q_missing, n_missing), episodes, seed, quantize, progress
     )
     checks, max_viol = _checks(
         thresholds,

@@ -10,13 +10,13 @@ from typing import Any
 import numpy as np
 from scipy import stats
 
-from qnm_hw.agent.information import entropy_reduction_rate
 from qnm_hw.core.atomic import load_npz_bytes, read_regular, read_text_regular, write_bytes_atomic
 from qnm_hw.core.parsing import loads_json
 from qnm_hw.env import plotting
 from qnm_hw.env.layout import ACTIONS, N_ACTIONS
 from qnm_hw.evaluation import plots
 from qnm_hw.evaluation.plots import plot_causal_graph
+from qnm_hw.metrics.information import entropy_reduction_rate
 from qnm_hw.runs.directory import RunDirectory
 from qnm_hw.runs.driver import episode_seed, load_run_config, make_env
 

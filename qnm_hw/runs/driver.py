@@ -24,8 +24,8 @@ from typing import Any
 
 import numpy as np
 
-from qnm_hw.agent import information as info
-from qnm_hw.algorithms.base import SHIELD_SUFFIX, Algorithm, EnvSpec, Transition, load_algorithm
+from qnm_hw.algorithms.base import SHIELD_SUFFIX, ActResult, Algorithm, EnvSpec, Policy, Transition
+from qnm_hw.algorithms.registry import load_algorithm
 from qnm_hw.core.atomic import check_name, check_output_path, write_json_atomic, write_npz_atomic
 from qnm_hw.core.checkpoint import Checkpoint
 from qnm_hw.core.config import RunConfig, load_config, read_config_file, save_config
@@ -35,6 +35,7 @@ from qnm_hw.core.registry import check_backend
 from qnm_hw.core.threads import limit_threads
 from qnm_hw.env import forest_uav_v0
 from qnm_hw.env.config import ForestConfig
+from qnm_hw.metrics import information as info
 from qnm_hw.runs.directory import RunDirectory
 from qnm_hw.runs.diversity import DiversityProbe
 from qnm_hw.runs.tensorboard import ScalarLog, check_available
@@ -345,8 +346,49 @@ def run_episode(
     t0 = time.perf_counter()
     env.reset(seed=seed)
     obs = env.observe_all()
-    alive = np.ones(obs.shape[0], dtype=bool)
     algo.begin_episode(obs, explore=explore, episode=episode, record=record)
+    log, ret = _rollout(
+        env,
+        obs,
+        lambda o: algo.act(o, explore=explore),
+        record,
+        algo.observe if learn else None,
+        probe,
+    )
+    metrics = log.metrics(env, ret, algo.spec.n_actions)
+    if probe is not None:
+        metrics["snd"] = probe.value()
+    if learn:
+        metrics.update(algo.end_episode(metrics))
+    return _finish(env, log, metrics, record, t0)
+
+
+def run_policy_episode(
+    env: Any, policy: Policy, *, seed: int, record: bool = False
+) -> EpisodeResult:
+    """One greedy episode of a learner-free :class:`~qnm_hw.algorithms.base.Policy` on ``env``.
+
+    The same loop, metrics and trace as :func:`run_episode` in evaluation (no exploration, no
+    learning), for a policy that exists without its learner (a bundle's, a port's).
+    """
+    t0 = time.perf_counter()
+    env.reset(seed=seed)
+    obs = env.observe_all()
+    policy.reset(record=record)
+    log, ret = _rollout(env, obs, policy.act, record, None, None)
+    return _finish(env, log, log.metrics(env, ret, policy.n_actions), record, t0)
+
+
+def _rollout(
+    env: Any,
+    obs: np.ndarray,
+    act: Callable[[np.ndarray], ActResult],
+    record: bool,
+    observe: Callable[[Transition], dict[str, float]] | None,
+    probe: DiversityProbe | None,
+) -> tuple[_EpisodeLog, np.ndarray]:
+    """Step ``env`` with ``act`` until every agent is done; ``observe``: learn from each step."""
+    alive = np.ones(obs.shape[0], dtype=bool)
     ret = np.zeros(obs.shape[0])
     log = _EpisodeLog()
     if probe is not None:
@@ -354,9 +396,9 @@ def run_episode(
     while alive.any():
         if probe is not None:
             probe.step(obs, alive)
-        state = env.state() if learn else None
+        state = env.state() if observe is not None else None
         t_act = time.perf_counter()
-        res = algo.act(obs, explore=explore)
+        res = act(obs)
         # The whole decision of every algorithm, timed the same way (``decision_latency_ms``).
         log.timings["decision"].append((time.perf_counter() - t_act) * 1e3)
         next_obs, rewards, costs, terminated, truncated = env.step_array(res.actions)
@@ -364,7 +406,7 @@ def run_episode(
         log.step(obs, alive, res)
         if record:
             log.record(env, obs, res, costs)
-        if learn:
+        if observe is not None:
             tr = Transition(
                 obs=obs,
                 state=state,
@@ -377,15 +419,16 @@ def run_episode(
                 truncated=truncated,
                 alive=alive.copy(),
             )
-            for key, value in algo.observe(tr).items():
+            for key, value in observe(tr).items():
                 log.losses[key].append(float(value))
         obs = next_obs
         alive = ~(terminated | truncated)
-    metrics = log.metrics(env, ret, algo.spec.n_actions)
-    if probe is not None:
-        metrics["snd"] = probe.value()
-    if learn:
-        metrics.update(algo.end_episode(metrics))
+    return log, ret
+
+
+def _finish(
+    env: Any, log: _EpisodeLog, metrics: dict[str, float], record: bool, t0: float
+) -> EpisodeResult:
     metrics["episode_time_s"] = time.perf_counter() - t0
     if not record:
         return EpisodeResult(metrics)
@@ -677,13 +720,7 @@ def evaluation_config(
     if not safety:
         update["quantum"]["amplitude_masking"] = False
         update["safety"].update(spiking_guard=False, fusion=False, smoothing=1, shield=False)
-    data = config.model_dump(mode="json")
-    for key, value in update.items():
-        if isinstance(value, dict):
-            data[key].update(value)
-        else:
-            data[key] = value
-    return load_config(preset=None, overrides=data)
+    return config.updated(update)
 
 
 def evaluate_run(

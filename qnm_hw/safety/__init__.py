@@ -1,4 +1,4 @@
-"""Safety layers any algorithm can wear, in training and in evaluation (DESIGN.md "Layers").
+"""Safety layers any algorithm can wear, in training and in evaluation (docs/layout.md).
 
 :mod:`qnm_hw.safety.shield`: the shield, the actions an observation shows unsafe and their
 replacement by the best-ranked safe one. The hybrid wears it (``[safety] shield``); any other

@@ -47,7 +47,7 @@ def unsafe_actions(
     when the UAV ends the step faster than ``v_safe`` with an obstacle within r ahead, and the
     ``s'`` cells it advances bring unseen cells into that range, so the move is unsafe in some
     forest consistent with the observation; see
-    :func:`qnm_hw.agent.guard.safe_speed_threshold` for the measured reason). Distances come
+    :func:`qnm_hw.spiking.guard.safe_speed_threshold` for the measured reason). Distances come
     from the proximities ``1 - d / (r + 1)``.
 
     ``evade`` is a move too (``forest_uav_v0``): with a threat sensed (any nonzero proximity)

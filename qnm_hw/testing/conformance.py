@@ -36,8 +36,8 @@ import torch
 from qiskit import QuantumCircuit
 from qiskit.circuit import Parameter
 
-from qnm_hw.agent.guard import default_guard
-from qnm_hw.algorithms.base import Algorithm, EnvSpec, Transition, load_algorithm
+from qnm_hw.algorithms.base import Algorithm, EnvSpec, Transition
+from qnm_hw.algorithms.registry import load_algorithm
 from qnm_hw.core.config import RunConfig, load_config
 from qnm_hw.core.errors import ConfigError, ValidationError
 from qnm_hw.core.registry import BackendLike
@@ -51,6 +51,7 @@ from qnm_hw.hardware.quantum.truth import HardwareTruth, two_qubit_gate
 from qnm_hw.hardware.records import new_record, validate_record
 from qnm_hw.runs.directory import RunDirectory
 from qnm_hw.runs.driver import EPISODE_COLUMNS, env_spec, make_env, run_episode
+from qnm_hw.spiking.guard import default_guard
 
 
 def _q_backend(backend):

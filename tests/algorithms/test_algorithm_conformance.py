@@ -3,8 +3,9 @@
 import numpy as np
 import pytest
 
-from qnm_hw.algorithms.base import ActResult, algorithm_names
+from qnm_hw.algorithms.base import ActResult
 from qnm_hw.algorithms.reference import RandomPolicy
+from qnm_hw.algorithms.registry import algorithm_names
 from qnm_hw.testing.conformance import check_algorithm
 
 

@@ -6,11 +6,12 @@ import numpy as np
 import pytest
 import torch
 
-from qnm_hw.algorithms.base import EnvSpec, Transition, load_algorithm
+from qnm_hw.algorithms.base import EnvSpec, Transition
 from qnm_hw.algorithms.maddpg import MADDPGConfig, gumbel_noise, gumbel_softmax_st
 from qnm_hw.algorithms.mappo import gae, ppo_clip_loss
 from qnm_hw.algorithms.networks import MLP, agent_inputs, dense_macs
 from qnm_hw.algorithms.qmix import QMixer
+from qnm_hw.algorithms.registry import load_algorithm
 from qnm_hw.algorithms.vdn import SumMixer
 from qnm_hw.core.config import load_config
 from qnm_hw.env.layout import OBS_DIM

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from qnm_hw.algorithms.base import load_algorithm
+from qnm_hw.algorithms.registry import load_algorithm
 from qnm_hw.core.errors import FileFormatError
 from qnm_hw.runs.directory import RunDirectory
 from qnm_hw.runs.driver import env_spec, make_env, resume, train

@@ -7,9 +7,10 @@ import csv
 import numpy as np
 import pytest
 
-from qnm_hw.algorithms.hybrid import HybridCTDE, fuse, who_decided
 from qnm_hw.core.config import ablation_overrides, load_config
 from qnm_hw.core.errors import ConfigError
+from qnm_hw.hybrid.algorithm import HybridCTDE
+from qnm_hw.hybrid.fusion import fuse, who_decided
 from qnm_hw.runs import driver as runs
 from qnm_hw.runs.driver import make_env
 from qnm_hw.safety.shield import unsafe_actions
@@ -131,7 +132,7 @@ def test_planner_raises_the_probability_of_a_plan_with_a_positive_advantage(tiny
 
 @pytest.mark.parametrize("ablation", ["planner", "uniform-plans", "fusion"])
 def test_ablations_run(tiny_config, tmp_path, ablation):
-    from qnm_hw.agent.planner import make_planner
+    from qnm_hw.hybrid.planner import make_planner
     from qnm_hw.runs.directory import RunDirectory
 
     cfg = _config(tiny_config, tmp_path, episodes=2, **ablation_overrides([ablation]))

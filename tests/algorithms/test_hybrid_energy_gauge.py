@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from qnm_hw.agent.plans import plan_features
 from qnm_hw.hardware.neuromorphic.energy import energy_per_decision, planner_energy_j, planner_ops
+from qnm_hw.hybrid.plans import plan_features
 from qnm_hw.runs.driver import env_spec, make_algorithm, make_env
 
 
@@ -18,7 +18,7 @@ def test_hybrid_gauge_is_snn_45nm_plus_the_planners_counted_cost(tiny_config):
         q = cfg.quantum
         # The paper's QAOA shape: 64 plans, 11 Z/ZZ terms, 34 angles, 24 parameters.
         planner = planner_energy_j(planner_ops(64, 11, 34, 24, q.shots, q.replan_every))
-        assert algo.planner_energy_j == pytest.approx(planner)
+        assert algo.policy.planner_energy_j == pytest.approx(planner)
         env.reset(seed=0)
         obs = env.observe_all()
         algo.begin_episode(obs, explore=False, episode=0, record=False)

@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from qnm_hw.algorithms.base import Transition, load_algorithm
+from qnm_hw.algorithms.base import Transition
 from qnm_hw.algorithms.lagrangian import CostLagrangian
+from qnm_hw.algorithms.registry import load_algorithm
 from qnm_hw.core.config import load_config
 from qnm_hw.runs.driver import env_spec, make_algorithm, make_env
 

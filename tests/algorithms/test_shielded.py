@@ -12,14 +12,8 @@ import csv
 import numpy as np
 import pytest
 
-from qnm_hw.algorithms.base import (
-    ActResult,
-    Algorithm,
-    EnvSpec,
-    Transition,
-    is_algorithm_name,
-    load_algorithm,
-)
+from qnm_hw.algorithms.base import ActResult, Algorithm, EnvSpec, Transition
+from qnm_hw.algorithms.registry import is_algorithm_name, load_algorithm
 from qnm_hw.algorithms.shielded import Shielded, shielded_class
 from qnm_hw.core.config import load_config
 from qnm_hw.core.errors import ConfigError

@@ -6,7 +6,7 @@ import tomllib
 import pytest
 
 from bench import fair_power
-from qnm_hw.algorithms.base import load_algorithm
+from qnm_hw.algorithms.registry import load_algorithm
 from qnm_hw.core.config import ablation_overrides, load_config
 
 

@@ -3,12 +3,12 @@
 import numpy as np
 import pytest
 
-from qnm_hw.agent.guard import guard_for
-from qnm_hw.agent.workload import recorded_inputs
 from qnm_hw.calibration import run_calibration
 from qnm_hw.core.errors import BackendUnavailable, ConfigError
 from qnm_hw.hardware.neuromorphic import NetworkSpec, load_backend
 from qnm_hw.hardware.records import read_record, shipped_records_dir
+from qnm_hw.hybrid.workload import recorded_inputs
+from qnm_hw.spiking.guard import guard_for
 from tests.calibration.conftest import write_job, write_profile
 
 

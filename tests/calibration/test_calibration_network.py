@@ -7,14 +7,14 @@ import json
 import numpy as np
 import pytest
 
-from qnm_hw.agent.learner import initial_network
-from qnm_hw.agent.workload import PriorRollouts
-from qnm_hw.algorithms.hybrid import learner_config
 from qnm_hw.calibration import run_calibration
 from qnm_hw.calibration.neuro_jobs import network_digest
 from qnm_hw.core.config import load_config
 from qnm_hw.core.errors import ValidationError
+from qnm_hw.hybrid.algorithm import learner_config
+from qnm_hw.hybrid.workload import PriorRollouts
 from qnm_hw.runs.driver import env_spec, make_algorithm, make_env
+from qnm_hw.spiking.learner import initial_network
 from tests.calibration.conftest import write_job
 from tests.conftest import assert_clean_user_error
 

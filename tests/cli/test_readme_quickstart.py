@@ -7,8 +7,6 @@ import re
 import subprocess
 import sys
 
-import pytest
-
 from tests.conftest import ROOT
 
 
@@ -19,35 +17,42 @@ def readme_blocks() -> list[str]:
     return re.findall(r"```python\n(.*?)```", section, flags=re.S)
 
 
-def test_the_readme_has_the_two_blocks():
+def test_the_readme_has_the_three_blocks():
     blocks = readme_blocks()
-    assert len(blocks) == 2
+    assert len(blocks) == 3
     assert (
         "train(cfg, replace=True)" in blocks[0]
         and "evaluate_run" in blocks[0]
         and "trace.npz" in blocks[0]
     )
     assert "PettingZooWrapper" in blocks[1]
+    assert "HybridPolicy.from_bundle" in blocks[2]
 
 
-@pytest.mark.parametrize("index", [0, 1])
-def test_readme_python_block_runs(tmp_path, index):
-    code = readme_blocks()[index]
-    # A subprocess, as a user runs it: a fresh interpreter in an empty folder; the quick
-    # start twice, as a user reruns it.
-    for _ in range(2 if index == 0 else 1):
-        proc = subprocess.run(
-            [sys.executable, "-c", code],
-            cwd=tmp_path,
-            capture_output=True,
-            text=True,
-            timeout=600,
-            env={**os.environ, "PYTHONWARNINGS": "ignore"},
-        )
-        assert proc.returncode == 0, proc.stderr[-3000:]
-    if index == 0:
-        assert "nengo-cpu: return" in proc.stdout
+def _run(code: str, cwd) -> str:
+    # A subprocess, as a user runs it: a fresh interpreter in the folder.
+    proc = subprocess.run(
+        [sys.executable, "-c", code],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env={**os.environ, "PYTHONWARNINGS": "ignore"},
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return proc.stdout
+
+
+def test_readme_quick_start_and_policy_blocks_run_and_rerun(tmp_path):
+    blocks = readme_blocks()
+    for _ in range(2):  # in an empty folder, then rerun there, as a user reruns them
+        out = _run(blocks[0], tmp_path)
+        assert "nengo-cpu: return" in out
         assert (tmp_path / "runs" / "python-api" / "evaluations").is_dir()
-        assert "steps x agents: (20, 2)" in proc.stdout
-    else:
-        assert "torch.Size([10, 4" in proc.stdout
+        assert "steps x agents: (20, 2)" in out
+        assert "policy: return" in _run(blocks[2], tmp_path)
+    assert (tmp_path / "bundles" / "python-api" / "manifest.json").is_file()
+
+
+def test_readme_torchrl_block_runs(tmp_path):
+    assert "torch.Size([10, 4" in _run(readme_blocks()[1], tmp_path)

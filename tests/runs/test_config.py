@@ -5,7 +5,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from qnm_hw.algorithms.base import load_algorithm
+from qnm_hw.algorithms.registry import load_algorithm
 from qnm_hw.core.config import RunConfig, load_config
 from qnm_hw.core.errors import ConfigError
 from qnm_hw.runs.driver import preflight

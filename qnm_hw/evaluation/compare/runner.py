@@ -31,8 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from qnm_hw.agent.information import entropy_reduction_rate
-from qnm_hw.algorithms.base import algorithm_names, is_algorithm_name, load_algorithm
+from qnm_hw.algorithms.registry import algorithm_names, is_algorithm_name, load_algorithm
 from qnm_hw.core.atomic import (
     check_output_path,
     read_regular,
@@ -55,6 +54,7 @@ from qnm_hw.evaluation.compare.tasks import (
     run_task,
 )
 from qnm_hw.evaluation.plots import MAX_CSV_BYTES
+from qnm_hw.metrics.information import entropy_reduction_rate
 from qnm_hw.runs.directory import folder_lock
 from qnm_hw.runs.driver import check_settings, read_provenance, with_settings
 

@@ -130,14 +130,14 @@ def _estimate(p: np.ndarray, c: np.ndarray, shots: int | np.ndarray) -> tuple[np
     return mean, np.maximum(p @ (c * c) - mean**2, 0.0) / shots
 
 
-class Stack(Technique):
+class Stack:
     """At most one corrector and at most one ZNE, applied in that order (module docstring).
 
     Args:
         techniques: Techniques in any order; ``Stack()`` is no mitigation (raw).
     """
 
-    def __init__(self, *techniques: Technique) -> None:
+    def __init__(self, *techniques: Technique | Stack) -> None:
         flat: list[Technique] = []
         for t in techniques:
             flat.extend(t.techniques if isinstance(t, Stack) else (t,))
@@ -155,7 +155,7 @@ class Stack(Technique):
         )
 
     @property
-    def name(self) -> str:  # type: ignore[override]
+    def name(self) -> str:
         """``raw``, or the technique names joined by ``+`` (``readout+zne``)."""
         return "+".join(self.names) or "raw"
 
@@ -163,10 +163,6 @@ class Stack(Technique):
     def names(self) -> tuple[str, ...]:
         """The technique names, in application order."""
         return tuple(t.name for t in self.techniques)
-
-    def stack(self) -> Stack:
-        """Itself."""
-        return self
 
     def __repr__(self) -> str:
         return f"Stack({', '.join(repr(t) for t in self.techniques)})"
@@ -278,7 +274,7 @@ class Stack(Technique):
 
     # -- the verbs ------------------------------------------------------------------------
 
-    def execute(  # noqa: D102 - documented on Technique
+    def execute(
         self,
         backend: QuantumBackend,
         circuit: QuantumCircuit,
@@ -287,6 +283,7 @@ class Stack(Technique):
         *,
         shots: int | None = None,
     ) -> ExpectationResult:
+        """The mitigated expectation value of ``observable`` (one backend job)."""
         qc = check_circuit(circuit, backend.target.num_qubits)
         budget = backend.default_shots if shots is None else shots
         task = check_task(qc, parameter_values, budget, backend.target.num_qubits)
@@ -300,7 +297,7 @@ class Stack(Technique):
         scaled = self._scaled(runs, counts, [g.diagonal for g in groups], corrections, task.batch)
         return self._expectation_result(scaled, runs)
 
-    def execute_distribution(  # noqa: D102 - documented on Technique
+    def execute_distribution(
         self,
         backend: QuantumBackend,
         circuit: QuantumCircuit,
@@ -308,6 +305,7 @@ class Stack(Technique):
         *,
         shots: int | None = None,
     ) -> DistributionResult:
+        """Mitigated outcome distributions of ``circuit`` (one backend job)."""
         budget = backend.default_shots if shots is None else shots
         task = check_task(circuit, parameter_values, budget, backend.target.num_qubits)
         compiled = [backend.compile(task.circuit)]
@@ -335,15 +333,17 @@ class Stack(Technique):
         return DistributionResult(mitigated, raw_counts, circuits, shots)
 
 
-def as_stack(mitigation: Technique | Sequence[str] | str | None) -> Stack:
+def as_stack(mitigation: Stack | Technique | Sequence[str] | str | None) -> Stack:
     """A :class:`Stack` from a technique, a stack, or names (``("readout", "zne")``).
 
     Names: ``readout``, ``m3``, ``zne`` (default settings), or ``raw`` / none.
     """
     if mitigation is None:
         return Stack()
+    if isinstance(mitigation, Stack):
+        return mitigation
     if isinstance(mitigation, Technique):
-        return mitigation.stack()
+        return Stack(mitigation)
     names = [mitigation] if isinstance(mitigation, str) else list(mitigation)
     if len(names) == 1 and "+" in str(names[0]):
         names = str(names[0]).split("+")

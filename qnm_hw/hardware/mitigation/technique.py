@@ -1,7 +1,10 @@
 """What every mitigation technique is: an object with the same verbs, stackable.
 
-As in mitiq, a technique is applied to a circuit through an executor (here: a
-:class:`~qnm_hw.hardware.quantum.backend.QuantumBackend`) with the same verbs whatever it does:
+As in mitiq, techniques are applied to a circuit through an executor (here: a
+:class:`~qnm_hw.hardware.quantum.backend.QuantumBackend`) with the same verbs whatever they do;
+the verbs are the :class:`~.stack.Stack`'s (``Stack(Readout()).execute(...)``, or
+``as_stack("readout+zne")``), so this module, which the techniques build on, imports nothing
+of the stack (the package has no import circle: ``tests/test_layers.py``):
 
 * ``execute(backend, circuit, observable, values, shots=...)``: a mitigated expectation value
   (an :class:`~.stack.ExpectationResult`, with raw value, variance, cost);
@@ -14,7 +17,7 @@ Two roles compose: a :class:`Corrector` maps each measured distribution to a cor
 :class:`~.zne.ZNE` runs scaled circuits and extrapolates their values. A
 :class:`~.stack.Stack` holds at most one of each (``Stack(Readout(), ZNE())``:
 readout errors are not scaled by folding, so they are corrected first, per scaled circuit); a
-single technique is the stack of itself.
+single technique is a stack of one (:func:`~.stack.as_stack`).
 """
 
 from __future__ import annotations
@@ -26,10 +29,6 @@ from typing import TYPE_CHECKING, ClassVar, Protocol
 import numpy as np
 
 if TYPE_CHECKING:
-    from qiskit import QuantumCircuit
-    from qiskit.quantum_info import SparsePauliOp
-
-    from qnm_hw.hardware.mitigation.stack import DistributionResult, ExpectationResult, Stack
     from qnm_hw.hardware.quantum.backend import QuantumBackend
 
 
@@ -48,35 +47,6 @@ class Technique(abc.ABC):
 
     #: Short name used in configs, records and reports.
     name: ClassVar[str]
-
-    def stack(self) -> Stack:
-        """This technique as a stack of one."""
-        from qnm_hw.hardware.mitigation.stack import Stack  # stack.py builds on this module
-
-        return Stack(self)
-
-    def execute(
-        self,
-        backend: QuantumBackend,
-        circuit: QuantumCircuit,
-        observable: SparsePauliOp | np.ndarray,
-        parameter_values: object = None,
-        *,
-        shots: int | None = None,
-    ) -> ExpectationResult:
-        """The mitigated expectation value of ``observable`` (one backend job)."""
-        return self.stack().execute(backend, circuit, observable, parameter_values, shots=shots)
-
-    def execute_distribution(
-        self,
-        backend: QuantumBackend,
-        circuit: QuantumCircuit,
-        parameter_values: object = None,
-        *,
-        shots: int | None = None,
-    ) -> DistributionResult:
-        """Mitigated outcome distributions of ``circuit`` (one backend job)."""
-        return self.stack().execute_distribution(backend, circuit, parameter_values, shots=shots)
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}()"

@@ -30,10 +30,10 @@ so 5 pJ per 32-bit word. DRAM is left out (these networks fit in cache): a lower
 * the planner's **classical** cost (:func:`planner_ops`), counted from the code that runs per
   decision and agent (a select or compare counts as an add, a divide or square root as a multiply,
   an ``exp`` as one multiply: a lower bound). Every step: plan scoring
-  (:func:`~qnm_hw.agent.plans.plan_risk` 17 adds per plan; :func:`~qnm_hw.agent.plans.plan_costs`
+  (:func:`~qnm_hw.hybrid.plans.plan_risk` 17 adds per plan; :func:`~qnm_hw.hybrid.plans.plan_costs`
   19 multiplies and 26 adds per plan; 12 multiplies and 35 adds per agent for the danger per
   direction, the speed and the preferred height); the plan prior
-  :func:`~qnm_hw.agent.plans.plan_prior` (a masked softmax: 3 multiplies and 3 adds per plan); the
+  :func:`~qnm_hw.hybrid.plans.plan_prior` (a masked softmax: 3 multiplies and 3 adds per plan); the
   cost projection onto the QAOA terms (standardise: 2 multiplies and 4 adds per plan; then
   ``n_terms * n_plans`` MACs, each reading the +-1 term table); the angle map (``n_angles``
   multiplies for the Jacobian, ``n_angles * n_params`` MACs of the dense einsum, each with a

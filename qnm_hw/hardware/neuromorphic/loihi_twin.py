@@ -485,7 +485,7 @@ class LoihiTwin(Dynamics):
         refractory period one step shorter gives ``ceil(period / dt) - 1`` steps instead, up to
         one step shorter. Which of the two reproduces a network's decisions better depends on
         its rates; a port chooses on calibration decisions
-        (:func:`qnm_hw.agent.learner.choose_refractory`). Measured on the demo's nengo-cpu policy
+        (:func:`qnm_hw.spiking.learner.choose_refractory`). Measured on the demo's nengo-cpu policy
         (48 calibration episodes, 9600 decisions): 0.929 agreement at 2 ms (delay 3), 0.936 at
         1 ms (delay 2).
         """

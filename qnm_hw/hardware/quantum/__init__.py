@@ -6,7 +6,7 @@
 * :mod:`.truth`: :class:`HardwareTruth`, the one object holding a backend's Target, readout
   confusions, provenance and fingerprint (a calibration record applies to it).
 
-The planner that uses them (plans, costs, training) is the agent's: :mod:`qnm_hw.agent.planner`.
+The planner that uses them (plans, costs, training) is the agent's: :mod:`qnm_hw.hybrid.planner`.
 """
 
 from __future__ import annotations

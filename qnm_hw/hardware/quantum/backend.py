@@ -17,7 +17,7 @@ cache). Calibration jobs, recommendation and mitigation use only this base API. 
   one-PUB forms of it.
 * expectation values (of a ``SparsePauliOp`` or a diagonal cost vector) and mitigated outcome
   distributions are the mitigation techniques' verbs with the backend as executor:
-  ``Readout().execute(backend, circuit, observable, values, shots=...)``, ``Stack().execute``
+  ``Stack(Readout()).execute(backend, circuit, observable, values, shots=...)``
   for none (:mod:`qnm_hw.hardware.mitigation`); techniques build on this module, not the
   reverse (the backend's old ``expectation_result`` made the two import each other).
 

@@ -96,8 +96,8 @@ def qnm_hw_reference(bundle_path: Path, run_dir: Path) -> tuple[np.ndarray, np.n
 
     The one place the readers' tests import qnm-hw: the reference they must match.
     """
-    from qnm_hw.agent.planner import make_planner
     from qnm_hw.evaluation.bundle import load_bundle
+    from qnm_hw.hybrid.planner import make_planner
     from qnm_hw.runs.driver import load_run_config, make_env
 
     state = load_bundle(bundle_path).planner_state

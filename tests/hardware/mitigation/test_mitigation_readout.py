@@ -3,10 +3,10 @@ import pytest
 from qiskit import QuantumCircuit
 from qiskit.quantum_info import SparsePauliOp
 
-from qnm_hw.agent.planner import QAOAPlanner
 from qnm_hw.core.errors import ValidationError
 from qnm_hw.env.layout import OBS_DIM, OBS_LAYOUT
-from qnm_hw.hardware.mitigation import Readout, ReadoutMitigator, project_to_simplex
+from qnm_hw.hardware.mitigation import Readout, ReadoutMitigator, Stack, project_to_simplex
+from qnm_hw.hybrid.planner import QAOAPlanner
 
 
 def test_inverse_undoes_the_tensored_confusion_exactly():
@@ -66,7 +66,7 @@ def ghz(n):
 
 
 def test_readout_mitigation_reduces_ghz_parity_error_on_aer_noisy(noisy_backend):
-    res = Readout().execute(noisy_backend, ghz(4), SparsePauliOp("ZZZZ"), shots=20000)
+    res = Stack(Readout()).execute(noisy_backend, ghz(4), SparsePauliOp("ZZZZ"), shots=20000)
     raw_err = abs(res.raw[0] - 1.0)
     mit_err = abs(res.value[0] - 1.0)
     assert raw_err > 0.1  # the device really is noisy
@@ -82,5 +82,5 @@ def test_readout_mitigation_reduces_qaoa_cost_error_on_aer_noisy(noisy_backend):
     inp = pl.prepare(obs)
     cost = inp.costs[0]
     ideal = pl.engine.probabilities(pl.angles(inp))[0] @ cost  # exact answer
-    res = Readout().execute(noisy_backend, pl.template, cost, pl.angles(inp), shots=40000)
+    res = Stack(Readout()).execute(noisy_backend, pl.template, cost, pl.angles(inp), shots=40000)
     assert abs(res.value[0] - ideal) < abs(res.raw[0] - ideal)

@@ -62,7 +62,7 @@ def test_raw_distribution_route_is_the_sampled_frequencies(sv_backend):
 
 @pytest.mark.parametrize("technique", [Readout(), M3(), Stack(Readout(), ZNE())])
 def test_mitigated_distributions_are_closer_to_the_truth(noisy_backend, technique):
-    if "m3" in technique.stack().names:
+    if "m3" in Stack(technique).names:
         pytest.importorskip("mthree")
     qc = ghz(4)
     exact = np.zeros(16)
@@ -81,7 +81,7 @@ def test_m3_expectation_matches_readout_on_the_same_model(noisy_backend):
     qc = ghz(4)
     obs = SparsePauliOp("ZZZZ")
     vals = np.zeros((6, 0))
-    ro = Readout().execute(noisy_backend, qc, obs, vals, shots=4000)
-    m3 = M3().execute(noisy_backend, qc, obs, vals, shots=4000)
+    ro = Stack(Readout()).execute(noisy_backend, qc, obs, vals, shots=4000)
+    m3 = Stack(M3()).execute(noisy_backend, qc, obs, vals, shots=4000)
     assert abs(m3.value.mean() - ro.value.mean()) < 0.03
     assert m3.value.mean() > m3.raw.mean() + 0.05  # both undo the readout bias

@@ -100,7 +100,7 @@ def test_fold_then_level0_compile_keeps_the_folds(noisy_backend):
 def test_zne_reduces_bias_at_high_shot_counts_and_spends_the_budget(noisy_backend):
     qc = ghz(4)
     obs = SparsePauliOp("ZZZZ")
-    ro = Readout().execute(noisy_backend, qc, obs, shots=400_000)
+    ro = Stack(Readout()).execute(noisy_backend, qc, obs, shots=400_000)
     both = Stack(Readout(), ZNE(extrapolation=2)).execute(noisy_backend, qc, obs, shots=400_000)
     assert abs(both.value[0] - 1.0) < 0.015  # 3.5 sigma of its std error 0.0043
     assert abs(both.value[0] - 1.0) < abs(ro.value[0] - 1.0)
@@ -117,7 +117,7 @@ def test_zne_at_500_shots_pays_in_variance(noisy_backend):
     qc = ghz_circuit(4)  # with a phase parameter: 16 independent parameter sets, one job
     obs = SparsePauliOp("ZZZZ")
     vals = np.zeros((16, 1))
-    ro = Readout().execute(noisy_backend, qc, obs, vals, shots=500)
+    ro = Stack(Readout()).execute(noisy_backend, qc, obs, vals, shots=500)
     zne = Stack(Readout(), ZNE(extrapolation=2)).execute(noisy_backend, qc, obs, vals, shots=500)
     assert np.all(zne.variance > 5 * ro.variance)
     rmse = lambda r: np.sqrt(np.mean((r.value - 1.0) ** 2))  # noqa: E731

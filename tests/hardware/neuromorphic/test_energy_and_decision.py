@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 
-from qnm_hw.agent.planner import QuantumPlanner
 from qnm_hw.core.errors import ConfigError, ValidationError
 from qnm_hw.hardware.neuromorphic import NetworkSpec, load_backend
 from qnm_hw.hardware.neuromorphic.backend import make_decision
 from qnm_hw.hardware.neuromorphic.energy import energy_per_decision, planner_energy_j, planner_ops
+from qnm_hw.hybrid.planner import QuantumPlanner
 
 
 def test_decision_fields_known_answer():

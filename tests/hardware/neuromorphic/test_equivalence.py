@@ -4,11 +4,11 @@ import numpy as np
 import pytest
 from neuro_helpers import observations
 
-from qnm_hw.agent.guard import guard_for
 from qnm_hw.env.layout import OBS_LAYOUT
 from qnm_hw.hardware.neuromorphic import NetworkSpec, load_backend
 from qnm_hw.hardware.neuromorphic.nengo_cpu import NengoRunner
 from qnm_hw.hardware.neuromorphic.numpy_lif import numpy_window
+from qnm_hw.spiking.guard import guard_for
 
 
 @pytest.fixture(scope="module")

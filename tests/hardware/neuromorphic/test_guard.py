@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 from neuro_helpers import observations
 
-from qnm_hw.agent.guard import default_guard, safe_speed_threshold
 from qnm_hw.env.layout import ACTIONS, DIRECTION_ACTIONS, DIRECTIONS, OBS_LAYOUT
 from qnm_hw.hardware.neuromorphic import NetworkSpec, load_backend
+from qnm_hw.spiking.guard import default_guard, safe_speed_threshold
 
 XP = ACTIONS.index("x+")
 

@@ -4,13 +4,13 @@ import numpy as np
 import pytest
 from neuro_helpers import observations, teacher
 
-from qnm_hw.agent.guard import guard_for
-from qnm_hw.agent.learner import margin_finetune
 from qnm_hw.core.errors import BackendUnavailable, ConfigError
 from qnm_hw.core.registry import load_profile
 from qnm_hw.hardware.neuromorphic import NetworkSpec, load_backend
 from qnm_hw.hardware.neuromorphic.loihi import LoihiBackend, LoihiOptions
 from qnm_hw.hardware.neuromorphic.numpy_lif import numpy_window
+from qnm_hw.spiking.guard import guard_for
+from qnm_hw.spiking.learner import margin_finetune
 
 
 @pytest.fixture(scope="module")

@@ -5,14 +5,14 @@ import pytest
 import torch
 from neuro_helpers import observations, teacher
 
-from qnm_hw.agent.guard import guard_for
-from qnm_hw.agent.learner import SpikingQNetwork, choose_refractory, margin_finetune
 from qnm_hw.core.registry import load_profile
 from qnm_hw.env.layout import OBS_LAYOUT
 from qnm_hw.hardware.neuromorphic import NetworkSpec
 from qnm_hw.hardware.neuromorphic.dynamics import surrogate_spike, window_params
 from qnm_hw.hardware.neuromorphic.loihi import LoihiBackend, LoihiOptions
 from qnm_hw.hardware.neuromorphic.loihi_twin import LoihiMapping, LoihiTwin, _wrap, quantise_bias
+from qnm_hw.spiking.guard import guard_for
+from qnm_hw.spiking.learner import SpikingQNetwork, choose_refractory, margin_finetune
 
 N_AGENTS = 6
 

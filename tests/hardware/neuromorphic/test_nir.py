@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 from neuro_helpers import observations
 
-from qnm_hw.agent.guard import guard_for
 from qnm_hw.core.errors import FileFormatError
 from qnm_hw.hardware.neuromorphic import NetworkSpec, load_backend
 from qnm_hw.hardware.neuromorphic.nir_io import read_spec, to_graph, write_spec
+from qnm_hw.spiking.guard import guard_for
 
 
 def _node_arrays(node):

@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 from neuro_helpers import observations, teacher
 
-from qnm_hw.agent.guard import guard_for
-from qnm_hw.agent.learner import margin_finetune
 from qnm_hw.env.layout import OBS_LAYOUT
 from qnm_hw.hardware.neuromorphic import NetworkSpec, load_backend
 from qnm_hw.hardware.neuromorphic.dynamics import NIRCubaLIF
 from qnm_hw.hardware.neuromorphic.nir_io import read_spec, write_spec
+from qnm_hw.spiking.guard import guard_for
+from qnm_hw.spiking.learner import margin_finetune
 
 nir = pytest.importorskip("nir")
 pytest.importorskip("nirtorch")

@@ -4,11 +4,11 @@ import numpy as np
 import pytest
 from neuro_helpers import observations
 
-from qnm_hw.agent.guard import default_guard
 from qnm_hw.core.errors import ValidationError
 from qnm_hw.env.layout import ACTIONS, OBS_DIM, OBS_LAYOUT
 from qnm_hw.hardware.neuromorphic import NetworkSpec, load_backend
 from qnm_hw.hardware.neuromorphic.nir_io import read_spec, write_spec
+from qnm_hw.spiking.guard import default_guard
 
 XP = ACTIONS.index("x+")
 

@@ -15,7 +15,6 @@ What is verified, precisely:
 import numpy as np
 import torch
 
-from qnm_hw.agent.guard import guard_for
 from qnm_hw.hardware.neuromorphic import NetworkSpec
 from qnm_hw.hardware.neuromorphic.dynamics import (
     FastSigmoidSpike,
@@ -23,6 +22,7 @@ from qnm_hw.hardware.neuromorphic.dynamics import (
     soft_spike,
     window_params,
 )
+from qnm_hw.spiking.guard import guard_for
 
 ALPHA = 5.0
 

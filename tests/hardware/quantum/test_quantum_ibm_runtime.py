@@ -9,7 +9,7 @@ from qiskit.quantum_info import SparsePauliOp
 
 from qnm_hw.core.errors import BackendUnavailable
 from qnm_hw.core.registry import load_profile, resolve
-from qnm_hw.hardware.mitigation import Readout
+from qnm_hw.hardware.mitigation import Readout, Stack
 from qnm_hw.hardware.quantum import load_backend
 from qnm_hw.hardware.quantum.ibm_runtime import IBMRuntimeBackend, IBMRuntimeOptions
 
@@ -62,7 +62,7 @@ def test_local_mode_expectation_with_readout_mitigation(tmp_path):
     qc = QuantumCircuit(2)
     qc.h(0)
     qc.cx(0, 1)
-    res = Readout().execute(be, qc, SparsePauliOp("ZZ"), shots=4000)
+    res = Stack(Readout()).execute(be, qc, SparsePauliOp("ZZ"), shots=4000)
     assert abs(res.stages["readout"][0] - 1) < abs(res.raw[0] - 1)
     assert res.circuits == 1 and res.shots == 4000
     with pytest.raises(Exception, match="exact probabilities"):

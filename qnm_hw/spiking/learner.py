@@ -41,10 +41,10 @@ from typing import Any
 import numpy as np
 import torch
 
-from qnm_hw.agent.guard import guard_for
 from qnm_hw.core.errors import FileFormatError, ValidationError
 from qnm_hw.hardware.neuromorphic.dynamics import Dynamics, NengoLIF, WindowParams, surrogate_spike
 from qnm_hw.hardware.neuromorphic.spec import NetworkSpec, guard_inhibition
+from qnm_hw.spiking.guard import guard_for
 
 STATE_FORMAT_VERSION = 2  # 2: population readout, guard stored as its inhibition mask
 
@@ -218,7 +218,7 @@ class DQNConfig:
         alpha: Fast-sigmoid surrogate steepness.
         guard: Attach :func:`default_guard` (None = when the inputs begin with the observation).
         guard_velocity: The guard's velocity threshold (normalised speed above which a repeated
-            move is blocked; :func:`~qnm_hw.agent.guard.safe_speed_threshold`).
+            move is blocked; :func:`~qnm_hw.spiking.guard.safe_speed_threshold`).
         steps: Window steps (dt 1 ms).
         seed: Seed of weights, exploration and replay sampling.
         population: Output neurons per action (the population-coded readout).
@@ -335,6 +335,25 @@ def initial_network(c: DQNConfig) -> NetworkSpec:
         value_group=c.dueling,
         decode_scale=c.advantage_scale if c.dueling else 1.0,
     )
+
+
+def network_from_state(
+    c: DQNConfig, tensors: dict[str, torch.Tensor], dynamics: Dynamics | None = None
+) -> NetworkSpec:
+    """The online network of a :meth:`SpikingDQN.state_dict` as a :class:`NetworkSpec`.
+
+    Builds the one torch module the weights fit (no learner: no target network, optimiser or
+    replay), so reading a trained policy out of a checkpoint costs a forward-pass module.
+
+    Raises:
+        FileFormatError: the tensors do not fit the network ``c`` describes.
+    """
+    net = SpikingQNetwork(initial_network(c), alpha=c.alpha, dynamics=dynamics)
+    try:
+        net.load_state_dict({k[2:]: v for k, v in tensors.items() if k.startswith("q.")})
+    except (RuntimeError, ValueError, TypeError) as err:
+        raise FileFormatError(f"learner state does not fit its network ({err})") from None
+    return net.to_spec()
 
 
 class SpikingDQN:

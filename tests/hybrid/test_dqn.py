@@ -4,11 +4,11 @@ import numpy as np
 import pytest
 import torch
 
-from qnm_hw.agent.learner import DQNConfig, ReplayBuffer, SpikingDQN
 from qnm_hw.core.checkpoint import Checkpoint
 from qnm_hw.core.errors import FileFormatError, ValidationError
 from qnm_hw.hardware.neuromorphic import load_backend
 from qnm_hw.runs.directory import RunDirectory
+from qnm_hw.spiking.learner import DQNConfig, ReplayBuffer, SpikingDQN
 
 
 def bandit(rng, n):

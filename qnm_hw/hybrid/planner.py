@@ -41,13 +41,13 @@ from typing import TYPE_CHECKING, Any, Literal
 import numpy as np
 import torch
 
-from qnm_hw.agent.plans import N_PLANS, CostWeights, plan_costs, plan_prior
 from qnm_hw.core.errors import FileFormatError, ValidationError
-from qnm_hw.hardware.mitigation import Technique, as_stack
+from qnm_hw.hardware.mitigation import Stack, Technique, as_stack
 from qnm_hw.hardware.neuromorphic.energy import planner_ops
 from qnm_hw.hardware.quantum.ansatz import Ansatz, ansatz_features, qaoa_ansatz, vqc_ansatz
 from qnm_hw.hardware.quantum.preprocess import check_shots
 from qnm_hw.hardware.quantum.statevector import BatchedStatevector
+from qnm_hw.hybrid.plans import N_PLANS, CostWeights, plan_costs, plan_prior
 
 if TYPE_CHECKING:
     from qnm_hw.hardware.quantum.backend import QuantumBackend
@@ -249,7 +249,7 @@ class QuantumPlanner:
         obs: object,
         backend: QuantumBackend | None = None,
         shots: int | None = None,
-        mitigation: Technique | None = None,
+        mitigation: Stack | Technique | None = None,
     ) -> PlanSample:
         """Sample one plan per agent.
 

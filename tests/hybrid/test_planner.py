@@ -3,14 +3,14 @@ import json
 import numpy as np
 import pytest
 
-from qnm_hw.agent.planner import (
+from qnm_hw.core.errors import FileFormatError, ValidationError
+from qnm_hw.env.layout import OBS_DIM, OBS_LAYOUT
+from qnm_hw.hybrid.planner import (
     QAOAPlanner,
     VQCPlanner,
     make_planner,
     mask_distribution,
 )
-from qnm_hw.core.errors import FileFormatError, ValidationError
-from qnm_hw.env.layout import OBS_DIM, OBS_LAYOUT
 
 
 def blocked_obs(n=10):

@@ -1,11 +1,11 @@
 import numpy as np
 import pytest
 
-from qnm_hw.agent import prior
 from qnm_hw.core.config import load_config
 from qnm_hw.core.errors import ValidationError
 from qnm_hw.env.layout import ACTIONS, OBS_DIM, OBS_LAYOUT
 from qnm_hw.runs.driver import episode_seed, make_env
+from qnm_hw.safety import prior
 
 
 def _obs(**fields):

@@ -15,13 +15,13 @@ from typing import Any
 
 import numpy as np
 
-from qnm_hw.agent.learner import DQNConfig, initial_network
-from qnm_hw.agent.plans import PLAN_FEATURE_DIM, plan_costs, plan_features, plan_prior
-from qnm_hw.agent.prior import prior_actions
 from qnm_hw.core.errors import ValidationError
 from qnm_hw.env import forest_uav_v0
 from qnm_hw.env.layout import OBS_DIM
 from qnm_hw.hardware.neuromorphic.spec import NetworkSpec
+from qnm_hw.hybrid.plans import PLAN_FEATURE_DIM, plan_costs, plan_features, plan_prior
+from qnm_hw.safety.prior import prior_actions
+from qnm_hw.spiking.learner import DQNConfig, initial_network
 
 
 class PriorRollouts:
@@ -29,8 +29,8 @@ class PriorRollouts:
 
     Args:
         learner: The spiking DQN's settings of the run being calibrated for (the hybrid's
-            :func:`qnm_hw.algorithms.hybrid.learner_config`): the network is the one that run
-            would start training from (:func:`~qnm_hw.agent.learner.initial_network`), so the
+            :func:`qnm_hw.hybrid.algorithm.learner_config`): the network is the one that run
+            would start training from (:func:`~qnm_hw.spiking.learner.initial_network`), so the
             record fits its sizes, readout and guard.
     """
 

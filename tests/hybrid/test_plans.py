@@ -1,7 +1,9 @@
 import numpy as np
 import pytest
 
-from qnm_hw.agent.plans import (
+from qnm_hw.core.errors import ValidationError
+from qnm_hw.env.layout import OBS_DIM, OBS_LAYOUT
+from qnm_hw.hybrid.plans import (
     PLAN_FEATURE_DIM,
     SAFETY_THRESHOLD,
     decode_plan,
@@ -10,8 +12,6 @@ from qnm_hw.agent.plans import (
     plan_prior,
     plan_risk,
 )
-from qnm_hw.core.errors import ValidationError
-from qnm_hw.env.layout import OBS_DIM, OBS_LAYOUT
 
 
 def clear_obs(n=1):

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from qnm_hw.agent.planner import make_planner
+from qnm_hw.hybrid.planner import make_planner
 
 
 def finite_difference(planner, obs, agent, param, h=1e-6):

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from qnm_hw.agent import information as info
 from qnm_hw.env.layout import OBS_DIM, OBS_LAYOUT
+from qnm_hw.metrics import information as info
 
 
 def test_entropy_and_kl_known_values():

@@ -28,16 +28,16 @@ from __future__ import annotations
 
 from typing import Any
 
-from qnm_hw.agent.planner import QuantumPlanner
-from qnm_hw.agent.plans import (
+from qnm_hw.env.layout import DIRECTIONS, OBS_DIM, OBS_LAYOUT
+from qnm_hw.hardware.quantum.ansatz import cost_terms, term_signs
+from qnm_hw.hybrid.planner import QuantumPlanner
+from qnm_hw.hybrid.plans import (
     PLAN_ALT_TARGET,
     PLAN_CAUTION,
     PLAN_DX,
     PLAN_DY,
     SAFETY_THRESHOLD,
 )
-from qnm_hw.env.layout import DIRECTIONS, OBS_DIM, OBS_LAYOUT
-from qnm_hw.hardware.quantum.ansatz import cost_terms, term_signs
 
 ANGLE_MAP_FORMAT = "qnm-hw-angle-map"
 ANGLE_MAP_VERSION = 1
@@ -58,7 +58,7 @@ def _slices() -> dict[str, list[int]]:
 
 
 def _formulas() -> dict[str, Any]:
-    """The cost pipeline (mirrors :func:`qnm_hw.agent.plans.plan_costs`) as formulas + numbers."""
+    """The cost pipeline (mirrors :func:`qnm_hw.hybrid.plans.plan_costs`) as formulas + numbers."""
     return {
         "risk": {
             "danger[d]": "max(obstacle_proximity[d], agent_proximity[d], "

@@ -2,7 +2,7 @@
 
 import threading
 
-from qnm_hw.agent.reliability import BackendCaller
+from qnm_hw.hardware.reliability import BackendCaller
 
 
 class Device:

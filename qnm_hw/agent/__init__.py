@@ -1,1 +1,0 @@
-"""The agent's parts: QAOA planner and plan set, spiking Q-learner, prior, fusion, reliability."""

@@ -1,0 +1,612 @@
+"""The hybrid's policy without its learner: planner parameters, a network, the safety settings.
+
+:class:`HybridPolicy` is what a trained hybrid *is*: the QAOA planner's parameters, the spiking
+network as a :class:`~qnm_hw.hardware.neuromorphic.NetworkSpec`, and the settings of the layers
+that turn their outputs into an action (fusion, smoothing, failover, shield). It exists without
+an environment, a replay buffer, an optimiser or a backend: :meth:`HybridPolicy.from_checkpoint`
+reads it out of a training checkpoint (what ``qnm-hw export`` does), :meth:`HybridPolicy.
+from_bundle` out of a bundle. :meth:`HybridPolicy.on` binds it to a quantum and a neuromorphic
+backend (each built once); bound, :meth:`HybridPolicy.act` decides for all agents from their own
+observations. :class:`~qnm_hw.hybrid.algorithm.HybridCTDE` owns one and adds what learning needs
+(exploration, demonstrations, replay, the DQN, REINFORCE, the Lagrangian).
+
+One decision (:meth:`HybridPolicy.propose`, then :meth:`HybridPolicy.shield`): plan every
+``replan_every`` steps (the circuit, retried, failing over to the prior), run the spiking network,
+smooth its counts, fuse (:func:`~qnm_hw.hybrid.fusion.fuse`), shield. The module docstring of
+:mod:`qnm_hw.hybrid.algorithm` has the why of each step, with its measurements.
+"""
+
+from __future__ import annotations
+
+import abc
+import time
+from collections import deque
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import torch
+
+from qnm_hw.algorithms.base import ActResult, Algorithm, Policy
+from qnm_hw.calibration import recommend
+from qnm_hw.core.errors import UserError
+from qnm_hw.env.config import ForestConfig
+from qnm_hw.env.layout import N_ACTIONS
+from qnm_hw.hardware import neuromorphic, quantum
+from qnm_hw.hardware.mitigation import Stack, as_stack
+from qnm_hw.hardware.neuromorphic import NeuromorphicBackend, Runner
+from qnm_hw.hardware.neuromorphic.energy import energy_per_decision, planner_energy_j
+from qnm_hw.hardware.quantum import QuantumBackend
+from qnm_hw.hardware.reliability import BackendCaller
+from qnm_hw.hybrid.fusion import INTERVENTION_BITS, fuse, plan_actions, who_decided
+from qnm_hw.hybrid.planner import QuantumPlanner, make_planner
+from qnm_hw.hybrid.plans import plan_costs, plan_features, plan_prior
+from qnm_hw.metrics.causal import causal_graph
+from qnm_hw.metrics.information import kl_divergence, uniform_fit_p
+from qnm_hw.safety import prior as prior_policy
+from qnm_hw.safety.shield import Shield
+from qnm_hw.spiking.learner import SpikingQNetwork
+
+if TYPE_CHECKING:
+    from qnm_hw.hardware.neuromorphic.spec import NetworkSpec
+
+_FAILOVER = INTERVENTION_BITS["quantum_failover"] | INTERVENTION_BITS["neuro_failover"]
+#: The planner's seed stream (:meth:`qnm_hw.algorithms.base.Algorithm.stream_seed`).
+PLANNER_STREAM = 11
+
+
+class PortablePolicy(abc.ABC):
+    """A policy that exports as a bundle and ports to other backends.
+
+    A spiking network executed per agent, driven by a quantum planner's latent plans. Bundle
+    export and the port check use only what is declared here.
+
+    Attributes:
+        planner: The quantum planner whose plans the network executes.
+        qbackend: The quantum backend the planner samples on.
+    """
+
+    planner: QuantumPlanner
+    qbackend: QuantumBackend
+
+    @abc.abstractmethod
+    def policy_spec(self) -> NetworkSpec:
+        """The trained spiking network."""
+
+    @abc.abstractmethod
+    def load_policy(self, spec: NetworkSpec, planner_state: dict[str, Any]) -> None:
+        """Execute a given policy from now on: a network and the planner's parameters."""
+
+    @abc.abstractmethod
+    def greedy_actions(self, obs: np.ndarray, z: np.ndarray, *, twin: bool = False) -> np.ndarray:
+        """Greedy motor actions for any number of (observation, plan) rows."""
+
+
+def portable(algo: Any) -> PortablePolicy:
+    """``algo`` as a :class:`PortablePolicy`, or a UserError saying it does not export."""
+    if not isinstance(algo, PortablePolicy):
+        raise UserError(
+            f"{algo.name!r} policies do not export or port: only a PortablePolicy does "
+            "(a spiking network with a quantum planner, e.g. hybrid)"
+        )
+    return algo
+
+
+def forest_shield(config: Any) -> Shield:
+    """The shield of the run config's forest, read from its settings (no world is built)."""
+    e = config.env
+    forest = ForestConfig.from_kwargs(
+        {"size": tuple(e.size), "n_agents": e.n_agents, "max_cycles": e.max_cycles,
+         "sensor_radius": e.sensor_radius, **e.options}
+    )  # fmt: skip
+    return Shield(forest.sensor_radius, forest.v_max, forest.v_safe)
+
+
+def build_planner(config: Any, n_agents: int) -> QuantumPlanner:
+    """The run config's planner, initialised from the run's planner seed stream."""
+    q = config.quantum
+    return make_planner(
+        q.planner,
+        n_agents=n_agents,
+        depth=q.depth,
+        lr=q.lr,
+        kl_weight=config.safety.kl_weight,
+        temporal_weight=q.temporal_penalty,
+        shots=q.shots,
+        mask=q.amplitude_masking,
+        seed=Algorithm.seed_for(config.seed, PLANNER_STREAM),
+    )
+
+
+class Step:
+    """What one decision step records: per-step counters, timings, intervention codes."""
+
+    def __init__(self, n: int) -> None:
+        self.counters: dict[str, float] = dict.fromkeys(COUNTERS, 0.0)
+        self.timings: dict[str, float] = {}
+        self.code = np.zeros(n, dtype=np.int64)
+
+    def flag(self, name: str, where: np.ndarray, counter: str | None = None) -> None:
+        """Set intervention bit ``name`` where ``where``; count it in ``counter``."""
+        self.code[where] |= INTERVENTION_BITS[name]
+        if counter is not None:
+            self.counters[counter] += float(np.sum(where))
+
+    def close(self) -> None:
+        """Count the failovers (either test) and which test fired."""
+        self.counters["failovers"] = float(((self.code & _FAILOVER) > 0).sum())
+        for kind in ("neuro", "quantum"):
+            bit = INTERVENTION_BITS[f"{kind}_failover"]
+            self.counters[f"{kind}_failovers"] = float(((self.code & bit) > 0).sum())
+
+
+@dataclass
+class Proposal:
+    """One step's decision before exploration and the shield.
+
+    Attributes:
+        inp: The planner's prepared inputs for the observations.
+        prior: The rule-based prior over plans ``[n, 64]``.
+        prior_a: The prior's action ``[n]``.
+        plan_a: The plan's motor suggestion ``[n]``.
+        dec: The spiking decision (None: not consulted, or its backend failed).
+        neuro_a: The network's own smoothed action (-1: not consulted).
+        actions: The fused action ``[n]``.
+        ranking: What the shield ranks replacements by ``[n, n_actions]``.
+    """
+
+    inp: Any
+    prior: np.ndarray
+    prior_a: np.ndarray
+    plan_a: np.ndarray
+    dec: Any
+    neuro_a: np.ndarray
+    actions: np.ndarray
+    ranking: np.ndarray
+
+
+class HybridPolicy(Policy, PortablePolicy):
+    """The hybrid's trained policy: planner parameters + a network + the layers' settings.
+
+    Built unbound (no backend): :meth:`on` binds it. The settings come from the run config's
+    ``[quantum]`` (plans mode, shots, re-planning, mitigation), ``[safety]`` (fusion, failover
+    margin, flat-plan test, smoothing, shield, guard, retries, timeout) and ``[env]`` (the
+    shield's sensing and speed limits) sections.
+    """
+
+    def __init__(
+        self, config: Any, planner: QuantumPlanner, network: NetworkSpec, n_agents: int
+    ) -> None:
+        self.config = config
+        self.n_actions = N_ACTIONS
+        self.planner = planner
+        self.network = network
+        self.n = n_agents
+        self.shield_rule = forest_shield(config)
+        s = config.safety
+        self.planner_energy_j = planner_energy_j(
+            planner.classical_ops(config.quantum.shots, config.quantum.replan_every)
+        )
+        self.qcall: BackendCaller[QuantumBackend] | None = None
+        self.ncall: BackendCaller[Runner] | None = None
+        self.nbackend: NeuromorphicBackend | None = None
+        self._dynamics: Any = None
+        self.mitigation: Stack | None = None
+        self.mitigation_setting: Any = None
+        self.z = np.zeros(n_agents, dtype=np.int64)
+        self.counts: deque[np.ndarray] = deque(maxlen=s.smoothing)
+        self.step_in_episode = 0
+        self.record_raster = False
+
+    # -- construction ----------------------------------------------------------------------
+    @classmethod
+    def from_parts(
+        cls, config: Any, network: NetworkSpec, planner_state: dict[str, Any], n_agents: int
+    ) -> HybridPolicy:
+        """A policy of ``config``'s settings with a given network and planner parameters."""
+        planner = build_planner(config, n_agents)
+        planner.load_state_dict(planner_state)
+        return cls(config, planner, network, n_agents)
+
+    @classmethod
+    def from_bundle(cls, bundle: Any) -> HybridPolicy:
+        """The policy of a loaded bundle (:func:`qnm_hw.evaluation.bundle.load_bundle`)."""
+        n = int(bundle.planner_state["config"]["n_agents"])
+        return cls.from_parts(bundle.config, bundle.spec, bundle.planner_state, n)
+
+    # -- binding ---------------------------------------------------------------------------
+    def on(
+        self,
+        quantum_backend: Any,
+        neuro_backend: Any,
+        *,
+        calibration: Any = None,
+        mitigation: Any = None,
+    ) -> HybridPolicy:
+        """Bind to backends (profile names, paths, profiles or backend instances).
+
+        Each backend is built once here; a hung call later replaces it with a fresh one
+        (:class:`~qnm_hw.hardware.reliability.BackendCaller`). ``mitigation`` overrides the
+        config's ``[quantum] mitigation`` (``auto``: the calibration record's recommendation).
+        Returns ``self``.
+        """
+        self.close()
+        self.qcall = BackendCaller(
+            lambda _old: quantum.load_backend(quantum_backend, calibration=calibration)
+        )
+        self.nbackend = neuromorphic.load_backend(neuro_backend)
+        self._dynamics = None
+        self.ncall = BackendCaller(
+            lambda old: self.nbackend.build(self.exec_spec() if old is None else old.spec, self.n)
+        )
+        self.set_mitigation(self.config.quantum.mitigation if mitigation is None else mitigation)
+        return self
+
+    @property
+    def qbackend(self) -> QuantumBackend:
+        """The quantum backend calls go to now (a fresh one after a hung call)."""
+        return self._bound(self.qcall).resource
+
+    def set_mitigation(self, setting: Any) -> Stack:
+        """Route plan distributions through ``setting``; returns the stack.
+
+        ``setting``: a stack, or ``auto`` (the bound quantum backend's calibration record's
+        recommendation for this shot budget).
+
+        Raises:
+            ConfigError: ``auto`` without a record that recommends a stack.
+        """
+        shots = self.config.quantum.shots
+        stack = recommend(self.qbackend, shots) if setting == "auto" else as_stack(setting)
+        self.mitigation, self.mitigation_setting = stack, setting
+        return stack
+
+    @property
+    def dynamics(self) -> Any:
+        """What the bound neuromorphic backend executes, as differentiable dynamics."""
+        if self._dynamics is None:
+            self._dynamics = self._bound_neuro().dynamics()
+        return self._dynamics
+
+    @property
+    def runner(self) -> Runner:
+        """The spiking runner decisions go to now (a fresh one after a hung call)."""
+        return self._bound(self.ncall).resource
+
+    @staticmethod
+    def _bound(call: BackendCaller | None) -> BackendCaller:
+        if call is None:
+            raise UserError("the policy is not bound to backends: call policy.on(quantum, neuro)")
+        return call
+
+    def exec_spec(self) -> NetworkSpec:
+        """The network as executed: without its guard when the guard layer is off."""
+        net = self.network
+        return net if self.config.safety.spiking_guard else net.replace(guard=None)
+
+    def set_network(self, network: NetworkSpec, *, sync: bool = True) -> None:
+        """Execute ``network`` from now on (``sync``: write it into the live runner now)."""
+        self.network = network
+        if sync and self.ncall is not None:
+            self.runner.update_weights(self.exec_spec())
+
+    # -- PortablePolicy --------------------------------------------------------------------
+    def policy_spec(self) -> NetworkSpec:
+        """The network (with its guard)."""
+        return self.network
+
+    def load_policy(self, spec: NetworkSpec, planner_state: dict[str, Any]) -> None:
+        """Execute a given network and planner parameters (the runner rebuilt from them)."""
+        self.planner.load_state_dict(planner_state)
+        self.network = spec
+        if self.ncall is not None:
+            self.ncall.replace(self._bound_neuro().build(self.exec_spec(), self.n))
+
+    def _bound_neuro(self) -> NeuromorphicBackend:
+        self._bound(self.ncall)
+        assert self.nbackend is not None
+        return self.nbackend
+
+    # -- one decision ----------------------------------------------------------------------
+    def reset(self, *, record: bool = False) -> None:
+        """Start an episode: the plan clock and the smoothing window."""
+        self.record_raster = record
+        self.step_in_episode = 0
+        self.counts.clear()
+
+    def replans_now(self) -> bool:
+        """Whether the next decision samples new plans."""
+        return self.step_in_episode % self.config.quantum.replan_every == 0
+
+    def act(self, obs: np.ndarray) -> ActResult:
+        """The greedy decision for all agents (evaluation): propose, shield, record."""
+        step = Step(self.n)
+        prop = self.propose(obs, step, consult_network=True)
+        probs = np.eye(N_ACTIONS)[prop.actions]
+        actions, shielded, _ = self.shield(prop.actions, obs, prop.ranking, probs, step)
+        explored = np.zeros(self.n, dtype=bool)
+        return self.result(obs, prop, actions, probs, step, explored, shielded)
+
+    def propose(self, obs: np.ndarray, step: Step, *, consult_network: bool) -> Proposal:
+        """Plan (every ``replan_every`` steps), run the network, smooth, fuse."""
+        inp, prior = self._plan_step(obs, step)
+        self.inputs = np.concatenate([obs, plan_features(self.z)], axis=1).astype(np.float32)
+        prior_scores = prior_policy.action_scores(obs)
+        prior_a = prior_policy.prior_actions(obs, prior_scores)
+        plan_a = plan_actions(self.z, obs)
+        dec = self._spiking_decision(self.inputs, step) if consult_network else None
+        neuro_a, actions, ranking = self._network_step(dec, plan_a, prior_a, prior_scores, step)
+        step.close()
+        return Proposal(inp, prior, prior_a, plan_a, dec, neuro_a, actions, ranking)
+
+    def result(
+        self,
+        obs: np.ndarray,
+        prop: Proposal,
+        actions: np.ndarray,
+        probs: np.ndarray,
+        step: Step,
+        explored: np.ndarray,
+        shielded: np.ndarray,
+        *,
+        plan_decides: bool = True,
+    ) -> ActResult:
+        """The step's :class:`ActResult`: gauges (KL, who decided, spikes), trace, counters."""
+        self.step_in_episode += 1
+        exact = self.planner.distribution(prop.inp)
+        gauges = {"kl": float(kl_divergence(exact, prop.prior).mean())}
+        plan_a = prop.plan_a if plan_decides else np.full(self.n, -1, dtype=np.int64)
+        gauges.update(who_decided(actions, prop.neuro_a, plan_a, prop.prior_a, explored, shielded))
+        trace: dict[str, np.ndarray] = {
+            "z": self.z.copy(),
+            "z_probs": exact.astype(np.float32),
+            "interventions": step.code,
+        }
+        if prop.dec is not None:
+            self._decision_gauges(prop.dec, gauges, trace)
+        return ActResult(actions, probs, trace, step.counters, step.timings, gauges)
+
+    def _plan_step(self, obs: np.ndarray, step: Step) -> tuple[Any, np.ndarray]:
+        """The planner's inputs and the prior over plans; new plans every ``replan_every``."""
+        # Plan scoring once per step (the prior on the true feasibility even when masking is
+        # switched off).
+        inp = self.planner.prepare(obs)
+        costs, feasible = (inp.costs, inp.feasible) if self.planner.config.mask else plan_costs(obs)
+        prior = plan_prior(costs, feasible)
+        if self.replans_now():
+            t0 = time.perf_counter()
+            self.z = self._sample_plans(inp, prior, step)
+            step.timings["quantum"] = (time.perf_counter() - t0) * 1e3
+        return inp, prior
+
+    def _sample_plans(self, inp: Any, prior: np.ndarray, step: Step) -> np.ndarray:
+        """New plans for all agents: the circuit (retried, with failover) or an ablation."""
+        mode = self.config.quantum.plans
+        if mode == "classical":  # ablation: the rule-based plan prior's best plan, no circuit
+            return prior.argmax(axis=1).astype(np.int64)
+        if mode == "uniform":  # ablation: any feasible plan, uniformly
+            u = self.planner.rng.random((self.n, 1)) * inp.feasible.sum(axis=1, keepdims=True)
+            return (np.cumsum(inp.feasible, axis=1) <= u).sum(axis=1).astype(np.int64)
+        return self._plan(inp, prior.argmax(axis=1), step)
+
+    def _plan(self, inp: Any, prior_z: np.ndarray, step: Step) -> np.ndarray:
+        """Circuit plans for all agents: one backend call, retried, with failover to the prior."""
+        cfg, counters = self.config, step.counters
+        outcome = self._bound(self.qcall).call(
+            lambda backend: self.planner.sample(
+                inp, backend, cfg.quantum.shots, mitigation=self.mitigation
+            ),
+            retries=cfg.safety.retries,
+            timeout_s=cfg.safety.timeout_s,
+            validate=_check_plan_sample,
+        )
+        counters["quantum_retries"] += outcome.attempts - 1
+        counters["circuit_executions"] += self.n * outcome.attempts
+        counters["shots"] += self.n * outcome.attempts * cfg.quantum.shots
+        if not outcome.ok:
+            counters["quantum_failures"] += 1
+            step.flag("quantum_failover", np.ones(self.n, dtype=bool))
+            return prior_z.astype(np.int64)
+        sample = outcome.value
+        raw = sample.counts if sample.counts is not None else sample.probs
+        step.flag("mask", (raw * ~sample.feasible).sum(axis=1) > 0, "mask_interventions")
+        z = sample.z.copy()
+        if cfg.safety.fusion:
+            p_flat = uniform_fit_p(sample.probs, sample.feasible, cfg.quantum.shots)
+            flat = sample.fallback | (p_flat > cfg.safety.flat_plan_alpha)
+            z[flat] = prior_z[flat]
+            step.flag("quantum_failover", flat)
+        return z
+
+    def _spiking_decision(self, inputs: np.ndarray, step: Step) -> Any:
+        """The spiking network's decision on the backend (None if the backend failed)."""
+        s = self.config.safety
+        outcome = self._bound(self.ncall).call(
+            lambda runner: runner.decide(inputs, raster=self.record_raster),
+            retries=s.retries,
+            timeout_s=s.timeout_s,
+        )
+        if not outcome.ok:  # the spiking backend failed: the conservative prior acts
+            step.counters["neuro_failures"] += 1
+            step.flag("neuro_failover", np.ones(self.n, dtype=bool))
+            return None
+        dec = outcome.value
+        step.timings["neuro"] = dec.latency_ms
+        step.flag("guard", dec.guard_spikes > 0, "guard_interventions")
+        return dec
+
+    def _network_step(
+        self,
+        dec: Any,
+        plan_a: np.ndarray,
+        prior_a: np.ndarray,
+        prior_scores: np.ndarray,
+        step: Step,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The network's own action, the fused action, and the ranking the shield uses.
+
+        Returns:
+            ``(neuro_a [n] (-1: not consulted), actions [n], ranking [n, n_actions])``; the
+            ranking is the network's smoothed counts where it decided, else the prior's scores.
+        """
+        if dec is None:
+            return np.full(self.n, -1, dtype=np.int64), prior_a, prior_scores
+        neuro_a, undecided, smoothed = self._smoothed_choice(dec, step)
+        actions = neuro_a
+        if self.config.safety.fusion:
+            vote = fuse(
+                smoothed, (plan_a, prior_a, prior_scores), self.config.safety.failover_margin
+            )
+            step.flag("fusion_override", vote != neuro_a, "fusion_overrides")
+            step.flag("neuro_failover", undecided)
+            actions = vote
+        return neuro_a, actions, np.where(undecided[:, None], prior_scores, smoothed)
+
+    def _smoothed_choice(self, dec: Any, step: Step) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The network's own action after smoothing, where it did not decide, and the counts.
+
+        Returns:
+            ``(actions [n], undecided [n] bool, smoothed [n, n_actions])``: argmax of the
+            action spike counts averaged over the last ``smoothing`` decisions; undecided where
+            its top two are within ``failover_margin`` spikes (a silent output layer, or a tie).
+        """
+        self.counts.append(dec.spike_counts.astype(np.float64))
+        smoothed = np.mean(self.counts, axis=0)
+        actions = smoothed.argmax(axis=1).astype(np.int64)
+        step.flag("smoothing", actions != dec.actions, "smoothing_interventions")
+        top = np.sort(smoothed, axis=1)
+        undecided = top[:, -1] - top[:, -2] <= self.config.safety.failover_margin
+        return actions, undecided, smoothed
+
+    def shield(
+        self,
+        actions: np.ndarray,
+        obs: np.ndarray,
+        ranking: np.ndarray,
+        probs: np.ndarray,
+        step: Step,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The shield (last safety layer): replace actions the observation shows unsafe.
+
+        A post-posed shield (Alshiekh et al. 2018, "Safe Reinforcement Learning via
+        Shielding", AAAI): an action :func:`~qnm_hw.safety.shield.unsafe_actions` flags is
+        replaced by the best-ranked safe action (hover is always safe); this applies to
+        exploration too (safe exploration). ``probs`` rows of shielded agents become the
+        shield's one-hot choice (in place).
+
+        Returns:
+            ``(actions [n], shielded [n] bool, vetoed [n])``: ``vetoed`` is the replaced
+            proposal where the shield acted, -1 elsewhere (what a learner learns from).
+        """
+        vetoed = np.full(self.n, -1, dtype=np.int64)
+        if not self.config.safety.shield:
+            return actions, np.zeros(self.n, dtype=bool), vetoed
+        executed, shielded = self.shield_rule.apply(obs, actions, ranking)
+        vetoed[shielded] = actions[shielded]
+        probs[shielded] = np.eye(N_ACTIONS)[executed[shielded]]
+        step.flag("shield", shielded, "shield_interventions")
+        return executed, shielded, vetoed
+
+    def _decision_gauges(self, dec: Any, gauges: dict[str, float], trace: dict) -> None:
+        """Gauges and trace entries of the spiking decision."""
+        top = np.sort(dec.spike_counts, axis=1)
+        gauges["spike_entropy"] = float(dec.spike_entropy.mean())
+        gauges["confidence"] = float(dec.confidence.mean())
+        gauges["spike_margin"] = float((top[:, -1] - top[:, -2]).mean())
+        gauges["tie_rate"] = float((top[:, -1] == top[:, -2]).mean())
+        gauges["energy_per_decision_j"] = self.planner_energy_j + float(
+            energy_per_decision(dec, self.runner.spec, "snn-45nm").mean()
+        )
+        trace["spike_counts"] = dec.spike_counts.copy()
+        trace["q_values"] = dec.q_values.copy()
+        if dec.hidden_raster is not None:
+            trace["raster"] = dec.hidden_raster
+
+    # -- explanation -----------------------------------------------------------------------
+    def greedy_actions(self, obs: np.ndarray, z: np.ndarray, *, twin: bool = False) -> np.ndarray:
+        """Greedy motor actions of the executing network for any number of (o, z) rows.
+
+        Args:
+            obs: Observations ``[m, OBS_DIM]``.
+            z: Plans ``[m]``.
+            twin: Compute them in one batched call on the torch twin of the executed network
+                instead of the backend itself. torch-lif reproduces Nengo's spike counts
+                exactly (tests/neuromorphic), so this is exact for nengo-cpu and torch-lif and
+                fast; it is *not* the Loihi emulator's answer, so porting checks use the backend.
+        """
+        x = np.concatenate([obs, plan_features(z)], axis=1).astype(np.float32)
+        if twin:
+            with torch.no_grad():
+                net = SpikingQNetwork(self.runner.spec, dynamics=self.dynamics)
+                q, _ = net(torch.from_numpy(x), surrogate=False)
+            return q.numpy().argmax(axis=1).astype(np.int64)
+        out = np.empty(len(x), dtype=np.int64)
+        for start in range(0, len(x), self.n):  # the runner holds exactly n agents
+            chunk = x[start : start + self.n]
+            pad = np.zeros((self.n, x.shape[1]), dtype=np.float32)
+            pad[: len(chunk)] = chunk
+            out[start : start + len(chunk)] = self.runner.decide(pad).actions[: len(chunk)]
+        return out
+
+    def plan_distributions(self, obs: np.ndarray) -> np.ndarray:
+        """Exact plan distributions for any number of observation rows.
+
+        Agents' parameters cycle with the row index, as in a flattened ``[T, n]`` trace.
+        """
+        out = np.empty((len(obs), 64))
+        for start in range(0, len(obs), self.n):
+            chunk = obs[start : start + self.n]
+            pad = np.zeros((self.n, obs.shape[1]), dtype=np.float32)
+            pad[: len(chunk)] = chunk
+            out[start : start + len(chunk)] = self.planner.distribution(pad)[: len(chunk)]
+        return out
+
+    def explain(self, trace: dict[str, np.ndarray]) -> dict[str, Any] | None:
+        """The causal decision graph of a recorded episode (:mod:`qnm_hw.metrics.causal`).
+
+        Motor decisions are computed on the torch twin of the executed network (equal to Nengo
+        spike for spike; for the Loihi emulator it explains the trained network, not the
+        chip's discretisation).
+        """
+        stride = max(1, trace["obs"].shape[0] * self.n // 256)  # at most ~256 samples
+        obs = trace["obs"][::stride].reshape(-1, trace["obs"].shape[-1])  # rows cycle agents
+        z = trace["z"][::stride].reshape(-1)
+        return causal_graph(
+            obs,
+            self.plan_distributions,
+            lambda o, zz: self.greedy_actions(o, zz, twin=True),
+            z,
+        )
+
+    def close(self) -> None:
+        """Close the simulators and the backend worker (the policy stays, unbound)."""
+        for call in (self.ncall, self.qcall):
+            if call is not None:
+                call.close()
+        self.ncall = self.qcall = None
+
+
+COUNTERS = (
+    "mask_interventions",
+    "shots",
+    "circuit_executions",
+    "quantum_retries",
+    "quantum_failures",
+    "neuro_failures",
+    "guard_interventions",
+    "smoothing_interventions",
+    "fusion_overrides",
+    "failovers",
+    "neuro_failovers",
+    "quantum_failovers",
+    "shield_interventions",
+)
+
+
+def _check_plan_sample(sample: Any) -> None:
+    z = np.asarray(sample.z)
+    probs = np.asarray(sample.probs)
+    if z.ndim != 1 or probs.ndim != 2 or not np.isfinite(probs).all():
+        raise ValueError("malformed plan sample from the quantum backend")
+    if (z < 0).any() or (z >= probs.shape[1]).any():
+        raise ValueError("plan index out of range in the quantum backend's result")
