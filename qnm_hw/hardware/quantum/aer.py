@@ -18,7 +18,7 @@ circuits measured only at the end), or by Aer itself (``sampling = "aer"``).
 from __future__ import annotations
 
 import importlib.util
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from pathlib import Path
 from typing import ClassVar, Literal
 
@@ -27,6 +27,7 @@ import pydantic
 from qiskit import QuantumCircuit
 from qiskit.circuit import Gate
 from qiskit.quantum_info import Kraus
+from qiskit.transpiler import Target
 from qiskit_aer import AerSimulator
 from qiskit_aer.noise import NoiseModel, QuantumError, ReadoutError
 from qiskit_aer.noise.device import basic_device_gate_errors
@@ -117,8 +118,36 @@ class SerialisedOnceNoiseModel(NoiseModel):
         super().add_readout_error(*args, **kwargs)
 
 
+def restricted_target(target: Target, qubits: Collection[int]) -> Target:
+    """``target`` with only the instructions that act within ``qubits`` (same qubit numbering).
+
+    Qubit properties (T1, T2) and ``dt`` are kept; instructions without per-qubit properties
+    (ideal or variadic ones, such as control flow) are dropped: they carry no error.
+    """
+    keep = set(qubits)
+    sub = Target(
+        num_qubits=target.num_qubits, dt=target.dt, qubit_properties=target.qubit_properties
+    )
+    for name in target.operation_names:
+        op = target.operation_from_name(name)
+        if isinstance(op, type):  # a variadic instruction: no per-qubit errors
+            continue
+        props = {
+            qargs: p
+            for qargs, p in target[name].items()
+            if qargs is not None and p is not None and keep.issuperset(qargs)
+        }
+        if props:
+            sub.add_instruction(op, props, name=name)
+    return sub
+
+
 def noise_model_from_device(
-    device: Device, *, as_kraus: bool = True, serialise_once: bool = True
+    device: Device,
+    *,
+    as_kraus: bool = True,
+    serialise_once: bool = True,
+    qubits: Collection[int] | None = None,
 ) -> NoiseModel:
     """The Aer noise model of a device: what ``NoiseModel.from_backend`` builds, plus readout.
 
@@ -131,23 +160,29 @@ def noise_model_from_device(
     once (without it, Aer's own class holding the same errors: the lever's other side in
     ``bench/levers_bench.py``). Readout errors are the device's confusion matrices, set with
     ``add_readout_error``.
+
+    With ``qubits``, only the errors of instructions acting within those qubits (and their
+    readout): a circuit that acts only on them sees the same noise, and a large device's model
+    costs what its used part costs (FakeTorino's 133 qubits as Kraus channels: 28 s of CPU; the
+    planner's 6: under 1 s).
     """
     target = device.target
     # Without T1/T2 (a calibration record may omit them) there is no thermal relaxation.
     relax = target.qubit_properties is not None
-    if not as_kraus:
+    if not as_kraus and qubits is None:
         nm = NoiseModel.from_backend(device.backend, readout_error=False, thermal_relaxation=relax)
     else:
         basis = [
             n for n in target.operation_names if isinstance(target.operation_from_name(n), Gate)
         ]
+        source = target if qubits is None else restricted_target(target, qubits)
         cls = SerialisedOnceNoiseModel if serialise_once else NoiseModel
         nm = cls(basis_gates=basis)
-        for name, qubits, err in basic_device_gate_errors(target=target, thermal_relaxation=relax):
-            nm.add_quantum_error(QuantumError(Kraus(err)), name, qubits)
-    for q, m in enumerate(device.confusions):
+        for name, qargs, err in basic_device_gate_errors(target=source, thermal_relaxation=relax):
+            nm.add_quantum_error(QuantumError(Kraus(err)) if as_kraus else err, name, qargs)
+    for q in range(len(device.confusions)) if qubits is None else sorted(qubits):
         # Aer's ReadoutError rows are the prepared state: row j = P(read . | j) = M[:, j].
-        nm.add_readout_error(ReadoutError(np.asarray(m).T), [q])
+        nm.add_readout_error(ReadoutError(np.asarray(device.confusions[q]).T), [q])
     return nm
 
 

@@ -187,7 +187,15 @@ def fake_device(name: str) -> Device:
             n for n in dir(fake_provider) if n.startswith("Fake") and n.endswith("V2")
         )
         raise ConfigError(f"unknown fake device {name!r}; known: {known}")
-    backend = cls()
+    return reported_device(cls())
+
+
+def reported_device(backend: BackendV2) -> Device:
+    """A device as its backend reports itself: readout confusions from the Target's measure errors.
+
+    Symmetric, ``P(1|0) = P(0|1) = e`` per qubit, as Aer's ``NoiseModel.from_backend`` reads
+    a Target; 0 where the Target gives none.
+    """
     target = backend.target
     conf = []
     for q in range(target.num_qubits):

@@ -124,6 +124,18 @@ def test_kraus_noise_model_equals_from_backend():
     )
 
 
+def test_noise_model_of_the_used_qubits_is_the_whole_models_on_them():
+    """``qubits=``: the errors a circuit on those qubits meets, and no others."""
+    device = default_device()
+    whole = _noisy_ghz_probabilities(device, noise_model_from_device(device))
+    used = noise_model_from_device(device, qubits={0, 1, 2, 9})
+    np.testing.assert_allclose(_noisy_ghz_probabilities(device, used), whole, atol=1e-12)
+    assert sorted(used.noise_qubits) == [0, 1, 2, 9]  # gate and readout errors
+    # Leaving out a qubit the circuit uses drops its errors: the distribution changes.
+    short = noise_model_from_device(device, qubits={0, 1, 2})
+    assert np.abs(_noisy_ghz_probabilities(device, short) - whole).max() > 1e-3
+
+
 def test_noise_model_is_serialised_once_across_runs(monkeypatch):
     """Aer serialises its noise model on every run (qiskit-aer #2379); ours only once."""
     backend = load_backend("aer-noisy")
