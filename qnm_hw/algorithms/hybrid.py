@@ -439,7 +439,7 @@ class HybridCTDE(Algorithm, PortablePolicy):
                 inp, backend, cfg.quantum.shots, mitigation=self.mitigation
             ),
             retries=cfg.safety.retries,
-            timeout_s=cfg.safety.timeout_s,
+            timeout_s=self.qbackend.call_timeout_s(cfg.safety.timeout_s),
             validate=_check_plan_sample,
         )
         counters["quantum_retries"] += outcome.attempts - 1

@@ -170,3 +170,33 @@ def test_shield_vetoes_every_unsafe_action(tiny_config, tmp_path, shield):
         assert all(float(r["decided_shield"]) > 0 for r in rows)
     else:
         assert vetoes == 0 and all(float(r["decided_shield"]) == 0 for r in rows)
+
+
+def test_planner_calls_wait_as_long_as_the_backends_measured_jobs_need(tiny_config, tmp_path):
+    """The configured timeout is a floor; a backend measured to be slow gets ten times its
+    expected job time (qnm_hw.hardware.quantum.timing), so a slow job is not taken for a hang."""
+    from qnm_hw.runs.driver import env_spec, make_env
+
+    cfg = _config(tiny_config, tmp_path, safety={"timeout_s": 30.0})
+    env = make_env(cfg)
+    env.reset(seed=1)
+    obs = env.observe_all()
+    algo = HybridCTDE(cfg, env_spec(env))
+    timeouts = []
+    real_call = algo.qcall.call
+
+    def spied(fn, **kwargs):
+        timeouts.append(kwargs["timeout_s"])
+        return real_call(fn, **kwargs)
+
+    algo.qcall.call = spied
+    try:
+        algo.begin_episode(obs, explore=False, episode=0)
+        algo.act(obs, explore=False)  # a fresh backend: the configured timeout
+        algo.qbackend.job_clock.record(2, 40.0)  # 20 s per experiment, as if measured
+        algo.begin_episode(obs, explore=False, episode=1)
+        algo.act(obs, explore=False)
+    finally:
+        algo.close()
+        env.close()
+    assert timeouts == [30.0, 400.0]  # 10 x 2 agents' circuits x 20 s

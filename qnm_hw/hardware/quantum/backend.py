@@ -29,7 +29,8 @@ compile or run.
 from __future__ import annotations
 
 import abc
-from collections.abc import Sequence
+import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -48,6 +49,7 @@ from qnm_hw.hardware.quantum.preprocess import (
     check_task,
     coerce_pubs,
 )
+from qnm_hw.hardware.quantum.timing import JobClock, scaled_timeout_s
 from qnm_hw.hardware.quantum.truth import HardwareTruth
 
 
@@ -145,6 +147,8 @@ class QuantumBackend(Backend):
         self._rng = np.random.default_rng(options.seed)
         self._device: HardwareTruth | None = None
         self._truth: HardwareTruth | None = None
+        #: Wall time of this backend's recent jobs (:meth:`call_timeout_s`).
+        self.job_clock = JobClock()
 
     # -- what implementations provide -------------------------------------------------------
 
@@ -215,6 +219,15 @@ class QuantumBackend(Backend):
         """Per physical qubit, the 2x2 confusion ``M[i, j] = P(read i | prepared j)``."""
         return self.truth.confusions_for(qubits)
 
+    def call_timeout_s(self, floor_s: float, experiments: int | None = None) -> float:
+        """The timeout of a call of ``experiments`` experiments (None: like the recent jobs).
+
+        ``floor_s`` (the configured timeout), or ten times the job time expected from this
+        backend's own recent jobs where that is longer (:mod:`.timing`): a job that is slow
+        here, not hung, is waited for.
+        """
+        return scaled_timeout_s(floor_s, self.job_clock.expected_s(experiments))
+
     def close(self) -> None:
         """Release sessions or connections (a no-op for simulators)."""
 
@@ -284,10 +297,22 @@ class QuantumBackend(Backend):
         compiled = [self.compile(t.circuit) for t in tasks]
         items = [(c.isa, c.isa_values(t.values)) for c, t in zip(compiled, tasks, strict=True)]
         if all(t.shots is None for t in tasks):
-            return self._run_probabilities(items)
+            return self._timed(items, lambda: self._run_probabilities(items))
         if any(t.shots is None for t in tasks):
             raise ValidationError("mix of exact and sampled PUBs: give every PUB shots, or none")
-        return self._run_counts(items, [int(t.shots) for t in tasks])  # type: ignore[arg-type]
+        shots = [int(t.shots) for t in tasks]  # type: ignore[arg-type]
+        return self._timed(items, lambda: self._run_counts(items, shots))
+
+    def _timed(
+        self,
+        items: Sequence[tuple[QuantumCircuit, np.ndarray]],
+        job: Callable[[], list[np.ndarray]],
+    ) -> list[np.ndarray]:
+        """Run ``job()`` (one job of ``items``) and record its wall time if it succeeds."""
+        start = time.perf_counter()
+        out = job()
+        self.job_clock.record(sum(len(vals) for _, vals in items), time.perf_counter() - start)
+        return out
 
     def run_compiled(
         self, items: Sequence[tuple[QuantumCircuit, np.ndarray]], shots: Sequence[int]
@@ -300,7 +325,8 @@ class QuantumBackend(Backend):
         for circ, vals in items:
             if circ.num_qubits > self.target.num_qubits or vals.shape[1] != circ.num_parameters:
                 raise ValidationError("run_compiled needs ISA circuits with matching values")
-        return self._run_counts(items, [check_shots(s) for s in shots])
+        checked = [check_shots(s) for s in shots]
+        return self._timed(items, lambda: self._run_counts(items, checked))
 
     def run_pubs(self, pubs: Sequence[object], *, shots: int | None = None) -> list[np.ndarray]:
         """Run Sampler PUBs as one job.
