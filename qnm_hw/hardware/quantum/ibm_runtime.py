@@ -8,6 +8,10 @@ counts, the same way as on Aer, with readout confusions taken from the device Ta
 
 * Offline, ``local_fake_backend = "FakeManilaV2"`` (any ``qiskit_ibm_runtime.fake_provider``
   class) runs the same code path in the runtime's local testing mode: that is what the tests run.
+  The mode the runtime's primitives get there is a :class:`LocalSimulator`, an ``AerSimulator``
+  built once from the fake device (the runtime accepts one in place of the device, and would
+  otherwise build one, 7 s of CPU for FakeTorino, for every job), with the fake device's noise
+  on the qubits the circuits use (:class:`LocalSimulator`).
 * With an account, the token comes from ``QISKIT_IBM_TOKEN`` or Qiskit's saved account
   (``QiskitRuntimeService.save_account``); it is never logged, recorded or put in an error.
 * Missing package, missing account and no network each raise :class:`BackendUnavailable` with a
@@ -20,6 +24,7 @@ counts, the same way as on Aer, with readout confusions taken from the device Ta
 
 from __future__ import annotations
 
+import copy
 import datetime as _dt
 import importlib.util
 import json
@@ -31,12 +36,15 @@ from typing import Any, ClassVar, Literal
 import numpy as np
 from qiskit import QuantumCircuit
 from qiskit.providers import BackendV2
+from qiskit_aer import AerSimulator
 
 from qnm_hw.core.atomic import read_regular, refuse_special, write_atomic
 from qnm_hw.core.errors import BackendUnavailable, ConfigError, UserError
 from qnm_hw.core.parsing import loads_json, loads_json_lines
 from qnm_hw.core.registry import Availability
+from qnm_hw.hardware.quantum.aer import noise_model_from_device
 from qnm_hw.hardware.quantum.backend import QuantumBackend, QuantumOptions
+from qnm_hw.hardware.quantum.devices import Device, reported_device
 from qnm_hw.hardware.quantum.truth import HardwareTruth
 
 INSTALL_HINT = "pip install 'qnm-hw[ibm]'"
@@ -160,6 +168,84 @@ def _fake_device(name: str) -> Any:
     return device
 
 
+#: Aer options of the local-mode simulator: the runtime's own choice of method (``automatic``
+#: picks the density matrix for the planner's few noisy qubits and many shots, statevector
+#: trajectories for circuits too wide for one), with aer-noisy's measured levers (AerOptions):
+#: one thread, noisy gates fused into 2-qubit superoperators, parameters bound in C++.
+LOCAL_SIMULATOR_OPTIONS: dict[str, Any] = {
+    "method": "automatic",
+    "max_parallel_threads": 1,
+    "fusion_threshold": 1,
+    "runtime_parameter_bind_enable": True,
+}
+
+
+class LocalSimulator(AerSimulator):
+    """The local testing mode's simulator of a fake device: built once, used for every job.
+
+    ``AerSimulator.from_backend(device, noise_model=...)``: the device's Target (so the ISA
+    circuits and the runtime's checks see the device), and a noise model that holds the
+    device's errors (the channels ``NoiseModel.from_backend`` builds, as Kraus maps, readout
+    included) on the qubits the circuits act on, grown by :meth:`cover` when a circuit acts on
+    new ones. A circuit sees the same noise as under the whole device's model, which would cost
+    28 s of CPU for FakeTorino (the runtime's own model: 7 s, built again for every job).
+
+    The runtime deep-copies the simulator for every job (to set its seed without touching
+    ours). A copy here has options of its own and shares the rest (Target, properties,
+    configuration, noise model): nothing in a job changes them, and copying FakeTorino's took
+    70 ms, more than the whole planner job.
+    """
+
+    @classmethod
+    def for_device(cls, device: BackendV2) -> LocalSimulator:
+        """The simulator of ``device``, with no noise yet (:meth:`cover` adds it)."""
+        sim = cls.from_backend(device, noise_model=None, **LOCAL_SIMULATOR_OPTIONS)
+        sim._noise_source = reported_device(device)
+        sim._covered = frozenset()
+        sim._used = {}
+        return sim
+
+    _noise_source: Device
+    _covered: frozenset[int]
+    _used: dict[int, tuple[QuantumCircuit, frozenset[int]]]
+
+    def __deepcopy__(self, memo: dict) -> LocalSimulator:
+        clone = copy.copy(self)
+        clone._options = copy.copy(self._options)
+        clone._options_configuration = dict(self._options_configuration)
+        clone._options_properties = dict(self._options_properties)
+        clone._configuration = copy.copy(self._configuration)
+        memo[id(self)] = clone
+        return clone
+
+    @property
+    def covered(self) -> frozenset[int]:
+        """The qubits whose errors the noise model holds."""
+        return self._covered
+
+    def _qubits_of(self, circuit: QuantumCircuit) -> frozenset[int]:
+        """The qubits ``circuit`` acts on (barriers aside), cached per circuit object."""
+        hit = self._used.get(id(circuit))
+        if hit is not None and hit[0] is circuit:
+            return hit[1]
+        used = frozenset(
+            circuit.find_bit(q).index
+            for inst in circuit.data
+            if inst.operation.name != "barrier"
+            for q in inst.qubits
+        )
+        self._used[id(circuit)] = (circuit, used)
+        return used
+
+    def cover(self, circuits: Sequence[QuantumCircuit]) -> None:
+        """Make the noise model hold the errors of every qubit ``circuits`` act on."""
+        need = self._covered.union(*(self._qubits_of(c) for c in circuits))
+        if need != self._covered:
+            nm = noise_model_from_device(self._noise_source, qubits=need)
+            self.set_options(noise_model=nm)
+            self._covered = need
+
+
 def _account_file(options: IBMRuntimeOptions) -> Path:
     return Path(options.account_file) if options.account_file else DEFAULT_ACCOUNT_FILE
 
@@ -206,8 +292,10 @@ class IBMRuntimeBackend(QuantumBackend):
         if self._journal is not None:
             read_journal(self._journal)  # at set-up: a journal that is not ours is refused
         self.service = None
+        self.local: LocalSimulator | None = None
         if options.local_fake_backend:
             self.device = _fake_device(options.local_fake_backend)
+            self.local = LocalSimulator.for_device(self.device)
         else:
             self.service, self.device = self._connect(options)
 
@@ -256,14 +344,26 @@ class IBMRuntimeBackend(QuantumBackend):
     # -- modes and journal ----------------------------------------------------------------
 
     def _mode(self):
+        """What the primitives run on: the device (the local simulator offline), or its mode."""
+        backend = self.device if self.local is None else self.local
         if self.options.mode == "job":
-            return self.device
+            return backend
         if self._mode_obj is None:
             from qiskit_ibm_runtime import Batch, Session  # optional [ibm] extra
 
             kind = Batch if self.options.mode == "batch" else Session
-            self._mode_obj = kind(backend=self.device)
+            self._mode_obj = kind(backend=backend)
         return self._mode_obj
+
+    def call_timeout_s(self, floor_s: float, experiments: int | None = None) -> float:
+        """The base class's scaled timeout in local mode; ``floor_s`` with an account.
+
+        A real device's job time is mostly its queue, not this machine's load: that path keeps
+        the configured timeout.
+        """
+        if self.local is None:
+            return floor_s
+        return super().call_timeout_s(floor_s, experiments)
 
     def close(self) -> None:
         """Close the Batch / Session, if one is open."""
@@ -303,6 +403,9 @@ class IBMRuntimeBackend(QuantumBackend):
             for (circ, vals), s in zip(items, shots, strict=True)
         ]
         sampler = Sampler(mode=self._mode())
+        if self.local is not None:
+            self.local.cover([circ for circ, _ in items])
+            sampler.options.simulator.seed_simulator = self.next_seed()
         job = sampler.run(pubs)
         self._record(job, len(pubs), shots)  # before waiting: a crash keeps the id
         result = (
