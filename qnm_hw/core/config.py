@@ -287,7 +287,8 @@ class SafetyConfig(Section):
             spikes (0: only a silent output layer or an exact tie, a network that did not
             decide).
         retries: Backend retries before failover.
-        timeout_s: Backend call timeout.
+        timeout_s: Backend call timeout (for a quantum backend, the floor of a timeout that
+            scales with its measured job time: :mod:`qnm_hw.hardware.quantum.timing`).
         smoothing: Spike-rate moving-average window for action smoothing (1 = off).
     """
 
