@@ -29,10 +29,10 @@ from typing import Any
 import torch
 
 from bench.common import interleaved_ms, save_result
-from qnm_hw.hybrid.planner import make_planner
 from qnm_hw.calibration.recommend import recommend
 from qnm_hw.core.config import load_config
 from qnm_hw.hardware.quantum import QuantumBackend, load_backend
+from qnm_hw.hybrid.planner import make_planner
 from qnm_hw.runs.driver import make_env
 
 PROFILES = ("ibm-local", "aer-noisy")
