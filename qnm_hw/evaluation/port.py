@@ -175,6 +175,7 @@ def _bind(
     without a record it runs none, and the note says so). Returns the policy and that note.
     """
     policy = HybridPolicy.from_bundle(bundle)
+    policy.keep_rasters = False  # the port reads decisions, never the hidden raster
     policy.on(quantum, neuro, calibration=bundle.config.quantum.calibration, mitigation=[])
     limit_threads()  # once the simulators are loaded, as every run does (make_algorithm)
     if mitigation != "auto":

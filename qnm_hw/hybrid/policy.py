@@ -197,6 +197,10 @@ class HybridPolicy(Policy, PortablePolicy):
         self.counts: deque[np.ndarray] = deque(maxlen=s.smoothing)
         self.step_in_episode = 0
         self.record_raster = False
+        #: Whether a recorded episode keeps the hidden layer's spike raster (the report's
+        #: raster figure); a port, which never reads it, turns it off: a raster-recording
+        #: decision costs more than the decision.
+        self.keep_rasters = True
 
     # -- construction ----------------------------------------------------------------------
     @classmethod
@@ -310,7 +314,7 @@ class HybridPolicy(Policy, PortablePolicy):
     # -- one decision ----------------------------------------------------------------------
     def reset(self, *, record: bool = False) -> None:
         """Start an episode: the plan clock and the smoothing window."""
-        self.record_raster = record
+        self.record_raster = record and self.keep_rasters
         self.step_in_episode = 0
         self.counts.clear()
 
