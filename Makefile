@@ -5,7 +5,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: install demo test test-slow bench lint docs clean
+.PHONY: install demo test test-slow bench lint docs clean nir-readers
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -29,6 +29,16 @@ test: $(STAMP)
 
 test-slow: $(STAMP)
 	$(BIN)/python -m pytest -q -m slow -p no:cacheprovider
+
+# The outside NIR readers (snnTorch, Norse, Rockpool, Sinabs), one virtual environment each at
+# the versions measured (docs/nir-readers.md): the slow reader tests skip without them.
+NIR_READERS ?= $(or $(QNM_HW_NIR_READERS),.nir-readers)
+nir-readers:
+	for r in snntorch norse rockpool sinabs; do \
+	  test -x $(NIR_READERS)/$$r/bin/python || $(PYTHON) -m venv $(NIR_READERS)/$$r || exit 1; \
+	  $(NIR_READERS)/$$r/bin/python -m pip install -q -r tests/nir_readers/requirements-$$r.txt \
+	    || exit 1; \
+	done
 
 bench: $(STAMP)
 	$(BIN)/python -m bench

@@ -30,7 +30,7 @@ def main(bundle_dir: str, run_dir: str) -> dict:
     trained_on = str(bundle.config.neuro.backend)
     with load_backend(trained_on).build(bundle.spec, len(x)) as runner:
         ours = runner.decide(x).actions
-    theirs = nirtorch_decisions(Path(bundle_dir) / "network.nir", x)
+    theirs = nirtorch_decisions(Path(bundle_dir) / "network.nir", x, bundle.spec.steps)
     out = {
         "bundle": str(bundle_dir),
         "dynamics": bundle.spec.dynamics,

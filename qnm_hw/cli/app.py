@@ -723,12 +723,22 @@ def _summarise_job(name: str, res: dict[str, Any]) -> str:
 def export(
     run_dir: RunDirOpt,
     out: Annotated[Path, typer.Option("--out", help="Bundle directory to write.")],
+    flavour: Annotated[
+        str,
+        typer.Option(
+            "--flavour",
+            help="NIR flavour of network.nir: standard (default), neurons, or the reader it is "
+            "for: norse, snntorch, rockpool, sinabs (networks trained with --neuro "
+            "nir-portable / nir-portable-zero).",
+        ),
+    ] = "standard",
 ) -> None:
     """Export a trained policy as a portable bundle (NIR + QPY/OpenQASM 3 + manifest)."""
     from qnm_hw.evaluation.bundle import export_bundle, load_bundle
+    from qnm_hw.hardware.neuromorphic.nir_flavours import FLAVOURS
 
     _on_interrupt(lambda: "no bundle was written; run the export again")
-    path = export_bundle(run_dir, out)
+    path = export_bundle(run_dir, out, flavour)
     bundle = load_bundle(path)  # what was written must load back, verified
     spec, template = bundle.spec, bundle.template
     n_params = len(bundle.planner_state["params"][0])
@@ -741,7 +751,8 @@ def export(
         f"({_readout_groups(spec)})\n"
         f"  planner {template.num_qubits} qubits x {template.num_parameters} gate angles: "
         f"one angle per gate, set from the observation and {n_params} trainable parameters "
-        "(angles = J(o) theta)"
+        "(angles = J(o) theta)\n"
+        f"  network.nir: NIR flavour {flavour}, for {FLAVOURS[flavour].reader}"
     )
 
 

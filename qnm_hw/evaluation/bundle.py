@@ -57,6 +57,8 @@ from qnm_hw.env.layout import ACTIONS, OBS_DIM, OBS_LAYOUT
 from qnm_hw.evaluation.qasm_dialects import planner_qasm2, planner_qasm_stdgates
 from qnm_hw.evaluation.qpy_header import QpyHeaderError, read_qpy_header
 from qnm_hw.hardware.neuromorphic import declared_dynamics
+from qnm_hw.hardware.neuromorphic.nir_flavours import DEFAULT_FLAVOUR
+from qnm_hw.hardware.neuromorphic.nir_flavours import flavour as get_flavour
 from qnm_hw.hardware.neuromorphic.nir_io import spec_from_bytes, write_spec
 from qnm_hw.hardware.neuromorphic.spec import MAX_NEURONS
 from qnm_hw.hybrid import N_PLANS, PLAN_FEATURE_DIM, PortablePolicy, angle_map_spec, make_planner
@@ -441,9 +443,11 @@ def _manifest(
     }
 
 
-def _write_files(folder: Path, config: Any, spec: Any, planner_state: dict, template: Any) -> dict:
+def _write_files(
+    folder: Path, config: Any, spec: Any, planner_state: dict, template: Any, flavour: str
+) -> dict:
     """Write every file but the manifest; returns their manifest entries (role, hash, size)."""
-    write_spec(spec, folder / FILES["network"])
+    write_spec(spec, folder / FILES["network"], flavour)
 
     def qpy_writer(p: Path) -> None:
         with open(p, "wb") as fh:
@@ -468,28 +472,32 @@ def _write_files(folder: Path, config: Any, spec: Any, planner_state: dict, temp
     }
 
 
-def export_bundle(run_dir: str | Path, out: str | Path) -> Path:
+def export_bundle(run_dir: str | Path, out: str | Path, flavour: str = DEFAULT_FLAVOUR) -> Path:
     """Export the newest verified checkpoint of a hybrid run as a bundle at ``out``.
 
     The bundle is written into a temporary folder beside ``out`` and renamed into place, so
-    ``out`` either is a whole bundle or does not exist.
+    ``out`` either is a whole bundle or does not exist. ``flavour`` is network.nir's NIR flavour
+    (:mod:`qnm_hw.hardware.neuromorphic.nir_flavours`); every flavour loads back.
 
     Raises:
-        UserError: not a portable policy's run, no checkpoint, or ``out`` already exists.
+        UserError: not a portable policy's run, no checkpoint, ``out`` already exists, or an
+            unknown flavour / one that does not carry the network's dynamics.
     """
+    get_flavour(flavour)
     out = check_output_path(out, folder=True, what="bundle folder")
     if out.exists():
         raise UserError(f"{out} already exists; choose another --out (bundles are never merged)")
     config = load_run_config(run_dir)
     with RunDirectory(run_dir).reading():  # never a checkpoint a writer is pruning
         tag, spec, planner_state, template, angle_map = _trained_policy(run_dir, config)
+    get_flavour(flavour, spec.dynamics)  # refused before anything is written
     out.parent.mkdir(parents=True, exist_ok=True)
     # A killed export leaves its temporary folder (never the bundle): clear those first.
     for stale in stale_temporaries(out.parent, out.name, folders=True):
         shutil.rmtree(stale, ignore_errors=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
     try:
-        files = _write_files(tmp, config, spec, planner_state, template)
+        files = _write_files(tmp, config, spec, planner_state, template, flavour)
         manifest = _manifest(run_dir, config, tag, spec, planner_state, template, files, angle_map)
         Manifest.model_validate(manifest)  # what is written must load back
         write_json_atomic(tmp / "manifest.json", manifest)

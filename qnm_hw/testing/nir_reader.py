@@ -1,14 +1,19 @@
 """A NIR reader that follows the NIR spec alone: nirtorch executing NIR's ODEs, no metadata.
 
 For checking that a NIR file means the same to any reader (``tests/hardware/neuromorphic/
-test_nir_flavour.py``, ``bench/nir_reader.py``). The reader knows nothing of qnm-hw: it reads the
-file with ``nir.read``, drops the graph's metadata, and executes it with
-``nirtorch.nir_to_torch`` and modules written from the NIR spec's equations alone (CubaLIF
-``tau_syn dI/dt = -I + w_in S``, ``tau_mem dv/dt = v_leak - v + r I``; LIF ``tau dv/dt = v_leak -
-v + r I``; Affine ``W x + b``), integrated by forward Euler at 1 ms, spikes as unit-area events,
-the input held for 20 steps, and the most-spiking output as the decision. nirtorch 2.6's default
-Affine mapping drops the bias (it assigns ``module.weight.bias``), so the reader maps Affine
-itself, as the spec says.
+test_nir_flavour.py``, ``tests/evaluation/port/test_bundle_nir_readers.py``,
+``bench/nir_reader.py``). The reader knows nothing of qnm-hw: it reads the file with
+``nir.read``, drops the graph's metadata, and executes it with ``nirtorch.nir_to_torch`` and
+modules written from the NIR spec's equations alone (CubaLIF ``tau_syn dI/dt = -I + w_in S``,
+``tau_mem dv/dt = v_leak - v + r I``; LIF ``tau dv/dt = v_leak - v + r I``; Affine ``W x + b``),
+integrated by forward Euler at 1 ms (every derivative at the previous state, as
+``nir-cubalif`` trains), spikes as unit-area events, the input held for ``steps`` steps (20,
+the default window), and the decision the argmax of ``Output`` summed over the window. In a
+standard-flavour file ``Output`` is the readout node's (each action's population summed, the
+value group dropped), so that argmax is the policy's decision; in a ``neurons``-flavour file it
+is the most-spiking output neuron, the decision only for ``population = 1``. nirtorch 2.6's
+default Affine mapping drops the bias (it assigns ``module.weight.bias``), so the reader maps
+Affine itself, as the spec says.
 """
 
 from __future__ import annotations
@@ -67,8 +72,11 @@ def _affine(n):
     return lin
 
 
-def nirtorch_decisions(path: str | Path, x: np.ndarray) -> np.ndarray:
-    """Decisions of the graph at ``path`` read by nirtorch, without any of our metadata."""
+def nirtorch_decisions(path: str | Path, x: np.ndarray, steps: int = STEPS) -> np.ndarray:
+    """Decisions of the graph at ``path`` read by nirtorch, without any of our metadata.
+
+    ``steps``: the window (the one number of the run a user takes from the file's metadata).
+    """
     # nirtorch is a test/dev dependency (the ``dev`` extra), imported only by this checker.
     import nirtorch
 
@@ -78,7 +86,7 @@ def nirtorch_decisions(path: str | Path, x: np.ndarray) -> np.ndarray:
     module = nirtorch.nir_to_torch(graph, node_map, dtype=torch.float64)
     xt, state, counts = _t(x), None, 0
     with torch.no_grad():
-        for _ in range(STEPS):
+        for _ in range(steps):
             out, state = module(xt, state) if state is not None else module(xt)
             counts = counts + out * DT
     return torch.argmax(counts, dim=1).numpy()

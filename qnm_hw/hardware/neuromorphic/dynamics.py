@@ -350,3 +350,88 @@ def _spike(
     spiked = v > 1.0
     s = spiked.to(v.dtype) if hard else spike_fn(v - 1.0)
     return s, torch.where(spiked, torch.zeros_like(v), v)
+
+
+class NIRPortable(Dynamics):
+    """NIR's CubaLIF as Rockpool, Sinabs, Norse and snnTorch integrate it: the portable flavour.
+
+    Measured on each reader's own NIR import (docs/nir-readers.md), the four share what
+    :class:`NIRCubaLIF` does not: the synaptic current is updated before the voltage within a
+    step (the voltage sees this step's current), and none of them can add a neuron bias to the
+    voltage without filtering it (snnTorch refuses ``v_leak``, Sinabs needs it 0, Norse adds it
+    to the synapse as well and starts both states at it). Per step of ``dt`` (states 0 at the
+    start of a decision; gains and biases threshold-folded):
+
+    * CubaLIF (hidden, output): ``I += dt / tau_syn (u + bias / gain - I)``, then
+      ``v += dt / tau_mem (gain I - v)``, with ``u`` the Affine output of this step (hidden:
+      ``W x + c``, ``x`` held; output: ``W_o s_h / dt + W_g s_g / dt + c``): the bias is a
+      current through the synapse (NIR: Affine bias ``c + bias / gain``, ``v_leak = 0``);
+    * guard (no synapse): ``v += dt / tau (gain W x + bias - v)`` (a CubaLIF with
+      ``tau_syn = dt`` is the same neuron, which is how the readers' files carry it);
+    * ``reset = "subtract"`` (Rockpool, Sinabs): ``n = floor(v)`` spikes when ``v >= 1``, then
+      ``v -= n``; ``reset = "zero"`` (NIR's ``v_reset``; Norse, snnTorch): one spike when
+      ``v > 1``, then ``v = 0``. Spikes are unit-area events (``n / dt``).
+    """
+
+    def __init__(self, reset: str = "subtract") -> None:
+        if reset not in ("subtract", "zero"):
+            raise ValueError(f"reset must be 'subtract' or 'zero', got {reset!r}")
+        self.reset = reset
+        self.name = "nir-portable" if reset == "subtract" else "nir-portable-zero"  # type: ignore[misc]
+
+    def conform(self, spec: NetworkSpec) -> NetworkSpec:
+        """No refractory period and no voltage floor (the readers have neither)."""
+        return spec.replace(tau_ref=0.0, min_voltage=float("-inf"), dynamics=self.name)
+
+    def _spike(
+        self, v: torch.Tensor, spike_fn: SpikeFn | None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        if self.reset == "zero":
+            return _spike(v, spike_fn, spike_fn is None)
+        n = torch.where(v >= 1.0, torch.floor(v), torch.zeros_like(v)).detach()
+        s = n if spike_fn is None else spike_fn(v - 1.0) + (n - (v > 1.0).to(v.dtype))
+        return s, v - n
+
+    def window(
+        self,
+        p: WindowParams,
+        x: torch.Tensor,
+        spec: NetworkSpec,
+        *,
+        spike_fn: SpikeFn | None = None,
+        record: bool = False,
+    ) -> WindowResult:
+        """One window from rest (see the class docstring)."""
+        B, dt = x.shape[0], spec.dt
+        kv, ki = dt / spec.tau_rc, dt / spec.tau_syn
+        n_h, n_o = p.w_h.shape[0], p.w_o.shape[0]
+        n_g = 0 if p.w_gi is None else p.w_gi.shape[0]
+        z = lambda n: torch.zeros(B, n, dtype=x.dtype, device=x.device)  # noqa: E731
+        u_h = x @ p.w_h.T + p.c_h + p.bias_h / p.gain_h
+        c_o = p.c_o + p.bias_o / p.gain_o
+        j_g = p.gain_g * (x @ p.w_gi.T) + p.bias_g if n_g else None
+        v_h, i_h, v_o, i_o, v_g = z(n_h), z(n_h), z(n_o), z(n_o), z(n_g)
+        c_h, c_out, c_g = z(n_h), z(n_o), z(n_g)
+        raster = [] if record else None
+        for _ in range(spec.steps):
+            i_h = i_h + ki * (u_h - i_h)
+            v_h = v_h + kv * (p.gain_h * i_h - v_h)
+            s_h, v_h = self._spike(v_h, spike_fn)
+            drive = (s_h / dt) @ p.w_o.T + c_o
+            if n_g:
+                v_g = v_g + kv * (j_g - v_g)
+                s_g, v_g = self._spike(v_g, spike_fn)
+                drive = drive + (s_g / dt) @ p.w_go.T
+                c_g = c_g + s_g
+            i_o = i_o + ki * (drive - i_o)
+            v_o = v_o + kv * (p.gain_o * i_o - v_o)
+            s_o, v_o = self._spike(v_o, spike_fn)
+            c_h, c_out = c_h + s_h, c_out + s_o
+            if record:
+                raster.append(s_h.detach() > 0.5)
+        return WindowResult(
+            out_counts=c_out,
+            hidden_counts=c_h,
+            guard_counts=c_g if n_g else None,
+            hidden_raster=torch.stack(raster, dim=1) if record else None,
+        )

@@ -48,6 +48,16 @@ import numpy as np
 
 from qnm_hw.core.atomic import read_regular, write_atomic
 from qnm_hw.core.errors import FileFormatError, UserError
+from qnm_hw.hardware.neuromorphic.nir_flavours import (
+    DEFAULT_FLAVOUR,
+    FLAVOURS,
+    PORTABLE_DYNAMICS,
+    Chain,
+    Flavour,
+    chain_of,
+    readout_matrix,
+)
+from qnm_hw.hardware.neuromorphic.nir_flavours import flavour as get_flavour
 from qnm_hw.hardware.neuromorphic.spec import (
     MAX_NEURONS,
     SPEC_FORMAT_VERSION,
@@ -94,6 +104,18 @@ DYNAMICS = {
         "reset to v_reset; spikes unit-area (1/dt for one step); state 0 at the start of every "
         "decision"
     ),
+    "nir-portable": (
+        "NIR's CubaLIF as Rockpool and Sinabs integrate it: per step the synaptic current first "
+        "(forward Euler, dt/tau_syn), then the voltage from this step's current (dt/tau_mem); "
+        "the neuron bias is a current through the synapse (Affine bias, v_leak 0); floor(v) "
+        "spikes when v >= v_threshold, reset by subtraction; the guard has no synapse; spikes "
+        "unit-area; no refractory period, no voltage floor; state 0 at the start of every "
+        "decision (qnm_hw.hardware.neuromorphic.dynamics.NIRPortable)"
+    ),
+    "nir-portable-zero": (
+        "as nir-portable, but one spike when v > v_threshold and reset to v_reset (0), as Norse "
+        "and snnTorch reset"
+    ),
 }
 
 
@@ -101,44 +123,14 @@ def _full(n: int, v: float) -> np.ndarray:
     return np.full(n, v, dtype=np.float32)
 
 
-def to_graph(spec: NetworkSpec) -> nir.NIRGraph:
-    """The NIR graph of a spec (see module docstring)."""
-    s = spec.validate()
-    n_h, n_o = s.n_hidden, s.n_out
-    nodes: dict[str, nir.NIRNode] = {
-        "input": nir.Input(input_type={"input": np.array([s.n_in])}),
-        "hidden_affine": nir.Affine(weight=s.w_hidden.copy(), bias=s.c_hidden.copy()),
-        "hidden": nir.CubaLIF(
-            tau_syn=_full(n_h, s.tau_syn),
-            tau_mem=_full(n_h, s.tau_rc),
-            r=s.gain_hidden.copy(),
-            v_leak=s.b_hidden.copy(),
-            v_threshold=_full(n_h, s.threshold),
-            v_reset=_full(n_h, 0.0),
-            w_in=_full(n_h, 1.0),
-        ),
-        "output_affine": nir.Affine(weight=s.w_out.copy(), bias=s.c_out.copy()),
-        "output": nir.CubaLIF(
-            tau_syn=_full(n_o, s.tau_syn),
-            tau_mem=_full(n_o, s.tau_rc),
-            r=s.gain_out.copy(),
-            v_leak=s.b_out.copy(),
-            v_threshold=_full(n_o, s.threshold),
-            v_reset=_full(n_o, 0.0),
-            w_in=_full(n_o, 1.0),
-        ),
-        "out": nir.Output(output_type={"output": np.array([n_o])}),
-    }
-    edges = [
-        ("input", "hidden_affine"),
-        ("hidden_affine", "hidden"),
-        ("hidden", "output_affine"),
-        ("output_affine", "output"),
-        ("output", "out"),
-    ]
+def _metadata(s: NetworkSpec, fl: Flavour) -> dict[str, Any]:
+    """What NIR does not describe (module docstring), and which flavour the graph is."""
     meta: dict[str, Any] = {
         "format": FORMAT_NAME,
         "format_version": SPEC_FORMAT_VERSION,
+        "flavour": fl.name,
+        "reader": fl.reader,
+        "run": fl.run,
         "dt": float(s.dt),
         "steps": int(s.steps),
         "tau_ref": float(s.tau_ref),
@@ -148,6 +140,9 @@ def to_graph(spec: NetworkSpec) -> nir.NIRGraph:
         "population": int(s.population),
         "value_group": bool(s.value_group),
         "value_scale": float(s.value_scale),
+        "n_guard": int(s.n_guard),
+        "tau_mem": float(s.tau_rc),
+        "tau_syn": float(s.tau_syn),
         "encoding": ENCODING,
         "decoding": DUELING_DECODING if s.value_group else DECODING,
         "dynamics": s.dynamics,
@@ -155,30 +150,100 @@ def to_graph(spec: NetworkSpec) -> nir.NIRGraph:
         "quantisation": "none (float32)",
     }
     if s.guard is not None:
+        meta["guard_labels"] = "\n".join(s.guard.labels)
+    return meta
+
+
+def _layer(s: NetworkSpec, w, c, gain, bias) -> tuple[nir.Affine, nir.CubaLIF]:
+    """Affine + CubaLIF of one layer; a bias through the synapse is the Affine's (v_leak 0)."""
+    n = w.shape[0]
+    through_synapse = s.dynamics in PORTABLE_DYNAMICS
+    c = c + bias / gain if through_synapse else c
+    v_leak = np.zeros(n, dtype=np.float32) if through_synapse else bias.copy()
+    cuba = nir.CubaLIF(
+        tau_syn=_full(n, s.tau_syn),
+        tau_mem=_full(n, s.tau_rc),
+        r=gain.copy(),
+        v_leak=np.asarray(v_leak, dtype=np.float32),
+        v_threshold=_full(n, s.threshold),
+        v_reset=_full(n, 0.0),
+        w_in=_full(n, 1.0),
+    )
+    return nir.Affine(weight=w.copy(), bias=np.asarray(c, dtype=np.float32)), cuba
+
+
+def to_graph(spec: NetworkSpec, flavour: str = DEFAULT_FLAVOUR) -> nir.NIRGraph:
+    """The NIR graph of a spec in ``flavour`` (see module docstring and :mod:`nir_flavours`).
+
+    Raises:
+        UserError: unknown flavour, or a reader flavour for dynamics it does not carry.
+    """
+    s = spec.validate()
+    fl = get_flavour(flavour, s.dynamics)
+    meta = _metadata(s, fl)
+    if fl.build is not None:
+        graph = fl.build(chain_of(s))
+        graph.metadata = meta
+        return graph
+    n_o = s.n_out
+    aff_h, hidden = _layer(s, s.w_hidden, s.c_hidden, s.gain_hidden, s.b_hidden)
+    aff_o, output = _layer(s, s.w_out, s.c_out, s.gain_out, s.b_out)
+    nodes: dict[str, nir.NIRNode] = {
+        "input": nir.Input(input_type={"input": np.array([s.n_in])}),
+        "hidden_affine": aff_h,
+        "hidden": hidden,
+        "output_affine": aff_o,
+        "output": output,
+    }
+    edges = [("input", "hidden_affine"), ("hidden_affine", "hidden")]
+    edges += [("hidden", "output_affine"), ("output_affine", "output")]
+    if fl.name == "neurons":
+        edges.append(("output", "out"))
+    else:  # the decision in the graph: each action's population summed, the value group dropped
+        nodes["readout"] = nir.Linear(weight=readout_matrix(s.n_actions, s.population, n_o))
+        edges += [("output", "readout"), ("readout", "out")]
+    n_out = n_o if fl.name == "neurons" else s.n_actions
+    nodes["out"] = nir.Output(output_type={"output": np.array([n_out])})
+    if s.guard is not None:
         g, n_g = s.guard, s.guard.n_guard
-        nodes["guard_affine"] = nir.Affine(weight=g.w_in.copy(), bias=_full(n_g, 0.0))
+        # No synapse: a bias in the Affine is the same current as v_leak, and readers take it.
+        nodes["guard_affine"] = nir.Affine(weight=g.w_in.copy(), bias=(g.bias / g.gain))
         nodes["guard"] = nir.LIF(
             tau=_full(n_g, s.tau_rc),
             r=g.gain.copy(),
-            v_leak=g.bias.copy(),
+            v_leak=_full(n_g, 0.0),
             v_threshold=_full(n_g, s.threshold),
             v_reset=_full(n_g, 0.0),
         )
-        nodes["guard_inhibition"] = nir.Affine(weight=g.w_out.copy(), bias=_full(n_o, 0.0))
+        nodes["guard_inhibition"] = nir.Linear(weight=g.w_out.copy())
         edges += [
             ("input", "guard_affine"),
             ("guard_affine", "guard"),
             ("guard", "guard_inhibition"),
             ("guard_inhibition", "output"),
         ]
-        meta["guard_labels"] = "\n".join(g.labels)
     return nir.NIRGraph(nodes=nodes, edges=edges, metadata=meta)
 
 
-def write_spec(spec: NetworkSpec, path: str | Path) -> Path:
-    """Write ``spec`` to ``path`` as NIR HDF5, atomically (temp file, fsync, rename)."""
-    graph = to_graph(spec)
-    return write_atomic(path, lambda p: nir.write(p, graph))
+def write_spec(spec: NetworkSpec, path: str | Path, flavour: str = DEFAULT_FLAVOUR) -> Path:
+    """Write ``spec`` to ``path`` as NIR HDF5 in ``flavour``, atomically (temp, fsync, rename).
+
+    Raises:
+        UserError: unknown flavour, or a reader flavour for dynamics it does not carry (before
+            anything is written).
+    """
+    graph = to_graph(spec, flavour)
+    old_nir = FLAVOURS[flavour].nir_1_0_4
+
+    def write(p: Path) -> None:
+        nir.write(p, graph)
+        if old_nir:  # nir <= 1.0.4 has no v_reset: its LIF refuses the field
+            with h5py.File(p, "a") as f:
+                for node in f["node"]["nodes"].values():
+                    if "v_reset" in node:
+                        del node["v_reset"]
+
+    return write_atomic(path, write)
 
 
 # ---------------------------------------------------------------------------------- reading
@@ -375,6 +440,7 @@ class _Topology:
     output: str  # the output CubaLIF layer
     hidden: tuple[str, str]  # (Affine into the output, hidden CubaLIF)
     guard: tuple[str, str] | None  # (Affine into the output, guard LIF)
+    readout: str | None = None  # the Linear/Affine between the output layer and Output
 
     def single(self, name: str, kind: tuple[type, ...], what: str, path: Path) -> str:
         """The one predecessor of ``name``, which must be of ``kind``."""
@@ -413,10 +479,18 @@ def _topology(graph: nir.NIRGraph, path: Path) -> _Topology:
     if len(inputs) != 1 or len(outputs) != 1:
         raise _fail(path, "a spiking Q-network has exactly one Input and one Output node")
     inp, out = inputs[0], outputs[0]
-    if len(pred[out]) != 1 or not isinstance(nodes[pred[out][0]], nir.CubaLIF):
-        raise _fail(path, "the Output node must be fed by one CubaLIF output layer")
-    o_name = pred[out][0]
-    topo = _Topology(nodes, pred, inp, out, o_name, ("", ""), None)
+    readout = None
+    if len(pred[out]) == 1 and isinstance(nodes[pred[out][0]], nir.Affine | nir.Linear):
+        readout = pred[out][0]
+        feed = pred[readout]
+    else:
+        feed = pred[out]
+    if len(feed) != 1 or not isinstance(nodes[feed[0]], nir.CubaLIF):
+        raise _fail(
+            path, "the Output node must be fed by one CubaLIF output layer (or its readout)"
+        )
+    o_name = feed[0]
+    topo = _Topology(nodes, pred, inp, out, o_name, ("", ""), None, readout)
     # The output layer: one excitatory path from a CubaLIF hidden layer, maybe one guard path.
     hid_path = None
     for aff in pred[o_name]:
@@ -512,10 +586,45 @@ def _params(graph: nir.NIRGraph, path: Path, defaults: dict[str, Any]) -> tuple[
     return params, meta
 
 
-def from_graph(graph: nir.NIRGraph, path: Path, **defaults: Any) -> NetworkSpec:
-    """Validate a NIR graph and make a :class:`NetworkSpec` (see module docstring)."""
+def _readout(node: Any, n_o: int, path: Path, label: str) -> tuple[int, bool, int]:
+    """``(population, value_group, n_actions)`` of a readout node that sums action groups."""
+    w, b = _weights(node, path, label)
+    n_a = w.shape[0]
+    population = n_o // n_a if n_a else 0
+    for pop, value in ((population, False), (n_o // (n_a + 1), True)):
+        if pop >= 1 and n_a * pop + int(value) * pop == n_o and not np.any(b):
+            if np.array_equal(w, readout_matrix(n_a, pop, n_o)):
+                return pop, value, n_a
+    raise _fail(
+        path,
+        f"{label} ({w.shape}) is not a readout: each row must sum one action's consecutive "
+        "group of output neurons (ones), the groups of equal size, the value group dropped",
+    )
+
+
+def _check_readout(topo: _Topology, params: dict, ours: bool, n_o: int, path: Path) -> None:
+    """The readout node agrees with the decoding (ours) or gives it (a foreign graph)."""
+    out_shape = int(np.prod(np.asarray(topo.nodes[topo.out].output_type["output"])))
+    if topo.readout is None:
+        if out_shape != n_o:
+            raise _fail(path, f"Output node has {out_shape} values, output layer {n_o} neurons")
+        return
+    pop, value, n_a = _readout(topo.nodes[topo.readout], n_o, path, topo.readout)
+    if out_shape != n_a:
+        raise _fail(path, f"Output node has {out_shape} values, the readout {n_a} actions")
+    if ours and (params["population"], params["value_group"]) != (pop, value):
+        raise _fail(
+            path,
+            f"the readout sums groups of {pop} (value group: {value}); the metadata says "
+            f"population {params['population']}, value_group {params['value_group']}",
+        )
+    params["population"], params["value_group"] = pop, value
+
+
+def _from_topology(graph: nir.NIRGraph, path: Path, defaults: dict) -> NetworkSpec:
+    """A spec from the standard (or a foreign) graph: branches found by node type."""
     topo = _topology(graph, path)
-    nodes, inp, out, o_name = topo.nodes, topo.inp, topo.out, topo.output
+    nodes, inp, o_name = topo.nodes, topo.inp, topo.output
     aff_o, h_name = topo.hidden
     aff_h = topo.single(h_name, (nir.Affine, nir.Linear), "the input", path)
     if topo.single(aff_h, (nir.Input,), "the input", path) != inp:
@@ -531,15 +640,14 @@ def from_graph(graph: nir.NIRGraph, path: Path, **defaults: Any) -> NetworkSpec:
             path,
             f"shapes do not chain: input {n_in}, {aff_h} {w_h.shape}, {aff_o} {w_o.shape}",
         )
-    out_shape = int(np.prod(np.asarray(nodes[out].output_type["output"])))
-    if out_shape != n_o:
-        raise _fail(path, f"Output node has {out_shape} values, output layer {n_o} neurons")
     hp = _neurons(nodes[h_name], n_h, path, h_name)
     op = _neurons(nodes[o_name], n_o, path, o_name)
     guard, guard_tau = _guard(topo, graph, path, n_in, n_o)
     taus = [hp["tau"], op["tau"]] + ([] if guard_tau is None else [guard_tau])
     params, meta = _params(graph, path, defaults)
-    spec = NetworkSpec(
+    _check_readout(topo, params, meta.get("format") == FORMAT_NAME, n_o, path)
+    params.update({k: defaults[k] for k in ("population", "value_group") if k in defaults})
+    return NetworkSpec(
         w_hidden=w_h.astype(np.float32),
         b_hidden=hp["bias"].astype(np.float32),
         gain_hidden=hp["gain"].astype(np.float32),
@@ -555,10 +663,108 @@ def from_graph(graph: nir.NIRGraph, path: Path, **defaults: Any) -> NetworkSpec:
         metadata={"source": str(path), "nir_metadata": meta},
         **params,
     )
+
+
+def _from_chain(graph: nir.NIRGraph, path: Path, fl: Flavour, defaults: dict) -> NetworkSpec:
+    """A spec from one of our reader-flavour chains; the file must be exactly what we write."""
+    params, meta = _params(graph, path, defaults)
+    try:
+        n_g, tau_rc, tau_syn = int(meta["n_guard"]), float(meta["tau_mem"]), float(meta["tau_syn"])
+        n1 = int(np.asarray(graph.nodes["l1_affine"].weight).shape[0])
+        labels = str(meta.get("guard_labels", "")).split("\n")
+    except (KeyError, TypeError, ValueError, AttributeError, IndexError):
+        raise _fail(
+            path,
+            f"is a {fl.name}-flavour graph without its l1_affine node or metadata "
+            "(n_guard, tau_mem, tau_syn)",
+        ) from None
+    dt, n_h = params["dt"], n1 - n_g
+    if not (0 < n_h <= MAX_NEURONS and 0 <= n_g and tau_rc > 0 and tau_syn > 0):
+        raise _fail(path, "layer sizes or time constants out of range")
+    z = np.zeros(0)
+    ki1 = np.concatenate([np.full(n_h, dt / tau_syn), np.ones(n_g)])
+    c = Chain(z, z, z, ki1, z, z, z, z, kv=dt / tau_rc, ki=dt / tau_syn, dt=dt)
+    try:
+        fl.back(graph, c)  # type: ignore[misc]
+    except (KeyError, AttributeError, ValueError, TypeError, IndexError):
+        raise _fail(path, f"is not a {fl.name}-flavour graph qnm-hw wrote") from None
+    h, g = slice(0, n_h), slice(n_h, n1)
+    f = lambda a: np.asarray(a, dtype=np.float32)  # noqa: E731
+    guard = None
+    if n_g:
+        guard = GuardSpec(
+            w_in=f(c.w1[g]),
+            gain=f(c.g1[g]),
+            bias=f(c.g1[g] * c.c1[g]),
+            w_out=f(c.w2[:, g]),
+            labels=tuple(labels) if len(labels) == n_g else (),
+        )
+    spec = NetworkSpec(
+        w_hidden=f(c.w1[h]),
+        b_hidden=f(c.g1[h] * c.c1[h]),
+        gain_hidden=f(c.g1[h]),
+        w_out=f(c.w2[:, h]),
+        b_out=f(c.g2 * c.c2),
+        gain_out=f(c.g2),
+        c_hidden=np.zeros(n_h, dtype=np.float32),
+        c_out=np.zeros(len(c.c2), dtype=np.float32),
+        guard=guard,
+        tau_rc=tau_rc,
+        tau_syn=tau_syn,
+        threshold=1.0,
+        metadata={"source": str(path), "nir_metadata": meta},
+        **params,
+    )
+    _same_graph(graph, fl.build(chain_of(_validated(spec, path))), path, fl.name)  # type: ignore[misc]
+    return spec
+
+
+_FIELDS = ("weight", "bias", "tau", "tau_syn", "tau_mem", "r", "v_leak", "v_threshold", "w_in")
+
+
+def _same_graph(got: nir.NIRGraph, want: nir.NIRGraph, path: Path, name: str) -> None:
+    """``got`` has ``want``'s nodes, types, edges and (float32-close) parameters."""
+    bad = sorted(set(got.nodes) ^ set(want.nodes))
+    if not bad and sorted(map(tuple, got.edges)) != sorted(map(tuple, want.edges)):
+        bad = ["edges"]
+    for key in [] if bad else want.nodes:
+        a, b = got.nodes[key], want.nodes[key]
+        if type(a) is not type(b):
+            bad.append(key)
+            continue
+        for field in _FIELDS:
+            if hasattr(b, field) and getattr(b, field) is not None:
+                x = np.asarray(getattr(a, field), dtype=np.float64)
+                y = np.asarray(getattr(b, field), dtype=np.float64)
+                if x.shape != y.shape or not np.allclose(x, y, rtol=1e-4, atol=1e-6):
+                    bad.append(f"{key}.{field}")
+    if bad:
+        raise _fail(
+            path,
+            f"is not the {name}-flavour graph of the network it describes ({bad[0]} differs); "
+            "re-export it with qnm-hw export --flavour",
+        )
+
+
+def _validated(spec: NetworkSpec, path: Path) -> NetworkSpec:
     try:
         return spec.validate()
     except UserError as err:
         raise _fail(path, f"does not describe a valid network: {err}") from None
+
+
+def from_graph(graph: nir.NIRGraph, path: Path, **defaults: Any) -> NetworkSpec:
+    """Validate a NIR graph and make a :class:`NetworkSpec` (see module docstring).
+
+    Our own files name their flavour in the metadata; a reader flavour's chain is read back
+    through :mod:`nir_flavours` and must be exactly the graph that flavour writes for the
+    network it describes. Everything else is read by node type (the standard layout).
+    """
+    meta = {k: _meta_value(v) for k, v in (graph.metadata or {}).items()}
+    fl = FLAVOURS.get(str(meta.get("flavour"))) if meta.get("format") == FORMAT_NAME else None
+    if fl is not None and fl.back is not None:
+        return _validated(_from_chain(graph, path, fl, defaults), path)
+    return _validated(_from_topology(graph, path, defaults), path)
 
 
 def read_spec(path: str | Path, **defaults: Any) -> NetworkSpec:

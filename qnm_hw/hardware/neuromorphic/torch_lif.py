@@ -10,7 +10,10 @@ code the learner trains through:
   a policy was trained on, so the reference is the network as trained;
 * ``nir-cubalif``: NIR's own CubaLIF dynamics
   (:class:`~qnm_hw.hardware.neuromorphic.dynamics.NIRCubaLIF`), the network flavour any NIR
-  reader reproduces from the graph alone.
+  reader reproduces from the graph alone;
+* ``nir-portable`` (``torch-nir-portable``): NIR's CubaLIF as Rockpool, Sinabs, Norse and snnTorch
+  integrate it (:class:`~qnm_hw.hardware.neuromorphic.dynamics.NIRPortable`), the flavour their
+  own NIR imports reproduce (``qnm-hw export --flavour``).
 """
 
 from __future__ import annotations
@@ -23,7 +26,7 @@ import torch
 
 from qnm_hw.core.registry import Availability, availability, create_backend, load_profile
 from qnm_hw.hardware.neuromorphic.backend import NeuromorphicBackend, NeuromorphicOptions, Runner
-from qnm_hw.hardware.neuromorphic.dynamics import Dynamics, NIRCubaLIF, window_params
+from qnm_hw.hardware.neuromorphic.dynamics import Dynamics, NIRCubaLIF, NIRPortable, window_params
 from qnm_hw.hardware.neuromorphic.spec import NetworkSpec
 
 
@@ -123,3 +126,24 @@ class NIRBackend(TorchLIFBackend):
     def dynamics(self) -> Dynamics:
         """:class:`~qnm_hw.hardware.neuromorphic.dynamics.NIRCubaLIF`."""
         return NIRCubaLIF()
+
+
+class NIRPortableOptions(TorchLIFOptions):
+    """Options of ``torch-nir-portable``.
+
+    Attributes:
+        reset: ``subtract`` (Rockpool, Sinabs: ``floor(v)`` spikes, ``v -= n``) or ``zero``
+            (NIR's ``v_reset``, as Norse and snnTorch reset).
+    """
+
+    reset: Literal["subtract", "zero"] = "subtract"
+
+
+class NIRPortableBackend(TorchLIFBackend):
+    """NIR's CubaLIF as the NIR readers integrate it (current first, bias through the synapse)."""
+
+    Options: ClassVar[type[NeuromorphicOptions]] = NIRPortableOptions
+
+    def dynamics(self) -> Dynamics:
+        """:class:`~qnm_hw.hardware.neuromorphic.dynamics.NIRPortable` with the profile's reset."""
+        return NIRPortable(self.options.reset)
