@@ -80,6 +80,7 @@ READERS = {"norse": norse, "snntorch": snntorch, "rockpool": rockpool, "sinabs":
 
 
 def main(reader: str, network: str, obs: str, out: str) -> None:
+    """Read ``network`` with ``reader``'s import, decide on ``obs``, save the decisions."""
     warnings.simplefilter("ignore")
     logging.disable(logging.WARNING)
     graph = nir.read(network)
