@@ -11,6 +11,7 @@ nav:
   - The hybrid agent: hybrid.md
   - Calibration: calibration.md
   - Porting: porting.md
+  - NIR readers: nir-readers.md
   - Baselines: baselines.md
   - Reliability: reliability.md
   - Layout: layout.md

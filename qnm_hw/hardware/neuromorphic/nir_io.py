@@ -1,9 +1,16 @@
 """NIR (``nir`` 1.0.8, HDF5) export and import of :class:`NetworkSpec`: the canonical weights.
 
-Graph written here (node names fixed)::
+The standard flavour's graph (node names fixed; other flavours: :mod:`nir_flavours`)::
 
-    input -> hidden_affine -> hidden (CubaLIF) -> output_affine -> output (CubaLIF) -> out
-    input -> guard_affine -> guard (LIF) -> guard_inhibition (Affine, weights <= 0) -> output
+    input -> hidden_affine -> hidden (CubaLIF) -> output_affine -> output (CubaLIF)
+          -> readout (Linear: each action's population summed, the value group dropped) -> out
+    input -> guard_affine -> guard (LIF) -> guard_inhibition (Linear, weights <= 0) -> output
+
+so ``argmax`` of ``out`` summed over the window is the decision (the ``neurons`` flavour, the
+file before the readout node, has ``output -> out``; both read back). The guard's bias is its
+Affine's (``v_leak = 0``: the same current, the guard has no synapse). For the portable
+dynamics (``nir-portable``, bias through the synapse) a CubaLIF's bias is its Affine's too
+(``c + bias / gain``, ``v_leak = 0``); read back as ``c`` with bias 0, the same network.
 
 Mapping of NIR's continuous-time neurons onto Nengo's LIF (exact, per neuron):
 
@@ -15,7 +22,7 @@ Mapping of NIR's continuous-time neurons onto Nengo's LIF (exact, per neuron):
   ``w_in != 1`` folds into the gain and a per-neuron threshold folds into gain and bias
   (``J / threshold``); ``v_reset != 0`` is refused (Nengo resets to 0).
 * LIF (the guard, no synapse): ``tau dv/dt = (v_leak - v) + r I`` with ``I`` the Affine output:
-  ``tau = tau_rc``, ``r = gain``, ``v_leak = bias``.
+  ``tau = tau_rc``, ``r = gain``, ``v_leak = 0`` and the Affine bias ``bias / gain``.
 * Spikes between layers are unit-area events (Nengo emits ``1/dt`` for one step).
 
 What NIR does not describe is in the graph metadata: dt, steps per decision, the refractory
