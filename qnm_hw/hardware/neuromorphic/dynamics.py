@@ -370,14 +370,12 @@ class NIRPortable(Dynamics):
       ``tau_syn = dt`` is the same neuron, which is how the readers' files carry it);
     * ``reset = "subtract"`` (Rockpool, Sinabs): ``n = floor(v)`` spikes when ``v >= 1``, then
       ``v -= n``; ``reset = "zero"`` (NIR's ``v_reset``; Norse, snnTorch): one spike when
-      ``v > 1``, then ``v = 0``. Spikes are unit-area events (``n / dt``).
+      ``v > 1``, then ``v = 0`` (:class:`NIRPortableZero`). Spikes are unit-area events
+      (``n / dt``).
     """
 
-    def __init__(self, reset: str = "subtract") -> None:
-        if reset not in ("subtract", "zero"):
-            raise ValueError(f"reset must be 'subtract' or 'zero', got {reset!r}")
-        self.reset = reset
-        self.name = "nir-portable" if reset == "subtract" else "nir-portable-zero"  # type: ignore[misc]
+    name = "nir-portable"
+    reset: ClassVar[str] = "subtract"
 
     def conform(self, spec: NetworkSpec) -> NetworkSpec:
         """No refractory period and no voltage floor (the readers have neither)."""
@@ -435,3 +433,10 @@ class NIRPortable(Dynamics):
             guard_counts=c_g if n_g else None,
             hidden_raster=torch.stack(raster, dim=1) if record else None,
         )
+
+
+class NIRPortableZero(NIRPortable):
+    """:class:`NIRPortable` with NIR's reset to ``v_reset`` (0), as Norse and snnTorch reset."""
+
+    name = "nir-portable-zero"
+    reset: ClassVar[str] = "zero"

@@ -26,7 +26,13 @@ import torch
 
 from qnm_hw.core.registry import Availability, availability, create_backend, load_profile
 from qnm_hw.hardware.neuromorphic.backend import NeuromorphicBackend, NeuromorphicOptions, Runner
-from qnm_hw.hardware.neuromorphic.dynamics import Dynamics, NIRCubaLIF, NIRPortable, window_params
+from qnm_hw.hardware.neuromorphic.dynamics import (
+    Dynamics,
+    NIRCubaLIF,
+    NIRPortable,
+    NIRPortableZero,
+    window_params,
+)
 from qnm_hw.hardware.neuromorphic.spec import NetworkSpec
 
 
@@ -146,4 +152,4 @@ class NIRPortableBackend(TorchLIFBackend):
 
     def dynamics(self) -> Dynamics:
         """:class:`~qnm_hw.hardware.neuromorphic.dynamics.NIRPortable` with the profile's reset."""
-        return NIRPortable(self.options.reset)
+        return NIRPortableZero() if self.options.reset == "zero" else NIRPortable()

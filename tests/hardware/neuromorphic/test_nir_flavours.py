@@ -13,8 +13,9 @@ from neuro_helpers import observations
 
 from qnm_hw.agent.guard import guard_for
 from qnm_hw.core.errors import FileFormatError, UserError
+from qnm_hw.env.layout import OBS_LAYOUT
 from qnm_hw.hardware.neuromorphic import NetworkSpec, load_backend
-from qnm_hw.hardware.neuromorphic.dynamics import NIRPortable, window_params
+from qnm_hw.hardware.neuromorphic.dynamics import NIRPortable, NIRPortableZero, window_params
 from qnm_hw.hardware.neuromorphic.nir_flavours import FLAVOURS, PORTABLE_DYNAMICS
 from qnm_hw.hardware.neuromorphic.nir_io import read_spec, to_graph, write_spec
 
@@ -36,13 +37,13 @@ def _spec(dynamics="nir-portable", **kw):
     rng = np.random.default_rng(4)
     spec = spec.replace(c_out=rng.normal(0, 0.3, spec.n_out).astype(np.float32))
     if dynamics in PORTABLE_DYNAMICS:
-        return NIRPortable("subtract" if dynamics == "nir-portable" else "zero").conform(spec)
+        return (NIRPortable() if dynamics == "nir-portable" else NIRPortableZero()).conform(spec)
     return spec
 
 
 def _inputs(n=120):
     x = observations(np.random.default_rng(5), n)
-    x[: n // 3, 0] = 0.95  # some inputs the guard acts on
+    x[: n // 3, OBS_LAYOUT["obstacle_proximity"].start] = 0.95  # some the guard acts on
     return x
 
 
@@ -65,8 +66,7 @@ def test_portable_dynamics_known_answer_subtract_and_zero():
         steps=10,
     )
     x = np.array([[1.0, 0.0]], np.float32)
-    for reset, per_step in (("subtract", 2), ("zero", 1)):
-        d = NIRPortable(reset)
+    for d, per_step in ((NIRPortable(), 2), (NIRPortableZero(), 1)):
         r = d.window(window_params(d.conform(spec)), torch.from_numpy(x).double(), spec)
         assert r.hidden_counts.item() == per_step * 10
 
@@ -82,6 +82,7 @@ def test_every_flavour_reads_back_to_the_same_decisions(dynamics, flavour, tmp_p
     np.testing.assert_array_equal(theirs.actions, ours.actions)
     np.testing.assert_array_equal(theirs.spike_counts, ours.spike_counts)
     assert len(set(ours.actions)) > 1  # not a constant answer
+    assert 0 < np.count_nonzero(ours.guard_spikes) < len(x)  # the guard acts, not always
     assert nir.read(str(tmp_path / "net.nir")).metadata["flavour"] == flavour
 
 
