@@ -21,10 +21,10 @@ from pathlib import Path
 import numpy as np
 
 from bench.common import RESULTS, machine, measured
-from qnm_hw.agent.plans import plan_features
 from qnm_hw.core.atomic import write_json_atomic
 from qnm_hw.evaluation.bundle import export_bundle, load_bundle
 from qnm_hw.hardware.neuromorphic import load_backend
+from qnm_hw.hybrid.plans import plan_features
 from qnm_hw.testing.nir_readers import READERS, reader_decisions, reader_python
 
 

@@ -16,11 +16,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from qnm_hw.agent.plans import plan_features
 from qnm_hw.core.config import load_config
 from qnm_hw.core.errors import UserError
 from qnm_hw.evaluation.bundle import export_bundle, load_bundle
 from qnm_hw.hardware.neuromorphic import load_backend
+from qnm_hw.hybrid.plans import plan_features
 from qnm_hw.testing.nir_readers import READERS, reader_decisions, reader_python, readers_dir
 from tests.conftest import assert_clean_user_error, run_cli
 from tests.runs.conftest import write_tiny

@@ -11,13 +11,13 @@ import pytest
 import torch
 from neuro_helpers import observations
 
-from qnm_hw.agent.guard import guard_for
 from qnm_hw.core.errors import FileFormatError, UserError
 from qnm_hw.env.layout import OBS_LAYOUT
 from qnm_hw.hardware.neuromorphic import NetworkSpec, load_backend
 from qnm_hw.hardware.neuromorphic.dynamics import NIRPortable, NIRPortableZero, window_params
 from qnm_hw.hardware.neuromorphic.nir_flavours import FLAVOURS, PORTABLE_DYNAMICS
 from qnm_hw.hardware.neuromorphic.nir_io import read_spec, to_graph, write_spec
+from qnm_hw.spiking.guard import guard_for
 
 READER_FLAVOURS = [name for name, f in FLAVOURS.items() if f.build is not None]
 
