@@ -79,6 +79,37 @@ OBS_DIM: int = sum(width for _, width, _ in OBS_FIELDS)
 SENSOR_RADIUS_DEFAULT = 3
 
 
+def field_indices(fields: tuple[str, ...] | list[str]) -> np.ndarray:
+    """The observation indices of ``fields``, in OBS_FIELDS order (the order given is ignored).
+
+    ``obs[:, field_indices(fields)]`` is the observation restricted to those fields; its
+    layout is :func:`view_layout`.
+
+    Raises:
+        ValidationError: an unknown or repeated field name, or no field at all.
+    """
+    unknown = [f for f in fields if f not in OBS_LAYOUT]
+    if unknown or len(set(fields)) != len(fields) or not fields:
+        raise ValidationError(
+            f"observation fields must be distinct names of OBS_LAYOUT ({', '.join(OBS_LAYOUT)}); "
+            f"got {list(fields)}"
+        )
+    chosen = [name for name, _, _ in OBS_FIELDS if name in fields]
+    return np.concatenate([np.arange(OBS_LAYOUT[n].start, OBS_LAYOUT[n].stop) for n in chosen])
+
+
+def view_layout(fields: tuple[str, ...] | list[str]) -> dict[str, slice]:
+    """Field -> slice into ``obs[:, field_indices(fields)]`` (the fields in OBS_FIELDS order)."""
+    field_indices(fields)  # validates
+    out: dict[str, slice] = {}
+    start = 0
+    for name, width, _ in OBS_FIELDS:
+        if name in fields:
+            out[name] = slice(start, start + width)
+            start += width
+    return out
+
+
 def check_obs(obs: np.ndarray) -> np.ndarray:
     """Validate a batch of observations: shape [n, OBS_DIM], finite."""
     obs = np.asarray(obs, dtype=np.float32)

@@ -12,7 +12,14 @@ from __future__ import annotations
 import numpy as np
 
 from qnm_hw.core.errors import ValidationError
-from qnm_hw.env.layout import DIRECTION_ACTIONS, DIRECTIONS, N_ACTIONS, OBS_DIM, OBS_LAYOUT
+from qnm_hw.env.layout import (
+    DIRECTION_ACTIONS,
+    DIRECTIONS,
+    N_ACTIONS,
+    OBS_DIM,
+    OBS_LAYOUT,
+    view_layout,
+)
 from qnm_hw.hardware.neuromorphic.spec import GuardSpec
 
 
@@ -24,20 +31,26 @@ def guard_for(
     population: int = 1,
     value_group: bool = False,
     velocity_threshold: float = 0.9,
+    fields: tuple[str, ...] | None = None,
 ) -> GuardSpec | None:
     """The forest guard for a network of this shape, or None.
 
     Args:
         n_in: Input width.
         n_out: Actions (readout groups).
-        attach: True/False to force; None = when the inputs start with the observation and
-            the outputs are the actions (``n_in >= OBS_DIM`` and ``n_out == N_ACTIONS``).
+        attach: True/False to force; None = when the inputs start with the observation (or
+            with ``fields`` of it) and the outputs are the actions (``n_in`` at least that wide
+            and ``n_out == N_ACTIONS``).
         population: Output neurons per action (see :func:`default_guard`).
         value_group: The network has a dueling value group (never inhibited).
         velocity_threshold: See :func:`default_guard` (:func:`safe_speed_threshold` gives the
             forest's).
+        fields: The observation fields the inputs begin with (None: the whole observation);
+            see :func:`default_guard`.
     """
-    use = (n_in >= OBS_DIM and n_out == N_ACTIONS) if attach is None else attach
+    layout = OBS_LAYOUT if fields is None else view_layout(fields)
+    width = OBS_DIM if fields is None else max(s.stop for s in layout.values())
+    use = (n_in >= width and n_out == N_ACTIONS) if attach is None else attach
     if not use:
         return None
     return default_guard(
@@ -46,6 +59,7 @@ def guard_for(
         population=population,
         value_group=value_group,
         velocity_threshold=velocity_threshold,
+        fields=fields,
     )
 
 
@@ -76,6 +90,25 @@ def safe_speed_threshold(v_max: int, v_safe: int) -> float:
     return (v_safe - 0.5) / v_max
 
 
+def _input_layout(n_in: int, fields: tuple[str, ...] | None) -> dict[str, slice]:
+    """Where the guard's fields sit in inputs that begin with ``fields`` of the observation."""
+    layout = OBS_LAYOUT if fields is None else view_layout(fields)
+    width = max(s.stop for s in layout.values())
+    if n_in < width:
+        raise ValidationError(
+            f"default_guard needs inputs that start with the {width}-wide observation "
+            f"(OBS_LAYOUT{'' if fields is None else ' fields ' + ', '.join(layout)}), got "
+            f"n_in={n_in}; pass guard=None for other inputs"
+        )
+    lacking = [k for k in ("obstacle_proximity", "nofly_proximity", "velocity") if k not in layout]
+    if lacking:
+        raise ValidationError(
+            f"default_guard reads {', '.join(lacking)}, which the inputs' fields lack; add them "
+            "to the fields or pass guard=None"
+        )
+    return layout
+
+
 def default_guard(
     n_in: int,
     n_out: int = N_ACTIONS,
@@ -85,8 +118,13 @@ def default_guard(
     gain: float = 1000.0,
     population: int = 1,
     value_group: bool = False,
+    fields: tuple[str, ...] | None = None,
 ) -> GuardSpec:
     """The guard for inputs that begin with the ``forest_uav_v0`` observation (OBS_LAYOUT).
+
+    With ``fields``, the inputs begin with only those fields of it, in OBS_FIELDS order
+    (:func:`qnm_hw.env.layout.view_layout`: the hybrid's observation split); they must include
+    the three the guard reads (obstacle and no-fly proximity, velocity).
 
     Eighteen guard neurons: for each direction ``k`` of DIRECTIONS, one driven by
     ``obstacle_proximity[k]``, one by ``nofly_proximity[k]`` and one by the velocity component
@@ -103,7 +141,8 @@ def default_guard(
     to the output weights they must overpower.
 
     Args:
-        n_in: Input width; the first OBS_DIM inputs must be the observation.
+        n_in: Input width; the first OBS_DIM inputs must be the observation (or its
+            ``fields``).
         n_out: Output width (the 9 actions of ACTIONS).
         proximity_threshold: Proximity above which a move in that direction is blocked.
         velocity_threshold: Normalised velocity above which accelerating further is blocked.
@@ -112,22 +151,20 @@ def default_guard(
             every neuron of its action's group.
         value_group: Add rows (all zero) for the dueling readout's value group: the guard
             vetoes actions, never the state value.
+        fields: The observation fields the inputs begin with (None: all of OBS_LAYOUT).
 
     Raises:
-        ValidationError: ``n_in < OBS_DIM`` or ``n_out`` too small for the direction actions.
+        ValidationError: inputs narrower than the observation (or its ``fields``), ``fields``
+            without one the guard reads, or ``n_out`` too small for the direction actions.
     """
-    if n_in < OBS_DIM:
-        raise ValidationError(
-            f"default_guard needs inputs that start with the {OBS_DIM}-wide observation "
-            f"(OBS_LAYOUT), got n_in={n_in}; pass guard=None for other inputs"
-        )
+    layout = _input_layout(n_in, fields)
     if n_out <= max(DIRECTION_ACTIONS):
         raise ValidationError(f"default_guard needs n_out > {max(DIRECTION_ACTIONS)}, got {n_out}")
     if not (0.0 < proximity_threshold < 1.0 and 0.0 < velocity_threshold < 1.0):
         raise ValidationError("guard thresholds must lie in (0, 1)")
-    obst = OBS_LAYOUT["obstacle_proximity"].start
-    nofly = OBS_LAYOUT["nofly_proximity"].start
-    vel = OBS_LAYOUT["velocity"].start
+    obst = layout["obstacle_proximity"].start
+    nofly = layout["nofly_proximity"].start
+    vel = layout["velocity"].start
     rows, thresholds, targets, labels = [], [], [], []
     for k, name in enumerate(DIRECTIONS):
         for source, index, sign, thr in (

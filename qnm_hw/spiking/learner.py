@@ -234,6 +234,10 @@ class DQNConfig:
         count_margin: Spike-count margin the greedy action should win by on every replay row
             (0: off; :meth:`SpikingDQN.count_margin_loss`).
         count_margin_weight: Weight of that hinge (per spike short of the margin).
+        obs_fields: The observation fields the inputs begin with, in OBS_FIELDS order (None:
+            the whole observation); the guard reads its inputs there
+            (:func:`~qnm_hw.spiking.guard.default_guard`). The hybrid's observation split
+            (``[quantum] observation = "split"``) gives the network only some fields.
     """
 
     n_in: int
@@ -262,6 +266,7 @@ class DQNConfig:
     demo_size: int = 50_000
     count_margin: float = 0.0
     count_margin_weight: float = 0.1
+    obs_fields: tuple[str, ...] | None = None
 
 
 class ReplayBuffer:
@@ -329,6 +334,7 @@ def initial_network(c: DQNConfig) -> NetworkSpec:
             population=c.population,
             value_group=c.dueling,
             velocity_threshold=c.guard_velocity,
+            fields=None if c.obs_fields is None else tuple(c.obs_fields),
         ),
         steps=c.steps,
         population=c.population,
