@@ -116,7 +116,7 @@ AblateOpt = Annotated[
     typer.Option(
         "--ablate",
         help=f"Comma-separated hybrid modules to remove: {', '.join(ABLATIONS)} (planner: "
-        "classical plans).",
+        "the exact classical optimiser's plans; split: the observation split).",
     ),
 ]
 
@@ -655,24 +655,26 @@ def _calibration_network(kind: str, bundle: Path | None, run_flags: tuple) -> tu
             flags = ", ".join((["--bundle"] if bundle is not None else []) + given)
             raise ConfigError(f"{flags} choose the network for neuromorphic jobs; drop them here")
         return None, None
-    network = None
-    if bundle is not None:  # its network; the workload still records the inputs
+    network = cfg = None
+    if bundle is not None:  # its network; the workload still records the inputs (its fields)
         if given:
             raise ConfigError(f"--bundle gives the network; drop {', '.join(given)}")
         from qnm_hw.evaluation.bundle import load_bundle
 
-        network = load_bundle(bundle).spec
+        loaded = load_bundle(bundle)
+        network, cfg = loaded.spec, loaded.config
     from qnm_hw.hybrid import PriorRollouts, learner_config
     from qnm_hw.runs.driver import env_spec, make_env
 
-    preset, config, seed, sets = run_flags
-    cfg = resolve_config(preset, config, None, None, None, seed, None, None, sets=sets)
+    if cfg is None:
+        preset, config, seed, sets = run_flags
+        cfg = resolve_config(preset, config, None, None, None, seed, None, None, sets=sets)
     env = make_env(cfg)
     try:
         spec = env_spec(env)
     finally:
         env.close()
-    return network, PriorRollouts(learner_config(cfg, spec))
+    return network, PriorRollouts(learner_config(cfg, spec), cfg.quantum.observation)
 
 
 def _rmse_table(res: dict[str, Any]) -> Table:

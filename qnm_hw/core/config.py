@@ -131,8 +131,14 @@ class QuantumConfig(Section):
             statevector engine, exact and cheap) or ``backend`` (all shifted circuits of all
             agents in one call on the configured quantum backend).
         plans: Where plans come from: ``circuit`` (the QAOA/VQC planner, sampled on the
-            backend), or the ablations ``classical`` (the argmax of the rule-based plan prior,
-            no circuit) and ``uniform`` (uniform over the feasible plans).
+            backend), or the ablations ``classical`` (the exact classical optimiser of the cost
+            the circuit encodes: brute force over the 64 plans, no circuit), ``prior`` (the
+            argmax of the rule-based plan prior, what ``classical`` was before issue 33) and
+            ``uniform`` (uniform over the feasible plans).
+        observation: What the two modules read: ``full`` (both the whole observation) or
+            ``split`` (the planner's costs the mission fields, the spiking network the reactive
+            fields and the plan; feasibility stays on the whole observation; the lists and
+            why: :mod:`qnm_hw.hybrid.split`).
     """
 
     backend: str = "aer-noisy"
@@ -149,7 +155,8 @@ class QuantumConfig(Section):
     replan_every: Annotated[int, Field(ge=1, le=1000)] = 5
     amplitude_masking: bool = True
     gradient_on: Literal["exact", "backend"] = "exact"
-    plans: Literal["circuit", "classical", "uniform"] = "circuit"
+    plans: Literal["circuit", "classical", "prior", "uniform"] = "circuit"
+    observation: Literal["full", "split"] = "full"
 
     @pydantic.field_validator("mitigation")
     @classmethod
@@ -313,6 +320,7 @@ class SafetyConfig(Section):
 ABLATIONS: dict[str, dict[str, Any]] = {
     "fusion": {"safety": {"fusion": False}},
     "planner": {"quantum": {"plans": "classical"}},
+    "prior-plans": {"quantum": {"plans": "prior"}},
     "uniform-plans": {"quantum": {"plans": "uniform"}},
     "guard": {"safety": {"spiking_guard": False}},
     "lagrangian": {"safety": {"lagrangian": False}},
@@ -320,6 +328,9 @@ ABLATIONS: dict[str, dict[str, Any]] = {
     # The controls of issue 33's protocol: what the KL regulariser and the demonstrations buy.
     "kl": {"safety": {"kl_weight": 0.0}},
     "demos": {"neuro": {"demo_episodes": 0}},
+    # Not a removal: the observation split of issue 33 item 4 (hybrid~split, and with a plan
+    # ablation hybrid~split+planner, hybrid~split+uniform-plans).
+    "split": {"quantum": {"observation": "split"}},
 }
 
 

@@ -11,6 +11,8 @@ hybrid's own:
 * The planner and its plans (:mod:`.planner`, :mod:`.plans`): :func:`make_planner`,
   :class:`QuantumPlanner`, :func:`mask_distribution`, :func:`plan_features`, ``N_PLANS``,
   ``PLAN_FEATURE_DIM``; the bundle's angle map (:func:`angle_map_spec`, :mod:`.angle_map`).
+* :func:`observation_split` (:mod:`.split`): which observation fields the network and the
+  planner read (``[quantum] observation``).
 * :class:`PriorRollouts` (:mod:`.workload`): the calibration workload of a run's network.
 
 Names load on first use (PEP 562), so importing a constant does not load Qiskit and torch.
@@ -34,6 +36,7 @@ _PUBLIC = {
     "PLAN_FEATURE_DIM": "plans",
     "plan_features": "plans",
     "angle_map_spec": "angle_map",
+    "observation_split": "split",
     "PriorRollouts": "workload",
     "recorded_inputs": "workload",
 }

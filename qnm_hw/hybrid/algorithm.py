@@ -14,8 +14,11 @@ One decision, for all agents at once (:meth:`HybridCTDE.act`, in named steps):
    device outputs. Why a test and not an entropy threshold: the earlier bound (normalised
    entropy above 0.95) fired on 6-10% of the trained hybrid's evaluation decisions at the
    paper preset, rising over training as the planner approached its smooth prior. Ablations
-   (``quantum.plans``): ``classical`` takes the argmax of the rule-based plan prior (no
-   circuit), ``uniform`` a uniformly random feasible plan.
+   (``quantum.plans``): ``classical`` takes the exact classical optimiser of the cost the
+   circuit encodes (:meth:`~qnm_hw.hybrid.planner.QuantumPlanner.optimal_plans`, no circuit),
+   ``prior`` the argmax of the rule-based plan prior (what ``classical`` was before issue 33),
+   ``uniform`` a uniformly random feasible plan. ``quantum.observation = "split"`` gives the
+   planner the mission fields and the network the reactive ones (:mod:`qnm_hw.hybrid.split`).
 2. **Act**: the spiking Q-network runs on the neuromorphic backend (one simulator holding every
    agent) with the observation and the plan's features as input current; its inhibitory
    guard (layer 2) silences the outputs of moves into nearby obstacles and no-fly zones.
@@ -85,8 +88,9 @@ from qnm_hw.hardware import neuromorphic
 from qnm_hw.hardware.neuromorphic import Runner
 from qnm_hw.hardware.quantum import QuantumBackend
 from qnm_hw.hybrid.planner import QuantumPlanner
-from qnm_hw.hybrid.plans import N_PLANS, PLAN_FEATURE_DIM, plan_features
+from qnm_hw.hybrid.plans import N_PLANS, PLAN_FEATURE_DIM
 from qnm_hw.hybrid.policy import PLANNER_STREAM, HybridPolicy, PortablePolicy, Step, build_planner
+from qnm_hw.hybrid.split import observation_split
 from qnm_hw.spiking.guard import safe_speed_threshold
 from qnm_hw.spiking.learner import DQNConfig, ReplayBuffer, SpikingDQN, network_from_state
 
@@ -131,7 +135,9 @@ class SegmentBaseline:
 def learner_config(config: Any, spec: EnvSpec) -> DQNConfig:
     """The hybrid's spiking-DQN settings for a run config on an environment.
 
-    Epsilon decays over the episodes after the demonstrations. The one mapping from the
+    Epsilon decays over the episodes after the demonstrations; the input width and fields
+    follow ``[quantum] observation`` (:mod:`qnm_hw.hybrid.split`: 45 inputs unsplit, 31 split).
+    The one mapping from the
     ``[neuro]``/``[train]`` sections to :class:`DQNConfig`: the learner is built from it, and
     ``qnm-hw calibrate --neuro`` calibrates for the network it describes
     (:func:`qnm_hw.spiking.learner.initial_network`).
@@ -139,8 +145,10 @@ def learner_config(config: Any, spec: EnvSpec) -> DQNConfig:
     nc, t = config.neuro, config.train
     rl_episodes = max(1, t.episodes - nc.demo_episodes)
     eps_start = nc.demo_epsilon if nc.demo_episodes > 0 else t.epsilon_start
+    split = observation_split(config.quantum.observation)
+    full = split.mode == "full"
     return DQNConfig(
-        n_in=spec.obs_dim + PLAN_FEATURE_DIM,
+        n_in=spec.obs_dim + PLAN_FEATURE_DIM if full else split.n_network_inputs,
         n_out=spec.n_actions,
         n_hidden=nc.n_hidden,
         gamma=t.gamma,
@@ -166,6 +174,7 @@ def learner_config(config: Any, spec: EnvSpec) -> DQNConfig:
         demo_size=nc.replay_size,
         count_margin=nc.count_margin,
         count_margin_weight=nc.count_margin_weight,
+        obs_fields=None if full else split.network_fields,
     )
 
 
@@ -309,8 +318,7 @@ class HybridCTDE(Algorithm, PortablePolicy):
 
     def _store(self, tr: Transition, alive: np.ndarray, shaped: np.ndarray) -> None:
         inputs = self.policy.inputs
-        nxt = np.concatenate([tr.next_obs, plan_features(self.policy.z)], axis=1)
-        nxt = nxt.astype(np.float32)
+        nxt = self.policy.network_inputs(tr.next_obs, self.policy.z)
         store = self.dqn.observe_demo if self._demo else self.dqn.observe
         store(inputs[alive], tr.actions[alive], shaped[alive], nxt[alive], tr.terminated[alive])
         vetoed = alive & (self._vetoed >= 0)
@@ -409,6 +417,10 @@ class HybridCTDE(Algorithm, PortablePolicy):
     def greedy_actions(self, obs: np.ndarray, z: np.ndarray, *, twin: bool = False) -> np.ndarray:
         """:meth:`HybridPolicy.greedy_actions` of the executing network."""
         return self.policy.greedy_actions(obs, z, twin=twin)
+
+    def network_inputs(self, obs: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """:meth:`HybridPolicy.network_inputs`."""
+        return self.policy.network_inputs(obs, z)
 
     def plan_distributions(self, obs: np.ndarray) -> np.ndarray:
         """:meth:`HybridPolicy.plan_distributions`."""

@@ -44,10 +44,17 @@ import torch
 from qnm_hw.core.errors import FileFormatError, ValidationError
 from qnm_hw.hardware.mitigation import Stack, Technique, as_stack
 from qnm_hw.hardware.neuromorphic.energy import planner_ops
-from qnm_hw.hardware.quantum.ansatz import Ansatz, ansatz_features, qaoa_ansatz, vqc_ansatz
+from qnm_hw.hardware.quantum.ansatz import (
+    Ansatz,
+    ansatz_features,
+    qaoa_ansatz,
+    term_signs,
+    vqc_ansatz,
+)
 from qnm_hw.hardware.quantum.preprocess import check_shots
 from qnm_hw.hardware.quantum.statevector import BatchedStatevector
 from qnm_hw.hybrid.plans import N_PLANS, CostWeights, plan_costs, plan_prior
+from qnm_hw.hybrid.split import ObservationMode, observation_split
 
 if TYPE_CHECKING:
     from qnm_hw.hardware.quantum.backend import QuantumBackend
@@ -74,6 +81,8 @@ class PlannerConfig:
         cost_weights: Weights of the plan cost.
         mask: Amplitude masking of infeasible plans (the hard safety layer); False samples
             from the raw measured distribution (used to evaluate with safety layers off).
+        observation: ``full``: the plan costs read the whole observation; ``split``: only the
+            mission fields (:mod:`qnm_hw.hybrid.split`; feasibility stays on the whole one).
     """
 
     kind: Literal["qaoa", "vqc"] = "qaoa"
@@ -87,6 +96,7 @@ class PlannerConfig:
     prior_temperature: float = 0.5
     cost_weights: CostWeights = field(default_factory=CostWeights)
     mask: bool = True
+    observation: ObservationMode = "full"
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-able form."""
@@ -184,6 +194,7 @@ class QuantumPlanner:
         if cfg.lr <= 0 or cfg.kl_weight < 0 or cfg.temporal_weight < 0:
             raise ValidationError("planner needs lr > 0, kl_weight >= 0, temporal_weight >= 0")
         check_shots(cfg.shots, what="planner shots")
+        self.split = observation_split(cfg.observation)
         self.config = cfg
         self.ansatz: Ansatz = (
             qaoa_ansatz(6, cfg.depth) if cfg.kind == "qaoa" else vqc_ansatz(6, cfg.depth)
@@ -223,7 +234,7 @@ class QuantumPlanner:
         """
         if isinstance(obs, PlannerInputs):
             return obs
-        costs, feasible = plan_costs(obs, weights=self.config.cost_weights)
+        costs, feasible = self.plan_scores(obs)
         if not self.config.mask:
             feasible = np.ones_like(feasible)
         if costs.shape[0] != self.config.n_agents:
@@ -233,6 +244,44 @@ class QuantumPlanner:
             )
         features = ansatz_features(self.ansatz, costs)
         return PlannerInputs(costs, feasible, features, self.ansatz.jacobian(features))
+
+    def plan_scores(self, obs: object) -> tuple[np.ndarray, np.ndarray]:
+        """``(costs, feasible)`` ``[n, 64]`` of this planner's view of ``obs`` (mask ignored).
+
+        ``full``: :func:`~qnm_hw.hybrid.plans.plan_costs` of the observation. ``split``: the
+        costs of :meth:`~qnm_hw.hybrid.split.ObservationSplit.planner_view` (the mission
+        fields only), the feasibility of the whole observation (the safety mask must see the
+        obstacles; it is not a decision input).
+        """
+        costs, feasible = plan_costs(obs, weights=self.config.cost_weights)
+        if self.split.mode == "full":
+            return costs, feasible
+        view = self.split.planner_view(np.asarray(obs, dtype=np.float64))
+        return plan_costs(view, weights=self.config.cost_weights)[0], feasible
+
+    def encoded_costs(self, obs: object) -> np.ndarray:
+        """``[n, 64]``: the diagonal of the cost the circuit encodes, per plan.
+
+        The circuit sees the plan cost only through its ansatz features, the Walsh coefficients
+        of the standardised cost on its terms (:func:`~qnm_hw.hardware.quantum.ansatz.
+        project_cost`): for QAOA the cost Hamiltonian ``C_proj = sum_k c_k(o) P_k`` (the Z and
+        nearest-neighbour ZZ terms its cost layer applies), for the VQC the Z terms its
+        re-uploading reads. Row ``i`` is ``sum_k c_k P_k(z)`` for every plan ``z``.
+        """
+        inp = self.prepare(obs)
+        return inp.features @ term_signs(self.ansatz.num_qubits)[: self.ansatz.num_features]
+
+    def optimal_plans(self, obs: object) -> np.ndarray:
+        """int64 ``[n]``: the exact classical optimiser of the cost the circuit encodes.
+
+        Brute force over the 64 plans: per agent, the feasible plan of lowest
+        :meth:`encoded_costs` (the ground state of QAOA's cost Hamiltonian among the plans the
+        mask lets through; the lowest index on a tie). This is ``[quantum] plans =
+        "classical"``: the protocol's ``hybrid~split+planner`` row, QAOA against the exact
+        optimiser of the same plan cost.
+        """
+        inp = self.prepare(obs)
+        return np.where(inp.feasible, self.encoded_costs(inp), np.inf).argmin(axis=1)
 
     def angles(self, obs: object) -> np.ndarray:
         """Gate angles ``[n, K]`` of every agent's circuit at the current parameters."""
@@ -468,6 +517,12 @@ class QuantumPlanner:
             raise ValidationError(
                 f"state is for a {cfg.get('kind')} planner of depth {cfg.get('depth')}, this is "
                 f"a {self.config.kind} planner of depth {self.config.depth}"
+            )
+        seen = cfg.get("observation", "full")  # states written before the split: full
+        if seen != self.config.observation:
+            raise ValidationError(
+                f"state is for a planner of observation {seen!r}, this one reads "
+                f"{self.config.observation!r}; set [quantum] observation = {seen!r}"
             )
         shape = (self.config.n_agents, self.num_params)
         arrays = {}

@@ -40,7 +40,7 @@ from qnm_hw.hardware.quantum import QuantumBackend
 from qnm_hw.hardware.reliability import BackendCaller
 from qnm_hw.hybrid.fusion import INTERVENTION_BITS, fuse, plan_actions, who_decided
 from qnm_hw.hybrid.planner import QuantumPlanner, make_planner
-from qnm_hw.hybrid.plans import plan_costs, plan_features, plan_prior
+from qnm_hw.hybrid.plans import plan_prior
 from qnm_hw.metrics.causal import causal_graph
 from qnm_hw.metrics.information import kl_divergence, uniform_fit_p
 from qnm_hw.safety import prior as prior_policy
@@ -81,6 +81,10 @@ class PortablePolicy(abc.ABC):
     def greedy_actions(self, obs: np.ndarray, z: np.ndarray, *, twin: bool = False) -> np.ndarray:
         """Greedy motor actions for any number of (observation, plan) rows."""
 
+    @abc.abstractmethod
+    def network_inputs(self, obs: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """The network's inputs for (observation, plan) rows (its fields of the observation)."""
+
 
 def portable(algo: Any) -> PortablePolicy:
     """``algo`` as a :class:`PortablePolicy`, or a UserError saying it does not export."""
@@ -115,6 +119,7 @@ def build_planner(config: Any, n_agents: int) -> QuantumPlanner:
         shots=q.shots,
         mask=q.amplitude_masking,
         seed=Algorithm.seed_for(config.seed, PLANNER_STREAM),
+        observation=q.observation,
     )
 
 
@@ -180,6 +185,7 @@ class HybridPolicy(Policy, PortablePolicy):
         self.config = config
         self.n_actions = N_ACTIONS
         self.planner = planner
+        self.split = planner.split
         self.network = network
         self.n = n_agents
         self.shield_rule = forest_shield(config)
@@ -334,7 +340,7 @@ class HybridPolicy(Policy, PortablePolicy):
     def propose(self, obs: np.ndarray, step: Step, *, consult_network: bool) -> Proposal:
         """Plan (every ``replan_every`` steps), run the network, smooth, fuse."""
         inp, prior = self._plan_step(obs, step)
-        self.inputs = np.concatenate([obs, plan_features(self.z)], axis=1).astype(np.float32)
+        self.inputs = self.network_inputs(obs, self.z)
         prior_scores = prior_policy.action_scores(obs)
         prior_a = prior_policy.prior_actions(obs, prior_scores)
         plan_a = plan_actions(self.z, obs)
@@ -375,7 +381,9 @@ class HybridPolicy(Policy, PortablePolicy):
         # Plan scoring once per step (the prior on the true feasibility even when masking is
         # switched off).
         inp = self.planner.prepare(obs)
-        costs, feasible = (inp.costs, inp.feasible) if self.planner.config.mask else plan_costs(obs)
+        costs, feasible = (
+            (inp.costs, inp.feasible) if self.planner.config.mask else self.planner.plan_scores(obs)
+        )
         prior = plan_prior(costs, feasible)
         if self.replans_now():
             t0 = time.perf_counter()
@@ -386,7 +394,9 @@ class HybridPolicy(Policy, PortablePolicy):
     def _sample_plans(self, inp: Any, prior: np.ndarray, step: Step) -> np.ndarray:
         """New plans for all agents: the circuit (retried, with failover) or an ablation."""
         mode = self.config.quantum.plans
-        if mode == "classical":  # ablation: the rule-based plan prior's best plan, no circuit
+        if mode == "classical":  # ablation: the exact optimiser of the circuit's cost, no circuit
+            return self.planner.optimal_plans(inp).astype(np.int64)
+        if mode == "prior":  # ablation: the rule-based plan prior's best plan, no circuit
             return prior.argmax(axis=1).astype(np.int64)
         if mode == "uniform":  # ablation: any feasible plan, uniformly
             u = self.planner.rng.random((self.n, 1)) * inp.feasible.sum(axis=1, keepdims=True)
@@ -538,7 +548,7 @@ class HybridPolicy(Policy, PortablePolicy):
                 exactly (tests/neuromorphic), so this is exact for nengo-cpu and torch-lif and
                 fast; it is *not* the Loihi emulator's answer, so porting checks use the backend.
         """
-        x = np.concatenate([obs, plan_features(z)], axis=1).astype(np.float32)
+        x = self.network_inputs(obs, z)
         if twin:
             with torch.no_grad():
                 net = SpikingQNetwork(self.runner.spec, dynamics=self.dynamics)
@@ -551,6 +561,13 @@ class HybridPolicy(Policy, PortablePolicy):
             pad[: len(chunk)] = chunk
             out[start : start + len(chunk)] = self.runner.decide(pad).actions[: len(chunk)]
         return out
+
+    def network_inputs(self, obs: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """float32 ``[m, n_in]``: the network's fields of ``obs``, then the plans' features.
+
+        ``[quantum] observation`` decides the fields (:mod:`qnm_hw.hybrid.split`).
+        """
+        return self.split.network_inputs(obs, z)
 
     def plan_distributions(self, obs: np.ndarray) -> np.ndarray:
         """Exact plan distributions for any number of observation rows.
