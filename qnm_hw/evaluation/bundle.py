@@ -4,7 +4,8 @@ A bundle is a folder::
 
     manifest.json    format + version, sha256 and size of every other file, training config,
                      environment (forest_uav_v0) and its obs/action layout, network and planner
-                     shapes, backends it was validated on, port checks
+                     shapes, which observation fields each reads (``observation``: the
+                     hybrid's split), backends it was validated on, port checks
     network.nir      the spiking Q-network as a NIR graph (HDF5; nir_io.write_spec)
     planner.qpy      the planner's parameterised circuit template (QPY)
     planner.qasm     the same template as self-contained OpenQASM 3 (no include: runs verbatim
@@ -59,7 +60,14 @@ from qnm_hw.evaluation.qpy_header import QpyHeaderError, read_qpy_header
 from qnm_hw.hardware.neuromorphic import declared_dynamics
 from qnm_hw.hardware.neuromorphic.nir_io import spec_from_bytes, write_spec
 from qnm_hw.hardware.neuromorphic.spec import MAX_NEURONS
-from qnm_hw.hybrid import N_PLANS, PLAN_FEATURE_DIM, PortablePolicy, angle_map_spec, make_planner
+from qnm_hw.hybrid import (
+    N_PLANS,
+    PLAN_FEATURE_DIM,
+    PortablePolicy,
+    angle_map_spec,
+    make_planner,
+    observation_split,
+)
 from qnm_hw.runs.directory import RunDirectory
 from qnm_hw.runs.driver import (
     load_run_config,
@@ -153,6 +161,19 @@ class PlannerEntry(_Strict):
     circuit_parameters: Count
 
 
+FieldNames = Annotated[list[Annotated[str, Field(max_length=64)]], Field(max_length=64)]
+
+
+class ObservationEntry(_Strict):
+    """Which observation fields each module reads (``[quantum] observation``; hybrid.split)."""
+
+    mode: Literal["full", "split"]
+    network: FieldNames
+    network_plan_features: Annotated[int, Field(ge=0, le=64)]
+    planner_cost: FieldNames
+    planner_feasibility: FieldNames
+
+
 class Validation(_Strict):
     """A backend pair the policy was validated on (export: the training evaluation)."""
 
@@ -178,6 +199,8 @@ class Manifest(_Strict):
     files: dict[Annotated[str, Field(pattern=_NAME)], FileEntry]
     validated_on: Annotated[list[Validation], Field(max_length=1000)]
     angle_map: dict[str, Any]
+    #: Absent in bundles exported before the observation split: both modules read everything.
+    observation: ObservationEntry | None = None
 
 
 class QuantumSettings(_Strict):
@@ -236,6 +259,7 @@ class PlannerSettings(_Strict):
     prior_temperature: Annotated[float, Field(gt=0.0, le=1000.0)]
     cost_weights: dict[str, Annotated[float, Field(ge=-1000.0, le=1000.0)]]
     mask: bool
+    observation: Literal["full", "split"] = "full"
 
 
 class PlannerState(_Strict):
@@ -430,6 +454,7 @@ def _manifest(
         },
         "files": files,
         "angle_map": angle_map,
+        "observation": observation_split(config.quantum.observation).reads(),
         "validated_on": [
             {
                 "quantum": config.quantum.backend,
@@ -581,8 +606,8 @@ def load_bundle(path: str | Path) -> Bundle:
     m.pop("_sha256")
     raw = {role: _verified(bundle, name, m["files"][name]) for role, name in roles.items()}
     spec = spec_from_bytes(raw["network"], bundle / roles["network"])
-    _check_network(bundle, m, spec)
     config = _training_config(bundle, m)
+    _check_network(bundle, m, spec, config)
     state, planner = _planner(bundle, raw["planner_params"], config)
     if config.env.model_dump(mode="json") != m["environment"]["config"]:
         raise _fail(bundle, "the manifest's environment config differs from its training config")
@@ -600,15 +625,24 @@ def load_bundle(path: str | Path) -> Bundle:
     return Bundle(bundle, m, spec, state, template, qasm, policy, config)
 
 
-def _check_network(bundle: Path, m: dict[str, Any], spec: Any) -> None:
+def _check_network(bundle: Path, m: dict[str, Any], spec: Any, config: Any) -> None:
+    """The network's shapes fit the environment and the observation split it was trained on."""
     lay = m["layout"]
-    want_in = lay["obs_dim"] + lay["plan_feature_dim"]
+    split = observation_split(config.quantum.observation)
+    if m.get("observation", split.reads()) != split.reads():
+        raise _fail(
+            bundle,
+            "the manifest's observation fields differ from what its training config's "
+            f"[quantum] observation = {split.mode!r} reads; re-export the bundle",
+        )
+    want_in = split.n_network_inputs
     if spec.n_in != want_in or spec.n_actions != lay["n_actions"]:
         raise _fail(
             bundle,
             f"network takes {spec.n_in} inputs and gives {spec.n_actions} action values; the "
-            f"environment needs {want_in} inputs ({lay['obs_dim']} observation + "
-            f"{lay['plan_feature_dim']} plan features) and {lay['n_actions']} actions",
+            f"environment needs {want_in} inputs ({want_in - lay['plan_feature_dim']} "
+            f"observation ({split.mode}) + {lay['plan_feature_dim']} plan features) and "
+            f"{lay['n_actions']} actions",
         )
     net = m["network"]
     if (net["n_in"], net["n_hidden"], net["n_out"]) != (spec.n_in, spec.n_hidden, spec.n_out):
@@ -635,8 +669,16 @@ def _planner(bundle: Path, raw: bytes, config: Any) -> tuple[dict[str, Any], Any
         raise _fail(
             bundle, f"planner holds {pc.n_agents} agents, the training config {config.env.n_agents}"
         )
+    if pc.observation != config.quantum.observation:
+        raise _fail(
+            bundle,
+            f"planner reads the {pc.observation!r} observation, the training config "
+            f"{config.quantum.observation!r}; re-export the bundle",
+        )
     try:
-        planner = make_planner(pc.kind, n_agents=pc.n_agents, depth=pc.depth)
+        planner = make_planner(
+            pc.kind, n_agents=pc.n_agents, depth=pc.depth, observation=pc.observation
+        )
         planner.load_state_dict(state)
     except UserError as err:
         raise _fail(bundle, f"planner.json: {err}") from None

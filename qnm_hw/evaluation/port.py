@@ -58,7 +58,7 @@ from qnm_hw.core.registry import Profile
 from qnm_hw.core.threads import limit_threads
 from qnm_hw.evaluation.bundle import load_bundle, manifest_digest
 from qnm_hw.hardware.neuromorphic import declared_dynamics
-from qnm_hw.hybrid import HybridPolicy, PortablePolicy, mask_distribution, plan_features
+from qnm_hw.hybrid import HybridPolicy, PortablePolicy, mask_distribution
 from qnm_hw.runs.driver import episode_seed, make_env, run_policy_episode
 from qnm_hw.spiking.learner import (
     SpikingQNetwork,
@@ -412,8 +412,7 @@ def _labelled(ref: PortablePolicy, traces: list[dict]) -> tuple[np.ndarray, np.n
     """Network inputs of the traces' decisions and the reference's greedy actions on them."""
     obs = np.concatenate([t["obs"].reshape(-1, t["obs"].shape[-1]) for t in traces])
     z = np.concatenate([t["z"].reshape(-1) for t in traces])
-    x = np.concatenate([obs, plan_features(z)], axis=1).astype(np.float32)
-    return x, ref.greedy_actions(obs, z)
+    return ref.network_inputs(obs, z), ref.greedy_actions(obs, z)
 
 
 def _twin_agreement(spec: Any, dynamics: Any, x: np.ndarray, labels: np.ndarray) -> float:

@@ -6,6 +6,10 @@ module writes that map down as plain data (:func:`angle_map_spec`, the manifest'
 ``angle_map`` section), in the order a reimplementation evaluates it:
 
 1. ``observation``: the fields read, as ``[start, stop)`` slices of the observation vector;
+   ``cost_observation``: which of them the cost sees (``[quantum] observation = "split"``,
+   :mod:`qnm_hw.hybrid.split`: ``C``, with the ``risk``, ``near`` and ``feasible`` it uses, is
+   computed with every field outside ``fields`` set to 0; the mask of ``distribution`` is
+   ``feasible`` of the whole observation);
 2. ``plans``: per plan ``z``, the tables the cost uses (``dx``, ``dy``, ``caution``,
    ``altitude_target``) and the direction order of the proximity fields;
 3. ``risk``, ``feasible``, ``cost``: each a formula over those tables and fields, with every
@@ -40,7 +44,8 @@ from qnm_hw.hybrid.plans import (
 )
 
 ANGLE_MAP_FORMAT = "qnm-hw-angle-map"
-ANGLE_MAP_VERSION = 1
+#: 2: ``cost_observation`` (the observation split); a version 1 map is version 2's ``full``.
+ANGLE_MAP_VERSION = 2
 #: The observation fields the plan cost reads.
 FIELDS = (
     "obstacle_proximity",
@@ -105,6 +110,7 @@ def angle_map_spec(planner: QuantumPlanner) -> dict[str, Any]:
         "format": ANGLE_MAP_FORMAT,
         "format_version": ANGLE_MAP_VERSION,
         "observation": {"dim": OBS_DIM, "fields": _slices()},
+        "cost_observation": _cost_observation(planner),
         "plans": {
             "count": 2**n,
             "bit_order": "plan z = outcome integer, qubit q is bit q (Qiskit order)",
@@ -138,6 +144,18 @@ def angle_map_spec(planner: QuantumPlanner) -> dict[str, Any]:
             "plans if that sum <= fallback_below",
             "fallback_below": 1e-12,
         },
+    }
+
+
+def _cost_observation(planner: QuantumPlanner) -> dict[str, Any]:
+    """Which observation fields the cost reads (the split), and the rule that applies it."""
+    split = planner.split
+    return {
+        "mode": split.mode,
+        "fields": [name for name in FIELDS if name in split.planner_fields],
+        "rule": "C, with the risk, near and feasible it uses, is computed on the observation "
+        "with every field not in fields set to 0; the feasible of distribution (the mask) on "
+        "the whole observation",
     }
 
 

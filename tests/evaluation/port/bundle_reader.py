@@ -12,8 +12,27 @@ import numpy as np
 
 
 def angles_from_manifest(spec: dict, theta: np.ndarray, obs: np.ndarray) -> np.ndarray:
-    """Observation -> gate angles, transcribed from the manifest's formulas and numbers."""
+    """Observation -> gate angles and the mask, transcribed from the manifest's data.
+
+    ``cost_observation`` (the observation split): the cost sees only its fields, the others
+    set to 0; the mask is the whole observation's feasibility.
+    """
     f = {k: obs[a:b] for k, (a, b) in spec["observation"]["fields"].items()}
+    seen = spec.get("cost_observation", {"fields": list(f)})["fields"]
+    view = {k: (v if k in seen else np.zeros_like(v)) for k, v in f.items()}
+    cost, _ = _cost(spec, view)
+    _, feasible = _cost(spec, f)
+    std = cost.std()
+    cn = (cost - cost.mean()) / (std if std > 1e-9 else 1.0)
+    feats = (np.array(spec["features"]["walsh_matrix"]) @ cn)[: spec["features"]["num_features"]]
+    fx = np.append(feats, 1.0)  # feature index -1 means 1
+    return np.array(
+        [sum(s * fx[fi] * theta[p] for p, fi, s in terms) for terms in spec["angles"]["jacobian"]]
+    ), feasible
+
+
+def _cost(spec: dict, f: dict) -> tuple[np.ndarray, np.ndarray]:
+    """The manifest's ``risk``, ``feasible`` and ``cost`` formulas on the fields ``f``."""
     plans = spec["plans"]
     dx, dy = np.array(plans["dx"]), np.array(plans["dy"])
     caution, alt_t = np.array(plans["caution"]), np.array(plans["altitude_target"])
@@ -60,13 +79,7 @@ def angles_from_manifest(spec: dict, theta: np.ndarray, obs: np.ndarray) -> np.n
         + w["prior"] * (caution != near)
         + w["infeasible_penalty"] * (~feasible)
     )
-    std = cost.std()
-    cn = (cost - cost.mean()) / (std if std > 1e-9 else 1.0)
-    feats = (np.array(spec["features"]["walsh_matrix"]) @ cn)[: spec["features"]["num_features"]]
-    fx = np.append(feats, 1.0)  # feature index -1 means 1
-    return np.array(
-        [sum(s * fx[fi] * theta[p] for p, fi, s in terms) for terms in spec["angles"]["jacobian"]]
-    ), feasible
+    return cost, feasible
 
 
 def bundle_angles(bundle: Path, agent: int, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict]:
@@ -101,7 +114,8 @@ def qnm_hw_reference(bundle_path: Path, run_dir: Path) -> tuple[np.ndarray, np.n
     from qnm_hw.runs.driver import load_run_config, make_env
 
     state = load_bundle(bundle_path).planner_state
-    settings = {k: v for k, v in state["config"].items() if k in ("n_agents", "depth", "mask")}
+    keys = ("n_agents", "depth", "mask", "observation")
+    settings = {k: v for k, v in state["config"].items() if k in keys}
     planner = make_planner(state["config"]["kind"], **settings)
     planner.load_state_dict(state)
     env = make_env(load_run_config(run_dir))
