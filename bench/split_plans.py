@@ -28,7 +28,7 @@ import argparse
 
 import numpy as np
 
-from bench.common import RESULTS, machine
+from bench.common import RESULTS, machine, measured
 from qnm_hw.core.atomic import write_bytes_atomic, write_json_atomic
 from qnm_hw.core.config import load_config
 from qnm_hw.hybrid.planner import make_planner
@@ -95,7 +95,7 @@ def main(argv: list[str] | None = None) -> None:
     res = measure(prior_observations(args.preset, args.episodes))
     cmd = f"python -m bench.split_plans --preset {args.preset} --episodes {args.episodes}"
     record = {"command": cmd, "preset": args.preset, "episodes": args.episodes, **res}
-    record["machine"] = machine()
+    record["machine"], record["measured"] = machine(), measured()
     write_json_atomic(OUT / "split_plans.json", record)
     lines = [
         "# The planner's plans under the observation split",
