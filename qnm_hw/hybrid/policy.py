@@ -174,7 +174,8 @@ class HybridPolicy(Policy, PortablePolicy):
     """The hybrid's trained policy: planner parameters + a network + the layers' settings.
 
     Built unbound (no backend): :meth:`on` binds it. The settings come from the run config's
-    ``[quantum]`` (plans mode, shots, re-planning, mitigation), ``[safety]`` (fusion, failover
+    ``[quantum]`` (plans mode, shots, re-planning, mitigation, the observation split:
+    :mod:`qnm_hw.hybrid.split`), ``[safety]`` (fusion, failover
     margin, flat-plan test, smoothing, shield, guard, retries, timeout) and ``[env]`` (the
     shield's sensing and speed limits) sections.
     """
