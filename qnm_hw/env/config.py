@@ -29,7 +29,11 @@ _INT_BOUNDS: dict[str, tuple[int, int]] = {
     "nofly_margin": (0, 64),
     "footprint_radius": (0, 6),
     "coverage_max_height": (0, 512),
+    "obstacle_speed": (0, 16),
+    "disturbance_seed": (0, 2**63 - 1),
 }
+#: Directions the wind may blow (horizontal), or ``random``: one drawn per episode.
+WIND_DIRECTIONS = ("random", "x+", "x-", "y+", "y-")
 MAX_ENERGY = 1e9
 MAX_REWARD_WEIGHT = 1e6
 
@@ -98,6 +102,13 @@ def _number(name: str, v: Any) -> float:
     return out
 
 
+def _probability(name: str, v: Any) -> float:
+    p = _number(name, v)
+    if not 0.0 <= p <= 1.0:
+        raise ConfigError(f"{name} must be a probability in [0, 1], got {p}")
+    return p
+
+
 def _int(name: str, v: Any, lo: int, hi: int | None = None) -> int:
     if isinstance(v, bool) or not isinstance(v, int):
         if hasattr(v, "__index__") and not isinstance(v, bool):
@@ -135,6 +146,17 @@ class ForestConfig:
         world_seed: seed of the static world (terrain, trees, zones, heat). Default 0: one
             fixed forest, as in the paper, with agents and obstacles spawned from the episode
             seed. None: a new world every episode, drawn from the episode seed.
+        obstacle_speed: cells a dynamic obstacle advances per step (each cell with the
+            reverse rule); 1 is the paper's forest, 0 holds them still.
+        actuator_noise: probability, per agent and step, that the executed action is not the
+            chosen one but one of the eight others, uniformly (a slipping actuator).
+        wind: probability, per airborne agent and step, that a gust pushes it one cell along
+            the wind's direction after its own move (only into a free cell: not solid,
+            boundary, obstacle or another UAV; no collision, no energy).
+        wind_direction: ``x+``, ``x-``, ``y+``, ``y-``, or ``random`` (one drawn per episode).
+        disturbance_seed: seed of the disturbances (actuator noise, wind), mixed with the
+            episode seed; they draw from their own stream, so with both at 0 every episode is
+            the undisturbed one.
         reward_weights: :class:`RewardWeights` or a mapping of its fields.
         render_mode: None or "rgb_array".
     """
@@ -156,6 +178,11 @@ class ForestConfig:
     energy_capacity: float = 100.0
     crash_terminates: bool = False
     world_seed: int | None = 0
+    obstacle_speed: int = 1
+    actuator_noise: float = 0.0
+    wind: float = 0.0
+    wind_direction: str = "random"
+    disturbance_seed: int = 0
     reward_weights: RewardWeights = field(default_factory=RewardWeights)
     render_mode: str | None = None
 
@@ -189,6 +216,14 @@ class ForestConfig:
                     f"energy_capacity must be a finite number in (0, {MAX_ENERGY:g}], got {e}"
                 )
             kw["energy_capacity"] = e
+        for name in ("actuator_noise", "wind"):
+            if name in kw:
+                kw[name] = _probability(name, kw[name])
+        if kw.get("wind_direction", "random") not in WIND_DIRECTIONS:
+            raise ConfigError(
+                f"wind_direction must be one of {list(WIND_DIRECTIONS)}, "
+                f"got {kw['wind_direction']!r}"
+            )
         if "crash_terminates" in kw and not isinstance(kw["crash_terminates"], bool):
             raise ConfigError(
                 f"crash_terminates must be True or False, got {kw['crash_terminates']!r}"

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from qnm_hw.env.config import ForestConfig
-from qnm_hw.env.layout import ACTIONS
+from qnm_hw.env.layout import ACTIONS, N_ACTIONS
 from qnm_hw.env.world import (
     AGENT,
     BOUND,
@@ -320,6 +320,61 @@ class Motion:
         fleet.landed = landed
         fleet.energy = energy
         return MoveResult(collided, overspeed, adv, used)
+
+
+def slip_actions(
+    actions: np.ndarray, p: float, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
+    """Actuator noise: each action replaced, with probability ``p``, by a different one.
+
+    The replacement is uniform over the ``N_ACTIONS - 1`` other actions. Both draws are made
+    for every agent at every step, so the stream advances the same whatever ``p`` is.
+
+    Returns:
+        ``(executed actions, slipped mask)``.
+    """
+    u = rng.random(len(actions))
+    shift = rng.integers(1, N_ACTIONS, len(actions))
+    slipped = u < p
+    executed = np.where(slipped, (actions + shift) % N_ACTIONS, actions).astype(np.int64)
+    return executed, slipped
+
+
+def wind_drift(
+    occ: np.ndarray, fleet: Fleet, direction: int, gust: np.ndarray, dir_off: np.ndarray
+) -> np.ndarray:
+    """Push each gusted UAV one cell along ``direction``; updates ``fleet`` and ``occ`` in place.
+
+    A gust moves a UAV only into a free cell (nothing of :data:`MOVE_BLOCK`, no other UAV);
+    UAVs are pushed one after another in index order, so two never end in one cell. Its
+    heading and speed stay as they were (the wind displaces, it does not command).
+
+    Args:
+        occ: The flat padded occupancy grid.
+        fleet: The UAVs (after their own move).
+        direction: Index into DIRECTIONS (horizontal: 0..3).
+        gust: ``[n]`` bool, which UAVs a gust hits (alive and airborne ones only).
+        dir_off: Flat offset of one step per direction (:attr:`Motion.dir_off`).
+
+    Returns:
+        ``[n]`` bool, the UAVs that moved.
+    """
+    moved = np.zeros(len(gust), dtype=bool)
+    if not gust.any():
+        return moved
+    f, pos = fleet.f.copy(), fleet.pos.copy()
+    step = int(dir_off[direction])
+    for i in np.flatnonzero(gust):
+        cell = f[i] + step
+        if MOVE_BLOCKED[occ[cell]] or occ[cell] & AGENT:
+            continue
+        occ[f[i]] &= ~AGENT
+        occ[cell] |= AGENT
+        f[i] = cell
+        pos[i] += DIR_VEC[direction]
+        moved[i] = True
+    fleet.f, fleet.pos = f, pos
+    return moved
 
 
 def _occupy(

@@ -45,8 +45,16 @@ Agents and actions (Discrete(9), in :data:`~qnm_hw.env.layout.ACTIONS` order)
     * Energy: 0.5 units per step spent airborne plus 1 unit per cell moved; sitting landed
       costs nothing. At 0 energy every action acts as land.
 
-Order of one step: obstacles move; UAVs move (reading the new obstacle positions); coverage;
+Order of one step: obstacles move (``obstacle_speed`` cells, default 1); the actuators
+execute the actions (with ``actuator_noise``, an action slips to another one); UAVs move
+(reading the new obstacle positions); gusts push airborne UAVs (``wind``); coverage;
 observations; violations; reward; termination and truncation (at ``max_cycles``).
+
+Disturbances (off by default; the robustness evaluation's transition perturbations):
+``actuator_noise``, ``wind`` and ``obstacle_speed`` change the real dynamics, and draw from
+their own stream, seeded by ``(disturbance_seed, episode seed)``, so an undisturbed episode
+is the same episode whatever the disturbance settings draw. ``executed_actions`` is what the
+actuators executed in the last step.
 
 Observations
     float32 Box(41,) laid out by :data:`~qnm_hw.env.layout.OBS_LAYOUT` (documented there
@@ -98,8 +106,8 @@ from pettingzoo import ParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec
 
 from qnm_hw.core.errors import ConfigError, ValidationError
-from qnm_hw.env.config import TINY_KWARGS, ForestConfig
-from qnm_hw.env.dynamics import Fleet, Motion, Obstacles
+from qnm_hw.env.config import TINY_KWARGS, WIND_DIRECTIONS, ForestConfig
+from qnm_hw.env.dynamics import Fleet, Motion, Obstacles, slip_actions, wind_drift
 from qnm_hw.env.layout import ACTIONS, N_ACTIONS, OBS_DIM, OBS_LAYOUT
 from qnm_hw.env.render import top_view
 from qnm_hw.env.reward import (
@@ -186,6 +194,10 @@ class raw_env(ParallelEnv):  # noqa: N801 -- PettingZoo's naming convention for 
         self._sensors: Sensors | None = None
         self.world: World | None = None
         self._codes = np.zeros(cfg.n_agents, dtype=np.int64)
+        self._executed = np.zeros(cfg.n_agents, dtype=np.int64)
+        self._disturb_rng: np.random.Generator | None = None
+        self._wind_dir = 0
+        self._slips, self._drifts = 0, 0
         self._done = True
 
     # ----- spaces and simple properties -------------------------------------------------
@@ -241,6 +253,7 @@ class raw_env(ParallelEnv):  # noqa: N801 -- PettingZoo's naming convention for 
         elif self._rng is None:
             self._rng = np.random.default_rng()
         cfg = self.config
+        self._reset_disturbances(seed)
         if self._scenario is not None:
             if self._fixed_world is None:
                 self._fixed_world = self._scenario.build_world(cfg)
@@ -304,6 +317,22 @@ class raw_env(ParallelEnv):  # noqa: N801 -- PettingZoo's naming convention for 
             {a: obs[i] for i, a in enumerate(self.agents)},
             {a: {"cost": 0.0, "violation": 0} for a in self.agents},
         )
+
+    def _reset_disturbances(self, seed: int | None) -> None:
+        """The disturbance stream of the episode: (disturbance_seed, episode seed).
+
+        Its own generator, so the spawns and the world draw exactly what they draw without
+        disturbances; ``reset()`` without a seed continues it.
+        """
+        cfg = self.config
+        if seed is not None or self._disturb_rng is None:
+            key = [cfg.disturbance_seed] + ([int(seed)] if seed is not None else [])
+            self._disturb_rng = np.random.default_rng(key)
+        if cfg.wind_direction == "random":
+            self._wind_dir = int(self._disturb_rng.integers(0, 4)) if cfg.wind > 0 else 0
+        else:
+            self._wind_dir = WIND_DIRECTIONS.index(cfg.wind_direction) - 1
+        self._slips, self._drifts = 0, 0
 
     # ----- step -------------------------------------------------------------------------
 
@@ -416,10 +445,16 @@ class raw_env(ParallelEnv):  # noqa: N801 -- PettingZoo's naming convention for 
         fleet, occ, world = self._fleet, self._occ, self.world
         alive0 = fleet.alive
         self._t += 1
-        self._motion.move_obstacles(occ, self._obstacles)
+        for _ in range(cfg.obstacle_speed):
+            self._motion.move_obstacles(occ, self._obstacles)
+        actions = self._actuate(actions, alive0)
         res = self._motion.move_agents(
             occ, fleet, actions, fleet.f, self._all_alive, self._obs[:, _PROX]
         )
+        if cfg.wind > 0:
+            gust = alive0 & ~fleet.landed & (self._disturb_rng.random(self.n_agents) < cfg.wind)
+            moved = wind_drift(occ, fleet, self._wind_dir, gust, self._motion.dir_off)
+            self._drifts += int(moved.sum())
         idx = self._idx = world.index(fleet.pos)
         airborne = ~fleet.landed if self._all_alive else ~fleet.landed & alive0
         covering = airborne & self._low[idx[:, 1]]
@@ -461,7 +496,20 @@ class raw_env(ParallelEnv):  # noqa: N801 -- PettingZoo's naming convention for 
         self._obs = obs
         return obs.copy(), rew, cost, terminated, truncated
 
+    def _actuate(self, actions: np.ndarray, alive: np.ndarray) -> np.ndarray:
+        """The actions the actuators execute: the chosen ones, or slipped (actuator noise)."""
+        if self.config.actuator_noise > 0:
+            actions, slipped = slip_actions(actions, self.config.actuator_noise, self._disturb_rng)
+            self._slips += int((slipped & alive).sum())
+        self._executed = actions
+        return actions
+
     # ----- read-outs --------------------------------------------------------------------
+
+    @property
+    def executed_actions(self) -> np.ndarray:
+        """The actions executed in the last step (the chosen ones unless an actuator slipped)."""
+        return self._executed.copy()
 
     def observe_all(self) -> np.ndarray:
         """The latest observations of all possible agents, float32 [n, 41] (a copy)."""
@@ -483,7 +531,8 @@ class raw_env(ParallelEnv):  # noqa: N801 -- PettingZoo's naming convention for 
         Returns:
             steps, coverage_fraction, target_coverage (per zone), violations (per agent, per
             kind), collisions (total), violation_rate (violating agent-steps / agent-steps),
-            returns and energy_used per agent.
+            returns and energy_used per agent; actuator_slips and wind_drifts (the
+            disturbances of ``actuator_noise`` and ``wind``: agent-steps slipped or pushed).
         """
         if self.world is None:
             raise ValidationError("call reset() before episode_metrics()")
@@ -510,6 +559,8 @@ class raw_env(ParallelEnv):  # noqa: N801 -- PettingZoo's naming convention for 
             "violation_rate": float(violating / max(self._t * n, 1)),
             "returns": {a: float(returns[i]) for i, a in enumerate(self.possible_agents)},
             "energy_used": {a: float(energy[i]) for i, a in enumerate(self.possible_agents)},
+            "actuator_slips": self._slips,
+            "wind_drifts": self._drifts,
         }
 
     @property
