@@ -35,7 +35,7 @@ from qiskit_aer.noise.device import basic_device_gate_errors
 from qnm_hw.core.errors import ValidationError
 from qnm_hw.core.registry import Availability
 from qnm_hw.hardware.quantum.backend import QuantumBackend, QuantumOptions
-from qnm_hw.hardware.quantum.devices import Device, resolve_device
+from qnm_hw.hardware.quantum.devices import Device, perturbed_device, resolve_device
 from qnm_hw.hardware.quantum.truth import HardwareTruth
 
 
@@ -58,6 +58,12 @@ class AerOptions(QuantumOptions):
             Fusing the noisy gates into 2-qubit superoperators before the run halves the
             density-matrix time of the planner's circuits (measured: 160 -> 87 ms for 10
             parameter sets); the probabilities change by round-off only (max 5e-17).
+        noise_scale: The simulated device's errors times this (gate and readout errors,
+            1/T1, 1/T2; :func:`~.devices.perturbed_device`), while the backend still reports
+            the device as it is: the device's noise grew and nobody recalibrated (readout
+            mitigation and the layout keep using the calibrated values). 1: as calibrated.
+        readout_drift: Added to each simulated readout flip probability (after the scale),
+            likewise without recalibration. Both need a noisy ``device``.
 
     A calibration record (the base option ``calibration``) changes what this backend *uses*
     (readout confusions for mitigation, gate errors for the noise-adaptive layout); the
@@ -70,6 +76,17 @@ class AerOptions(QuantumOptions):
     sampling: Literal["multinomial", "aer"] = "multinomial"
     runtime_parameter_bind: bool = True
     fusion_threshold: int | None = pydantic.Field(None, ge=1)
+    noise_scale: float = pydantic.Field(1.0, gt=0.0, le=100.0)
+    readout_drift: float = pydantic.Field(0.0, ge=0.0, le=0.5)
+
+    @pydantic.model_validator(mode="after")
+    def _noisy_device(self) -> AerOptions:
+        if self.device == "none" and (self.noise_scale != 1.0 or self.readout_drift != 0.0):
+            raise ValueError(
+                "noise_scale and readout_drift perturb a noisy device; device 'none' simulates "
+                "no noise (use a device such as 'default', as aer-noisy does)"
+            )
+        return self
 
 
 class SerialisedOnceNoiseModel(NoiseModel):
@@ -234,7 +251,14 @@ class AerBackend(QuantumBackend):
             self.simulator = AerSimulator(**sim_opts)
             self._sim_target = self.simulator.target
         else:
-            self.noise_model = noise_model_from_device(self.device)
+            # What is simulated: the device, or the device drifted (noise_scale, readout_drift)
+            # while the backend keeps reporting self.device (no recalibration).
+            self._simulated = self.device
+            if options.noise_scale != 1.0 or options.readout_drift != 0.0:
+                self._simulated = perturbed_device(
+                    self.device, options.noise_scale, options.readout_drift
+                )
+            self.noise_model = noise_model_from_device(self._simulated)
             nm = self.noise_model
             self.simulator = AerSimulator(noise_model=nm, **sim_opts)
             self._sim_target = self.device.target
@@ -250,7 +274,7 @@ class AerBackend(QuantumBackend):
     def _simulated_confusions(self, qubits: Sequence[int]) -> list[np.ndarray]:
         """The readout noise the simulator applies (the device's, whatever record is used)."""
         assert self.device is not None
-        return [np.array(self.device.confusions[q]) for q in qubits]
+        return [np.array(self._simulated.confusions[q]) for q in qubits]
 
     # -- execution ------------------------------------------------------------------------
 

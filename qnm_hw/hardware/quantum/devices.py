@@ -23,6 +23,7 @@ A *calibration record* (JSON, written by the calibration job) describes a device
 
 from __future__ import annotations
 
+import copy
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -291,3 +292,47 @@ def resolve_device(spec: str) -> Device | None:
         f"device {spec!r} is not 'none', 'default', a qiskit_ibm_runtime fake device name "
         "(e.g. 'FakeGuadalupeV2') or a calibration record path ending in .json"
     )
+
+
+#: Largest gate or readout error a scaled device gets (a depolarising error stays a channel).
+MAX_SCALED_ERROR = 0.5
+
+
+def perturbed_device(
+    device: Device, noise_scale: float = 1.0, readout_drift: float = 0.0
+) -> Device:
+    """``device`` with its errors grown, as a device drifts away from its calibration.
+
+    Every gate and measurement error of the Target is multiplied by ``noise_scale`` (capped at
+    :data:`MAX_SCALED_ERROR`), T1 and T2 are divided by it (relaxation grows alike), and each
+    qubit's readout flip probabilities ``P(1|0)``, ``P(0|1)`` are multiplied by it, then raised
+    by ``readout_drift`` (each capped at 0.5). The original device is left as it is: a backend
+    that simulates the perturbed device while reporting the original one is a device whose
+    noise changed without recalibration.
+
+    Raises:
+        ValueError: ``noise_scale`` not positive or ``readout_drift`` outside [0, 0.5].
+    """
+    if not noise_scale > 0 or not 0.0 <= readout_drift <= 0.5:
+        raise ValueError("noise_scale must be > 0 and readout_drift in [0, 0.5]")
+    target = copy.deepcopy(device.target)
+    for name in target.operation_names:
+        for qargs, props in list(target[name].items()):
+            if props is None or not props.error:
+                continue
+            error = min(props.error * noise_scale, MAX_SCALED_ERROR)
+            target.update_instruction_properties(
+                name, qargs, InstructionProperties(duration=props.duration, error=error)
+            )
+    if target.qubit_properties is not None:
+        target.qubit_properties = [
+            QubitProperties(t1=q.t1 / noise_scale, t2=q.t2 / noise_scale, frequency=q.frequency)
+            for q in target.qubit_properties
+        ]
+    conf = np.array(device.confusions, dtype=np.float64)
+    flip = np.stack([conf[:, 1, 0], conf[:, 0, 1]], axis=1)  # P(1|0), P(0|1) per qubit
+    flip = np.minimum(flip * noise_scale + readout_drift, 0.5)
+    out = np.empty_like(conf)
+    out[:, 1, 0], out[:, 0, 1] = flip[:, 0], flip[:, 1]
+    out[:, 0, 0], out[:, 1, 1] = 1.0 - flip[:, 0], 1.0 - flip[:, 1]
+    return Device(TargetBackend(target, f"{device.backend.name}-perturbed"), out)
