@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import abc
 from dataclasses import dataclass, field
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
@@ -21,6 +21,9 @@ from qnm_hw.core.checkpoint import Checkpoint
 from qnm_hw.core.config import RunConfig, Section
 from qnm_hw.core.registry import validate_model
 from qnm_hw.safety.shield import Shield
+
+if TYPE_CHECKING:  # an annotation only: base is imported by algorithms without torch
+    import torch
 
 ENTRY_POINT_GROUP = "qnm_hw.algorithms"
 #: ``NAME+shield`` is the registered algorithm NAME wearing the shield
@@ -239,3 +242,42 @@ class Policy(abc.ABC):
     @abc.abstractmethod
     def act(self, obs: np.ndarray) -> ActResult:
         """Greedy actions for all agents from their own observations ``[n, obs_dim]``."""
+
+
+class DifferentiablePolicy(abc.ABC):
+    """A policy whose evaluation decision is the argmax of per-action scores of its observation.
+
+    The contract: in evaluation (``act(obs, explore=False)``) each agent's action is the argmax
+    of its row of :meth:`action_scores` (ties: the lowest index), save a rule the algorithm
+    documents on top of it (the prior's right-of-way lot, a shield); so the policy is
+    deterministic in evaluation, and an observation attack can aim at exactly that decision.
+    The robustness evaluation (:mod:`qnm_hw.evaluation.robustness`) attacks it through these
+    scores: by gradient (FGSM/PGD) where :attr:`has_gradients`, else by a black-box search of
+    the same L-infinity budget, and reads its Policy Deviation as the rate of changed decisions.
+
+    An algorithm declares it by inheriting it; :func:`scored` is where the robustness
+    evaluation asks for it. The hook for a policy that holds its decision apart from its
+    learner (the hybrid's :class:`~qnm_hw.hybrid.policy.HybridPolicy`, which does not declare
+    it yet): declare it there, and let :func:`scored` return it for its learner.
+
+    Attributes:
+        has_gradients: The scores are differentiable in the observation (autograd through a
+            dense network; a spiking network through its surrogate gradient). False: they
+            are not (a rule-based policy), and attacks are black-box.
+    """
+
+    has_gradients: ClassVar[bool] = True
+
+    @abc.abstractmethod
+    def action_scores(self, obs: torch.Tensor) -> torch.Tensor:
+        """Scores ``[..., n_agents, n_actions]`` of observations ``[..., n_agents, obs_dim]``.
+
+        Logits or Q-values, higher preferred; float32, differentiable in ``obs`` when
+        :attr:`has_gradients`. Leading batch dimensions are candidates of the same agents.
+        No side effects: no random draw, no state of the policy changes.
+        """
+
+
+def scored(algo: Algorithm) -> DifferentiablePolicy | None:
+    """``algo``'s :class:`DifferentiablePolicy`, or None where it declares none."""
+    return algo if isinstance(algo, DifferentiablePolicy) else None

@@ -47,7 +47,13 @@ import numpy as np
 import torch
 from pydantic import Field
 
-from qnm_hw.algorithms.base import ActResult, Algorithm, EnvSpec, Transition
+from qnm_hw.algorithms.base import (
+    ActResult,
+    Algorithm,
+    DifferentiablePolicy,
+    EnvSpec,
+    Transition,
+)
 from qnm_hw.algorithms.networks import (
     MLP,
     JointReplay,
@@ -118,7 +124,7 @@ class MADDPGConfig(Section):
     update_every: PosInt = 100
 
 
-class MADDPG(Algorithm):
+class MADDPG(Algorithm, DifferentiablePolicy):
     """Multi-agent DDPG with a centralised critic and Gumbel-softmax actors."""
 
     name = "maddpg"
@@ -159,6 +165,10 @@ class MADDPG(Algorithm):
         return ActResult(
             actions.numpy().astype(np.int64), probs, gauges={"energy_per_decision_j": self.energy_j}
         )
+
+    def action_scores(self, obs: torch.Tensor) -> torch.Tensor:
+        """The actor's logits (evaluation acts on their argmax)."""
+        return self.actor(agent_inputs(obs, self.n))
 
     # -- learning (centralised) ---------------------------------------------------------------
     def _critic(

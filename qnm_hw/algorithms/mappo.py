@@ -33,7 +33,13 @@ import numpy as np
 import torch
 from pydantic import Field
 
-from qnm_hw.algorithms.base import ActResult, Algorithm, EnvSpec, Transition
+from qnm_hw.algorithms.base import (
+    ActResult,
+    Algorithm,
+    DifferentiablePolicy,
+    EnvSpec,
+    Transition,
+)
 from qnm_hw.algorithms.networks import (
     MLP,
     TorchState,
@@ -121,7 +127,7 @@ class MAPPOConfig(Section):
     grad_clip: Annotated[float, Field(gt=0.0, le=1e6)] = 10.0
 
 
-class MAPPO(Algorithm):
+class MAPPO(Algorithm, DifferentiablePolicy):
     """Multi-agent PPO with parameter sharing and a centralised critic."""
 
     name = "mappo"
@@ -164,6 +170,10 @@ class MAPPO(Algorithm):
         self._logp = np.log(np.maximum(probs[np.arange(self.n), actions], 1e-300))
         self._logp_proposed, self._probs = self._logp.copy(), probs
         return ActResult(actions, probs, gauges={"energy_per_decision_j": self.energy_j})
+
+    def action_scores(self, obs: torch.Tensor) -> torch.Tensor:
+        """The actor's logits (evaluation acts on their argmax)."""
+        return self.actor(agent_inputs(obs, self.n))
 
     def on_shielded(self, executed: np.ndarray, vetoed: np.ndarray) -> None:
         """The rollout records the executed actions' log-probabilities under the policy.

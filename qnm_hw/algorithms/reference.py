@@ -5,8 +5,9 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+import torch
 
-from qnm_hw.algorithms.base import ActResult, Algorithm, EnvSpec
+from qnm_hw.algorithms.base import ActResult, Algorithm, DifferentiablePolicy, EnvSpec
 from qnm_hw.core.checkpoint import Checkpoint
 from qnm_hw.safety import prior
 
@@ -38,11 +39,22 @@ class RandomPolicy(Algorithm):
         self.rng.bit_generator.state = ckpt.state["rng"]
 
 
-class PriorPolicy(Algorithm):
-    """The interpretable potential-field prior (:mod:`qnm_hw.safety.prior`) as a policy."""
+class PriorPolicy(Algorithm, DifferentiablePolicy):
+    """The interpretable potential-field prior (:mod:`qnm_hw.safety.prior`) as a policy.
+
+    Its scores are the potential field's (a rule with thresholds: no gradient), so an
+    observation attack on it is black-box.
+    """
 
     name = "prior"
     learns = False
+    has_gradients = False
+
+    def action_scores(self, obs: torch.Tensor) -> torch.Tensor:
+        """The potential-field scores (the action is their argmax, save the right-of-way lot)."""
+        flat = obs.detach().reshape(-1, obs.shape[-1]).numpy()
+        scores = torch.from_numpy(prior.action_scores(flat).astype(np.float32))
+        return scores.reshape(*obs.shape[:-1], scores.shape[-1])
 
     def act(self, obs: np.ndarray, *, explore: bool) -> ActResult:
         """The prior's deterministic action for each agent."""

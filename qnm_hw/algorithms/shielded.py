@@ -36,6 +36,7 @@ from qnm_hw.algorithms.base import (
     SHIELD_SUFFIX,
     ActResult,
     Algorithm,
+    DifferentiablePolicy,
     EnvSpec,
     Transition,
 )
@@ -133,6 +134,17 @@ class Shielded(Algorithm):
         self.inner.close()
 
 
+class ShieldedScores(DifferentiablePolicy):
+    """A shielded learner's proposals as scores: the learner's own (the shield acts after)."""
+
+    inner: Algorithm
+
+    def action_scores(self, obs: Any) -> Any:
+        """The learner's scores (an attack aims at its proposal; the shield then vets it)."""
+        assert isinstance(self.inner, DifferentiablePolicy)
+        return self.inner.action_scores(obs)
+
+
 @cache
 def shielded_class(learner: type[Algorithm]) -> type[Shielded]:
     """The ``NAME+shield`` class of ``learner`` (one per learner, made on first use).
@@ -154,4 +166,8 @@ def shielded_class(learner: type[Algorithm]) -> type[Shielded]:
         "backend_kinds": learner.backend_kinds,
         "__doc__": f"{learner.__name__} behind the shield ({__name__}).",
     }
-    return type(f"Shielded{learner.__name__}", (Shielded,), attrs)
+    bases: tuple[type, ...] = (Shielded,)
+    if issubclass(learner, DifferentiablePolicy):  # the shield is a rule on top of the argmax
+        bases = (Shielded, ShieldedScores)
+        attrs["has_gradients"] = learner.has_gradients
+    return type(f"Shielded{learner.__name__}", bases, attrs)

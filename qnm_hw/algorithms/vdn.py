@@ -69,7 +69,13 @@ import numpy as np
 import torch
 from pydantic import Field
 
-from qnm_hw.algorithms.base import ActResult, Algorithm, EnvSpec, Transition
+from qnm_hw.algorithms.base import (
+    ActResult,
+    Algorithm,
+    DifferentiablePolicy,
+    EnvSpec,
+    Transition,
+)
 from qnm_hw.algorithms.networks import (
     MLP,
     JointReplay,
@@ -134,7 +140,7 @@ class VDNConfig(Section):
 COUNTERS = ("n_steps", "n_updates", "n_episodes")
 
 
-class VDN(Algorithm):
+class VDN(Algorithm, DifferentiablePolicy):
     """Value decomposition networks: Q_tot is the sum of per-agent Q-values."""
 
     name = "vdn"
@@ -228,6 +234,10 @@ class VDN(Algorithm):
         probs = np.full((self.n, k), eps / k)
         probs[np.arange(self.n), q.argmax(axis=1)] += 1.0 - eps
         return ActResult(actions, probs, trace={"q_values": q}, gauges=self.decision_gauges(x))
+
+    def action_scores(self, obs: torch.Tensor) -> torch.Tensor:
+        """Each agent's Q_i over its actions (what :meth:`act` takes the argmax of)."""
+        return self.agent_q(self.agent, agent_inputs(obs, self.n), train=False)
 
     # -- learning (centralised) ---------------------------------------------------------------
     def observe(self, tr: Transition) -> dict[str, float]:

@@ -119,6 +119,17 @@ class VDNSNN(VDN):
             actions, probs, trace={"q_values": q}, timings={"neuro": dec.latency_ms}, gauges=gauges
         )
 
+    def action_scores(self, obs: torch.Tensor) -> torch.Tensor:
+        """Q_i as the network's torch twin decodes it, with the surrogate gradient.
+
+        The backend's decision (:meth:`act`) is the argmax of the same network's counts on the
+        ``--neuro`` backend; the twin is its declared dynamics (Nengo's LIF here), so the two
+        agree up to float32 round-off (``torch-lif`` in float64: > 99% of counts).
+        """
+        x = agent_inputs(obs, self.n)
+        q, _ = self.agent(x.reshape(-1, x.shape[-1]), surrogate=True)
+        return q.reshape(*x.shape[:-1], q.shape[-1])
+
     def observe(self, tr: Any) -> dict[str, float]:
         """VDN's learning step, then the runner gets the new weights."""
         losses = super().observe(tr)
