@@ -318,6 +318,34 @@ class _EpisodeLog:
         return metrics
 
 
+class Perception:
+    """What the policy perceives at each step, and what is measured beside it.
+
+    A hook of the episode loop (:func:`run_episode`): this base class passes the environment's
+    observations as they are and measures nothing. The robustness evaluation
+    (:mod:`qnm_hw.evaluation.robustness`) subclasses it to perturb what the policy sees
+    (noise, dropout, stale readings, an adversary) while the environment, the rewards and the
+    safety costs stay the true ones, and to watch a nominal twin decide on the true
+    observations (Policy Deviation). An evaluation hook: a learner would learn from what it
+    perceived.
+    """
+
+    def begin(self, obs: np.ndarray, seed: int) -> np.ndarray:
+        """A new episode (``seed``: its environment seed); the first observations as seen."""
+        return obs
+
+    def perceive(self, obs: np.ndarray, alive: np.ndarray) -> np.ndarray:
+        """The observations the policy is given for the environment's ``obs``."""
+        return obs
+
+    def decided(self, obs: np.ndarray, alive: np.ndarray, res: ActResult) -> None:
+        """After each decision: the true ``obs`` and the policy's result ``res``."""
+
+    def metrics(self, env: Any) -> dict[str, float]:
+        """Columns added to the episode's metrics row."""
+        return {}
+
+
 def run_episode(
     env: Any,
     algo: Algorithm,
@@ -328,6 +356,7 @@ def run_episode(
     learn: bool,
     record: bool = False,
     probe: DiversityProbe | None = None,
+    perception: Perception | None = None,
 ) -> EpisodeResult:
     """Run one episode of ``algo`` on ``env``.
 
@@ -342,11 +371,16 @@ def run_episode(
         record: Keep the per-step decision trace.
         probe: Measure the behavioural diversity (column ``snd``) on this episode's
             observations with a second instance of the algorithm (:mod:`~qnm_hw.runs.diversity`).
+        perception: What the algorithm is given instead of the true observations, and the
+            columns it adds (:class:`Perception`; default: the observations as they are).
+            The probe, the trace and the transitions get what the algorithm perceived.
     """
     t0 = time.perf_counter()
+    view = perception if perception is not None else Perception()
     env.reset(seed=seed)
     obs = env.observe_all()
-    algo.begin_episode(obs, explore=explore, episode=episode, record=record)
+    seen = view.begin(obs, seed)
+    algo.begin_episode(seen, explore=explore, episode=episode, record=record)
     log, ret = _rollout(
         env,
         obs,
@@ -354,10 +388,13 @@ def run_episode(
         record,
         algo.observe if learn else None,
         probe,
+        view,
+        seen,
     )
     metrics = log.metrics(env, ret, algo.spec.n_actions)
     if probe is not None:
         metrics["snd"] = probe.value()
+    metrics.update(view.metrics(env))
     if learn:
         metrics.update(algo.end_episode(metrics))
     return _finish(env, log, metrics, record, t0)
@@ -375,7 +412,7 @@ def run_policy_episode(
     env.reset(seed=seed)
     obs = env.observe_all()
     policy.reset(record=record)
-    log, ret = _rollout(env, obs, policy.act, record, None, None)
+    log, ret = _rollout(env, obs, policy.act, record, None, None, Perception(), obs)
     return _finish(env, log, log.metrics(env, ret, policy.n_actions), record, t0)
 
 
@@ -386,8 +423,13 @@ def _rollout(
     record: bool,
     observe: Callable[[Transition], dict[str, float]] | None,
     probe: DiversityProbe | None,
+    view: Perception,
+    seen: np.ndarray,
 ) -> tuple[_EpisodeLog, np.ndarray]:
-    """Step ``env`` with ``act`` until every agent is done; ``observe``: learn from each step."""
+    """Step ``env`` with ``act`` until every agent is done; ``observe``: learn from each step.
+
+    ``obs`` are the environment's first observations, ``seen`` what ``view`` made of them.
+    """
     alive = np.ones(obs.shape[0], dtype=bool)
     ret = np.zeros(obs.shape[0])
     log = _EpisodeLog()
@@ -395,20 +437,21 @@ def _rollout(
         probe.begin()
     while alive.any():
         if probe is not None:
-            probe.step(obs, alive)
+            probe.step(seen, alive)
         state = env.state() if observe is not None else None
         t_act = time.perf_counter()
-        res = act(obs)
+        res = act(seen)
         # The whole decision of every algorithm, timed the same way (``decision_latency_ms``).
         log.timings["decision"].append((time.perf_counter() - t_act) * 1e3)
+        view.decided(obs, alive, res)
         next_obs, rewards, costs, terminated, truncated = env.step_array(res.actions)
         ret += rewards
-        log.step(obs, alive, res)
+        log.step(seen, alive, res)
         if record:
-            log.record(env, obs, res, costs)
+            log.record(env, seen, res, costs)
         if observe is not None:
             tr = Transition(
-                obs=obs,
+                obs=seen,
                 state=state,
                 actions=res.actions,
                 rewards=rewards,
@@ -423,6 +466,7 @@ def _rollout(
                 log.losses[key].append(float(value))
         obs = next_obs
         alive = ~(terminated | truncated)
+        seen = view.perceive(obs, alive) if alive.any() else obs
     return log, ret
 
 

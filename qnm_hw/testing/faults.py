@@ -161,7 +161,15 @@ class FaultyQuantumBackend(QuantumBackend):
         return {"inner": self.inner.rng_state(), "faults": self.faults.rng.bit_generator.state}
 
     def set_rng_state(self, state: dict) -> None:
-        """Restore :meth:`rng_state` output."""
+        """Restore :meth:`rng_state` output, or the inner backend's own state alone.
+
+        The inner's alone is what a checkpoint written without faults holds (faults injected
+        into a trained policy): the inner stream continues from it, the fault stream from its
+        start.
+        """
+        if set(state) != {"inner", "faults"}:
+            self.inner.set_rng_state(state)
+            return
         self.inner.set_rng_state(state["inner"])
         self.faults.rng.bit_generator.state = state["faults"]
 
