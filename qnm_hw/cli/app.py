@@ -968,6 +968,14 @@ def compare(
     eval_episodes: CompareEvalOpt = 10,
     ray_address: RayAddressOpt = None,
     ablate: CompareAblateOpt = None,
+    robustness: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--robustness",
+            help="Also evaluate every run under this --perturb SPEC (repeatable; qnm-hw "
+            "robustness --help) and report the robustness family beside the nominal one.",
+        ),
+    ] = None,
 ) -> None:
     """Run every (algorithm, seed) and compare with paired Wilcoxon tests.
 
@@ -1009,11 +1017,78 @@ def compare(
             eval_episodes=eval_episodes,
             ray_address=ray_address,
             first_seed=first_seed,
+            robustness=tuple(robustness or ()),
         )
     finally:
         close()
     _print_comparison(result, seeds, folder, METRICS)
     console.print(f"summary: {folder / 'compare.md'}  figure: {folder / 'compare.png'}")
+
+
+# -- robustness (issue 34): Robust Return and Policy Deviation under perturbations -------------
+PerturbOpt = Annotated[
+    list[str] | None,
+    typer.Option(
+        "--perturb",
+        help="A perturbation sweep, KIND:S1[,S2...][:KEY=VALUE...] (repeatable; '+' composes "
+        "kinds), e.g. obs-noise:0.05,0.2 or adversarial:0.05:steps=1. Kinds: obs-noise, "
+        "obs-dropout, obs-stale, adversarial, actuator-noise, wind, fast-obstacles, "
+        "quantum-noise, readout-drift, quantum-outage, weight-noise, neuron-dropout, "
+        "timing-jitter (docs/robustness.md). Default: every kind at two strengths.",
+    ),
+]
+RobustOutOpt = Annotated[
+    Path | None,
+    typer.Option("--out", help="Folder for robustness.json/.md/.png (default: RUN/robustness)."),
+]
+
+
+def _robustness_table(result: dict[str, Any]) -> Table:
+    """Every condition's mean return, drop, violation rate and Policy Deviation (or reason)."""
+    table = Table(title=f"robustness of {result['algo']} ({result['episodes']} episodes each)")
+    for col in ("condition", "return", "drop", "violation rate", "deviation"):
+        table.add_column(col)
+    nom = result["nominal"]["summary"]
+
+    def num(s: dict[str, Any] | None) -> str:
+        return "n/a" if s is None or s.get("mean") is None else f"{s['mean']:.4g}"
+
+    table.add_row("nominal", num(nom["return"]), "", num(nom["violation_rate"]), "")
+    for sw in result["sweeps"]:
+        for c in sw["conditions"]:
+            if c["status"] != "ok":
+                table.add_row(c["label"], f"{c['status']}: {c['reason']}", "", "", "")
+                continue
+            m = c["summary"]
+            cells = (m["return"], m["return_drop"], m["violation_rate"], m["policy_deviation"])
+            table.add_row(c["label"], *(num(x) for x in cells))
+    return table
+
+
+@app.command("robustness")
+def robustness_command(
+    run_dir: RunDirOpt,
+    perturb: PerturbOpt = None,
+    episodes: EvalEpisodesOpt = None,
+    out: RobustOutOpt = None,
+) -> None:
+    """Robust Return and Policy Deviation of a trained run under perturbations.
+
+    Each condition runs the run's newest checkpoint on the same evaluation episodes as the
+    nominal evaluation (paired), with 95% paired bootstrap intervals.
+    """
+    from qnm_hw.evaluation.robustness import DEFAULT_SPECS, parse_spec, robustness
+
+    specs = list(perturb) if perturb else list(DEFAULT_SPECS)
+    for spec in specs:  # every SPEC refused before anything is evaluated
+        parse_spec(spec)
+    progress = PhasedProgress(Reporter(), {"robustness": "episode"}, _stats)
+    try:
+        result, paths = robustness(run_dir, specs, episodes=episodes, out=out, progress=progress)
+    finally:
+        progress.close()
+    Console(width=max(140, Console().width)).print(_robustness_table(result))
+    _console().print(f"summary: {paths['md']}  figure: {paths['png']}  numbers: {paths['json']}")
 
 
 # -- interrupts and the user's environment ----------------------------------------------------

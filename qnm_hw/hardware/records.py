@@ -18,10 +18,11 @@ it on another::
 
 The **fingerprint** is the SHA-256 of the implementation, the profile's *physical* options
 (:data:`NON_PHYSICAL_OPTIONS` are left out: seeds, shot counts, threads, the record pointer
-itself) and the device's structure (qubits, coupling, instruction names: not its drifting error
-numbers, which are what a calibration measures). A record whose fingerprint, implementation or
-library versions (major.minor of the packages that simulate or drive the backend) differ from
-the backend's is *stale* and refused with a message naming the difference, unless forced.
+itself, and an Aer device's drift factors) and the device's structure (qubits, coupling,
+instruction names: not its drifting error numbers, which are what a calibration measures).
+A record whose fingerprint, implementation or library versions (major.minor of the packages
+that simulate or drive the backend) differ from the backend's is *stale* and refused with a
+message naming the difference, unless forced.
 
 Loading never executes anything: strict JSON (NaN and Infinity refused), bounded size, then a
 schema walk that checks every number (finite, probabilities in [0, 1], confusion columns summing
@@ -70,6 +71,10 @@ NON_PHYSICAL_OPTIONS = frozenset(
         "mode",
         "account_file",
         "optimization_level",
+        # An Aer device's errors grown since calibration (the robustness evaluation's drifted
+        # device): drifting error numbers, which a calibration measures, like the Target's.
+        "noise_scale",
+        "readout_drift",
     }
 )
 

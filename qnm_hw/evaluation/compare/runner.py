@@ -43,6 +43,7 @@ from qnm_hw.core.config import ablation_overrides, load_config
 from qnm_hw.core.errors import UserError
 from qnm_hw.core.parsing import loads_json_lines
 from qnm_hw.core.provenance import library_versions, source_commit
+from qnm_hw.evaluation.compare import robustness as robustness_family
 from qnm_hw.evaluation.compare.executors import EXECUTORS, Outcome, make_executor
 from qnm_hw.evaluation.compare.figure import comparison_figure
 from qnm_hw.evaluation.compare.statistics import holm, summarize, wilcoxon_paired
@@ -54,6 +55,7 @@ from qnm_hw.evaluation.compare.tasks import (
     run_task,
 )
 from qnm_hw.evaluation.plots import MAX_CSV_BYTES
+from qnm_hw.evaluation.robustness import parse_spec
 from qnm_hw.metrics.information import entropy_reduction_rate
 from qnm_hw.runs.directory import folder_lock
 from qnm_hw.runs.driver import check_settings, read_provenance, with_settings
@@ -190,6 +192,7 @@ def plan_tasks(
     config_file: str | Path | None = None,
     eval_episodes: int = PROTOCOL_EPISODES,
     first_seed: int = 0,
+    robustness: list[str] | tuple[str, ...] = (),
 ) -> list[RunTask]:
     """Every (algorithm, seed) run of the comparison, with its validated config.
 
@@ -203,10 +206,14 @@ def plan_tasks(
         config_file: A run-config TOML applied to every run (below ``overrides``).
         eval_episodes: Episodes of each protocol evaluation of every run.
         first_seed: The first master seed (a protocol's reported seeds need not start at 0).
+        robustness: ``--perturb`` SPECs evaluated on every run's final policy (the opt-in
+            robustness family; :mod:`~qnm_hw.evaluation.compare.robustness`).
 
     Raises:
-        UserError: bad seeds or any config error, before anything runs.
+        UserError: bad seeds, a bad SPEC or any config error, before anything runs.
     """
+    for spec in robustness:
+        parse_spec(spec)
     if not 1 <= seeds <= MAX_SEEDS:
         raise UserError(f"--seeds must be between 1 and {MAX_SEEDS}, got {seeds}")
     if not 0 <= first_seed <= 2**31:
@@ -226,7 +233,7 @@ def plan_tasks(
             # As train() will save it: with the algorithm's resolved settings, so a rerun matches.
             config = with_settings(config)
             dump = config.model_dump(mode="json")
-            tasks.append(RunTask(row, k, str(run_dir), dump, eval_episodes))
+            tasks.append(RunTask(row, k, str(run_dir), dump, eval_episodes, tuple(robustness)))
     return tasks
 
 
@@ -275,6 +282,7 @@ def run_comparison(
     eval_episodes: int = PROTOCOL_EPISODES,
     ray_address: str | None = None,
     first_seed: int = 0,
+    robustness: list[str] | tuple[str, ...] = (),
 ) -> dict[str, Any]:
     """Run (or reuse) every run of the comparison, then :func:`analyse` it.
 
@@ -302,6 +310,8 @@ def run_comparison(
         eval_episodes: Episodes of each protocol evaluation (training world, unseen worlds).
         ray_address: ``--executor ray`` only: an existing cluster to connect to.
         first_seed: The first master seed (seeds ``first_seed .. first_seed + seeds - 1``).
+        robustness: ``--robustness`` SPECs: every run is also evaluated under them, and the
+            comparison reports the robustness family beside the nominal one.
 
     Returns:
         The comparison's numbers (also written to ``compare.json``).
@@ -323,6 +333,7 @@ def run_comparison(
         config_file=config_file,
         eval_episodes=eval_episodes,
         first_seed=first_seed,
+        robustness=robustness,
     )
     ex = make_executor(executor, jobs, ray_address=ray_address)
     for task in tasks:  # a folder holding other runs is refused before anything runs
@@ -334,7 +345,15 @@ def run_comparison(
         rows = list(dict.fromkeys([*algos, *REFERENCE_ROWS]))
         reference = "hybrid" if "hybrid" in algos else algos[0]
         runs = [run_record(o, out) for o in outcomes if o.result is not None]
-        return analyse(out, rows, seeds, reference=reference, runs=runs, first_seed=first_seed)
+        return analyse(
+            out,
+            rows,
+            seeds,
+            reference=reference,
+            runs=runs,
+            first_seed=first_seed,
+            robustness=bool(robustness),
+        )
 
 
 #: The comparison's log of finished runs, one JSON object a line, in the order they ended.
@@ -463,6 +482,7 @@ def analyse(
     bootstrap_reps: int = 2000,
     bootstrap_seed: int = 0,
     first_seed: int = 0,
+    robustness: bool = False,
 ) -> dict[str, Any]:
     """Tables, paired tests, figure, JSON and summary of finished runs.
 
@@ -475,6 +495,8 @@ def analyse(
         bootstrap_reps: Bootstrap resamples per interval.
         bootstrap_seed: Seed of the bootstrap (so the CIs are reproducible).
         first_seed: The first run's master seed (runs ``first_seed .. + seeds - 1``).
+        robustness: Also the robustness family, from every run's robustness evaluation
+            (``compare --robustness``; its own Holm family, ``result["robustness"]``).
     """
     out = Path(out)
     values = collect(out, algos, seeds, first_seed)
@@ -521,6 +543,13 @@ def analyse(
         "runs": runs or [],
         "provenance": comparison_provenance(out, algos, range(first_seed, first_seed + seeds)),
     }
+    if robustness:
+        seed_range = range(first_seed, first_seed + seeds)
+        fam = robustness_family.family(
+            out, algos, seed_range, reference, reps=bootstrap_reps, seed=bootstrap_seed
+        )
+        result["robustness"] = fam
+        write_bytes_atomic(out / "tables" / "robustness.csv", robustness_family.table_csv(fam))
     for m in METRICS:
         write_bytes_atomic(out / "tables" / f"{m.key}.csv", _table_csv(m, algos, summaries))
     write_json_atomic(out / "compare.json", _json_safe(result))
@@ -753,4 +782,6 @@ def summary_markdown(result: dict[str, Any]) -> str:
     for key, m in metrics.items():
         lines += _metric_tables(result, key, m)
     lines += ["![comparison](compare.png)", ""]
+    if "robustness" in result:
+        lines += robustness_family.markdown(result["robustness"], ref)
     return "\n".join(lines)

@@ -26,10 +26,12 @@ from typing import Any
 
 import pydantic
 
-from qnm_hw.core.atomic import read_text_regular
+from qnm_hw.core.atomic import read_regular, read_text_regular
 from qnm_hw.core.config import RunConfig, load_config, read_config_file
 from qnm_hw.core.errors import ConfigError, FileFormatError, UserError
+from qnm_hw.core.parsing import loads_json
 from qnm_hw.evaluation.plots import MAX_CSV_BYTES
+from qnm_hw.evaluation.robustness import robustness
 from qnm_hw.runs.directory import RunDirectory
 from qnm_hw.runs.driver import EPISODE_COLUMNS, evaluate_run, train
 
@@ -49,6 +51,8 @@ class RunTask:
         out: The run directory.
         config: The resolved run config (``RunConfig.model_dump(mode="json")``).
         eval_episodes: Episodes of each protocol evaluation (0: none).
+        robustness: ``--perturb`` SPECs of the opt-in robustness evaluation of the final
+            policy, ``eval_episodes`` episodes per condition (empty: none).
     """
 
     algo: str
@@ -56,6 +60,7 @@ class RunTask:
     out: str
     config: dict[str, Any]
     eval_episodes: int = PROTOCOL_EPISODES
+    robustness: tuple[str, ...] = ()
 
 
 def final_tag(episodes: int) -> str:
@@ -158,13 +163,40 @@ def evaluate_protocol(run_dir: str | Path, episodes: int) -> None:
     )
 
 
+#: Where a comparison's robustness evaluation of a run goes (robustness.json/.md/.png).
+ROBUSTNESS_DIR = "evaluations/robustness"
+
+
+def robustness_evaluated(run_dir: str | Path, specs: tuple[str, ...], episodes: int) -> bool:
+    """Whether the run's robustness evaluation exists for exactly these SPECs and episodes."""
+    path = Path(run_dir) / ROBUSTNESS_DIR / "robustness.json"
+    if not specs:
+        return True
+    if not path.is_file():
+        return False
+    try:
+        saved = loads_json(read_regular(path, MAX_ROBUSTNESS_BYTES, "robustness file"), str(path))
+    except FileFormatError:
+        return False
+    return saved.get("specs") == list(specs) and saved.get("episodes") == episodes
+
+
+#: Largest robustness.json read back (a condition's episode is ~300 bytes).
+MAX_ROBUSTNESS_BYTES = 64 << 20
+
+
+def evaluate_robustness_of(run_dir: str | Path, specs: tuple[str, ...], episodes: int) -> None:
+    """The robustness evaluation of a finished run (:mod:`qnm_hw.evaluation.robustness`)."""
+    robustness(run_dir, list(specs), episodes=episodes, out=Path(run_dir) / ROBUSTNESS_DIR)
+
+
 def run_task(task: RunTask) -> dict[str, Any]:
     """Run one task to completion (the function every executor calls, in a worker).
 
     Returns:
         ``{"algo", "seed", "out", "status", "wall_s", "pid"}``; status is ``reused``,
-        ``evaluated`` (trained before; its protocol evaluation was missing or stale),
-        ``resumed`` or ``trained``.
+        ``evaluated`` (trained before; its protocol or robustness evaluation was missing or
+        stale), ``resumed`` or ``trained``.
 
     Raises:
         UserError: the folder holds a run with a different config (choose another ``--out``).
@@ -176,11 +208,14 @@ def run_task(task: RunTask) -> dict[str, Any]:
     partial = check_compatible(task)
     finished = partial and is_finished(out, config.train.episodes)
     evaluated = not task.eval_episodes or protocol_evaluated(out)
-    if finished and evaluated:
+    robust = robustness_evaluated(out, task.robustness, task.eval_episodes)
+    if finished and evaluated and robust:
         return {**base, "status": "reused", "wall_s": time.perf_counter() - t0}
     if not finished:
         train(config, resume=partial)
     if not evaluated:
         evaluate_protocol(out, task.eval_episodes)
+    if task.robustness and not (robust and finished):
+        evaluate_robustness_of(out, task.robustness, task.eval_episodes)
     status = "evaluated" if finished else "resumed" if partial else "trained"
     return {**base, "status": status, "wall_s": time.perf_counter() - t0}

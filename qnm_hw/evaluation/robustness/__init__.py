@@ -59,7 +59,7 @@ def robustness(
     config, nominal, rows = evaluate_robustness(
         run_dir, sweeps, episodes=episodes, progress=progress
     )
-    result = robustness_result(run_dir, config, nominal, sweeps, rows)
+    result = robustness_result(run_dir, config, nominal, sweeps, rows, specs=list(specs))
     return result, write_robustness(result, folder)
 
 

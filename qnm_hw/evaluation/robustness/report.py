@@ -46,12 +46,18 @@ def robustness_result(
     sweeps: list[Sweep],
     rows: list[list[ConditionRows]],
     *,
+    specs: list[str] | None = None,
     reps: int = 2000,
     seed: int = 0,
 ) -> dict[str, Any]:
-    """The JSON-able result of :func:`~.evaluate.evaluate_robustness`'s output."""
+    """The JSON-able result of :func:`~.evaluate.evaluate_robustness`'s output.
+
+    ``specs`` are the SPECs the sweeps were parsed from (kept, so a comparison knows whether
+    a saved evaluation is the one it asks for).
+    """
     return {
         "format": FORMAT,
+        "specs": specs if specs is not None else [sw.label for sw in sweeps],
         "run": str(run_dir),
         "algo": config.algo,
         "seed": config.seed,
