@@ -1077,11 +1077,12 @@ def robustness_command(
     Each condition runs the run's newest checkpoint on the same evaluation episodes as the
     nominal evaluation (paired), with 95% paired bootstrap intervals.
     """
-    from qnm_hw.evaluation.robustness import DEFAULT_SPECS, parse_spec, robustness
+    from qnm_hw.evaluation.robustness import DEFAULT_SPECS, parse_spec
 
     specs = list(perturb) if perturb else list(DEFAULT_SPECS)
-    for spec in specs:  # every SPEC refused before anything is evaluated
+    for spec in specs:  # every SPEC refused before anything is evaluated (or imported)
         parse_spec(spec)
+    from qnm_hw.evaluation.robustness.runner import robustness
     progress = PhasedProgress(Reporter(), {"robustness": "episode"}, _stats)
     try:
         result, paths = robustness(run_dir, specs, episodes=episodes, out=out, progress=progress)

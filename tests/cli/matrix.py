@@ -46,7 +46,7 @@ SLOW_COMMANDS = {"evidence"}
 #: Commands whose cells on every profile are in the fast tier (each exercises the backend).
 FAST_ON_EVERY_PROFILE = {"run", "port", "calibrate", "show-config"}
 #: Commands that act on a run, bundle or config folder naming both backends.
-ON_A_RUN = {"resume", "report", "export", "compare"}
+ON_A_RUN = {"resume", "report", "export", "compare", "robustness"}
 
 #: The runs' tiny config: the main job's tests' (tests/runs/conftest.py), shorter, no demos.
 TINY_RUN = (
@@ -363,6 +363,24 @@ def _compare(cell: Cell, tmp: Path, runs: Runs):
     return [*args, "--out", str(tmp / "cmp")], _ok(*files)
 
 
+def _robustness(cell: Cell, tmp: Path, runs: Runs):
+    run = runs.copy_of_run(cell.quantum, cell.neuro, tmp)
+    # One perturbation of every target: observations, an attack, transitions, both backends.
+    specs = ["obs-noise:0.1", "adversarial:0.05", "actuator-noise:0.2", "quantum-outage:3"]
+    specs += ["weight-noise:0.2"]
+
+    def check(result: CliResult, folder: Path) -> None:
+        _ok("rob/robustness.json", "rob/robustness.md", "rob/robustness.png")(result, folder)
+        saved = json.loads((folder / "rob" / "robustness.json").read_text())
+        status = {c["label"]: c["status"] for sw in saved["sweeps"] for c in sw["conditions"]}
+        # The run's algorithm is the hybrid (the tiny config's preset): no scores to attack yet.
+        assert status.pop("adversarial:0.05") == "not available", status
+        assert set(status.values()) == {"ok"}, status
+
+    args = ["robustness", "--run", str(run), "--episodes", "1", "--out", str(tmp / "rob")]
+    return [*args, *(f"--perturb={s}" for s in specs)], check
+
+
 #: How each command is invoked on tiny settings (keyed by the CLI's own command names).
 RECIPES = {
     "backends": _backends,
@@ -377,6 +395,7 @@ RECIPES = {
     "calibrate": _calibrate,
     "evidence": _evidence,
     "compare": _compare,
+    "robustness": _robustness,
 }
 
 
@@ -410,4 +429,4 @@ def run_cell(cell: Cell, tmp: Path, runs: Runs) -> None:
 
 def on_a_run(cell: Cell) -> bool:
     """Cells that act on a trained run or its bundle (they share the trained runs)."""
-    return cell.command in {"evaluate", "resume", "report", "export", "port"}
+    return cell.command in {"evaluate", "resume", "report", "export", "port", "robustness"}

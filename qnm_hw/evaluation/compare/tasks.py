@@ -31,7 +31,7 @@ from qnm_hw.core.config import RunConfig, load_config, read_config_file
 from qnm_hw.core.errors import ConfigError, FileFormatError, UserError
 from qnm_hw.core.parsing import loads_json
 from qnm_hw.evaluation.plots import MAX_CSV_BYTES
-from qnm_hw.evaluation.robustness import robustness
+from qnm_hw.evaluation.robustness.runner import robustness
 from qnm_hw.runs.directory import RunDirectory
 from qnm_hw.runs.driver import EPISODE_COLUMNS, evaluate_run, train
 

@@ -1,23 +1,18 @@
 """Reliability as the paper defines it: Robust Return and Policy Deviation under perturbations.
 
 ``qnm-hw robustness --run DIR --perturb SPEC ...`` evaluates a trained run's newest checkpoint
-nominally and under each condition of each sweep (:func:`robustness`), and writes
+nominally and under each condition of each sweep (:func:`.runner.robustness`), and writes
 ``robustness.json``, ``robustness.md`` and ``robustness.png``. The pieces:
 :mod:`.perturbations` (the typed kinds and the SPEC syntax), :mod:`.perceive` (observation
 perturbations and the nominal twin), :mod:`.attack` (FGSM/PGD and the black-box search),
 :mod:`.hardware` (hardware perturbations as backend profiles), :mod:`.evaluate` (the episodes),
-:mod:`.metrics` (the paired intervals) and :mod:`.report` (the files). ``compare --robustness
+:mod:`.metrics` (the paired intervals), :mod:`.report` (the files) and :mod:`.runner` (all of
+it for a run). This module itself holds only the kinds and the SPEC syntax, so a bad SPEC is
+refused before torch, Qiskit or Nengo are imported. ``compare --robustness
 SPEC`` runs the same evaluation on every run of a comparison
 (:mod:`qnm_hw.evaluation.compare`).
 """
 
-from __future__ import annotations
-
-from pathlib import Path
-from typing import Any
-
-from qnm_hw.core.atomic import check_output_path
-from qnm_hw.evaluation.robustness.evaluate import ProgressFn, evaluate_robustness
 from qnm_hw.evaluation.robustness.perturbations import (
     DEFAULT_SPECS,
     KINDS,
@@ -26,50 +21,5 @@ from qnm_hw.evaluation.robustness.perturbations import (
     Sweep,
     parse_spec,
 )
-from qnm_hw.evaluation.robustness.report import robustness_result, write_robustness
 
-
-def robustness(
-    run_dir: str | Path,
-    specs: list[str] | tuple[str, ...] = DEFAULT_SPECS,
-    *,
-    episodes: int | None = None,
-    out: str | Path | None = None,
-    progress: ProgressFn | None = None,
-) -> tuple[dict[str, Any], dict[str, Path]]:
-    """Evaluate a run under every SPEC (parsed and checked first) and write the three files.
-
-    Args:
-        run_dir: A trained run directory.
-        specs: ``--perturb`` SPECs (:mod:`.perturbations`; default :data:`DEFAULT_SPECS`).
-        episodes: Evaluation episodes per condition (default: the run's ``eval_episodes``).
-        out: Folder of the files (default ``RUN/robustness``).
-        progress: Called per episode.
-
-    Returns:
-        The result (robustness.json's content) and the files' paths.
-
-    Raises:
-        UserError: a bad SPEC or output folder (before anything runs), or a run that cannot
-            be evaluated.
-    """
-    sweeps = [parse_spec(s) for s in specs]
-    folder = Path(out) if out is not None else Path(run_dir) / "robustness"
-    check_output_path(folder, folder=True, what="robustness folder")
-    config, nominal, rows = evaluate_robustness(
-        run_dir, sweeps, episodes=episodes, progress=progress
-    )
-    result = robustness_result(run_dir, config, nominal, sweeps, rows, specs=list(specs))
-    return result, write_robustness(result, folder)
-
-
-__all__ = [
-    "DEFAULT_SPECS",
-    "KINDS",
-    "Condition",
-    "Perturbation",
-    "Sweep",
-    "evaluate_robustness",
-    "parse_spec",
-    "robustness",
-]
+__all__ = ["DEFAULT_SPECS", "KINDS", "Condition", "Perturbation", "Sweep", "parse_spec"]

@@ -22,8 +22,6 @@ from typing import Any
 
 import numpy as np
 
-from qnm_hw.evaluation.compare.statistics import stratified_bootstrap_ci
-
 #: The measured columns of every episode: (key, label, higher is better).
 MEASURES = (
     ("return", "return", True),
@@ -41,6 +39,10 @@ DROPS = (
 
 def interval(values: np.ndarray, *, reps: int = 2000, seed: int = 0) -> dict[str, Any]:
     """Mean and 95% CI of ``values`` ``[episodes]`` or ``[episodes, seeds]`` (None if empty)."""
+    # Imported here: compare reports this package's numbers (its tasks run it), so a
+    # module-level import of compare from here would make the two packages import each other.
+    from qnm_hw.evaluation.compare.statistics import stratified_bootstrap_ci
+
     v = np.asarray(values, dtype=np.float64)
     if v.size == 0 or not np.isfinite(v).all():
         return {"mean": None, "ci": [None, None], "n": int(v.size)}
