@@ -1083,6 +1083,7 @@ def robustness_command(
     for spec in specs:  # every SPEC refused before anything is evaluated (or imported)
         parse_spec(spec)
     from qnm_hw.evaluation.robustness.runner import robustness
+
     progress = PhasedProgress(Reporter(), {"robustness": "episode"}, _stats)
     try:
         result, paths = robustness(run_dir, specs, episodes=episodes, out=out, progress=progress)

@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from qnm_hw.core.atomic import read_regular
+from qnm_hw.core.atomic import read_regular, write_bytes_atomic
 from qnm_hw.core.errors import UserError
 from qnm_hw.core.parsing import loads_json
 from qnm_hw.evaluation.compare.statistics import holm, summarize, wilcoxon_paired
@@ -135,6 +135,15 @@ def family(
             "tests": len(present),
         },
     }
+
+
+def write_family(
+    out: str | Path, algos: list[str], seeds: range, reference: str, *, reps: int, seed: int
+) -> dict[str, Any]:
+    """:func:`family`, with ``tables/robustness.csv`` written."""
+    fam = family(out, algos, seeds, reference, reps=reps, seed=seed)
+    write_bytes_atomic(Path(out) / "tables" / "robustness.csv", table_csv(fam))
+    return fam
 
 
 def _fmt(v: float | None) -> str:

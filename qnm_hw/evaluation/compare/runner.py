@@ -310,8 +310,7 @@ def run_comparison(
         eval_episodes: Episodes of each protocol evaluation (training world, unseen worlds).
         ray_address: ``--executor ray`` only: an existing cluster to connect to.
         first_seed: The first master seed (seeds ``first_seed .. first_seed + seeds - 1``).
-        robustness: ``--robustness`` SPECs: every run is also evaluated under them, and the
-            comparison reports the robustness family beside the nominal one.
+        robustness: ``--robustness`` SPECs, evaluated on every run (the robustness family).
 
     Returns:
         The comparison's numbers (also written to ``compare.json``).
@@ -323,18 +322,9 @@ def run_comparison(
     if executor not in EXECUTORS:
         raise UserError(f"unknown executor {executor!r}; choose one of local, ray, sequential")
     check_output_path(out, folder=True, what="comparison folder")
-    tasks = plan_tasks(
-        algos,
-        seeds,
-        out,
-        preset=preset,
-        episodes=episodes,
-        overrides=overrides,
-        config_file=config_file,
-        eval_episodes=eval_episodes,
-        first_seed=first_seed,
-        robustness=robustness,
-    )
+    plan = {"preset": preset, "episodes": episodes, "overrides": overrides}
+    plan.update(config_file=config_file, eval_episodes=eval_episodes, first_seed=first_seed)
+    tasks = plan_tasks(algos, seeds, out, robustness=robustness, **plan)
     ex = make_executor(executor, jobs, ray_address=ray_address)
     for task in tasks:  # a folder holding other runs is refused before anything runs
         check_compatible(task)
@@ -345,15 +335,8 @@ def run_comparison(
         rows = list(dict.fromkeys([*algos, *REFERENCE_ROWS]))
         reference = "hybrid" if "hybrid" in algos else algos[0]
         runs = [run_record(o, out) for o in outcomes if o.result is not None]
-        return analyse(
-            out,
-            rows,
-            seeds,
-            reference=reference,
-            runs=runs,
-            first_seed=first_seed,
-            robustness=bool(robustness),
-        )
+        more = {"first_seed": first_seed, "robustness": bool(robustness)}
+        return analyse(out, rows, seeds, reference=reference, runs=runs, **more)
 
 
 #: The comparison's log of finished runs, one JSON object a line, in the order they ended.
@@ -495,8 +478,7 @@ def analyse(
         bootstrap_reps: Bootstrap resamples per interval.
         bootstrap_seed: Seed of the bootstrap (so the CIs are reproducible).
         first_seed: The first run's master seed (runs ``first_seed .. + seeds - 1``).
-        robustness: Also the robustness family, from every run's robustness evaluation
-            (``compare --robustness``; its own Holm family, ``result["robustness"]``).
+        robustness: Also the robustness family (``compare --robustness``), Holm apart.
     """
     out = Path(out)
     values = collect(out, algos, seeds, first_seed)
@@ -544,12 +526,9 @@ def analyse(
         "provenance": comparison_provenance(out, algos, range(first_seed, first_seed + seeds)),
     }
     if robustness:
-        seed_range = range(first_seed, first_seed + seeds)
-        fam = robustness_family.family(
-            out, algos, seed_range, reference, reps=bootstrap_reps, seed=bootstrap_seed
-        )
-        result["robustness"] = fam
-        write_bytes_atomic(out / "tables" / "robustness.csv", robustness_family.table_csv(fam))
+        k = range(first_seed, first_seed + seeds)
+        rob = {"reps": bootstrap_reps, "seed": bootstrap_seed}
+        result["robustness"] = robustness_family.write_family(out, algos, k, reference, **rob)
     for m in METRICS:
         write_bytes_atomic(out / "tables" / f"{m.key}.csv", _table_csv(m, algos, summaries))
     write_json_atomic(out / "compare.json", _json_safe(result))
