@@ -13,6 +13,7 @@ nav:
   - Porting: porting.md
   - Baselines: baselines.md
   - Reliability: reliability.md
+  - Robustness: robustness.md
   - Layout: layout.md
   - Design (policy object): design.md
   - Results: results.md
