@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from qnm_hw.algorithms.base import algorithm_names
+from qnm_hw.algorithms.registry import algorithm_names
 from qnm_hw.core.config import load_config
 from qnm_hw.runs.driver import train
 from tests.conftest import assert_clean_user_error
