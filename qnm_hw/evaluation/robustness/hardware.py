@@ -108,7 +108,7 @@ def quantum_profile(base: str, perts: list[PerturbationBase]) -> tuple[str | Non
             inner=name,
             outage_calls=int(outage[0].strength),
             outage_period=outage[0].period,
-            fault_seed=_one_seed(perts, "quantum"),
+            fault_seed=outage[0].seed,
         )
         name = _register("faulty-quantum", fault, f"{profile.name} with outages")
     return name, ""

@@ -455,6 +455,11 @@ def parse_spec(spec: str) -> Sweep:
         kinds = [p.kind for p in items]
         if len(set(kinds)) != len(kinds):
             raise ConfigError(f"--perturb {spec!r}: a composition names each kind once")
+        if len({p.seed for p in items if p.target == "neuromorphic"}) > 1:
+            raise ConfigError(
+                f"--perturb {spec!r}: composed neuromorphic kinds share the device's one fault "
+                "stream; give them one seed"
+            )
         conditions.append(Condition(perturbations=tuple(items)))
     return Sweep(conditions=tuple(conditions))
 

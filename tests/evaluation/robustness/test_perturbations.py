@@ -87,6 +87,7 @@ def test_spec_syntax_sweeps_options_and_compositions():
         ("obs-noise:0.1:fields=nose", "unknown observation field"),
         ("obs-noise:0.1+obs-noise:0.2", "each kind once"),
         ("obs-noise:0.1,0.2+wind:0.1,0.2,0.3", "same number"),
+        ("weight-noise:0.1:seed=1+timing-jitter:2", "one seed"),
     ],
 )
 def test_bad_specs_are_one_line_config_errors(spec, needle):
