@@ -14,6 +14,7 @@ nav:
   - NIR readers: nir-readers.md
   - Baselines: baselines.md
   - Reliability: reliability.md
+  - Robustness: robustness.md
   - Layout: layout.md
   - Design (policy object): design.md
   - Results: results.md
