@@ -71,9 +71,7 @@ from qnm_hw.hybrid import (
     observation_split,
 )
 from qnm_hw.runs.directory import RunDirectory
-from qnm_hw.runs.driver import (
-    load_run_config,
-)
+from qnm_hw.runs.driver import checked_runner_state, load_run_config
 
 BUNDLE_FORMAT = "qnm-hw-policy-bundle"
 #: 2: the manifest is a strict typed model and port results live outside the bundle (version 1
@@ -400,6 +398,13 @@ def _trained_policy(run_dir: str | Path, config: Any) -> tuple[str, Any, dict, A
     # What the weights were trained through: the run's neuromorphic profile's declared
     # dynamics (which state the constants they imply).
     trained = declared_dynamics(config.neuro.backend)
+    try:
+        checked_runner_state(ckpt)
+    except KeyError as err:
+        raise FileFormatError(
+            f"checkpoint {rd.ckpt_dir / tag} verifies but lacks {err}; it was not written by "
+            "a run of this version"
+        ) from None
     try:
         policy = cls.policy_from_checkpoint(config, ckpt, trained)
     except (KeyError, TypeError, ValueError) as err:

@@ -152,11 +152,7 @@ def restore_checkpoint(algo: Algorithm, rd: RunDirectory, tag: str, ckpt: Any) -
     where = rd.ckpt_dir / tag
     try:
         algo.restore(ckpt)
-        runner = ckpt.state["runner"]
-        for key in ("episode", "rows", "eval_rows"):
-            runner[key]  # noqa: B018 - a KeyError names the missing key
-        if not isinstance(runner["episode"], int) or not 0 <= runner["episode"]:
-            raise ValueError("runner episode is not a count")
+        runner = checked_runner_state(ckpt)
     except KeyError as err:
         raise FileFormatError(
             f"checkpoint {where} verifies but lacks {err}; it was not written by this run's "
@@ -167,6 +163,23 @@ def restore_checkpoint(algo: Algorithm, rd: RunDirectory, tag: str, ckpt: Any) -
             f"checkpoint {where} verifies but does not fit this run's algorithm "
             f"({type(err).__name__}: {str(err)[:120]}); resume --restart trains again"
         ) from None
+    return runner
+
+
+def checked_runner_state(ckpt: Any) -> dict[str, Any]:
+    """The runner's state of a checkpoint (episode, rows, eval_rows), checked.
+
+    Every checkpoint a run writes holds it; one without it was not written by a run (export
+    refuses it as resume does, though a policy alone would not need it).
+
+    Raises:
+        KeyError: a key is missing (named); ValueError: the episode is not a count.
+    """
+    runner = ckpt.state["runner"]
+    for key in ("episode", "rows", "eval_rows"):
+        runner[key]  # noqa: B018 - a KeyError names the missing key
+    if not isinstance(runner["episode"], int) or not 0 <= runner["episode"]:
+        raise ValueError("runner episode is not a count")
     return runner
 
 

@@ -69,7 +69,7 @@ def test_mitigated_distributions_are_closer_to_the_truth(noisy_backend, techniqu
     exact[[0, 15]] = 0.5
     vals = np.zeros((4, 0))
     raw = Stack().execute_distribution(noisy_backend, qc, vals, shots=20_000)
-    mit = technique.execute_distribution(noisy_backend, qc, vals, shots=20_000)
+    mit = Stack(technique).execute_distribution(noisy_backend, qc, vals, shots=20_000)
     tvd = lambda p: 0.5 * np.abs(p - exact).sum(axis=1).mean()  # noqa: E731
     assert tvd(mit.probabilities) < tvd(raw.probabilities) - 0.01
     np.testing.assert_allclose(mit.probabilities.sum(axis=1), 1.0)
