@@ -49,6 +49,30 @@ def run_cli(
     return CliResult(proc.returncode, proc.stdout, proc.stderr)
 
 
+@pytest.fixture(scope="session", autouse=True)
+def _session_user_data(tmp_path_factory):
+    """An empty user data folder (``$XDG_DATA_HOME``) for session and module fixtures.
+
+    Runs use the user's own calibration record of a profile before the shipped one
+    (qnm_hw.hardware.records.choose_record), so a record the machine's user wrote with
+    `qnm-hw calibrate` must not change what the tests measure.
+    """
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("XDG_DATA_HOME", str(tmp_path_factory.mktemp("xdg-session")))
+        yield
+
+
+@pytest.fixture(autouse=True)
+def user_data(tmp_path_factory, monkeypatch):
+    """Each test's own empty user data folder (the CLI's subprocesses inherit it).
+
+    A test's `qnm-hw calibrate` without --out writes there, so no other test sees its record.
+    """
+    folder = tmp_path_factory.mktemp("xdg")
+    monkeypatch.setenv("XDG_DATA_HOME", str(folder))
+    return folder
+
+
 @pytest.fixture
 def cli():
     """The real console script as a callable: ``cli("backends", "--json")``."""

@@ -45,7 +45,7 @@ import tomli_w
 import torch
 
 from qnm_hw.algorithms.registry import algorithm_names, load_algorithm
-from qnm_hw.calibration.jobs import load_job
+from qnm_hw.calibration.registry import load_job
 from qnm_hw.cli.app import _failover_warning
 from qnm_hw.core import config as C
 from qnm_hw.core.atomic import check_name, sha256_file, write_bytes_atomic, write_json_atomic

@@ -44,7 +44,7 @@ def test_killed_calibration_leaves_no_partial_record(cli, tmp_path):
     # The rerun after the kill measures exactly what an uninterrupted run measures.
     ref = tmp_path / "ref" / "rec.json"
     assert cli(*args[:-1], str(ref)).code == 0
-    assert rec["jobs"]["readout"]["results"] == load_record(ref)["jobs"]["readout"]["results"]
+    assert rec.jobs.readout.results == load_record(ref).jobs.readout.results
 
 
 def test_killed_export_leaves_no_partial_bundle(cli, tmp_path):

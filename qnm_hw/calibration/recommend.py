@@ -18,15 +18,18 @@ from typing import Any
 from qnm_hw.core.errors import ConfigError, ValidationError
 from qnm_hw.hardware.mitigation import TECHNIQUES, ZNE, Readout, Stack, Technique
 from qnm_hw.hardware.quantum import QuantumBackend
-from qnm_hw.hardware.quantum.truth import measured_readout_qubits
-from qnm_hw.hardware.records import read_record, validate_record
+from qnm_hw.hardware.record_schema import QuantumRecord
+from qnm_hw.hardware.records import read_record
 
 
-def _record_of(source: dict | str | Path | QuantumBackend) -> dict[str, Any]:
-    if isinstance(source, dict):
-        return validate_record(source)
+def _record_of(source: QuantumRecord | str | Path | QuantumBackend) -> QuantumRecord:
+    if isinstance(source, QuantumRecord):
+        return source
     if isinstance(source, str | Path):
-        return read_record(source)
+        rec = read_record(source)
+        if not isinstance(rec, QuantumRecord):
+            raise ConfigError(f"{source} is a {rec.kind} record; auto needs a quantum one")
+        return rec
     rec = source.record
     if rec is None:
         raise ConfigError(
@@ -54,13 +57,13 @@ def _stack(names: list[str], zne_settings: dict[str, Any], backend: str) -> Stac
     return Stack(*parts)
 
 
-def recommend(source: dict | str | Path | QuantumBackend, shots: int) -> Stack:
+def recommend(source: QuantumRecord | str | Path | QuantumBackend, shots: int) -> Stack:
     """The recommended mitigation stack for ``shots`` (module docstring).
 
     Args:
-        source: A record dict, a record path, or a quantum backend (its applied record, from
-            its profile's ``calibration`` or ``--calibration``); an ideal simulator needs
-            none and gets the empty stack.
+        source: A record, a record path, or a quantum backend (its applied record:
+            :func:`qnm_hw.hardware.records.choose_record`); an ideal simulator needs none and
+            gets the empty stack.
         shots: The shot budget of one estimate.
 
     Raises:
@@ -72,18 +75,18 @@ def recommend(source: dict | str | Path | QuantumBackend, shots: int) -> Stack:
     if isinstance(source, QuantumBackend) and source.truth.ideal:
         return Stack()  # an ideal simulator: no noise, nothing to mitigate
     rec = _record_of(source)
-    job = rec.get("jobs", {}).get("mitigation")
+    job = rec.mitigation
     if job is None:
-        if measured_readout_qubits(rec):
+        if rec.measured_readout_qubits():
             return Stack(Readout())
         raise ConfigError(
-            f"calibration record of {rec['backend']!r} has neither a mitigation job nor "
-            f"measured readout; run `qnm-hw calibrate --quantum {rec['backend']} --job "
+            f"calibration record of {rec.backend!r} has neither a mitigation job nor "
+            f"measured readout; run `qnm-hw calibrate --quantum {rec.backend} --job "
             "mitigation` (or --job readout)"
         )
-    budgets = job["results"]["budgets"]
-    best = min(budgets, key=lambda b: abs(math.log(b["shots"]) - math.log(shots)))
-    strategies = {k: v for k, v in best["strategies"].items() if _runnable(k)}
-    name = min(strategies, key=lambda k: (strategies[k]["rmse"], k.count("+"), k != "raw"))
+    budgets = job.results.budgets
+    best = min(budgets, key=lambda b: abs(math.log(b.shots) - math.log(shots)))
+    strategies = {k: v for k, v in best.strategies.items() if _runnable(k)}
+    name = min(strategies, key=lambda k: (strategies[k].rmse, k.count("+"), k != "raw"))
     names = [] if name == "raw" else name.split("+")
-    return _stack(names, job.get("settings", {}).get("zne", {}), rec["backend"])
+    return _stack(names, job.zne_settings(), rec.backend)

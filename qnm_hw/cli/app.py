@@ -601,7 +601,8 @@ def calibrate(
     Quantum jobs: readout, gates, mitigation. Neuromorphic jobs: quantization, timing, for the
     network of --bundle, else for the untrained network a run of --preset/--config/--seed
     (default: the demo preset) starts from. The record goes to --out, else to the user data
-    folder (never into the package); apply it to a run with --calibration FILE.
+    folder (never into the package), where the next run on that backend finds it; apply
+    another to a run with --calibration FILE.
     """
     from qnm_hw.calibration import run_calibration
 
@@ -615,7 +616,7 @@ def calibrate(
         reporter, {}, lambda m: f"next: {m['job']}" if m.get("job") else "all done"
     )
     try:
-        path, rec = run_calibration(
+        done = run_calibration(
             name,
             kind,
             job,
@@ -627,14 +628,44 @@ def calibrate(
         )
     finally:
         progress.close()
-    table = Table(title=f"calibration record {path}")
+    _print_calibration(done)
+
+
+def _print_calibration(done: Any) -> None:
+    """Each job's own summary (and table), and the jobs the record kept from before."""
+    table = Table(title=f"calibration record {done.path}")
     table.add_column("job")
     table.add_column("result")
-    for job_name, entry in rec["jobs"].items():
-        table.add_row(job_name, _summarise_job(job_name, entry["results"]))
+    for job, result in done.ran:
+        table.add_row(job.name, job.summary(result))
+    ran = {job.name for job, _ in done.ran}
+    for name, entry in done.record.jobs.entries().items():
+        if name not in ran:
+            table.add_row(name, f"kept from {entry.created}")
     _console().print(table)
-    if "mitigation" in rec["jobs"] and (job in ("mitigation", "all") or job.endswith(".toml")):
-        _console().print(_rmse_table(rec["jobs"]["mitigation"]["results"]))
+    for job, result in done.ran:
+        extra = job.table(result)
+        if extra is not None:
+            _console().print(_job_table(extra))
+    if done.next_runs_use_it:
+        _console().print(
+            f"the next runs on {done.record.backend} use this record (unless given "
+            "--calibration FILE)"
+        )
+    elif done.record.kind == "quantum":
+        _console().print(f"apply it to a run with --calibration {done.path}")
+
+
+def _job_table(spec: Any) -> Table:
+    """A job's :class:`~qnm_hw.calibration.base.JobTable` as a rich table."""
+    table = Table(title=spec.title)
+    for i, col in enumerate(spec.columns):
+        numeric = i < len(spec.columns) - 1
+        table.add_column(col, justify="right" if numeric else "left", no_wrap=True)
+    for r, row in enumerate(spec.rows):
+        cells = [f"[bold]{c}[/bold]" if (r, k) in spec.bold else c for k, c in enumerate(row)]
+        table.add_row(*cells)
+    return table
 
 
 def _calibration_network(kind: str, bundle: Path | None, run_flags: tuple) -> tuple[Any, Any]:
@@ -673,50 +704,6 @@ def _calibration_network(kind: str, bundle: Path | None, run_flags: tuple) -> tu
     finally:
         env.close()
     return network, PriorRollouts(learner_config(cfg, spec))
-
-
-def _rmse_table(res: dict[str, Any]) -> Table:
-    """RMSE per shot budget and strategy (the mitigation job's result; README's table)."""
-    budgets = res["budgets"]
-    names = list(budgets[0]["strategies"])
-    table = Table(title="mitigation: RMSE per shot budget (lowest in bold)")
-    table.add_column("shots", justify="right")
-    for name in names:
-        table.add_column(name, justify="right", no_wrap=True, min_width=len(name))
-    table.add_column("auto", no_wrap=True, min_width=11)
-    for b in budgets:
-        s = b["strategies"]
-        best = min(names, key=lambda k: s[k]["rmse"])
-        cells = [
-            f"[bold]{s[k]['rmse']:.4f}[/bold]" if k == best else f"{s[k]['rmse']:.4f}"
-            for k in names
-        ]
-        table.add_row(str(b["shots"]), *cells, "+".join(b["recommended"]) or "raw")
-    return table
-
-
-def _summarise_job(name: str, res: dict[str, Any]) -> str:
-    if name == "readout":
-        worst = max(range(len(res["p1_given_0"])), key=lambda i: res["p0_given_1"][i])
-        n, worst_p = len(res["p1_given_0"]), res["p0_given_1"][worst]
-        return f"{n} qubits; worst P(0|1) {worst_p:.3f} (q{res['qubits'][worst]})"
-    if name == "gates":
-        sx = res["gate_errors"]["sx"]
-        worst = max(range(len(sx)), key=lambda i: sx[i])
-        return f"worst sx error {sx[worst]:.2e} (q{res['qubits'][worst]})"
-    if name == "mitigation":
-        return "; ".join(
-            f"{b['shots']} shots -> {'+'.join(b['recommended']) or 'none'}" for b in res["budgets"]
-        )
-    if name == "quantization":
-        f = res["scale_factors"]
-        return f"factors hidden {f['hidden']}, guard {f['guard']}: agreement {res['agreement']:.3f}"
-    if name == "timing":
-        return (
-            f"{res['latency_ms_median']:.2f} ms/decision; modelled "
-            f"{res['energy_j_per_decision_loihi_model']:.3g} J/decision/agent (Loihi 14 nm)"
-        )
-    return ""
 
 
 @app.command()

@@ -48,7 +48,8 @@ from qnm_hw.hardware.neuromorphic import NetworkSpec
 from qnm_hw.hardware.neuromorphic.dynamics import window_params
 from qnm_hw.hardware.neuromorphic.nir_io import read_spec, write_spec
 from qnm_hw.hardware.quantum.truth import HardwareTruth, two_qubit_gate
-from qnm_hw.hardware.records import new_record, validate_record
+from qnm_hw.hardware.record_schema import RECORD_FORMAT, RECORD_VERSION, QuantumRecord
+from qnm_hw.hardware.records import RecordSource, new_record
 from qnm_hw.runs.directory import RunDirectory
 from qnm_hw.runs.driver import EPISODE_COLUMNS, env_spec, make_env, run_episode
 from qnm_hw.spiking.guard import default_guard
@@ -119,17 +120,39 @@ def check_quantum_backend(
         raise AssertionError(f"bad input accepted: values {bad_values.shape}, shots {bad_shots}")
 
 
-def _test_record(b, qubit: int, edge: tuple[int, int] | None) -> dict:
+def _test_record(b, qubit: int, edge: tuple[int, int] | None) -> QuantumRecord:
     """A valid record for ``b`` that measured one qubit's readout and one edge's gate error."""
     rec = new_record(b)
-    rec.update(b.device_truth.record_fields())
-    rec["readout_confusion"][qubit] = [[0.83, 0.21], [0.17, 0.79]]
-    rec["readout_qubits"] = [qubit]
+    assert isinstance(rec, QuantumRecord), "a quantum backend's new record is a QuantumRecord"
+    confusion = list(rec.readout_confusion)
+    confusion[qubit] = [[0.83, 0.21], [0.17, 0.79]]
+    gate_errors = dict(rec.gate_errors)
     gate = two_qubit_gate(b.device_truth.target)
     if edge is not None and gate is not None:
-        rec["gate_errors"][gate][f"{edge[0]}-{edge[1]}"] = 0.123
-    rec["sources"] = {"readout_confusion": "measured", "gate_errors": "measured"}
-    return validate_record(rec)
+        gate_errors[gate] = {**gate_errors[gate], f"{edge[0]}-{edge[1]}": 0.123}
+    return rec.merged(
+        readout_confusion=confusion,
+        readout_qubits=[qubit],
+        gate_errors=gate_errors,
+        sources={"readout_confusion": "measured", "gate_errors": "measured"},
+    )
+
+
+def _ideal_record(b) -> QuantumRecord:
+    """A record an ideal simulator must refuse: its qubits with perfect readout, no edges."""
+    n = b.truth.num_qubits
+    return QuantumRecord(
+        format=RECORD_FORMAT,
+        format_version=RECORD_VERSION,
+        backend=b.name,
+        implementation=b.profile.implementation,
+        fingerprint="0" * 64,
+        created="(conformance)",
+        versions={},
+        num_qubits=n,
+        coupling_map=[],
+        readout_confusion=[[[1.0, 0.0], [0.0, 1.0]]] * n,
+    )
 
 
 def check_hardware_truth(b) -> None:
@@ -147,19 +170,20 @@ def check_hardware_truth(b) -> None:
     before = b.compile(qc)
     if truth.ideal:
         try:
-            b.apply_record({"num_qubits": truth.num_qubits})
+            b.apply_record(_ideal_record(b))
         except ConfigError:
             return
         raise AssertionError("an ideal simulator must refuse a calibration record")
-    had, had_source = b.record, b.truth.provenance.get("record", "")
+    had, had_source = b.record, b.calibration
     q = before.measured_qubits[0]
     edge = tuple(sorted(before.layout[:2])) if two_qubit_gate(truth.target) else None
     if edge is not None and edge not in truth.edges():
         edge = truth.edges()[0]
     rec = _test_record(b, q, edge)
-    b.apply_record(rec, "(conformance)")
+    b.apply_record(rec, RecordSource.in_memory(rec, "(conformance)"))
     try:
         assert b.record is rec and b.truth.provenance["readout_confusion"] == "measured"
+        assert b.calibration is not None and b.calibration.path == "(conformance)"
         np.testing.assert_allclose(b.readout_confusions([q])[0], [[0.83, 0.21], [0.17, 0.79]])
         assert abs(b.target["measure"][(q,)].error - 0.19) < 1e-9, "Target readout error"
         if edge is not None:

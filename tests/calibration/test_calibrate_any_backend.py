@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 
 from qnm_hw.calibration import recommend, run_calibration
-from qnm_hw.calibration.jobs import job_list, user_records_dir
-from qnm_hw.calibration.quantum_jobs import qubits_in_use
+from qnm_hw.calibration.circuits import qubits_in_use
+from qnm_hw.calibration.registry import job_list
 from qnm_hw.hardware.quantum import load_backend
-from qnm_hw.hardware.records import load_record, shipped_records_dir
+from qnm_hw.hardware.records import load_record, shipped_records_dir, user_records_dir
 from tests.calibration.conftest import write_job, write_profile
 from tests.conftest import ROOT
 from tests.runs.conftest import write_tiny
@@ -45,7 +45,7 @@ def test_calibrate_without_out_writes_the_user_data_folder_not_the_package(
 
 
 def test_shipped_records_name_no_folder_of_the_machine_that_measured_them():
-    assert job_list("quantum", "readout")[0]["source"] == "shipped:readout.toml"
+    assert job_list("quantum", "readout")[0].source == "shipped:readout.toml"
     for path in shipped_records_dir().glob("*.json"):
         for name, job in json.loads(path.read_text())["jobs"].items():
             assert job["source"].startswith("shipped:"), (path.name, name, job["source"])
@@ -66,12 +66,13 @@ def test_ibm_local_mode_is_calibrated_and_auto_resolves_on_its_record(tmp_path):
         recommend(load_backend(prof), 500)
     job = write_job(tmp_path, "readout", shots=3000)
     out = tmp_path / "manila.json"
-    path, rec = run_calibration(str(prof), "quantum", str(job), out)
-    assert path == out and rec["implementation"] == "ibm-runtime"
-    assert rec["readout_qubits"] == [0, 1, 2, 3, 4]
+    done = run_calibration(str(prof), "quantum", str(job), out)
+    rec = done.record
+    assert done.path == out and rec.implementation == "ibm-runtime"
+    assert rec.readout_qubits == [0, 1, 2, 3, 4]
     be = load_backend(prof, calibration=out)
     assert be.truth.provenance["readout_confusion"] == "measured"
-    np.testing.assert_allclose(be.readout_confusions([3])[0], rec["readout_confusion"][3])
+    np.testing.assert_allclose(be.readout_confusions([3])[0], rec.readout_confusion[3])
     assert recommend(be, 500).names == ("readout",)
     # The record is this backend's: a record of another device is refused.
     other = write_profile(
@@ -87,11 +88,11 @@ def test_large_devices_are_calibrated_on_the_qubits_in_use(tmp_path):
         tmp_path, "aer-torino", "quantum", "aer", method="density_matrix", device="FakeTorino"
     )
     be = load_backend(prof)
-    qubits = qubits_in_use(be, {})
+    qubits = qubits_in_use(be)
     assert len(qubits) == 6 and all(0 <= q < 133 for q in qubits)
     line = be.compile(__import__("qiskit").QuantumCircuit(6))
     assert len(line.measured_qubits) == 6
-    assert qubits_in_use(be, {"qubits": [5, 9]}) == [5, 9]
+    assert qubits_in_use(be, [5, 9]) == [5, 9]
 
 
 @pytest.mark.slow
@@ -124,9 +125,9 @@ def test_the_shipped_ibm_local_profile_resolves_auto_on_its_shipped_record():
     assert be.truth.provenance["record"] == str(shipped)
     assert be.truth.provenance["readout_confusion"] == "measured"
     rec = load_record(shipped, be)  # not stale for this backend and these library versions
-    assert rec["jobs"]["readout"]["settings"]["shots"] == 4000
+    assert rec.jobs.readout.settings["shots"] == 4000
     # It measured exactly the qubits the planner's circuit is laid out on (with it applied).
-    assert qubits_in_use(be, {}) == rec["readout_qubits"]
+    assert qubits_in_use(be) == rec.readout_qubits
     assert recommend(be, 500).names == ("readout",)
 
 

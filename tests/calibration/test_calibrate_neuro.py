@@ -33,12 +33,14 @@ def test_quantization_picks_the_best_grid_point_and_the_emulator_loads_it(small,
         guard_factors=[1.0],
     )
     out = tmp_path / "q.json"
-    _, rec = run_calibration("loihi-emu", "neuromorphic", str(job), out, network=spec, inputs=x)
-    grid = rec["jobs"]["quantization"]["raw"]["grid"]
+    done = run_calibration("loihi-emu", "neuromorphic", str(job), out, network=spec, inputs=x)
+    rec = done.record
+    grid = rec.jobs.quantization.raw["grid"]
     best = max(g["agreement"] for g in grid)
-    res = rec["jobs"]["quantization"]["results"]
+    res = rec.jobs.quantization.results
     assert res["agreement"] == best and 0.0 <= best <= 1.0
-    assert rec["scale_factors"] == res["scale_factors"]
+    assert rec.scale_factors == res["scale_factors"]
+    assert not done.next_runs_use_it  # --out elsewhere: runs use it only when named
     # The emulator runner built from a profile naming the record uses those factors.
     prof = write_profile(
         tmp_path,
@@ -63,14 +65,14 @@ def test_quantization_picks_the_best_grid_point_and_the_emulator_loads_it(small,
 def test_timing_job_reports_latency_and_modelled_energy(small, tmp_path):
     spec, x = small
     job = write_job(tmp_path, "timing", n_agents=2, decisions=5)
-    _, rec = run_calibration(
+    rec = run_calibration(
         "torch-lif", "neuromorphic", str(job), tmp_path / "t.json", network=spec, inputs=x
-    )
-    res = read_record(tmp_path / "t.json")["jobs"]["timing"]["results"]
+    ).record
+    res = read_record(tmp_path / "t.json").jobs.timing.results
     assert res["latency_ms_median"] > 0 and res["latency_ms_p90"] >= res["latency_ms_median"]
     assert res["energy_j_per_decision_loihi_model"] > 0
     assert res["energy_j_per_decision_cpu_dense_model"] > 0
-    assert rec["kind"] == "neuromorphic"
+    assert rec.kind == "neuromorphic"
 
 
 def test_quantization_is_for_loihi_profiles_and_loihi_needs_nxsdk(small, tmp_path):
@@ -85,7 +87,8 @@ def test_quantization_is_for_loihi_profiles_and_loihi_needs_nxsdk(small, tmp_pat
 
 def test_shipped_loihi_emu_record_is_fresh():
     be = load_backend("loihi-emu")
-    opts = be._calibrated_options()
-    rec = read_record(shipped_records_dir() / "loihi-emu.json")
-    assert opts.scale_factors == rec["scale_factors"]
-    assert set(rec["jobs"]) == {"quantization", "timing"}
+    shipped = shipped_records_dir() / "loihi-emu.json"
+    rec = read_record(shipped)
+    assert be.mapped_options().scale_factors == rec.scale_factors
+    assert be.calibration.path == str(shipped) and be.calibration.origin == "profile"
+    assert set(rec.jobs.names()) == {"quantization", "timing"}

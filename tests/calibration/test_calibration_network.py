@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from qnm_hw.calibration import run_calibration
-from qnm_hw.calibration.neuro_jobs import network_digest
+from qnm_hw.calibration.networks import network_digest
 from qnm_hw.core.config import load_config
 from qnm_hw.core.errors import ValidationError
 from qnm_hw.hybrid.algorithm import learner_config
@@ -73,10 +73,10 @@ def test_a_record_names_the_network_it_timed(tmp_path):
     cfg = _config()
     workload = PriorRollouts(learner_config(cfg, _spec_of(cfg)))
     job = write_job(tmp_path, "timing", n_agents=2, decisions=3)
-    _, rec = run_calibration(
+    rec = run_calibration(
         "torch-lif", "neuromorphic", str(job), tmp_path / "t.json", workload=workload
-    )
-    timed = rec["jobs"]["timing"]["results"]["network"]
+    ).record
+    timed = rec.jobs.timing.results["network"]
     assert timed["sha256"] == network_digest(initial_network(workload.learner))
     assert json.loads((tmp_path / "t.json").read_text())["jobs"]["timing"]["results"]["network"]
 
@@ -84,10 +84,10 @@ def test_a_record_names_the_network_it_timed(tmp_path):
 def test_all_runs_the_jobs_that_apply_to_the_profile(tmp_path):
     cfg = _config()
     workload = PriorRollouts(learner_config(cfg, _spec_of(cfg)))
-    _, rec = run_calibration(
+    rec = run_calibration(
         "torch-lif", "neuromorphic", "all", tmp_path / "a.json", workload=workload
-    )
-    assert list(rec["jobs"]) == ["timing"]  # quantization fits the Loihi mapping only
+    ).record
+    assert rec.jobs.names() == ["timing"]  # quantization fits the Loihi mapping only
 
 
 @pytest.mark.parametrize(

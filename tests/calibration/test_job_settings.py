@@ -2,15 +2,16 @@
 
 import pytest
 
-from qnm_hw.calibration.jobs import SETTINGS, load_job
+from qnm_hw.calibration.registry import job_names, load_job
 from qnm_hw.core.errors import ConfigError
 from tests.calibration.conftest import write_job
 
 
-@pytest.mark.parametrize("name", sorted(SETTINGS))
+@pytest.mark.parametrize("name", ["readout", "gates", "mitigation", "quantization", "timing"])
 def test_shipped_jobs_load_with_their_settings_as_written(name):
     job = load_job(name)
-    assert job["name"] == name and isinstance(job["settings"], dict)
+    assert name in job_names() and job.name == name and job.source == f"shipped:{name}.toml"
+    assert isinstance(job.settings, job.job.Settings) and isinstance(job.given, dict)
 
 
 @pytest.mark.parametrize(

@@ -6,7 +6,7 @@ import math
 from hypothesis import HealthCheck, given, settings
 
 from qnm_hw.core.errors import UserError
-from qnm_hw.hardware.records import read_record, validate_record
+from qnm_hw.hardware.records import parse_record, read_record
 from tests.conftest import ROOT
 from tests.fuzz_mutations import FUZZ_CASES, mutated
 
@@ -33,11 +33,11 @@ def _finite(obj):
 def test_mutated_records_are_valid_or_refused(doc, tmp_path_factory):
     FUZZ_CASES["calibration records"] += 1
     try:
-        rec = validate_record(doc)
+        rec = parse_record(doc)
     except UserError as err:
         assert "\n" not in str(err)
     else:
-        assert _finite(rec["readout_confusion"])  # nothing non-finite slipped through
+        assert _finite(rec.to_json())  # nothing non-finite slipped through
     path = tmp_path_factory.mktemp("rec") / "r.json"
     path.write_text(json.dumps(doc, allow_nan=True))
     try:

@@ -31,7 +31,7 @@ from typing import Any
 import tomli_w
 import typer.main
 
-from qnm_hw.calibration.jobs import NEURO_JOBS, QUANTUM_JOBS, load_job
+from qnm_hw.calibration.registry import jobs_of, load_job
 from qnm_hw.cli.app import app
 from qnm_hw.core.errors import ConfigError
 from qnm_hw.core.registry import Profile, availability, list_profiles
@@ -157,7 +157,7 @@ def cells() -> list[Cell]:
             if name != "calibrate":
                 out.append(Cell(name, q, n, kind=kind))
                 continue
-            jobs = QUANTUM_JOBS if kind == "quantum" else NEURO_JOBS
+            jobs = [j.name for j in jobs_of(kind)]
             for job in (*jobs, "all", ""):
                 out.append(Cell(name, q, n, job=job, kind=kind))
     return out
@@ -215,11 +215,11 @@ class Runs:
 def tiny_job(name: str, folder: Path) -> Path:
     """The shipped job ``name`` with :data:`TINY_JOBS`' settings, as a job file."""
     job = load_job(name)
-    settings = dict(job["settings"])
+    settings = dict(job.given)
     for key, value in TINY_JOBS.get(name, {}).items():
         settings[key] = {**settings.get(key, {}), **value} if isinstance(value, dict) else value
     path = folder / f"{name}.toml"
-    path.write_text(tomli_w.dumps({"name": name, "kind": job["kind"], "settings": settings}))
+    path.write_text(tomli_w.dumps({"name": name, "kind": job.job.kind, "settings": settings}))
     return path
 
 

@@ -22,6 +22,7 @@ import numpy as np
 
 from qnm_hw.core.errors import ValidationError
 from qnm_hw.hardware.mitigation.technique import Corrector
+from qnm_hw.hardware.record_schema import QuantumDevice
 
 if TYPE_CHECKING:
     from qnm_hw.hardware.quantum.backend import QuantumBackend
@@ -82,15 +83,16 @@ class ReadoutMitigator:
         return cls(confusions)
 
     @classmethod
-    def from_record(cls, record: dict, qubits: Sequence[int]) -> ReadoutMitigator:
-        """From a calibration record's ``readout_confusion`` list, for the measured qubits."""
-        try:
-            table = record["readout_confusion"]
-            return cls([table[q] for q in qubits])
-        except (KeyError, IndexError, TypeError) as err:
+    def from_record(cls, record: QuantumDevice, qubits: Sequence[int]) -> ReadoutMitigator:
+        """From a record's (or device description's) readout confusions, for ``qubits``."""
+        table = record.readout_confusion
+        missing = [q for q in qubits if not 0 <= int(q) < len(table)]
+        if missing:
             raise ValidationError(
-                f"calibration record has no readout_confusion for qubits {list(qubits)} ({err})"
-            ) from None
+                f"the calibration record has no readout_confusion for qubit {missing[0]} "
+                f"(it describes {len(table)} qubits)"
+            )
+        return cls([table[int(q)] for q in qubits])
 
     @property
     def num_bits(self) -> int:

@@ -16,10 +16,12 @@ from typing import ClassVar
 import numpy as np
 import pydantic
 
-from qnm_hw.core.errors import ValidationError
+from qnm_hw.core.errors import ConfigError, ValidationError
 from qnm_hw.core.registry import Backend, BackendOptions
 from qnm_hw.hardware.neuromorphic.dynamics import Dynamics, NengoLIF
 from qnm_hw.hardware.neuromorphic.spec import NetworkSpec
+from qnm_hw.hardware.record_schema import NeuroRecord
+from qnm_hw.hardware.records import RecordSource
 
 
 class NeuromorphicOptions(BackendOptions):
@@ -34,6 +36,21 @@ class NeuromorphicOptions(BackendOptions):
     dt: float | None = pydantic.Field(default=None, gt=0, le=0.1)
     steps_per_decision: int | None = pydantic.Field(default=None, ge=1, le=100_000)
     seed: int = 0
+
+
+class RecordOptions(NeuromorphicOptions):
+    """The options of a neuromorphic backend a calibration record tunes.
+
+    Attributes:
+        calibration: The profile's record (``qnm-hw calibrate --neuro``); the user's own record
+            of the profile comes before it (:func:`qnm_hw.hardware.records.choose_record`). A
+            relative path is looked up next to the profile, then in the shipped records.
+        accept_stale_calibration: Use the record even if measured on another fingerprint or
+            library version (otherwise refused).
+    """
+
+    calibration: str | None = None
+    accept_stale_calibration: bool = False
 
 
 @dataclass(frozen=True)
@@ -180,10 +197,32 @@ class Runner(abc.ABC):
 
 
 class NeuromorphicBackend(Backend):
-    """A neuromorphic simulator or chip behind one interface."""
+    """A neuromorphic simulator or chip behind one interface.
+
+    A backend whose mapping a calibration record tunes (the Loihi emulator's scale factors)
+    sets :attr:`takes_records` and implements :meth:`apply_record`;
+    :func:`qnm_hw.hardware.neuromorphic.load_backend` applies the chosen record once, when it
+    builds the backend, and :attr:`calibration` says which one it applied.
+    """
 
     kind: ClassVar[str] = "neuromorphic"
     Options: ClassVar[type[BackendOptions]] = NeuromorphicOptions
+    #: Whether a calibration record changes what this backend executes (its ``Options`` are
+    #: then :class:`RecordOptions`).
+    takes_records: ClassVar[bool] = False
+
+    @property
+    def calibration(self) -> RecordSource | None:
+        """The record applied (path, SHA-256, the rule that chose it); None: none."""
+        return None
+
+    def apply_record(self, record: NeuroRecord, source: RecordSource | None = None) -> None:
+        """Use a (validated) neuromorphic record from now on.
+
+        Raises:
+            ConfigError: this backend takes no record (:attr:`takes_records` is False).
+        """
+        raise ConfigError(f"{self.name}: a {self.profile.implementation} backend takes no record")
 
     def prepare(self, spec: NetworkSpec, n_agents: int) -> NetworkSpec:
         """Validate ``spec`` and ``n_agents`` and apply the profile's dt/steps overrides."""

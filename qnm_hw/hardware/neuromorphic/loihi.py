@@ -19,8 +19,9 @@ emulator):
   current into the guard compartments' bias once per decision, and the output's bias plus its
   filtered offset ``c_out`` (a NIR Affine bias) into the output compartments' bias every step;
 * scales: each bias-driven population is built with a bias equal to the largest current it can
-  see (``|gain| (|W| @ input_bound) + |gain c| + |bias|``, or the per-layer ``scales`` table / a
-  calibration record), so nengo-loihi's discretiser picks bias and threshold scales with headroom;
+  see (``|gain| (|W| @ input_bound) + |gain c| + |bias|``, times the per-layer
+  ``scale_factors`` of the profile or its calibration record, or the profile's absolute
+  ``scales`` table), so nengo-loihi's discretiser picks bias and threshold scales with headroom;
 * the guard's large inhibitory weights would set the output block's weight scale and leave the
   hidden -> output weights a few bits: each guard neuron is fanned out into ``R`` identical copies
   carrying ``w / R`` (same bias, same spikes), with ``R`` chosen so the guard weights are no larger
@@ -49,17 +50,23 @@ import pydantic
 import torch
 
 from qnm_hw.core.errors import ConfigError
-from qnm_hw.core.registry import Availability
-from qnm_hw.hardware.neuromorphic.backend import NeuromorphicBackend, NeuromorphicOptions, Runner
+from qnm_hw.core.registry import Availability, Profile
+from qnm_hw.hardware.neuromorphic.backend import (
+    NeuromorphicBackend,
+    NeuromorphicOptions,
+    RecordOptions,
+    Runner,
+)
 from qnm_hw.hardware.neuromorphic.dynamics import Dynamics, window_params
 from qnm_hw.hardware.neuromorphic.loihi_twin import LoihiMapping, LoihiTwin, host_biases
 from qnm_hw.hardware.neuromorphic.nengo_cpu import state_arrays
 from qnm_hw.hardware.neuromorphic.nengo_net import build_agents, has_constants, nengo, quiet_import
 from qnm_hw.hardware.neuromorphic.spec import NetworkSpec
-from qnm_hw.hardware.records import load_record, resolve_record_path
+from qnm_hw.hardware.record_schema import NeuroRecord
+from qnm_hw.hardware.records import RecordSource
 
 
-class LoihiOptions(NeuromorphicOptions):
+class LoihiOptions(RecordOptions):
     """Options of the nengo-loihi backend.
 
     Attributes:
@@ -71,10 +78,11 @@ class LoihiOptions(NeuromorphicOptions):
         scales: Per-layer largest current (``hidden``, ``guard``) overriding the bound.
         scale_factors: Per-layer multipliers of the computed per-neuron bound (what the
             ``quantization`` calibration job fits; relative, so they carry across networks).
+            Set here, they win over a record's.
         calibration: A calibration record (``qnm-hw calibrate --neuro``) with
-            ``scale_factors`` (or an absolute ``scales`` table); validated and identity-checked
-            when the network is built. A relative path is looked up next to the profile, then
-            in the shipped records.
+            ``scale_factors`` (:class:`~qnm_hw.hardware.neuromorphic.backend.RecordOptions`);
+            applied once, when :func:`~qnm_hw.hardware.neuromorphic.load_backend` builds the
+            backend.
         accept_stale_calibration: Use the record even if measured on another fingerprint or
             library version (otherwise refused).
     """
@@ -85,8 +93,6 @@ class LoihiOptions(NeuromorphicOptions):
     guard_fanout: int = pydantic.Field(default=0, ge=0, le=56)
     scales: dict[str, float] = pydantic.Field(default_factory=dict)
     scale_factors: dict[str, float] = pydantic.Field(default_factory=dict)
-    calibration: str | None = None
-    accept_stale_calibration: bool = False
 
     @pydantic.field_validator("scales", "scale_factors")
     @classmethod
@@ -254,22 +260,33 @@ class LoihiBackend(NeuromorphicBackend):
     """nengo-loihi 1.1: the Loihi emulator (``target = "sim"``) or a Loihi chip."""
 
     Options: ClassVar[type[NeuromorphicOptions]] = LoihiOptions
+    takes_records: ClassVar[bool] = True
 
-    def _calibrated_options(self) -> LoihiOptions:
-        """The options with the calibration record's scales merged in (record validated)."""
+    def __init__(self, profile: Profile, options: LoihiOptions) -> None:
+        super().__init__(profile, options)
+        self._mapped: LoihiOptions = options  # what dynamics() and build() map with
+        self._source: RecordSource | None = None
+
+    @property
+    def calibration(self) -> RecordSource | None:
+        """The record whose scale factors the mapping uses (None: uncalibrated)."""
+        return self._source
+
+    def apply_record(self, record: NeuroRecord, source: RecordSource | None = None) -> None:
+        """Map with the record's scale factors from now on (the profile's own ones win).
+
+        Called once by :func:`~qnm_hw.hardware.neuromorphic.load_backend`; nothing is read from
+        disk when the twin or a network is built.
+        """
         opts = self.options
-        if not opts.calibration:
-            return opts
-        path = resolve_record_path(opts.calibration, self.profile.source)
-        rec = load_record(path, self, force=opts.accept_stale_calibration)
-        scales = {k: float(v) for k, v in rec.get("scales", {}).items() if k in ("hidden", "guard")}
-        return opts.model_copy(
-            update={
-                "calibration": None,
-                "scales": {**scales, **opts.scales},
-                "scale_factors": {**rec.get("scale_factors", {}), **opts.scale_factors},
-            }
-        )
+        assert isinstance(opts, LoihiOptions)
+        factors = {**(record.scale_factors or {}), **opts.scale_factors}
+        self._mapped = opts.model_copy(update={"calibration": None, "scale_factors": factors})
+        self._source = source or RecordSource.in_memory(record)
+
+    def mapped_options(self) -> LoihiOptions:
+        """The options the mapping uses: the profile's, with the applied record's factors."""
+        return self._mapped
 
     @classmethod
     def availability(cls, options: LoihiOptions) -> Availability:
@@ -294,7 +311,7 @@ class LoihiBackend(NeuromorphicBackend):
         Raises:
             ConfigError: ``input_mode = "node"``: its on/off encoder spikes have no twin.
         """
-        opts = self._calibrated_options()
+        opts = self._mapped
         if opts.input_mode != "bias":
             raise ConfigError(
                 f"{self.name}: the Loihi twin models input_mode 'bias'; input_mode 'node' "
@@ -314,6 +331,6 @@ class LoihiBackend(NeuromorphicBackend):
         if abs(spec.dt - 0.001) > 1e-12:
             raise ConfigError(f"{self.name}: Loihi runs at dt = 0.001 s, got dt = {spec.dt}")
         t0 = time.perf_counter()
-        runner = LoihiRunner(spec, n_agents, self.name, self._calibrated_options())
+        runner = LoihiRunner(spec, n_agents, self.name, self._mapped)
         runner.build_s = time.perf_counter() - t0
         return runner

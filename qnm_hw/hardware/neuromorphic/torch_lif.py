@@ -21,10 +21,12 @@ import numpy as np
 import pydantic
 import torch
 
-from qnm_hw.core.registry import Availability, availability, create_backend, load_profile
+from qnm_hw.core.registry import Availability, Profile, availability, load_profile
+from qnm_hw.hardware.neuromorphic import load_backend
 from qnm_hw.hardware.neuromorphic.backend import NeuromorphicBackend, NeuromorphicOptions, Runner
 from qnm_hw.hardware.neuromorphic.dynamics import Dynamics, NIRCubaLIF, window_params
 from qnm_hw.hardware.neuromorphic.spec import NetworkSpec
+from qnm_hw.hardware.records import RecordSource
 
 
 class TorchLIFOptions(NeuromorphicOptions):
@@ -110,11 +112,19 @@ class TwinBackend(TorchLIFBackend):
         """The twin needs what its profile needs (nengo-loihi for the Loihi twin)."""
         return availability(load_profile(options.of))
 
+    def __init__(self, profile: Profile, options: TwinOptions) -> None:
+        super().__init__(profile, options)
+        # The ``of`` backend, built once with its record applied (as a run of it would be).
+        self.of = load_backend(options.of)
+
+    @property
+    def calibration(self) -> RecordSource | None:
+        """The record the ``of`` backend applied (its twin maps with it)."""
+        return self.of.calibration
+
     def dynamics(self) -> Dynamics:
         """The dynamics the ``of`` profile declares."""
-        backend = create_backend(self.options.of, "neuromorphic")
-        assert isinstance(backend, NeuromorphicBackend)
-        return backend.dynamics()
+        return self.of.dynamics()
 
 
 class NIRBackend(TorchLIFBackend):

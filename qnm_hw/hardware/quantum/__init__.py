@@ -16,7 +16,8 @@ import os
 from qnm_hw.core.registry import BackendLike, create_backend
 from qnm_hw.hardware.quantum.backend import CompiledCircuit, QuantumBackend, QuantumOptions
 from qnm_hw.hardware.quantum.truth import HardwareTruth
-from qnm_hw.hardware.records import load_record, resolve_record_path
+from qnm_hw.hardware.record_schema import QuantumRecord
+from qnm_hw.hardware.records import choose_record, open_record
 
 
 def load_backend(
@@ -30,9 +31,12 @@ def load_backend(
     Args:
         name_or_path: Profile name or path; or a :class:`QuantumBackend` instance (only an
             explicit ``calibration`` is applied to it) or subclass (its default options).
-        calibration: A calibration record to apply (overrides the profile's ``calibration``).
-        use_profile_calibration: Apply the record the profile names (False: the device as it
-            reports itself, which is what a calibration job measures).
+        calibration: A calibration record to apply (before the user's and the profile's).
+        use_profile_calibration: Apply the user's record of the profile, else the one the
+            profile names (:func:`qnm_hw.hardware.records.choose_record`; False: the device as
+            it reports itself, which is what a calibration job measures).
+
+    The record is read, checked and applied once, here; ``backend.calibration`` says which.
 
     Raises:
         ConfigError: unknown or malformed profile, not a quantum one, or a missing or stale
@@ -42,13 +46,18 @@ def load_backend(
     """
     backend = create_backend(name_or_path, "quantum")
     assert isinstance(backend, QuantumBackend)
-    named = calibration
-    if named is None and use_profile_calibration and not isinstance(name_or_path, QuantumBackend):
-        named = backend.options.calibration
-    if named:
-        path = resolve_record_path(os.fspath(named), backend.profile.source)
+    from_profile = use_profile_calibration and not isinstance(name_or_path, QuantumBackend)
+    choice = choose_record(
+        backend.profile,
+        calibration,
+        backend.options.calibration if from_profile else None,
+        user=from_profile and isinstance(name_or_path, str | os.PathLike),
+    )
+    if choice is not None:
         force = backend.options.accept_stale_calibration
-        backend.apply_record(load_record(path, backend, force=force), str(path))
+        record, source = open_record(choice, backend, force=force)
+        assert isinstance(record, QuantumRecord)  # open_record refuses the other kind
+        backend.apply_record(record, source)
     return backend
 
 

@@ -32,7 +32,7 @@ import abc
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import ClassVar
 
 import numpy as np
 import pydantic
@@ -51,6 +51,8 @@ from qnm_hw.hardware.quantum.preprocess import (
 )
 from qnm_hw.hardware.quantum.timing import JobClock, scaled_timeout_s
 from qnm_hw.hardware.quantum.truth import HardwareTruth
+from qnm_hw.hardware.record_schema import QuantumRecord
+from qnm_hw.hardware.records import RecordSource
 
 
 class QuantumOptions(BackendOptions):
@@ -65,7 +67,9 @@ class QuantumOptions(BackendOptions):
             hardware truth when it is loaded: its measured readout confusions drive readout
             mitigation, its measured gate errors the noise-adaptive layout, its mitigation job
             ``mitigation = "auto"``. A relative path is looked up next to the profile, then in
-            the shipped records. The run flag ``--calibration FILE`` overrides it.
+            the shipped records. The user's own record of the profile (``qnm-hw calibrate``
+            without ``--out``) and the run flag ``--calibration FILE`` come before it
+            (:func:`qnm_hw.hardware.records.choose_record`).
         accept_stale_calibration: Use the record even if it was measured on another
             fingerprint or library version (otherwise refused).
     """
@@ -195,14 +199,20 @@ class QuantumBackend(Backend):
         return self.truth.target
 
     @property
-    def record(self) -> dict[str, Any] | None:
+    def record(self) -> QuantumRecord | None:
         """The applied calibration record (None: the device as it reports itself)."""
         return self.truth.record
 
-    def apply_record(self, record: dict[str, Any], source: str = "(in memory)") -> None:
-        """Use a validated calibration record from now on (Target errors, confusions).
+    @property
+    def calibration(self) -> RecordSource | None:
+        """Where the applied record came from: path, SHA-256, the rule that chose it."""
+        return self.truth.source
+
+    def apply_record(self, record: QuantumRecord, source: RecordSource | None = None) -> None:
+        """Use a (validated) calibration record from now on (Target errors, confusions).
 
         Clears the compile cache: layouts chosen on the old errors are chosen again.
+        ``source``: where it came from (default: in memory).
         """
         self._set_truth(self.device_truth.with_record(record, source))
 

@@ -34,6 +34,8 @@ import numpy as np
 from qiskit.transpiler import InstructionProperties, Target
 
 from qnm_hw.core.errors import ConfigError
+from qnm_hw.hardware.record_schema import QuantumDevice, QuantumRecord
+from qnm_hw.hardware.records import RecordSource
 
 
 def two_qubit_gate(target: Target) -> str | None:
@@ -67,7 +69,7 @@ def _set_error(target: Target, name: str, qargs: tuple[int, ...], error: float) 
     )
 
 
-def calibrated_target(base: Target, record: dict[str, Any]) -> Target:
+def calibrated_target(base: Target, record: QuantumDevice) -> Target:
     """A copy of ``base`` with a record's gate and (measured) readout errors.
 
     Durations stay the device's. Single-qubit gates come from per-qubit lists, two-qubit gates
@@ -77,7 +79,7 @@ def calibrated_target(base: Target, record: dict[str, Any]) -> Target:
     Raises:
         ConfigError: the record describes a device of another size.
     """
-    n = int(record["num_qubits"])
+    n = record.num_qubits
     if base.num_qubits != n:
         raise ConfigError(
             f"calibration record describes {n} qubits but the device has {base.num_qubits}; "
@@ -85,7 +87,7 @@ def calibrated_target(base: Target, record: dict[str, Any]) -> Target:
         )
     target = copy.deepcopy(base)
     names = set(target.operation_names)
-    for name, table in record.get("gate_errors", {}).items():
+    for name, table in record.gate_errors.items():
         if name not in names:
             continue
         if isinstance(table, list):
@@ -99,19 +101,11 @@ def calibrated_target(base: Target, record: dict[str, Any]) -> Target:
                     if qargs in target[name]:
                         _set_error(target, name, qargs, e)
     if "measure" in names:
-        for q in measured_readout_qubits(record):
-            m = record["readout_confusion"][q]
+        for q in record.measured_readout_qubits():
+            m = record.readout_confusion[q]
             if (q,) in target["measure"]:
                 _set_error(target, "measure", (q,), 0.5 * (m[1][0] + m[0][1]))
     return target
-
-
-def measured_readout_qubits(record: dict[str, Any]) -> list[int]:
-    """The qubits whose readout confusion the record *measured* (empty if none)."""
-    if record.get("sources", {}).get("readout_confusion") != "measured":
-        return []
-    qubits = record.get("readout_qubits")
-    return list(range(int(record["num_qubits"]))) if qubits is None else [int(q) for q in qubits]
 
 
 @dataclass(frozen=True)
@@ -126,6 +120,7 @@ class HardwareTruth:
         provenance: Per quantity (``target_errors``, ``readout_confusion``), ``reported`` or
             ``measured``; plus ``record`` (the applied record's path) and ``record_created``.
         record: The applied calibration record (None: the device as it reports itself).
+        source: Where the applied record came from (path, SHA-256, which rule chose it).
     """
 
     target: Target
@@ -133,7 +128,8 @@ class HardwareTruth:
     device_name: str
     ideal: bool = False
     provenance: dict[str, str] = field(default_factory=dict)
-    record: dict[str, Any] | None = None
+    record: QuantumRecord | None = None
+    source: RecordSource | None = None
 
     @classmethod
     def reported(
@@ -193,10 +189,13 @@ class HardwareTruth:
 
     # -- records --------------------------------------------------------------------------
 
-    def with_record(self, record: dict[str, Any], source: str = "(in memory)") -> HardwareTruth:
-        """A new truth with a (validated) record's measured errors and confusions.
+    def with_record(
+        self, record: QuantumRecord, source: RecordSource | None = None
+    ) -> HardwareTruth:
+        """A new truth with a record's measured errors and confusions.
 
         Only qubits the record *measured* get its confusions; the others keep this truth's.
+        ``source`` says where the record came from (default: in memory).
         """
         if self.ideal:
             raise ConfigError(
@@ -205,17 +204,18 @@ class HardwareTruth:
             )
         target = calibrated_target(self.target, record)
         conf = np.array(self.confusions, copy=True)
-        measured = measured_readout_qubits(record)
+        measured = record.measured_readout_qubits()
         for q in measured:
-            conf[q] = np.asarray(record["readout_confusion"][q], dtype=np.float64)
-        sources = record.get("sources", {})
+            conf[q] = np.asarray(record.readout_confusion[q], dtype=np.float64)
+        source = source or RecordSource.in_memory(record)
+        measured_gates = record.sources.get("gate_errors") == "measured"
         provenance = {
-            "target_errors": "measured" if sources.get("gate_errors") == "measured" else "reported",
+            "target_errors": "measured" if measured_gates else "reported",
             "readout_confusion": "measured" if measured else "reported",
-            "record": source,
-            "record_created": str(record.get("created", "")),
+            "record": source.path,
+            "record_created": record.created,
         }
-        return HardwareTruth(target, conf, self.device_name, False, provenance, record)
+        return HardwareTruth(target, conf, self.device_name, False, provenance, record, source)
 
     def record_fields(self) -> dict[str, Any]:
         """The device description a quantum calibration record starts from (as reported).

@@ -7,7 +7,7 @@ import subprocess
 
 import pytest
 
-from qnm_hw.calibration.neuro_jobs import network_digest
+from qnm_hw.calibration.networks import network_digest
 from qnm_hw.evaluation.bundle import load_bundle, manifest_digest
 from qnm_hw.evaluation.port import PortThresholds, port_check, read_validation, remedy
 from tests.conftest import assert_clean_user_error

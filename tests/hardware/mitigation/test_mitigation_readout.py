@@ -4,6 +4,7 @@ from qiskit import QuantumCircuit
 from qiskit.quantum_info import SparsePauliOp
 
 from qnm_hw.core.errors import ValidationError
+from qnm_hw.hardware.record_schema import QuantumDevice
 from qnm_hw.env.layout import OBS_DIM, OBS_LAYOUT
 from qnm_hw.hardware.mitigation import Readout, ReadoutMitigator, Stack, project_to_simplex
 from qnm_hw.hybrid.planner import QAOAPlanner
@@ -50,11 +51,15 @@ def test_bad_confusions_are_rejected(bad, needle):
 
 
 def test_from_record_reads_the_calibration_table():
-    rec = {"readout_confusion": [[[0.9, 0.2], [0.1, 0.8]], [[0.99, 0.01], [0.01, 0.99]]]}
+    rec = QuantumDevice(
+        num_qubits=2,
+        coupling_map=[[0, 1]],
+        readout_confusion=[[[0.9, 0.2], [0.1, 0.8]], [[0.99, 0.01], [0.01, 0.99]]],
+    )
     mit = ReadoutMitigator.from_record(rec, [1, 0])
-    np.testing.assert_allclose(mit.confusions[0], rec["readout_confusion"][1])
-    with pytest.raises(ValidationError, match="readout_confusion"):
-        ReadoutMitigator.from_record({}, [0])
+    np.testing.assert_allclose(mit.confusions[0], rec.readout_confusion[1])
+    with pytest.raises(ValidationError, match="no readout_confusion for qubit 2"):
+        ReadoutMitigator.from_record(rec, [2])
 
 
 def ghz(n):

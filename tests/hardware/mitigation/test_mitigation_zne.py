@@ -112,7 +112,7 @@ def test_zne_reduces_bias_at_high_shot_counts_and_spends_the_budget(noisy_backen
 
 def test_zne_at_500_shots_pays_in_variance(noisy_backend):
     """At 500 shots the extrapolation's variance exceeds the bias it removes (README table)."""
-    from qnm_hw.calibration.quantum_jobs import ghz_circuit
+    from qnm_hw.calibration.mitigation import ghz_circuit
 
     qc = ghz_circuit(4)  # with a phase parameter: 16 independent parameter sets, one job
     obs = SparsePauliOp("ZZZZ")
