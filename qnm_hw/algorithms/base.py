@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import abc
 from dataclasses import dataclass, field
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
@@ -21,6 +21,9 @@ from qnm_hw.core.checkpoint import Checkpoint
 from qnm_hw.core.config import RunConfig, Section
 from qnm_hw.core.registry import validate_model
 from qnm_hw.safety.shield import Shield
+
+if TYPE_CHECKING:
+    from qnm_hw.core.registry import Backend
 
 ENTRY_POINT_GROUP = "qnm_hw.algorithms"
 #: ``NAME+shield`` is the registered algorithm NAME wearing the shield
@@ -217,6 +220,23 @@ class Algorithm(abc.ABC):
 
     def close(self) -> None:  # noqa: B027
         """Release simulators and backends."""
+
+    def backends(self) -> dict[str, Backend]:
+        """The hardware backends this algorithm executes on, by kind (none by default).
+
+        What a run's ``provenance.json`` describes (each one's calibration record;
+        :func:`qnm_hw.runs.hardware.hardware_provenance`). An algorithm that builds a backend
+        returns it here, under ``quantum`` or ``neuromorphic``.
+        """
+        return {}
+
+    def hardware_notes(self) -> dict[str, dict[str, Any]]:
+        """What the algorithm chose on its backends, by kind, for the run's provenance.
+
+        E.g. the hybrid's quantum entry: what ``mitigation = "auto"`` resolved to and the
+        planner's layout. None by default.
+        """
+        return {}
 
 
 class Policy(abc.ABC):

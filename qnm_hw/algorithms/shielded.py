@@ -42,6 +42,7 @@ from qnm_hw.algorithms.base import (
 from qnm_hw.core.checkpoint import Checkpoint
 from qnm_hw.core.config import RunConfig
 from qnm_hw.core.errors import ConfigError
+from qnm_hw.core.registry import Backend
 
 
 class Shielded(Algorithm):
@@ -131,6 +132,14 @@ class Shielded(Algorithm):
     def close(self) -> None:
         """Close the learner."""
         self.inner.close()
+
+    def backends(self) -> dict[str, Backend]:
+        """The learner's backends."""
+        return self.inner.backends()
+
+    def hardware_notes(self) -> dict[str, dict[str, Any]]:
+        """The learner's notes on them."""
+        return self.inner.hardware_notes()
 
 
 @cache

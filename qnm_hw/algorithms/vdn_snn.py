@@ -38,6 +38,7 @@ from qnm_hw.algorithms.base import ActResult
 from qnm_hw.algorithms.networks import agent_inputs
 from qnm_hw.algorithms.vdn import VDN
 from qnm_hw.core.config import PosInt, Section
+from qnm_hw.core.registry import Backend
 from qnm_hw.hardware import neuromorphic
 from qnm_hw.hardware.neuromorphic.energy import energy_per_decision
 from qnm_hw.hardware.neuromorphic.spec import NetworkSpec
@@ -89,6 +90,10 @@ class VDNSNN(VDN):
         self.nbackend = neuromorphic.load_backend(config.neuro.backend)
         self.runner = self.nbackend.build(self.agent.to_spec(), self.n)
         self._stale = False
+
+    def backends(self) -> dict[str, Backend]:
+        """The neuromorphic backend its agent networks run on."""
+        return {"neuromorphic": self.nbackend}
 
     def begin_episode(
         self, obs: np.ndarray, *, explore: bool, episode: int, record: bool = False

@@ -205,8 +205,9 @@ def _train_with_progress(
     """Train with labelled progress (training, evaluation, then reporting if ``report``)."""
     from qnm_hw.algorithms.registry import load_algorithm
     from qnm_hw.evaluation.report import write_report
-    from qnm_hw.runs.driver import check_start, with_run_dir
+    from qnm_hw.runs.driver import check_start, read_provenance, with_run_dir
     from qnm_hw.runs.driver import train as train_run
+    from qnm_hw.runs.hardware import hardware_line
 
     cfg = with_run_dir(cfg)
     _on_interrupt(_resume_hint(cfg.out))
@@ -225,6 +226,9 @@ def _train_with_progress(
             )
         elif resume:
             reporter.line(f"resuming {cfg.out} after episode {first} of {total}")
+        # What this session executes on, as provenance.json records it (record, auto, layout).
+        session = (read_provenance(cfg.out) or {"sessions": [{}]})["sessions"][-1]
+        reporter.line(hardware_line(session.get("hardware", {})))
         for note in load_algorithm(cfg.algo).notes(cfg) if first < total else []:
             reporter.line(f"note: {note}")
 

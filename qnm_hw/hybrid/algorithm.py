@@ -240,6 +240,14 @@ class HybridCTDE(Algorithm, PortablePolicy):
         """The mitigation stack plan distributions go through."""
         return self.policy.mitigation
 
+    def backends(self) -> dict[str, Any]:
+        """The policy's quantum and neuromorphic backends (for the run's provenance)."""
+        return {"quantum": self.qbackend, "neuromorphic": self.policy.nbackend}
+
+    def hardware_notes(self) -> dict[str, dict[str, Any]]:
+        """What ``auto`` resolved to and the planner's layout (:meth:`HybridPolicy.layout`)."""
+        return {"quantum": self.policy.hardware_notes()}
+
     # -- execution (decentralised: only each agent's own observation) ---------------------
     def begin_episode(
         self, obs: np.ndarray, *, explore: bool, episode: int, record: bool = False

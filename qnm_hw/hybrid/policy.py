@@ -265,6 +265,33 @@ class HybridPolicy(Policy, PortablePolicy):
         self.mitigation, self.mitigation_setting = stack, setting
         return stack
 
+    def hardware_notes(self) -> dict[str, Any]:
+        """The bound quantum backend as this policy uses it: mitigation and the layout.
+
+        ``mitigation``: the setting and the stack it resolved to (``auto``: the calibration
+        record's choice); ``layout``: the planner's circuit as compiled on the backend (the
+        compile its calls use: cached, so asking costs nothing later).
+        """
+        backend = self.qbackend
+        template = self.planner.template
+        c = backend.compile(template)
+        ops = c.isa.count_ops()
+        assert self.mitigation is not None  # bound: on() set it
+        setting = self.mitigation_setting
+        if not isinstance(setting, str | list):  # a stack given as such: its name
+            setting = self.mitigation.name
+        return {
+            "mitigation": {"setting": setting, "resolved": self.mitigation.name},
+            "layout": {
+                "initial_layout": list(c.layout[: template.num_qubits]),
+                "measured_qubits": list(c.measured_qubits),
+                "optimization_level": int(backend.options.optimization_level),
+                "seed_transpiler": backend.options.seed,
+                "depth": int(c.isa.depth()),
+                "two_qubit_gates": int(sum(n for g, n in ops.items() if g in ("cx", "cz", "ecr"))),
+            },
+        }
+
     @property
     def dynamics(self) -> Any:
         """What the bound neuromorphic backend executes, as differentiable dynamics."""

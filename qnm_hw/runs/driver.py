@@ -38,6 +38,7 @@ from qnm_hw.env.config import ForestConfig
 from qnm_hw.metrics import information as info
 from qnm_hw.runs.directory import RunDirectory
 from qnm_hw.runs.diversity import DiversityProbe
+from qnm_hw.runs.hardware import hardware_provenance
 from qnm_hw.runs.tensorboard import ScalarLog, check_available
 
 _TRAIN, _EVAL = 0, 1
@@ -546,7 +547,7 @@ def train(
                 rd.discard_unstarted(remove_folder=not folder_existed)
             raise
         try:
-            record_provenance(rd, config, resumed=resume)
+            record_provenance(rd, config, resumed=resume, hardware=hardware_provenance(algo))
             latest = start_from or (rd.load_latest() if resume else None)
             if resume and latest is None and rd.checkpoint_tags():
                 # Verified before, yet none loads (its bytes changed since, or does not parse).
@@ -568,15 +569,26 @@ def is_shielded(config: RunConfig) -> bool:
     return config.algo.endswith(SHIELD_SUFFIX) or (cls.shields_itself and config.safety.shield)
 
 
-def record_provenance(rd: RunDirectory, config: RunConfig, *, resumed: bool) -> None:
+def record_provenance(
+    rd: RunDirectory,
+    config: RunConfig,
+    *,
+    resumed: bool,
+    hardware: dict[str, Any] | None = None,
+) -> None:
     """Append this session to the run's ``provenance.json`` (a fresh run starts the list).
 
     The first session is the commit the run was trained on; a resumed run's later sessions say
-    where it continued, so a comparison can flag a row whose runs mix commits.
+    where it continued, so a comparison can flag a row whose runs mix commits. Each session
+    also says what it executed on (``hardware``: :func:`~qnm_hw.runs.hardware.
+    hardware_provenance`: the calibration records, the mitigation ``auto`` chose, the layout).
     """
     path = rd.path / PROVENANCE_FILE
     sessions = json.loads(path.read_text())["sessions"] if resumed and path.is_file() else []
-    sessions.append({**run_provenance(config.model_dump(mode="json")), "resumed": resumed})
+    session = {**run_provenance(config.model_dump(mode="json")), "resumed": resumed}
+    if hardware is not None:
+        session["hardware"] = hardware
+    sessions.append(session)
     write_json_atomic(
         path,
         {
