@@ -4,9 +4,9 @@ from qiskit import QuantumCircuit
 from qiskit.quantum_info import SparsePauliOp
 
 from qnm_hw.core.errors import ValidationError
-from qnm_hw.hardware.record_schema import QuantumDevice
 from qnm_hw.env.layout import OBS_DIM, OBS_LAYOUT
 from qnm_hw.hardware.mitigation import Readout, ReadoutMitigator, Stack, project_to_simplex
+from qnm_hw.hardware.record_schema import QuantumDevice
 from qnm_hw.hybrid.planner import QAOAPlanner
 
 
