@@ -18,6 +18,8 @@ nav:
   - Results: results.md
   - Claims: claims.md
   - Performance: performance.md
+  - Decisions:
+      - Calibration record: decisions/calibration-record.md
   - API reference: api/index.md
 validation:
   # Links to files outside docs/ (the README, bench/results, examples) are repository paths,
