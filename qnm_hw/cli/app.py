@@ -108,7 +108,8 @@ CalibrationOpt = Annotated[
     Path | None,
     typer.Option(
         "--calibration",
-        help="Calibration record (qnm-hw calibrate --out) applied to the quantum backend.",
+        help="Calibration record applied to the quantum backend (default: your own record of "
+        "its profile from qnm-hw calibrate, else the profile's).",
     ),
 ]
 AblateOpt = Annotated[
@@ -579,7 +580,8 @@ def calibrate(
         Path | None,
         typer.Option(
             "--out",
-            help="Record file (default: $XDG_DATA_HOME/qnm-hw/calibration/NAME.json).",
+            help="Record file (default: $XDG_DATA_HOME/qnm-hw/calibration/NAME.json, the record "
+            "the next runs on NAME use).",
         ),
     ] = None,
     force: Annotated[bool, typer.Option("--force", help="Replace a stale record.")] = False,

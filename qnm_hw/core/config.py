@@ -121,10 +121,11 @@ class QuantumConfig(Section):
         temporal_penalty: Weight of ||theta_t - theta_{t-1}||^2.
         mitigation: Techniques stacked (``readout`` or ``m3``, then ``zne``), or ``auto`` to use
             the calibration record's recommendation for this shot budget.
-        calibration: A calibration record applied to the quantum backend (overrides the
-            profile's ``calibration``; ``--calibration FILE``, made absolute from the working
-            directory). A relative path in a config file is looked up next to the profile,
-            then in the shipped records.
+        calibration: A calibration record applied to the quantum backend (before the user's
+            own record of the profile, which comes before the profile's ``calibration``:
+            :func:`qnm_hw.hardware.records.choose_record`; ``--calibration FILE``, made absolute
+            from the working directory). A relative path in a config file is looked up next to
+            the profile, then in the shipped records.
         replan_every: Hold a plan for k steps (temporal abstraction for hybrid latency).
         amplitude_masking: Give infeasible plans zero probability.
         gradient_on: Where the planner's parameter-shift circuits run: ``exact`` (the batched

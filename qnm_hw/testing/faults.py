@@ -154,12 +154,22 @@ class FaultyNeuromorphicBackend(NeuromorphicBackend):
 
     Options: ClassVar[type[NeuromorphicOptions]] = FaultyNeuroOptions
 
+    def __init__(self, profile, options) -> None:  # noqa: D107
+        super().__init__(profile, options)
+        # Built once, with its record applied once (not per runner built).
+        self.inner = neuromorphic.load_backend(options.inner)
+
     @classmethod
     def availability(cls, options: FaultyNeuroOptions) -> Availability:
         """Available when the inner backend is."""
         return registry.availability(registry.load_profile(options.inner))
 
+    @property
+    def calibration(self):  # noqa: ANN201
+        """The inner backend's record."""
+        return self.inner.calibration
+
     def build(self, spec, n_agents: int) -> Runner:
         """Build the inner backend's runner and wrap it."""
-        inner = neuromorphic.load_backend(self.options.inner).build(spec, n_agents)
+        inner = self.inner.build(spec, n_agents)
         return _FaultyRunner(inner, _Faults(self.options), self.options.hang_s)
