@@ -4,10 +4,10 @@ import json
 
 import pytest
 
-from qnm_hw.agent.guard import guard_for
 from qnm_hw.hardware import records
 from qnm_hw.hardware.neuromorphic import NetworkSpec, load_backend
 from qnm_hw.hardware.records import shipped_records_dir, user_record_path
+from qnm_hw.spiking.guard import guard_for
 
 SHIPPED = shipped_records_dir() / "loihi-emu.json"
 
