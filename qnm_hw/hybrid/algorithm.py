@@ -245,7 +245,7 @@ class HybridCTDE(Algorithm, PortablePolicy):
         return {"quantum": self.qbackend, "neuromorphic": self.policy.nbackend}
 
     def hardware_notes(self) -> dict[str, dict[str, Any]]:
-        """What ``auto`` resolved to and the planner's layout (:meth:`HybridPolicy.layout`)."""
+        """What ``auto`` resolved to and the planner's layout (the policy's ``hardware_notes``)."""
         return {"quantum": self.policy.hardware_notes()}
 
     # -- execution (decentralised: only each agent's own observation) ---------------------
