@@ -208,7 +208,7 @@ def _train_with_progress(
     from qnm_hw.evaluation.report import write_report
     from qnm_hw.runs.driver import check_start, read_provenance, with_run_dir
     from qnm_hw.runs.driver import train as train_run
-    from qnm_hw.runs.hardware import hardware_line
+    from qnm_hw.runs.hardware import changed_records, hardware_line
 
     cfg = with_run_dir(cfg)
     _on_interrupt(_resume_hint(cfg.out))
@@ -228,8 +228,10 @@ def _train_with_progress(
         elif resume:
             reporter.line(f"resuming {cfg.out} after episode {first} of {total}")
         # What this session executes on, as provenance.json records it (record, auto, layout).
-        session = (read_provenance(cfg.out) or {"sessions": [{}]})["sessions"][-1]
-        reporter.line(hardware_line(session.get("hardware", {})))
+        sessions = (read_provenance(cfg.out) or {"sessions": [{}]})["sessions"]
+        reporter.line(hardware_line(sessions[-1].get("hardware", {})))
+        for note in changed_records(sessions):
+            reporter.line(f"note: {note}")
         for note in load_algorithm(cfg.algo).notes(cfg) if first < total else []:
             reporter.line(f"note: {note}")
 

@@ -46,6 +46,30 @@ def hardware_provenance(algo: Algorithm) -> dict[str, Any]:
     return out
 
 
+def changed_records(sessions: list[dict[str, Any]]) -> list[str]:
+    """Why a resumed session differs from the one before it in its records (one line each).
+
+    A run resumes identical to an uninterrupted one only on the same records; a record
+    re-measured in between (``qnm-hw calibrate`` extends the user's record in place) is used
+    from now on, and this says so.
+    """
+    if len(sessions) < 2 or "hardware" not in sessions[-2]:
+        return []  # a first session, or one before runs recorded their hardware
+    before, now = sessions[-2].get("hardware", {}), sessions[-1].get("hardware", {})
+    out = []
+    for kind, entry in now.items():
+        old = (before.get(kind) or {}).get("record") or {}
+        new = entry.get("record") or {}
+        if old.get("sha256") != new.get("sha256"):
+            was = f"{old['path']} (sha256 {old['sha256'][:12]})" if old else "none"
+            out.append(
+                f"the {kind} backend's calibration record changed since the last session (was "
+                f"{was}): the resumed run continues with the new one, so it is not identical "
+                "to an uninterrupted run"
+            )
+    return out
+
+
 def hardware_line(hardware: dict[str, Any]) -> str:
     """The one line a run prints of :func:`hardware_provenance`."""
     if not hardware:
