@@ -299,18 +299,32 @@ class FaultyNeuromorphicBackend(NeuromorphicBackend):
 
     Options: ClassVar[type[NeuromorphicOptions]] = FaultyNeuroOptions
 
+    def __init__(self, profile, options) -> None:  # noqa: D107
+        super().__init__(profile, options)
+        # Built once, with its record applied once (not per runner built).
+        self.inner = neuromorphic.load_backend(options.inner)
+
     @classmethod
     def availability(cls, options: FaultyNeuroOptions) -> Availability:
         """Available when the inner backend is."""
         return registry.availability(registry.load_profile(options.inner))
 
+    @property
+    def calibration(self):  # noqa: ANN201
+        """The inner backend's record."""
+        return self.inner.calibration
+
     def build(self, spec, n_agents: int) -> Runner:
         """Build the inner backend's runner (the device's defects applied) and wrap it."""
-        inner = neuromorphic.load_backend(self.options.inner)
         o = self.options
         return _FaultyRunner(
-            lambda s: inner.build(s, n_agents), spec, n_agents, _Faults(o), _Defects(o), o.hang_s
+            lambda s: self.inner.build(s, n_agents),
+            spec,
+            n_agents,
+            _Faults(o),
+            _Defects(o),
+            o.hang_s,
         )
 
     def dynamics(self):  # noqa: D102 - the inner backend's: a learner trains through it
-        return neuromorphic.load_backend(self.options.inner).dynamics()
+        return self.inner.dynamics()
