@@ -1,18 +1,19 @@
 # The two commands: `make demo` and `make test`. Both create .venv when it is missing or older
-# than pyproject.toml, install, and run.
+# than pyproject.toml or constraints.txt, install, and run. Python 3.11 (the version tested;
+# pyproject.toml's requires-python says which the stack allows).
 PYTHON ?= $(shell command -v python3.11 || command -v python3)
 VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: install demo test test-slow bench lint docs clean
+.PHONY: install demo test test-slow bench lint types docs clean
 
-$(STAMP): pyproject.toml
+# constraints.txt pins the builds the library's ranges leave open (torch: the CPU wheel on this
+# disk; letting the resolver pick one pulls gigabytes of CUDA).
+$(STAMP): pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
-	# torch first: the CPU wheel on this disk; letting the resolver pick one pulls gigabytes.
-	$(BIN)/python -m pip install -q torch==2.13.0
-	$(BIN)/python -m pip install -q -e '.[dev,ibm,ray,m3]'
+	$(BIN)/python -m pip install -q -c constraints.txt -e '.[dev,ibm,ray,m3]'
 	touch $(STAMP)
 
 install: $(STAMP)
@@ -37,6 +38,10 @@ lint: $(STAMP)
 	$(BIN)/ruff check qnm_hw tests bench examples
 	$(BIN)/ruff format --check qnm_hw tests bench examples
 	$(BIN)/lint-imports --no-cache
+
+# mypy on qnm_hw: strict on the seams, lenient elsewhere ([tool.mypy] in pyproject.toml).
+types: $(STAMP)
+	$(BIN)/mypy --cache-dir build/mypy-cache
 
 # The documentation site (docs/ and the API reference from the docstrings) in build/site;
 # --strict: a broken link, a missing page or a docstring griffe cannot read fails the build.

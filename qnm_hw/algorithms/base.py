@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 import numpy as np
+from numpy.typing import NDArray
 
 from qnm_hw.core.checkpoint import Checkpoint
 from qnm_hw.core.config import RunConfig, Section
@@ -67,16 +68,16 @@ class Transition:
         alive: Agents that acted this step [n] bool.
     """
 
-    obs: np.ndarray
-    state: np.ndarray
-    actions: np.ndarray
-    rewards: np.ndarray
-    costs: np.ndarray
-    next_obs: np.ndarray
-    next_state: np.ndarray
-    terminated: np.ndarray
-    truncated: np.ndarray
-    alive: np.ndarray
+    obs: NDArray[Any]
+    state: NDArray[Any]
+    actions: NDArray[Any]
+    rewards: NDArray[Any]
+    costs: NDArray[Any]
+    next_obs: NDArray[Any]
+    next_state: NDArray[Any]
+    terminated: NDArray[Any]
+    truncated: NDArray[Any]
+    alive: NDArray[Any]
 
 
 @dataclass
@@ -93,9 +94,9 @@ class ActResult:
         gauges: Per-step values averaged over the episode (KL, spike entropy, energy...).
     """
 
-    actions: np.ndarray
-    action_probs: np.ndarray
-    trace: dict[str, np.ndarray] = field(default_factory=dict)
+    actions: NDArray[Any]
+    action_probs: NDArray[Any]
+    trace: dict[str, NDArray[Any]] = field(default_factory=dict)
     counters: dict[str, float] = field(default_factory=dict)
     timings: dict[str, float] = field(default_factory=dict)
     gauges: dict[str, float] = field(default_factory=dict)
@@ -162,7 +163,7 @@ class Algorithm(abc.ABC):
         return []
 
     def begin_episode(  # noqa: B027
-        self, obs: np.ndarray, *, explore: bool, episode: int, record: bool = False
+        self, obs: NDArray[Any], *, explore: bool, episode: int, record: bool = False
     ) -> None:
         """Called after ``reset``.
 
@@ -174,14 +175,14 @@ class Algorithm(abc.ABC):
         """
 
     @abc.abstractmethod
-    def act(self, obs: np.ndarray, *, explore: bool) -> ActResult:
+    def act(self, obs: NDArray[Any], *, explore: bool) -> ActResult:
         """Choose actions for all agents from their own observations only."""
 
     def observe(self, transition: Transition) -> dict[str, float]:
         """Learn from one step (training only); returns losses to log."""
         return {}
 
-    def on_shielded(self, executed: np.ndarray, vetoed: np.ndarray) -> None:  # noqa: B027
+    def on_shielded(self, executed: NDArray[Any], vetoed: NDArray[Any]) -> None:  # noqa: B027
         """A shield replaced the last :meth:`act`'s proposals where ``vetoed`` by ``executed``.
 
         Called at decision time, before the environment steps, whenever a shield vetoed some
@@ -189,7 +190,7 @@ class Algorithm(abc.ABC):
         (the environment executes ``executed``, and :meth:`observe` gets it).
         """
 
-    def observe_vetoed(self, transition: Transition, vetoed: np.ndarray) -> dict[str, float]:
+    def observe_vetoed(self, transition: Transition, vetoed: NDArray[Any]) -> dict[str, float]:
         """Learn from the shield-vetoed proposals of the step :meth:`observe` just got.
 
         Shield-aware learning (Alshiekh et al. 2018; ElSayed-Aly et al. 2021 for MARL): the
@@ -204,7 +205,7 @@ class Algorithm(abc.ABC):
         """Episode-level learning (e.g. the quantum planner, the Lagrange multiplier)."""
         return {}
 
-    def explain(self, trace: dict[str, np.ndarray]) -> dict[str, Any] | None:
+    def explain(self, trace: dict[str, NDArray[Any]]) -> dict[str, Any] | None:
         """An explanation of a recorded episode (the hybrid's causal graph), if any."""
         return None
 
@@ -237,5 +238,5 @@ class Policy(abc.ABC):
         """Start an episode (``record``: keep what a decision trace records)."""
 
     @abc.abstractmethod
-    def act(self, obs: np.ndarray) -> ActResult:
+    def act(self, obs: NDArray[Any]) -> ActResult:
         """Greedy actions for all agents from their own observations ``[n, obs_dim]``."""

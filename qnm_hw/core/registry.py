@@ -393,7 +393,7 @@ def check_backend(
     return profile, cls, options
 
 
-BackendLike = Union[str, os.PathLike, Profile, "Backend", type["Backend"]]
+BackendLike = Union[str, os.PathLike[str], Profile, "Backend", type["Backend"]]
 
 
 def create_backend(name_or_path: BackendLike, kind: str) -> Backend:

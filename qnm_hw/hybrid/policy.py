@@ -22,10 +22,11 @@ import abc
 import time
 from collections import deque
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
 import torch
+from numpy.typing import NDArray
 
 from qnm_hw.algorithms.base import ActResult, Algorithm, Policy
 from qnm_hw.calibration import recommend
@@ -34,12 +35,12 @@ from qnm_hw.env.config import ForestConfig
 from qnm_hw.env.layout import N_ACTIONS
 from qnm_hw.hardware import neuromorphic, quantum
 from qnm_hw.hardware.mitigation import Stack, as_stack
-from qnm_hw.hardware.neuromorphic import NeuromorphicBackend, Runner
+from qnm_hw.hardware.neuromorphic import Decision, NeuromorphicBackend, Runner
 from qnm_hw.hardware.neuromorphic.energy import energy_per_decision, planner_energy_j
 from qnm_hw.hardware.quantum import QuantumBackend
-from qnm_hw.hardware.reliability import BackendCaller
+from qnm_hw.hardware.reliability import BackendCaller, Closeable
 from qnm_hw.hybrid.fusion import INTERVENTION_BITS, fuse, plan_actions, who_decided
-from qnm_hw.hybrid.planner import QuantumPlanner, make_planner
+from qnm_hw.hybrid.planner import PlannerInputs, QuantumPlanner, make_planner
 from qnm_hw.hybrid.plans import plan_costs, plan_features, plan_prior
 from qnm_hw.metrics.causal import causal_graph
 from qnm_hw.metrics.information import kl_divergence, uniform_fit_p
@@ -53,6 +54,7 @@ if TYPE_CHECKING:
 _FAILOVER = INTERVENTION_BITS["quantum_failover"] | INTERVENTION_BITS["neuro_failover"]
 #: The planner's seed stream (:meth:`qnm_hw.algorithms.base.Algorithm.stream_seed`).
 PLANNER_STREAM = 11
+_R = TypeVar("_R", bound=Closeable)
 
 
 class PortablePolicy(abc.ABC):
@@ -61,13 +63,19 @@ class PortablePolicy(abc.ABC):
     A spiking network executed per agent, driven by a quantum planner's latent plans. Bundle
     export and the port check use only what is declared here.
 
-    Attributes:
-        planner: The quantum planner whose plans the network executes.
-        qbackend: The quantum backend the planner samples on.
+    The quantum planner whose plans the network executes is :attr:`planner`, the backend it
+    samples on :attr:`qbackend`.
     """
 
-    planner: QuantumPlanner
-    qbackend: QuantumBackend
+    @property
+    @abc.abstractmethod
+    def planner(self) -> QuantumPlanner:
+        """The quantum planner whose plans the network executes."""
+
+    @property
+    @abc.abstractmethod
+    def qbackend(self) -> QuantumBackend:
+        """The quantum backend the planner samples on."""
 
     @abc.abstractmethod
     def policy_spec(self) -> NetworkSpec:
@@ -78,7 +86,9 @@ class PortablePolicy(abc.ABC):
         """Execute a given policy from now on: a network and the planner's parameters."""
 
     @abc.abstractmethod
-    def greedy_actions(self, obs: np.ndarray, z: np.ndarray, *, twin: bool = False) -> np.ndarray:
+    def greedy_actions(
+        self, obs: NDArray[Any], z: NDArray[Any], *, twin: bool = False
+    ) -> NDArray[Any]:
         """Greedy motor actions for any number of (observation, plan) rows."""
 
 
@@ -126,7 +136,7 @@ class Step:
         self.timings: dict[str, float] = {}
         self.code = np.zeros(n, dtype=np.int64)
 
-    def flag(self, name: str, where: np.ndarray, counter: str | None = None) -> None:
+    def flag(self, name: str, where: NDArray[Any], counter: str | None = None) -> None:
         """Set intervention bit ``name`` where ``where``; count it in ``counter``."""
         self.code[where] |= INTERVENTION_BITS[name]
         if counter is not None:
@@ -155,14 +165,14 @@ class Proposal:
         ranking: What the shield ranks replacements by ``[n, n_actions]``.
     """
 
-    inp: Any
-    prior: np.ndarray
-    prior_a: np.ndarray
-    plan_a: np.ndarray
-    dec: Any
-    neuro_a: np.ndarray
-    actions: np.ndarray
-    ranking: np.ndarray
+    inp: PlannerInputs
+    prior: NDArray[Any]
+    prior_a: NDArray[Any]
+    plan_a: NDArray[Any]
+    dec: Decision | None
+    neuro_a: NDArray[Any]
+    actions: NDArray[Any]
+    ranking: NDArray[Any]
 
 
 class HybridPolicy(Policy, PortablePolicy):
@@ -179,7 +189,7 @@ class HybridPolicy(Policy, PortablePolicy):
     ) -> None:
         self.config = config
         self.n_actions = N_ACTIONS
-        self.planner = planner
+        self._planner = planner
         self.network = network
         self.n = n_agents
         self.shield_rule = forest_shield(config)
@@ -194,7 +204,7 @@ class HybridPolicy(Policy, PortablePolicy):
         self.mitigation: Stack | None = None
         self.mitigation_setting: Any = None
         self.z = np.zeros(n_agents, dtype=np.int64)
-        self.counts: deque[np.ndarray] = deque(maxlen=s.smoothing)
+        self.counts: deque[NDArray[Any]] = deque(maxlen=s.smoothing)
         self.step_in_episode = 0
         self.record_raster = False
         #: Whether a recorded episode keeps the hidden layer's spike raster (the report's
@@ -238,13 +248,18 @@ class HybridPolicy(Policy, PortablePolicy):
         self.qcall = BackendCaller(
             lambda _old: quantum.load_backend(quantum_backend, calibration=calibration)
         )
-        self.nbackend = neuromorphic.load_backend(neuro_backend)
+        nbackend = self.nbackend = neuromorphic.load_backend(neuro_backend)
         self._dynamics = None
         self.ncall = BackendCaller(
-            lambda old: self.nbackend.build(self.exec_spec() if old is None else old.spec, self.n)
+            lambda old: nbackend.build(self.exec_spec() if old is None else old.spec, self.n)
         )
         self.set_mitigation(self.config.quantum.mitigation if mitigation is None else mitigation)
         return self
+
+    @property
+    def planner(self) -> QuantumPlanner:
+        """The QAOA (or VQC) planner: its parameters are the policy's quantum half."""
+        return self._planner
 
     @property
     def qbackend(self) -> QuantumBackend:
@@ -278,7 +293,7 @@ class HybridPolicy(Policy, PortablePolicy):
         return self._bound(self.ncall).resource
 
     @staticmethod
-    def _bound(call: BackendCaller | None) -> BackendCaller:
+    def _bound(call: BackendCaller[_R] | None) -> BackendCaller[_R]:
         if call is None:
             raise UserError("the policy is not bound to backends: call policy.on(quantum, neuro)")
         return call
@@ -320,9 +335,9 @@ class HybridPolicy(Policy, PortablePolicy):
 
     def replans_now(self) -> bool:
         """Whether the next decision samples new plans."""
-        return self.step_in_episode % self.config.quantum.replan_every == 0
+        return bool(self.step_in_episode % self.config.quantum.replan_every == 0)
 
-    def act(self, obs: np.ndarray) -> ActResult:
+    def act(self, obs: NDArray[Any]) -> ActResult:
         """The greedy decision for all agents (evaluation): propose, shield, record."""
         step = Step(self.n)
         prop = self.propose(obs, step, consult_network=True)
@@ -331,7 +346,7 @@ class HybridPolicy(Policy, PortablePolicy):
         explored = np.zeros(self.n, dtype=bool)
         return self.result(obs, prop, actions, probs, step, explored, shielded)
 
-    def propose(self, obs: np.ndarray, step: Step, *, consult_network: bool) -> Proposal:
+    def propose(self, obs: NDArray[Any], step: Step, *, consult_network: bool) -> Proposal:
         """Plan (every ``replan_every`` steps), run the network, smooth, fuse."""
         inp, prior = self._plan_step(obs, step)
         self.inputs = np.concatenate([obs, plan_features(self.z)], axis=1).astype(np.float32)
@@ -345,13 +360,13 @@ class HybridPolicy(Policy, PortablePolicy):
 
     def result(
         self,
-        obs: np.ndarray,
+        obs: NDArray[Any],
         prop: Proposal,
-        actions: np.ndarray,
-        probs: np.ndarray,
+        actions: NDArray[Any],
+        probs: NDArray[Any],
         step: Step,
-        explored: np.ndarray,
-        shielded: np.ndarray,
+        explored: NDArray[Any],
+        shielded: NDArray[Any],
         *,
         plan_decides: bool = True,
     ) -> ActResult:
@@ -361,7 +376,7 @@ class HybridPolicy(Policy, PortablePolicy):
         gauges = {"kl": float(kl_divergence(exact, prop.prior).mean())}
         plan_a = prop.plan_a if plan_decides else np.full(self.n, -1, dtype=np.int64)
         gauges.update(who_decided(actions, prop.neuro_a, plan_a, prop.prior_a, explored, shielded))
-        trace: dict[str, np.ndarray] = {
+        trace: dict[str, NDArray[Any]] = {
             "z": self.z.copy(),
             "z_probs": exact.astype(np.float32),
             "interventions": step.code,
@@ -370,7 +385,7 @@ class HybridPolicy(Policy, PortablePolicy):
             self._decision_gauges(prop.dec, gauges, trace)
         return ActResult(actions, probs, trace, step.counters, step.timings, gauges)
 
-    def _plan_step(self, obs: np.ndarray, step: Step) -> tuple[Any, np.ndarray]:
+    def _plan_step(self, obs: NDArray[Any], step: Step) -> tuple[PlannerInputs, NDArray[Any]]:
         """The planner's inputs and the prior over plans; new plans every ``replan_every``."""
         # Plan scoring once per step (the prior on the true feasibility even when masking is
         # switched off).
@@ -383,17 +398,17 @@ class HybridPolicy(Policy, PortablePolicy):
             step.timings["quantum"] = (time.perf_counter() - t0) * 1e3
         return inp, prior
 
-    def _sample_plans(self, inp: Any, prior: np.ndarray, step: Step) -> np.ndarray:
+    def _sample_plans(self, inp: PlannerInputs, prior: NDArray[Any], step: Step) -> NDArray[Any]:
         """New plans for all agents: the circuit (retried, with failover) or an ablation."""
         mode = self.config.quantum.plans
         if mode == "classical":  # ablation: the rule-based plan prior's best plan, no circuit
-            return prior.argmax(axis=1).astype(np.int64)
+            return np.asarray(prior.argmax(axis=1), dtype=np.int64)
         if mode == "uniform":  # ablation: any feasible plan, uniformly
             u = self.planner.rng.random((self.n, 1)) * inp.feasible.sum(axis=1, keepdims=True)
-            return (np.cumsum(inp.feasible, axis=1) <= u).sum(axis=1).astype(np.int64)
+            return np.asarray((np.cumsum(inp.feasible, axis=1) <= u).sum(axis=1), dtype=np.int64)
         return self._plan(inp, prior.argmax(axis=1), step)
 
-    def _plan(self, inp: Any, prior_z: np.ndarray, step: Step) -> np.ndarray:
+    def _plan(self, inp: PlannerInputs, prior_z: NDArray[Any], step: Step) -> NDArray[Any]:
         """Circuit plans for all agents: one backend call, retried, with failover to the prior."""
         cfg, counters = self.config, step.counters
         outcome = self._bound(self.qcall).call(
@@ -407,11 +422,11 @@ class HybridPolicy(Policy, PortablePolicy):
         counters["quantum_retries"] += outcome.attempts - 1
         counters["circuit_executions"] += self.n * outcome.attempts
         counters["shots"] += self.n * outcome.attempts * cfg.quantum.shots
-        if not outcome.ok:
+        sample = outcome.value
+        if not outcome.ok or sample is None:  # every attempt failed
             counters["quantum_failures"] += 1
             step.flag("quantum_failover", np.ones(self.n, dtype=bool))
             return prior_z.astype(np.int64)
-        sample = outcome.value
         raw = sample.counts if sample.counts is not None else sample.probs
         step.flag("mask", (raw * ~sample.feasible).sum(axis=1) > 0, "mask_interventions")
         z = sample.z.copy()
@@ -420,9 +435,9 @@ class HybridPolicy(Policy, PortablePolicy):
             flat = sample.fallback | (p_flat > cfg.safety.flat_plan_alpha)
             z[flat] = prior_z[flat]
             step.flag("quantum_failover", flat)
-        return z
+        return np.asarray(z, dtype=np.int64)
 
-    def _spiking_decision(self, inputs: np.ndarray, step: Step) -> Any:
+    def _spiking_decision(self, inputs: NDArray[Any], step: Step) -> Decision | None:
         """The spiking network's decision on the backend (None if the backend failed)."""
         s = self.config.safety
         outcome = self._bound(self.ncall).call(
@@ -430,23 +445,23 @@ class HybridPolicy(Policy, PortablePolicy):
             retries=s.retries,
             timeout_s=s.timeout_s,
         )
-        if not outcome.ok:  # the spiking backend failed: the conservative prior acts
+        dec = outcome.value
+        if not outcome.ok or dec is None:  # the spiking backend failed: the prior acts
             step.counters["neuro_failures"] += 1
             step.flag("neuro_failover", np.ones(self.n, dtype=bool))
             return None
-        dec = outcome.value
         step.timings["neuro"] = dec.latency_ms
         step.flag("guard", dec.guard_spikes > 0, "guard_interventions")
         return dec
 
     def _network_step(
         self,
-        dec: Any,
-        plan_a: np.ndarray,
-        prior_a: np.ndarray,
-        prior_scores: np.ndarray,
+        dec: Decision | None,
+        plan_a: NDArray[Any],
+        prior_a: NDArray[Any],
+        prior_scores: NDArray[Any],
         step: Step,
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    ) -> tuple[NDArray[Any], NDArray[Any], NDArray[Any]]:
         """The network's own action, the fused action, and the ranking the shield uses.
 
         Returns:
@@ -466,7 +481,9 @@ class HybridPolicy(Policy, PortablePolicy):
             actions = vote
         return neuro_a, actions, np.where(undecided[:, None], prior_scores, smoothed)
 
-    def _smoothed_choice(self, dec: Any, step: Step) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _smoothed_choice(
+        self, dec: Decision, step: Step
+    ) -> tuple[NDArray[Any], NDArray[Any], NDArray[Any]]:
         """The network's own action after smoothing, where it did not decide, and the counts.
 
         Returns:
@@ -484,12 +501,12 @@ class HybridPolicy(Policy, PortablePolicy):
 
     def shield(
         self,
-        actions: np.ndarray,
-        obs: np.ndarray,
-        ranking: np.ndarray,
-        probs: np.ndarray,
+        actions: NDArray[Any],
+        obs: NDArray[Any],
+        ranking: NDArray[Any],
+        probs: NDArray[Any],
         step: Step,
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    ) -> tuple[NDArray[Any], NDArray[Any], NDArray[Any]]:
         """The shield (last safety layer): replace actions the observation shows unsafe.
 
         A post-posed shield (Alshiekh et al. 2018, "Safe Reinforcement Learning via
@@ -511,7 +528,9 @@ class HybridPolicy(Policy, PortablePolicy):
         step.flag("shield", shielded, "shield_interventions")
         return executed, shielded, vetoed
 
-    def _decision_gauges(self, dec: Any, gauges: dict[str, float], trace: dict) -> None:
+    def _decision_gauges(
+        self, dec: Decision, gauges: dict[str, float], trace: dict[str, NDArray[Any]]
+    ) -> None:
         """Gauges and trace entries of the spiking decision."""
         top = np.sort(dec.spike_counts, axis=1)
         gauges["spike_entropy"] = float(dec.spike_entropy.mean())
@@ -527,7 +546,9 @@ class HybridPolicy(Policy, PortablePolicy):
             trace["raster"] = dec.hidden_raster
 
     # -- explanation -----------------------------------------------------------------------
-    def greedy_actions(self, obs: np.ndarray, z: np.ndarray, *, twin: bool = False) -> np.ndarray:
+    def greedy_actions(
+        self, obs: NDArray[Any], z: NDArray[Any], *, twin: bool = False
+    ) -> NDArray[Any]:
         """Greedy motor actions of the executing network for any number of (o, z) rows.
 
         Args:
@@ -543,7 +564,7 @@ class HybridPolicy(Policy, PortablePolicy):
             with torch.no_grad():
                 net = SpikingQNetwork(self.runner.spec, dynamics=self.dynamics)
                 q, _ = net(torch.from_numpy(x), surrogate=False)
-            return q.numpy().argmax(axis=1).astype(np.int64)
+            return np.asarray(q.numpy().argmax(axis=1), dtype=np.int64)
         out = np.empty(len(x), dtype=np.int64)
         for start in range(0, len(x), self.n):  # the runner holds exactly n agents
             chunk = x[start : start + self.n]
@@ -552,7 +573,7 @@ class HybridPolicy(Policy, PortablePolicy):
             out[start : start + len(chunk)] = self.runner.decide(pad).actions[: len(chunk)]
         return out
 
-    def plan_distributions(self, obs: np.ndarray) -> np.ndarray:
+    def plan_distributions(self, obs: NDArray[Any]) -> NDArray[Any]:
         """Exact plan distributions for any number of observation rows.
 
         Agents' parameters cycle with the row index, as in a flattened ``[T, n]`` trace.
@@ -565,7 +586,7 @@ class HybridPolicy(Policy, PortablePolicy):
             out[start : start + len(chunk)] = self.planner.distribution(pad)[: len(chunk)]
         return out
 
-    def explain(self, trace: dict[str, np.ndarray]) -> dict[str, Any] | None:
+    def explain(self, trace: dict[str, NDArray[Any]]) -> dict[str, Any] | None:
         """The causal decision graph of a recorded episode (:mod:`qnm_hw.metrics.causal`).
 
         Motor decisions are computed on the torch twin of the executed network (equal to Nengo

@@ -11,10 +11,11 @@ from __future__ import annotations
 import abc
 import time
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import numpy as np
 import pydantic
+from numpy.typing import NDArray
 
 from qnm_hw.core.errors import ValidationError
 from qnm_hw.core.registry import Backend, BackendOptions
@@ -58,27 +59,27 @@ class Decision:
         backend: Name of the backend profile that decided.
     """
 
-    q_values: np.ndarray
-    spike_counts: np.ndarray
-    actions: np.ndarray
+    q_values: NDArray[Any]
+    spike_counts: NDArray[Any]
+    actions: NDArray[Any]
     latency_ms: float
-    spike_entropy: np.ndarray
-    confidence: np.ndarray
-    margin: np.ndarray
-    rates_hz: np.ndarray
-    hidden_spikes: np.ndarray
-    guard_spikes: np.ndarray
-    hidden_raster: np.ndarray | None = None
+    spike_entropy: NDArray[Any]
+    confidence: NDArray[Any]
+    margin: NDArray[Any]
+    rates_hz: NDArray[Any]
+    hidden_spikes: NDArray[Any]
+    guard_spikes: NDArray[Any]
+    hidden_raster: NDArray[Any] | None = None
     backend: str = ""
 
 
 def make_decision(
     spec: NetworkSpec,
-    counts: np.ndarray,
-    hidden_spikes: np.ndarray,
-    guard_spikes: np.ndarray,
+    counts: NDArray[Any],
+    hidden_spikes: NDArray[Any],
+    guard_spikes: NDArray[Any],
     t0: float,
-    raster: np.ndarray | None = None,
+    raster: NDArray[Any] | None = None,
     backend: str = "",
 ) -> Decision:
     """Decode output spike counts ``[n, n_out]`` into a :class:`Decision` (every backend)."""
@@ -133,7 +134,7 @@ class Runner(abc.ABC):
         self.backend = backend
         self.closed = False
 
-    def decide(self, inputs: np.ndarray, *, raster: bool = False) -> Decision:
+    def decide(self, inputs: NDArray[Any], *, raster: bool = False) -> Decision:
         """Run one decision window for every agent; inputs float32 ``[n_agents, n_in]``."""
         if self.closed:
             raise ValidationError(f"{self.backend} runner is closed; build a new one")
@@ -144,15 +145,15 @@ class Runner(abc.ABC):
 
     @abc.abstractmethod
     def _run(
-        self, x: np.ndarray, raster: bool
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
+        self, x: NDArray[Any], raster: bool
+    ) -> tuple[NDArray[Any], NDArray[Any], NDArray[Any], NDArray[Any] | None]:
         """Return ``(out_counts [n, O], hidden_spikes [n], guard_spikes [n], raster | None)``."""
 
     def _check_same_shape(self, spec: NetworkSpec) -> NetworkSpec:
         spec = spec.replace().validate()
         old, new = self.spec, spec
 
-        def key(s: NetworkSpec) -> tuple:
+        def key(s: NetworkSpec) -> tuple[Any, ...]:
             sizes = (s.n_in, s.n_hidden, s.n_out, s.n_guard, s.population, s.value_group)
             return sizes + (s.dt, s.steps, s.tau_rc, s.tau_ref, s.tau_syn, s.min_voltage)
 
@@ -184,6 +185,8 @@ class NeuromorphicBackend(Backend):
 
     kind: ClassVar[str] = "neuromorphic"
     Options: ClassVar[type[BackendOptions]] = NeuromorphicOptions
+    #: The validated options (an implementation's ``Options`` model, a NeuromorphicOptions).
+    options: NeuromorphicOptions
 
     def prepare(self, spec: NetworkSpec, n_agents: int) -> NetworkSpec:
         """Validate ``spec`` and ``n_agents`` and apply the profile's dt/steps overrides."""
@@ -191,7 +194,7 @@ class NeuromorphicBackend(Backend):
             raise ValidationError(f"build needs a NetworkSpec, got {type(spec).__name__}")
         if not (isinstance(n_agents, int | np.integer) and 1 <= n_agents <= 100_000):
             raise ValidationError(f"n_agents must be an integer in 1..100000, got {n_agents!r}")
-        changes = {}
+        changes: dict[str, Any] = {}
         if self.options.dt is not None:
             changes["dt"] = self.options.dt
         if self.options.steps_per_decision is not None:

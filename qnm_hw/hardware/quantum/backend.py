@@ -36,12 +36,13 @@ from typing import Any, ClassVar
 
 import numpy as np
 import pydantic
+from numpy.typing import NDArray
 from qiskit import QuantumCircuit
 from qiskit.circuit import ParameterExpression
-from qiskit.transpiler import Target, generate_preset_pass_manager
+from qiskit.transpiler import StagedPassManager, Target, generate_preset_pass_manager
 
 from qnm_hw.core.errors import ValidationError
-from qnm_hw.core.registry import Backend, BackendOptions
+from qnm_hw.core.registry import Backend, BackendOptions, Profile
 from qnm_hw.hardware.quantum.preprocess import (
     Task,
     check_circuit,
@@ -98,9 +99,9 @@ class CompiledCircuit:
     @property
     def num_clbits(self) -> int:
         """Classical bits (outcomes have ``2**num_clbits`` values)."""
-        return self.logical.num_clbits
+        return int(self.logical.num_clbits)
 
-    def isa_values(self, values: np.ndarray) -> np.ndarray:
+    def isa_values(self, values: NDArray[Any]) -> NDArray[Any]:
         """Reorder ``[batch, P]`` logical values into ``isa.parameters`` order."""
         return values[:, list(self.param_index)] if self.param_index else values[:, :0]
 
@@ -123,7 +124,7 @@ def _fingerprint(qc: QuantumCircuit) -> int:
     return hash(tuple(parts))
 
 
-def counts_to_dicts(counts: np.ndarray, num_bits: int) -> list[dict[str, int]]:
+def counts_to_dicts(counts: NDArray[Any], num_bits: int) -> list[dict[str, int]]:
     """Dense counts ``[batch, 2^m]`` to Qiskit-style dicts (qubit/clbit 0 rightmost)."""
     out = []
     for row in counts:
@@ -139,11 +140,13 @@ class QuantumBackend(Backend):
     Options: ClassVar[type[BackendOptions]] = QuantumOptions
     #: Whether :meth:`probabilities` can return exact outcome probabilities.
     exact: ClassVar[bool] = False
+    #: The validated options (an implementation's ``Options`` model, a QuantumOptions).
+    options: QuantumOptions
 
-    def __init__(self, profile, options) -> None:  # noqa: D107 - documented on Backend
+    def __init__(self, profile: Profile, options: QuantumOptions) -> None:  # noqa: D107
         super().__init__(profile, options)
         self._compiled: dict[int, CompiledCircuit] = {}
-        self._pm = None
+        self._pm: StagedPassManager | None = None
         self._rng = np.random.default_rng(options.seed)
         self._device: HardwareTruth | None = None
         self._truth: HardwareTruth | None = None
@@ -158,8 +161,8 @@ class QuantumBackend(Backend):
 
     @abc.abstractmethod
     def _run_counts(
-        self, items: Sequence[tuple[QuantumCircuit, np.ndarray]], shots: Sequence[int]
-    ) -> list[np.ndarray]:
+        self, items: Sequence[tuple[QuantumCircuit, NDArray[Any]]], shots: Sequence[int]
+    ) -> list[NDArray[Any]]:
         """Run ISA circuits with ``[batch, P]`` values (``isa.parameters`` order) as one job.
 
         Returns:
@@ -167,8 +170,8 @@ class QuantumBackend(Backend):
         """
 
     def _run_probabilities(
-        self, items: Sequence[tuple[QuantumCircuit, np.ndarray]]
-    ) -> list[np.ndarray]:
+        self, items: Sequence[tuple[QuantumCircuit, NDArray[Any]]]
+    ) -> list[NDArray[Any]]:
         """Exact outcome probabilities per item, ``[batch, 2^num_clbits]``."""
         raise ValidationError(
             f"backend {self.name!r} gives sampled counts only, not exact probabilities; use "
@@ -215,7 +218,7 @@ class QuantumBackend(Backend):
         self._compiled.clear()
         self._pm = None
 
-    def readout_confusions(self, qubits: Sequence[int]) -> list[np.ndarray]:
+    def readout_confusions(self, qubits: Sequence[int]) -> list[NDArray[Any]]:
         """Per physical qubit, the 2x2 confusion ``M[i, j] = P(read i | prepared j)``."""
         return self.truth.confusions_for(qubits)
 
@@ -248,15 +251,15 @@ class QuantumBackend(Backend):
         """A fresh seed from the backend's stream."""
         return int(self._rng.integers(0, 2**31 - 1))
 
-    def rng_state(self) -> dict:
+    def rng_state(self) -> dict[str, Any]:
         """JSON-able state of the seed stream (checkpointed, so a resumed run draws the same)."""
-        return self._rng.bit_generator.state
+        return dict(self._rng.bit_generator.state)
 
-    def set_rng_state(self, state: dict) -> None:
+    def set_rng_state(self, state: dict[str, Any]) -> None:
         """Restore :meth:`rng_state` output."""
         self._rng.bit_generator.state = state
 
-    def pass_manager(self):
+    def pass_manager(self) -> StagedPassManager:
         """The preset pass manager on this backend's Target (built once)."""
         if self._pm is None:
             seed = self.options.seed
@@ -293,7 +296,7 @@ class QuantumBackend(Backend):
 
     # -- execution ------------------------------------------------------------------------
 
-    def _execute(self, tasks: Sequence[Task]) -> list[np.ndarray]:
+    def _execute(self, tasks: Sequence[Task]) -> list[NDArray[Any]]:
         compiled = [self.compile(t.circuit) for t in tasks]
         items = [(c.isa, c.isa_values(t.values)) for c, t in zip(compiled, tasks, strict=True)]
         if all(t.shots is None for t in tasks):
@@ -305,9 +308,9 @@ class QuantumBackend(Backend):
 
     def _timed(
         self,
-        items: Sequence[tuple[QuantumCircuit, np.ndarray]],
-        job: Callable[[], list[np.ndarray]],
-    ) -> list[np.ndarray]:
+        items: Sequence[tuple[QuantumCircuit, NDArray[Any]]],
+        job: Callable[[], list[NDArray[Any]]],
+    ) -> list[NDArray[Any]]:
         """Run ``job()`` (one job of ``items``) and record its wall time if it succeeds."""
         start = time.perf_counter()
         out = job()
@@ -315,8 +318,8 @@ class QuantumBackend(Backend):
         return out
 
     def run_compiled(
-        self, items: Sequence[tuple[QuantumCircuit, np.ndarray]], shots: Sequence[int]
-    ) -> list[np.ndarray]:
+        self, items: Sequence[tuple[QuantumCircuit, NDArray[Any]]], shots: Sequence[int]
+    ) -> list[NDArray[Any]]:
         """Run already-compiled ISA circuits with ``[batch, P]`` values as one job.
 
         For mitigation code that builds its own ISA circuits (ZNE folds); values are in
@@ -328,7 +331,7 @@ class QuantumBackend(Backend):
         checked = [check_shots(s) for s in shots]
         return self._timed(items, lambda: self._run_counts(items, checked))
 
-    def run_pubs(self, pubs: Sequence[object], *, shots: int | None = None) -> list[np.ndarray]:
+    def run_pubs(self, pubs: Sequence[object], *, shots: int | None = None) -> list[NDArray[Any]]:
         """Run Sampler PUBs as one job.
 
         Args:
@@ -346,7 +349,7 @@ class QuantumBackend(Backend):
 
     def sample_counts(
         self, circuit: QuantumCircuit, parameter_values: object = None, *, shots: int | None = None
-    ) -> np.ndarray:
+    ) -> NDArray[Any]:
         """Dense counts ``[batch, 2^m]`` of one circuit for a batch of parameter sets (one job)."""
         shots = self.default_shots if shots is None else shots
         task = check_task(circuit, parameter_values, shots, self.target.num_qubits)
@@ -359,7 +362,9 @@ class QuantumBackend(Backend):
         counts = self.sample_counts(circuit, parameter_values, shots=shots)
         return counts_to_dicts(counts, self.compile(circuit).num_clbits)
 
-    def probabilities(self, circuit: QuantumCircuit, parameter_values: object = None) -> np.ndarray:
+    def probabilities(
+        self, circuit: QuantumCircuit, parameter_values: object = None
+    ) -> NDArray[Any]:
         """Exact outcome probabilities ``[batch, 2^m]`` where the backend can give them."""
         task = check_task(circuit, parameter_values, None, self.target.num_qubits)
         if not self.exact:
