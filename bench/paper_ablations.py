@@ -39,6 +39,8 @@ from qnm_hw.evaluation.compare.runner import RESULTS_FILE
 OUT = RESULTS / "paper-compare" / "ablations"
 KEYS = (*ABLATION_METRICS, "return_unseen", "snd")  # the last two reported, not tested
 COPIED = ("compare.json", "compare.md", "compare.png")
+#: Copied where the comparison has it (its PDF figure: comparisons drawn since issue 36).
+COPIED_IF_THERE = ("compare.pdf",)
 
 
 def ablations(compare: dict[str, Any]) -> dict[str, Any]:
@@ -91,7 +93,7 @@ def main(argv: list[str] | None = None) -> None:
         res["run_minutes"] = run_minutes(log, rows)
     text = markdown(res)
     save_report(OUT, "ablations", finite(res), text)
-    for name in COPIED:
+    for name in COPIED + tuple(n for n in COPIED_IF_THERE if (folder / n).is_file()):
         write_bytes_atomic(OUT / name, (folder / name).read_bytes())
     print(text)
 

@@ -1,7 +1,8 @@
-"""Figures of the paper's kind: agent trajectories and a coverage heatmap, written as PNG.
+"""Figures of the paper's kind: agent trajectories and a coverage heatmap (PNG and PDF).
 
 Both use matplotlib's object API on the Agg canvas (no pyplot global state, no display) and
-write through :func:`qnm_hw.core.atomic.write_atomic`, so a reader never sees half a file.
+write through :func:`qnm_hw.core.figures.save_figure_files` (a 300-dpi PNG and a PDF beside
+it, each atomic), so a reader never sees half a file.
 """
 
 from __future__ import annotations
@@ -18,8 +19,8 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch, Rectangle
 
-from qnm_hw.core.atomic import write_atomic
 from qnm_hw.core.errors import ValidationError
+from qnm_hw.core.figures import save_figure_files
 from qnm_hw.env.world import World
 
 
@@ -69,7 +70,7 @@ def _target_outlines(ax: Any, world: World, colour: str) -> None:
 
 def _save(fig: Figure, path: str | os.PathLike[str]) -> Path:
     FigureCanvasAgg(fig)
-    return write_atomic(path, lambda p: fig.savefig(p, format="png", dpi=100))
+    return save_figure_files(fig, path)
 
 
 def plot_trajectories(
@@ -115,9 +116,11 @@ def plot_trajectories(
     ]
     ax.set_xlim(-0.5, X - 0.5)
     ax.set_ylim(-0.5, Y - 0.5)
-    ax.set_xlabel("x")
-    ax.set_ylabel("y")
-    ax.set_title(title or f"Trajectories of {n} agents over {T - 1} timesteps ({X}x{Y} grid)")
+    ax.set_xlabel("x (cell)")
+    ax.set_ylabel("y (cell)")
+    ax.set_title(
+        title or rf"Trajectories of {n} agents over {T - 1} timesteps (${X} \times {Y}$ grid)"
+    )
     agents = ax.get_legend_handles_labels()[0] if n <= 12 else []
     ax.legend(handles=[*agents, *handles], loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7)
     fig.tight_layout()
@@ -178,7 +181,7 @@ def plot_coverage_heatmap(
     coverable = int((~world.nofly_mask).sum())
     ax.legend(
         handles=[
-            Patch(fc="#d0d0d0", label="never covered"),
+            Patch(fc="#d0d0d0", ec="0.4", label="never covered"),
             Patch(fc=NOFLY, ec="red", hatch="//", label="no-fly zone (not coverable)"),
             Patch(fill=False, ec="magenta", ls="--", lw=1.5, label="target zone"),
         ],
@@ -186,10 +189,9 @@ def plot_coverage_heatmap(
         bbox_to_anchor=(0.0, -0.1),
         ncol=3,
         fontsize=7,
-        facecolor="0.6",
     )
-    ax.set_xlabel("x")
-    ax.set_ylabel("y")
+    ax.set_xlabel("x (cell)")
+    ax.set_ylabel("y (cell)")
     ax.set_title(
         title or f"Sensor-footprint coverage: {covered} of {coverable} coverable cells covered"
     )

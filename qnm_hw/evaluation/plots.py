@@ -1,6 +1,8 @@
-"""Figures of a run, drawn from the files in its run directory.
+r"""Figures of a run, drawn from the files in its run directory.
 
 They never read live objects, so ``qnm-hw report --run DIR`` can redraw everything later.
+Each is written as a 300-dpi PNG with a PDF beside it (:mod:`qnm_hw.core.figures`); episode
+axes carry integer ticks; maths is matplotlib's mathtext (``$\pi_{\mathrm{prior}}$``).
 """
 
 from __future__ import annotations
@@ -17,8 +19,10 @@ matplotlib.use("Agg")  # no display; must precede pyplot
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
+from matplotlib.ticker import MaxNLocator  # noqa: E402
 
-from qnm_hw.core.atomic import read_text_regular, write_atomic  # noqa: E402
+from qnm_hw.core.atomic import read_text_regular  # noqa: E402
+from qnm_hw.core.figures import save_figure_files  # noqa: E402
 
 #: Largest metrics CSV read (a paper run's metrics.csv is well under 1 MiB).
 MAX_CSV_BYTES = 256 << 20
@@ -44,10 +48,11 @@ def read_csv(path: str | os.PathLike[str]) -> dict[str, np.ndarray]:
 
 
 def save_figure(fig: Any, path: str | os.PathLike[str]) -> Path:
-    """Save a figure as PNG atomically and close it."""
-    out = write_atomic(path, lambda p: fig.savefig(p, format="png", dpi=110, bbox_inches="tight"))
-    plt.close(fig)
-    return out
+    """Save a figure as the PNG ``path`` and a PDF beside it, atomically, and close it."""
+    try:
+        return save_figure_files(fig, path)
+    finally:
+        plt.close(fig)
 
 
 def line_plot(
@@ -57,15 +62,33 @@ def line_plot(
     title: str,
     ylabel: str,
     path: str | os.PathLike[str],
+    **options: Any,
+) -> Path:
+    """:func:`line_figure` written as the PNG ``path`` and a PDF beside it."""
+    return save_figure(line_figure(x, series, title=title, ylabel=ylabel, **options), path)
+
+
+def line_figure(
+    x: np.ndarray,
+    series: dict[str, np.ndarray],
+    *,
+    title: str,
+    ylabel: str,
     hline: tuple[float, str] | None = None,
     xlabel: str = "episode",
     bands: dict[str, tuple[np.ndarray, np.ndarray]] | None = None,
-) -> Path:
-    """One panel with a line per series, optional horizontal reference line.
+    integer_x: bool = True,
+) -> Any:
+    """One panel with a line per series, optional horizontal reference line (a Figure).
 
     ``bands`` maps a series' label to its (low, high) interval, drawn as a shaded band.
+    ``integer_x``: the x axis counts something (episodes): its ticks are integers. Labels and
+    the title may hold mathtext (``$...$``). More than three legend entries go beside the
+    panel, where they hide no line.
     """
-    fig, ax = plt.subplots(figsize=(6, 3.6))
+    entries = len(series) + (hline is not None) + len(bands or {})
+    beside = entries > 3  # the legend beside the panel: inside, it would hide lines
+    fig, ax = plt.subplots(figsize=(8.6 if beside else 6, 3.6), layout="constrained")
     for label, y in series.items():
         (line,) = ax.plot(x, y, marker="o", markersize=3, label=label)
         if bands and label in bands:
@@ -76,10 +99,14 @@ def line_plot(
     ax.set_title(title)
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
+    if integer_x:
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
     ax.grid(alpha=0.3)
-    if len(series) > 1 or hline is not None or bands:
+    if beside:
+        ax.legend(fontsize=8, loc="center left", bbox_to_anchor=(1.02, 0.5))
+    elif entries > 1:
         ax.legend(fontsize=8)
-    return save_figure(fig, path)
+    return fig
 
 
 def spike_raster(
@@ -99,8 +126,8 @@ def spike_raster(
         dt: Simulator step (s).
         path: PNG to write.
         title: Figure title.
-        out_counts: ``[n_actions]`` output spikes over the same window (one neuron per action);
-            the network's decision is their argmax.
+        out_counts: ``[n_actions]`` output spikes over the same window, per action (the sum
+            over that action's readout population).
         executed: The action the agent then executed (after the guard and fusion).
         action_names: Names of the actions, in output-neuron order.
         q_values: ``[n_actions]`` the decoded Q-values (scale x counts + offset); the
@@ -133,12 +160,13 @@ def spike_raster(
         out_ax.set_yticks(range(len(counts)), names, fontsize=8)
         out_ax.invert_yaxis()
         out_ax.set_xlabel("output spikes in the window")
+        out_ax.xaxis.set_major_locator(MaxNLocator(integer=True))
         note = f"network's choice: {names[chosen]}" + (" (tie: first)" if tie else "")
         if executed is not None:
             note += f"\nexecuted: {names[int(executed)]}"
             if int(executed) != chosen:
                 note += " (guard/fusion changed it)"
-        out_ax.set_title(f"output layer (one neuron per action)\n{note}", fontsize=9)
+        out_ax.set_title(f"output layer: spikes per action\n{note}", fontsize=9)
     fig.suptitle(title)
     fig.tight_layout()
     return save_figure(fig, path)
@@ -157,7 +185,8 @@ def plot_causal_graph(graph: dict[str, Any], path: str | os.PathLike[str]) -> Pa
     """
     causes = [n for n in graph["nodes"] if n not in ("z", "a")]
     pos = {name: (0.0, 1.0 - i / max(1, len(causes) - 1)) for i, name in enumerate(causes)}
-    pos["z"], pos["a"] = (1.0, 0.75), (2.0, 0.5)
+    # z above the causes' row: no edge from a cause to a runs under z's box.
+    pos["z"], pos["a"] = (1.0, 1.15), (2.0, 0.5)
     wmax = max([e["weight"] for e in graph["edges"]] + [1e-9])
     fig, ax = plt.subplots(figsize=(8, 5))
     for e in graph["edges"]:
@@ -189,28 +218,28 @@ def plot_causal_graph(graph: dict[str, Any], path: str | os.PathLike[str]) -> Pa
                 "color": "tab:red" if e["target"] == "a" else "tab:blue",
             },
         )
-    labels = {"z": "z (quantum plan)", "a": "a (action)"}
+    labels = {"z": "$z$ (quantum plan)", "a": "$a$ (action)"}
     for name, (x, y) in pos.items():
         ax.text(
             x,
             y,
-            labels.get(name, name),
+            labels.get(name, name.replace("_", " ")),
             ha="center",
             va="center",
             fontsize=8,
             bbox={"boxstyle": "round", "fc": "white", "ec": "gray"},
         )
     ax.set_xlim(-0.5, 2.5)
-    ax.set_ylim(-0.1, 1.1)
+    ax.set_ylim(-0.1, 1.25)
     ax.axis("off")
     ax.legend(
         handles=[
-            Line2D([], [], color="tab:blue", lw=2, label="effect on the plan z"),
-            Line2D([], [], color="tab:red", lw=2, label="effect on the action a"),
+            Line2D([], [], color="tab:blue", lw=2, label="effect on the plan $z$"),
+            Line2D([], [], color="tab:red", lw=2, label="effect on the action $a$"),
         ],
         loc="lower right",
         fontsize=8,
-        title=f"numbers: mean TVD (>= {LABEL_MIN_WEIGHT})",
+        title=rf"numbers: mean TVD ($\geq {LABEL_MIN_WEIGHT}$)",
         title_fontsize=7,
     )
     ax.set_title(

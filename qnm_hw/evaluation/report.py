@@ -24,6 +24,8 @@ from qnm_hw.runs.driver import episode_seed, load_run_config, make_env
 MAX_TRACE_BYTES = 1 << 30
 
 FIGURES = "figures"
+#: The planner's KL from the prior, in mathtext (figure titles).
+KL_MATH = r"$D_{\mathrm{KL}}(\pi_{\mathrm{quantum}} \,\|\, \pi_{\mathrm{prior}})$"
 SUMMARY_KEYS = (
     ("return", "mean return per agent"),
     ("coverage", "coverage fraction"),
@@ -120,18 +122,18 @@ def _training_figures(train: dict[str, np.ndarray], config: Any, out: Path) -> l
         plots.line_plot(
             ep,
             {"train": train["kl"]},
-            title="KL(pi_quantum || pi_prior)",
-            ylabel="KL (nats)",
+            title=KL_MATH + " per training episode",
+            ylabel=r"$D_{\mathrm{KL}}$ (nats)",
             path=out / "kl_divergence.png",
         )
         figs.append(("kl_divergence.png", "KL divergence of the quantum planner from the prior"))
     plots.line_plot(
         ep,
         {"train": train["violation_rate"]},
-        title="Safety violations",
+        title="Safety violations per training episode",
         ylabel="violations per agent-step",
         path=out / "safety_violations.png",
-        hline=(config.safety.delta, f"delta = {config.safety.delta}"),
+        hline=(config.safety.delta, rf"threshold $\delta = {config.safety.delta}$"),
     )
     figs.append(("safety_violations.png", "Violation rate per episode with the delta line"))
     if "spike_entropy" in train:
@@ -139,17 +141,20 @@ def _training_figures(train: dict[str, np.ndarray], config: Any, out: Path) -> l
         plots.line_plot(
             ep,
             {"train": train["spike_entropy"]},
-            title="Spike entropy of the output layer",
-            ylabel="bits",
+            title="Spike entropy of the output layer per training episode",
+            ylabel="entropy (bits)",
             path=out / "spike_entropy.png",
-            hline=(top, f"maximum log2({N_ACTIONS}) = {top:.2f} bits: no preference, or silent"),
+            hline=(
+                top,
+                rf"maximum $\log_2 {N_ACTIONS} = {top:.2f}$ bits (no preference, or silent)",
+            ),
         )
         figs.append(("spike_entropy.png", "Spike entropy of the output layer per episode"))
     figs += _who_decided_figure(ep, train, out)
     plots.line_plot(
         ep,
         {"train return": train["return"]},
-        title="Training curve",
+        title="Mean return per agent per training episode",
         ylabel="mean return per agent",
         path=out / "training_curve.png",
     )
@@ -157,7 +162,7 @@ def _training_figures(train: dict[str, np.ndarray], config: Any, out: Path) -> l
     plots.line_plot(
         ep,
         {"train": train["coverage"]},
-        title="Coverage (training)",
+        title="Coverage per training episode",
         ylabel="coverage fraction",
         path=out / "coverage.png",
     )
@@ -213,7 +218,7 @@ def _who_decided_figure(
     plots.line_plot(
         ep,
         {labels[k]: train[f"decided_{k}"] for k in names},
-        title="Who decided",
+        title="Who decided the executed action, per training episode",
         ylabel="share of final actions",
         path=out / "who_decided.png",
     )

@@ -55,10 +55,12 @@ def test_main_writes_the_table_and_copies_the_comparison(tmp_path, monkeypatch):
     (folder / "compare.json").write_text(json.dumps(_compare()))
     (folder / "compare.md").write_text("# c\n")
     (folder / "compare.png").write_bytes(b"\x89PNG")
+    (folder / "compare.pdf").write_bytes(b"%PDF")
     monkeypatch.setattr(pa, "OUT", tmp_path / "out")
     pa.main([str(folder)])
     out = tmp_path / "out"
     assert (out / "compare.png").read_bytes() == b"\x89PNG"
+    assert (out / "compare.pdf").read_bytes() == b"%PDF"
     assert "| shield | 0,1,2,3 | 10.5 [" in (out / "ablations.md").read_text()
     saved = json.loads((out / "ablations.json").read_text())
     assert saved["ablate"]["shield"]["p"]["violation_rate"] is None  # NaN stored as null

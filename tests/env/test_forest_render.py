@@ -65,7 +65,8 @@ def test_plots_write_png_files(tmp_path):
     for p in (p1, p2):
         data = p.read_bytes()
         assert data.startswith(PNG) and len(data) > 10_000
-    assert sorted(x.name for x in tmp_path.rglob("*")) == ["fig", "heat.png", "trajectories.png"]
+    names = ["fig", "heat.pdf", "heat.png", "trajectories.pdf", "trajectories.png"]
+    assert sorted(x.name for x in tmp_path.rglob("*")) == names
 
 
 def test_footprint_counts_count_the_cells_each_covering_step_held():

@@ -50,6 +50,7 @@ def test_run_writes_the_whole_run_directory(cli, tiny_config, tmp_path):
     for fig in FIGURES + ("causal_graph.png",):
         data = (out / "figures" / fig).read_bytes()
         assert data[:8] == b"\x89PNG\r\n\x1a\n", fig
+        assert (out / "figures" / fig).with_suffix(".pdf").read_bytes()[:5] == b"%PDF-", fig
     rows = _rows(out / "metrics.csv")
     assert [int(r["episode"]) for r in rows] == [0, 1]
     for key in (

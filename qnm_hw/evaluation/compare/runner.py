@@ -9,7 +9,7 @@ run directories back (so it can also be rerun on its own over finished runs) and
       runs/<algo>/seed-<k>/       normal run directories (resumable, locked, checkpointed)
       tables/<metric>.csv         per algorithm: n, mean, IQM, their 95% bootstrap CIs, std
       compare.json                every number: per-run values, summaries, tests
-      compare.png                 the comparative figure, one panel per metric
+      compare.png, compare.pdf    the comparative figure, one panel per metric (300-dpi PNG, PDF)
       compare.md                  what the data says, losses of the reference included
 
 Run k of every algorithm has master seed k, hence the same training and evaluation

@@ -76,6 +76,7 @@ def test_outputs_hold_the_numbers_of_the_runs(compared):
         assert lines[0].startswith("algo,n,mean,mean_ci_low")
         assert [ln.split(",")[0] for ln in lines[1:]] == ["vdn", "random", "prior"]
     assert (out / "compare.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert (out / "compare.pdf").read_bytes()[:5] == b"%PDF-"
     md = (out / "compare.md").read_text()
     assert "Where vdn loses" in md and "### coverage (fraction)" in md
 
