@@ -35,8 +35,8 @@ bench: $(STAMP)
 	$(BIN)/python -m bench
 
 lint: $(STAMP)
-	$(BIN)/ruff check qnm_hw tests bench examples
-	$(BIN)/ruff format --check qnm_hw tests bench examples
+	$(BIN)/ruff check qnm_hw tests bench examples experiments
+	$(BIN)/ruff format --check qnm_hw tests bench examples experiments
 	$(BIN)/lint-imports --no-cache
 
 # mypy on qnm_hw: strict on the seams, lenient elsewhere ([tool.mypy] in pyproject.toml).
