@@ -32,8 +32,8 @@ def _meta(graph) -> dict:
 
 def norse(graph, x: torch.Tensor, steps: int, meta: dict) -> torch.Tensor:
     """norse.torch.from_nir, stepped with its state; reset as the dynamics state it."""
-    import norse.torch as nt
-    from norse.torch.functional.reset import reset_subtract, reset_value
+    import norse.torch as nt  # reader's venv only
+    from norse.torch.functional.reset import reset_subtract, reset_value  # reader's venv only
 
     reset = reset_subtract if meta["dynamics"] == "nir-portable" else reset_value
     net = nt.from_nir(graph, dt=float(meta["dt"]), reset_method=reset)
@@ -46,8 +46,8 @@ def norse(graph, x: torch.Tensor, steps: int, meta: dict) -> torch.Tensor:
 
 def snntorch(graph, x: torch.Tensor, steps: int, meta: dict) -> torch.Tensor:
     """snntorch.import_nir.import_from_nir (hidden states inside the modules: reset first)."""
-    from snntorch import utils
-    from snntorch.import_nir import import_from_nir
+    from snntorch import utils  # reader's venv only
+    from snntorch.import_nir import import_from_nir  # reader's venv only
 
     net = import_from_nir(graph)
     utils.reset(net)
@@ -60,7 +60,7 @@ def snntorch(graph, x: torch.Tensor, steps: int, meta: dict) -> torch.Tensor:
 
 def rockpool(graph, x: torch.Tensor, steps: int, meta: dict) -> torch.Tensor:
     """rockpool.nn.modules.torch.nir.from_nir on the whole window, [batch, steps, inputs]."""
-    from rockpool.nn.modules.torch.nir import from_nir
+    from rockpool.nn.modules.torch.nir import from_nir  # reader's venv only
 
     out, _ = from_nir(graph)(x[:, None, :].repeat(1, steps, 1))
     return out.sum(1)
@@ -68,7 +68,7 @@ def rockpool(graph, x: torch.Tensor, steps: int, meta: dict) -> torch.Tensor:
 
 def sinabs(graph, x: torch.Tensor, steps: int, meta: dict) -> torch.Tensor:
     """sinabs.nir.from_nir on the whole window, [batch * steps, inputs] (Squeeze layers)."""
-    from sinabs.nir import from_nir
+    from sinabs.nir import from_nir  # reader's venv only
 
     n = x.shape[0]
     out = from_nir(graph, batch_size=n)(x[:, None, :].repeat(1, steps, 1).reshape(n * steps, -1))
