@@ -107,6 +107,16 @@ class EnvConfig(Section):
             raise ValueError("must be three integers [X, Y, Z]")
         return value
 
+    def forest_kwargs(self) -> dict[str, Any]:
+        """The forest's keyword arguments of this section (``options`` last, so they win).
+
+        What ``qnm_hw.env.config.ForestConfig.from_kwargs`` validates: the one mapping the
+        settings check and the hybrid's shield both read, so they see the same forest.
+        """
+        fields = {"size": tuple(self.size), "n_agents": self.n_agents}
+        return {**fields, "max_cycles": self.max_cycles, "sensor_radius": self.sensor_radius,
+                **self.options}  # fmt: skip
+
 
 class QuantumConfig(Section):
     """The quantum latent planner.

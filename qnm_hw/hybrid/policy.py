@@ -108,11 +108,7 @@ def portable(algo: Any) -> PortablePolicy:
 
 def forest_shield(config: Any) -> Shield:
     """The shield of the run config's forest, read from its settings (no world is built)."""
-    e = config.env
-    forest = ForestConfig.from_kwargs(
-        {"size": tuple(e.size), "n_agents": e.n_agents, "max_cycles": e.max_cycles,
-         "sensor_radius": e.sensor_radius, **e.options}
-    )  # fmt: skip
+    forest = ForestConfig.from_kwargs(config.env.forest_kwargs())
     return Shield(forest.sensor_radius, forest.v_max, forest.v_safe)
 
 

@@ -196,10 +196,8 @@ def check_settings(config: RunConfig) -> None:
     for name in config.algorithms:  # a table of an unknown algorithm is a typo: say so
         load_algorithm(name).settings(config)
     cls.settings(config)
-    e = config.env
-    fields = {"size": e.size, "n_agents": e.n_agents, "max_cycles": e.max_cycles}
     try:
-        ForestConfig.from_kwargs({**fields, "sensor_radius": e.sensor_radius, **e.options})
+        ForestConfig.from_kwargs(config.env.forest_kwargs())
     except ConfigError as err:
         raise ConfigError(f"[env.options]: {err}") from None
 
