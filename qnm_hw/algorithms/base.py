@@ -241,6 +241,14 @@ class Algorithm(abc.ABC):
         """
         return {}
 
+    def decision_scores(self) -> DifferentiablePolicy | None:
+        """What decides this algorithm's evaluation actions, as a :class:`DifferentiablePolicy`.
+
+        ``self`` where the algorithm declares it, else None; an algorithm whose decision lives
+        in a policy object (the hybrid's) returns that object. :func:`scored` asks here.
+        """
+        return self if isinstance(self, DifferentiablePolicy) else None
+
 
 class Policy(abc.ABC):
     """A trained policy that acts without its learner (no replay, optimiser or schedule).
@@ -276,9 +284,9 @@ class DifferentiablePolicy(abc.ABC):
     the same L-infinity budget, and reads its Policy Deviation as the rate of changed decisions.
 
     An algorithm declares it by inheriting it; :func:`scored` is where the robustness
-    evaluation asks for it. The hook for a policy that holds its decision apart from its
-    learner (the hybrid's :class:`~qnm_hw.hybrid.policy.HybridPolicy`, which does not declare
-    it yet): declare it there, and let :func:`scored` return it for its learner.
+    evaluation asks for it. A policy that holds its decision apart from its learner declares
+    it on the policy object, and the learner's :meth:`Algorithm.decision_scores` returns that
+    object (the hybrid's :class:`~qnm_hw.hybrid.policy.HybridPolicy`).
 
     Attributes:
         has_gradients: The scores are differentiable in the observation (autograd through a
@@ -300,4 +308,4 @@ class DifferentiablePolicy(abc.ABC):
 
 def scored(algo: Algorithm) -> DifferentiablePolicy | None:
     """``algo``'s :class:`DifferentiablePolicy`, or None where it declares none."""
-    return algo if isinstance(algo, DifferentiablePolicy) else None
+    return algo.decision_scores()

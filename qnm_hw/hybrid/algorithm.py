@@ -257,6 +257,10 @@ class HybridCTDE(Algorithm, PortablePolicy):
         """What ``auto`` resolved to and the planner's layout (the policy's ``hardware_notes``)."""
         return {"quantum": self.policy.hardware_notes()}
 
+    def decision_scores(self) -> HybridPolicy:
+        """The policy object: it decides, and declares its scores (the executed network's)."""
+        return self.policy
+
     # -- execution (decentralised: only each agent's own observation) ---------------------
     def begin_episode(
         self, obs: np.ndarray, *, explore: bool, episode: int, record: bool = False

@@ -28,7 +28,7 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from qnm_hw.algorithms.base import ActResult, Algorithm, Policy
+from qnm_hw.algorithms.base import ActResult, Algorithm, DifferentiablePolicy, Policy
 from qnm_hw.calibration import recommend
 from qnm_hw.core.errors import UserError
 from qnm_hw.env.config import ForestConfig
@@ -41,7 +41,7 @@ from qnm_hw.hardware.quantum import QuantumBackend
 from qnm_hw.hardware.reliability import BackendCaller, Closeable
 from qnm_hw.hybrid.fusion import INTERVENTION_BITS, fuse, plan_actions, who_decided
 from qnm_hw.hybrid.planner import PlannerInputs, QuantumPlanner, make_planner
-from qnm_hw.hybrid.plans import plan_prior
+from qnm_hw.hybrid.plans import plan_features, plan_prior
 from qnm_hw.metrics.causal import causal_graph
 from qnm_hw.metrics.information import kl_divergence, uniform_fit_p
 from qnm_hw.safety import prior as prior_policy
@@ -176,8 +176,13 @@ class Proposal:
     ranking: NDArray[Any]
 
 
-class HybridPolicy(Policy, PortablePolicy):
+class HybridPolicy(Policy, PortablePolicy, DifferentiablePolicy):
     """The hybrid's trained policy: planner parameters + a network + the layers' settings.
+
+    As a :class:`~qnm_hw.algorithms.base.DifferentiablePolicy` its scores are the spiking
+    network's Q-values (:meth:`action_scores`); the rules on top of their argmax are the
+    smoothing window, the fusion, the failovers and the shield, and new plans every
+    ``replan_every`` steps.
 
     Built unbound (no backend): :meth:`on` binds it. The settings come from the run config's
     ``[quantum]`` (plans mode, shots, re-planning, mitigation, the observation split:
@@ -204,6 +209,7 @@ class HybridPolicy(Policy, PortablePolicy):
         self.ncall: BackendCaller[Runner] | None = None
         self.nbackend: NeuromorphicBackend | None = None
         self._dynamics: Any = None
+        self._twin: tuple[Any, Any, SpikingQNetwork] | None = None
         self.mitigation: Stack | None = None
         self.mitigation_setting: Any = None
         self.z = np.zeros(n_agents, dtype=np.int64)
@@ -578,6 +584,31 @@ class HybridPolicy(Policy, PortablePolicy):
         trace["q_values"] = dec.q_values.copy()
         if dec.hidden_raster is not None:
             trace["raster"] = dec.hidden_raster
+
+    # -- DifferentiablePolicy --------------------------------------------------------------
+    def action_scores(self, obs: torch.Tensor) -> torch.Tensor:
+        """The network's Q-values ``[..., n, 9]`` of ``obs [..., n, OBS_DIM]``, plans in force.
+
+        Computed on the torch twin of the executed network (the bound backend's declared
+        dynamics) with its surrogate gradient, as for VDN+SNN; the plans are the last sampled
+        (held fixed: the circuit's sampling is not differentiated). So an attack aims at the
+        network's own decision given the plans; what it does to the whole pipeline (new plans
+        on a re-planning step, the fusion, the shield) is what the evaluation then measures.
+        No side effect: the plans, the smoothing window and the runner are left as they are.
+        """
+        x = self.split.network_observation_tensor(obs.float())
+        z = torch.from_numpy(plan_features(self.z).astype(np.float32))
+        x = torch.cat([x, z.expand(*x.shape[:-1], z.shape[-1])], dim=-1)
+        q, _ = self._score_twin()(x.reshape(-1, x.shape[-1]), surrogate=True)
+        return torch.as_tensor(q).reshape(*x.shape[:-1], q.shape[-1])
+
+    def _score_twin(self) -> SpikingQNetwork:
+        """The torch twin of the executed network (rebuilt when the network or backend changes)."""
+        t = self._twin
+        if t is None or t[0] is not self.network or t[1] is not self.dynamics:
+            net = SpikingQNetwork(self.exec_spec(), dynamics=self.dynamics).requires_grad_(False)
+            t = self._twin = (self.network, self.dynamics, net)
+        return t[2]
 
     # -- explanation -----------------------------------------------------------------------
     def greedy_actions(

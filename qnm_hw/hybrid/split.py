@@ -58,6 +58,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
+import torch
 
 from qnm_hw.core.errors import ValidationError
 from qnm_hw.env.layout import OBS_DIM, OBS_FIELDS, field_indices
@@ -126,6 +127,12 @@ class ObservationSplit:
     def network_observation(self, obs: np.ndarray) -> np.ndarray:
         """The network's fields of ``obs [m, OBS_DIM]`` (``full``: ``obs`` itself)."""
         return obs if self.mode == "full" else np.asarray(obs)[:, self._net_idx]
+
+    def network_observation_tensor(self, obs: torch.Tensor) -> torch.Tensor:
+        """:meth:`network_observation` of a tensor ``[..., OBS_DIM]`` (differentiable)."""
+        if self.mode == "full":
+            return obs
+        return obs.index_select(-1, torch.from_numpy(np.asarray(self._net_idx, dtype=np.int64)))
 
     def network_inputs(self, obs: np.ndarray, z: np.ndarray) -> np.ndarray:
         """float32 ``[m, n_network_inputs]``: the network's fields, then ``plan_features(z)``."""

@@ -373,8 +373,8 @@ def _robustness(cell: Cell, tmp: Path, runs: Runs):
         _ok("rob/robustness.json", "rob/robustness.md", "rob/robustness.png")(result, folder)
         saved = json.loads((folder / "rob" / "robustness.json").read_text())
         status = {c["label"]: c["status"] for sw in saved["sweeps"] for c in sw["conditions"]}
-        # The run's algorithm is the hybrid (the tiny config's preset): no scores to attack yet.
-        assert status.pop("adversarial:0.05") == "not available", status
+        # The run's algorithm is the hybrid (the tiny config's preset): attacked through its
+        # policy's scores on every backend pair (the network's twin of each backend's dynamics).
         assert set(status.values()) == {"ok"}, status
 
     args = ["robustness", "--run", str(run), "--episodes", "1", "--out", str(tmp / "rob")]

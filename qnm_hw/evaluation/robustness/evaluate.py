@@ -13,8 +13,10 @@ the environment's options, hardware through the backend profiles the policy buil
 why instead of numbers: ``not applicable`` (nothing for it to act on: a quantum perturbation
 of a policy without a quantum backend, an Aer noise scale on a noiseless simulator) or ``not
 available`` (an attack on a policy that declares no
-:class:`~qnm_hw.algorithms.base.DifferentiablePolicy`: the hybrid, until its policy object
-does; random, whose actions ignore the observation).
+:class:`~qnm_hw.algorithms.base.DifferentiablePolicy`: random, whose actions ignore the
+observation). The hybrid is attacked through its policy object's scores, the spiking
+network's Q-values given the plans in force
+(:meth:`~qnm_hw.hybrid.policy.HybridPolicy.action_scores`).
 """
 
 from __future__ import annotations

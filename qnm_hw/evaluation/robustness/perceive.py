@@ -10,7 +10,7 @@ Beside it, a *twin*, a second instance of the policy restored from the same chec
 run on the nominal backends, decides on the true observations of the same states. Policy
 Deviation per agent-step is the total-variation distance between the two decisions'
 distributions: for a deterministic policy (a
-:class:`~qnm_hw.algorithms.base.DifferentiablePolicy`, which every policy but the hybrid and
+:class:`~qnm_hw.algorithms.base.DifferentiablePolicy`, which every policy but
 random is), the indicator that the decisions differ, so its mean is the disagreement rate;
 for the others ``0.5 sum |pi - pi'|`` of the action distributions they report.
 """

@@ -127,7 +127,7 @@ def test_robustness_runs_on_every_registered_algorithm(cli, tmp_path, algo):
     kinds = saved["backends"]
     assert kinds == {"quantum": "aer-statevector", "neuro": "torch-lif"}
     assert status["obs-noise:0.2"] == status["actuator-noise:0.5"] == "ok"
-    scored = algo not in ("hybrid", "random")
+    scored = algo != "random"
     assert status["adversarial:0.1"] == ("ok" if scored else "not available")
     quantum, neuro = algo == "hybrid", algo in ("hybrid", "vdn-snn")
     assert status["quantum-outage:3"] == ("ok" if quantum else "not applicable")
