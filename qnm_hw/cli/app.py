@@ -29,7 +29,9 @@ from rich.table import Table
 from qnm_hw.cli.progress import PhasedProgress, Reporter
 from qnm_hw.core.config import (
     ABLATIONS,
+    DECISION_ABLATIONS,
     ablation_overrides,
+    check_decision_ablations,
     commented_toml,
     dotted_overrides,
     load_config,
@@ -1049,6 +1051,15 @@ RobustOutOpt = Annotated[
     Path | None,
     typer.Option("--out", help="Folder for robustness.json/.md/.png (default: RUN/robustness)."),
 ]
+AblateOpt = Annotated[
+    list[str] | None,
+    typer.Option(
+        "--ablate",
+        help="Evaluate the hybrid's checkpoint without a decision-time layer (repeatable): "
+        f"{', '.join(DECISION_ABLATIONS)}. The same weights, nominal included, e.g. graceful "
+        "degradation with and without fusion and failover.",
+    ),
+]
 
 
 def _robustness_table(result: dict[str, Any]) -> Table:
@@ -1079,6 +1090,7 @@ def robustness_command(
     perturb: PerturbOpt = None,
     episodes: EvalEpisodesOpt = None,
     out: RobustOutOpt = None,
+    ablate: AblateOpt = None,
 ) -> None:
     """Robust Return and Policy Deviation of a trained run under perturbations.
 
@@ -1090,11 +1102,14 @@ def robustness_command(
     specs = list(perturb) if perturb else list(DEFAULT_SPECS)
     for spec in specs:  # every SPEC refused before anything is evaluated (or imported)
         parse_spec(spec)
+    removed = check_decision_ablations(tuple(ablate or ()))
     from qnm_hw.evaluation.robustness.runner import robustness
 
     progress = PhasedProgress(Reporter(), {"robustness": "episode"}, _stats)
     try:
-        result, paths = robustness(run_dir, specs, episodes=episodes, out=out, progress=progress)
+        result, paths = robustness(
+            run_dir, specs, episodes=episodes, out=out, progress=progress, ablate=removed
+        )
     finally:
         progress.close()
     Console(width=max(140, Console().width)).print(_robustness_table(result))

@@ -345,6 +345,39 @@ ABLATIONS: dict[str, dict[str, Any]] = {
 }
 
 
+#: The ablations that remove a decision-time layer of the hybrid without changing what it
+#: learnt, so a trained checkpoint can be evaluated without them (``robustness --ablate``).
+DECISION_ABLATIONS: tuple[str, ...] = (
+    "fusion",
+    "shield",
+    "guard",
+    "planner",
+    "prior-plans",
+    "uniform-plans",
+)
+
+
+def check_decision_ablations(names: list[str] | tuple[str, ...]) -> tuple[str, ...]:
+    """``names`` if each is a :data:`DECISION_ABLATIONS` entry (in order, once each).
+
+    Raises:
+        ConfigError: another name (a training-time ablation names its ``hybrid~NAME`` row).
+    """
+    for name in names:
+        if name in ABLATIONS and name not in DECISION_ABLATIONS:
+            raise ConfigError(
+                f"ablation {name!r} changes what is trained, not only how a trained policy "
+                f"decides; train the hybrid~{name} row instead, or evaluate without it "
+                f"(evaluation-time ablations: {', '.join(DECISION_ABLATIONS)})"
+            )
+        if name not in DECISION_ABLATIONS:
+            raise ConfigError(
+                f"unknown ablation {name!r}; evaluation-time ablations: "
+                f"{', '.join(DECISION_ABLATIONS)}"
+            )
+    return tuple(dict.fromkeys(names))
+
+
 def ablation_overrides(
     names: list[str] | tuple[str, ...], onto: dict[str, Any] | None = None
 ) -> dict[str, Any]:

@@ -28,7 +28,14 @@ from qnm_hw.algorithms.base import SHIELD_SUFFIX, ActResult, Algorithm, EnvSpec,
 from qnm_hw.algorithms.registry import load_algorithm
 from qnm_hw.core.atomic import check_name, check_output_path, write_json_atomic, write_npz_atomic
 from qnm_hw.core.checkpoint import Checkpoint
-from qnm_hw.core.config import RunConfig, load_config, read_config_file, save_config
+from qnm_hw.core.config import (
+    RunConfig,
+    ablation_overrides,
+    check_decision_ablations,
+    load_config,
+    read_config_file,
+    save_config,
+)
 from qnm_hw.core.errors import ConfigError, FileFormatError, UserError
 from qnm_hw.core.provenance import run_provenance
 from qnm_hw.core.registry import check_backend
@@ -771,9 +778,16 @@ def evaluation_config(
     seed: int | None = None,
     safety: bool = True,
     env_options: dict[str, Any] | None = None,
+    ablate: tuple[str, ...] = (),
 ) -> RunConfig:
-    """A run's config as :func:`evaluate_run` evaluates it (arguments as there), validated."""
-    update: dict[str, Any] = {"quantum": {}, "neuro": {}, "train": {}, "safety": {}, "env": {}}
+    """A run's config as :func:`evaluate_run` evaluates it (arguments as there), validated.
+
+    ``ablate``: evaluation-time ablations (:data:`~qnm_hw.core.config.DECISION_ABLATIONS`)
+    applied on top.
+    """
+    update: dict[str, Any] = ablation_overrides(check_decision_ablations(ablate))
+    for section in ("quantum", "neuro", "train", "safety", "env"):
+        update[section] = dict(update.get(section, {}))
     if env_options:
         update["env"]["options"] = {**config.env.options, **env_options}
     if quantum is not None:

@@ -198,6 +198,7 @@ def evaluate_robustness(
     *,
     episodes: int | None = None,
     progress: ProgressFn | None = None,
+    ablate: tuple[str, ...] = (),
 ) -> tuple[RunConfig, ConditionRows, list[list[ConditionRows]]]:
     """The nominal rows and every sweep's conditions' rows of a run's newest checkpoint.
 
@@ -206,14 +207,24 @@ def evaluate_robustness(
         sweeps: What to apply (:func:`~.perturbations.parse_spec`).
         episodes: Evaluation episodes per condition (default: the run's ``eval_episodes``).
         progress: Called per episode (phase ``robustness``).
+        ablate: Decision-time layers of the hybrid removed from the policy evaluated, nominal
+            and twin included (:data:`~qnm_hw.core.config.DECISION_ABLATIONS`): the same
+            weights without, e.g., its fusion and failover.
 
     Returns:
         ``(the evaluation config, nominal, rows per sweep and condition)``.
 
     Raises:
-        UserError: not a run, no verified checkpoint, or a perturbation that cannot be built.
+        UserError: not a run, no verified checkpoint, a perturbation that cannot be built, or
+            an ablation of a run that is not the hybrid's.
     """
-    config = evaluation_config(load_run_config(run_dir), episodes=episodes)
+    run_config = load_run_config(run_dir)
+    if ablate and run_config.algo != "hybrid":
+        raise UserError(
+            f"--ablate removes layers of the hybrid's decision; {run_dir} is a "
+            f"{run_config.algo} run (evaluate it without --ablate)"
+        )
+    config = evaluation_config(run_config, episodes=episodes, ablate=ablate)
     total = config.train.eval_episodes * (1 + sum(len(sw.conditions) for sw in sweeps))
     done = [0]
 

@@ -143,3 +143,46 @@ def test_the_hybrids_quantum_noise_goes_through_a_drifted_device(cli, tmp_path):
     assert {c["status"] for c in cond.values()} == {"ok"}
     outage = cond["quantum-outage:3:period=4"]["episodes"][0]
     assert outage["quantum_failovers"] > saved["nominal"]["episodes"][0]["quantum_failovers"]
+
+
+def _failovers(episodes: list[dict]) -> list[float]:
+    return [e["neuro_failovers"] for e in episodes]
+
+
+def test_an_evaluation_time_ablation_removes_the_layer_from_nominal_and_twin(cli, tmp_path):
+    """``--ablate fusion``: the same checkpoint, no undecided-network failover anywhere."""
+    run = _tiny_run(tmp_path, "hybrid")
+    spec = ["--perturb=quantum-outage:3"]
+    args = ["robustness", "--run", run, "--episodes", "2"]
+    assert cli(*args, "--out", str(tmp_path / "whole"), *spec).code == 0
+    assert cli(*args, "--out", str(tmp_path / "abl"), *spec, "--ablate=fusion").code == 0
+    whole, abl = (
+        json.loads((tmp_path / f / "robustness.json").read_text()) for f in ("whole", "abl")
+    )
+    assert whole["ablate"] == [] and abl["ablate"] == ["fusion"]
+    # The untrained tiny network leaves agents undecided: with fusion the prior takes over
+    # (a failover); without it the network's own argmax acts, nominal and perturbed alike.
+    assert sum(_failovers(whole["nominal"]["episodes"])) > 0
+    assert sum(_failovers(abl["nominal"]["episodes"])) == 0
+    outage = _conditions(abl)["quantum-outage:3"]
+    assert sum(_failovers(outage["episodes"])) == 0
+    # A failed backend call still falls back to the prior's plans: that failover stays.
+    assert sum(e["quantum_failovers"] for e in outage["episodes"]) > 0
+
+
+@pytest.mark.parametrize(
+    "ablate, algo, needle",
+    [
+        ("kl", "hybrid", "changes what is trained"),
+        ("bogus", "hybrid", "unknown ablation 'bogus'"),
+        ("fusion", "qmix", "removes layers of the hybrid's decision"),
+    ],
+)
+def test_a_bad_ablation_exits_2_with_one_line_and_writes_nothing(
+    cli, tmp_path, qmix, ablate, algo, needle
+):
+    run = qmix[0] if algo == "qmix" else str(tmp_path / "no-run")
+    out = tmp_path / "rob"
+    result = cli("robustness", "--run", run, "--out", str(out), f"--ablate={ablate}")
+    assert_clean_user_error(result, needle)
+    assert not out.exists()
