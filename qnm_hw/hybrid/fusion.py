@@ -22,7 +22,8 @@ INTERVENTION_BITS = {
     "neuro_failover": 32,
     "shield": 64,
 }
-_FAILOVER = INTERVENTION_BITS["quantum_failover"] | INTERVENTION_BITS["neuro_failover"]
+#: The bits of a failover (either module's decision replaced by the prior's).
+FAILOVER_BITS = INTERVENTION_BITS["quantum_failover"] | INTERVENTION_BITS["neuro_failover"]
 _HEADING_ACTIONS = np.array([1, 1, 3, 3, 2, 2, 4, 4])  # E, NE, N, NW, W, SW, S, SE -> x+/y+/x-/y-
 
 

@@ -21,6 +21,7 @@ from __future__ import annotations
 import abc
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, TypeVar
 
@@ -39,7 +40,7 @@ from qnm_hw.hardware.neuromorphic import Decision, NeuromorphicBackend, Runner
 from qnm_hw.hardware.neuromorphic.energy import energy_per_decision, planner_energy_j
 from qnm_hw.hardware.quantum import QuantumBackend
 from qnm_hw.hardware.reliability import BackendCaller, Closeable
-from qnm_hw.hybrid.fusion import INTERVENTION_BITS, fuse, plan_actions, who_decided
+from qnm_hw.hybrid.fusion import FAILOVER_BITS, INTERVENTION_BITS, fuse, plan_actions, who_decided
 from qnm_hw.hybrid.planner import PlannerInputs, QuantumPlanner, make_planner
 from qnm_hw.hybrid.plans import plan_features, plan_prior
 from qnm_hw.metrics.causal import causal_graph
@@ -51,7 +52,6 @@ from qnm_hw.spiking.learner import SpikingQNetwork
 if TYPE_CHECKING:
     from qnm_hw.hardware.neuromorphic.spec import NetworkSpec
 
-_FAILOVER = INTERVENTION_BITS["quantum_failover"] | INTERVENTION_BITS["neuro_failover"]
 #: The planner's seed stream (:meth:`qnm_hw.algorithms.base.Algorithm.stream_seed`).
 PLANNER_STREAM = 11
 _R = TypeVar("_R", bound=Closeable)
@@ -145,7 +145,7 @@ class Step:
 
     def close(self) -> None:
         """Count the failovers (either test) and which test fired."""
-        self.counters["failovers"] = float(((self.code & _FAILOVER) > 0).sum())
+        self.counters["failovers"] = float(((self.code & FAILOVER_BITS) > 0).sum())
         for kind in ("neuro", "quantum"):
             bit = INTERVENTION_BITS[f"{kind}_failover"]
             self.counters[f"{kind}_failovers"] = float(((self.code & bit) > 0).sum())
@@ -630,13 +630,8 @@ class HybridPolicy(Policy, PortablePolicy, DifferentiablePolicy):
                 net = SpikingQNetwork(self.runner.spec, dynamics=self.dynamics)
                 q, _ = net(torch.from_numpy(x), surrogate=False)
             return np.asarray(q.numpy().argmax(axis=1), dtype=np.int64)
-        out = np.empty(len(x), dtype=np.int64)
-        for start in range(0, len(x), self.n):  # the runner holds exactly n agents
-            chunk = x[start : start + self.n]
-            pad = np.zeros((self.n, x.shape[1]), dtype=np.float32)
-            pad[: len(chunk)] = chunk
-            out[start : start + len(chunk)] = self.runner.decide(pad).actions[: len(chunk)]
-        return out
+        # The runner holds exactly n agents.
+        return self._by_agents(x, lambda pad: self.runner.decide(pad).actions, np.int64)
 
     def network_inputs(self, obs: NDArray[Any], z: NDArray[Any]) -> NDArray[Any]:
         """float32 ``[m, n_in]``: the network's fields of ``obs``, then the plans' features.
@@ -650,13 +645,22 @@ class HybridPolicy(Policy, PortablePolicy, DifferentiablePolicy):
 
         Agents' parameters cycle with the row index, as in a flattened ``[T, n]`` trace.
         """
-        out = np.empty((len(obs), 64))
-        for start in range(0, len(obs), self.n):
-            chunk = obs[start : start + self.n]
-            pad = np.zeros((self.n, obs.shape[1]), dtype=np.float32)
+        return self._by_agents(obs, self.planner.distribution, np.float64)
+
+    def _by_agents(
+        self, rows: NDArray[Any], fn: Callable[[NDArray[Any]], NDArray[Any]], dtype: Any
+    ) -> NDArray[Any]:
+        """``fn``, which takes exactly ``n`` agents' rows, on any number of rows.
+
+        ``n`` rows at a time, the last chunk zero-padded and its padding dropped.
+        """
+        out: list[NDArray[Any]] = []
+        for start in range(0, max(len(rows), 1), self.n):  # no rows: one call, for the shape
+            chunk = rows[start : start + self.n]
+            pad = np.zeros((self.n, rows.shape[1]), dtype=np.float32)
             pad[: len(chunk)] = chunk
-            out[start : start + len(chunk)] = self.planner.distribution(pad)[: len(chunk)]
-        return out
+            out.append(np.asarray(fn(pad))[: len(chunk)])
+        return np.asarray(np.concatenate(out), dtype=dtype)
 
     def explain(self, trace: dict[str, NDArray[Any]]) -> dict[str, Any] | None:
         """The causal decision graph of a recorded episode (:mod:`qnm_hw.metrics.causal`).
