@@ -11,8 +11,10 @@ from typing import ClassVar
 
 import numpy as np
 import scipy.sparse
+from nengo.builder import Model
 from nengo.builder.neurons import SimNeurons
 from nengo.builder.processes import SimProcess
+from nengo.cache import NoDecoderCache
 
 from qnm_hw.hardware.neuromorphic.backend import NeuromorphicBackend, NeuromorphicOptions, Runner
 from qnm_hw.hardware.neuromorphic.nengo_net import (
@@ -80,8 +82,12 @@ class NengoRunner(Runner):
                 (probe(g.output), probe(g.hidden), probe(g.guard)) for g in self._groups
             ]
         self._net = net
+        # Every connection is neuron to neuron (no decoders to solve), so no decoder cache:
+        # nengo's shared on-disk cache would only add a file lock, which concurrent processes
+        # (a sweep's workers) wait on and can time out on.
+        model = Model(dt=spec.dt, decoder_cache=NoDecoderCache())
         self.sim = quiet_build(
-            lambda: nengo.Simulator(net, dt=spec.dt, progress_bar=False, optimize=True)
+            lambda: nengo.Simulator(net, progress_bar=False, optimize=True, model=model)
         )
         self._state = state_arrays(self.sim)
         self._has_c = one is not None
