@@ -34,7 +34,6 @@ rows lets the agent's own returns revise it (RL improves on the prior instead of
 
 from __future__ import annotations
 
-import math
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -45,18 +44,18 @@ from qnm_hw.core.errors import FileFormatError, ValidationError
 from qnm_hw.hardware.neuromorphic.dynamics import Dynamics, NengoLIF, WindowParams, surrogate_spike
 from qnm_hw.hardware.neuromorphic.spec import NetworkSpec, guard_inhibition
 from qnm_hw.spiking.guard import guard_for
+from qnm_hw.spiking.readout import PopulationReadout, readout_settings
 
 STATE_FORMAT_VERSION = 2  # 2: population readout, guard stored as its inhibition mask
 
 
-class SpikingQNetwork(torch.nn.Module):
+class SpikingQNetwork(PopulationReadout):
     """The spiking Q-network as a torch module (float32), initialised from a :class:`NetworkSpec`.
 
-    Trainable: input->hidden and hidden->output weights, both biases, and the decode (scale
-    via ``exp(log_scale)`` so it stays positive, and offset; with the dueling readout the value
-    scale ``exp(log_value_scale)`` instead, while the advantage scale ``decode_scale`` stays
-    fixed: learned, a per-spike scale grows and the actions' spike margins shrink, measured in
-    :mod:`qnm_hw.hardware.neuromorphic.spec`). Fixed: gains, time constants, and the guard,
+    Trainable: input->hidden and hidden->output weights, both biases, and the decode of the
+    output spike counts (:class:`~qnm_hw.spiking.readout.PopulationReadout`, the readout its
+    dense twin shares: scale and offset; with the dueling readout the value scale and offset,
+    the advantage scale fixed). Fixed: gains, time constants, and the guard,
     whose inhibitory weights are re-sized from the current output weights on every forward pass
     (no gradient), exactly as :meth:`NetworkSpec.with_guard` does.
     """
@@ -77,16 +76,17 @@ class SpikingQNetwork(torch.nn.Module):
         f = lambda a: torch.nn.Parameter(torch.as_tensor(np.array(a), dtype=torch.float32))  # noqa: E731
         self.w_h, self.b_h = f(spec.w_hidden), f(spec.b_hidden)
         self.w_o, self.b_o = f(spec.w_out), f(spec.b_out)
-        self.offset = f(spec.decode_offset)
+        self.init_readout(
+            n_actions=spec.n_actions,
+            population=spec.population,
+            value_group=spec.value_group,
+            decode_scale=spec.decode_scale,
+            decode_offset=spec.decode_offset,
+            value_scale=spec.value_scale,
+        )
 
         def buf(n, a):
             self.register_buffer(n, torch.as_tensor(np.array(a), dtype=torch.float32))
-
-        if spec.value_group:
-            buf("log_scale", math.log(spec.decode_scale))
-            self.log_value_scale = f(math.log(spec.value_scale))
-        else:
-            self.log_scale = f(math.log(spec.decode_scale))
 
         buf("gain_h", spec.gain_hidden)
         buf("gain_o", spec.gain_out)
@@ -143,25 +143,6 @@ class SpikingQNetwork(torch.nn.Module):
             p.w_go = self._guard_out()
         return p
 
-    def group_counts(self, out_counts: torch.Tensor) -> torch.Tensor:
-        """Spike counts per readout group ``[B, groups]`` (actions, then any value group)."""
-        return out_counts.reshape(out_counts.shape[0], -1, self.spec.population).sum(dim=2)
-
-    def action_counts(self, out_counts: torch.Tensor) -> torch.Tensor:
-        """Per-action spike counts ``[B, n_actions]``: each action group's sum."""
-        return self.group_counts(out_counts)[:, : self.spec.n_actions]
-
-    def decode(self, out_counts: torch.Tensor) -> torch.Tensor:
-        """Q-values ``[B, n_actions]``: :meth:`NetworkSpec.decode`, differentiable."""
-        groups = self.group_counts(out_counts)
-        n = self.spec.n_actions
-        adv = groups[:, :n]
-        if not self.spec.value_group:
-            return torch.exp(self.log_scale) * adv + self.offset
-        centred = adv - adv.mean(dim=1, keepdim=True)
-        value = torch.exp(self.log_value_scale) * groups[:, n]
-        return torch.exp(self.log_scale) * centred + value[:, None] + self.offset
-
     def forward(self, x: torch.Tensor, *, surrogate: bool = True):
         """Q-values ``[B, n_actions]`` (population readout) and the window's spike counts.
 
@@ -177,22 +158,18 @@ class SpikingQNetwork(torch.nn.Module):
         )
         return self.decode(r.out_counts), r
 
-    def _value_scale(self) -> float:
-        if not self.spec.value_group:
-            return float(self.spec.value_scale)
-        return float(torch.exp(self.log_value_scale.detach()))
-
     def to_spec(self) -> NetworkSpec:
         """The current weights as a :class:`NetworkSpec` (guard re-sized)."""
         d = lambda t: t.detach().numpy().astype(np.float32).copy()  # noqa: E731
+        scale, offset, value_scale = self.readout_values()
         spec = self.spec.replace(
             w_hidden=d(self.w_h),
             b_hidden=d(self.b_h),
             w_out=d(self.w_o),
             b_out=d(self.b_o),
-            decode_scale=float(torch.exp(self.log_scale.detach())),
-            decode_offset=float(self.offset.detach()),
-            value_scale=self._value_scale(),
+            decode_scale=scale,
+            decode_offset=offset,
+            value_scale=value_scale,
             guard=None,
         )
         return spec.with_guard(self.spec.guard, self.guard_margin)
@@ -322,6 +299,7 @@ def initial_network(c: DQNConfig) -> NetworkSpec:
     The one description of the untrained network: the learner starts from it, and the
     neuromorphic calibration jobs calibrate for it when no trained policy is given.
     """
+    readout = readout_settings(c.population, c.dueling, c.advantage_scale)
     return NetworkSpec.random(
         c.n_in,
         c.n_hidden,
@@ -331,15 +309,13 @@ def initial_network(c: DQNConfig) -> NetworkSpec:
             c.n_in,
             c.n_out,
             c.guard,
-            population=c.population,
-            value_group=c.dueling,
+            population=readout["population"],
+            value_group=readout["value_group"],
             velocity_threshold=c.guard_velocity,
             fields=None if c.obs_fields is None else tuple(c.obs_fields),
         ),
         steps=c.steps,
-        population=c.population,
-        value_group=c.dueling,
-        decode_scale=c.advantage_scale if c.dueling else 1.0,
+        **readout,
     )
 
 
