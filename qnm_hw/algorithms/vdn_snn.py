@@ -44,10 +44,14 @@ from qnm_hw.hardware.neuromorphic.energy import energy_per_decision
 from qnm_hw.hardware.neuromorphic.spec import NetworkSpec
 from qnm_hw.spiking.guard import guard_for, safe_speed_threshold
 from qnm_hw.spiking.learner import SpikingQNetwork
+from qnm_hw.spiking.readout import readout_settings
 
 
-class VDNSNNConfig(Section):
-    """``[algorithms.vdn-snn]``: VDN with the spiking Q-network (LIF settings from ``[neuro]``).
+class TwinTrainingConfig(Section):
+    """The training settings VDN+SNN and its dense twin share (each in its own table).
+
+    ``[algorithms.vdn-snn]`` and ``[algorithms.vdn-dqn]`` hold these fields with these
+    defaults, so the two rows train under the same budget and schedule.
 
     Attributes:
         lr: Adam learning rate (the paper's spiking Q-learning, 0.001).
@@ -59,8 +63,6 @@ class VDNSNNConfig(Section):
         schedule: ``literal`` only: the hybrid's schedule is the run's own already (copies in
             updates, epsilon over the run), with nothing of PyMARL's run to scale.
         grad_clip: Gradient-norm clip (PyMARL 10).
-        guard: Attach the inhibitory safety guard (off: the guard is one of the hybrid's
-            safety layers, and the paper's VDN+SNN has no safety layers).
         buffer_size: Replay capacity in joint steps.
         double_q: Double Q-learning targets (off: the paper's spiking Q-learning bootstraps
             from the target network alone).
@@ -72,9 +74,19 @@ class VDNSNNConfig(Section):
     epsilon_anneal_steps: Annotated[int, Field(ge=0, le=10**9)] = 0
     schedule: Literal["literal"] = "literal"
     grad_clip: Annotated[float, Field(gt=0.0, le=1e6)] = 10.0
-    guard: bool = False
     buffer_size: PosInt = 50_000
     double_q: bool = False
+
+
+class VDNSNNConfig(TwinTrainingConfig):
+    """``[algorithms.vdn-snn]``: VDN with the spiking Q-network (LIF settings from ``[neuro]``).
+
+    Attributes:
+        guard: Attach the inhibitory safety guard (off: the guard is one of the hybrid's
+            safety layers, and the paper's VDN+SNN has no safety layers).
+    """
+
+    guard: bool = False
 
 
 class VDNSNN(VDN):
@@ -160,7 +172,7 @@ class VDNSNN(VDN):
         """
         nc = self.config.neuro
         seed = int(self.rng.integers(0, 2**31))
-        readout = {"population": nc.population, "value_group": nc.dueling}
+        readout = readout_settings(nc.population, nc.dueling, nc.advantage_scale)
         spec = NetworkSpec.random(
             self.n_in,
             nc.n_hidden,
@@ -171,10 +183,10 @@ class VDNSNN(VDN):
                 self.spec.n_actions,
                 self.hp.guard,
                 velocity_threshold=safe_speed_threshold(self.spec.v_max, self.spec.v_safe),
-                **readout,
+                population=readout["population"],
+                value_group=readout["value_group"],
             ),
             steps=nc.steps_per_decision,
-            decode_scale=nc.advantage_scale if nc.dueling else 1.0,
             **readout,
         )
         return SpikingQNetwork(spec, alpha=nc.surrogate_alpha)

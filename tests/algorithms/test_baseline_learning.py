@@ -3,12 +3,12 @@
 Through the real entry point (:func:`qnm_hw.runs.driver.train`), with the algorithm's default
 hyperparameters unless said; evaluation is the final greedy evaluation on 5 fixed episodes,
 the same episodes for the learner and for ``random`` (same master seed).
-Budgets (chosen so each test stays under about 30 s on 2 shared cores): VDN and QMIX 30
-episodes; MAPPO 100 (on-policy: one PPO update per episode); MADDPG 150 on seed 1 (its
-deterministic greedy policy needs the most updates; seed 0 needs 300: slow test), with its
-source's batch 1024 but an update every 10 steps (:data:`MADDPG_HERE`); VDN+SNN 30
-with Adam lr 3e-3 on seed 1 (its default 1e-3, the paper's, needs about 60 episodes here:
-slow test, seeds 0 and 2).
+Budgets (chosen so each test stays under about 30 s on 2 shared cores): VDN, QMIX and
+VDN+DQN (VDN+SNN's dense twin, at its default settings) 30 episodes; MAPPO 100 (on-policy:
+one PPO update per episode); MADDPG 150 on seed 1 (its deterministic greedy policy needs the
+most updates; seed 0 needs 300: slow test), with its source's batch 1024 but an update every
+10 steps (:data:`MADDPG_HERE`); VDN+SNN 30 with Adam lr 3e-3 on seed 1 (its default 1e-3, the
+paper's, needs about 60 episodes here: slow test, seeds 0 and 2).
 """
 
 from __future__ import annotations
@@ -46,6 +46,7 @@ def _coverage(tiny_config, tmp_path, algo, episodes, seed=0, **tables):
     [
         ("vdn", 30, 0, {}),
         ("qmix", 30, 0, {}),
+        ("vdn-dqn", 30, 0, {}),
         # The longer learners run in `make test-slow` (21 s, 18 s, 6 s here).
         pytest.param("mappo", 100, 0, {}, marks=pytest.mark.slow),
         pytest.param("maddpg", 150, 1, MADDPG_HERE, marks=pytest.mark.slow),

@@ -14,7 +14,7 @@ from qnm_hw.core.errors import FileFormatError
 from qnm_hw.runs.directory import RunDirectory
 from qnm_hw.runs.driver import env_spec, make_env, resume, train
 
-BASELINES = ["vdn", "qmix", "vdn-snn", "mappo", "maddpg", "qmix-lag", "mappo-lag"]
+BASELINES = ["vdn", "qmix", "vdn-snn", "vdn-dqn", "mappo", "maddpg", "qmix-lag", "mappo-lag"]
 
 
 def _rows(run_dir, name="metrics.csv"):

@@ -64,7 +64,10 @@ def test_compare_command_runs_and_reports(cli, tmp_path):
     # One learner in the default suite (check_algorithm covers them all); the rest are slow.
     [
         "vdn",
-        *(pytest.param(a, marks=pytest.mark.slow) for a in ("qmix", "vdn-snn", "mappo", "maddpg")),
+        *(
+            pytest.param(a, marks=pytest.mark.slow)
+            for a in ("qmix", "vdn-snn", "vdn-dqn", "mappo", "maddpg")
+        ),
     ],
 )
 def test_run_algo_on_the_demo_preset(cli, tmp_path, algo):

@@ -50,7 +50,9 @@ def _value(policy, x: np.ndarray, target: np.ndarray) -> np.ndarray:
         return objective(policy, torch.from_numpy(x), target).numpy()
 
 
-@pytest.mark.parametrize("algo", ["qmix", "vdn", "mappo", "maddpg", "vdn-snn", "hybrid", "prior"])
+@pytest.mark.parametrize(
+    "algo", ["qmix", "vdn", "mappo", "maddpg", "vdn-snn", "vdn-dqn", "hybrid", "prior"]
+)
 def test_the_attack_lowers_the_policys_value_more_than_random_noise_of_its_budget(setting, algo):
     policy = _policy(setting, algo)
     radius = (EPS * RANGE).astype(np.float32)
