@@ -63,7 +63,7 @@ Subclasses change one piece each: :mod:`~qnm_hw.algorithms.qmix` the mixer,
 from __future__ import annotations
 
 import copy
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, ClassVar, Literal
 
 import numpy as np
 import torch
@@ -145,7 +145,8 @@ class VDN(Algorithm, DifferentiablePolicy):
 
     name = "vdn"
     seed_stream = 7
-    Config = VDNConfig
+    #: Its subclasses' settings need not extend VDN's (VDN+SNN and its twin: their own).
+    Config: ClassVar[type[Section]] = VDNConfig
 
     def __init__(self, config: Any, spec: EnvSpec) -> None:
         super().__init__(config, spec)
