@@ -7,11 +7,19 @@ from qnm_hw.algorithms.base import ActResult
 from qnm_hw.algorithms.reference import RandomPolicy
 from qnm_hw.algorithms.registry import algorithm_names
 from qnm_hw.testing.conformance import check_algorithm
+from tests.conftest import ROOT
 
 
 @pytest.mark.parametrize("name", algorithm_names())
 def test_registered_algorithm_conforms(name):
     check_algorithm(name)
+
+
+@pytest.mark.parametrize("doc", ["README.md", "docs/baselines.md"])
+def test_the_users_algorithm_lists_name_every_registered_algorithm(doc):
+    text = (ROOT / doc).read_text(encoding="utf-8")
+    missing = [n for n in algorithm_names() if f"`{n}`" not in text]
+    assert not missing, f"{doc} does not list {missing}"
 
 
 @pytest.mark.parametrize("name", ["mappo+shield", "qmix+shield", "maddpg+shield", "random+shield"])
