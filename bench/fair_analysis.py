@@ -67,7 +67,14 @@ AFTER = 80  # "after ~80 episodes"
 HIGH = 0.75  # spike entropy "high": this fraction of log2(groups)
 UNTRAINED = "hybrid@untrained"
 #: Metrics where lower is better (the direction a difference is read in).
-LOWER_BETTER = {"violation_rate", "violation_rate_unseen", "kl_change", "violation_after_80"}
+LOWER_BETTER = {
+    "violation_rate",
+    "violation_rate_unseen",
+    "kl_change",
+    "violation_after_80",
+    "return_drop",
+    "violation_rate_rise",
+}
 
 
 # -- statistics -------------------------------------------------------------------------------
@@ -157,10 +164,25 @@ def reported_seeds(protocol: dict[str, Any]) -> list[int]:
     return list(range(s["reported_first"], s["reported_first"] + s["reported_count"]))
 
 
+def seeds_of_arguments(
+    protocol_path: str | Path, first: int | None, count: int | None
+) -> list[int] | None:
+    """``--first-seed`` / ``--seeds`` as a seed list (the protocol's for the one not given);
+    None when neither is given (the protocol's reported seeds)."""
+    if first is None and count is None:
+        return None
+    seeds = load_protocol(protocol_path)[0]["seeds"]
+    first = seeds["reported_first"] if first is None else first
+    count = seeds["reported_count"] if count is None else count
+    return list(range(first, first + count))
+
+
 def protocol_rows(protocol: dict[str, Any]) -> list[str]:
     """Every row a family compares, in the order they first appear (the control included)."""
     rows: list[str] = []
     for fam in protocol["family"]:
+        if "judged_by" in fam:  # its rows are read by that script
+            continue
         for pair in fam.get("comparisons", []):
             rows += pair
     rows += protocol["rows"]["run"]
@@ -300,7 +322,7 @@ def adjust(tests: list[dict[str, Any]], key: str = "p", out: str = "p_holm") -> 
 
 def a_better(t: dict[str, Any]) -> bool:
     """Whether row ``a`` is the better one of a tested comparison (by its metric's direction)."""
-    lower = t["metric"] in LOWER_BETTER
+    lower = t["metric"].split("@")[0] in LOWER_BETTER  # "METRIC@CONDITION" as METRIC
     return t["mean_diff"] < 0 if lower else t["mean_diff"] > 0
 
 
@@ -476,6 +498,8 @@ def judge_family(fam: dict[str, Any], values: dict[str, Any], delta: float) -> d
     out["alpha"] = fam.get("alpha")
     if fam["kind"] == "model":
         return {**out, "verdict": "not judged here", "why": "a deterministic model: " + fam["rule"]}
+    if "judged_by" in fam:  # read off robustness evaluations or learning curves, not compare
+        return {**out, "verdict": "not judged here", "why": "judged by " + fam["judged_by"]}
     if fam["kind"] == "budget":
         return {**out, **constrained_family(fam, values)}
     if fam["kind"] == "equivalence":
@@ -661,12 +685,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--seeds", type=int, default=None)
     ap.add_argument("--untrained", action="store_true", help="evaluate hybrid@untrained first")
     args = ap.parse_args(argv)
-    seeds = None
-    if args.first_seed is not None or args.seeds is not None:
-        protocol, _ = load_protocol(args.protocol)
-        first = protocol["seeds"]["reported_first"] if args.first_seed is None else args.first_seed
-        count = protocol["seeds"]["reported_count"] if args.seeds is None else args.seeds
-        seeds = list(range(first, first + count))
+    seeds = seeds_of_arguments(args.protocol, args.first_seed, args.seeds)
     res = analyse_protocol(
         args.folders, protocol_path=args.protocol, out=args.out, seeds=seeds,
         untrained=args.untrained,

@@ -124,7 +124,12 @@ def wilcoxon_floor(alpha: float) -> int:
 
 def plan_test(fam: dict, a: str, b: str, metric: str, ctx: dict) -> dict[str, Any]:
     """One test's SD, its source and the seeds it needs at the family's Bonferroni level."""
-    m = len(fam["comparisons"]) * len(fam.get("metrics", [metric]))
+    # A family judged under several robustness conditions tests each comparison under each.
+    m = (
+        len(fam["comparisons"])
+        * len(fam.get("metrics", [metric]))
+        * len(fam.get("conditions", [0]))
+    )
     level = fam["alpha"] / m
     found = paired_sd(ctx["values"], a, b, metric) or fallback_sd(
         ctx["values"], metric, ctx["claims"]

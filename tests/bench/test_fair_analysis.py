@@ -208,8 +208,17 @@ def test_the_analysis_reads_a_real_comparison_folder(tmp_path):
     assert "| random (other commit: ddddddd" in (out / "verdicts.md").read_text()
 
 
-def test_every_row_a_family_compares_is_run_or_is_the_untrained_control():
+def test_every_row_a_family_compares_is_run_or_is_a_control():
     """(Revision 4 of the protocol: hybrid~shield was compared but never run.)"""
-    run = set(PROTOCOL["rows"]["run"]) | {fa.UNTRAINED}
+    run = set(PROTOCOL["rows"]["run"]) | set(PROTOCOL["rows"]["controls"])
+    assert fa.UNTRAINED in PROTOCOL["rows"]["controls"]
     compared = {r for f in PROTOCOL["family"] for pair in f.get("comparisons", []) for r in pair}
     assert compared <= run, sorted(compared - run)
+
+
+def test_families_another_script_judges_are_named_not_judged_here():
+    """The reliability families (revision 5) are read off robustness evaluations and curves."""
+    fams = {f["id"]: f for f in PROTOCOL["family"]}
+    for fid in ("reliability-safety", "reliability-snn-vs-dqn", "learning-curves"):
+        out = fa.judge_family(fams[fid], {}, 0.02)
+        assert out["verdict"] == "not judged here" and fams[fid]["judged_by"] in out["why"]
