@@ -194,7 +194,27 @@ def fair_steps(protocol: dict[str, Any]) -> list[Step]:
             ("bench/results/fair/",),
             "every family's verdict by the protocol's rules",
         ),
+        Step(
+            "fair-reliability",
+            ("python", "-m", "bench.reliability_claims", out, "--evaluate"),
+            reliability_evaluations(protocol) * EVAL_MINUTES / JOBS,
+            (f"{out}/runs/*/seed-*/evaluations/reliability*/", "bench/results/fair/reliability.*"),
+            "the reliability families: robustness evaluations of the runs they compare "
+            "(hybrid@no-fusion: --ablate fusion), then their verdicts",
+        ),
     ]
+
+
+#: Minutes of one reliability evaluation of a run: nominal and six conditions, 10 episodes each.
+EVAL_MINUTES = 6.0
+
+
+def reliability_evaluations(protocol: dict[str, Any]) -> int:
+    """How many robustness evaluations ``bench.reliability_claims --evaluate`` makes."""
+    from bench.reliability_claims import needed_rows
+
+    families = [f for f in protocol["family"] if "reliability_claims" in f.get("judged_by", "")]
+    return len(needed_rows(families)) * protocol["seeds"]["reported_count"]
 
 
 TARGETS: dict[str, Callable[[], list[Step]]] = {
