@@ -7,6 +7,7 @@ import os
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from collections import Counter
 from collections.abc import Callable
@@ -15,12 +16,15 @@ from pathlib import Path
 
 import pytest
 
+from tests.cli_server import CliServer, forkable
+
 # Torch and BLAS threads compete on small machines; tests use one of each deliberately.
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("MKL_NUM_THREADS", "1")
 
 ROOT = Path(__file__).resolve().parents[1]
 QNM_HW = Path(sys.executable).with_name("qnm-hw")
+_SERVER = CliServer(ROOT)
 
 
 @dataclass
@@ -35,8 +39,18 @@ class CliResult:
 def run_cli(
     *args: str, env: dict[str, str] | None = None, cwd: Path | None = None, timeout: float = 600
 ) -> CliResult:
-    """Run the installed ``qnm-hw`` console script in a subprocess."""
+    """Run the installed ``qnm-hw`` console script in its own process.
+
+    Forked from the worker's CLI server where the environment allows (the same command, its
+    imports already paid: :mod:`tests.cli_server`), else a fresh subprocess.
+    """
     full_env = {**os.environ, **(env or {})}
+    if forkable(env or {}):
+        with tempfile.TemporaryDirectory(prefix="qnm-cli-") as tmp:
+            out, err = Path(tmp) / "out", Path(tmp) / "err"
+            code = _SERVER.run(list(args), full_env, cwd or ROOT, out, err, timeout)
+            read = lambda p: p.read_text(errors="replace") if p.exists() else ""  # noqa: E731
+            return CliResult(code, read(out), read(err))
     proc = subprocess.run(
         [str(QNM_HW), *args],
         capture_output=True,

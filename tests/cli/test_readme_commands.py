@@ -189,6 +189,9 @@ def _value(option: str, value: str, argv: list[str], fx: dict) -> str:
         "--neuro": lambda: value if re.fullmatch(r"[a-z][a-z-]+", value) else "torch-lif",
         "--algos": lambda: "random" if re.fullmatch(r"[A-Z.]+", value) else value,
         "--seed": lambda: "1",
+        "--robustness": lambda: "obs-noise:0.1" if value == "SPEC" else value,
+        "--perturb": lambda: "obs-noise:0.1" if value == "SPEC" else value,
+        "--ablate": lambda: "fusion" if value == "LAYER" else value,
     }
     if option in SMALLEST:
         return SMALLEST[option]
