@@ -13,7 +13,7 @@ imports; the server is a fresh interpreter, so its signal dispositions are one's
 
 What differs from a fresh process, and so goes to a real subprocess instead
 (:func:`forkable`): an environment that changes how the interpreter or a library starts up
-(``PYTHON*``, ``PATH``, ``LD_*``, thread counts, ``MPLCONFIGDIR``). Set
+(``PYTHON*``, ``PATH``, ``LD_*``, thread counts, ``MPLCONFIGDIR``, ``MPLBACKEND``). Set
 ``QNM_HW_TEST_SUBPROCESS=1`` to run every command as a fresh subprocess.
 
 Protocol (one JSON line each way, per command): the client sends ``{"args", "env", "cwd",
@@ -37,10 +37,11 @@ from typing import Any
 
 #: Environment variables read when the interpreter or a library starts up, not per command.
 STARTUP_PREFIXES = ("PYTHON", "LD_", "OMP_", "MKL_", "OPENBLAS_")
-STARTUP_KEYS = {"PATH", "MPLCONFIGDIR", "QNM_HW_TEST_SUBPROCESS"}
+STARTUP_KEYS = {"PATH", "MPLCONFIGDIR", "MPLBACKEND", "QNM_HW_TEST_SUBPROCESS"}
 #: What the server imports before it forks (what the commands import, heaviest first).
 PRELOAD = (
     "torch",
+    "torch._dynamo",  # what torch.optim imports on the first optimiser (2.5 s)
     "qiskit_aer",
     "nengo",
     "qnm_hw.cli.app",
@@ -48,6 +49,8 @@ PRELOAD = (
     "qnm_hw.hybrid.algorithm",
     "qnm_hw.hardware.neuromorphic.nengo_cpu",
     "qnm_hw.hardware.quantum.aer",
+    "qnm_hw.evaluation.report",  # matplotlib (Agg), for every command that writes a figure
+    "qnm_hw.runs.directory",
 )
 
 
