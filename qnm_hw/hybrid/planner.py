@@ -26,7 +26,10 @@ Gradients (:meth:`QuantumPlanner.gradient`):
 * ``"autograd"``: exact, through the torch batched statevector engine (training path);
 * ``"parameter-shift"``: every gate angle shifted by +-pi/2, *all* shifted circuits of all
   agents (``n * (2K + 1)`` parameter sets) in one backend call, exact probabilities where the
-  backend has them, else ``shots`` samples each.
+  backend has them, else ``shots`` samples each. On the exact engine (no backend) a fleet of
+  more than :data:`SHIFT_CHUNK_AGENTS` agents goes that many agents per engine call, so the
+  engine's working set stays small (one call on 1,000 agents' 69,000 rows took 1.8x the time
+  of the same rows in chunks: ``docs/fleets.md``); a smaller fleet is one call, as before.
 
 Both use the closed-form ``dJ/dp`` of the classical post-processing (masking, expected reward,
 KL) and the chain rule through the linear angle map ``angles = J(o) theta``; the temporal
@@ -62,6 +65,9 @@ if TYPE_CHECKING:
 STATE_FORMAT = "qnm-hw-quantum-planner"
 STATE_VERSION = 1
 _FEASIBLE_EPS = 1e-12
+#: Agents per exact-engine call of the parameter-shift batch (64 agents: 4,416 rows at the
+#: paper's 34 angles, 18 MiB of phases): linear per agent to 1,000 agents (docs/fleets.md).
+SHIFT_CHUNK_AGENTS = 64
 
 
 @dataclass(frozen=True)
@@ -181,7 +187,17 @@ class QuantumPlanner:
 
     Args:
         config: Planner settings; keyword overrides (e.g. ``n_agents=4``) are applied on top.
+
+    Attributes:
+        shift_chunk: Agents per exact-engine call of the parameter-shift batch (None: all
+            agents in one call). A fleet no larger is one call, bit for bit what it was
+            before chunking (the paper's 10 agents); a larger one agrees with the one call
+            to round-off, not bit for bit: BLAS gives a row's product in the last bits by
+            its place in the batch (measured: rows 0..275 of a 276-row and of a 20,000-row
+            product differ).
     """
+
+    shift_chunk: int | None = SHIFT_CHUNK_AGENTS
 
     def __init__(self, config: PlannerConfig | None = None, **overrides: Any) -> None:
         cfg = config or PlannerConfig()
@@ -452,15 +468,28 @@ class QuantumPlanner:
         )
         return (angles[:, None, :] + shifts[None, :, :]).reshape(n * (2 * k + 1), k)
 
+    def _shifted_probabilities(self, angles: np.ndarray) -> np.ndarray:
+        """Exact probabilities ``[n * (2K + 1), 64]`` of :meth:`shifted_angles`, by chunks.
+
+        :attr:`shift_chunk` agents per engine call (one call for a fleet no larger).
+        """
+        n = angles.shape[0]
+        step = n if self.shift_chunk is None else max(1, int(self.shift_chunk))
+        parts = [
+            self.engine.probabilities(self.shifted_angles(angles[i : i + step]))
+            for i in range(0, n, step)
+        ]
+        return parts[0] if len(parts) == 1 else np.concatenate(parts)
+
     def _parameter_shift(self, feasible, angles, rewards, prior, backend, shots):
         n, k = angles.shape
-        rows = self.shifted_angles(angles)
         if backend is None:
-            probs = self.engine.probabilities(rows)
+            probs = self._shifted_probabilities(angles)
         elif shots is None and backend.exact:
-            probs = backend.probabilities(self.template, rows)
+            probs = backend.probabilities(self.template, self.shifted_angles(angles))
         else:
             s = check_shots(self.config.shots if shots is None else shots)
+            rows = self.shifted_angles(angles)
             probs = backend.sample_counts(self.template, rows, shots=s) / s
         probs = probs.reshape(n, 2 * k + 1, -1)
         dp = 0.5 * (probs[:, 1 : k + 1] - probs[:, k + 1 :])  # [n, K, 64]

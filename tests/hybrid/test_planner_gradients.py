@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from qnm_hw.hybrid.planner import make_planner
+from qnm_hw.hybrid.planner import SHIFT_CHUNK_AGENTS, make_planner
 
 
 def finite_difference(planner, obs, agent, param, h=1e-6):
@@ -72,3 +72,46 @@ def test_temporal_penalty_gradient_and_lr_step(make_obs):
     pl.step(obs, rewards=zero_r)
     np.testing.assert_allclose(pl.params, before + 0.01 * g)
     np.testing.assert_allclose(pl.params_prev, before)
+
+
+def _steps_by_chunk(n, chunks, make_obs):
+    """The parameter-shift step of the same planner once per ``shift_chunk``, and the row
+    counts of every engine call it made."""
+    obs = make_obs(n, seed=8)
+    rewards = np.random.default_rng(3).normal(size=(n, 64))
+    steps, calls = [], []
+    for shift_chunk in chunks:
+        pl = make_planner("qaoa", n_agents=n, seed=4)
+        pl.params = pl.params + np.random.default_rng(5).normal(0, 0.3, pl.params.shape)
+        pl.shift_chunk = shift_chunk
+        real = pl.engine.probabilities
+        pl.engine.probabilities = lambda rows, real=real: calls.append(len(rows)) or real(rows)
+        info = pl.step(obs, rewards, method="parameter-shift")
+        steps.append((pl.params, pl.params_prev, info))
+    return steps, calls
+
+
+FIELDS = ("objective", "expected_reward", "kl", "temporal", "grad_norm")
+
+
+def test_parameter_shift_step_of_a_small_fleet_is_the_unchunked_one_bit_for_bit(make_obs):
+    # The paper's 10 agents are one engine call with the default chunk, as before chunking:
+    # the same bits (the paper preset's results stay valid).
+    assert SHIFT_CHUNK_AGENTS >= 10
+    steps, calls = _steps_by_chunk(10, (None, SHIFT_CHUNK_AGENTS), make_obs)
+    assert calls == [10 * 69, 10 * 69]
+    (p0, prev0, i0), (p1, prev1, i1) = steps
+    assert np.array_equal(p0, p1) and np.array_equal(prev0, prev1)
+    for field in FIELDS:
+        assert np.array_equal(getattr(i0, field), getattr(i1, field)), field
+
+
+def test_parameter_shift_step_of_a_fleet_goes_by_chunks_of_agents(make_obs):
+    # 150 agents: chunks of 64, 64 and 22 agents, equal to the one call to round-off.
+    steps, calls = _steps_by_chunk(150, (None, SHIFT_CHUNK_AGENTS), make_obs)
+    assert calls == [150 * 69, 64 * 69, 64 * 69, 22 * 69]
+    (p0, prev0, i0), (p1, prev1, i1) = steps
+    assert np.array_equal(prev0, prev1)
+    np.testing.assert_allclose(p1, p0, rtol=0, atol=1e-13)
+    for field in FIELDS:
+        np.testing.assert_allclose(getattr(i1, field), getattr(i0, field), rtol=1e-12, atol=1e-13)
