@@ -2,7 +2,8 @@
 
 One runner, :class:`TorchLIFRunner`, executes a backend's declared
 :class:`~qnm_hw.hardware.neuromorphic.dynamics.Dynamics` for all agents as one batch — the same
-code the learner trains through:
+code the learner trains through — :data:`DECIDE_CHUNK_ROWS` agents per window call (a fleet
+no larger is one call):
 
 * ``torch-lif``: Nengo's LIF, step for step (the training substrate of nengo-cpu);
 * ``twin`` (profile ``loihi-twin``): the differentiable twin of another profile (option ``of``),
@@ -36,6 +37,11 @@ from qnm_hw.hardware.neuromorphic.dynamics import (
 )
 from qnm_hw.hardware.neuromorphic.spec import NetworkSpec
 from qnm_hw.hardware.records import RecordSource
+
+#: Agents per window call of a decision: a window's working set is ``[steps, agents, neurons]``
+#: float64 tensors, and past ~128 agents it leaves the cache (one call on 1,000 agents took
+#: 1.8x the time of 128-agent calls on the Loihi twin, 1.3x on torch-lif: docs/fleets.md).
+DECIDE_CHUNK_ROWS = 128
 
 
 class TorchLIFOptions(NeuromorphicOptions):
@@ -75,18 +81,26 @@ class TorchLIFRunner(Runner):
         self._params = window_params(self.spec, self._dtype)
 
     def _run(self, x: np.ndarray, raster: bool):
-        s = self.spec
         old = torch.get_num_threads()
         torch.set_num_threads(self._threads)
         try:
             with torch.no_grad():
-                r = self.dynamics.window(
-                    self._params, torch.from_numpy(x).to(self._dtype), s, record=raster
-                )
+                parts = [
+                    self._window(x[i : i + DECIDE_CHUNK_ROWS], raster)
+                    for i in range(0, max(len(x), 1), DECIDE_CHUNK_ROWS)
+                ]
         finally:
             torch.set_num_threads(old)
+        counts, hidden, guard, hr = (np.concatenate(column) for column in zip(*parts, strict=True))
+        return counts, hidden, guard, (hr if raster else None)
+
+    def _window(self, x: np.ndarray, raster: bool) -> tuple[np.ndarray, ...]:
+        """One window call on some agents' rows: out counts, hidden and guard spikes, raster."""
+        r = self.dynamics.window(
+            self._params, torch.from_numpy(x).to(self._dtype), self.spec, record=raster
+        )
         guard = r.guard_counts.sum(1).numpy() if r.guard_counts is not None else np.zeros(len(x))
-        hr = r.hidden_raster.numpy().astype(np.uint8) if raster else None
+        hr = r.hidden_raster.numpy().astype(np.uint8) if raster else np.zeros(0, np.uint8)
         return r.out_counts.numpy(), r.hidden_counts.sum(1).numpy(), guard, hr
 
 
