@@ -87,14 +87,19 @@ class EnvConfig(Section):
 
     Attributes:
         size: Voxel grid (X, Y, Z).
-        n_agents: Number of UAVs.
+        n_agents: Number of UAVs (at most 1,024). A larger fleet flies in the same world
+            unless ``size`` (and ``options.n_dynamic_obstacles``) say otherwise: nothing
+            scales by itself (docs/fleets.md has the settings that keep the paper's forest
+            per agent).
         max_cycles: Episode length in steps (the paper's trajectory figure shows 50).
         sensor_radius: Local sensing radius in cells.
         options: Further keyword arguments of the environment constructor, checked by it.
     """
 
     size: tuple[Annotated[int, Field(ge=4, le=512)], ...] = (40, 40, 10)
-    n_agents: Annotated[int, Field(ge=1, le=256)] = 10
+    # The forest's own bound (qnm_hw.env.config): every part of a step is measured linear per
+    # agent to 1,000 agents (docs/fleets.md).
+    n_agents: Annotated[int, Field(ge=1, le=1024)] = 10
     max_cycles: Annotated[int, Field(ge=1, le=100_000)] = 50
     # The forest's own bound (its ray lookup table has 8**r entries: qnm_hw.env.config).
     sensor_radius: Annotated[int, Field(ge=1, le=6)] = 3
@@ -258,6 +263,14 @@ class TrainConfig(Section):
         epsilon_start: Initial exploration rate.
         epsilon_end: Final exploration rate (linear decay over the run).
         updates_per_step: Learner updates per environment step.
+        replay_ratio: Minibatch rows a per-agent learner (the hybrid's spiking DQN, which
+            stores one transition per agent and step) draws per agent and step, over its
+            ``updates_per_step`` updates; 0 (the default): ``batch_size`` rows per update
+            whatever the fleet. At a fixed batch a larger fleet samples each transition less
+            often (32 rows per step: 3.2 per agent at 10 agents, 0.032 at 1,000); a ratio
+            grows the minibatch to keep it (:meth:`batch_for`; ``replay_ratio = 3.2`` keeps
+            the paper's at any fleet size; docs/fleets.md says why the batch and not the
+            updates).
         eval_every: Evaluate without exploration every k episodes.
         eval_episodes: Episodes per evaluation.
         checkpoint_every: Episodes between checkpoints.
@@ -273,11 +286,25 @@ class TrainConfig(Section):
     epsilon_start: Prob = 1.0
     epsilon_end: Prob = 0.05
     updates_per_step: Annotated[int, Field(ge=0, le=1000)] = 1
+    replay_ratio: Annotated[float, Field(ge=0.0, le=1000.0)] = 0.0
     eval_every: PosInt = 10
     eval_episodes: PosInt = 1
     checkpoint_every: PosInt = 1
     keep_checkpoints: Annotated[int, Field(ge=1, le=100_000)] = 2
     tensorboard: bool = False
+
+    def batch_for(self, n_agents: int) -> int:
+        """Minibatch rows per update of a learner storing one transition per agent and step.
+
+        ``batch_size``, or with a ``replay_ratio`` the rows that draw ``replay_ratio`` per
+        agent and step over the step's updates, ``ceil(replay_ratio * n_agents /
+        updates_per_step)``, if that is more (so a small fleet keeps ``batch_size``).
+        """
+        if self.replay_ratio <= 0 or self.updates_per_step == 0:
+            return self.batch_size
+        # round() first: 3.2 * 10 is 32.000000000000004 in binary, and asks for 32 rows.
+        rows = math.ceil(round(self.replay_ratio * n_agents / self.updates_per_step, 9))
+        return max(self.batch_size, rows)
 
 
 class SafetyConfig(Section):

@@ -18,7 +18,7 @@ from qnm_hw.env.layout import SENSOR_RADIUS_DEFAULT
 #: Bounds of every integer option, (lowest, highest): the counts and speeds of a world that
 #: builds in bounded memory and time (the paper's setting is far inside them).
 _INT_BOUNDS: dict[str, tuple[int, int]] = {
-    "n_agents": (1, 256),
+    "n_agents": (1, 1024),
     "max_cycles": (1, 100_000),
     "n_dynamic_obstacles": (0, 10_000),
     "n_target_zones": (0, 100),

@@ -136,7 +136,9 @@ def learner_config(config: Any, spec: EnvSpec) -> DQNConfig:
     """The hybrid's spiking-DQN settings for a run config on an environment.
 
     Epsilon decays over the episodes after the demonstrations; the input width and fields
-    follow ``[quantum] observation`` (:mod:`qnm_hw.hybrid.split`: 45 inputs unsplit, 31 split).
+    follow ``[quantum] observation`` (:mod:`qnm_hw.hybrid.split`: 45 inputs unsplit, 31 split);
+    the minibatch is ``[train] batch_size``, grown with the fleet by ``replay_ratio``
+    (:meth:`~qnm_hw.core.config.TrainConfig.batch_for`).
     The one mapping from the
     ``[neuro]``/``[train]`` sections to :class:`DQNConfig`: the learner is built from it, and
     ``qnm-hw calibrate --neuro`` calibrates for the network it describes
@@ -153,7 +155,7 @@ def learner_config(config: Any, spec: EnvSpec) -> DQNConfig:
         n_hidden=nc.n_hidden,
         gamma=t.gamma,
         lr=nc.lr,
-        batch_size=t.batch_size,
+        batch_size=t.batch_for(spec.n_agents),
         buffer_size=nc.replay_size,
         target_every=nc.target_update_every,
         eps_start=eps_start,

@@ -18,7 +18,7 @@ from qnm_hw.env.forest_uav_v0 import TINY_KWARGS, Scenario, parallel_env, raw_en
         ({"size": (3, 3, 3)}, "at least"),
         ({"size": "big"}, "three integers"),
         ({"size": (40, 40)}, "three integers"),
-        ({"n_agents": 0}, r"n_agents must be in \[1, 256\]"),
+        ({"n_agents": 0}, r"n_agents must be in \[1, 1024\]"),
         ({"n_agents": 1.5}, "n_agents must be an integer"),
         ({"n_agents": True}, "n_agents must be an integer"),
         ({"max_cycles": 0}, "max_cycles"),
