@@ -20,6 +20,7 @@ nav:
   - Results: results.md
   - Claims: claims.md
   - Performance: performance.md
+  - Fleets: fleets.md
   - Decisions:
       - Calibration record: decisions/calibration-record.md
   - API reference: api/index.md

@@ -87,7 +87,7 @@ class EnvConfig(Section):
 
     Attributes:
         size: Voxel grid (X, Y, Z).
-        n_agents: Number of UAVs (at most 1,024). A larger fleet flies in the same world
+        n_agents: Number of UAVs. At most 1,024; a larger fleet flies in the same world
             unless ``size`` (and ``options.n_dynamic_obstacles``) say otherwise: nothing
             scales by itself (docs/fleets.md has the settings that keep the paper's forest
             per agent).
@@ -286,7 +286,7 @@ class TrainConfig(Section):
     epsilon_start: Prob = 1.0
     epsilon_end: Prob = 0.05
     updates_per_step: Annotated[int, Field(ge=0, le=1000)] = 1
-    replay_ratio: Annotated[float, Field(ge=0.0, le=1000.0)] = 0.0
+    replay_ratio: Annotated[float, Field(ge=0.0, le=100.0)] = 0.0
     eval_every: PosInt = 10
     eval_episodes: PosInt = 1
     checkpoint_every: PosInt = 1
