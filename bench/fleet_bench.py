@@ -9,12 +9,16 @@ calls per step (the plans every ``replan_every`` = 5 steps, the REINFORCE step o
 segment), and that per agent (ms per step / N), with its ratio to N = 100's.
 
 The two parts that go by chunks of agents for fleets are also timed the old way in the same
-run, in alternating rounds: the REINFORCE step with one engine call for every agent's shifted
-circuits (``shift_chunk = None``) and the loihi-twin decision with one window call for the
-whole fleet. The DQN update is timed at the paper's batch (32 rows, the step's cost) and with
+process, first (right after the build, as in a run) and in alternating rounds: the REINFORCE
+step with one engine call for every agent's shifted circuits (``shift_chunk = None``) and the
+loihi-twin decision with one window call for the whole fleet, with the system time and the
+minor page faults of a call (what much of the one call's extra time is: glibc hands blocks
+of tens of MiB back to the kernel and faults them in again on the next call, depending on
+what the process allocated before, so each fleet size is measured in a process of its own).
+The DQN update is timed at the paper's batch (32 rows, the step's cost) and, last, with
 ``[train] replay_ratio = 3.2`` (3.2 N rows: the paper's sampling of each transition kept).
 
-Usage: ``python -m bench.fleet_bench [--agents 10,100,1000] [--repeats 3] [--warmup 6]``;
+Usage: ``python -m bench.fleet_bench [--agents 10,100,1000] [--repeats 5] [--warmup 6]``;
 prints the table, writes ``bench/results/fleet.json`` and the table of docs/fleets.md between
 its ``fleet:begin`` / ``fleet:end`` markers.
 """
@@ -22,8 +26,12 @@ its ``fleet:begin`` / ``fleet:end`` markers.
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import re
+import resource
+import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -34,7 +42,7 @@ from typing import Any
 
 import numpy as np
 
-from bench.common import RESULTS, interleaved_ms, machine, measured, median_time
+from bench.common import RESULTS, machine, measured, median_time
 from bench.modules_bench import _EnvSteps, warm_up
 from qnm_hw.core.atomic import write_bytes_atomic, write_json_atomic
 from qnm_hw.core.config import TrainConfig, load_config
@@ -155,12 +163,6 @@ def _parts(f: _Fleet) -> list[tuple[str, Callable[[], Any], float, bool]]:
         ("neuro: torch-lif decision", lambda: f.torch.decide(f.x), 1.0, False),
         ("learner: spiking-DQN update (batch 32)", a.dqn.update, 1.0, True),
         (
-            f"learner: spiking-DQN update, replay_ratio {PAPER_RATIO:g} (batch 3.2 N)",
-            f.kept.update,
-            1.0,
-            False,
-        ),
-        (
             "learner: weight sync to nengo-cpu",
             lambda: a.runner.update_weights(a.policy.exec_spec()),
             1.0,
@@ -172,7 +174,42 @@ def _parts(f: _Fleet) -> list[tuple[str, Callable[[], Any], float, bool]]:
             1.0 / every,
             True,
         ),
+        # Last: its tensors of 3.2 N rows change what the allocator keeps for every later call.
+        (
+            f"learner: spiking-DQN update, replay_ratio {PAPER_RATIO:g} (batch 3.2 N)",
+            f.kept.update,
+            1.0,
+            False,
+        ),
     ]
+
+
+def _usage() -> tuple[float, float, int]:
+    """This process's user and system CPU seconds and minor page faults so far."""
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime, r.ru_stime, r.ru_minflt
+
+
+def paired(fns: dict[str, Callable[[], Any]], repeats: int) -> dict[str, dict[str, float]]:
+    """Median CPU ms (user + system), system ms and minor page faults of one call of each of
+    ``fns``, called in turn in every round after one warm-up call of each."""
+    for fn in fns.values():
+        fn()
+    got: dict[str, list[tuple[float, float, int]]] = {k: [] for k in fns}
+    for _ in range(repeats):
+        for name, fn in fns.items():
+            u0, s0, f0 = _usage()
+            fn()
+            u1, s1, f1 = _usage()
+            got[name].append((1e3 * (u1 - u0 + s1 - s0), 1e3 * (s1 - s0), f1 - f0))
+    return {
+        name: {
+            "cpu": statistics.median(v[0] for v in rows),
+            "sys": statistics.median(v[1] for v in rows),
+            "minor_faults": statistics.median(v[2] for v in rows),
+        }
+        for name, rows in got.items()
+    }
 
 
 def measure_fleet(n: int, repeats: int, warmup: int) -> tuple[list[dict[str, Any]], dict[str, Any]]:
@@ -180,6 +217,18 @@ def measure_fleet(n: int, repeats: int, warmup: int) -> tuple[list[dict[str, Any
     with tempfile.TemporaryDirectory(prefix="qnm-fleet-") as tmp:
         f = _Fleet(n, warmup, tmp)
         try:
+            old = {
+                "loihi_twin": paired(
+                    {"chunks": f.twin_decision(False), "one_call": f.twin_decision(True)}, repeats
+                ),
+                "reinforce": paired(
+                    {
+                        "chunks": f.reinforce(f.algo.planner.shift_chunk),
+                        "one_call": f.reinforce(None),
+                    },
+                    repeats,
+                ),
+            }
             rows = [
                 {
                     "part": "start-up (env + hybrid + backends)",
@@ -200,18 +249,6 @@ def measure_fleet(n: int, repeats: int, warmup: int) -> tuple[list[dict[str, Any
                         "in_step": in_step,
                     }
                 )
-            old = {
-                "reinforce": interleaved_ms(
-                    {
-                        "chunks": f.reinforce(f.algo.planner.shift_chunk),
-                        "one_call": f.reinforce(None),
-                    },
-                    repeats,
-                ),
-                "loihi_twin": interleaved_ms(
-                    {"chunks": f.twin_decision(False), "one_call": f.twin_decision(True)}, repeats
-                ),
-            }
         finally:
             f.close()
     for r in rows:
@@ -276,16 +313,21 @@ def _ms(v: float) -> str:
 
 
 def old_way_table(old: dict[int, dict[str, Any]]) -> str:
-    """Chunks against one call, CPU ms per call at each size (alternating rounds)."""
+    """Chunks against one call at each size: CPU ms (system ms in it) and minor page faults."""
     lines = [
-        "| part | N | by chunks (CPU ms) | one call, the old way (CPU ms) | old / new |",
-        "|---|---|---|---|---|",
+        "| part | N | by chunks: CPU ms (system) | one call, the old way: CPU ms (system) "
+        "| old / new | minor page faults per call: chunks, one call |",
+        "|---|---|---|---|---|---|",
     ]
     names = {"reinforce": "REINFORCE step (per segment)", "loihi_twin": "loihi-twin decision"}
     for key, name in names.items():
         for n, got in old.items():
-            new, one = got[key]["chunks"]["cpu"], got[key]["one_call"]["cpu"]
-            lines.append(f"| {name} | {n:,} | {new:.1f} | {one:.1f} | {one / new:.2f} |")
+            new, one = got[key]["chunks"], got[key]["one_call"]
+            lines.append(
+                f"| {name} | {n:,} | {new['cpu']:.1f} ({new['sys']:.1f}) | "
+                f"{one['cpu']:.1f} ({one['sys']:.1f}) | {one['cpu'] / new['cpu']:.2f} | "
+                f"{new['minor_faults']:,.0f}, {one['minor_faults']:,.0f} |"
+            )
     return "\n".join(lines) + "\n"
 
 
@@ -333,31 +375,58 @@ def summary_rows(
     return out
 
 
+def measure_one(n: int, repeats: int, warmup: int, out: str) -> None:
+    """One fleet size, in this process: its rows, old-way pairs and peak memory to ``out``."""
+    rows, old = measure_fleet(n, repeats, warmup)
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
+    write_json_atomic(Path(out), {"rows": rows, "old": old, "peak_rss_mib": peak})
+
+
+def in_subprocess(n: int, repeats: int, warmup: int) -> dict[str, Any]:
+    """:func:`measure_one` in a fresh Python process (a run is one process per fleet)."""
+    with tempfile.TemporaryDirectory(prefix="qnm-fleet-") as tmp:
+        out = Path(tmp) / "fleet.json"
+        cmd = [sys.executable, "-m", "bench.fleet_bench", "--one", str(n), "--out", str(out)]
+        cmd += ["--repeats", str(repeats), "--warmup", str(warmup)]
+        subprocess.run(cmd, check=True, cwd=Path(__file__).resolve().parents[1])
+        return json.loads(out.read_text())
+
+
 def main(argv: list[str] | None = None) -> None:
     """Measure every size, print the tables, save ``bench/results/fleet.json`` and the doc's."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--agents", default="10,100,1000", help="fleet sizes, comma-separated")
-    ap.add_argument("--repeats", type=int, default=3, help="timed calls per part")
+    ap.add_argument("--repeats", type=int, default=5, help="timed calls per part")
     ap.add_argument("--warmup", type=int, default=6, help="exploring steps before timing")
+    ap.add_argument("--one", type=int, help=argparse.SUPPRESS)  # one size, in this process
+    ap.add_argument("--out", help=argparse.SUPPRESS)
     args = ap.parse_args([] if argv is None else argv)
+    if args.one is not None:
+        return measure_one(args.one, args.repeats, args.warmup, args.out)
     sizes = [int(v) for v in args.agents.split(",")]
     rows: list[dict[str, Any]] = []
     old: dict[int, dict[str, Any]] = {}
+    peak: dict[int, float] = {}
     t0 = time.perf_counter()
     for n in sizes:
-        got, old[n] = measure_fleet(n, args.repeats, args.warmup)
-        rows.extend(got)
+        got = in_subprocess(n, args.repeats, args.warmup)
+        rows.extend(got["rows"])
+        old[n], peak[n] = got["old"], got["peak_rss_mib"]
         print(f"N = {n}: done ({time.perf_counter() - t0:.0f} s)", flush=True)
     rows = with_ratios(rows)
     command = (
         f"python -m bench.fleet_bench --agents {args.agents} --repeats {args.repeats} "
         f"--warmup {args.warmup}"
     )
-    text = table(rows, sizes) + "\n" + old_way_table(old)
     at = measured()
+    text = table(rows, sizes) + "\n" + old_way_table(old) + "\n"
+    text += "Peak memory of the process (max RSS): " + ", ".join(
+        f"{peak[n]:,.0f} MiB at {n:,} agents" for n in sizes
+    )
     text += (
-        f"\nMedian process CPU time of one call (all threads), {args.repeats} calls after one, "
-        f"at {at['commit']} on {at['date']}, load {at['load_1min']:g} (2 shared cores); "
+        f".\n\nMedian process CPU time of one call (user + system, all threads), "
+        f"{args.repeats} calls after one, each fleet size in a process of its own, at "
+        f"{at['commit']} on {at['date']}, load {at['load_1min']:g} (2 shared cores); "
         f"`{command}`, {time.perf_counter() - t0:.0f} s.\n"
     )
     print(text)
@@ -371,11 +440,13 @@ def main(argv: list[str] | None = None) -> None:
             "statistic": "median process CPU ms of one call; old way: alternating rounds",
             "parts": rows,
             "old_way": {str(n): v for n, v in old.items()},
+            "peak_rss_mib": {str(n): v for n, v in peak.items()},
             "rows": summary_rows(rows, old),
             "wall_s": time.perf_counter() - t0,
         },
     )
     update_doc(text)
+    return None
 
 
 if __name__ == "__main__":
