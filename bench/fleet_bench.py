@@ -8,13 +8,14 @@ time of one call over ``--repeats`` calls after one warm-up call (all threads co
 calls per step (the plans every ``replan_every`` = 5 steps, the REINFORCE step once per plan
 segment), and that per agent (ms per step / N), with its ratio to N = 100's.
 
-The two parts that go by chunks of agents for fleets are also timed the old way in the same
-process, first (right after the build, as in a run) and in alternating rounds: the REINFORCE
-step with one engine call for every agent's shifted circuits (``shift_chunk = None``) and the
-loihi-twin decision with one window call for the whole fleet, with the system time and the
-minor page faults of a call (what much of the one call's extra time is: glibc hands blocks
-of tens of MiB back to the kernel and faults them in again on the next call, depending on
-what the process allocated before, so each fleet size is measured in a process of its own).
+The three parts changed for fleets are also timed the old way in the same process, first
+(right after the build, as in a run) and in alternating rounds: the REINFORCE step with one
+engine call for every agent's shifted circuits (``shift_chunk = None``), the loihi-twin
+decision with one window call for the whole fleet, and the nengo-cpu weight sync from tiled
+temporaries of the whole fleet's weights (:func:`tiled_sync`), with the system time and the
+minor page faults of a call (much of the old way's extra time: glibc hands blocks of tens of
+MiB back to the kernel and faults them in again on the next call, as far as what the process
+allocated before lets it, so each fleet size is measured in a process of its own).
 The DQN update is timed at the paper's batch (32 rows, the step's cost) and, last, with
 ``[train] replay_ratio = 3.2`` (3.2 N rows: the paper's sampling of each transition kept).
 
@@ -41,6 +42,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import scipy.sparse
 
 from bench.common import RESULTS, machine, measured, median_time
 from bench.modules_bench import _EnvSteps, warm_up
@@ -48,6 +50,9 @@ from qnm_hw.core.atomic import write_bytes_atomic, write_json_atomic
 from qnm_hw.core.config import TrainConfig, load_config
 from qnm_hw.hardware import neuromorphic
 from qnm_hw.hardware.neuromorphic import torch_lif
+from qnm_hw.hardware.neuromorphic.backend import Runner
+from qnm_hw.hardware.neuromorphic.nengo_cpu import _writable
+from qnm_hw.hardware.neuromorphic.nengo_net import block_data, transforms
 from qnm_hw.hybrid.plans import plan_costs, plan_features, plan_prior
 from qnm_hw.runs.driver import env_spec, make_algorithm, make_env
 from qnm_hw.spiking.learner import SpikingDQN
@@ -138,10 +143,39 @@ class _Fleet:
 
         return decide
 
+    def sync(self, tiled: bool) -> Callable[[], Any]:
+        """The weight sync into nengo-cpu, in place or (the old way) from tiled temporaries."""
+        runner, spec = self.algo.runner, self.algo.policy.exec_spec()
+        return (
+            (lambda: tiled_sync(runner, spec)) if tiled else (lambda: runner.update_weights(spec))
+        )
+
     def close(self) -> None:
         """Close the runners, the hybrid and the forest."""
         for closeable in (self.twin, self.torch, self.algo, self.env):
             closeable.close()
+
+
+def tiled_sync(runner: Any, spec: Any) -> None:
+    """``NengoRunner.update_weights`` as it was before fleets: every block-diagonal matrix's
+    entries written from one tiled temporary of the whole fleet's weights."""
+    Runner.update_weights(runner, spec)
+    tr = transforms(runner.spec)
+    sig, model = runner.sim.signals, runner.sim.model
+    for g in runner._groups:
+        for name, conn in g.conns.items():
+            held = sig[model.sig[conn]["weights"]]
+            if scipy.sparse.issparse(held):
+                _writable(held.data)[...] = block_data(tr[name], g.copies)
+            else:
+                _writable(held)[...] = np.tile(tr[name], (g.copies, 1)).reshape(held.shape)
+        for ens, key in (
+            (g.hidden, "bias_hidden"),
+            (g.output, "bias_out"),
+            (g.guard, "bias_guard"),
+        ):
+            if ens is not None:
+                _writable(sig[model.sig[ens.neurons]["bias"]])[...] = np.tile(tr[key], g.copies)
 
 
 def _parts(f: _Fleet) -> list[tuple[str, Callable[[], Any], float, bool]]:
@@ -219,15 +253,16 @@ def measure_fleet(n: int, repeats: int, warmup: int) -> tuple[list[dict[str, Any
         try:
             old = {
                 "loihi_twin": paired(
-                    {"chunks": f.twin_decision(False), "one_call": f.twin_decision(True)}, repeats
+                    {"new": f.twin_decision(False), "old": f.twin_decision(True)}, repeats
                 ),
                 "reinforce": paired(
                     {
-                        "chunks": f.reinforce(f.algo.planner.shift_chunk),
-                        "one_call": f.reinforce(None),
+                        "new": f.reinforce(f.algo.planner.shift_chunk),
+                        "old": f.reinforce(None),
                     },
                     repeats,
                 ),
+                "sync": paired({"new": f.sync(False), "old": f.sync(True)}, repeats),
             }
             rows = [
                 {
@@ -313,16 +348,20 @@ def _ms(v: float) -> str:
 
 
 def old_way_table(old: dict[int, dict[str, Any]]) -> str:
-    """Chunks against one call at each size: CPU ms (system ms in it) and minor page faults."""
+    """Each change against the old way at each size: CPU ms (system ms in it), page faults."""
     lines = [
-        "| part | N | by chunks: CPU ms (system) | one call, the old way: CPU ms (system) "
-        "| old / new | minor page faults per call: chunks, one call |",
+        "| part | N | now: CPU ms (system) | the old way: CPU ms (system) "
+        "| old / now | minor page faults per call: now, old way |",
         "|---|---|---|---|---|---|",
     ]
-    names = {"reinforce": "REINFORCE step (per segment)", "loihi_twin": "loihi-twin decision"}
+    names = {
+        "reinforce": "REINFORCE step, per segment (old way: one engine call)",
+        "loihi_twin": "loihi-twin decision (old way: one window call)",
+        "sync": "weight sync to nengo-cpu (old way: tiled temporaries)",
+    }
     for key, name in names.items():
         for n, got in old.items():
-            new, one = got[key]["chunks"], got[key]["one_call"]
+            new, one = got[key]["new"], got[key]["old"]
             lines.append(
                 f"| {name} | {n:,} | {new['cpu']:.1f} ({new['sys']:.1f}) | "
                 f"{one['cpu']:.1f} ({one['sys']:.1f}) | {one['cpu'] / new['cpu']:.2f} | "
@@ -360,11 +399,16 @@ def summary_rows(
                 "goal": "<= 1.2",
             }
         )
-    for key, name in (("reinforce", "REINFORCE step"), ("loihi_twin", "loihi-twin decision")):
-        new, one = old[big][key]["chunks"]["cpu"], old[big][key]["one_call"]["cpu"]
+    cases = (
+        ("reinforce", "REINFORCE step"),
+        ("loihi_twin", "loihi-twin decision"),
+        ("sync", "nengo-cpu weight sync"),
+    )
+    for key, name in cases:
+        new, one = old[big][key]["new"]["cpu"], old[big][key]["old"]["cpu"]
         out.append(
             {
-                "case": f"{name}, {big:,} agents: by chunks vs one call",
+                "case": f"{name}, {big:,} agents: now vs the old way",
                 "ours": new,
                 "peer": one,
                 "ratio": one / new,

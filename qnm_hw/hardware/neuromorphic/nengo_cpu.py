@@ -18,7 +18,6 @@ from nengo.cache import NoDecoderCache
 
 from qnm_hw.hardware.neuromorphic.backend import NeuromorphicBackend, NeuromorphicOptions, Runner
 from qnm_hw.hardware.neuromorphic.nengo_net import (
-    block_data,
     build_agents,
     has_constants,
     nengo,
@@ -106,7 +105,10 @@ class NengoRunner(Runner):
             for name, conn in g.conns.items():
                 held = sig[model.sig[conn]["weights"]]
                 if scipy.sparse.issparse(held):  # block-diagonal: its data is the blocks in order
-                    _writable(held.data)[...] = block_data(tr[name], g.copies)
+                    # Each block's row written in place, broadcast: no temporary of the whole
+                    # fleet's weights (120 MB at 1,000 agents, page-faulted in on every sync).
+                    blocks = _writable(held.data).reshape(g.copies, -1)
+                    blocks[...] = np.asarray(tr[name]).reshape(1, -1)
                 else:  # a dense block (one agent), or the constants' column once per agent
                     _writable(held)[...] = np.tile(tr[name], (g.copies, 1)).reshape(held.shape)
             pops = ((g.hidden, "bias_hidden"), (g.output, "bias_out"), (g.guard, "bias_guard"))
