@@ -28,8 +28,9 @@ Gradients (:meth:`QuantumPlanner.gradient`):
   agents (``n * (2K + 1)`` parameter sets) in one backend call, exact probabilities where the
   backend has them, else ``shots`` samples each. On the exact engine (no backend) a fleet of
   more than :data:`SHIFT_CHUNK_AGENTS` agents goes that many agents per engine call, so the
-  engine's working set stays small (one call on 1,000 agents' 69,000 rows took 1.8x the time
-  of the same rows in chunks: ``docs/fleets.md``); a smaller fleet is one call, as before.
+  engine's working set stays small (with one call on 1,000 agents' 69,000 rows the step took
+  1.5x its time by chunks, most of it page faults: ``docs/fleets.md``); a smaller fleet is one
+  call, as before.
 
 Both use the closed-form ``dJ/dp`` of the classical post-processing (masking, expected reward,
 KL) and the chain rule through the linear angle map ``angles = J(o) theta``; the temporal

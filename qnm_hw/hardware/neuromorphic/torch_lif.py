@@ -39,8 +39,8 @@ from qnm_hw.hardware.neuromorphic.spec import NetworkSpec
 from qnm_hw.hardware.records import RecordSource
 
 #: Agents per window call of a decision: a window's working set is ``[steps, agents, neurons]``
-#: float64 tensors, and past ~128 agents it leaves the cache (one call on 1,000 agents took
-#: 1.8x the time of 128-agent calls on the Loihi twin, 1.3x on torch-lif: docs/fleets.md).
+#: float64 tensors, 20 MB each for 1,000 agents (one call on them took 1.5x the time of
+#: 128-agent calls on the Loihi twin, most of it page faults: docs/fleets.md).
 DECIDE_CHUNK_ROWS = 128
 
 
