@@ -1051,7 +1051,7 @@ RobustOutOpt = Annotated[
     Path | None,
     typer.Option("--out", help="Folder for robustness.json/.md/.png (default: RUN/robustness)."),
 ]
-AblateOpt = Annotated[
+RobustAblateOpt = Annotated[
     list[str] | None,
     typer.Option(
         "--ablate",
@@ -1090,7 +1090,7 @@ def robustness_command(
     perturb: PerturbOpt = None,
     episodes: EvalEpisodesOpt = None,
     out: RobustOutOpt = None,
-    ablate: AblateOpt = None,
+    ablate: RobustAblateOpt = None,
 ) -> None:
     """Robust Return and Policy Deviation of a trained run under perturbations.
 

@@ -96,3 +96,17 @@ def test_out_of_the_wrong_kind_exits_2_before_any_work(cli, tmp_path, args, out,
     assert_clean_user_error(r, needle, out)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["adir", "afile"]
     assert not any((tmp_path / "adir").iterdir()) and (tmp_path / "afile").read_text() == "mine\n"
+
+
+def test_train_takes_comma_separated_ablations_into_the_run_config(cli, tmp_path):
+    """(``robustness --ablate`` is repeatable; ``run``/``train --ablate`` stay one comma list.)"""
+    import tomllib
+
+    from tests.runs.conftest import write_tiny
+
+    cfg = write_tiny(tmp_path / "tiny.toml", episodes=1)
+    out = tmp_path / "run"
+    r = cli("train", "--config", str(cfg), "--ablate", "fusion,guard", "--out", str(out))
+    assert r.code == 0, r.stderr[-2000:]
+    safety = tomllib.loads((out / "config.toml").read_text())["safety"]
+    assert safety["fusion"] is False and safety["spiking_guard"] is False
