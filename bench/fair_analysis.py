@@ -328,6 +328,7 @@ def a_better(t: dict[str, Any]) -> bool:
 
 def _not_run(tests: list[dict[str, Any]]) -> str | None:
     gaps = [f"{t['a']} vs {t['b']} ({', '.join(t['missing'])})" for t in tests if "missing" in t]
+    gaps = list(dict.fromkeys(gaps))  # a comparison tested under several conditions: once
     return "not run: " + "; ".join(gaps) if gaps else None
 
 
@@ -675,14 +676,21 @@ def markdown(result: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def main(argv: list[str] | None = None) -> None:
-    """``python -m bench.fair_analysis DIR [DIR ...]``."""
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("folders", nargs="+", type=Path)
+def protocol_arguments(description: str, nargs: str | None = None) -> argparse.ArgumentParser:
+    """The arguments of a script that judges a protocol on comparison folders: the folder(s)
+    (``folders``), ``--out``, ``--protocol``, ``--first-seed``, ``--seeds``."""
+    ap = argparse.ArgumentParser(description=description)
+    ap.add_argument("folders", nargs=nargs, type=Path)
     ap.add_argument("--out", type=Path, default=OUT)
     ap.add_argument("--protocol", type=Path, default=PROTOCOL)
     ap.add_argument("--first-seed", type=int, default=None)
     ap.add_argument("--seeds", type=int, default=None)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> None:
+    """``python -m bench.fair_analysis DIR [DIR ...]``."""
+    ap = protocol_arguments(__doc__.splitlines()[0], nargs="+")
     ap.add_argument("--untrained", action="store_true", help="evaluate hybrid@untrained first")
     args = ap.parse_args(argv)
     seeds = seeds_of_arguments(args.protocol, args.first_seed, args.seeds)

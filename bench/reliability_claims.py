@@ -33,7 +33,6 @@ N]`` (default seeds: the protocol's reported ones).
 
 from __future__ import annotations
 
-import argparse
 import math
 from pathlib import Path
 from typing import Any
@@ -50,6 +49,7 @@ from bench.fair_analysis import (
     compare_pair,
     difference_verdict,
     load_protocol,
+    protocol_arguments,
     reported_seeds,
     seeds_of_arguments,
 )
@@ -372,17 +372,14 @@ def markdown(result: dict[str, Any]) -> str:
 
 def main(argv: list[str] | None = None) -> None:
     """``python -m bench.reliability_claims DIR``."""
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("folder", type=Path)
-    ap.add_argument("--out", type=Path, default=OUT)
-    ap.add_argument("--protocol", type=Path, default=PROTOCOL)
-    ap.add_argument("--first-seed", type=int, default=None)
-    ap.add_argument("--seeds", type=int, default=None)
+    ap = protocol_arguments(__doc__.splitlines()[0])
     ap.add_argument("--evaluate", action="store_true", help="evaluate the runs that lack it")
     args = ap.parse_args(argv)
+    if not (args.folders / "runs").is_dir():
+        ap.error(f"{args.folders} is not a comparison folder (no runs/): give compare's --out")
     seeds = seeds_of_arguments(args.protocol, args.first_seed, args.seeds)
     res = analyse(
-        args.folder, protocol_path=args.protocol, out=args.out, seeds=seeds,
+        args.folders, protocol_path=args.protocol, out=args.out, seeds=seeds,
         evaluate=args.evaluate,
     )  # fmt: skip
     for fam in res["families"]:

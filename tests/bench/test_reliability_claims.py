@@ -170,3 +170,10 @@ def test_the_learning_curve_family_reads_speed_and_late_variance_off_the_curves(
     assert speed["mean_a"] == 30.0 and speed["mean_b"] == 80.0  # episodes, known
     assert steady["mean_a"] > 100 and steady["mean_b"] < 0.01
     assert fam["verdict"] == "supported", fam["why"]
+
+
+def test_a_folder_that_is_no_comparison_exits_2_and_writes_nothing(tmp_path, capsys):
+    with pytest.raises(SystemExit) as e:
+        rc.main([str(tmp_path / "nothing"), "--out", str(tmp_path / "out")])
+    assert e.value.code == 2 and "is not a comparison folder" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
