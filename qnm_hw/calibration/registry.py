@@ -31,7 +31,7 @@ from qnm_hw.core.atomic import read_text_regular
 from qnm_hw.core.config import Section
 from qnm_hw.core.errors import BackendUnavailable, ConfigError
 from qnm_hw.core.parsing import loads_toml
-from qnm_hw.core.registry import validate_model
+from qnm_hw.core.registry import load_entry_point, validate_model
 
 ENTRY_POINT_GROUP = "qnm_hw.calibration_jobs"
 MAX_JOB_BYTES = 1 << 20
@@ -92,13 +92,7 @@ def job_class(name: str) -> type[CalibrationJob]:
     eps = _entry_points()
     if name not in eps:
         raise ConfigError(f"unknown calibration job {name!r}; known: {', '.join(job_names())}, all")
-    try:
-        cls = eps[name].load()
-    except Exception as err:  # a broken plugin must not take the other jobs down
-        raise BackendUnavailable(
-            f"calibration job {name!r} ({eps[name].value}) failed to import: "
-            f"{err.__class__.__name__}: {err}"
-        ) from None
+    cls = load_entry_point(eps[name], f"calibration job {name!r}")
     if not (isinstance(cls, type) and issubclass(cls, CalibrationJob)) or cls.name != name:
         raise BackendUnavailable(
             f"entry point {name} = {eps[name].value} is not a CalibrationJob named {name!r}"

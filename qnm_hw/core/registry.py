@@ -189,6 +189,21 @@ def _entry_points() -> dict[str, metadata.EntryPoint]:
     return eps
 
 
+def load_entry_point(ep: metadata.EntryPoint, what: str) -> Any:
+    """The object entry point ``ep`` names (``what``: how errors name it, e.g. ``job 'x'``).
+
+    Raises:
+        BackendUnavailable: its module fails to import (a plugin's missing dependency): a
+            broken plugin must not take the registry's other entries down.
+    """
+    try:
+        return ep.load()
+    except Exception as err:
+        raise BackendUnavailable(
+            f"{what} ({ep.value}) failed to import: {err.__class__.__name__}: {err}"
+        ) from None
+
+
 @cache
 def load_implementation(name: str) -> type[Backend]:
     """Import the implementation published under entry point ``name``.
@@ -203,13 +218,7 @@ def load_implementation(name: str) -> type[Backend]:
     if name not in eps:
         known = ", ".join(implementation_names())
         raise ConfigError(f"unknown implementation {name!r}; known: {known}")
-    try:
-        cls = eps[name].load()
-    except Exception as err:  # a broken plugin must not take the whole registry down
-        raise BackendUnavailable(
-            f"implementation {name!r} ({eps[name].value}) failed to import: "
-            f"{err.__class__.__name__}: {err}"
-        ) from None
+    cls = load_entry_point(eps[name], f"implementation {name!r}")
     if not (isinstance(cls, type) and issubclass(cls, Backend)):
         raise BackendUnavailable(
             f"entry point {name} = {eps[name].value} is not a Backend subclass"
