@@ -167,6 +167,14 @@ class Algorithm(abc.ABC):
         """
         return []
 
+    @classmethod
+    def demonstration_episodes(cls, config: RunConfig) -> int:
+        """How many first training episodes of ``config`` a demonstrator acts, not the policy.
+
+        The report shades them on its training curves. None by default.
+        """
+        return 0
+
     def begin_episode(  # noqa: B027
         self, obs: NDArray[Any], *, explore: bool, episode: int, record: bool = False
     ) -> None:

@@ -68,6 +68,38 @@ def line_plot(
     return save_figure(line_figure(x, series, title=title, ylabel=ylabel, **options), path)
 
 
+#: Series longer than this are drawn faint per point with a trailing mean over
+#: :data:`SMOOTH_WINDOW` points on top (200 paper episodes as markers hide the trend).
+SMOOTH_ABOVE = 60
+#: Points in the trailing mean of a long series.
+SMOOTH_WINDOW = 10
+
+
+def trailing_mean(y: np.ndarray, window: int) -> np.ndarray:
+    """Mean of the last ``window`` finite points up to each point (fewer at the start).
+
+    NaN where none of them is finite (e.g. an episode with no decision of the network).
+    """
+    if len(y) == 0:
+        return np.asarray(y, dtype=float)
+    finite = np.isfinite(y)
+    sums = np.convolve(np.where(finite, y, 0.0), np.ones(window))[: len(y)]
+    counts = np.convolve(finite.astype(float), np.ones(window))[: len(y)]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(counts > 0, sums / np.maximum(counts, 1), np.nan)
+
+
+def _smoothed(x: np.ndarray, y: np.ndarray, span: tuple[float, float, str] | None) -> np.ndarray:
+    """The trailing mean of ``y``, restarted after ``span`` (a mean never mixes the regimes)."""
+    if span is None:
+        return trailing_mean(y, SMOOTH_WINDOW)
+    inside = x <= span[1]
+    out = np.empty(len(y))
+    out[inside] = trailing_mean(y[inside], SMOOTH_WINDOW)
+    out[~inside] = trailing_mean(y[~inside], SMOOTH_WINDOW)
+    return out
+
+
 def line_figure(
     x: np.ndarray,
     series: dict[str, np.ndarray],
@@ -78,19 +110,31 @@ def line_figure(
     xlabel: str = "episode",
     bands: dict[str, tuple[np.ndarray, np.ndarray]] | None = None,
     integer_x: bool = True,
+    span: tuple[float, float, str] | None = None,
 ) -> Any:
     """One panel with a line per series, optional horizontal reference line (a Figure).
 
     ``bands`` maps a series' label to its (low, high) interval, drawn as a shaded band.
-    ``integer_x``: the x axis counts something (episodes): its ticks are integers. Labels and
-    the title may hold mathtext (``$...$``). More than three legend entries go beside the
-    panel, where they hide no line.
+    ``span`` = (first x, last x, label) shades that stretch of the x axis (e.g. the
+    demonstration episodes). A series of more than :data:`SMOOTH_ABOVE` points is drawn
+    thin and faint without markers, its trailing mean over :data:`SMOOTH_WINDOW` points bold
+    on top under the series' label (the legend's title says so); shorter ones are drawn as
+    given, with markers. ``integer_x``: the x axis counts something (episodes): its ticks
+    are integers. Labels and the title may hold mathtext (``$...$``). More than three legend
+    entries go beside the panel, where they hide no line.
     """
-    entries = len(series) + (hline is not None) + len(bands or {})
+    smooth = len(x) > SMOOTH_ABOVE
+    entries = len(series) + (hline is not None) + len(bands or {}) + (span is not None)
     beside = entries > 3  # the legend beside the panel: inside, it would hide lines
     fig, ax = plt.subplots(figsize=(8.6 if beside else 6, 3.6), layout="constrained")
+    if span is not None:
+        ax.axvspan(span[0] - 0.5, span[1] + 0.5, color="0.85", zorder=0, label=span[2])
     for label, y in series.items():
-        (line,) = ax.plot(x, y, marker="o", markersize=3, label=label)
+        if smooth:
+            (line,) = ax.plot(x, y, linewidth=0.7, alpha=0.35)
+            ax.plot(x, _smoothed(x, y, span), color=line.get_color(), label=label)
+        else:
+            (line,) = ax.plot(x, y, marker="o", markersize=3, label=label)
         if bands and label in bands:
             lo, hi = bands[label]
             ax.fill_between(x, lo, hi, color=line.get_color(), alpha=0.2, label="95% CI")
@@ -102,10 +146,13 @@ def line_figure(
     if integer_x:
         ax.xaxis.set_major_locator(MaxNLocator(integer=True))
     ax.grid(alpha=0.3)
+    legend = {"fontsize": 8, "title_fontsize": 7}
+    if smooth:
+        legend["title"] = f"bold: mean of the last {SMOOTH_WINDOW}; faint: each"
     if beside:
-        ax.legend(fontsize=8, loc="center left", bbox_to_anchor=(1.02, 0.5))
-    elif entries > 1:
-        ax.legend(fontsize=8)
+        ax.legend(loc="center left", bbox_to_anchor=(1.02, 0.5), **legend)
+    elif entries > 1 or smooth:
+        ax.legend(**legend)
     return fig
 
 
@@ -191,8 +238,9 @@ def plot_causal_graph(graph: dict[str, Any], path: str | os.PathLike[str]) -> Pa
     fig, ax = plt.subplots(figsize=(8, 5))
     for e in graph["edges"]:
         (x0, y0), (x1, y1) = pos[e["source"]], pos[e["target"]]
-        # Numbers where the edges fan apart: halfway on edges to z, early on edges to a.
-        t = 0.5 if e["source"] == "z" else (0.5 if e["target"] == "z" else 0.14)
+        # Numbers halfway: the edges to z put theirs in one column (x = 0.5), those to a in
+        # another (x = 1), each 1/(2 (causes - 1)) apart, so no number covers another.
+        t = 0.5
         if e["weight"] >= LABEL_MIN_WEIGHT:
             colour = "tab:red" if e["target"] == "a" else "tab:blue"
             ax.text(

@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 from scipy import stats
 
+from qnm_hw.algorithms.registry import load_algorithm
 from qnm_hw.core.atomic import load_npz_bytes, read_regular, read_text_regular, write_bytes_atomic
 from qnm_hw.core.parsing import loads_json
 from qnm_hw.env import plotting
@@ -118,10 +119,12 @@ def _training_figures(train: dict[str, np.ndarray], config: Any, out: Path) -> l
     """One figure per training curve: KL, violations, spike entropy, return, coverage."""
     ep = train["episode"] + 1
     figs = []
+    span = _demonstrations(config)
     if "kl" in train:
         plots.line_plot(
             ep,
             {"train": train["kl"]},
+            span=span,
             title=KL_MATH + " per training episode",
             ylabel=r"$D_{\mathrm{KL}}$ (nats)",
             path=out / "kl_divergence.png",
@@ -130,6 +133,7 @@ def _training_figures(train: dict[str, np.ndarray], config: Any, out: Path) -> l
     plots.line_plot(
         ep,
         {"train": train["violation_rate"]},
+        span=span,
         title="Safety violations per training episode",
         ylabel="violations per agent-step",
         path=out / "safety_violations.png",
@@ -141,6 +145,7 @@ def _training_figures(train: dict[str, np.ndarray], config: Any, out: Path) -> l
         plots.line_plot(
             ep,
             {"train": train["spike_entropy"]},
+            span=span,
             title="Spike entropy of the output layer per training episode",
             ylabel="entropy (bits)",
             path=out / "spike_entropy.png",
@@ -150,10 +155,11 @@ def _training_figures(train: dict[str, np.ndarray], config: Any, out: Path) -> l
             ),
         )
         figs.append(("spike_entropy.png", "Spike entropy of the output layer per episode"))
-    figs += _who_decided_figure(ep, train, out)
+    figs += _who_decided_figure(ep, train, out, span)
     plots.line_plot(
         ep,
         {"train return": train["return"]},
+        span=span,
         title="Mean return per agent per training episode",
         ylabel="mean return per agent",
         path=out / "training_curve.png",
@@ -162,6 +168,7 @@ def _training_figures(train: dict[str, np.ndarray], config: Any, out: Path) -> l
     plots.line_plot(
         ep,
         {"train": train["coverage"]},
+        span=span,
         title="Coverage per training episode",
         ylabel="coverage fraction",
         path=out / "coverage.png",
@@ -201,8 +208,14 @@ def _eval_coverage_figure(evals: dict[str, np.ndarray], out: Path) -> tuple[str,
     return ("eval_coverage.png", caption)
 
 
+def _demonstrations(config: Any) -> tuple[float, float, str] | None:
+    """The shaded span of demonstration episodes on the training curves, if the run has any."""
+    demos = load_algorithm(config.algo).demonstration_episodes(config)
+    return (1, demos, "demonstrations (the prior acts)") if demos > 0 else None
+
+
 def _who_decided_figure(
-    ep: np.ndarray, train: dict[str, np.ndarray], out: Path
+    ep: np.ndarray, train: dict[str, np.ndarray], out: Path, span: Any = None
 ) -> list[tuple[str, str]]:
     """Per episode, whose action the hybrid executed (the ``decided_*`` shares)."""
     names = ("neuro", "plan", "prior", "explore", "shield")
@@ -218,6 +231,7 @@ def _who_decided_figure(
     plots.line_plot(
         ep,
         {labels[k]: train[f"decided_{k}"] for k in names},
+        span=span,
         title="Who decided the executed action, per training episode",
         ylabel="share of final actions",
         path=out / "who_decided.png",

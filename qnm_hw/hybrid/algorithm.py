@@ -206,6 +206,11 @@ class HybridCTDE(Algorithm, PortablePolicy):
             f"same; give --episodes above {demos} or lower [neuro] demo_episodes"
         ]
 
+    @classmethod
+    def demonstration_episodes(cls, config: Any) -> int:
+        """The first ``[neuro] demo_episodes`` (at most all of them): the prior acts."""
+        return min(config.neuro.demo_episodes, config.train.episodes)
+
     def __init__(self, config: Any, spec: EnvSpec) -> None:
         super().__init__(config, spec)
         q = config.quantum

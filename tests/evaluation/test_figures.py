@@ -133,3 +133,43 @@ def test_the_comparison_figure_of_a_committed_comparison_is_written_in_both_form
 )
 def test_log_axis_tick_labels_are_plain_or_mathtext(value, text):
     assert tick_label(value) == text
+
+
+def test_the_trailing_mean_is_the_mean_of_the_last_window_finite_points():
+    y = np.array([1.0, 2.0, np.nan, 4.0, 6.0])
+    got = plots.trailing_mean(y, 2)
+    np.testing.assert_allclose(got, [1.0, 1.5, 2.0, 4.0, 5.0])
+    assert np.isnan(plots.trailing_mean(np.array([np.nan, np.nan]), 3)).all()
+    assert plots.trailing_mean(np.array([]), 3).shape == (0,)
+
+
+def _lines(fig):
+    return {line.get_label(): line for line in fig.axes[0].get_lines()}
+
+
+def test_a_long_series_is_drawn_faint_with_its_trailing_mean_bold_and_restarts_after_the_span():
+    n = plots.SMOOTH_ABOVE + 40
+    x = np.arange(1, n + 1)
+    y = np.where(x <= 10, 100.0, 0.0) + x  # a jump where the demonstrations end
+    fig = plots.line_figure(x, {"return": y}, title="t", ylabel="y", span=(1, 10, "demos"))
+    bold = _lines(fig)["return"]
+    assert bold.get_marker() in ("None", None, "")
+    smoothed = bold.get_ydata()
+    # The mean restarts after the span: episode 11's mean is its own value, not the demos'.
+    assert smoothed[10] == y[10]
+    assert smoothed[-1] == pytest.approx(y[-plots.SMOOTH_WINDOW :].mean())
+    legend = fig.axes[0].get_legend()
+    assert "mean of the last" in legend.get_title().get_text()
+    assert "demos" in [t.get_text() for t in legend.get_texts()]
+    short = plots.line_figure(x[:20], {"return": y[:20]}, title="t", ylabel="y")
+    assert _lines(short)["return"].get_marker() == "o"  # a short series as given, with markers
+
+
+def test_the_hybrids_demonstration_episodes_are_shaded_and_a_baselines_are_none():
+    from qnm_hw.evaluation.report import _demonstrations
+
+    hybrid = load_config("demo")
+    assert hybrid.algo == "hybrid" and hybrid.neuro.demo_episodes > 0
+    first, last, label = _demonstrations(hybrid)
+    assert (first, last) == (1, hybrid.neuro.demo_episodes) and "demonstration" in label
+    assert _demonstrations(hybrid.model_copy(update={"algo": "mappo"})) is None
