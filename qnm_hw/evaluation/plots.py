@@ -146,7 +146,7 @@ def line_figure(
     if integer_x:
         ax.xaxis.set_major_locator(MaxNLocator(integer=True))
     ax.grid(alpha=0.3)
-    legend = {"fontsize": 8, "title_fontsize": 7}
+    legend: dict[str, Any] = {"fontsize": 8, "title_fontsize": 7}
     if smooth:
         legend["title"] = f"bold: mean of the last {SMOOTH_WINDOW}; faint: each"
     if beside:
