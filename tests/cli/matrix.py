@@ -12,8 +12,10 @@ new profile or job joins every recipe without an edit.
 
 Cells of a profile that cannot run here are skipped with the backend's ``availability()``
 reason. The fast tier runs every command at the reference pair and every profile through
-``run``, ``port``, ``calibrate`` and ``show-config``; the slow tier the rest, and the cells
-that cost a minute or more (IBM's local mode, jobs at their shipped sizes, ``evidence``).
+``train``, ``calibrate`` and ``show-config`` (``run`` is ``train`` and a report drawn from the
+run's files, the same on every backend), and ``port`` onto the targets no port test covers
+(:data:`FAST_PORTS`); the slow tier the rest, and the cells that cost a minute or more (IBM's
+local mode, jobs at their shipped sizes, ``evidence``).
 The number of cells run and skipped is printed at the end of the suite (``tests/conftest.py``).
 """
 
@@ -44,7 +46,11 @@ SLOW_PROFILES = {"ibm-local"}
 #: Commands that train a preset whole (no tiny config flag).
 SLOW_COMMANDS = {"evidence"}
 #: Commands whose cells on every profile are in the fast tier (each exercises the backend).
-FAST_ON_EVERY_PROFILE = {"run", "port", "calibrate", "show-config"}
+FAST_ON_EVERY_PROFILE = {"train", "calibrate", "show-config"}
+#: ``port`` cells in the fast tier beyond the reference: a target family that
+#: tests/evaluation/port/ does not port onto in the fast tier (it ports onto aer-noisy,
+#: ibm-fake and loihi-emu); the other profiles' ports run in ``make test-slow``.
+FAST_PORTS = {"nengo-cpu", "nir-cubalif"}
 #: Commands that act on a run, bundle or config folder naming both backends.
 ON_A_RUN = {"resume", "report", "export", "compare", "robustness"}
 
@@ -95,9 +101,9 @@ class Cell:
     def slow(self) -> bool:
         """In the slow tier: a minute or more, or a profile already covered by a fast cell.
 
-        The fast tier covers every command at the reference pair and every profile through
-        ``run``, ``port`` and ``calibrate``; the other commands' cells on the other profiles
-        (5-25 s each here) run in ``make test-slow``.
+        The fast tier covers every command at the reference pair, every profile through
+        ``train``, ``calibrate`` and ``show-config``, and ``port`` onto :data:`FAST_PORTS`; the
+        other cells on the other profiles (5-28 s each here) run in ``make test-slow``.
         """
         if self.command in SLOW_COMMANDS or self.profile in SLOW_PROFILES:
             return True
@@ -105,7 +111,8 @@ class Cell:
             # Shipped sizes: the quantum jobs take minutes, the Loihi quantization grid ~1 min.
             return self.kind == "quantum" or _implementation(self.profile) == "nengo-loihi"
         at_reference = self.profile is None or self.profile in REFERENCE.values()
-        return not (at_reference or self.command in FAST_ON_EVERY_PROFILE)
+        fast_port = self.command == "port" and self.profile in FAST_PORTS
+        return not (at_reference or fast_port or self.command in FAST_ON_EVERY_PROFILE)
 
 
 def commands() -> dict[str, Any]:
