@@ -48,9 +48,10 @@ SLOW_COMMANDS = {"evidence"}
 #: Commands whose cells on every profile are in the fast tier (each exercises the backend).
 FAST_ON_EVERY_PROFILE = {"train", "calibrate", "show-config"}
 #: ``port`` cells in the fast tier beyond the reference: a target family that
-#: tests/evaluation/port/ does not port onto in the fast tier (it ports onto aer-noisy,
-#: ibm-fake and loihi-emu); the other profiles' ports run in ``make test-slow``.
-FAST_PORTS = {"nengo-cpu", "nir-cubalif"}
+#: tests/evaluation/port/test_port.py does not port onto in the fast tier (it ports onto
+#: aer-noisy, ibm-fake and nengo-cpu): the Loihi emulator (its fit goes through loihi-twin)
+#: and one NIR flavour; the other profiles' ports run in ``make test-slow``.
+FAST_PORTS = {"loihi-emu", "nir-cubalif"}
 #: Commands that act on a run, bundle or config folder naming both backends.
 ON_A_RUN = {"resume", "report", "export", "compare", "robustness"}
 
