@@ -1,0 +1,146 @@
+"""The paper comparison as a sweep: this tree against commit 2ea6f5e, in the same run (issue 38).
+
+What users wait for is the sweep (the paper's 9 algorithms x 10 seeds x 200 episodes), so this
+times whole ``qnm-hw compare`` calls of both trees on the paper preset, alternating old and new
+over ``--rounds`` (the machine is shared: both see the same load; each side's figure is its
+median). Each call trains ``--seeds`` seeds of every algorithm for a few episodes with the
+evaluation schedule pinned (one evaluation episode every 10 episodes and one per world set at
+the end, as :data:`bench.speedup_bench.PIN`), in a fresh folder, so start-up, set-up, the final
+evaluation and the comparison's analysis all count. Figures: wall seconds and CPU seconds
+(user + system of the whole process tree: ``RUSAGE_CHILDREN``).
+
+Each side runs at two training lengths, ``--episodes`` E1 and E2, so its cost splits into a
+per-episode part and a fixed part (set-up, final evaluation, analysis): per episode =
+(C(E2) - C(E1)) / (E2 - E1), fixed = C(E1) - E1 x per episode. The modelled full-size sweep is
+``10 / seeds x (fixed + 200 x per episode)`` at the pinned evaluation schedule (the protocol's
+10-episode evaluations every 10 episodes add to both sides alike and are not modelled).
+
+The new side may add flags only it has (``--new-flags "--seed-batch 10"``); the old one runs
+as it did. The old side is a detached worktree of :data:`OLD_COMMIT` with its own venv
+(:func:`bench.speedup_bench.old_tree`), so it imports its own ``qnm_hw`` and entry points.
+
+Usage: ``.venv/bin/python -m bench.sweep_bench [--seeds 2] [--episodes 1,3] [--rounds 1]
+[--algos ...] [--jobs 2] [--new-flags "..."] [--preset paper]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import shutil
+import statistics
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+
+from bench.common import save_result
+from bench.speedup_bench import ROOT, _children_cpu, _cli_code, _tree_python, old_tree
+
+OLD_COMMIT = "2ea6f5e"
+#: The paper comparison's rows (README "Reproducing the paper"), all of which 2ea6f5e has.
+PAPER_ALGOS = "mappo,mappo-lag,maddpg,prior,random,hybrid,vdn-snn,qmix,qmix-lag"
+FULL_EPISODES, FULL_SEEDS = 200, 10
+
+
+def _pin(preset: str) -> str:
+    return f'preset = "{preset}"\n\n[train]\neval_every = 10\neval_episodes = 1\n'
+
+
+def sweep(
+    tree: Path, out: Path, *, preset: str, algos: str, seeds: int, episodes: int, jobs: int,
+    flags: tuple[str, ...] = (),
+) -> tuple[float, float]:  # fmt: skip
+    """Wall and CPU seconds of one ``qnm-hw compare`` of ``tree``'s code into a fresh ``out``."""
+    shutil.rmtree(out, ignore_errors=True)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    pin = out.with_suffix(".toml")
+    pin.write_text(_pin(preset))
+    args = ["compare", "--config", str(pin), "--algos", algos, "--seeds", str(seeds)]
+    args += ["--episodes", str(episodes), "--eval-episodes", "1", "--jobs", str(jobs)]
+    t0, c0 = time.perf_counter(), _children_cpu()
+    proc = subprocess.run(
+        [str(_tree_python(tree)), "-c", _cli_code(tree), *args, *flags, "--out", str(out)],
+        cwd=tree,
+        capture_output=True,
+        text=True,
+        stdin=subprocess.DEVNULL,
+    )
+    wall, cpu = time.perf_counter() - t0, _children_cpu() - c0
+    if proc.returncode != 0:
+        raise SystemExit(f"compare of {tree} failed: {proc.stderr[-2000:]}")
+    return wall, cpu
+
+
+def full_size(costs: dict[int, float], seeds: int) -> float:
+    """The modelled full sweep (``FULL_SEEDS`` seeds x ``FULL_EPISODES`` episodes) from two
+    training lengths' costs ``{episodes: seconds}`` of a ``seeds``-seed sweep."""
+    (e1, c1), (e2, c2) = sorted(costs.items())
+    per_episode = (c2 - c1) / (e2 - e1)
+    fixed = c1 - e1 * per_episode
+    return FULL_SEEDS / seeds * (fixed + FULL_EPISODES * per_episode)
+
+
+def _rows(figs: dict, args: argparse.Namespace, lengths: list[int]) -> list[dict]:
+    rows = []
+    for unit, k in (("s", 0), ("CPU s", 1)):
+        for e in lengths:
+            old = statistics.median(x[k] for x in figs["old"][e])
+            new = statistics.median(x[k] for x in figs["new"][e])
+            case = f"{args.preset} sweep, {args.seeds} seeds x {e} episodes, {unit}"
+            rows.append({"case": case, "ours": new, "peer": old, "ratio": old / new, "unit": unit})
+        model = {
+            side: full_size({e: statistics.median(x[k] for x in figs[side][e]) for e in lengths},
+                            args.seeds)
+            for side in ("old", "new")
+        }  # fmt: skip
+        rows.append({
+            "case": f"modelled full sweep ({FULL_SEEDS} seeds x {FULL_EPISODES} episodes), {unit}",
+            "ours": model["new"], "peer": model["old"], "ratio": model["old"] / model["new"],
+            "unit": unit,
+        })  # fmt: skip
+    for r in rows:
+        r.update(peer_name=f"commit {OLD_COMMIT}", goal=">= 2.5x (CPU, the paper comparison)")
+    return rows
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Alternate old and new sweeps, print each median, the ratios and the full-size model."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, default=2)
+    ap.add_argument("--episodes", default="1,3", help="two training lengths, E1,E2")
+    ap.add_argument("--rounds", type=int, default=1)
+    ap.add_argument("--algos", default=PAPER_ALGOS)
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--preset", default="paper")
+    ap.add_argument("--new-flags", default="", help="compare flags only this tree has")
+    ap.add_argument("--no-save", action="store_true", help="print only (a smoke run)")
+    args = ap.parse_args(argv)
+    lengths = sorted({int(e) for e in args.episodes.split(",")})
+    if len(lengths) != 2 or lengths[0] < 1:
+        raise SystemExit("--episodes takes two different positive lengths, e.g. 1,3")
+    trees = {"old": old_tree(OLD_COMMIT), "new": ROOT}
+    flags = {"old": (), "new": tuple(shlex.split(args.new_flags))}
+    figs: dict = {side: {e: [] for e in lengths} for side in trees}
+    with tempfile.TemporaryDirectory(prefix="sweep-bench-") as tmp:
+        for r in range(args.rounds):
+            for e in lengths:
+                for side in ("old", "new") if r % 2 == 0 else ("new", "old"):
+                    fig = sweep(
+                        trees[side], Path(tmp) / f"{side}-{e}-{r}", preset=args.preset,
+                        algos=args.algos, seeds=args.seeds, episodes=e, jobs=args.jobs,
+                        flags=flags[side],
+                    )  # fmt: skip
+                    figs[side][e].append(fig)
+                    print(f"round {r + 1} {side} {e} ep: wall {fig[0]:.1f} s, CPU {fig[1]:.1f} s")
+    rows = _rows(figs, args, lengths)
+    for row in rows:
+        print(f"{row['case']}: new {row['ours']:.1f}, {row['peer_name']} {row['peer']:.1f}, "
+              f"ratio {row['ratio']:.2f}x")  # fmt: skip
+    if not args.no_save:
+        cmd = "python -m bench.sweep_bench " + " ".join(argv or [])
+        save_result("sweep", rows, command=cmd.strip(), algos=args.algos, new_flags=args.new_flags)
+
+
+if __name__ == "__main__":
+    main()
