@@ -26,6 +26,7 @@ Usage: ``.venv/bin/python -m bench.sweep_bench [--seeds 2] [--episodes 1,3] [--r
 from __future__ import annotations
 
 import argparse
+import os
 import shlex
 import shutil
 import statistics
@@ -58,10 +59,15 @@ def sweep(
     pin.write_text(_pin(preset))
     args = ["compare", "--config", str(pin), "--algos", algos, "--seeds", str(seeds)]
     args += ["--episodes", str(episodes), "--eval-episodes", "1", "--jobs", str(jobs)]
+    # The tree's own code: a PYTHONPATH set for this process would put another tree first.
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    if tree == ROOT:
+        env["PYTHONPATH"] = str(ROOT)
     t0, c0 = time.perf_counter(), _children_cpu()
     proc = subprocess.run(
         [str(_tree_python(tree)), "-c", _cli_code(tree), *args, *flags, "--out", str(out)],
         cwd=tree,
+        env=env,
         capture_output=True,
         text=True,
         stdin=subprocess.DEVNULL,
