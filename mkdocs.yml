@@ -23,6 +23,7 @@ nav:
   - Fleets: fleets.md
   - Decisions:
       - Calibration record: decisions/calibration-record.md
+      - Count-margin default: decisions/count-margin-default.md
   - API reference: api/index.md
 validation:
   # Links to files outside docs/ (the README, bench/results, examples) are repository paths,

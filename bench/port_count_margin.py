@@ -1,8 +1,8 @@
 """Does training on nengo-cpu with a spike-count margin make the policy port to Loihi, at no cost?
 
-Paired by seed, demo preset: each seed trained twice on nengo-cpu (torch-lif), once as the
-preset stands (``off``) and once with ``[neuro] count_margin`` (``on``: the hinge
-:meth:`qnm_hw.spiking.learner.SpikingDQN.count_margin_loss` beside the TD loss), everything else
+Paired by seed, demo preset: each seed trained twice on nengo-cpu (torch-lif), once with
+``[neuro] count_margin = 0`` (``off``) and once with ``--margin`` and ``--weight`` (``on``: the
+hinge :meth:`qnm_hw.spiking.learner.SpikingDQN.count_margin_loss` beside the TD loss), everything else
 equal. Each trained policy is exported as a bundle and, on the port's reference backends
 (``aer-statevector`` + the network as trained), run for ``--episodes`` evaluation episodes (the
 run's evaluation seeds, disjoint from its training seeds): return, coverage and violation rate,
@@ -19,7 +19,9 @@ Run (about 2 minutes a run on 2 busy cores; a finished run is reused)::
 
     .venv/bin/python -m bench.port_count_margin --seeds 0,1,2,3,4 --work runs/count-margin
 
-Writes ``bench/results/ports/nengo_count_margin_training.{json,md}``.
+Writes ``bench/results/ports/nengo_count_margin_training.{json,md}`` (margin 4, weight 0.3;
+another margin's: ``..._mM_wW.{json,md}``). The choice of the demo preset's margin and its
+protocol: ``docs/decisions/count-margin-default.md``.
 """
 
 from __future__ import annotations
@@ -126,7 +128,7 @@ def _markdown(r: dict[str, Any]) -> str:
         "# Nengo-trained policies with a spike-count margin, on the Loihi emulator",
         "",
         f"Demo preset, seeds {r['seeds']}, `[neuro] count_margin = {r['on']['count_margin']}`, "
-        f"`count_margin_weight = {r['on']['count_margin_weight']}` (on) against the preset "
+        f"`count_margin_weight = {r['on']['count_margin_weight']}` (on) against margin 0 "
         f"(off); {r['episodes']} evaluation episodes per seed on the port's reference backends; "
         "agreement = the untuned network on the emulator's bit-exact twin against the network "
         "as trained, per decision; thin = share of decisions won by 0 or 1 spike; winner and "
@@ -150,6 +152,13 @@ def _markdown(r: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def result_path(margin: float, weight: float) -> Path:
+    """Where a margin's results go: :data:`OUT` for the first one measured (4, 0.3)."""
+    if (margin, weight) == (4.0, 0.3):
+        return OUT
+    return OUT.with_name(f"{OUT.name}_m{margin:g}_w{weight:g}")
+
+
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", default="0,1,2,3,4")
@@ -159,11 +168,16 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     ap.add_argument("--weight", type=float, default=0.3)
     a = ap.parse_args(argv)
     seeds = [int(s) for s in a.seeds.split(",")]
-    arms = {"off": {}, "on": {"count_margin": a.margin, "count_margin_weight": a.weight}}
+    # "off" is margin 0 whatever the preset says (the demo preset trains with a margin).
+    arms = {
+        "off": {"count_margin": 0.0},
+        "on": {"count_margin": a.margin, "count_margin_weight": a.weight},
+    }
+    folders = {"off": "off", "on": f"on-m{a.margin:g}-w{a.weight:g}"}
     per_seed: dict[str, list[dict]] = {"off": [], "on": []}
     for seed in seeds:
         for arm, neuro in arms.items():
-            bundle = _train(Path(a.work), arm, seed, neuro)
+            bundle = _train(Path(a.work), folders[arm], seed, neuro)
             per_seed[arm].append(measure(bundle, a.episodes))
             print(arm, seed, per_seed[arm][-1], flush=True)
     result = {
@@ -174,8 +188,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         "paired": paired(per_seed["off"], per_seed["on"]),
         "machine": machine(),
     }
-    write_json_atomic(OUT.with_suffix(".json"), result)
-    write_bytes_atomic(OUT.with_suffix(".md"), _markdown(result).encode("utf-8"))
+    out = result_path(a.margin, a.weight)
+    write_json_atomic(out.with_suffix(".json"), result)
+    write_bytes_atomic(out.with_suffix(".md"), _markdown(result).encode("utf-8"))
     print(_markdown(result))
     return result
 
