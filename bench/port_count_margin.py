@@ -1,15 +1,14 @@
 """Does training on nengo-cpu with a spike-count margin make the policy port to Loihi, at no cost?
-
 Paired by seed, demo preset: each seed trained twice on nengo-cpu (torch-lif), once with
 ``[neuro] count_margin = 0`` (``off``) and once with ``--margin`` and ``--weight`` (``on``: the
-hinge :meth:`qnm_hw.spiking.learner.SpikingDQN.count_margin_loss` beside the TD loss), everything else
-equal. Each trained policy is exported as a bundle and, on the port's reference backends
-(``aer-statevector`` + the network as trained), run for ``--episodes`` evaluation episodes (the
-run's evaluation seeds, disjoint from its training seeds): return, coverage and violation rate,
-and on the same recorded decisions the greedy action of the untuned network on the Loihi
-emulator's bit-exact twin at each refractory period the port may choose (nengo-loihi's rounding
-of 2 ms, and 1 ms), and the reference's spike counts: the lead of its greedy action (its
-margin), and the counts of the greedy and the runner-up action.
+hinge :meth:`qnm_hw.spiking.learner.SpikingDQN.count_margin_loss` beside the TD loss),
+everything else equal. Each trained policy is exported as a bundle and, on the port's reference
+backends (``aer-statevector`` + the network as trained), run for ``--episodes`` evaluation
+episodes (the run's evaluation seeds, disjoint from its training seeds): return, coverage and
+violation rate, and on the same recorded decisions the greedy action of the untuned network on
+the Loihi emulator's bit-exact twin at each refractory period the port may choose (nengo-loihi's
+rounding of 2 ms, and 1 ms), and the reference's spike counts: the lead of its greedy action
+(its margin), and the counts of the greedy and the runner-up action.
 
 Per metric: the mean paired difference ``on - off`` over seeds with a 95% t-interval and the
 exact two-sided Wilcoxon signed-rank p (scipy). The full port with its fine-tune step is
