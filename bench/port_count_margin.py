@@ -1,4 +1,5 @@
 """Does training on nengo-cpu with a spike-count margin make the policy port to Loihi, at no cost?
+
 Paired by seed, demo preset: each seed trained twice on nengo-cpu (torch-lif), once with
 ``[neuro] count_margin = 0`` (``off``) and once with ``--margin`` and ``--weight`` (``on``: the
 hinge :meth:`qnm_hw.spiking.learner.SpikingDQN.count_margin_loss` beside the TD loss),
