@@ -1,3 +1,3 @@
 """qnm-hw: quantum and neuromorphic hardware behind clean interfaces for multi-agent RL."""
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"

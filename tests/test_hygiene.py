@@ -86,3 +86,18 @@ def test_the_python_versions_stated_are_the_ones_pyproject_allows():
     readme = (ROOT / "README.md").read_text()
     assert "Python 3.11 (the one version the stack runs on" in readme
     assert "## Python versions" in (ROOT / "docs" / "layout.md").read_text()
+
+
+def test_one_version_number_in_pyproject_the_package_the_citation_and_the_changelog():
+    import re
+
+    import qnm_hw
+
+    version = PYPROJECT["project"]["version"]
+    assert qnm_hw.__version__ == version
+    cff = (ROOT / "CITATION.cff").read_text()
+    assert re.search(rf"^version: {re.escape(version)}$", cff, re.M), "CITATION.cff's version"
+    # The changelog's newest release is this version, with its date; tags are v + the version.
+    releases = re.findall(r"^## (\d+\.\d+\.\d+) - (\d{4}-\d{2}-\d{2})$", (
+        ROOT / "CHANGELOG.md").read_text(), re.M)  # fmt: skip
+    assert releases and releases[0][0] == version, releases[:2]
