@@ -20,8 +20,8 @@ Run (about 2 minutes a run on 2 busy cores; a finished run is reused)::
     .venv/bin/python -m bench.port_count_margin --seeds 0,1,2,3,4 --work runs/count-margin
 
 Writes ``bench/results/ports/nengo_count_margin_training.{json,md}`` (margin 4, weight 0.3;
-another margin's: ``..._mM_wW.{json,md}``). The choice of the demo preset's margin and its
-protocol: ``docs/decisions/count-margin-default.md``.
+another margin's: ``..._mM_wW.{json,md}``, a decimal point as ``p``). The choice of the demo
+preset's margin and its protocol: ``docs/decisions/count-margin-default.md``.
 """
 
 from __future__ import annotations
@@ -156,7 +156,8 @@ def result_path(margin: float, weight: float) -> Path:
     """Where a margin's results go: :data:`OUT` for the first one measured (4, 0.3)."""
     if (margin, weight) == (4.0, 0.3):
         return OUT
-    return OUT.with_name(f"{OUT.name}_m{margin:g}_w{weight:g}")
+    # No dot in the name: the caller adds the suffix (with_suffix would eat "0.3"'s ".3").
+    return OUT.with_name(f"{OUT.name}_m{margin:g}_w{weight:g}".replace(".", "p"))
 
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:

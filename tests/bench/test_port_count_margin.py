@@ -26,3 +26,11 @@ def test_a_nengo_policy_trained_with_a_count_margin_keeps_its_decisions_on_loihi
     bundle = bench._train(tmp_path, "on", 0, {"count_margin": 4.0, "count_margin_weight": 0.3})
     got = bench.measure(bundle, 6)
     assert max(got["agreement_2ms"], got["agreement_1ms"]) >= 0.95, got
+
+
+def test_each_margin_has_its_own_result_files():
+    assert bench.result_path(4.0, 0.3) == bench.OUT
+    six = bench.result_path(6.0, 0.3)
+    assert six.name == "nengo_count_margin_training_m6_w0p3"
+    assert six.with_suffix(".md").name == "nengo_count_margin_training_m6_w0p3.md"
+    assert bench.result_path(8.0, 1.0).name == "nengo_count_margin_training_m8_w1"
