@@ -26,6 +26,7 @@ Usage: ``.venv/bin/python -m bench.sweep_bench [--seeds 2] [--episodes 1,3] [--r
 from __future__ import annotations
 
 import argparse
+import csv
 import os
 import shlex
 import shutil
@@ -51,8 +52,9 @@ def _pin(preset: str) -> str:
 def sweep(
     tree: Path, out: Path, *, preset: str, algos: str, seeds: int, episodes: int, jobs: int,
     flags: tuple[str, ...] = (),
-) -> tuple[float, float]:  # fmt: skip
-    """Wall and CPU seconds of one ``qnm-hw compare`` of ``tree``'s code into a fresh ``out``."""
+) -> tuple[float, float, dict[str, float]]:  # fmt: skip
+    """Wall and CPU seconds of one ``qnm-hw compare`` of ``tree``'s code into a fresh ``out``,
+    and its rows' :func:`episode_seconds`."""
     shutil.rmtree(out, ignore_errors=True)
     out.parent.mkdir(parents=True, exist_ok=True)
     pin = out.with_suffix(".toml")
@@ -75,7 +77,19 @@ def sweep(
     wall, cpu = time.perf_counter() - t0, _children_cpu() - c0
     if proc.returncode != 0:
         raise SystemExit(f"compare of {tree} failed: {proc.stderr[-2000:]}")
-    return wall, cpu
+    return wall, cpu, episode_seconds(out)
+
+
+def episode_seconds(out: Path) -> dict[str, float]:
+    """Per row of a finished sweep in ``out``: the mean wall seconds of a training episode
+    (``metrics.csv``'s ``episode_time_s`` over every seed's episodes). Where the sweep's
+    extra cost per episode lies, row by row (wall time of the same shared machine)."""
+    rows: dict[str, list[float]] = {}
+    for metrics in sorted(out.glob("runs/*/seed-*/metrics.csv")):
+        with open(metrics, newline="") as fh:
+            times = [float(r["episode_time_s"]) for r in csv.DictReader(fh)]
+        rows.setdefault(metrics.parents[1].name, []).extend(times)
+    return {row: statistics.fmean(t) for row, t in rows.items() if t}
 
 
 def full_size(costs: dict[int, float], seeds: int) -> float:
@@ -110,6 +124,31 @@ def _rows(figs: dict, args: argparse.Namespace, lengths: list[int]) -> list[dict
     return rows
 
 
+def _per_row(figs: dict, episodes: int) -> list[dict]:
+    """Each row's training-episode wall seconds in the ``episodes``-long sweeps, old and new."""
+    med = {
+        side: {
+            k: statistics.median(f[2][k] for f in figs[side][episodes])
+            for k in figs[side][episodes][0][2]
+        }
+        for side in ("old", "new")
+    }
+    out = []
+    for row in sorted(set(med["old"]) & set(med["new"])):
+        old, new = med["old"][row], med["new"][row]
+        out.append(
+            {
+                "case": f"{row}: a training episode ({episodes}-episode sweep), wall",
+                "ours": new,
+                "peer": old,
+                "ratio": old / new,
+                "unit": "s",
+                "peer_name": f"commit {OLD_COMMIT}",
+            }
+        )
+    return out
+
+
 def main(argv: list[str] | None = None) -> None:
     """Alternate old and new sweeps, print each median, the ratios and the full-size model."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -140,6 +179,7 @@ def main(argv: list[str] | None = None) -> None:
                     figs[side][e].append(fig)
                     print(f"round {r + 1} {side} {e} ep: wall {fig[0]:.1f} s, CPU {fig[1]:.1f} s")
     rows = _rows(figs, args, lengths)
+    rows += _per_row(figs, lengths[-1])
     for row in rows:
         print(f"{row['case']}: new {row['ours']:.1f}, {row['peer_name']} {row['peer']:.1f}, "
               f"ratio {row['ratio']:.2f}x")  # fmt: skip

@@ -11,3 +11,14 @@ def test_the_full_size_model_is_fixed_plus_200_episodes_scaled_to_10_seeds():
     assert got == pytest.approx(FULL_SEEDS / 2 * (8.0 + FULL_EPISODES * 2.0))
     # A sweep with no per-episode cost models as its fixed cost alone.
     assert full_size({1: 5.0, 4: 5.0}, seeds=FULL_SEEDS) == pytest.approx(5.0)
+
+
+def test_each_rows_training_episode_time_is_the_mean_over_its_seeds_episodes(tmp_path):
+    from bench.sweep_bench import episode_seconds
+
+    for row, seed, times in (("hybrid", 0, (1.0, 3.0)), ("hybrid", 1, (2.0,)), ("vdn", 0, (0.5,))):
+        folder = tmp_path / "runs" / row / f"seed-{seed}"
+        folder.mkdir(parents=True)
+        lines = ["episode,return,episode_time_s", *(f"{i},0,{t}" for i, t in enumerate(times))]
+        (folder / "metrics.csv").write_text("\n".join(lines) + "\n")
+    assert episode_seconds(tmp_path) == {"hybrid": pytest.approx(2.0), "vdn": pytest.approx(0.5)}
