@@ -32,7 +32,8 @@ import numpy as np
 
 from bench.common import RESULTS, machine
 from qnm_hw.core.atomic import write_bytes_atomic, write_json_atomic
-from qnm_hw.core.config import ABLATIONS, ablation_overrides, load_config
+from qnm_hw.core.config import load_config
+from qnm_hw.hybrid.config import ABLATIONS, ablation_overrides
 from qnm_hw.runs.driver import with_settings
 
 OUT = RESULTS / "hybrid"

@@ -60,6 +60,7 @@ from qnm_hw.evaluation.compare.runner import ResultsLog, run_comparison
 from qnm_hw.hardware.quantum.devices import load_calibration_device
 from qnm_hw.hardware.quantum.ibm_runtime import _fake_device, read_journal
 from qnm_hw.hardware.records import read_record
+from qnm_hw.hybrid import config as H
 from qnm_hw.runs import driver
 from qnm_hw.runs.directory import RunDirectory, RunLocked, folder_lock
 from tests.conftest import assert_clean_user_error
@@ -541,7 +542,7 @@ def _unbounded_fields(model: typing.Any) -> list[str]:
 
 
 def test_every_numeric_setting_has_both_bounds():
-    models = [C.EnvConfig, C.QuantumConfig, C.NeuroConfig, C.TrainConfig, C.SafetyConfig]
+    models = [C.EnvConfig, H.QuantumConfig, H.NeuroConfig, C.TrainConfig, H.SafetyConfig]
     models += [C.RunConfig] + [load_algorithm(n).Config for n in algorithm_names()]
     assert [f for m in models for f in _unbounded_fields(m)] == []
     ints = {f.name for f in ForestConfig.__dataclass_fields__.values() if f.type == "int"}

@@ -28,10 +28,6 @@ from rich.table import Table
 
 from qnm_hw.cli.progress import PhasedProgress, Reporter
 from qnm_hw.core.config import (
-    ABLATIONS,
-    DECISION_ABLATIONS,
-    ablation_overrides,
-    check_decision_ablations,
     commented_toml,
     dotted_overrides,
     load_config,
@@ -40,7 +36,13 @@ from qnm_hw.core.config import (
 from qnm_hw.core.errors import BackendUnavailable, ConfigError, UserError
 from qnm_hw.core.registry import availability, list_profiles, load_profile
 from qnm_hw.core.secrets import redact
-from qnm_hw.hybrid import PLAN_FEATURE_DIM
+from qnm_hw.hybrid import (
+    ABLATIONS,
+    DECISION_ABLATIONS,
+    PLAN_FEATURE_DIM,
+    ablation_overrides,
+    check_decision_ablations,
+)
 
 if TYPE_CHECKING:  # annotation only: the hardware layer is imported when a command runs
     from qnm_hw.hardware.neuromorphic.spec import NetworkSpec

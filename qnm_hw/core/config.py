@@ -17,19 +17,20 @@ import os
 import re
 import textwrap
 import tomllib
-from importlib import resources
+from functools import cache
+from importlib import metadata, resources
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, ClassVar, Literal
 
 import pydantic
 import tomli_w
-from pydantic import Field
+from pydantic import Field, SerializeAsAny
 
 from qnm_hw.core.atomic import read_text_regular, write_bytes_atomic
 from qnm_hw.core.errors import ConfigError
 from qnm_hw.core.parsing import MAX_DEPTH as PARSE_DEPTH
 from qnm_hw.core.parsing import depth, loads_toml
-from qnm_hw.core.registry import NestedValueError, validate_model
+from qnm_hw.core.registry import NestedValueError, load_entry_point, validate_model
 
 PRESETS = ("demo", "paper")
 MAX_CONFIG_BYTES = 1 << 20
@@ -45,12 +46,21 @@ class Section(pydantic.BaseModel):
     @pydantic.field_validator("*", mode="before")
     @classmethod
     def _finite(cls, value: Any) -> Any:
-        # TOML admits nan and inf; no setting of ours means anything with them, at any depth
-        # (the free tables [env.options] and [algorithms.NAME] included).
-        where = non_finite(value)
-        if where is not None:
-            raise NestedValueError(where, "must be a finite number, not nan or inf")
-        return value
+        return check_finite(value)
+
+
+def check_finite(value: Any) -> Any:
+    """``value``, if every number in it is finite.
+
+    Raises:
+        NestedValueError: a NaN or infinity, at its dotted key.
+    """
+    # TOML admits nan and inf; no setting of ours means anything with them, at any depth
+    # (the free tables [env.options] and [algorithms.NAME] included).
+    where = non_finite(value)
+    if where is not None:
+        raise NestedValueError(where, "must be a finite number, not nan or inf")
+    return value
 
 
 def non_finite(value: Any, depth: int = 0) -> str | None:
@@ -123,72 +133,85 @@ class EnvConfig(Section):
                 **self.options}  # fmt: skip
 
 
-class QuantumConfig(Section):
-    """The quantum latent planner.
+class SharedSection(Section):
+    """A table the hybrid and other algorithms share, extended by the hybrid's own keys.
+
+    The keys every algorithm may read live here, in ``qnm_hw.core``; the model a run config
+    validates the table with is the one registered under :attr:`table` in the entry-point group
+    ``qnm_hw.config_sections`` (:func:`section_model`; qnm-hw registers the hybrid's,
+    :mod:`qnm_hw.hybrid.config`), a subclass adding the keys only its algorithm reads. A layer
+    below the hybrid reads the shared keys through this type, never the hybrid's.
+    """
+
+    #: The run-config table (``quantum``, ``neuro``, ``safety``).
+    table: ClassVar[str] = ""
+    #: The order the table's keys are written in (None: the fields' order). A subclass's fields
+    #: come after its base's; listing them here keeps the file as it reads.
+    key_order: ClassVar[tuple[str, ...] | None] = None
+
+    @classmethod
+    def __pydantic_init_subclass__(cls, **kwargs: Any) -> None:
+        super().__pydantic_init_subclass__(**kwargs)
+        if cls.key_order is not None and sorted(cls.key_order) != sorted(cls.model_fields):
+            raise TypeError(f"{cls.__name__}.key_order must list each of its fields once")
+
+    @pydantic.model_serializer(mode="wrap")
+    def _ordered(self, handler: pydantic.SerializerFunctionWrapHandler) -> Any:
+        out = handler(self)
+        if self.key_order is None or not isinstance(out, dict):
+            return out
+        return {key: out[key] for key in self.key_order if key in out}
+
+    @classmethod
+    def registered_model(cls) -> type[SharedSection]:
+        """The model registered for this table (:func:`section_model`)."""
+        return section_model(cls.table, cls)
+
+
+SECTION_GROUP = "qnm_hw.config_sections"
+
+
+@cache
+def section_model(table: str, base: type[SharedSection]) -> type[SharedSection]:
+    """The model of run-config table ``table``: the class registered under that name.
+
+    Entry-point group :data:`SECTION_GROUP` (``quantum = "pkg.module:Model"``); the model must
+    subclass ``base``, the table's shared keys.
+
+    Raises:
+        ConfigError: none registered (an install without its entry points: reinstall), more
+            than one, or one that is not a ``base`` subclass.
+    """
+    eps = [ep for ep in metadata.entry_points(group=SECTION_GROUP) if ep.name == table]
+    if len(eps) != 1:
+        found = ", ".join(ep.value for ep in eps) or "none"
+        raise ConfigError(
+            f"[{table}] needs one settings model in entry-point group {SECTION_GROUP!r}, found "
+            f"{found}; reinstall qnm-hw (make install)"
+        )
+    model = load_entry_point(eps[0], f"[{table}] settings")
+    if not (isinstance(model, type) and issubclass(model, base)):
+        raise ConfigError(f"[{table}] settings {eps[0].value} is not a {base.__name__} subclass")
+    return model
+
+
+class QuantumSection(SharedSection):
+    """The quantum side of a run (the hybrid's planner settings extend it).
 
     Attributes:
         backend: Quantum backend profile name or path (``qnm-hw backends`` lists them).
-        planner: ``qaoa`` (the paper's QAOA latent planner) or ``vqc`` (data re-uploading VQC).
-        n_qubits: Qubits per agent; 6 gives 64 latent plans.
-        depth: QAOA depth p.
-        shots: Shots per circuit execution.
-        lr: Parameter-shift learning rate.
-        temporal_penalty: Weight of ||theta_t - theta_{t-1}||^2.
-        mitigation: Techniques stacked (``readout`` or ``m3``, then ``zne``), or ``auto`` to use
-            the calibration record's recommendation for this shot budget.
-        calibration: A calibration record applied to the quantum backend (before the user's
-            own record of the profile, which comes before the profile's ``calibration``:
-            :func:`qnm_hw.hardware.records.choose_record`; ``--calibration FILE``, made absolute
-            from the working directory). A relative path in a config file is looked up next to
-            the profile, then in the shipped records.
-        replan_every: Hold a plan for k steps (temporal abstraction for hybrid latency).
-        amplitude_masking: Give infeasible plans zero probability.
-        gradient_on: Where the planner's parameter-shift circuits run: ``exact`` (the batched
-            statevector engine, exact and cheap) or ``backend`` (all shifted circuits of all
-            agents in one call on the configured quantum backend).
-        plans: Where plans come from: ``circuit`` (the QAOA/VQC planner, sampled on the
-            backend), or the ablations ``classical`` (the exact classical optimiser of the cost
-            the circuit encodes: brute force over the 64 plans, no circuit), ``prior`` (the
-            argmax of the rule-based plan prior, what ``classical`` was before issue 33) and
-            ``uniform`` (uniform over the feasible plans).
-        observation: What the two modules read: ``full`` (both the whole observation) or
-            ``split`` (the planner's costs the mission fields, the spiking network the reactive
-            fields and the plan; feasibility stays on the whole observation; the lists and
-            why: :mod:`qnm_hw.hybrid.split`).
     """
 
+    table: ClassVar[str] = "quantum"
     backend: str = "aer-noisy"
-    planner: Literal["qaoa", "vqc"] = "qaoa"
-    n_qubits: Literal[6] = 6
-    depth: Annotated[int, Field(ge=1, le=10)] = 2
-    shots: Annotated[int, Field(ge=1, le=1_000_000)] = 500
-    lr: Annotated[float, Field(gt=0.0, le=10.0)] = 0.01
-    temporal_penalty: Annotated[float, Field(ge=0.0, le=100.0)] = 0.1
-    mitigation: list[Literal["readout", "m3", "zne"]] | Literal["auto"] = Field(
-        default_factory=list
-    )
-    calibration: str | None = None
-    replan_every: Annotated[int, Field(ge=1, le=1000)] = 5
-    amplitude_masking: bool = True
-    gradient_on: Literal["exact", "backend"] = "exact"
-    plans: Literal["circuit", "classical", "prior", "uniform"] = "circuit"
-    observation: Literal["full", "split"] = "full"
-
-    @pydantic.field_validator("mitigation")
-    @classmethod
-    def _stackable(cls, value: Any) -> Any:
-        # The stack rule of qnm_hw.hardware.mitigation.Stack (checked here, before a run
-        # starts, without importing the hardware layer): one corrector, at most one ZNE.
-        if value != "auto":
-            if len(set(value)) != len(value):
-                raise ValueError(f"mitigation {value} names a technique twice")
-            if {"readout", "m3"} <= set(value):
-                raise ValueError("mitigation stacks one readout corrector: readout or m3")
-        return value
 
 
-class NeuroConfig(Section):
+class NeuroSection(SharedSection):
     """The spiking Q-network (3 layers: input - hidden LIF - output LIF).
+
+    The keys the spiking baselines build the same network from (``vdn-snn``, and ``vdn-dqn``
+    its dense twin); the hybrid's learner settings extend them
+    (:class:`qnm_hw.hybrid.config.NeuroConfig`).
 
     Attributes:
         backend: Neuromorphic backend profile name or path.
@@ -199,33 +222,17 @@ class NeuroConfig(Section):
         threshold: Spike threshold (normalised membrane voltage).
         dt: Simulator time step (s).
         steps_per_decision: Simulation steps per decision window.
-        lr: Adam learning rate.
         spike_energy_beta: Weight of the spike-energy penalty.
         surrogate_alpha: Steepness of the fast-sigmoid surrogate derivative.
-        target_update_every: Learner updates between target-network syncs.
-        replay_size: Replay buffer capacity (transitions).
-        guard: Build the inhibitory safety guard into the network.
         population: Output LIF neurons per action (the population-coded Q readout).
         dueling: Dueling readout: one more group of ``population`` neurons encodes the state
             value, the action groups only the advantages (at ``advantage_scale`` Q per spike),
             so the actions differ by many spikes instead of ~1 (see
             :mod:`qnm_hw.hardware.neuromorphic.spec`).
         advantage_scale: Fixed Q per advantage spike of the dueling readout.
-        demo_episodes: The hybrid's first training episodes in which the rule-based prior acts
-            and its transitions become demonstrations (DQfD, Hester et al. 2018).
-        pretrain_updates: Updates on the demonstrations alone after the last demo episode.
-        demo_margin: DQfD large-margin loss margin, in Q units.
-        demo_weight: Weight of the large-margin loss.
-        demo_ratio: Share of each later minibatch drawn from the demonstrations.
-        demo_epsilon: Exploration rate right after the warm start (decays to epsilon_end);
-            a warm-started network explores from there, not from epsilon_start.
-        count_margin: Spike-count margin the network's greedy action should win by on every
-            replay row (a hinge beside the TD loss; 0 = off). It keeps the decisions apart by
-            more spikes than a chip with other dynamics changes (the Loihi emulator; README
-            "Porting a trained policy").
-        count_margin_weight: Weight of that hinge, per spike short of the margin.
     """
 
+    table: ClassVar[str] = "neuro"
     backend: str = "nengo-cpu"
     n_hidden: Annotated[int, Field(ge=1, le=100_000)] = 128
     tau_rc: Annotated[float, Field(gt=0.0, le=10.0)] = 0.02
@@ -234,23 +241,11 @@ class NeuroConfig(Section):
     threshold: Annotated[float, Field(gt=0.0, le=1000.0)] = 1.0
     dt: Annotated[float, Field(gt=0.0, le=0.1)] = 0.001
     steps_per_decision: Annotated[int, Field(ge=1, le=10_000)] = 20
-    lr: Annotated[float, Field(gt=0.0, le=10.0)] = 1e-3
     spike_energy_beta: Annotated[float, Field(ge=0.0, le=100.0)] = 0.05
     surrogate_alpha: Annotated[float, Field(gt=0.0, le=1000.0)] = 10.0
-    target_update_every: PosInt = 200
-    replay_size: PosInt = 50_000
-    guard: bool = True
     population: Annotated[int, Field(ge=1, le=64)] = 8
     dueling: bool = True
     advantage_scale: Annotated[float, Field(gt=0.0, le=1000.0)] = 0.1
-    demo_episodes: Annotated[int, Field(ge=0, le=100_000)] = 0
-    pretrain_updates: Annotated[int, Field(ge=0, le=10_000_000)] = 0
-    demo_margin: Annotated[float, Field(ge=0.0, le=1000.0)] = 0.8
-    demo_weight: Annotated[float, Field(ge=0.0, le=1000.0)] = 1.0
-    demo_ratio: Prob = 0.25
-    demo_epsilon: Prob = 0.2
-    count_margin: Annotated[float, Field(ge=0.0, le=1000.0)] = 0.0
-    count_margin_weight: Annotated[float, Field(ge=0.0, le=1000.0)] = 0.1
 
 
 class TrainConfig(Section):
@@ -307,122 +302,27 @@ class TrainConfig(Section):
         return max(self.batch_size, rows)
 
 
-class SafetyConfig(Section):
-    """Safety constraints and the layered safety mechanisms (each switchable).
+class SafetySection(SharedSection):
+    """The safety constraint and the layers every algorithm may have (the hybrid's extend it).
 
     Attributes:
         delta: Maximum average violation rate.
-        kl_weight: Weight lambda of KL(pi_quantum || pi_prior).
-        lagrangian: Drive the violation rate below delta with a Lagrange multiplier.
         lagrange_lr: Step size of the multiplier update.
         lagrange_max: Clamp of the multiplier.
-        spiking_guard: Inhibitory spiking guard active at execution.
-        fusion: The quantum plan and the prior settle the spiking network's ties; a silent
-            network fails over to the prior.
         shield: Replace an action the observation shows unsafe (a move into an adjacent
             obstacle, no-fly cell or UAV, a move ending faster than v_safe, or an evade
             that may repeat such a move) by the best-ranked safe one
             (:func:`qnm_hw.safety.shield.unsafe_actions`).
         shield_penalty: Reward taken off the vetoed action's learning transition (the
             collision penalty's weight by default: the shield predicted a violation).
-        flat_plan_alpha: An agent's plan distribution counts as flat (decohered), and the agent
-            fails over to the prior's plan, when the G-test's p-value that its shots came from
-            a uniform draw over the feasible plans exceeds this.
-        failover_margin: The spiking decision is irregular, and the agent fails over to the
-            prior, when its smoothed top-two action spike counts differ by at most this many
-            spikes (0: only a silent output layer or an exact tie, a network that did not
-            decide).
-        retries: Backend retries before failover.
-        timeout_s: Backend call timeout (for a quantum backend, the floor of a timeout that
-            scales with its measured job time: :mod:`qnm_hw.hardware.quantum.timing`).
-        smoothing: Spike-rate moving-average window for action smoothing (1 = off).
     """
 
+    table: ClassVar[str] = "safety"
     delta: Prob = 0.02
-    kl_weight: Annotated[float, Field(ge=0.0, le=100.0)] = 0.1
-    lagrangian: bool = True
     lagrange_lr: Annotated[float, Field(ge=0.0, le=100.0)] = 0.05
     lagrange_max: Annotated[float, Field(ge=0.0, le=1e6)] = 10.0
-    spiking_guard: bool = True
-    fusion: bool = True
     shield: bool = True
     shield_penalty: Annotated[float, Field(ge=0.0, le=1000.0)] = 5.0
-    flat_plan_alpha: Prob = 0.01
-    failover_margin: Annotated[float, Field(ge=0.0, le=1000.0)] = 0.0
-    retries: Annotated[int, Field(ge=0, le=20)] = 2
-    timeout_s: Annotated[float, Field(gt=0.0, le=3600.0)] = 30.0
-    smoothing: Annotated[int, Field(ge=1, le=100)] = 3
-
-
-#: ``--ablate NAME``: the config change that removes one module of the hybrid (run and compare).
-ABLATIONS: dict[str, dict[str, Any]] = {
-    "fusion": {"safety": {"fusion": False}},
-    "planner": {"quantum": {"plans": "classical"}},
-    "prior-plans": {"quantum": {"plans": "prior"}},
-    "uniform-plans": {"quantum": {"plans": "uniform"}},
-    "guard": {"safety": {"spiking_guard": False}},
-    "lagrangian": {"safety": {"lagrangian": False}},
-    "shield": {"safety": {"shield": False}},
-    # The controls of issue 33's protocol: what the KL regulariser and the demonstrations buy.
-    "kl": {"safety": {"kl_weight": 0.0}},
-    "demos": {"neuro": {"demo_episodes": 0}},
-    # Not a removal: the observation split of issue 33 item 4 (hybrid~split, and with a plan
-    # ablation hybrid~split+planner, hybrid~split+uniform-plans).
-    "split": {"quantum": {"observation": "split"}},
-}
-
-
-#: The ablations that remove a decision-time layer of the hybrid without changing what it
-#: learnt, so a trained checkpoint can be evaluated without them (``robustness --ablate``).
-DECISION_ABLATIONS: tuple[str, ...] = (
-    "fusion",
-    "shield",
-    "guard",
-    "planner",
-    "prior-plans",
-    "uniform-plans",
-)
-
-
-def check_decision_ablations(names: list[str] | tuple[str, ...]) -> tuple[str, ...]:
-    """``names`` if each is a :data:`DECISION_ABLATIONS` entry (in order, once each).
-
-    Raises:
-        ConfigError: another name (a training-time ablation names its ``hybrid~NAME`` row).
-    """
-    for name in names:
-        if name in ABLATIONS and name not in DECISION_ABLATIONS:
-            raise ConfigError(
-                f"ablation {name!r} changes what is trained, not only how a trained policy "
-                f"decides; train the hybrid~{name} row instead, or evaluate without it "
-                f"(evaluation-time ablations: {', '.join(DECISION_ABLATIONS)})"
-            )
-        if name not in DECISION_ABLATIONS:
-            raise ConfigError(
-                f"unknown ablation {name!r}; evaluation-time ablations: "
-                f"{', '.join(DECISION_ABLATIONS)}"
-            )
-    return tuple(dict.fromkeys(names))
-
-
-def ablation_overrides(
-    names: list[str] | tuple[str, ...], onto: dict[str, Any] | None = None
-) -> dict[str, Any]:
-    """The config table that applies the named ablations (:data:`ABLATIONS`).
-
-    Args:
-        names: Ablation names.
-        onto: A config table to apply them on top of (not modified).
-
-    Raises:
-        ConfigError: an unknown name (the message lists the known ones).
-    """
-    out: dict[str, Any] = dict(onto or {})
-    for name in names:
-        if name not in ABLATIONS:
-            raise ConfigError(f"unknown ablation {name!r}; choose from {', '.join(ABLATIONS)}")
-        out = _merge(out, ABLATIONS[name])
-    return out
 
 
 class RunConfig(Section):
@@ -441,13 +341,22 @@ class RunConfig(Section):
     seed: Annotated[int, Field(ge=0, le=2**32 - 1)] = 0
     out: str | None = None
     env: EnvConfig = Field(default_factory=EnvConfig)
-    quantum: QuantumConfig = Field(default_factory=QuantumConfig)
-    neuro: NeuroConfig = Field(default_factory=NeuroConfig)
+    # The shared tables, each validated and written by its registered model (the hybrid's,
+    # :mod:`qnm_hw.hybrid.config`), which is a subclass of the type named here.
+    quantum: SerializeAsAny[QuantumSection] = Field(default_factory=lambda: _registered("quantum"))
+    neuro: SerializeAsAny[NeuroSection] = Field(default_factory=lambda: _registered("neuro"))
     train: TrainConfig = Field(default_factory=TrainConfig)
-    safety: SafetyConfig = Field(default_factory=SafetyConfig)
+    safety: SerializeAsAny[SafetySection] = Field(default_factory=lambda: _registered("safety"))
     #: Each algorithm's own settings, ``[algorithms.NAME]``, checked against the model the
     #: algorithm declares next to its code (``Algorithm.Config``) before a run starts.
     algorithms: dict[AlgoName, dict[str, Any]] = Field(default_factory=dict)
+
+    @pydantic.field_validator("quantum", "neuro", "safety", mode="before")
+    @classmethod
+    def _by_registered_model(cls, value: Any, info: pydantic.ValidationInfo) -> Any:
+        # The finite check first, as for every field (this validator runs before Section's).
+        model = cls.model_fields[str(info.field_name)].annotation.registered_model()
+        return value if isinstance(value, model) else model.model_validate(check_finite(value))
 
     def updated(self, tables: dict[str, Any]) -> RunConfig:
         """This config with ``tables`` merged in key by key, validated again (a new config).
@@ -475,6 +384,12 @@ class RunConfig(Section):
         """The resolved config as TOML text (loads back to an equal config)."""
         # TOML has no null: an unset ``out`` is left out and loads back unset.
         return tomli_w.dumps(self.model_dump(mode="json", exclude_none=True))
+
+
+def _registered(table: str) -> SharedSection:
+    """The default of shared table ``table``: its registered model's defaults."""
+    base = RunConfig.model_fields[table].annotation
+    return base.registered_model()()
 
 
 def merge_tables(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:
@@ -595,8 +510,20 @@ def save_config(config: RunConfig, path: str | os.PathLike[str]) -> Path:
 
 
 def attribute_docs(model: type) -> dict[str, str]:
-    """``{field: description}`` from a class docstring's Google-style ``Attributes:`` block."""
-    doc = inspect.cleandoc(model.__doc__ or "")
+    """``{field: description}`` from the Google-style ``Attributes:`` blocks of its docstrings.
+
+    A subclass's block comes after its bases' (a model extending a shared table documents only
+    its own keys).
+    """
+    docs: dict[str, str] = {}
+    for cls in reversed(model.__mro__):
+        if cls.__dict__.get("__doc__") and cls not in (object, pydantic.BaseModel):
+            docs.update(_own_attribute_docs(cls.__doc__))
+    return docs
+
+
+def _own_attribute_docs(docstring: str) -> dict[str, str]:
+    doc = inspect.cleandoc(docstring)
     block = doc.split("Attributes:", 1)[1] if "Attributes:" in doc else ""
     docs: dict[str, str] = {}
     name = None
@@ -619,8 +546,11 @@ def commented_toml(config: RunConfig) -> str:
     """
     tables = {"": attribute_docs(RunConfig)}
     for name, info in RunConfig.model_fields.items():
-        if isinstance(info.annotation, type) and issubclass(info.annotation, Section):
-            tables[name] = attribute_docs(info.annotation)
+        model = info.annotation
+        if isinstance(model, type) and issubclass(model, SharedSection):
+            model = model.registered_model()
+        if isinstance(model, type) and issubclass(model, Section):
+            tables[name] = attribute_docs(model)
     lines, table = [], ""
     for line in config.to_toml().splitlines():
         header = re.match(r"^\[([^\]]+)\]$", line)

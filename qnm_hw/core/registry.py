@@ -126,7 +126,8 @@ def _field_of(model: Any, loc: tuple[Any, ...]) -> tuple[list[str], Any]:
     """The field path of an error location and that field's annotation.
 
     The rest of ``loc`` (after the field) is a list index or, inside a union, the tag pydantic
-    gives the member it tried (``list[literal['readout','zne']]``).
+    gives the member it tried (``list[literal['readout','zne']]``). A shared run-config table
+    is followed into the model registered for it (``registered_model``), which validates it.
     """
     path: list[str] = []
     annotation: Any = None
@@ -136,7 +137,8 @@ def _field_of(model: Any, loc: tuple[Any, ...]) -> tuple[list[str], Any]:
             break
         path.append(str(part))
         annotation = fields[part].annotation
-        model = annotation
+        registered = getattr(annotation, "registered_model", None)
+        model = registered() if isinstance(annotation, type) and registered else annotation
     return path, annotation
 
 

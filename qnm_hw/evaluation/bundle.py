@@ -50,7 +50,7 @@ from qnm_hw.core.atomic import (
     write_bytes_atomic,
     write_json_atomic,
 )
-from qnm_hw.core.config import SafetyConfig, load_config
+from qnm_hw.core.config import load_config
 from qnm_hw.core.errors import FileFormatError, UserError
 from qnm_hw.core.parsing import loads_json
 from qnm_hw.core.provenance import library_versions, utc_now
@@ -66,6 +66,7 @@ from qnm_hw.hybrid import (
     N_PLANS,
     PLAN_FEATURE_DIM,
     PortablePolicy,
+    SafetyConfig,
     angle_map_spec,
     make_planner,
     observation_split,

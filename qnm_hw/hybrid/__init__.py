@@ -14,6 +14,10 @@ hybrid's own:
 * :func:`observation_split` (:mod:`.split`): which observation fields the network and the
   planner read (``[quantum] observation``).
 * :class:`PriorRollouts` (:mod:`.workload`): the calibration workload of a run's network.
+* The hybrid's settings (:mod:`.config`): :class:`QuantumConfig`, :class:`NeuroConfig`,
+  :class:`SafetyConfig` (its keys of the shared tables), :data:`ABLATIONS`,
+  :data:`DECISION_ABLATIONS`, :func:`check_decision_ablations`, :func:`ablation_overrides` and
+  :data:`SAFETY_OFF`.
 
 Names load on first use (PEP 562), so importing a constant does not load Qiskit and torch.
 """
@@ -39,6 +43,14 @@ _PUBLIC = {
     "observation_split": "split",
     "PriorRollouts": "workload",
     "recorded_inputs": "workload",
+    "QuantumConfig": "config",
+    "NeuroConfig": "config",
+    "SafetyConfig": "config",
+    "ABLATIONS": "config",
+    "DECISION_ABLATIONS": "config",
+    "check_decision_ablations": "config",
+    "ablation_overrides": "config",
+    "SAFETY_OFF": "config",
 }
 __all__ = sorted(_PUBLIC)
 

@@ -30,9 +30,8 @@ from qnm_hw.core.atomic import check_name, check_output_path, write_json_atomic,
 from qnm_hw.core.checkpoint import Checkpoint
 from qnm_hw.core.config import (
     RunConfig,
-    ablation_overrides,
-    check_decision_ablations,
     load_config,
+    merge_tables,
     read_config_file,
     save_config,
 )
@@ -42,6 +41,7 @@ from qnm_hw.core.registry import check_backend
 from qnm_hw.core.threads import limit_threads
 from qnm_hw.env import forest_uav_v0
 from qnm_hw.env.config import ForestConfig
+from qnm_hw.hybrid import SAFETY_OFF, ablation_overrides, check_decision_ablations
 from qnm_hw.metrics import information as info
 from qnm_hw.runs.directory import RunDirectory
 from qnm_hw.runs.diversity import DiversityProbe
@@ -782,7 +782,7 @@ def evaluation_config(
 ) -> RunConfig:
     """A run's config as :func:`evaluate_run` evaluates it (arguments as there), validated.
 
-    ``ablate``: evaluation-time ablations (:data:`~qnm_hw.core.config.DECISION_ABLATIONS`)
+    ``ablate``: evaluation-time ablations (:data:`~qnm_hw.hybrid.config.DECISION_ABLATIONS`)
     applied on top.
     """
     update: dict[str, Any] = ablation_overrides(check_decision_ablations(ablate))
@@ -799,8 +799,7 @@ def evaluation_config(
     if seed is not None:
         update["seed"] = seed
     if not safety:
-        update["quantum"]["amplitude_masking"] = False
-        update["safety"].update(spiking_guard=False, fusion=False, smoothing=1, shield=False)
+        update = merge_tables(update, SAFETY_OFF)
     return config.updated(update)
 
 

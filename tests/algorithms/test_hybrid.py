@@ -7,9 +7,10 @@ import csv
 import numpy as np
 import pytest
 
-from qnm_hw.core.config import ablation_overrides, load_config
+from qnm_hw.core.config import load_config
 from qnm_hw.core.errors import ConfigError
 from qnm_hw.hybrid.algorithm import HybridCTDE
+from qnm_hw.hybrid.config import ablation_overrides
 from qnm_hw.hybrid.fusion import fuse, who_decided
 from qnm_hw.runs import driver as runs
 from qnm_hw.runs.driver import make_env

@@ -7,7 +7,8 @@ import pytest
 
 from bench import fair_power
 from qnm_hw.algorithms.registry import load_algorithm
-from qnm_hw.core.config import ablation_overrides, load_config
+from qnm_hw.core.config import load_config
+from qnm_hw.hybrid.config import ablation_overrides
 
 
 def test_t_power_is_the_level_at_no_effect_and_rises_with_seeds():

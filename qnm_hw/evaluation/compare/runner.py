@@ -39,7 +39,7 @@ from qnm_hw.core.atomic import (
     write_bytes_atomic,
     write_json_atomic,
 )
-from qnm_hw.core.config import ablation_overrides, load_config
+from qnm_hw.core.config import load_config
 from qnm_hw.core.errors import UserError
 from qnm_hw.core.parsing import loads_json_lines
 from qnm_hw.core.provenance import library_versions, source_commit
@@ -56,6 +56,7 @@ from qnm_hw.evaluation.compare.tasks import (
 )
 from qnm_hw.evaluation.plots import MAX_CSV_BYTES
 from qnm_hw.evaluation.robustness import parse_spec
+from qnm_hw.hybrid import ablation_overrides
 from qnm_hw.metrics.information import entropy_reduction_rate
 from qnm_hw.runs.directory import folder_lock
 from qnm_hw.runs.driver import check_settings, read_provenance, with_settings
@@ -140,7 +141,7 @@ def split_variant(row: str) -> tuple[str, list[str]]:
     """A comparison row ``ALGO`` or ``ALGO~ABLATION[+ABLATION...]`` -> (algo, ablations).
 
     ``hybrid~fusion+guard`` is the hybrid with fusion and the guard removed
-    (:data:`qnm_hw.core.config.ABLATIONS`); its runs live under ``runs/hybrid~fusion+guard/``.
+    (:data:`qnm_hw.hybrid.config.ABLATIONS`); its runs live under ``runs/hybrid~fusion+guard/``.
     """
     algo, _, rest = row.partition("~")
     return algo, [a for a in rest.split("+") if a]

@@ -208,7 +208,7 @@ def evaluate_robustness(
         episodes: Evaluation episodes per condition (default: the run's ``eval_episodes``).
         progress: Called per episode (phase ``robustness``).
         ablate: Decision-time layers of the hybrid removed from the policy evaluated, nominal
-            and twin included (:data:`~qnm_hw.core.config.DECISION_ABLATIONS`): the same
+            and twin included (:data:`~qnm_hw.hybrid.config.DECISION_ABLATIONS`): the same
             weights without, e.g., its fusion and failover.
 
     Returns:

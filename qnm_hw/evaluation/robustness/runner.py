@@ -6,10 +6,10 @@ from pathlib import Path
 from typing import Any
 
 from qnm_hw.core.atomic import check_output_path
-from qnm_hw.core.config import check_decision_ablations
 from qnm_hw.evaluation.robustness.evaluate import ProgressFn, evaluate_robustness
 from qnm_hw.evaluation.robustness.perturbations import DEFAULT_SPECS, parse_spec
 from qnm_hw.evaluation.robustness.report import robustness_result, write_robustness
+from qnm_hw.hybrid import check_decision_ablations
 
 
 def robustness(
@@ -30,7 +30,7 @@ def robustness(
         out: Folder of the files (default ``RUN/robustness``).
         progress: Called per episode.
         ablate: Evaluation-time ablations of the hybrid (``--ablate``; :func:`~qnm_hw.core.
-            config.check_decision_ablations`), recorded in the result.
+            hybrid.config.check_decision_ablations`), recorded in the result.
 
     Returns:
         The result (robustness.json's content) and the files' paths.
