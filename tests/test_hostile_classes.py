@@ -21,7 +21,7 @@ a test here with several inputs of the class (each input counted in the suite's 
    (:func:`qnm_hw.core.parsing.loads_json_lines`).
 7. Backends: a backend that cannot start is a ConfigError at set-up (exit 2, nothing left
    behind), e.g. :func:`qnm_hw.hardware.quantum.ibm_runtime._fake_device`; a run that failed
-   over on most decisions says so at its end (:func:`qnm_hw.cli.app._failover_warning`).
+   over on most decisions says so at its end (:func:`qnm_hw.cli.commands.runs.failover_warning`).
 6. Numbers: every numeric setting at every depth is finite and bounded; ``show-config`` and
    ``train`` refuse the same things; a run that fails at set-up leaves nothing behind.
 """
@@ -46,7 +46,7 @@ import torch
 
 from qnm_hw.algorithms.registry import algorithm_names, load_algorithm
 from qnm_hw.calibration.registry import load_job
-from qnm_hw.cli.app import _failover_warning
+from qnm_hw.cli.commands.runs import failover_warning
 from qnm_hw.core import config as C
 from qnm_hw.core.atomic import check_name, sha256_file, write_bytes_atomic, write_json_atomic
 from qnm_hw.core.checkpoint import Checkpoint
@@ -662,7 +662,7 @@ def test_a_run_that_failed_over_on_most_decisions_says_so(finished, failovers, w
     _case("7: failover warnings")
     # the tiny run: 2 agents x 20 steps = 40 decisions per episode
     final = {"failovers": failovers, "quantum_failures": 8.0, "quantum_failovers": failovers}
-    line = _failover_warning(finished, final)
+    line = failover_warning(finished, final)
     assert (line is not None) == warned
     if warned:
         assert "90% of the final evaluation's decisions failed over" in line

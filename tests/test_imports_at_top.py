@@ -2,7 +2,7 @@
 
 Lazy imports hide the real dependency graph (the layer contract of tests/test_layers.py reads
 it); the exceptions are optional or heavy dependencies, each with a comment on its line or just
-above it, and the CLI's per-command imports (explained in qnm_hw/cli/app.py's docstring).
+above it, and the CLI's per-command imports (explained in qnm_hw/cli/commands/__init__.py).
 """
 
 import ast
@@ -10,7 +10,8 @@ from pathlib import Path
 
 from tests.conftest import ROOT
 
-EXEMPT = {"qnm_hw/cli/app.py"}
+#: The command modules import the layer each command drives when it runs.
+EXEMPT_UNDER = "qnm_hw/cli/commands/"
 
 
 def unexplained_lazy_imports(root: Path) -> list[str]:
@@ -18,7 +19,7 @@ def unexplained_lazy_imports(root: Path) -> list[str]:
     found = []
     for path in sorted(root.rglob("*.py")):
         rel = str(path.relative_to(root.parent))
-        if rel in EXEMPT:
+        if rel.startswith(EXEMPT_UNDER):
             continue
         lines = path.read_text(encoding="utf-8").splitlines()
         tree = ast.parse("\n".join(lines))

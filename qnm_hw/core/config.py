@@ -20,7 +20,7 @@ import tomllib
 from functools import cache
 from importlib import metadata, resources
 from pathlib import Path
-from typing import Annotated, Any, ClassVar, Literal
+from typing import Annotated, Any, ClassVar, Literal, Self, cast
 
 import pydantic
 import tomli_w
@@ -163,9 +163,9 @@ class SharedSection(Section):
         return {key: out[key] for key in self.key_order if key in out}
 
     @classmethod
-    def registered_model(cls) -> type[SharedSection]:
-        """The model registered for this table (:func:`section_model`)."""
-        return section_model(cls.table, cls)
+    def registered_model(cls) -> type[Self]:
+        """The model registered for this table (:func:`section_model`), a subclass of ``cls``."""
+        return cast(type[Self], section_model(cls.table, cls))
 
 
 SECTION_GROUP = "qnm_hw.config_sections"
@@ -325,6 +325,12 @@ class SafetySection(SharedSection):
     shield_penalty: Annotated[float, Field(ge=0.0, le=1000.0)] = 5.0
 
 
+#: The shared tables by name: their registered models validate and write them.
+SHARED_TABLES: dict[str, type[SharedSection]] = {
+    section.table: section for section in (QuantumSection, NeuroSection, SafetySection)
+}
+
+
 class RunConfig(Section):
     """A whole run: what to train, where, and how.
 
@@ -343,10 +349,16 @@ class RunConfig(Section):
     env: EnvConfig = Field(default_factory=EnvConfig)
     # The shared tables, each validated and written by its registered model (the hybrid's,
     # :mod:`qnm_hw.hybrid.config`), which is a subclass of the type named here.
-    quantum: SerializeAsAny[QuantumSection] = Field(default_factory=lambda: _registered("quantum"))
-    neuro: SerializeAsAny[NeuroSection] = Field(default_factory=lambda: _registered("neuro"))
+    quantum: SerializeAsAny[QuantumSection] = Field(
+        default_factory=lambda: QuantumSection.registered_model()()
+    )
+    neuro: SerializeAsAny[NeuroSection] = Field(
+        default_factory=lambda: NeuroSection.registered_model()()
+    )
     train: TrainConfig = Field(default_factory=TrainConfig)
-    safety: SerializeAsAny[SafetySection] = Field(default_factory=lambda: _registered("safety"))
+    safety: SerializeAsAny[SafetySection] = Field(
+        default_factory=lambda: SafetySection.registered_model()()
+    )
     #: Each algorithm's own settings, ``[algorithms.NAME]``, checked against the model the
     #: algorithm declares next to its code (``Algorithm.Config``) before a run starts.
     algorithms: dict[AlgoName, dict[str, Any]] = Field(default_factory=dict)
@@ -355,7 +367,7 @@ class RunConfig(Section):
     @classmethod
     def _by_registered_model(cls, value: Any, info: pydantic.ValidationInfo) -> Any:
         # The finite check first, as for every field (this validator runs before Section's).
-        model = cls.model_fields[str(info.field_name)].annotation.registered_model()
+        model = SHARED_TABLES[str(info.field_name)].registered_model()
         return value if isinstance(value, model) else model.model_validate(check_finite(value))
 
     def updated(self, tables: dict[str, Any]) -> RunConfig:
@@ -384,12 +396,6 @@ class RunConfig(Section):
         """The resolved config as TOML text (loads back to an equal config)."""
         # TOML has no null: an unset ``out`` is left out and loads back unset.
         return tomli_w.dumps(self.model_dump(mode="json", exclude_none=True))
-
-
-def _registered(table: str) -> SharedSection:
-    """The default of shared table ``table``: its registered model's defaults."""
-    base = RunConfig.model_fields[table].annotation
-    return base.registered_model()()
 
 
 def merge_tables(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:
@@ -517,8 +523,9 @@ def attribute_docs(model: type) -> dict[str, str]:
     """
     docs: dict[str, str] = {}
     for cls in reversed(model.__mro__):
-        if cls.__dict__.get("__doc__") and cls not in (object, pydantic.BaseModel):
-            docs.update(_own_attribute_docs(cls.__doc__))
+        doc = cls.__dict__.get("__doc__")
+        if doc and cls not in (object, pydantic.BaseModel):
+            docs.update(_own_attribute_docs(doc))
     return docs
 
 
@@ -546,9 +553,7 @@ def commented_toml(config: RunConfig) -> str:
     """
     tables = {"": attribute_docs(RunConfig)}
     for name, info in RunConfig.model_fields.items():
-        model = info.annotation
-        if isinstance(model, type) and issubclass(model, SharedSection):
-            model = model.registered_model()
+        model = SHARED_TABLES[name].registered_model() if name in SHARED_TABLES else info.annotation
         if isinstance(model, type) and issubclass(model, Section):
             tables[name] = attribute_docs(model)
     lines, table = [], ""

@@ -16,8 +16,9 @@ hybrid's own:
 * :class:`PriorRollouts` (:mod:`.workload`): the calibration workload of a run's network.
 * The hybrid's settings (:mod:`.config`): :class:`QuantumConfig`, :class:`NeuroConfig`,
   :class:`SafetyConfig` (its keys of the shared tables), :data:`ABLATIONS`,
-  :data:`DECISION_ABLATIONS`, :func:`check_decision_ablations`, :func:`ablation_overrides` and
-  :data:`SAFETY_OFF`.
+  :data:`DECISION_ABLATIONS`, :func:`check_decision_ablations`, :func:`ablation_overrides`,
+  :data:`SAFETY_OFF`, and :func:`quantum_of`, :func:`neuro_of`, :func:`safety_of` (a run
+  config's table as the hybrid's model, typed).
 
 Names load on first use (PEP 562), so importing a constant does not load Qiskit and torch.
 """
@@ -51,6 +52,9 @@ _PUBLIC = {
     "check_decision_ablations": "config",
     "ablation_overrides": "config",
     "SAFETY_OFF": "config",
+    "quantum_of": "config",
+    "neuro_of": "config",
+    "safety_of": "config",
 }
 __all__ = sorted(_PUBLIC)
 

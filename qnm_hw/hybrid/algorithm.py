@@ -87,6 +87,7 @@ from qnm_hw.env.layout import N_ACTIONS
 from qnm_hw.hardware import neuromorphic
 from qnm_hw.hardware.neuromorphic import Runner
 from qnm_hw.hardware.quantum import QuantumBackend
+from qnm_hw.hybrid.config import neuro_of, quantum_of, safety_of
 from qnm_hw.hybrid.planner import QuantumPlanner
 from qnm_hw.hybrid.plans import N_PLANS, PLAN_FEATURE_DIM
 from qnm_hw.hybrid.policy import PLANNER_STREAM, HybridPolicy, PortablePolicy, Step, build_planner
@@ -274,7 +275,7 @@ class HybridCTDE(Algorithm, PortablePolicy):
     ) -> None:
         """Reset per-episode state: the plan clock, smoothing window and segments."""
         self._episode = episode
-        self._demo = explore and episode < self.config.neuro.demo_episodes
+        self._demo = explore and episode < neuro_of(self.config).demo_episodes
         if self._stale:  # a rebuild-only runner (Loihi emulator) is synced once per episode
             self.policy.set_network(self.dqn.to_spec())
             self._stale = False
@@ -369,10 +370,11 @@ class HybridCTDE(Algorithm, PortablePolicy):
         self._close_segment()
         self._update_lagrange()
         out = {"lagrange": self.lagrange, "epsilon": self.dqn.epsilon}
-        if not self._demo and self.config.quantum.plans == "circuit":
+        if not self._demo and quantum_of(self.config).plans == "circuit":
             out.update(self._train_planner())
-        if self._demo and self._episode == self.config.neuro.demo_episodes - 1:
-            losses = self.dqn.pretrain(self.config.neuro.pretrain_updates)
+        neuro = neuro_of(self.config)
+        if self._demo and self._episode == neuro.demo_episodes - 1:
+            losses = self.dqn.pretrain(neuro.pretrain_updates)
             self._sync_weights()
             out.update({f"pretrain_{k}": v for k, v in losses.items()})
         self._segments = []
@@ -383,7 +385,7 @@ class HybridCTDE(Algorithm, PortablePolicy):
 
         Lagrangian safe RL (e.g. Ray et al. 2019): lambda <- [lambda + lr (J_c - d)]_0^max.
         """
-        s = self.config.safety
+        s = safety_of(self.config)
         if not s.lagrangian:
             return
         rate = self._ep_cost / max(self._ep_agent_steps, 1)
@@ -397,7 +399,7 @@ class HybridCTDE(Algorithm, PortablePolicy):
         its expected-reward gradient is ``A grad log pi(z)`` (the score-function estimator);
         ``pi(z)`` is clipped below at 0.05 to bound the importance weight.
         """
-        q = self.config.quantum
+        q = quantum_of(self.config)
         on_backend = q.gradient_on == "backend"
         objective, grad_norm, advantages = [], [], []
         rows = np.arange(self.n)

@@ -20,7 +20,7 @@ Imports only :mod:`qnm_hw.core` (pydantic, no torch or Qiskit), so the run confi
 
 from __future__ import annotations
 
-from typing import Annotated, Any, ClassVar, Literal
+from typing import Annotated, Any, ClassVar, Literal, TypeVar
 
 import pydantic
 from pydantic import Field
@@ -30,7 +30,9 @@ from qnm_hw.core.config import (
     PosInt,
     Prob,
     QuantumSection,
+    RunConfig,
     SafetySection,
+    SharedSection,
     merge_tables,
 )
 from qnm_hw.core.errors import ConfigError
@@ -228,6 +230,33 @@ class SafetyConfig(SafetySection):
     retries: Annotated[int, Field(ge=0, le=20)] = 2
     timeout_s: Annotated[float, Field(gt=0.0, le=3600.0)] = 30.0
     smoothing: Annotated[int, Field(ge=1, le=100)] = 3
+
+
+_Table = TypeVar("_Table", bound=SharedSection)
+
+
+def _as(table: SharedSection, model: type[_Table]) -> _Table:
+    if not isinstance(table, model):
+        raise TypeError(
+            f"[{model.table}] holds a {type(table).__name__}, not the hybrid's {model.__name__} "
+            "(another model is registered in qnm_hw.config_sections)"
+        )
+    return table
+
+
+def quantum_of(config: RunConfig) -> QuantumConfig:
+    """``config``'s ``[quantum]`` as the hybrid's model, which the run config validated it with."""
+    return _as(config.quantum, QuantumConfig)
+
+
+def neuro_of(config: RunConfig) -> NeuroConfig:
+    """``config``'s ``[neuro]`` as the hybrid's model."""
+    return _as(config.neuro, NeuroConfig)
+
+
+def safety_of(config: RunConfig) -> SafetyConfig:
+    """``config``'s ``[safety]`` as the hybrid's model."""
+    return _as(config.safety, SafetyConfig)
 
 
 #: ``--ablate NAME``: the config change that removes one module of the hybrid (run and compare).

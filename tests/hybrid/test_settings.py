@@ -87,3 +87,12 @@ def test_the_ablations_and_the_safety_off_settings_are_valid_hybrid_settings():
         False,
     )
     assert set(H.DECISION_ABLATIONS) <= set(H.ABLATIONS)
+
+
+def test_the_typed_accessors_give_the_hybrids_models_and_refuse_another():
+    cfg = C.load_config("demo")
+    assert type(H.quantum_of(cfg)) is H.QuantumConfig and H.quantum_of(cfg).depth == 2
+    assert type(H.neuro_of(cfg)) is H.NeuroConfig and type(H.safety_of(cfg)) is H.SafetyConfig
+    shared_only = cfg.model_copy(update={"quantum": C.QuantumSection()})
+    with pytest.raises(TypeError, match=r"\[quantum\] holds a QuantumSection"):
+        H.quantum_of(shared_only)
