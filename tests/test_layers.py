@@ -47,6 +47,18 @@ def test_the_layer_contracts_hold():
         ("algorithms/vdn_snn.py", "import qnm_hw.hybrid", "qnm_hw.algorithms.vdn_snn ->"),
         # the spiking network depending on the hybrid (also a layer breach)
         ("spiking/learner.py", "import qnm_hw.hybrid.plans", "qnm_hw.spiking.learner ->"),
+        # the CLI past the hybrid's public API, to a module no list named (the wildcard)
+        ("cli/commands/runs.py", "import qnm_hw.hybrid.config", "qnm_hw.cli.commands.runs ->"),
+        ("evaluation/bundle.py", "import qnm_hw.hybrid.split", "qnm_hw.evaluation.bundle ->"),
+        # the hybrid's settings, which the run config loads, pulling in the hardware
+        ("hybrid/config.py", "import qnm_hw.hardware.quantum", "qnm_hw.hybrid.config ->"),
+        # a renderer importing a command, and the process policy importing the app
+        ("cli/render.py", "import qnm_hw.cli.commands.runs", "qnm_hw.cli.render ->"),
+        ("cli/process.py", "import qnm_hw.cli.app", "qnm_hw.cli.process ->"),
+        # the options and the renderers are independent of each other
+        ("cli/options.py", "import qnm_hw.cli.render", "qnm_hw.cli.options ->"),
+        # a renderer running something (the driver) instead of formatting what it is given
+        ("cli/render.py", "import qnm_hw.runs.driver", "qnm_hw.cli.render ->"),
     ],
 )
 def test_a_forbidden_import_breaks_the_contract(tmp_path, module, line, broken):
