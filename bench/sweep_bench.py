@@ -32,6 +32,7 @@ import shlex
 import shutil
 import statistics
 import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -184,7 +185,8 @@ def main(argv: list[str] | None = None) -> None:
         print(f"{row['case']}: new {row['ours']:.1f}, {row['peer_name']} {row['peer']:.1f}, "
               f"ratio {row['ratio']:.2f}x")  # fmt: skip
     if not args.no_save:
-        cmd = "python -m bench.sweep_bench " + " ".join(argv or [])
+        given = sys.argv[1:] if argv is None else argv
+        cmd = "python -m bench.sweep_bench " + " ".join(given)
         save_result("sweep", rows, command=cmd.strip(), algos=args.algos, new_flags=args.new_flags)
 
 
