@@ -26,6 +26,7 @@ from qnm_hw.safety.shield import Shield
 if TYPE_CHECKING:  # annotations only: base is imported by algorithms without torch
     import torch
 
+    from qnm_hw.core.lockstep import Member
     from qnm_hw.core.registry import Backend
 
 ENTRY_POINT_GROUP = "qnm_hw.algorithms"
@@ -312,6 +313,22 @@ class DifferentiablePolicy(abc.ABC):
         :attr:`has_gradients`. Leading batch dimensions are candidates of the same agents.
         No side effects: no random draw, no state of the policy changes.
         """
+
+
+class SeedBatched(abc.ABC):
+    """An algorithm whose learning updates can be taken together with other seeds' of its row.
+
+    ``qnm-hw compare --seed-batch S`` trains S seeds of such a row in one process, each seed's
+    run through the same code as alone (:func:`qnm_hw.runs.driver.train`), in lockstep
+    (:mod:`qnm_hw.core.lockstep`); each seed's learner joins the batch and routes its costly
+    step through :meth:`Member.call <qnm_hw.core.lockstep.Member.call>`. The contract: every
+    seed's results (losses, weights, optimiser state, generator states) are bit for bit those
+    of the same seed trained alone, whoever else is in the batch.
+    """
+
+    @abc.abstractmethod
+    def join_seed_batch(self, member: Member) -> None:
+        """From now on, take the learning updates together with ``member``'s other seeds."""
 
 
 def scored(algo: Algorithm) -> DifferentiablePolicy | None:

@@ -74,6 +74,7 @@ from qnm_hw.algorithms.base import (
     Algorithm,
     DifferentiablePolicy,
     EnvSpec,
+    SeedBatched,
     Transition,
 )
 from qnm_hw.algorithms.networks import (
@@ -91,6 +92,7 @@ from qnm_hw.algorithms.networks import (
 )
 from qnm_hw.core.checkpoint import Checkpoint
 from qnm_hw.core.config import PosInt, Prob, Section
+from qnm_hw.core.lockstep import Member
 from qnm_hw.hardware.neuromorphic.energy import dense_energy_j
 
 #: PyMARL's QMIX/VDN run that the two schedule values belong to (``qmix.yaml``): its
@@ -140,7 +142,7 @@ class VDNConfig(Section):
 COUNTERS = ("n_steps", "n_updates", "n_episodes")
 
 
-class VDN(Algorithm, DifferentiablePolicy):
+class VDN(Algorithm, DifferentiablePolicy, SeedBatched):
     """Value decomposition networks: Q_tot is the sum of per-agent Q-values."""
 
     name = "vdn"
@@ -166,6 +168,7 @@ class VDN(Algorithm, DifferentiablePolicy):
         self.n_steps = 0
         self.n_updates = 0
         self.n_episodes = 0
+        self._seed_batch: Member | None = None
 
     # -- the pieces subclasses replace ---------------------------------------------------------
     def make_agent(self) -> torch.nn.Module:
@@ -265,19 +268,44 @@ class VDN(Algorithm, DifferentiablePolicy):
         return self.agent_q(net, x, train=train).reshape(b, self.n, -1)
 
     def update(self) -> dict[str, float]:
-        """One TD step of Q_tot on a replay minibatch ({} until the replay holds a batch)."""
-        t = self.config.train
-        if self.replay.size < t.batch_size:
+        """One TD step of Q_tot on a replay minibatch ({} until the replay holds a batch).
+
+        In a seed batch (:meth:`join_seed_batch`) the step is taken together with the other
+        seeds' (:meth:`stacked_update`), to the same bits.
+        """
+        if self.replay.size < self.config.train.batch_size:
             return {}
-        b = self.replay.sample(self.rng, t.batch_size)
+        if self._seed_batch is not None:
+            return self._seed_batch.call(self.seed_batch_key(), type(self).stacked_update, self)
+        b = self.replay.sample(self.rng, self.config.train.batch_size)
         q = self._q(self.agent, b["obs"], train=True)
-        q_taken = q.gather(2, b["actions"][..., None])[..., 0] * b["alive"]
         with torch.no_grad():
             q_next_target = self._q(self.target_agent, b["next_obs"], train=False)
-            if self.hp.double_q:
-                a_next = self._q(self.agent, b["next_obs"], train=False).argmax(2, keepdim=True)
-            else:
-                a_next = q_next_target.argmax(2, keepdim=True)
+            q_next_online = (
+                self._q(self.agent, b["next_obs"], train=False) if self.hp.double_q else None
+            )
+        loss, stats = self._loss(b, q, q_next_target, q_next_online)
+        self.opt.zero_grad()
+        loss.backward()
+        return self._step(loss, stats)
+
+    def _loss(
+        self,
+        b: dict[str, torch.Tensor],
+        q: torch.Tensor,
+        q_next_target: torch.Tensor,
+        q_next_online: torch.Tensor | None,
+    ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """The loss of minibatch ``b`` from the agent network's Q-values ``[B, n, actions]``.
+
+        ``q``: the online network on ``obs`` (with its graph); ``q_next_target`` and
+        ``q_next_online`` (double-Q only): the target and online networks on ``next_obs``.
+        """
+        t = self.config.train
+        q_taken = q.gather(2, b["actions"][..., None])[..., 0] * b["alive"]
+        with torch.no_grad():
+            chooser = q_next_online if self.hp.double_q else q_next_target
+            a_next = chooser.argmax(2, keepdim=True)
             q_next = q_next_target.gather(2, a_next)[..., 0] * (1.0 - b["terminated"])
             next_tot = self.target_mixer(q_next, b["next_state"])
             team_r = (b["rewards"] * b["alive"]).sum(1)
@@ -285,9 +313,10 @@ class VDN(Algorithm, DifferentiablePolicy):
             target = team_r + t.gamma * (1.0 - done) * next_tot
         q_tot = self.mixer(q_taken, b["state"])
         td = torch.mean((q_tot - target) ** 2)
-        loss = td + self.extra_loss()
-        self.opt.zero_grad()
-        loss.backward()
+        return td + self.extra_loss(), {"td": td, "q_tot": q_tot}
+
+    def _step(self, loss: torch.Tensor, stats: dict[str, torch.Tensor]) -> dict[str, float]:
+        """After the backward pass: clip, the optimiser's step, the target schedule; the log."""
         norm = grad_norm_clip(self.params, self.hp.grad_clip)
         self.opt.step()
         self.n_updates += 1
@@ -295,10 +324,71 @@ class VDN(Algorithm, DifferentiablePolicy):
             self._copy_targets()
         return {
             "loss": float(loss.detach()),
-            "td_loss": float(td.detach()),
-            "q_tot_mean": float(q_tot.detach().mean()),
+            "td_loss": float(stats["td"].detach()),
+            "q_tot_mean": float(stats["q_tot"].detach().mean()),
             "grad_norm": norm,
         }
+
+    # -- seed batches (qnm-hw compare --seed-batch) ----------------------------------------
+    def join_seed_batch(self, member: Member) -> None:
+        """Take every learning update together with the other seeds of ``member``'s batch."""
+        self._seed_batch = member
+
+    def seed_batch_key(self) -> tuple[Any, ...]:
+        """What seeds must share to be updated together: the class and the network shapes."""
+        return (type(self), self.n, self.n_in, self.spec.n_actions)
+
+    @classmethod
+    def stacked_update(cls, algos: list[VDN]) -> list[dict[str, float]]:
+        """:meth:`update` of several seeds of one row at once, each to the bits of its own.
+
+        Each seed samples its own minibatch from its own generator; the agent network's three
+        passes run once for all seeds (:meth:`stacked_agent_q`); losses, mixers and optimiser
+        steps are each seed's own; one backward pass reaches every seed's parameters.
+        """
+        batches = [a.replay.sample(a.rng, a.config.train.batch_size) for a in algos]
+        obs, nxt = [b["obs"] for b in batches], [b["next_obs"] for b in batches]
+        q = cls._stacked_q(algos, "agent", obs, train=True)
+        with torch.no_grad():
+            q_next_target = cls._stacked_q(algos, "target_agent", nxt, train=False)
+            double = algos[0].hp.double_q
+            q_next_online = (
+                cls._stacked_q(algos, "agent", nxt, train=False) if double else [None] * len(algos)
+            )
+        losses, stats = [], []
+        for i, a in enumerate(algos):
+            loss, st = a._loss(batches[i], q[i], q_next_target[i], q_next_online[i])
+            losses.append(loss)
+            stats.append(st)
+        for a in algos:
+            a.opt.zero_grad()
+        torch.autograd.backward(losses)
+        return [a._step(loss, st) for a, loss, st in zip(algos, losses, stats, strict=True)]
+
+    @classmethod
+    def _stacked_q(
+        cls, algos: list[VDN], net: str, obs: list[torch.Tensor], *, train: bool
+    ) -> list[torch.Tensor]:
+        """:meth:`_q` of every seed's network ``net`` (``agent``, ``target_agent``) at once."""
+        n, n_in = algos[0].n, algos[0].n_in
+        xs = [agent_inputs(o, n).reshape(o.shape[0] * n, n_in) for o in obs]
+        qs = cls.stacked_agent_q(algos, [getattr(a, net) for a in algos], xs, train=train)
+        return [q.reshape(o.shape[0], n, -1) for q, o in zip(qs, obs, strict=True)]
+
+    @classmethod
+    def stacked_agent_q(
+        cls,
+        algos: list[VDN],
+        nets: list[torch.nn.Module],
+        xs: list[torch.Tensor],
+        *,
+        train: bool,
+    ) -> list[torch.Tensor]:
+        """:meth:`agent_q` of each seed's network on its inputs, all seeds in one pass.
+
+        VDN's MLP: each layer one batched matmul over the seeds (:func:`stacked_mlp`).
+        """
+        return stacked_mlp(nets, torch.stack(xs))
 
     def _target_unit(self) -> str:
         return self.hp.target_update_unit
@@ -341,3 +431,48 @@ class SumMixer(torch.nn.Module):
     def forward(self, qs: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
         """``[B, n] -> [B]``."""
         return qs.sum(dim=1)
+
+
+class _StackedLinear(torch.autograd.Function):
+    """``x[s] @ w[s].T + b[s]`` for every seed, with the backward a ``Linear`` takes on each.
+
+    Forward: one ``baddbmm`` (on each slice the ``addmm`` of ``Linear``). Backward: the
+    products autograd forms for ``Linear``'s ``addmm`` (``grad @ w`` for the input,
+    ``grad.T @ x`` for the weight, the batch sum for the bias), batched; autograd's own
+    ``bmm`` backward forms ``x.T @ grad`` for the weight instead, which rounds differently
+    for some shapes (measured: VDN's 64 -> 9 output layer).
+    """
+
+    @staticmethod
+    def forward(ctx, x: torch.Tensor, w: torch.Tensor, b: torch.Tensor) -> torch.Tensor:  # noqa: D102
+        ctx.save_for_backward(x, w)
+        return torch.baddbmm(b[:, None, :], x, w.mT)
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor) -> tuple[torch.Tensor | None, ...]:  # noqa: D102
+        x, w = ctx.saved_tensors
+        grad_x = grad.bmm(w) if ctx.needs_input_grad[0] else None
+        return grad_x, grad.mT.bmm(x), grad.sum(1)
+
+
+def stacked_linear(layers: list[torch.nn.Linear], x: torch.Tensor) -> torch.Tensor:
+    """``layers[s](x[s])`` for every seed ``s``, one batched matmul: ``[S, B, in] -> [S, B, out]``.
+
+    Each seed's rows, and the gradients reaching its layer, are bit for bit those of its own
+    layer (:class:`_StackedLinear`).
+    """
+    w = torch.stack([m.weight for m in layers])
+    bias = torch.stack([m.bias for m in layers])
+    return _StackedLinear.apply(x, w, bias)
+
+
+def stacked_mlp(nets: list[torch.nn.Module], x: torch.Tensor) -> list[torch.Tensor]:
+    """Each seed's :class:`MLP` on its slice of ``x [S, B, in]``, all seeds at once."""
+    h = x
+    for layers in zip(*(n.net for n in nets), strict=True):
+        h = (
+            stacked_linear(list(layers), h)
+            if isinstance(layers[0], torch.nn.Linear)
+            else layers[0](h)
+        )
+    return list(h.unbind(0))

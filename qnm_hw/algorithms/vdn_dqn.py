@@ -49,7 +49,7 @@ from typing import Any
 import torch
 
 from qnm_hw.algorithms.networks import seeded_torch
-from qnm_hw.algorithms.vdn import VDN
+from qnm_hw.algorithms.vdn import VDN, stacked_linear
 from qnm_hw.algorithms.vdn_snn import TwinTrainingConfig
 from qnm_hw.spiking.readout import PopulationReadout, readout_settings
 
@@ -105,6 +105,20 @@ class VDNDQN(VDN):
         readout = readout_settings(nc.population, nc.dueling, nc.advantage_scale)
         with seeded_torch(seed):
             return DenseQNetwork(self.n_in, nc.n_hidden, self.spec.n_actions, readout)
+
+    @classmethod
+    def stacked_agent_q(
+        cls,
+        algos: list[VDN],
+        nets: list[torch.nn.Module],
+        xs: list[torch.Tensor],
+        *,
+        train: bool,
+    ) -> list[torch.Tensor]:
+        """Every seed's dense network at once (batched matmuls), each decoded by its readout."""
+        h = torch.relu(stacked_linear([n.hidden for n in nets], torch.stack(xs)))
+        units = stacked_linear([n.out for n in nets], h)
+        return [n.decode(u) for n, u in zip(nets, units.unbind(0), strict=True)]
 
     def make_optimizer(self) -> torch.optim.Optimizer:
         """Adam, as VDN+SNN."""

@@ -40,6 +40,12 @@ from qnm_hw.algorithms.vdn import VDN
 from qnm_hw.core.config import PosInt, Section
 from qnm_hw.core.registry import Backend
 from qnm_hw.hardware import neuromorphic
+from qnm_hw.hardware.neuromorphic.dynamics import (
+    NengoLIF,
+    WindowResult,
+    stack_params,
+    surrogate_spike,
+)
 from qnm_hw.hardware.neuromorphic.energy import energy_per_decision
 from qnm_hw.hardware.neuromorphic.spec import NetworkSpec
 from qnm_hw.spiking.guard import guard_for, safe_speed_threshold
@@ -200,6 +206,41 @@ class VDNSNN(VDN):
         q, window = net(x, surrogate=train)
         self._windows[train] = window
         return q
+
+    @classmethod
+    def stacked_agent_q(
+        cls,
+        algos: list[VDN],
+        nets: list[torch.nn.Module],
+        xs: list[torch.Tensor],
+        *,
+        train: bool,
+    ) -> list[torch.Tensor]:
+        """Every seed's spiking network in one stacked window (:func:`stack_params`).
+
+        The window's matmuls run batched over the seeds (each slice the same operations as a
+        solo window); each seed's counts are decoded by its own readout, and its window kept
+        for its :meth:`extra_loss`.
+        """
+        net0 = nets[0]
+        if not isinstance(net0.dynamics, NengoLIF):  # only Nengo's LIF window runs stacked
+            return [a.agent_q(n, x, train=train) for a, n, x in zip(algos, nets, xs, strict=True)]
+        spike_fn = surrogate_spike(net0.alpha) if train else None
+        p = stack_params([n.params() for n in nets])
+        r = net0.dynamics.window(p, torch.stack(xs), net0.spec, spike_fn=spike_fn)
+        qs = []
+        for i, (a, net) in enumerate(zip(algos, nets, strict=True)):
+            guard = None if r.guard_counts is None else r.guard_counts[i]
+            window = WindowResult(r.out_counts[i], r.hidden_counts[i], guard, None)
+            a._windows[train] = window
+            qs.append(net.decode(window.out_counts))
+        return qs
+
+    def seed_batch_key(self) -> tuple[Any, ...]:
+        """VDN's key and the window's constants (one stacked window runs one set of them)."""
+        s = self.agent.spec
+        window = (s.steps, s.dt, s.tau_rc, s.tau_ref, s.tau_syn, s.min_voltage, s.threshold)
+        return (*super().seed_batch_key(), self.agent.dynamics.name, window, self.agent.alpha)
 
     def extra_loss(self) -> torch.Tensor:
         """The spike-energy term of the last training pass (a firing probability, in [0, 1])."""

@@ -24,7 +24,15 @@ from typing import Any
 
 import numpy as np
 
-from qnm_hw.algorithms.base import SHIELD_SUFFIX, ActResult, Algorithm, EnvSpec, Policy, Transition
+from qnm_hw.algorithms.base import (
+    SHIELD_SUFFIX,
+    ActResult,
+    Algorithm,
+    EnvSpec,
+    Policy,
+    SeedBatched,
+    Transition,
+)
 from qnm_hw.algorithms.registry import load_algorithm
 from qnm_hw.core.atomic import check_name, check_output_path, write_json_atomic, write_npz_atomic
 from qnm_hw.core.checkpoint import Checkpoint
@@ -36,6 +44,7 @@ from qnm_hw.core.config import (
     save_config,
 )
 from qnm_hw.core.errors import ConfigError, FileFormatError, UserError
+from qnm_hw.core.lockstep import Member
 from qnm_hw.core.provenance import run_provenance
 from qnm_hw.core.registry import check_backend
 from qnm_hw.core.threads import limit_threads
@@ -239,6 +248,13 @@ def make_algorithm(config: RunConfig, spec: EnvSpec) -> Algorithm:
     algo = load_algorithm(config.algo)(config, spec)
     limit_threads()
     return algo
+
+
+def join_seed_batch(algo: Algorithm, member: Member) -> None:
+    """Make ``algo`` one seed of ``member``'s batch (raises TypeError if it cannot batch)."""
+    if not isinstance(algo, SeedBatched):
+        raise TypeError(f"{algo.name} does not take seed-batched updates")
+    algo.join_seed_batch(member)
 
 
 @dataclass
@@ -557,6 +573,7 @@ def train(
     restart: bool = False,
     progress: ProgressFn | None = None,
     on_start: Callable[[int], None] | None = None,
+    seed_batch: Member | None = None,
 ) -> Path:
     """Train ``config.algo`` in ``config.out``: checkpoint each episode, evaluate periodically.
 
@@ -577,6 +594,9 @@ def train(
         restart: With ``resume``: discard the run's checkpoints and train from episode 0.
         progress: Called after every step of each phase (:data:`ProgressFn`).
         on_start: Called once set-up succeeded, with the first episode to run.
+        seed_batch: This run is one seed of a seed batch (:mod:`qnm_hw.core.lockstep`): the
+            algorithm (a :class:`~qnm_hw.algorithms.base.SeedBatched` one) takes its learning
+            updates together with the batch's other seeds, to the same bits as alone.
 
     Raises:
         UserError: the run directory already holds a run (and ``resume`` is False), is locked
@@ -602,6 +622,8 @@ def train(
             save_config(config, rd.path / "config.toml")
             env = make_env(config)
             algo = make_algorithm(config, env_spec(env))
+            if seed_batch is not None:
+                join_seed_batch(algo, seed_batch)
         except Exception:
             # A run that cannot start leaves nothing behind: no config, no lock, no folder it
             # made. Not on KeyboardInterrupt/SystemExit: an interrupted start stays resumable.

@@ -44,17 +44,31 @@ def added_rows_note(names: list[str], reference: tuple[str, ...]) -> str | None:
     )
 
 
-def comparison_progress(reporter: Reporter, note: str | None) -> tuple[Any, Any, Any]:
+def seed_batch_note(rows: list[str], seed_batch: int) -> str | None:
+    """The line naming the rows that run one seed per process under ``--seed-batch``."""
+    from qnm_hw.evaluation.compare.runner import unbatched_rows
+
+    solo = unbatched_rows(rows) if seed_batch > 1 else []
+    if not solo:
+        return None
+    return (
+        f"note: --seed-batch {seed_batch}: {', '.join(solo)} run one seed per process (their "
+        "learners take no seed-batched updates); the other rows train their seeds together"
+    )
+
+
+def comparison_progress(reporter: Reporter, *notes: str | None) -> tuple[Any, Any, Any]:
     """``on_plan`` and ``on_result`` callbacks driving one overall bar, and its closer.
 
-    ``note`` is printed once the runs are planned (after every check passed).
+    ``notes`` (None: none) are printed once the runs are planned (after every check passed).
     """
     overall: list[Any] = []  # the phase context and the phase, once the runs are planned
     finished = 0
 
     def planned(tasks: list[Any]) -> None:
-        if note is not None:
-            reporter.line(note)
+        for note in notes:
+            if note is not None:
+                reporter.line(note)
         cm = reporter.phase("comparison", len(tasks), "run")
         overall.extend((cm, cm.__enter__()))
 
@@ -105,6 +119,16 @@ CompareAblateOpt = Annotated[
 ]
 
 
+SeedBatchOpt = Annotated[
+    int,
+    typer.Option(
+        "--seed-batch",
+        help="Seeds of a row trained together in one process, their learning updates batched "
+        "(each run's files as alone; rows that cannot batch run one seed per process). 1: off.",
+    ),
+]
+
+
 def compare(
     algos: AlgosOpt = "hybrid,qmix,vdn,vdn-snn,mappo,maddpg",
     seeds: Annotated[int, typer.Option("--seeds", help="Seeds per algorithm.", min=1)] = 10,
@@ -130,6 +154,7 @@ def compare(
             "robustness --help) and report the robustness family beside the nominal one.",
         ),
     ] = None,
+    seed_batch: SeedBatchOpt = 1,
 ) -> None:
     """Run every (algorithm, seed) and compare with paired Wilcoxon tests.
 
@@ -154,7 +179,11 @@ def compare(
             "reused and partial ones resume from their checkpoints"
         )
     )
-    planned, done, close = comparison_progress(Reporter(), added_rows_note(names, REFERENCE_ROWS))
+    planned, done, close = comparison_progress(
+        Reporter(),
+        added_rows_note(names, REFERENCE_ROWS),
+        seed_batch_note([*names, *REFERENCE_ROWS], seed_batch),
+    )
     try:
         result = run_comparison(
             names,
@@ -171,6 +200,7 @@ def compare(
             ray_address=ray_address,
             first_seed=first_seed,
             robustness=tuple(robustness or ()),
+            seed_batch=seed_batch,
         )
     finally:
         close()

@@ -56,7 +56,8 @@ class Outcome:
     attempts: int = 1
 
 
-def _error_line(err: BaseException) -> str:
+def error_line(err: BaseException) -> str:
+    """An exception as the one line a comparison reports: ``Type: message``."""
     return f"{err.__class__.__name__}: {' '.join(str(err).split())}"
 
 
@@ -92,7 +93,7 @@ class SequentialExecutor(Executor):
             try:
                 o = Outcome(task, result=fn(task))
             except Exception as err:  # one failed run must not lose the others
-                o = Outcome(task, error=_error_line(err))
+                o = Outcome(task, error=error_line(err))
             out.append(o)
             if on_result is not None:
                 on_result(o)
@@ -179,9 +180,9 @@ class LocalExecutor(Executor):
                     if attempts[i] <= self.max_retries:
                         broken.append(i)
                         continue
-                    o = Outcome(tasks[i], error=_error_line(err), attempts=attempts[i])
+                    o = Outcome(tasks[i], error=error_line(err), attempts=attempts[i])
                 except Exception as err:
-                    o = Outcome(tasks[i], error=_error_line(err), attempts=attempts[i])
+                    o = Outcome(tasks[i], error=error_line(err), attempts=attempts[i])
                 outcomes[i] = o
                 if on_result is not None:
                     on_result(o)
@@ -232,7 +233,7 @@ class RayExecutor(Executor):
         except (ConnectionError, RuntimeError, ValueError) as err:
             where = f"the Ray cluster at {address}" if address else "a local Ray cluster"
             raise BackendUnavailable(
-                f"cannot start or reach {where} ({_error_line(err)}); check --ray-address "
+                f"cannot start or reach {where} ({error_line(err)}); check --ray-address "
                 "(or RAY_ADDRESS) or use --executor local"
             ) from None
         return True
@@ -257,9 +258,9 @@ class RayExecutor(Executor):
                     o = Outcome(tasks[i], result=ray.get(ready[0]))
                 except RayTaskError as err:  # the task raised: report its own exception
                     cause = err.cause if err.cause is not None else err
-                    o = Outcome(tasks[i], error=_error_line(cause))
+                    o = Outcome(tasks[i], error=error_line(cause))
                 except RayError as err:  # the worker died more often than max_retries
-                    o = Outcome(tasks[i], error=_error_line(err), attempts=self.max_retries + 1)
+                    o = Outcome(tasks[i], error=error_line(err), attempts=self.max_retries + 1)
                 outcomes[i] = o
                 if on_result is not None:
                     on_result(o)

@@ -26,11 +26,13 @@ import json
 import os
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from qnm_hw.algorithms.base import SeedBatched
 from qnm_hw.algorithms.registry import algorithm_names, is_algorithm_name, load_algorithm
 from qnm_hw.core.atomic import (
     check_output_path,
@@ -51,7 +53,9 @@ from qnm_hw.evaluation.compare.tasks import (
     PROTOCOL_EPISODES,
     PROTOCOL_FILES,
     RunTask,
+    SeedBatchTask,
     check_compatible,
+    run_seed_batch,
     run_task,
 )
 from qnm_hw.evaluation.plots import MAX_CSV_BYTES
@@ -245,8 +249,13 @@ def _run_all(
     tasks: list[RunTask],
     out: str | Path,
     on_result: Callable[[Outcome], None] | None,
+    seed_batch: int = 1,
 ) -> list[Outcome]:
-    """Every task through the executor, each finished run logged as it ends; raise if any failed."""
+    """Every task through the executor, each finished run logged as it ends; raise if any failed.
+
+    ``seed_batch`` > 1: the seeds of each row that batches run ``seed_batch`` to a process
+    (:func:`seed_batches`); each seed still gets its own outcome, logged as its batch ends.
+    """
     log = ResultsLog(Path(out) / RESULTS_FILE)
 
     def finished(o: Outcome) -> None:
@@ -255,7 +264,13 @@ def _run_all(
         if on_result is not None:
             on_result(o)
 
-    outcomes = ex.map(task_fn, tasks, finished)
+    def unit_finished(o: Outcome) -> None:
+        for each in seed_outcomes(o):
+            finished(each)
+
+    units = seed_batches(tasks, seed_batch)
+    done = ex.map(partial(run_unit, task_fn), units, unit_finished)
+    outcomes = [each for o in done for each in seed_outcomes(o)]
     failed = [o for o in outcomes if o.error is not None]
     if failed:
         names = "; ".join(f"{o.task.algo} seed {o.task.seed}: {o.error}" for o in failed[:5])
@@ -264,6 +279,67 @@ def _run_all(
             "same command (finished runs are reused, interrupted ones resume)"
         )
     return outcomes
+
+
+# -- seed batches (--seed-batch) ----------------------------------------------------------------
+def check_seed_batch(seed_batch: int) -> None:
+    """``--seed-batch`` is a positive integer (raises UserError)."""
+    if isinstance(seed_batch, bool) or not isinstance(seed_batch, int) or seed_batch < 1:
+        raise UserError(
+            f"--seed-batch must be a positive integer (seeds of a row trained together in one "
+            f"process; 1: one seed per process), got {seed_batch!r}"
+        )
+
+
+def batches_seeds(row: str) -> bool:
+    """Whether comparison row ``row``'s runs can train as a seed batch.
+
+    They can when its learner is :class:`~qnm_hw.algorithms.base.SeedBatched`.
+    """
+    return issubclass(load_algorithm(split_variant(row)[0]), SeedBatched)
+
+
+def unbatched_rows(rows: Iterable[str]) -> list[str]:
+    """The rows of ``rows`` that train one seed per process whatever ``--seed-batch`` says."""
+    return [row for row in dict.fromkeys(rows) if not batches_seeds(row)]
+
+
+def seed_batches(tasks: list[RunTask], size: int) -> list[RunTask | SeedBatchTask]:
+    """The units the executor runs: each batching row's seeds ``size`` at a time, in order.
+
+    A row that does not batch, or a last batch of one seed, runs as plain tasks.
+    """
+    units: list[RunTask | SeedBatchTask] = []
+    rows = list(dict.fromkeys(t.algo for t in tasks))
+    for row in rows:
+        mine = [t for t in tasks if t.algo == row]
+        if size == 1 or not batches_seeds(row):
+            units.extend(mine)
+            continue
+        for i in range(0, len(mine), size):
+            chunk = tuple(mine[i : i + size])
+            units.append(SeedBatchTask(chunk) if len(chunk) > 1 else chunk[0])
+    return units
+
+
+def run_unit(task_fn: Callable[[RunTask], dict[str, Any]], unit: RunTask | SeedBatchTask) -> Any:
+    """The executor's function over units.
+
+    A seed batch runs through :func:`run_seed_batch`, a task through ``task_fn``.
+    """
+    return run_seed_batch(unit) if isinstance(unit, SeedBatchTask) else task_fn(unit)
+
+
+def seed_outcomes(o: Outcome) -> list[Outcome]:
+    """The outcome of each seed of a unit's outcome (a task's is its own)."""
+    if not isinstance(o.task, SeedBatchTask):
+        return [o]
+    if o.result is None:  # the batch's process died more often than retried
+        return [Outcome(t, error=o.error, attempts=o.attempts) for t in o.task.tasks]
+    return [
+        Outcome(t, result=r.get("result"), error=r.get("error"), attempts=o.attempts)
+        for t, r in zip(o.task.tasks, o.result["runs"], strict=True)
+    ]
 
 
 def run_comparison(
@@ -284,6 +360,7 @@ def run_comparison(
     ray_address: str | None = None,
     first_seed: int = 0,
     robustness: list[str] | tuple[str, ...] = (),
+    seed_batch: int = 1,
 ) -> dict[str, Any]:
     """Run (or reuse) every run of the comparison, then :func:`analyse` it.
 
@@ -312,6 +389,9 @@ def run_comparison(
         ray_address: ``--executor ray`` only: an existing cluster to connect to.
         first_seed: The first master seed (seeds ``first_seed .. first_seed + seeds - 1``).
         robustness: ``--robustness`` SPECs, evaluated on every run (the robustness family).
+        seed_batch: Seeds of a row trained together in one process (:func:`seed_batches`;
+            rows whose learner does not batch, :func:`unbatched_rows`, run one per process);
+            every run's files are those of the same run alone.
 
     Returns:
         The comparison's numbers (also written to ``compare.json``).
@@ -323,6 +403,7 @@ def run_comparison(
     if executor not in EXECUTORS:
         raise UserError(f"unknown executor {executor!r}; choose one of local, ray, sequential")
     check_output_path(out, folder=True, what="comparison folder")
+    check_seed_batch(seed_batch)
     plan = {"preset": preset, "episodes": episodes, "overrides": overrides}
     plan.update(config_file=config_file, eval_episodes=eval_episodes, first_seed=first_seed)
     tasks = plan_tasks(algos, seeds, out, robustness=robustness, **plan)
@@ -332,7 +413,7 @@ def run_comparison(
     if on_plan is not None:
         on_plan(tasks)
     with folder_lock(Path(out), "comparison folder"):  # one writer of results.jsonl, tables
-        outcomes = _run_all(ex, task_fn, tasks, out, on_result)
+        outcomes = _run_all(ex, task_fn, tasks, out, on_result, seed_batch)
         rows = list(dict.fromkeys([*algos, *REFERENCE_ROWS]))
         reference = "hybrid" if "hybrid" in algos else algos[0]
         runs = [run_record(o, out) for o in outcomes if o.result is not None]

@@ -21,6 +21,7 @@ import json
 import os
 import time
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -29,7 +30,9 @@ import pydantic
 from qnm_hw.core.atomic import read_regular, read_text_regular
 from qnm_hw.core.config import RunConfig, load_config, read_config_file
 from qnm_hw.core.errors import ConfigError, FileFormatError, UserError
+from qnm_hw.core.lockstep import Lockstep, Member
 from qnm_hw.core.parsing import loads_json
+from qnm_hw.evaluation.compare.executors import error_line
 from qnm_hw.evaluation.plots import MAX_CSV_BYTES
 from qnm_hw.evaluation.robustness.runner import robustness
 from qnm_hw.runs.directory import RunDirectory
@@ -190,8 +193,11 @@ def evaluate_robustness_of(run_dir: str | Path, specs: tuple[str, ...], episodes
     robustness(run_dir, list(specs), episodes=episodes, out=Path(run_dir) / ROBUSTNESS_DIR)
 
 
-def run_task(task: RunTask) -> dict[str, Any]:
+def run_task(task: RunTask, seed_batch: Member | None = None) -> dict[str, Any]:
     """Run one task to completion (the function every executor calls, in a worker).
+
+    ``seed_batch``: the run is one seed of a :class:`SeedBatchTask` (its training takes its
+    updates together with the batch's other seeds; everything else is as alone).
 
     Returns:
         ``{"algo", "seed", "out", "status", "wall_s", "pid"}``; status is ``reused``,
@@ -212,10 +218,45 @@ def run_task(task: RunTask) -> dict[str, Any]:
     if finished and evaluated and robust:
         return {**base, "status": "reused", "wall_s": time.perf_counter() - t0}
     if not finished:
-        train(config, resume=partial)
+        train(config, resume=partial, seed_batch=seed_batch)
     if not evaluated:
         evaluate_protocol(out, task.eval_episodes)
     if task.robustness and not (robust and finished):
         evaluate_robustness_of(out, task.robustness, task.eval_episodes)
     status = "evaluated" if finished else "resumed" if partial else "trained"
     return {**base, "status": status, "wall_s": time.perf_counter() - t0}
+
+
+@dataclass(frozen=True)
+class SeedBatchTask:
+    """Several seeds of one comparison row trained in one process (``compare --seed-batch``).
+
+    Attributes:
+        tasks: The seeds' :class:`RunTask` s, one row (algorithm and settings), in seed order.
+    """
+
+    tasks: tuple[RunTask, ...]
+
+
+def run_seed_batch(batch: SeedBatchTask) -> dict[str, Any]:
+    """Every seed of ``batch`` through :func:`run_task`, in lockstep (:mod:`qnm_hw.core.lockstep`).
+
+    Each seed's run is written by the same code, to the same bits, as if it ran alone: only its
+    learning updates are taken together with the other seeds'. A seed that fails does not stop
+    the others.
+
+    Returns:
+        ``{"runs": [...]}``, per seed in order ``{"result": run_task's result}`` or
+        ``{"error": "Type: message"}``.
+    """
+    ends = Lockstep().run([partial(_batch_member, t) for t in batch.tasks])
+    return {
+        "runs": [
+            {"result": end.value} if end.error is None else {"error": error_line(end.error)}
+            for end in ends
+        ]
+    }
+
+
+def _batch_member(task: RunTask, member: Member) -> dict[str, Any]:
+    return run_task(task, seed_batch=member)

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import abc
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import TYPE_CHECKING, ClassVar
 
 import torch
@@ -148,43 +148,66 @@ def run_window(
     synaptic current obeys ``I <- a I + u + s M`` with ``M`` holding the hidden -> output and
     guard -> output weights (times ``(1 - a) / dt``), and guard lanes get gain 0 and their
     constant current as bias (they have no synapse).
+
+    Stacked networks (:func:`stack_params`: S networks' weights on a leading axis, ``x [S, B,
+    I]``) run as one window of batched matmuls; each network's counts are bit for bit those of
+    its own window (the same operations on each slice; tests/algorithms/test_seed_batch.py).
     """
-    B = x.shape[0]
+    lead = x.shape[:-1]  # (B,) or, stacked, (S, B)
     dtype, device = x.dtype, x.device
     a = float(torch.exp(torch.tensor(-dt / tau_syn, dtype=torch.float64)))
     b = 1.0 - a
-    n_h, n_o = p.w_h.shape[0], p.w_o.shape[0]
-    n_g = 0 if p.w_gi is None else p.w_gi.shape[0]
+    n_h, n_o = p.w_h.shape[-2], p.w_o.shape[-2]
+    n_g = 0 if p.w_gi is None else p.w_gi.shape[-2]
     N = n_h + n_o + n_g
     hs, os_, gs = slice(0, n_h), slice(n_h, n_h + n_o), slice(n_h + n_o, N)
-    M = torch.zeros(N, N, dtype=dtype, device=device)
-    M[hs, os_] = (b / dt) * p.w_o.T
-    u = torch.cat([b * (x @ p.w_h.T + p.c_h), (b * p.c_o).expand(B, n_o)], dim=1)
-    gain = torch.cat([p.gain_h, p.gain_o])
-    bias = torch.cat([p.bias_h, p.bias_o]).expand(B, n_h + n_o)
+    M = torch.zeros(*p.w_o.shape[:-2], N, N, dtype=dtype, device=device)
+    M[..., hs, os_] = (b / dt) * p.w_o.mT
+    u = torch.cat([b * (x @ p.w_h.mT + p.c_h), (b * p.c_o).expand(*lead, n_o)], dim=-1)
+    gain = torch.cat([p.gain_h, p.gain_o], dim=-1)
+    bias = torch.cat([p.bias_h, p.bias_o], dim=-1).expand(*lead, n_h + n_o)
     if n_g:
-        M[gs, os_] = (b / dt) * p.w_go.T
-        u = torch.cat([u, torch.zeros(B, n_g, dtype=dtype, device=device)], dim=1)
-        gain = torch.cat([gain, torch.zeros(n_g, dtype=dtype, device=device)])
-        bias = torch.cat([bias, p.gain_g * (x @ p.w_gi.T) + p.bias_g], dim=1)
+        M[..., gs, os_] = (b / dt) * p.w_go.mT
+        u = torch.cat([u, torch.zeros(*lead, n_g, dtype=dtype, device=device)], dim=-1)
+        gain = torch.cat([gain, gain.new_zeros(*gain.shape[:-1], n_g)], dim=-1)
+        bias = torch.cat([bias, p.gain_g * (x @ p.w_gi.mT) + p.bias_g], dim=-1)
     kw = dict(dt=dt, tau_rc=tau_rc, tau_ref=tau_ref, min_voltage=min_voltage, spike_fn=spike_fn)
-    v = torch.zeros(B, N, dtype=dtype, device=device)
+    v = torch.zeros(*lead, N, dtype=dtype, device=device)
     ref = torch.zeros_like(v)
     cur = torch.zeros_like(v)
     counts = torch.zeros_like(v)
+    synapse = torch.addmm if x.dim() == 2 else torch.baddbmm
     raster = [] if record else None
     for _ in range(steps):
         s, v, ref = lif_step(torch.addcmul(bias, gain, cur), v, ref, **kw)
-        cur = torch.addmm(torch.add(u, cur, alpha=a), s, M)
+        cur = synapse(torch.add(u, cur, alpha=a), s, M)
         counts = counts + s
         if record:
-            raster.append(s[:, hs].detach() > 0.5)
+            raster.append(s[..., hs].detach() > 0.5)
     return WindowResult(
-        out_counts=counts[:, os_],
-        hidden_counts=counts[:, hs],
-        guard_counts=counts[:, gs] if n_g else None,
-        hidden_raster=torch.stack(raster, dim=1) if record else None,
+        out_counts=counts[..., os_],
+        hidden_counts=counts[..., hs],
+        guard_counts=counts[..., gs] if n_g else None,
+        hidden_raster=torch.stack(raster, dim=-2) if record else None,
     )
+
+
+def stack_params(params: list[WindowParams]) -> WindowParams:
+    """S networks' :class:`WindowParams` on a leading axis, for one stacked :func:`run_window`.
+
+    Matrices become ``[S, rows, cols]``, per-neuron vectors ``[S, 1, n]`` (they broadcast over
+    the batch). ``torch.stack`` is differentiable: gradients of a stacked window flow back to
+    each network's own tensors.
+    """
+
+    def field(name: str) -> torch.Tensor | None:
+        values = [getattr(p, name) for p in params]
+        if values[0] is None:
+            return None
+        out = torch.stack(values)
+        return out if values[0].dim() == 2 else out[:, None, :]
+
+    return WindowParams(**{f.name: field(f.name) for f in fields(WindowParams)})
 
 
 def window_params(spec, dtype: torch.dtype = torch.float64, device: str = "cpu") -> WindowParams:
