@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -17,16 +20,17 @@ from qnm_hw.evaluation.compare.runner import (
 )
 from qnm_hw.evaluation.compare.tasks import SeedBatchTask, run_seed_batch, run_task
 from qnm_hw.runs.directory import RunDirectory
-from tests.conftest import assert_clean_user_error, kill_when, run_cli, start_cli
+from tests.conftest import ROOT, assert_clean_user_error, kill_when, run_cli
 
 #: The rows whose learners batch their updates across seeds (the VDN family).
 BATCHED = ("vdn-snn", "vdn-dqn", "vdn", "qmix")
 
 
 def _settings(tiny: dict) -> dict:
-    """Tiny forest, torch-lif decisions, updates from the first episode, 3 episodes."""
+    """Tiny forest of 15-step episodes, torch-lif decisions, updates from the first episode."""
     train = {**tiny["train"], "episodes": 3, "batch_size": 8, "checkpoint_every": 1}
-    return {**tiny, "train": train, "neuro": {"backend": "torch-lif"}}
+    env = {**tiny["env"], "max_cycles": 15}
+    return {**tiny, "env": env, "train": train, "neuro": {"backend": "torch-lif"}}
 
 
 def _plan(algo: str, out: Path, tiny: dict, seeds: int = 3):
@@ -85,17 +89,11 @@ def test_a_seed_batch_writes_each_seed_as_its_solo_run(tmp_path, tiny, algo):
     assert [e["result"]["status"] for e in ends] == ["trained"] * 3, ends
     for s, b in zip(solo, batch, strict=True):
         assert_same_run(Path(s.out), Path(b.out))
-    # Updates were taken: the learners' counters moved (else the test compares nothing).
-    ckpt = RunDirectory(batch[0].out).load_latest()[1]
-    assert ckpt.state["n_updates"] > 0
-
-
-def test_the_batch_is_not_a_stacked_copy_of_one_seed(tmp_path, tiny):
-    """Seeds stay apart: each seed's weights differ from the others' (per-seed streams)."""
-    batch = _plan("vdn-snn", tmp_path / "batch", tiny)
-    run_seed_batch(SeedBatchTask(tuple(batch)))
-    weights = [RunDirectory(t.out).load_latest()[1].tensors["agent.w_h"] for t in batch]
-    assert not torch.equal(torch.as_tensor(weights[0]), torch.as_tensor(weights[1]))
+    # Updates were taken (else the test compares nothing), and the seeds stayed apart.
+    ckpts = [RunDirectory(t.out).load_latest()[1] for t in batch]
+    assert all(c.state["n_updates"] > 0 for c in ckpts)
+    first = [next(iter(c.tensors.values())) for c in ckpts]
+    assert not torch.equal(torch.as_tensor(first[0]), torch.as_tensor(first[1]))
 
 
 def test_rows_that_cannot_batch_run_one_seed_per_task(tmp_path, tiny):
@@ -121,32 +119,63 @@ def test_a_bad_seed_batch_is_one_line_and_exit_2(tmp_path, value):
     assert not (tmp_path / "c").exists()
 
 
-def test_a_killed_seed_batch_resumes_every_unfinished_seed(tmp_path, tiny):
-    """SIGKILL once seed 1 has a checkpoint; the rerun finishes all three as solo runs would."""
-    import tomli_w
+#: A child process that runs the seed batch of the tasks in the JSON file argv[1].
+_CHILD = """
+import json, sys
+from qnm_hw.evaluation.compare.tasks import RunTask, SeedBatchTask, run_seed_batch
+tasks = [RunTask(**t) for t in json.load(open(sys.argv[1]))]
+run_seed_batch(SeedBatchTask(tuple(tasks)))
+"""
 
+
+def test_a_killed_seed_batch_resumes_every_unfinished_seed(tmp_path, tiny):
+    """SIGKILL once seed 1 has its episode-2 checkpoint; the rerun ends as three solo runs."""
     settings = _settings(tiny)
     settings["train"]["episodes"] = 4
-    cfg = tmp_path / "tiny.toml"
-    cfg.write_text(tomli_w.dumps(settings))
-    args = ["compare", "--algos", "vdn-dqn", "--seeds", "3", "--config", str(cfg)]
-    args += ["--jobs", "1", "--eval-episodes", "1", "--seed-batch", "3"]
-    killed = tmp_path / "killed"
-    proc = start_cli(*args, "--out", str(killed))
-    seed1 = RunDirectory(killed / "runs" / "vdn-dqn" / "seed-1")
+    plan = lambda out: [  # noqa: E731
+        t
+        for t in plan_tasks(["vdn-dqn"], 3, out, preset=None, overrides=settings, eval_episodes=0)
+        if t.algo == "vdn-dqn"
+    ]
+    batch = plan(tmp_path / "killed")
+    spec = tmp_path / "tasks.json"
+    spec.write_text(json.dumps([dataclasses.asdict(t) for t in batch]))
+    proc = subprocess.Popen([sys.executable, "-c", _CHILD, str(spec)], cwd=ROOT)
+    seed1 = RunDirectory(batch[1].out)
     assert kill_when(proc, lambda: "ep-000002" in seed1.checkpoint_tags(), "seed 1 at episode 2")
-    result = run_cli(*args, "--out", str(killed))
-    assert result.code == 0, result.stderr
-    assert "random, prior run one seed per process" in result.stdout + result.stderr
-    records = [json.loads(x) for x in (killed / RESULTS_FILE).read_text().splitlines() if x]
-    vdn = {r["seed"]: r["status"] for r in records if r["algo"] == "vdn-dqn"}
-    assert set(vdn) == {0, 1, 2} and "resumed" in vdn.values(), vdn
-    straight = _plan_from(cfg, tmp_path / "straight")
-    for task in straight:
+    proc.wait()
+    assert not (Path(batch[1].out) / "trace.npz").exists()  # killed before seed 1 finished
+    ends = run_seed_batch(SeedBatchTask(tuple(batch)))["runs"]
+    statuses = [e["result"]["status"] for e in ends]
+    assert set(statuses) <= {"resumed", "trained"} and statuses[1] == "resumed", statuses
+    for task, killed in zip(plan(tmp_path / "solo"), batch, strict=True):
         run_task(task)
-        assert_same_run(Path(task.out), killed / "runs" / "vdn-dqn" / f"seed-{task.seed}")
+        assert_same_run(Path(task.out), Path(killed.out))
 
 
-def _plan_from(cfg: Path, out: Path):
-    tasks = plan_tasks(["vdn-dqn"], 3, out, preset=None, config_file=cfg, eval_episodes=1)
-    return [t for t in tasks if t.algo == "vdn-dqn"]
+@pytest.mark.slow
+def test_compare_with_a_seed_batch_through_the_cli(tmp_path, tiny):
+    """The real CLI: the note on rows that run solo once, every run logged with its status."""
+    import tomli_w
+
+    cfg = tmp_path / "tiny.toml"
+    cfg.write_text(tomli_w.dumps(_settings(tiny)))
+    args = ["compare", "--algos", "vdn-dqn", "--seeds", "2", "--config", str(cfg)]
+    r = run_cli(
+        *args,
+        "--jobs",
+        "1",
+        "--eval-episodes",
+        "1",
+        "--seed-batch",
+        "2",
+        "--out",
+        str(tmp_path / "c"),
+    )
+    assert r.code == 0, r.stderr
+    out = r.stdout + r.stderr
+    assert out.count("random, prior run one seed per process") == 1, out
+    records = [json.loads(x) for x in (tmp_path / "c" / RESULTS_FILE).read_text().splitlines()]
+    assert {(x["algo"], x["seed"], x["status"]) for x in records} == {
+        (a, k, "trained") for a in ("vdn-dqn", "random", "prior") for k in (0, 1)
+    }
