@@ -7,7 +7,7 @@ and their interleaving is the same on every run. A job that reaches a costly ope
 share with the others (a learning update) calls :meth:`Member.call` and waits; once every job
 still running waits at such a call or has finished, the calls are grouped by their key and
 each group is executed by its function once, on all its items together (in job order), in
-the thread that called :meth:`Lockstep.run`. Then the jobs continue, one at a time again.
+the thread of the job that came last. Then the jobs continue, one at a time again.
 
 The jobs may be in different phases (one evaluating while another trains, episodes of
 different lengths): a group holds whichever jobs wait at that key, so a job is never made to
@@ -70,36 +70,36 @@ class Member:
 
 
 class Lockstep:
-    """Runs jobs in lockstep (see the module docstring)."""
+    """Runs jobs in lockstep (see the module docstring).
+
+    The baton passes from job to job in job order (a round); the job that ends a round (every
+    other job waits at a call or has finished) executes the round's groups in its own thread,
+    whose settings (one thread per numerical library, as its run set them: these are
+    per-thread in OpenMP) are a solo run's, and hands the baton to the first job of the next
+    round. One job alone never switches threads.
+    """
 
     def __init__(self) -> None:
-        self._back = threading.Event()
+        self._members: list[Member] = []
         self._pending: dict[int, _Request] = {}
-
-    def _yield(self, member: Member, request: _Request | None) -> None:
-        """Hand the baton back to :meth:`run` (with a request, or at the job's end) and wait."""
-        if request is not None:
-            self._pending[member.index] = request
-        member._go.clear()
-        self._back.set()
-        if request is not None:
-            member._go.wait()
+        self._round: list[int] = []
+        self._pos = 0
 
     def run(self, jobs: Sequence[Callable[[Member], T]]) -> list[Finished[T]]:
         """Run every ``job(member)`` to its end; how each ended, in job order.
 
         An exception of one job ends that job only; the others run on.
         """
-        members = [Member(i, len(jobs), self) for i in range(len(jobs))]
+        self._members = [Member(i, len(jobs), self) for i in range(len(jobs))]
         ends: list[Finished[T]] = [Finished() for _ in jobs]
 
         def body(i: int) -> None:
-            members[i]._go.wait()
+            self._members[i]._go.wait()
             try:
-                ends[i] = Finished(value=jobs[i](members[i]))
+                ends[i] = Finished(value=jobs[i](self._members[i]))
             except BaseException as err:  # noqa: BLE001 - reported to run()'s caller
                 ends[i] = Finished(error=err)
-            self._yield(members[i], None)
+            self._yield(self._members[i], None)
 
         threads = [
             threading.Thread(target=body, args=(i,), name=f"lockstep-{i}", daemon=True)
@@ -107,18 +107,45 @@ class Lockstep:
         ]
         for t in threads:
             t.start()
-        runnable = list(range(len(jobs)))
-        while runnable:
-            for i in runnable:  # one job at a time, in job order
-                self._back.clear()
-                members[i]._go.set()
-                self._back.wait()
-            runnable = self._run_groups(members)
+        self._round, self._pos = list(range(len(jobs))), 0
+        if jobs:
+            self._members[0]._go.set()
         for t in threads:
             t.join()
         return ends
 
-    def _run_groups(self, members: list[Member]) -> list[int]:
+    def _yield(self, member: Member, request: _Request | None) -> None:
+        """The baton holder stops (at a call, or at its job's end): pass the baton on.
+
+        Only the baton holder runs this, so the shared state needs no lock; each hand-over is
+        an event, which orders the memory of the two threads. A round's groups run in the
+        thread of a job that waits at a call (the one that came last, or the first of them
+        when the last job had finished), never in a thread whose job is over.
+        """
+        waiting = request is not None
+        if waiting:
+            self._pending[member.index] = request
+        self._pos += 1
+        while True:
+            if self._pos == len(self._round):  # the round is over
+                if not waiting and self._pending:  # hand its groups to a waiting job
+                    self._members[min(self._pending)]._go.set()
+                    return
+                self._round, self._pos = self._run_groups(), 0
+            if not self._round:
+                return  # every job has finished
+            nxt = self._round[self._pos]
+            if nxt == member.index:
+                return  # this job goes on (it leads the next round)
+            member._go.clear()
+            self._members[nxt]._go.set()
+            if not waiting:
+                return
+            member._go.wait()
+            if self._pos != len(self._round):
+                return  # woken to go on; else woken to run the round's groups (loop)
+
+    def _run_groups(self) -> list[int]:
         """Execute every waiting call, grouped by key; the jobs that may continue, in order."""
         groups: dict[Hashable, list[int]] = {}
         for i in sorted(self._pending):
@@ -128,9 +155,9 @@ class Lockstep:
             try:
                 values = fn([self._pending[i].item for i in idxs])
                 for i, v in zip(idxs, values, strict=True):
-                    members[i]._result = Finished(value=v)
+                    self._members[i]._result = Finished(value=v)
             except Exception as err:  # every job of the group raises it at its call
                 for i in idxs:
-                    members[i]._result = Finished(error=err)
+                    self._members[i]._result = Finished(error=err)
         self._pending.clear()
         return sorted(i for idxs in groups.values() for i in idxs)
