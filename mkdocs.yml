@@ -24,6 +24,7 @@ nav:
   - Decisions:
       - Calibration record: decisions/calibration-record.md
       - Count-margin default: decisions/count-margin-default.md
+      - Seed batches: decisions/seed-batches.md
   - API reference: api/index.md
 validation:
   # Links to files outside docs/ (the README, bench/results, examples) are repository paths,

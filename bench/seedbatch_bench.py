@@ -15,12 +15,20 @@ after one warm-up run of each algorithm (a process's first run pays its lazy imp
 Each batched run's ``metrics.csv`` and ``eval.csv`` are compared with its solo run's (wall-clock
 columns aside): ``identical`` says whether every seed matched.
 
+The learning update alone (what the prototype of issue 38 measured): ``S`` paper-preset learners'
+solo updates against one stacked update (:meth:`~qnm_hw.algorithms.vdn.VDN.stacked_update`),
+on replays of random joint steps, median CPU and wall ms per seed in alternating rounds; after
+as many updates on each side, ``identical`` says whether every tensor of every seed (weights,
+targets, optimiser moments) is equal.
+
 Where a step's time goes for one seed (``--parts``, default on for vdn-snn): the median process
 CPU ms of one decision on the nengo-cpu runner (one Nengo simulator per seed: a seed batch does
 not stack it), one learning update and one environment step, after a warm-up episode.
 
 Usage: ``python -m bench.seedbatch_bench [--algos vdn-snn,vdn-dqn] [--sizes 1,4]
 [--episodes 3] [--rounds 1]``; prints the table and writes ``bench/results/seedbatch.json``.
+``--updates-only --update-repeats 199``: the update alone over 200 updates per side, every
+tensor compared at the end (``bench/results/seedbatch_updates.json``).
 """
 
 from __future__ import annotations
@@ -37,8 +45,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 
 from bench.common import interleaved_ms, save_result
+from qnm_hw.algorithms.base import Transition
 from qnm_hw.core.config import RunConfig, load_config
 from qnm_hw.core.lockstep import Lockstep, Member
 from qnm_hw.runs.driver import env_spec, episode_seed, make_algorithm, make_env, run_episode, train
@@ -140,6 +150,72 @@ def step_parts(algo: str, root: Path, repeats: int) -> dict[str, dict[str, float
         env.close()
 
 
+def _random_transitions(learner: Any, seed: int, rows: int) -> None:
+    """Fill ``learner``'s replay with ``rows`` random joint steps of the right shapes."""
+    r, sp = np.random.default_rng(seed), learner.spec
+    n = sp.n_agents
+    for _ in range(rows):
+        learner.replay.add(
+            Transition(
+                obs=r.random((n, sp.obs_dim), dtype=np.float32),
+                state=r.random(sp.state_dim, dtype=np.float32),
+                actions=r.integers(0, sp.n_actions, n),
+                rewards=r.standard_normal(n).astype(np.float32),
+                costs=np.zeros(n),
+                next_obs=r.random((n, sp.obs_dim), dtype=np.float32),
+                next_state=r.random(sp.state_dim, dtype=np.float32),
+                terminated=r.random(n) < 0.05,
+                truncated=np.zeros(n, bool),
+                alive=np.ones(n, bool),
+            )
+        )
+
+
+def update_costs(algo: str, size: int, root: Path, repeats: int) -> dict[str, Any]:
+    """The learning update alone: ``size`` seeds' solo updates against one stacked update.
+
+    Paper-preset learners (torch-lif runners: the update never touches them) with 200 random
+    joint steps in each replay; median CPU and wall ms per seed, in alternating rounds.
+    """
+    sides = {}
+    for side in ("solo", "stacked"):
+        learners = []
+        for k in range(size):
+            config = paper_config(algo, k, root / f"{algo}-updates", 1)
+            config = config.updated({"neuro": {"backend": "torch-lif"}})
+            env = make_env(config)
+            learners.append(make_algorithm(config, env_spec(env)))
+            env.close()
+            _random_transitions(learners[-1], k, 200)
+        sides[side] = learners
+    cls = type(sides["stacked"][0])
+    fns = {
+        "solo": lambda: [a.update() for a in sides["solo"]],
+        "stacked": lambda: cls.stacked_update(sides["stacked"]),
+    }
+    ms = interleaved_ms(fns, repeats)
+    identical = all(  # as many updates on each side: every tensor of every seed equal
+        all(torch.equal(t[k], u[k]) for k in t)
+        for t, u in (
+            (a._torch_state().tensors(), b._torch_state().tensors())
+            for a, b in zip(sides["solo"], sides["stacked"], strict=True)
+        )
+    )
+    for learners in sides.values():
+        for a in learners:
+            a.close()
+    per_seed = {side: {k: v / size for k, v in t.items()} for side, t in ms.items()}
+    return {
+        "algo": algo,
+        "seeds": size,
+        "solo_ms_per_seed": per_seed["solo"],
+        "stacked_ms_per_seed": per_seed["stacked"],
+        "cpu_ratio": per_seed["solo"]["cpu"] / per_seed["stacked"]["cpu"],
+        "updates": repeats + 1,
+        "identical": identical,
+    }
+
+
 def main(argv: list[str] | None = None) -> None:
     """Measure, print, save."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -148,19 +224,35 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--episodes", type=int, default=3)
     ap.add_argument("--rounds", type=int, default=1)
     ap.add_argument("--part-repeats", type=int, default=20)
+    ap.add_argument("--update-repeats", type=int, default=20)
+    ap.add_argument(
+        "--updates-only",
+        action="store_true",
+        help="only the update alone (writes bench/results/seedbatch_updates.json)",
+    )
     args = ap.parse_args(argv)
     algos = [a for a in args.algos.split(",") if a]
     sizes = [int(s) for s in args.sizes.split(",") if s]
-    rows, parts = [], {}
+    rows, parts, updates = [], {}, []
     load_start = round(os.getloadavg()[0], 2)
     with tempfile.TemporaryDirectory(prefix="seedbatch-") as tmp:
-        for algo in algos:  # warm-up: the first run of a process pays lazy imports and inits
-            train(paper_config(algo, 99, Path(tmp) / f"{algo}-warm-up", 1))
+        for algo in [] if args.updates_only else algos:  # warm-up: a process's first run pays
+            train(paper_config(algo, 99, Path(tmp) / f"{algo}-warm-up", 1))  # lazy imports
         for algo in algos:
-            if algo == "vdn-snn":
+            if algo == "vdn-snn" and not args.updates_only:
                 parts[algo] = step_parts(algo, Path(tmp), args.part_repeats)
                 print(algo, "per call (ms):", parts[algo])
             for size in sizes:
+                up = update_costs(algo, size, Path(tmp), args.update_repeats)
+                updates.append(up)
+                print(
+                    f"{algo} S={size} update alone: CPU ms per seed solo "
+                    f"{up['solo_ms_per_seed']['cpu']:.2f}, stacked "
+                    f"{up['stacked_ms_per_seed']['cpu']:.2f}; ratio {up['cpu_ratio']:.2f}x; "
+                    f"{up['updates']} updates identical {up['identical']}"
+                )
+                if args.updates_only:
+                    continue
                 row = measure(algo, size, args.episodes, args.rounds, Path(tmp))
                 rows.append(row)
                 print(
@@ -173,7 +265,8 @@ def main(argv: list[str] | None = None) -> None:
                 )
     command = " ".join(["python -m bench.seedbatch_bench", *(argv or sys.argv[1:])])
     load = {"start": load_start, "end": round(os.getloadavg()[0], 2)}
-    path = save_result("seedbatch", rows, parts=parts, command=command, load_1min=load)
+    name = "seedbatch_updates" if args.updates_only else "seedbatch"
+    path = save_result(name, rows, parts=parts, updates=updates, command=command, load_1min=load)
     print(f"wrote {path}")
 
 
