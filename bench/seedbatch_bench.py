@@ -216,6 +216,43 @@ def update_costs(algo: str, size: int, root: Path, repeats: int) -> dict[str, An
     }
 
 
+def summary_rows(runs: list[dict[str, Any]], updates: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The rows of the benchmark summary (case, ours, peer, ratio, unit): batched vs solo."""
+    rows = []
+    for u in updates:
+        case = f"{u['algo']} update alone, paper preset, S={u['seeds']}: CPU per seed, stacked"
+        rows.append(
+            _row(case, u["stacked_ms_per_seed"]["cpu"], u["solo_ms_per_seed"]["cpu"], "CPU ms")
+        )
+    for r in runs:
+        case = (
+            f"{r['algo']} paper preset, {r['episodes']} episodes, S={r['seeds']}: per seed, batched"
+        )
+        same = f" (identical: {r['identical']})"
+        rows.append(
+            _row(
+                f"{case}, CPU{same}", r["batched_cpu_s_per_seed"], r["solo_cpu_s_per_seed"], "CPU s"
+            )
+        )
+        rows.append(
+            _row(
+                f"{case}, wall{same}", r["batched_wall_s_per_seed"], r["solo_wall_s_per_seed"], "s"
+            )
+        )
+    return rows
+
+
+def _row(case: str, ours: float, solo: float, unit: str) -> dict[str, Any]:
+    return {
+        "case": case,
+        "ours": ours,
+        "peer": solo,
+        "peer_name": "solo",
+        "ratio": solo / ours,
+        "unit": unit,
+    }
+
+
 def main(argv: list[str] | None = None) -> None:
     """Measure, print, save."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -233,7 +270,7 @@ def main(argv: list[str] | None = None) -> None:
     args = ap.parse_args(argv)
     algos = [a for a in args.algos.split(",") if a]
     sizes = [int(s) for s in args.sizes.split(",") if s]
-    rows, parts, updates = [], {}, []
+    runs, parts, updates = [], {}, []
     load_start = round(os.getloadavg()[0], 2)
     with tempfile.TemporaryDirectory(prefix="seedbatch-") as tmp:
         for algo in [] if args.updates_only else algos:  # warm-up: a process's first run pays
@@ -254,7 +291,7 @@ def main(argv: list[str] | None = None) -> None:
                 if args.updates_only:
                     continue
                 row = measure(algo, size, args.episodes, args.rounds, Path(tmp))
-                rows.append(row)
+                runs.append(row)
                 print(
                     f"{algo} S={size}: per seed solo {row['solo_wall_s_per_seed']:.1f} s wall "
                     f"{row['solo_cpu_s_per_seed']:.1f} s CPU, batched "
@@ -266,7 +303,10 @@ def main(argv: list[str] | None = None) -> None:
     command = " ".join(["python -m bench.seedbatch_bench", *(argv or sys.argv[1:])])
     load = {"start": load_start, "end": round(os.getloadavg()[0], 2)}
     name = "seedbatch_updates" if args.updates_only else "seedbatch"
-    path = save_result(name, rows, parts=parts, updates=updates, command=command, load_1min=load)
+    rows = summary_rows(runs, updates)
+    path = save_result(
+        name, rows, runs=runs, updates=updates, parts=parts, command=command, load_1min=load
+    )
     print(f"wrote {path}")
 
 

@@ -277,6 +277,10 @@ class VDN(Algorithm, DifferentiablePolicy, SeedBatched):
             return {}
         if self._seed_batch is not None:
             return self._seed_batch.call(self.seed_batch_key(), type(self).stacked_update, self)
+        return self._update_alone()
+
+    def _update_alone(self) -> dict[str, float]:
+        """:meth:`update` of this seed alone (the replay holds a batch)."""
         b = self.replay.sample(self.rng, self.config.train.batch_size)
         q = self._q(self.agent, b["obs"], train=True)
         with torch.no_grad():
@@ -344,8 +348,12 @@ class VDN(Algorithm, DifferentiablePolicy, SeedBatched):
 
         Each seed samples its own minibatch from its own generator; the agent network's three
         passes run once for all seeds (:meth:`stacked_agent_q`); losses, mixers and optimiser
-        steps are each seed's own; one backward pass reaches every seed's parameters.
+        steps are each seed's own; one backward pass reaches every seed's parameters. A group
+        of one seed (the others evaluating, or finished) takes the solo update: the same bits,
+        without the stacking's cost.
         """
+        if len(algos) == 1:
+            return [algos[0]._update_alone()]
         batches = [a.replay.sample(a.rng, a.config.train.batch_size) for a in algos]
         obs, nxt = [b["obs"] for b in batches], [b["next_obs"] for b in batches]
         q = cls._stacked_q(algos, "agent", obs, train=True)
