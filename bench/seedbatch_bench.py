@@ -221,9 +221,10 @@ def summary_rows(runs: list[dict[str, Any]], updates: list[dict[str, Any]]) -> l
     rows = []
     for u in updates:
         case = f"{u['algo']} update alone, paper preset, S={u['seeds']}: CPU per seed, stacked"
-        rows.append(
-            _row(case, u["stacked_ms_per_seed"]["cpu"], u["solo_ms_per_seed"]["cpu"], "CPU ms")
-        )
+        if "identical" in u:
+            case += f" ({u['updates']} updates, identical: {u['identical']})"
+        ours, solo = u["stacked_ms_per_seed"]["cpu"], u["solo_ms_per_seed"]["cpu"]
+        rows.append(_row(case, ours, solo, "CPU ms"))
     for r in runs:
         case = (
             f"{r['algo']} paper preset, {r['episodes']} episodes, S={r['seeds']}: per seed, batched"

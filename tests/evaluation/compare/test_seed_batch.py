@@ -92,8 +92,8 @@ def test_a_seed_batch_writes_each_seed_as_its_solo_run(tmp_path, tiny, algo):
     # Updates were taken (else the test compares nothing), and the seeds stayed apart.
     ckpts = [RunDirectory(t.out).load_latest()[1] for t in batch]
     assert all(c.state["n_updates"] > 0 for c in ckpts)
-    first = [next(iter(c.tensors.values())) for c in ckpts]
-    assert not torch.equal(torch.as_tensor(first[0]), torch.as_tensor(first[1]))
+    w0, w1 = (c.tensors for c in ckpts[:2])
+    assert any(not torch.equal(w0[k], w1[k]) for k in w0 if k.startswith("agent."))
 
 
 def test_rows_that_cannot_batch_run_one_seed_per_task(tmp_path, tiny):
