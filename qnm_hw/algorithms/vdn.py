@@ -308,7 +308,7 @@ class VDN(Algorithm, DifferentiablePolicy, SeedBatched):
         t = self.config.train
         q_taken = q.gather(2, b["actions"][..., None])[..., 0] * b["alive"]
         with torch.no_grad():
-            chooser = q_next_online if self.hp.double_q else q_next_target
+            chooser = q_next_target if q_next_online is None else q_next_online
             a_next = chooser.argmax(2, keepdim=True)
             q_next = q_next_target.gather(2, a_next)[..., 0] * (1.0 - b["terminated"])
             next_tot = self.target_mixer(q_next, b["next_state"])

@@ -44,7 +44,7 @@ the attack reaches its Q-values through autograd, VDN+SNN's through the surrogat
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, cast
 
 import torch
 
@@ -116,9 +116,10 @@ class VDNDQN(VDN):
         train: bool,
     ) -> list[torch.Tensor]:
         """Every seed's dense network at once (batched matmuls), each decoded by its readout."""
-        h = torch.relu(stacked_linear([n.hidden for n in nets], torch.stack(xs)))
-        units = stacked_linear([n.out for n in nets], h)
-        return [n.decode(u) for n, u in zip(nets, units.unbind(0), strict=True)]
+        dense = [cast(DenseQNetwork, n) for n in nets]
+        h = torch.relu(stacked_linear([n.hidden for n in dense], torch.stack(xs)))
+        units = stacked_linear([n.out for n in dense], h)
+        return [n.decode(u) for n, u in zip(dense, units.unbind(0), strict=True)]
 
     def make_optimizer(self) -> torch.optim.Optimizer:
         """Adam, as VDN+SNN."""

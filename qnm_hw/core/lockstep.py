@@ -123,7 +123,7 @@ class Lockstep:
         when the last job had finished), never in a thread whose job is over.
         """
         waiting = request is not None
-        if waiting:
+        if request is not None:
             self._pending[member.index] = request
         self._pos += 1
         while True:
