@@ -57,7 +57,7 @@ from qnm_hw.core.provenance import utc_now
 from qnm_hw.core.registry import Profile
 from qnm_hw.core.threads import limit_threads
 from qnm_hw.evaluation.bundle import load_bundle, manifest_digest
-from qnm_hw.hardware.neuromorphic import declared_dynamics
+from qnm_hw.hardware import neuromorphic
 from qnm_hw.hybrid import HybridPolicy, PortablePolicy, mask_distribution
 from qnm_hw.runs.driver import episode_seed, make_env, run_policy_episode
 from qnm_hw.spiking.learner import (
@@ -295,11 +295,6 @@ def _reference_name(bundle: Any) -> str:
     return f"twin of {bundle.config.neuro.backend} ({bundle.spec.dynamics})"
 
 
-def _target_dynamics(neuro: str) -> str:
-    """The name of the dynamics the target profile executes (its declared twin)."""
-    return declared_dynamics(neuro).name
-
-
 def _port_folder(bundle_path: str | Path, quantum: str, neuro: str, out: str | Path | None):
     """The target profiles, what keeps either from running here, and the report folder."""
     q_profile, q_missing = _profile_status(quantum, "quantum")
@@ -333,9 +328,9 @@ def _report_folder(bundle_path: str | Path, out: str | Path | None, q: str, n: s
 
 def _finetune(
     bundle: Any,
-    ref: PortablePolicy,
+    ref: HybridPolicy,
     env: Any,
-    neuro: str,
+    dynamics: Any,
     seed: int,
     progress: ProgressFn | None,
 ) -> tuple[Any, dict[str, Any]]:
@@ -365,15 +360,14 @@ def _finetune(
     out 0.905 -> 0.881): a weight step flips more of the policy's thin decisions than it
     fixes. What makes a Nengo-trained policy port is training it with a spike-count margin
     (``neuro.count_margin``: 0.967 on the demo's seed 0, README "Porting a trained policy").
+
+    ``ref`` is the bound reference as freshly bound (:func:`_rewind`): its calibration
+    rollouts are those of a reference bound for them alone, on the same backends.
+    ``dynamics``: the target's (its backend's :meth:`dynamics`).
     """
-    cal, _ = _bind(bundle, REFERENCE[0], _reference_profile(bundle), [])
-    try:
-        _, cal_traces = _evaluate(
-            cal, env, seed + 7919, CALIBRATION_EPISODES, progress, "calibration episodes"
-        )
-    finally:
-        cal.close()
-    dynamics = declared_dynamics(neuro)
+    _, cal_traces = _evaluate(
+        ref, env, seed + 7919, CALIBRATION_EPISODES, progress, "calibration episodes"
+    )
     n_fit = CALIBRATION_EPISODES - VALIDATION_EPISODES
     fit, val = _labelled(ref, cal_traces[:n_fit]), _labelled(ref, cal_traces[n_fit:])
     if progress is not None:
@@ -410,9 +404,49 @@ def _finetune(
 
 def _labelled(ref: PortablePolicy, traces: list[dict]) -> tuple[np.ndarray, np.ndarray]:
     """Network inputs of the traces' decisions and the reference's greedy actions on them."""
+    obs, z = _rows(traces)
+    return ref.network_inputs(obs, z), _recorded_actions(ref, traces)
+
+
+def _rows(traces: list[dict]) -> tuple[np.ndarray, np.ndarray]:
+    """The traces' decision rows: observations ``[m, OBS_DIM]`` and plans ``[m]``."""
     obs = np.concatenate([t["obs"].reshape(-1, t["obs"].shape[-1]) for t in traces])
-    z = np.concatenate([t["z"].reshape(-1) for t in traces])
-    return ref.network_inputs(obs, z), ref.greedy_actions(obs, z)
+    return obs, np.concatenate([t["z"].reshape(-1) for t in traces])
+
+
+def _recorded_actions(ref: PortablePolicy, traces: list[dict]) -> np.ndarray:
+    """``ref.greedy_actions`` of the traces' rows, as the rollouts recorded them.
+
+    Each step's network decision is the bound runner's on exactly those rows (a window from
+    rest: the same answer when asked again), so a port reads it from the trace
+    (``network_actions``) instead of running the network over every row a second time; a row
+    the network did not decide in the rollout (-1: its backend failed) is asked now.
+    """
+    actions = np.concatenate([t["network_actions"].reshape(-1) for t in traces]).astype(np.int64)
+    missing = actions < 0
+    if missing.any():
+        obs, z = _rows(traces)
+        actions[missing] = ref.greedy_actions(obs[missing], z[missing])
+    return actions
+
+
+def _rewind(policy: HybridPolicy) -> Callable[[], None]:
+    """A call that puts ``policy``'s random streams back where they are now.
+
+    A bound policy's rollouts draw from two streams only: the planner's (plan sampling) and
+    its quantum backend's (shot seeds and multinomial draws); its spiking runner decides from
+    rest. Rewound to their state just after binding, the policy rolls out as a freshly bound
+    one would, without building its backends again.
+    """
+    planner = policy.planner.rng.bit_generator.state
+    backend = policy.qbackend
+    stream = backend.rng_state()
+
+    def rewind() -> None:
+        policy.planner.rng.bit_generator.state = planner
+        backend.set_rng_state(stream)
+
+    return rewind
 
 
 def _twin_agreement(spec: Any, dynamics: Any, x: np.ndarray, labels: np.ndarray) -> float:
@@ -498,8 +532,11 @@ def _compare(
 ) -> dict[str, Any]:
     """Run the bundle on the reference and the target backends: what the report compares.
 
-    One environment for every phase; each policy is bound once (the reference, the calibration
-    rollouts' fresh reference, the target), so each backend is built once per phase.
+    One environment for every phase and two bound policies, the reference and the target, so
+    each backend is built once: the calibration rollouts run on the reference rewound to its
+    state just after binding (:func:`_rewind`), the target's neuromorphic backend gives the
+    fit its dynamics and is then bound, and the reference's greedy actions are the ones its
+    rollouts recorded (:func:`_recorded_actions`).
     """
     (quantum, neuro), (q_missing, n_missing) = targets, missing
     base = bundle.config
@@ -508,14 +545,18 @@ def _compare(
     ref = tgt = None
     try:
         ref, _ = _bind(bundle, REFERENCE[0], _reference_profile(bundle), [])
+        fresh = _rewind(ref)
         ref_rows, traces = _evaluate(ref, env, seed, episodes, progress, "reference episodes")
-        obs = np.concatenate([t["obs"].reshape(-1, t["obs"].shape[-1]) for t in traces])
-        zs = np.concatenate([t["z"].reshape(-1) for t in traces])
-        neuro_target = _reference_profile(bundle) if n_missing else neuro
+        obs, zs = _rows(traces)
+        # The target's neuromorphic backend, built once: its dynamics for the fit, then bound.
+        neuro_target = _reference_profile(bundle) if n_missing else neuromorphic.load_backend(neuro)
         finetune, tgt_bundle = None, bundle
-        ref_actions = ref.greedy_actions(obs, zs)
-        if not n_missing and quantize and _target_dynamics(neuro) != bundle.spec.dynamics:
-            tgt_bundle, finetune = _finetune(bundle, ref, env, neuro, seed, progress)
+        ref_actions = _recorded_actions(ref, traces)
+        if not n_missing and quantize:
+            dynamics = neuro_target.dynamics()
+            if dynamics.name != bundle.spec.dynamics:
+                fresh()
+                tgt_bundle, finetune = _finetune(bundle, ref, env, dynamics, seed, progress)
         q_target = REFERENCE[0] if q_missing else quantum
         tgt, mitigation_note = _bind(tgt_bundle, q_target, neuro_target, base.quantum.mitigation)
         tgt_rows, _ = _evaluate(tgt, env, seed, episodes, progress, "target episodes")
@@ -528,7 +569,7 @@ def _compare(
             plan = _plan_agreement(ref, tgt, traces, q.replan_every, q.shots, rng)
         whole = not (q_missing or n_missing)
         return {
-            "neuro_profile_used": str(neuro_target.name if n_missing else neuro_target),
+            "neuro_profile_used": str(neuro_target.name if n_missing else neuro),
             "mitigation": {
                 "setting": base.quantum.mitigation,
                 "target": mitigation_note or tgt.mitigation_setting,

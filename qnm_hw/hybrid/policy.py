@@ -416,6 +416,11 @@ class HybridPolicy(Policy, PortablePolicy, DifferentiablePolicy):
             "z": self.z.copy(),
             "z_probs": exact.astype(np.float32),
             "interventions": step.code,
+            # The network's own greedy action (-1: not consulted, or its backend failed): what
+            # greedy_actions would answer for this step's rows, so a port labels by it.
+            "network_actions": (
+                prop.dec.actions.copy() if prop.dec is not None else np.full(self.n, -1)
+            ),
         }
         if prop.dec is not None:
             self._decision_gauges(prop.dec, gauges, trace)

@@ -682,8 +682,24 @@ def choose_refractory(
     return best[1], scores
 
 
+#: Rows per window call when :func:`greedy_agreement` judges a network: a window's working set is
+#: ``[steps, rows, neurons]`` float64 tensors (49 MB each for 2,400 rows on the Loihi twin, fresh
+#: pages on every call). 64-row calls decide the same actions, spike for spike (each row's window
+#: is its own), at 0.46 s instead of 0.89 s of CPU for a port's 2,400 held-out decisions
+#: (docs/porting.md, "How long a port takes").
+AGREEMENT_CHUNK_ROWS = 64
+
+
 def greedy_agreement(net: SpikingQNetwork, inputs: np.ndarray, labels: np.ndarray) -> float:
-    """Fraction of ``inputs`` on which the network's greedy action is ``labels`` (no gradient)."""
+    """Fraction of ``inputs`` on which the network's greedy action is ``labels`` (no gradient).
+
+    The rows go through the network AGREEMENT_CHUNK_ROWS at a time (the same actions as one
+    call: each row's window is computed on its own).
+    """
+    x = torch.from_numpy(net.spec.check_inputs(inputs))
     with torch.no_grad():
-        q, _ = net(torch.from_numpy(net.spec.check_inputs(inputs)), surrogate=False)
-    return float(np.mean(q.argmax(dim=1).numpy() == np.asarray(labels)))
+        actions = [
+            net(x[i : i + AGREEMENT_CHUNK_ROWS], surrogate=False)[0].argmax(dim=1)
+            for i in range(0, max(len(x), 1), AGREEMENT_CHUNK_ROWS)
+        ]
+    return float(np.mean(torch.cat(actions).numpy() == np.asarray(labels)))
