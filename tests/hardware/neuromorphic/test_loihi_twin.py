@@ -11,6 +11,7 @@ from qnm_hw.hardware.neuromorphic import NetworkSpec
 from qnm_hw.hardware.neuromorphic.dynamics import surrogate_spike, window_params
 from qnm_hw.hardware.neuromorphic.loihi import LoihiBackend, LoihiOptions
 from qnm_hw.hardware.neuromorphic.loihi_twin import LoihiMapping, LoihiTwin, _wrap, quantise_bias
+from qnm_hw.spiking import learner
 from qnm_hw.spiking.guard import guard_for
 from qnm_hw.spiking.learner import SpikingQNetwork, choose_refractory, margin_finetune
 
@@ -88,6 +89,20 @@ def test_port_chooses_the_refractory_period_that_keeps_the_decisions():
     np.testing.assert_array_equal(chosen.guard.w_out, fast.guard.w_out)
     # Dynamics that execute the refractory period as stated offer no other choice.
     assert SpikingQNetwork(spec).dynamics.refractory_choices(spec) == (spec.tau_ref,)
+
+
+@pytest.mark.parametrize("dynamics", [None, LoihiTwin(LoihiMapping())], ids=["nengo", "loihi"])
+def test_greedy_agreement_in_chunks_judges_every_row_as_one_call(dynamics):
+    spec = _with_offsets(NetworkSpec.random(41, 48, 9, seed=3, guard=guard_for(41, 9)), 3)
+    net = SpikingQNetwork(spec, dynamics=dynamics)
+    x = _inputs(np.random.default_rng(3), 2 * learner.AGREEMENT_CHUNK_ROWS + 17, 41)
+    with torch.no_grad():
+        q, _ = net(torch.from_numpy(x), surrogate=False)  # one call over every row
+    labels = q.numpy().argmax(1)
+    assert learner.greedy_agreement(net, x, labels) == 1.0
+    flipped = labels.copy()
+    flipped[-1] = (labels[-1] + 1) % 9  # the last, partial chunk is judged too
+    assert learner.greedy_agreement(net, x, flipped) == 1.0 - 1.0 / len(x)
 
 
 def test_twin_equals_emulator_without_guard_and_with_options():
