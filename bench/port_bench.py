@@ -202,8 +202,16 @@ def summary(runs: dict, differ: list[str], as_old: dict | None, args: Any, bundl
         print(f"ours with 2ea6f5e's evade rule: {as_old['verdict']}, agreement "
               f"{as_old['action_agreement']}, fields that differ from the old report: "
               f"{as_old['differing_fields'] or 'none'}")  # fmt: skip
-    command = f"python -m bench.port_bench --rounds {args.rounds}"
-    command += " --evade-as-old" if args.evade_as_old else ""
+    command = "python -m bench.port_bench" + "".join(
+        f" --{flag.replace('_', '-')} {value}"
+        for flag, value in (
+            ("old", args.old),
+            ("old_python", args.old_python),
+            ("bundle", args.bundle),
+        )
+        if value is not None
+    )
+    command += f" --rounds {args.rounds}" + (" --evade-as-old" if args.evade_as_old else "")
     save_result(
         "port_speed", table, rounds=args.rounds, runs=runs, port_args=PORT,
         bundle="a demo run trained and exported by the old tree" if not args.bundle

@@ -373,15 +373,22 @@ def _finetune(
     if progress is not None:
         progress("fine-tune through the target's twin", 0, 1, {})
     start, refractory = choose_refractory(bundle.spec, *fit, dynamics)
+    held_out: dict[str, float] = {}
     tuned = margin_finetune(
-        start, *fit, iters=FINETUNE_ITERS, seed=seed, dynamics=dynamics, validation=val
+        start,
+        *fit,
+        iters=FINETUNE_ITERS,
+        seed=seed,
+        dynamics=dynamics,
+        validation=val,
+        scores=held_out,
     )
     if progress is not None:
         progress("fine-tune through the target's twin", 1, 1, {})
     scores = {
         "untuned": _twin_agreement(bundle.spec, dynamics, *val),
-        "refractory_chosen": _twin_agreement(start, dynamics, *val),
-        "fine_tuned": _twin_agreement(tuned, dynamics, *val),
+        "refractory_chosen": held_out["start"],
+        "fine_tuned": held_out["returned"],
     }
     kept = tuned if scores["fine_tuned"] > scores["untuned"] else bundle.spec
     info = {

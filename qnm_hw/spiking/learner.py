@@ -607,6 +607,7 @@ def margin_finetune(
     dynamics: Dynamics | None = None,
     validation: tuple[np.ndarray, np.ndarray] | None = None,
     check_every: int = 25,
+    scores: dict[str, float] | None = None,
 ) -> NetworkSpec:
     """Hardware-robustness fine-tuning: keep the policy, widen its output spike margins.
 
@@ -627,6 +628,10 @@ def margin_finetune(
     iterate fitted its own calibration decisions (0.69 -> 0.87) while held-out agreement fell
     (0.74 -> 0.64): without a held-out check the fine-tune can make a port worse.
 
+    ``scores`` (a dict, with ``validation``): filled with the held-out agreement of the start
+    (``start``) and of the returned weights (``returned``), as scored here (a caller need not
+    run the network over the held-out decisions again).
+
     Returns:
         The fine-tuned spec (same shapes; guard re-sized).
     """
@@ -643,7 +648,10 @@ def margin_finetune(
         if labels.shape != (len(x_all),) or labels.min() < 0 or labels.max() >= n_act:
             raise ValidationError(f"labels must be [{len(x_all)}] actions in 0..{n_act - 1}")
     opt = torch.optim.Adam([net.w_h, net.b_h, net.w_o, net.b_o], lr=lr)
-    best = None if validation is None else (greedy_agreement(net, *validation), net.to_spec())
+    best, start_score = None, 0.0
+    if validation is not None:
+        start_score = greedy_agreement(net, *validation)
+        best = (start_score, net.to_spec())
     for it in range(1, iters + 1):
         idx = torch.from_numpy(rng.integers(0, len(x_all), min(batch, len(x_all))))
         loss = finetune_loss(net, x_all[idx], labels[idx], margin)
@@ -654,7 +662,11 @@ def margin_finetune(
             score = greedy_agreement(net, *validation)
             if score > best[0]:
                 best = (score, net.to_spec())
-    return net.to_spec() if best is None else best[1]
+    if best is None:
+        return net.to_spec()
+    if scores is not None:
+        scores.update(start=start_score, returned=best[0])
+    return best[1]
 
 
 def choose_refractory(
