@@ -260,6 +260,15 @@ def test_finetune_keeps_the_weights_that_agree_best_on_held_out_decisions():
     noise = rng.integers(0, 9, len(fit))
     kw = {"iters": 40, "batch": 48, "lr": 0.02, "dynamics": twin}
     drifted = margin_finetune(spec, fit, noise, **kw)
-    kept = margin_finetune(spec, fit, noise, validation=(held, own), check_every=10, **kw)
+    scores: dict[str, float] = {}
+    kept = margin_finetune(
+        spec, fit, noise, validation=(held, own), check_every=10, scores=scores, **kw
+    )
     assert np.mean(actions(drifted, held) == own) < 0.9
     assert np.mean(actions(kept, held) == own) == 1.0
+    # The held-out scores it reports are those of the start and of the weights it returned.
+    assert scores == {"start": 1.0, "returned": 1.0}
+    tuned: dict[str, float] = {}
+    back = margin_finetune(spec, fit, noise, validation=(held, noise[:48]), scores=tuned, **kw)
+    assert tuned["start"] == np.mean(actions(spec, held) == noise[:48])
+    assert tuned["returned"] == np.mean(actions(back, held) == noise[:48]) > tuned["start"]
