@@ -158,7 +158,7 @@ def _arguments(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--bundle", type=Path, help="the bundle (default: a demo, old export)")
     ap.add_argument("--rounds", type=int, default=2, help="old/new alternations")
     ap.add_argument("--evade-as-old", action="store_true", help="also ours with the old evade")
-    args = ap.parse_args(argv)
+    args = ap.parse_args([] if argv is None else argv)  # None: `python -m bench port`'s defaults
     if args.rounds < 1:
         ap.error("--rounds must be at least 1")
     return args
