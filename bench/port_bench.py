@@ -190,9 +190,20 @@ def main(argv: list[str] | None = None) -> None:
     summary(runs, differ, as_old, args, bundle)
 
 
+def _head(tree: Path) -> str:
+    """The short commit a checkout is at (its path where git cannot say)."""
+    proc = subprocess.run(
+        ["git", "-C", str(tree), "rev-parse", "--short=7", "HEAD"],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    return proc.stdout.strip() if proc.returncode == 0 else str(tree)
+
+
 def summary(runs: dict, differ: list[str], as_old: dict | None, args: Any, bundle: Path) -> None:
     """Print the figures and write ``bench/results/port_speed.json``."""
-    peer = f"commit {OLD_COMMIT}" if not args.old else f"{args.old}"
+    peer = f"commit {OLD_COMMIT}" if not args.old else f"commit {_head(args.old)}"
     table = rows(runs, peer)
     for row in table:
         print(f"{row['case']}: old {row['peer']:.1f}, ours {row['ours']:.1f} {row['unit']}, "
