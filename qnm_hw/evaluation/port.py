@@ -361,9 +361,8 @@ def _finetune(
     fixes. What makes a Nengo-trained policy port is training it with a spike-count margin
     (``neuro.count_margin``: 0.967 on the demo's seed 0, README "Porting a trained policy").
 
-    ``ref`` is the bound reference as freshly bound (:func:`_rewind`): its calibration
-    rollouts are those of a reference bound for them alone, on the same backends.
-    ``dynamics``: the target's (its backend's :meth:`dynamics`).
+    ``ref``: the bound reference, rewound to its state after binding (:func:`_rewind`), so its
+    calibration rollouts are a fresh reference's; ``dynamics``: the target backend's.
     """
     _, cal_traces = _evaluate(
         ref, env, seed + 7919, CALIBRATION_EPISODES, progress, "calibration episodes"
