@@ -607,6 +607,7 @@ def margin_finetune(
     dynamics: Dynamics | None = None,
     validation: tuple[np.ndarray, np.ndarray] | None = None,
     check_every: int = 25,
+    scores: dict[str, float] | None = None,
 ) -> NetworkSpec:
     """Hardware-robustness fine-tuning: keep the policy, widen its output spike margins.
 
@@ -627,6 +628,10 @@ def margin_finetune(
     iterate fitted its own calibration decisions (0.69 -> 0.87) while held-out agreement fell
     (0.74 -> 0.64): without a held-out check the fine-tune can make a port worse.
 
+    ``scores`` (a dict, with ``validation``): filled with the held-out agreement of the start
+    (``start``) and of the returned weights (``returned``), as scored here (a caller need not
+    run the network over the held-out decisions again).
+
     Returns:
         The fine-tuned spec (same shapes; guard re-sized).
     """
@@ -643,7 +648,10 @@ def margin_finetune(
         if labels.shape != (len(x_all),) or labels.min() < 0 or labels.max() >= n_act:
             raise ValidationError(f"labels must be [{len(x_all)}] actions in 0..{n_act - 1}")
     opt = torch.optim.Adam([net.w_h, net.b_h, net.w_o, net.b_o], lr=lr)
-    best = None if validation is None else (greedy_agreement(net, *validation), net.to_spec())
+    best, start_score = None, 0.0
+    if validation is not None:
+        start_score = greedy_agreement(net, *validation)
+        best = (start_score, net.to_spec())
     for it in range(1, iters + 1):
         idx = torch.from_numpy(rng.integers(0, len(x_all), min(batch, len(x_all))))
         loss = finetune_loss(net, x_all[idx], labels[idx], margin)
@@ -654,7 +662,11 @@ def margin_finetune(
             score = greedy_agreement(net, *validation)
             if score > best[0]:
                 best = (score, net.to_spec())
-    return net.to_spec() if best is None else best[1]
+    if best is None:
+        return net.to_spec()
+    if scores is not None:
+        scores.update(start=start_score, returned=best[0])
+    return best[1]
 
 
 def choose_refractory(
@@ -682,8 +694,24 @@ def choose_refractory(
     return best[1], scores
 
 
+#: Rows per window call when :func:`greedy_agreement` judges a network: a window's working set is
+#: ``[steps, rows, neurons]`` float64 tensors (49 MB each for 2,400 rows on the Loihi twin, fresh
+#: pages on every call). 64-row calls decide the same actions, spike for spike (each row's window
+#: is its own), at 0.46 s instead of 0.89 s of CPU for a port's 2,400 held-out decisions
+#: (docs/porting.md, "How long a port takes").
+AGREEMENT_CHUNK_ROWS = 64
+
+
 def greedy_agreement(net: SpikingQNetwork, inputs: np.ndarray, labels: np.ndarray) -> float:
-    """Fraction of ``inputs`` on which the network's greedy action is ``labels`` (no gradient)."""
+    """Fraction of ``inputs`` on which the network's greedy action is ``labels`` (no gradient).
+
+    The rows go through the network AGREEMENT_CHUNK_ROWS at a time (the same actions as one
+    call: each row's window is computed on its own).
+    """
+    x = torch.from_numpy(net.spec.check_inputs(inputs))
     with torch.no_grad():
-        q, _ = net(torch.from_numpy(net.spec.check_inputs(inputs)), surrogate=False)
-    return float(np.mean(q.argmax(dim=1).numpy() == np.asarray(labels)))
+        actions = [
+            net(x[i : i + AGREEMENT_CHUNK_ROWS], surrogate=False)[0].argmax(dim=1)
+            for i in range(0, max(len(x), 1), AGREEMENT_CHUNK_ROWS)
+        ]
+    return float(np.mean(torch.cat(actions).numpy() == np.asarray(labels)))

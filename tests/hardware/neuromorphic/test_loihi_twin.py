@@ -11,6 +11,7 @@ from qnm_hw.hardware.neuromorphic import NetworkSpec
 from qnm_hw.hardware.neuromorphic.dynamics import surrogate_spike, window_params
 from qnm_hw.hardware.neuromorphic.loihi import LoihiBackend, LoihiOptions
 from qnm_hw.hardware.neuromorphic.loihi_twin import LoihiMapping, LoihiTwin, _wrap, quantise_bias
+from qnm_hw.spiking import learner
 from qnm_hw.spiking.guard import guard_for
 from qnm_hw.spiking.learner import SpikingQNetwork, choose_refractory, margin_finetune
 
@@ -88,6 +89,20 @@ def test_port_chooses_the_refractory_period_that_keeps_the_decisions():
     np.testing.assert_array_equal(chosen.guard.w_out, fast.guard.w_out)
     # Dynamics that execute the refractory period as stated offer no other choice.
     assert SpikingQNetwork(spec).dynamics.refractory_choices(spec) == (spec.tau_ref,)
+
+
+@pytest.mark.parametrize("dynamics", [None, LoihiTwin(LoihiMapping())], ids=["nengo", "loihi"])
+def test_greedy_agreement_in_chunks_judges_every_row_as_one_call(dynamics):
+    spec = _with_offsets(NetworkSpec.random(41, 48, 9, seed=3, guard=guard_for(41, 9)), 3)
+    net = SpikingQNetwork(spec, dynamics=dynamics)
+    x = _inputs(np.random.default_rng(3), 2 * learner.AGREEMENT_CHUNK_ROWS + 17, 41)
+    with torch.no_grad():
+        q, _ = net(torch.from_numpy(x), surrogate=False)  # one call over every row
+    labels = q.numpy().argmax(1)
+    assert learner.greedy_agreement(net, x, labels) == 1.0
+    flipped = labels.copy()
+    flipped[-1] = (labels[-1] + 1) % 9  # the last, partial chunk is judged too
+    assert learner.greedy_agreement(net, x, flipped) == 1.0 - 1.0 / len(x)
 
 
 def test_twin_equals_emulator_without_guard_and_with_options():
@@ -245,6 +260,15 @@ def test_finetune_keeps_the_weights_that_agree_best_on_held_out_decisions():
     noise = rng.integers(0, 9, len(fit))
     kw = {"iters": 40, "batch": 48, "lr": 0.02, "dynamics": twin}
     drifted = margin_finetune(spec, fit, noise, **kw)
-    kept = margin_finetune(spec, fit, noise, validation=(held, own), check_every=10, **kw)
+    scores: dict[str, float] = {}
+    kept = margin_finetune(
+        spec, fit, noise, validation=(held, own), check_every=10, scores=scores, **kw
+    )
     assert np.mean(actions(drifted, held) == own) < 0.9
     assert np.mean(actions(kept, held) == own) == 1.0
+    # The held-out scores it reports are those of the start and of the weights it returned.
+    assert scores == {"start": 1.0, "returned": 1.0}
+    tuned: dict[str, float] = {}
+    back = margin_finetune(spec, fit, noise, validation=(held, noise[:48]), scores=tuned, **kw)
+    assert tuned["start"] == np.mean(actions(spec, held) == noise[:48])
+    assert tuned["returned"] == np.mean(actions(back, held) == noise[:48]) > tuned["start"]
