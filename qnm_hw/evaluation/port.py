@@ -802,8 +802,9 @@ def remedy(check: str, quantum: str, neuro: str, bundle: str | Path) -> str:
     if check == "action_agreement":
         return (
             f"retrain with [neuro] count_margin = 4 and count_margin_weight = 0.3 (decisions the "
-            f"target's rounding cannot flip: 0.960 agreement on loihi-emu over 5 demo seeds, "
-            f"return within noise), or fit {neuro}'s mapping to this policy with qnm-hw "
+            f"target's rounding cannot flip: 0.953-0.983 agreement on loihi-emu over 10 demo "
+            f"seeds, at a return cost not yet shown small), or fit {neuro}'s mapping to this "
+            f"policy with qnm-hw "
             f"calibrate --neuro {neuro} --bundle {bundle} --out R.json and name R.json as its "
             f"profile's calibration"
         )
