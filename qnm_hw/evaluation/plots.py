@@ -85,8 +85,7 @@ def trailing_mean(y: np.ndarray, window: int) -> np.ndarray:
     finite = np.isfinite(y)
     sums = np.convolve(np.where(finite, y, 0.0), np.ones(window))[: len(y)]
     counts = np.convolve(finite.astype(float), np.ones(window))[: len(y)]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(counts > 0, sums / np.maximum(counts, 1), np.nan)
+    return np.where(counts > 0, sums / np.maximum(counts, 1), np.nan)
 
 
 def _smoothed(x: np.ndarray, y: np.ndarray, span: tuple[float, float, str] | None) -> np.ndarray:
@@ -238,14 +237,13 @@ def plot_causal_graph(graph: dict[str, Any], path: str | os.PathLike[str]) -> Pa
     fig, ax = plt.subplots(figsize=(8, 5))
     for e in graph["edges"]:
         (x0, y0), (x1, y1) = pos[e["source"]], pos[e["target"]]
-        # Numbers halfway: the edges to z put theirs in one column (x = 0.5), those to a in
-        # another (x = 1), each 1/(2 (causes - 1)) apart, so no number covers another.
-        t = 0.5
         if e["weight"] >= LABEL_MIN_WEIGHT:
+            # At the edge's midpoint: the edges to z put theirs in one column (x = 0.5), those
+            # to a in another (x = 1), each 1/(2 (causes - 1)) apart, so none covers another.
             colour = "tab:red" if e["target"] == "a" else "tab:blue"
             ax.text(
-                x0 + t * (x1 - x0),
-                y0 + t * (y1 - y0),
+                (x0 + x1) / 2,
+                (y0 + y1) / 2,
                 f"{e['weight']:.2f}",
                 fontsize=7,
                 color=colour,

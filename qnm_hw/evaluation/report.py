@@ -215,7 +215,10 @@ def _demonstrations(config: Any) -> tuple[float, float, str] | None:
 
 
 def _who_decided_figure(
-    ep: np.ndarray, train: dict[str, np.ndarray], out: Path, span: Any = None
+    ep: np.ndarray,
+    train: dict[str, np.ndarray],
+    out: Path,
+    span: tuple[float, float, str] | None = None,
 ) -> list[tuple[str, str]]:
     """Per episode, whose action the hybrid executed (the ``decided_*`` shares)."""
     names = ("neuro", "plan", "prior", "explore", "shield")
