@@ -32,18 +32,15 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import resource
 import statistics
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 from typing import Any
 
 from bench.common import save_result
-from bench.speedup_bench import ROOT, _cli_code, old_tree
+from bench.speedup_bench import ROOT, old_tree, timed_cli
 
 OLD_COMMIT = "2ea6f5e"
 PORT = ["--quantum", "aer-statevector", "--neuro", "loihi-emu", "--episodes", "6", "--seed", "0"]
@@ -58,36 +55,12 @@ EVADE_AS_OLD = (
 )
 
 
-def _children_cpu() -> float:
-    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return ru.ru_utime + ru.ru_stime
-
-
 def cli(tree: Path, python: Path, args: list[str], prelude: str = "") -> dict[str, Any]:
-    """Run ``tree``'s ``qnm-hw ARGS`` with ``python``; wall and CPU seconds, exit code, load.
+    """Run ``tree``'s ``qnm-hw ARGS`` with ``python``: :func:`bench.speedup_bench.timed_cli`.
 
     ``prelude``: Python run in that process before the CLI (``--evade-as-old`` only).
     """
-    env = {**os.environ, "PYTHONPATH": str(tree)}
-    load = os.getloadavg()[0]
-    t0, c0 = time.perf_counter(), _children_cpu()
-    proc = subprocess.run(
-        [str(python), "-c", prelude + _cli_code(tree), *args],
-        cwd=tree,
-        env=env,
-        capture_output=True,
-        text=True,
-        stdin=subprocess.DEVNULL,
-    )
-    wall, cpu = time.perf_counter() - t0, _children_cpu() - c0
-    return {
-        "wall_s": wall,
-        "cpu_s": cpu,
-        "rc": proc.returncode,
-        "load_before": load,
-        "load_after": os.getloadavg()[0],
-        "stderr": proc.stderr[-2000:],
-    }
+    return timed_cli(tree, args, python=python, prelude=prelude)
 
 
 def port(tree: Path, python: Path, bundle: Path, out: Path, prelude: str = "") -> dict[str, Any]:

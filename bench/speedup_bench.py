@@ -46,6 +46,7 @@ import sysconfig
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 from bench.common import save_result
 
@@ -99,6 +100,38 @@ def _tree_python(tree: Path) -> Path:
     return Path(sys.executable) if tree == ROOT else tree / ".venv" / "bin" / "python"
 
 
+def timed_cli(
+    tree: Path, args: list[str], *, python: Path | None = None, prelude: str = ""
+) -> dict[str, Any]:
+    """Run ``tree``'s ``qnm-hw ARGS`` in a fresh process; wall and CPU seconds, exit code, load.
+
+    The process imports ``tree``'s own code (``PYTHONPATH`` is the tree, whatever this
+    process's is), with ``python`` (default: :func:`_tree_python`). CPU time is user + system
+    of the process and its children, all threads: the figure that survives a shared machine,
+    where wall time mostly measures the other tenants. ``prelude``: Python run in that process
+    before the CLI. ``stderr`` is the last 2000 characters.
+    """
+    load = os.getloadavg()[0]
+    t0, c0 = time.perf_counter(), _children_cpu()
+    proc = subprocess.run(
+        [str(python or _tree_python(tree)), "-c", prelude + _cli_code(tree), *args],
+        cwd=tree,
+        env={**os.environ, "PYTHONPATH": str(tree)},
+        capture_output=True,
+        text=True,
+        stdin=subprocess.DEVNULL,
+    )
+    wall, cpu = time.perf_counter() - t0, _children_cpu() - c0
+    return {
+        "wall_s": wall,
+        "cpu_s": cpu,
+        "rc": proc.returncode,
+        "load_before": load,
+        "load_after": os.getloadavg()[0],
+        "stderr": proc.stderr[-2000:],
+    }
+
+
 # The old preset's evaluation schedule, pinned, so both sides do the same work whatever the
 # preset says now (a later preset evaluates 10 episodes per point).
 PIN = 'preset = "paper"\n\n[train]\neval_every = 10\neval_episodes = 1\n'
@@ -109,10 +142,8 @@ NO_LEARNING = "updates_per_step = 0\n\n[neuro]\npretrain_updates = 0\n"
 def _run(
     tree: Path, out: Path, episodes: int, seed: int, *, learning: bool = True
 ) -> tuple[float, float]:
-    """Wall and CPU seconds of one ``qnm-hw run --preset paper`` of ``tree``'s code.
-
-    CPU time (user + system of the child, all its threads) is the figure that survives a
-    shared machine: wall time there mostly measures the other tenants.
+    """Wall and CPU seconds of one ``qnm-hw run --preset paper`` of ``tree``'s code
+    (:func:`timed_cli`).
 
     Args:
         tree: The source tree whose code runs.
@@ -122,24 +153,13 @@ def _run(
         learning: False: the spiking DQN makes no update (the ``--floor`` side).
     """
     shutil.rmtree(out, ignore_errors=True)
-    env = dict(os.environ)
-    python = _tree_python(tree)
     pin = out.with_suffix(".toml")
     pin.write_text(PIN if learning else PIN + NO_LEARNING)
     args = ["run", "--config", str(pin), "--episodes", str(episodes), "--seed", str(seed)]
-    t0, c0 = time.perf_counter(), _children_cpu()
-    proc = subprocess.run(
-        [str(python), "-c", _cli_code(tree), *args, "--out", str(out)],
-        cwd=tree,
-        env=env,
-        capture_output=True,
-        text=True,
-        stdin=subprocess.DEVNULL,
-    )
-    wall, cpu = time.perf_counter() - t0, _children_cpu() - c0
-    if proc.returncode != 0:
-        raise SystemExit(f"paper run of {tree} failed: {proc.stderr[-2000:]}")
-    return wall, cpu
+    done = timed_cli(tree, [*args, "--out", str(out)])
+    if done["rc"] != 0:
+        raise SystemExit(f"paper run of {tree} failed: {done['stderr']}")
+    return done["wall_s"], done["cpu_s"]
 
 
 def _children_cpu() -> float:

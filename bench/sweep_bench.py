@@ -27,18 +27,15 @@ from __future__ import annotations
 
 import argparse
 import csv
-import os
 import shlex
 import shutil
 import statistics
-import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 from bench.common import save_result
-from bench.speedup_bench import ROOT, _children_cpu, _cli_code, _tree_python, old_tree
+from bench.speedup_bench import ROOT, old_tree, timed_cli
 
 OLD_COMMIT = "2ea6f5e"
 #: The paper comparison's rows (README "Reproducing the paper"), all of which 2ea6f5e has.
@@ -62,23 +59,10 @@ def sweep(
     pin.write_text(_pin(preset))
     args = ["compare", "--config", str(pin), "--algos", algos, "--seeds", str(seeds)]
     args += ["--episodes", str(episodes), "--eval-episodes", "1", "--jobs", str(jobs)]
-    # The tree's own code: a PYTHONPATH set for this process would put another tree first.
-    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
-    if tree == ROOT:
-        env["PYTHONPATH"] = str(ROOT)
-    t0, c0 = time.perf_counter(), _children_cpu()
-    proc = subprocess.run(
-        [str(_tree_python(tree)), "-c", _cli_code(tree), *args, *flags, "--out", str(out)],
-        cwd=tree,
-        env=env,
-        capture_output=True,
-        text=True,
-        stdin=subprocess.DEVNULL,
-    )
-    wall, cpu = time.perf_counter() - t0, _children_cpu() - c0
-    if proc.returncode != 0:
-        raise SystemExit(f"compare of {tree} failed: {proc.stderr[-2000:]}")
-    return wall, cpu, episode_seconds(out)
+    done = timed_cli(tree, [*args, *flags, "--out", str(out)])
+    if done["rc"] != 0:
+        raise SystemExit(f"compare of {tree} failed: {done['stderr']}")
+    return done["wall_s"], done["cpu_s"], episode_seconds(out)
 
 
 def episode_seconds(out: Path) -> dict[str, float]:
