@@ -17,6 +17,7 @@ circuits measured only at the end), or by Aer itself (``sampling = "aer"``).
 
 from __future__ import annotations
 
+import functools
 import importlib.util
 from collections.abc import Collection, Sequence
 from pathlib import Path
@@ -25,12 +26,18 @@ from typing import ClassVar, Literal
 import numpy as np
 import pydantic
 from qiskit import QuantumCircuit
-from qiskit.circuit import Gate
-from qiskit.quantum_info import Kraus
+from qiskit.circuit import Gate, Measure
+from qiskit.quantum_info import Kraus, SuperOp
 from qiskit.transpiler import Target
 from qiskit_aer import AerSimulator
 from qiskit_aer.noise import NoiseModel, QuantumError, ReadoutError
 from qiskit_aer.noise.device import basic_device_gate_errors
+
+# The two parts basic_device_gate_errors composes (pinned range: qiskit-aer 0.17-0.18).
+from qiskit_aer.noise.device.models import (
+    _device_depolarizing_error,
+    _device_thermal_relaxation_error,
+)
 
 from qnm_hw.core.errors import ValidationError
 from qnm_hw.core.registry import Availability
@@ -159,6 +166,43 @@ def restricted_target(target: Target, qubits: Collection[int]) -> Target:
     return sub
 
 
+def gate_channels(target: Target, thermal_relaxation: bool) -> list[tuple[str, tuple, SuperOp]]:
+    """``basic_device_gate_errors(target=...)``'s errors as channels: ``(name, qubits, SuperOp)``.
+
+    The same errors (qiskit-aer's own depolarising and thermal-relaxation parts, from the
+    Target's errors, durations and T1/T2, at temperature 0), each part made a channel before
+    the two are composed: qiskit-aer composes them as mixtures of circuits first (a two-qubit
+    gate's 16 Paulis times 9 relaxation terms: 144 circuits, each then made a channel), which
+    was three quarters of building an aer-noisy backend (1.3 of 1.5 s of CPU for the shipped
+    10-qubit device, 0.3 s now; tests/hardware/quantum/test_quantum_aer_backend.py: equal to
+    1e-12).
+    """
+    errors = []
+    for name, props in target.items():
+        op = target.operation_from_name(name)
+        if isinstance(op, Measure) or props is None:
+            continue
+        for qubits, p in props.items():
+            if p is None:
+                continue
+            relax = None
+            if thermal_relaxation and p.duration:
+                qp = target.qubit_properties
+                params = {q: (qp[q].t1, qp[q].t2, qp[q].frequency) for q in qubits}
+                relax = _device_thermal_relaxation_error(
+                    qubits=qubits, gate_time=p.duration, relax_params=params, temperature=0
+                )
+            depol = None
+            if p.error and isinstance(op, Gate):
+                depol = _device_depolarizing_error(
+                    qubits=qubits, error_param=p.error, relax_error=relax
+                )
+            parts = [SuperOp(e) for e in (depol, relax) if e]
+            if parts:
+                errors.append((name, qubits, functools.reduce(SuperOp.compose, parts)))
+    return errors
+
+
 def noise_model_from_device(
     device: Device,
     *,
@@ -181,7 +225,7 @@ def noise_model_from_device(
     With ``qubits``, only the errors of instructions acting within those qubits (and their
     readout): a circuit that acts only on them sees the same noise, and a large device's model
     costs what its used part costs (FakeTorino's 133 qubits as Kraus channels: 28 s of CPU; the
-    planner's 6: under 1 s).
+    planner's 6: under 1 s). The Kraus channels come from :func:`gate_channels`.
     """
     target = device.target
     # Without T1/T2 (a calibration record may omit them) there is no thermal relaxation.
@@ -195,8 +239,12 @@ def noise_model_from_device(
         source = target if qubits is None else restricted_target(target, qubits)
         cls = SerialisedOnceNoiseModel if serialise_once else NoiseModel
         nm = cls(basis_gates=basis)
-        for name, qargs, err in basic_device_gate_errors(target=source, thermal_relaxation=relax):
-            nm.add_quantum_error(QuantumError(Kraus(err)) if as_kraus else err, name, qargs)
+        if as_kraus:
+            errors = [(n, q, QuantumError(Kraus(ch))) for n, q, ch in gate_channels(source, relax)]
+        else:
+            errors = basic_device_gate_errors(target=source, thermal_relaxation=relax)
+        for name, qargs, err in errors:
+            nm.add_quantum_error(err, name, qargs)
     for q in range(len(device.confusions)) if qubits is None else sorted(qubits):
         # Aer's ReadoutError rows are the prepared state: row j = P(read . | j) = M[:, j].
         nm.add_readout_error(ReadoutError(np.asarray(device.confusions[q]).T), [q])

@@ -2,9 +2,10 @@ import numpy as np
 import pytest
 from qiskit import QuantumCircuit, transpile
 from qiskit.circuit import Parameter
-from qiskit.quantum_info import SparsePauliOp
+from qiskit.quantum_info import SparsePauliOp, SuperOp
 from qiskit_aer import AerSimulator
 from qiskit_aer.noise import NoiseModel, ReadoutError
+from qiskit_aer.noise.device import basic_device_gate_errors
 
 from qnm_hw.core.errors import ConfigError, ValidationError
 from qnm_hw.hardware.mitigation import Stack, as_stack
@@ -12,10 +13,11 @@ from qnm_hw.hardware.quantum import QuantumBackend, load_backend
 from qnm_hw.hardware.quantum.aer import (
     AerBackend,
     SerialisedOnceNoiseModel,
+    gate_channels,
     noise_model_from_device,
 )
 from qnm_hw.hardware.quantum.ansatz import qaoa_ansatz
-from qnm_hw.hardware.quantum.devices import BAD_EDGE, BAD_QUBIT, default_device
+from qnm_hw.hardware.quantum.devices import BAD_EDGE, BAD_QUBIT, default_device, fake_device
 
 
 def x_on(qubits, n):
@@ -122,6 +124,19 @@ def test_kraus_noise_model_equals_from_backend():
     np.testing.assert_allclose(
         _noisy_ghz_probabilities(device, fast), _noisy_ghz_probabilities(device, ref), atol=1e-8
     )
+
+
+@pytest.mark.parametrize("relax", [True, False])
+@pytest.mark.parametrize("device", ["default", "FakeManilaV2"])
+def test_gate_channels_are_qiskit_aers_composed_errors(device, relax):
+    """Each part made a channel, then composed: qiskit-aer's composed error, channel by channel."""
+    target = (default_device() if device == "default" else fake_device(device)).target
+    ours = gate_channels(target, relax)
+    ref = basic_device_gate_errors(target=target, thermal_relaxation=relax)
+    assert [(n, tuple(q)) for n, q, _ in ours] == [(n, tuple(q)) for n, q, _ in ref]
+    assert {n for n, _, _ in ours} >= {"sx", "x"} and any(len(q) == 2 for _, q, _ in ours)
+    for (_, _, ch), (_, _, err) in zip(ours, ref, strict=True):
+        np.testing.assert_allclose(ch.data, SuperOp(err).data, atol=1e-12)
 
 
 def test_noise_model_of_the_used_qubits_is_the_whole_models_on_them():
