@@ -53,6 +53,23 @@ def test_a_figure_is_written_as_a_300_dpi_png_and_a_reproducible_pdf(tmp_path):
     assert (tmp_path / "f.pdf").read_bytes() == pdf  # no creation date: same data, same bytes
 
 
+def test_both_files_are_cropped_as_savefig_tight_crops_and_the_layout_engine_stays(tmp_path):
+    """One layout and one crop for both files: the tight crop savefig finds, within a pixel."""
+    fig = plots.line_figure(np.arange(1, 31), {"a": np.arange(30.0)}, title="t", ylabel="y")
+    engine = fig.get_layout_engine()
+    png = save_figure_files(fig, tmp_path / "f.png")
+    assert fig.get_layout_engine() is engine  # constrained layout, back after the saves
+    fig.savefig(tmp_path / "tight.png", format="png", dpi=PNG_DPI, bbox_inches="tight")
+    ours, tight = plt_image(png), plt_image(tmp_path / "tight.png")
+    assert np.abs(np.subtract(ours.shape[:2], tight.shape[:2])).max() <= 1
+    h, w = min(ours.shape[0], tight.shape[0]), min(ours.shape[1], tight.shape[1])
+    assert np.mean(np.abs(ours[:h, :w] - tight[:h, :w]) > 0.05) < 0.05  # the same drawing
+
+
+def plt_image(path: Path) -> np.ndarray:
+    return plots.plt.imread(path)[..., :3]
+
+
 def test_a_figure_path_that_is_not_png_is_refused_and_nothing_is_written(tmp_path):
     fig = plots.line_figure(np.arange(1, 4), {"a": np.ones(3)}, title="t", ylabel="y")
     with pytest.raises(ValidationError, match=r"must end in \.png"):
