@@ -43,7 +43,7 @@ def _as_matrix(scores: np.ndarray) -> np.ndarray:
 
 def stratified_bootstrap_ci(
     scores: np.ndarray,
-    statistic: Callable[[np.ndarray], float],
+    statistic: Callable[..., np.ndarray | float],
     *,
     reps: int = 2000,
     confidence: float = 0.95,
@@ -53,7 +53,9 @@ def stratified_bootstrap_ci(
 
     Args:
         scores: ``[runs]`` or ``[runs, tasks]``.
-        statistic: Maps a ``[runs, tasks]`` matrix (flattened to all scores) to a number.
+        statistic: A reduction taking ``axis`` (``np.mean``, :func:`iqm`): applied to all
+            resamples at once, ``axis=1`` of ``[reps, runs * tasks]`` (each row a resample's
+            scores, flattened), the same numbers as one call per resample.
         reps: Bootstrap resamples.
         confidence: Coverage of the interval.
         seed: Seed of the resampling (the CIs are reproducible).
@@ -66,7 +68,7 @@ def stratified_bootstrap_ci(
     rng = np.random.default_rng(seed)
     idx = rng.integers(0, runs, size=(reps, runs, tasks))  # independent per task: stratified
     resampled = s[idx, np.arange(tasks)[None, None, :]]  # [reps, runs, tasks]
-    values = np.array([statistic(r.reshape(-1)) for r in resampled])
+    values = np.asarray(statistic(resampled.reshape(reps, -1), axis=1))
     alpha = (1.0 - confidence) / 2.0
     return float(np.quantile(values, alpha)), float(np.quantile(values, 1.0 - alpha))
 

@@ -30,6 +30,17 @@ def test_bootstrap_ci_is_seeded_and_brackets_the_statistic():
     assert stratified_bootstrap_ci([2.0], np.mean) == (2.0, 2.0)  # one run: no spread
 
 
+@pytest.mark.parametrize("statistic", [np.mean, iqm])
+def test_bootstrap_ci_is_the_per_resample_loops_to_the_bit(statistic):
+    """All resamples reduced in one call: the numbers one call per resample gives."""
+    x = np.random.default_rng(1).normal(40.0, 25.0, (12, 2))
+    rng = np.random.default_rng(7)
+    idx = rng.integers(0, 12, size=(500, 12, 2))
+    loop = np.array([statistic(r.reshape(-1)) for r in x[idx, np.arange(2)[None, None, :]]])
+    want = (float(np.quantile(loop, 0.025)), float(np.quantile(loop, 0.975)))
+    assert stratified_bootstrap_ci(x, statistic, reps=500, seed=7) == want
+
+
 def test_bootstrap_is_stratified_per_task():
     # task 0 scores are all 0, task 1 all 10: every stratified resample keeps both tasks,
     # so the mean over all scores is exactly 5 in every resample.
