@@ -45,12 +45,14 @@ def _run(code: str, cwd) -> str:
 
 def test_readme_quick_start_and_policy_blocks_run_and_rerun(tmp_path):
     blocks = readme_blocks()
-    for _ in range(2):  # in an empty folder, then rerun there, as a user reruns them
-        out = _run(blocks[0], tmp_path)
+    # The quick start, then the policy block, in one interpreter as a notebook runs them: in
+    # an empty folder, then rerun there, as a user reruns them.
+    for _ in range(2):
+        out = _run(blocks[0] + "\n" + blocks[2], tmp_path)
         assert "nengo-cpu: return" in out
         assert (tmp_path / "runs" / "python-api" / "evaluations").is_dir()
         assert "steps x agents: (20, 2)" in out
-        assert "policy: return" in _run(blocks[2], tmp_path)
+        assert "policy: return" in out
     assert (tmp_path / "bundles" / "python-api" / "manifest.json").is_file()
 
 

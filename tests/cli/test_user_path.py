@@ -135,9 +135,15 @@ def test_resume_keeps_column_order_says_finished_and_rewinds(cli, tiny, tmp_path
     done = cli("resume", "--run", str(run), cwd=tmp_path)
     assert done.code == 0, done.stderr
     assert "had already finished (3/3 episodes)" in done.stderr
+    # A trained run resumed is reported as `run` reports (the default), unless --no-report.
+    assert (run / "report.md").is_file() and "report: " in done.stdout
+    (run / "report.md").unlink()
 
-    rewound = cli("resume", "--run", str(run), "--checkpoint", "ep-000001", cwd=tmp_path)
+    rewound = cli(
+        "resume", "--run", str(run), "--checkpoint", "ep-000001", "--no-report", cwd=tmp_path
+    )
     assert rewound.code == 0, rewound.stderr
+    assert not (run / "report.md").exists() and "report: " not in rewound.stdout
     assert "resuming" in rewound.stderr and "after episode 1 of 3" in rewound.stderr
     assert re.search(r"^training: episode 3/3", rewound.stderr, re.M)
     # The rows restored from the checkpoint keep the columns' first order.

@@ -256,12 +256,22 @@ def resume(
             "of them verifies).",
         ),
     ] = False,
+    with_report: Annotated[
+        bool,
+        typer.Option(
+            "--report/--no-report",
+            help="Draw the report and its figures when training ends, as `run` does "
+            "(--no-report: as `train` does; `qnm-hw report --run RUN` draws it later).",
+        ),
+    ] = True,
 ) -> None:
     """Resume a killed or stopped run from its last verified checkpoint."""
     from qnm_hw.runs.driver import load_run_config
 
     cfg = load_run_config(run_dir).model_copy(update={"out": str(run_dir)})
-    train_with_progress(cfg, resume=True, checkpoint=checkpoint, report=True, restart=restart)
+    train_with_progress(
+        cfg, resume=True, checkpoint=checkpoint, report=with_report, restart=restart
+    )
     show(run_summary(run_dir))
 
 
