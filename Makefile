@@ -24,12 +24,16 @@ demo: $(STAMP)
 	$(BIN)/qnm-hw run --preset demo --out runs/demo --replace
 
 # One worker per core, at most 4 (each imports torch, Qiskit and Nengo, about 1 GiB); whole files
-# go to one worker (--dist loadfile), so a file's module fixtures are built once.
+# go to one worker (--dist loadfile), so a file's module fixtures are built once. Bytecode is
+# written (__pycache__, ignored by git) even where PYTHONDONTWRITEBYTECODE is set: the suite
+# imports the package in a few hundred processes, and compiling its sources (and pytest's
+# rewritten tests) in each cost 6 s of collection per worker here, and more in every command.
+TEST_ENV := env -u PYTHONDONTWRITEBYTECODE
 test: $(STAMP)
-	$(BIN)/python -m pytest -q -m "not slow" -p no:cacheprovider -n auto --maxprocesses 4 --dist loadfile
+	$(TEST_ENV) $(BIN)/python -m pytest -q -m "not slow" -p no:cacheprovider -n auto --maxprocesses 4 --dist loadfile
 
 test-slow: $(STAMP)
-	$(BIN)/python -m pytest -q -m slow -p no:cacheprovider
+	$(TEST_ENV) $(BIN)/python -m pytest -q -m slow -p no:cacheprovider
 
 # The outside NIR readers (snnTorch, Norse, Rockpool, Sinabs), one virtual environment each at
 # the versions measured (docs/nir-readers.md): the slow reader tests skip without them.

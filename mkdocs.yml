@@ -25,6 +25,7 @@ nav:
       - Calibration record: decisions/calibration-record.md
       - Count-margin default: decisions/count-margin-default.md
       - Seed batches: decisions/seed-batches.md
+      - The test suite's time: decisions/test-suite-time.md
   - API reference: api/index.md
 validation:
   # Links to files outside docs/ (the README, bench/results, examples) are repository paths,

@@ -8,8 +8,10 @@ that imports those once and then forks a child per command (:func:`serve`); the 
 command's environment and working directory, points fds 0/1/2 at /dev/null and the output
 files, and runs :func:`qnm_hw.cli.app.main` as the console script does, then exits as the
 interpreter would (atexit handlers, flushed streams). Nothing but imports happens in the server
-before a fork (no thread is started), so a child starts as a fresh process would, minus the
-imports; the server is a fresh interpreter, so its signal dispositions are one's too.
+before a fork (no thread is started; the imported objects are then moved out of the garbage
+collector's sight, :func:`gc.freeze`, as a fresh process's would never be collected either),
+so a child starts as a fresh process would, minus the imports; the server is a fresh
+interpreter, so its signal dispositions are one's too.
 
 What differs from a fresh process, and so goes to a real subprocess instead
 (:func:`forkable`): an environment that changes how the interpreter or a library starts up
@@ -24,6 +26,7 @@ CODE}`` when it has exited (``-N`` for a signal, as :mod:`subprocess` reports it
 from __future__ import annotations
 
 import atexit
+import gc
 import json
 import os
 import select
@@ -33,7 +36,7 @@ import sys
 import time
 import traceback
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 #: Environment variables read when the interpreter or a library starts up, not per command.
 STARTUP_PREFIXES = ("PYTHON", "LD_", "OMP_", "MKL_", "OPENBLAS_")
@@ -50,8 +53,18 @@ PRELOAD = (
     "qnm_hw.hardware.neuromorphic.nengo_cpu",
     "qnm_hw.hardware.quantum.aer",
     "qnm_hw.evaluation.report",  # matplotlib (Agg), for every command that writes a figure
+    "matplotlib.backends.backend_pdf",  # the PDF beside every PNG
     "qnm_hw.runs.directory",
+    "qnm_hw.hardware.neuromorphic.loihi",  # nengo-loihi
+    "qnm_hw.evaluation.bundle",  # export, port
+    "qnm_hw.evaluation.compare",
+    "mitiq",  # ZNE
+    "tabulate",  # what torch._dynamo's exit handler imports in every command
 )
+#: Entry-point groups whose plugins the server loads (imports) too: the transpiler's stages,
+#: which every first pass manager of a process imports whole (qiskit_ibm_runtime's translation
+#: plugins among them: 0.9 s of CPU in each command that compiles a circuit).
+PRELOAD_ENTRY_POINTS = ("qiskit.transpiler.",)
 
 
 def forkable(env: dict[str, str]) -> bool:
@@ -74,9 +87,15 @@ def _child(req: dict[str, Any]) -> None:
             (1, req["out"], os.O_WRONLY | os.O_CREAT | os.O_TRUNC),
             (2, req["err"], os.O_WRONLY | os.O_CREAT | os.O_TRUNC),
         ):
+            if fd == 2 and path == req["out"]:  # one log for both, as stderr=STDOUT
+                os.dup2(1, 2)
+                continue
             new = os.open(path, flags, 0o600)
             os.dup2(new, fd)
             os.close(new)
+        if req.get("unbuffered"):  # what PYTHONUNBUFFERED does to a fresh interpreter's stdio
+            for stream in (sys.stdout, sys.stderr):
+                stream.reconfigure(line_buffering=True, write_through=True)
         sys.argv = ["qnm-hw", *req["args"]]
         from qnm_hw.cli.app import main
 
@@ -103,17 +122,35 @@ def _child(req: dict[str, Any]) -> None:
 def serve() -> None:
     """The server's loop: preload, then one forked child per request line on stdin."""
     import importlib
+    import importlib.metadata
+    import importlib.util
 
     for name in PRELOAD:
-        importlib.import_module(name)
+        if importlib.util.find_spec(name.partition(".")[0]) is not None:  # else as a fresh process
+            importlib.import_module(name)
+    plugins = importlib.metadata.entry_points()
+    for group in sorted(g for g in plugins.groups if g.startswith(PRELOAD_ENTRY_POINTS)):
+        for ep in plugins.select(group=group):
+            ep.load()
+    # The preloaded objects go to gc's permanent generation: a child's first full collection
+    # would otherwise walk (and so copy-on-write) all ~430,000 of them, 0.3 s of CPU per
+    # command (the gc module's advice for a process that forks without exec).
+    gc.freeze()
     reply = sys.stdout
     print(json.dumps({"ready": True}), file=reply, flush=True)
     for line in sys.stdin:
         req = json.loads(line)
+        if "poll" in req:  # a background command: its exit code, or null while it runs
+            pid, status = os.waitpid(req["poll"], os.WNOHANG)
+            code = os.waitstatus_to_exitcode(status) if pid else None
+            print(json.dumps({"code": code}), file=reply, flush=True)
+            continue
         pid = os.fork()
         if pid == 0:
             _child(req)
         print(json.dumps({"pid": pid}), file=reply, flush=True)
+        if req.get("background"):
+            continue
         _, status = os.waitpid(pid, 0)
         print(json.dumps({"code": os.waitstatus_to_exitcode(status)}), file=reply, flush=True)
 
@@ -122,9 +159,16 @@ def serve() -> None:
 class CliServer:
     """A test worker's connection to its server (started on first use)."""
 
+    _shared: ClassVar[dict[Path, CliServer]] = {}
+
     def __init__(self, root: Path) -> None:
         self.root = root
         self.proc: subprocess.Popen[str] | None = None
+
+    @classmethod
+    def shared(cls, root: Path) -> CliServer:
+        """The process's one connection for ``root``, whichever module asks."""
+        return cls._shared.setdefault(root, cls(root))
 
     def _start(self) -> subprocess.Popen[str]:
         if self.proc is None or self.proc.poll() is not None:
@@ -160,6 +204,23 @@ class CliServer:
             raise RuntimeError("the CLI test server exited")
         return line
 
+    def _ask(self, req: dict[str, Any], timeout: float = 600) -> dict[str, Any]:
+        proc = self._start()
+        assert proc.stdin is not None
+        proc.stdin.write(json.dumps(req) + "\n")
+        proc.stdin.flush()
+        return json.loads(self._read(proc, timeout))
+
+    def start(
+        self, args: list[str], env: dict[str, str], cwd: Path, log: Path, unbuffered: bool
+    ) -> Background:
+        """Start one command in a forked child and return at once (stdout and stderr: ``log``)."""
+        if log != Path(os.devnull):
+            log.write_bytes(b"")  # there on return, as a log Popen opens for its child
+        req = {"args": args, "env": env, "cwd": str(cwd), "out": str(log), "err": str(log)}
+        pid = self._ask({**req, "background": True, "unbuffered": unbuffered})["pid"]
+        return Background(self, pid, ["qnm-hw", *args])
+
     def run(
         self, args: list[str], env: dict[str, str], cwd: Path, out: Path, err: Path, timeout: float
     ) -> int:
@@ -177,3 +238,37 @@ class CliServer:
             os.kill(pid, signal.SIGKILL)
             self._read(proc, max(60.0, deadline - time.monotonic()))
             raise subprocess.TimeoutExpired(["qnm-hw", *args], timeout) from None
+
+
+class Background:
+    """A background command forked by the server, with the part of ``subprocess.Popen`` the
+    kill tests use: ``pid``, ``poll``, ``wait``, ``send_signal``, ``kill``, ``returncode``.
+
+    The server is the command's parent, so it reaps it; ``poll`` asks it. While a foreground
+    command runs, the server answers nothing else, as the test waits on that command anyway.
+    """
+
+    def __init__(self, server: CliServer, pid: int, args: list[str]) -> None:
+        self.server, self.pid, self.args = server, pid, args
+        self.returncode: int | None = None
+
+    def poll(self) -> int | None:  # noqa: D102 - Popen's
+        if self.returncode is None:
+            self.returncode = self.server._ask({"poll": self.pid})["code"]
+        return self.returncode
+
+    def wait(self, timeout: float | None = None) -> int:  # noqa: D102 - Popen's
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while self.poll() is None:
+            if deadline is not None and time.monotonic() > deadline:
+                raise subprocess.TimeoutExpired(self.args, timeout or 0)
+            time.sleep(0.01)
+        assert self.returncode is not None
+        return self.returncode
+
+    def send_signal(self, sig: int) -> None:  # noqa: D102 - Popen's
+        if self.poll() is None:  # not yet reaped: the pid is still the command's
+            os.kill(self.pid, sig)
+
+    def kill(self) -> None:  # noqa: D102 - Popen's
+        self.send_signal(signal.SIGKILL)

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.cli_server import CliServer, forkable
+from tests.cli_server import Background, CliServer, forkable
 
 # Torch and BLAS threads compete on small machines; tests use one of each deliberately.
 os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -24,7 +24,9 @@ os.environ.setdefault("MKL_NUM_THREADS", "1")
 
 ROOT = Path(__file__).resolve().parents[1]
 QNM_HW = Path(sys.executable).with_name("qnm-hw")
-_SERVER = CliServer(ROOT)
+# One server per test process: pytest imports this file as ``conftest`` and the tests import it
+# as ``tests.conftest``, two modules, which would start two servers (8 s of CPU each).
+_SERVER = CliServer.shared(ROOT)
 
 
 @dataclass
@@ -103,14 +105,23 @@ def assert_clean_user_error(result: CliResult, *needles: str) -> None:
         assert needle.lower() in lines[0].lower(), (needle, lines[0])
 
 
-def start_cli(*args: str, cwd: Path | None = None, log: Path | None = None) -> subprocess.Popen:
-    """Start the real console script in the background (for kill tests).
+def start_cli(
+    *args: str, cwd: Path | None = None, log: Path | None = None
+) -> subprocess.Popen | Background:
+    """Start the real console script in the background (for kill tests), unbuffered.
+
+    Forked from the worker's CLI server where the environment allows (a
+    :class:`~tests.cli_server.Background` with Popen's ``pid``, ``poll``, ``wait``,
+    ``send_signal``, ``kill`` and ``returncode``), else a fresh subprocess.
 
     Args:
         args: The command line.
         cwd: Working directory (default: the repository root).
         log: File that receives stdout and stderr together (default: discarded).
     """
+    if forkable({}):
+        where = str(log) if log is not None else os.devnull
+        return _SERVER.start(list(args), dict(os.environ), cwd or ROOT, Path(where), True)
     out = open(log, "w") if log is not None else subprocess.DEVNULL  # noqa: SIM115
     try:
         return subprocess.Popen(
@@ -127,7 +138,10 @@ def start_cli(*args: str, cwd: Path | None = None, log: Path | None = None) -> s
 
 
 def kill_when(
-    proc: subprocess.Popen, state: Callable[[], bool], what: str, sig: int = signal.SIGKILL
+    proc: subprocess.Popen | Background,
+    state: Callable[[], bool],
+    what: str,
+    sig: int = signal.SIGKILL,
 ) -> bool:
     """Send ``sig`` (SIGKILL) to ``proc`` as soon as ``state()`` holds; False if it exited before.
 

@@ -388,7 +388,7 @@ def test_resume_never_hashes_or_reads_a_file_past_its_bound(cli, finished, tmp_p
             del m["bytes"]
             (path.parent / "MANIFEST.json").write_text(json.dumps(m))
     start = time.monotonic()
-    r = cli("resume", "--run", str(run), timeout=300)
+    r = cli("resume", "--run", str(run), "--no-report", timeout=300)
     assert time.monotonic() - start < 120, "a bounded check takes seconds"
     if case == "every tensors":
         assert_clean_user_error(r, "none of its 2 checkpoints verifies")

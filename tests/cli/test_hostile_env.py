@@ -58,7 +58,7 @@ def test_signal_during_training_exits_with_a_resume_hint(cli, tmp_path, sig, com
     rd.verify_checkpoint(tag)  # the last checkpoint is valid
     assert not list((out / "checkpoints").glob("*.tmp*"))
     # The lock died with the process and the hint works: resume completes the run.
-    r = cli("resume", "--run", str(out))
+    r = cli("resume", "--run", str(out), "--no-report")
     assert r.code == 0, r.stderr
     assert rd.checkpoint_tags()[-1] == "ep-000004"
 
@@ -256,7 +256,7 @@ def test_resume_refuses_when_no_checkpoint_verifies_and_restart_is_explicit(cli,
     r = cli("resume", "--run", str(run_copy))
     assert_clean_user_error(r, "none of its 2 checkpoints verifies", "--restart")
     assert (run_copy / "metrics.csv").read_bytes() == metrics  # nothing rewritten
-    r = cli("resume", "--run", str(run_copy), "--restart")
+    r = cli("resume", "--run", str(run_copy), "--restart", "--no-report")
     assert r.code == 0, r.stderr
     assert RunDirectory(run_copy).checkpoint_tags() == ["ep-000002", "ep-000003"]
 
@@ -395,7 +395,7 @@ def test_disk_full_during_training_keeps_the_last_checkpoint(cli, finished_run, 
     assert not list((run / "checkpoints").glob("*.tmp*"))  # the failed one is cleared
     # Free the space: the same run resumes from it.
     (small_tmpfs / "filler").unlink()
-    assert cli("resume", "--run", str(run)).code == 0
+    assert cli("resume", "--run", str(run), "--no-report").code == 0
 
 
 def test_disk_full_during_export_and_calibrate(cli, finished_run, small_tmpfs, tmp_path):

@@ -135,7 +135,7 @@ def test_sigkill_then_resume_ends_identical(cli, tiny_config, tmp_path):
         for tag in RunDirectory(killed).checkpoint_tags():
             RunDirectory(killed).verify_checkpoint(tag)
         assert (killed / "config.toml").exists()
-    r = cli("resume", "--run", str(killed))
+    r = cli("resume", "--run", str(killed), "--no-report")  # compared with a `train`
     assert r.code == 0, r.stderr
     assert _without_wall_clock(_rows(killed / "metrics.csv")) == _without_wall_clock(
         _rows(ref / "metrics.csv")
