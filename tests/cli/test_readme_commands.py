@@ -193,6 +193,7 @@ def _value(option: str, value: str, argv: list[str], fx: dict) -> str:
         "--perturb": lambda: "obs-noise:0.1" if value == "SPEC" else value,
         "--ablate": lambda: "fusion" if value == "LAYER" else value,
         "--flavour": lambda: "standard" if value == "NAME" else value,
+        "--seed-batch": lambda: "1" if value == "S" else value,
     }
     if option in SMALLEST:
         return SMALLEST[option]
