@@ -33,11 +33,13 @@ from qiskit_aer import AerSimulator
 from qiskit_aer.noise import NoiseModel, QuantumError, ReadoutError
 from qiskit_aer.noise.device import basic_device_gate_errors
 
-# The two parts basic_device_gate_errors composes (pinned range: qiskit-aer 0.17-0.18).
-from qiskit_aer.noise.device.models import (
-    _device_depolarizing_error,
-    _device_thermal_relaxation_error,
-)
+try:  # the two parts basic_device_gate_errors composes: private, in qiskit-aer 0.17 and 0.18
+    from qiskit_aer.noise.device.models import (
+        _device_depolarizing_error,
+        _device_thermal_relaxation_error,
+    )
+except ImportError:  # pragma: no cover - another qiskit-aer: its composed errors, made channels
+    _device_depolarizing_error = _device_thermal_relaxation_error = None
 
 from qnm_hw.core.errors import ValidationError
 from qnm_hw.core.registry import Availability
@@ -175,8 +177,12 @@ def gate_channels(target: Target, thermal_relaxation: bool) -> list[tuple[str, t
     gate's 16 Paulis times 9 relaxation terms: 144 circuits, each then made a channel), which
     was three quarters of building an aer-noisy backend (1.3 of 1.5 s of CPU for the shipped
     10-qubit device, 0.3 s now; tests/hardware/quantum/test_quantum_aer_backend.py: equal to
-    1e-12).
+    1e-12). A qiskit-aer without those two private functions gets its composed errors, made
+    channels: the same channels, at the old cost.
     """
+    if _device_depolarizing_error is None or _device_thermal_relaxation_error is None:
+        composed = basic_device_gate_errors(target=target, thermal_relaxation=thermal_relaxation)
+        return [(name, tuple(q), SuperOp(err)) for name, q, err in composed]
     errors = []
     for name, props in target.items():
         op = target.operation_from_name(name)

@@ -139,6 +139,19 @@ def test_gate_channels_are_qiskit_aers_composed_errors(device, relax):
         np.testing.assert_allclose(ch.data, SuperOp(err).data, atol=1e-12)
 
 
+def test_gate_channels_without_qiskit_aers_private_parts_are_its_composed_errors(monkeypatch):
+    """Another qiskit-aer (the two private functions gone): the same channels, the slow way."""
+    import qnm_hw.hardware.quantum.aer as aer
+
+    target = default_device().target
+    fast = gate_channels(target, True)
+    monkeypatch.setattr(aer, "_device_depolarizing_error", None)
+    slow = gate_channels(target, True)
+    assert [(n, tuple(q)) for n, q, _ in slow] == [(n, tuple(q)) for n, q, _ in fast]
+    for (_, _, a), (_, _, b) in zip(slow, fast, strict=True):
+        np.testing.assert_allclose(a.data, b.data, atol=1e-12)
+
+
 def test_noise_model_of_the_used_qubits_is_the_whole_models_on_them():
     """``qubits=``: the errors a circuit on those qubits meets, and no others."""
     device = default_device()
