@@ -9,9 +9,9 @@ command's environment and working directory, points fds 0/1/2 at /dev/null and t
 files, and runs :func:`qnm_hw.cli.app.main` as the console script does, then exits as the
 interpreter would (atexit handlers, flushed streams). Nothing but imports happens in the server
 before a fork (no thread is started; the imported objects are then moved out of the garbage
-collector's sight, :func:`gc.freeze`, as a fresh process's would never be collected either),
-so a child starts as a fresh process would, minus the imports; the server is a fresh
-interpreter, so its signal dispositions are one's too.
+collector's sight, :func:`gc.freeze`: they live as long as a fresh process's imports, and a
+child's collections skip them), so a child starts as a fresh process would, minus the
+imports; the server is a fresh interpreter, so its signal dispositions are one's too.
 
 What differs from a fresh process, and so goes to a real subprocess instead
 (:func:`forkable`): an environment that changes how the interpreter or a library starts up
@@ -20,7 +20,10 @@ What differs from a fresh process, and so goes to a real subprocess instead
 
 Protocol (one JSON line each way, per command): the client sends ``{"args", "env", "cwd",
 "out", "err"}``; the server answers ``{"pid": PID}`` when the child is forked and ``{"code":
-CODE}`` when it has exited (``-N`` for a signal, as :mod:`subprocess` reports it).
+CODE}`` when it has exited (``-N`` for a signal, as :mod:`subprocess` reports it). A command
+sent with ``"background": true`` (the kill tests') gets only the ``{"pid"}`` answer; the
+client then sends ``{"poll": PID}`` and the server answers ``{"code": CODE}``, null while it
+runs (:class:`Background`).
 """
 
 from __future__ import annotations
