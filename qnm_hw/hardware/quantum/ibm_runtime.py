@@ -396,18 +396,31 @@ class IBMRuntimeBackend(QuantumBackend):
     def _run_counts(
         self, items: Sequence[tuple[QuantumCircuit, np.ndarray]], shots: Sequence[int]
     ) -> list[np.ndarray]:
+        """Counts of each PUB; one job per shot count, as IBM's Sampler takes only one a job.
+
+        PUBs of one count share a job (most calls: one job); the jobs run in the order their
+        count first appears, and the counts come back in the PUBs' order.
+        """
+        out: dict[int, np.ndarray] = {}
+        for count in dict.fromkeys(int(s) for s in shots):
+            where = [i for i, s in enumerate(shots) if int(s) == count]
+            job = self._run_job([items[i] for i in where], count)
+            out.update(zip(where, job, strict=True))
+        return [out[i] for i in range(len(items))]
+
+    def _run_job(
+        self, items: Sequence[tuple[QuantumCircuit, np.ndarray]], shots: int
+    ) -> list[np.ndarray]:
+        """One Sampler job of PUBs with the same shot count."""
         from qiskit_ibm_runtime.executor_sampler import Sampler  # optional [ibm] extra
 
-        pubs = [
-            (circ, vals if circ.num_parameters else None, int(s))
-            for (circ, vals), s in zip(items, shots, strict=True)
-        ]
+        pubs = [(circ, vals if circ.num_parameters else None, shots) for circ, vals in items]
         sampler = Sampler(mode=self._mode())
         if self.local is not None:
             self.local.cover([circ for circ, _ in items])
             sampler.options.simulator.seed_simulator = self.next_seed()
         job = sampler.run(pubs)
-        self._record(job, len(pubs), shots)  # before waiting: a crash keeps the id
+        self._record(job, len(pubs), [shots] * len(pubs))  # before waiting: a crash keeps the id
         result = (
             job.result(timeout=self.options.result_timeout_s)
             if (self.options.result_timeout_s)

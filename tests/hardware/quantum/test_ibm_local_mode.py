@@ -179,3 +179,12 @@ def test_cli_trains_and_evaluates_on_ibm_local_without_quantum_failures(tmp_path
     for key in ("quantum_failures", "quantum_retries"):  # a timeout is a retry, then a failure
         assert sum(float(r[key]) for r in rows) == 0, key
     assert all(float(r["circuit_executions"]) > 0 for r in rows)  # the planner did run there
+
+
+def test_pubs_of_different_shot_counts_run_as_one_job_per_count(manila):
+    """IBM's Sampler takes one shot count a job (``All pubs must have the same number of
+    shots``): the PUBs of each count run as a job of their own, their counts in the PUBs' order."""
+    qc = ghz(3)
+    counts = manila.run_pubs([(qc, None, 40), (qc, None, 25), (qc, None, 40)])
+    assert [int(c.sum()) for c in counts] == [40, 25, 40]
+    assert all(c.shape == (1, 8) for c in counts)
