@@ -32,8 +32,9 @@ TEST_ENV := env -u PYTHONDONTWRITEBYTECODE
 test: $(STAMP)
 	$(TEST_ENV) $(BIN)/python -m pytest -q -m "not slow" -p no:cacheprovider -n auto --maxprocesses 4 --dist loadfile
 
+# The slow tier on the same workers: 16 min here (198 passed, 24 skipped on 2026-12-25).
 test-slow: $(STAMP)
-	$(TEST_ENV) $(BIN)/python -m pytest -q -m slow -p no:cacheprovider
+	$(TEST_ENV) $(BIN)/python -m pytest -q -m slow -p no:cacheprovider -n auto --maxprocesses 4 --dist loadfile
 
 # The outside NIR readers (snnTorch, Norse, Rockpool, Sinabs), one virtual environment each at
 # the versions measured (docs/nir-readers.md): the slow reader tests skip without them.
