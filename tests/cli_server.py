@@ -228,12 +228,9 @@ class CliServer:
         self, args: list[str], env: dict[str, str], cwd: Path, out: Path, err: Path, timeout: float
     ) -> int:
         """Run one command in a forked child; its exit code (raises TimeoutExpired)."""
-        proc = self._start()
-        assert proc.stdin is not None
         req = {"args": args, "env": env, "cwd": str(cwd), "out": str(out), "err": str(err)}
-        proc.stdin.write(json.dumps(req) + "\n")
-        proc.stdin.flush()
-        pid = json.loads(self._read(proc, 600))["pid"]
+        pid = self._ask(req)["pid"]
+        proc = self._start()  # the server that forked it
         deadline = time.monotonic() + timeout
         try:
             return int(json.loads(self._read(proc, timeout))["code"])

@@ -119,9 +119,10 @@ def start_cli(
         cwd: Working directory (default: the repository root).
         log: File that receives stdout and stderr together (default: discarded).
     """
-    if forkable({}):
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}  # also for the processes the command starts
+    if forkable({}):  # the child itself is made unbuffered (its stdio reconfigured)
         where = str(log) if log is not None else os.devnull
-        return _SERVER.start(list(args), dict(os.environ), cwd or ROOT, Path(where), True)
+        return _SERVER.start(list(args), env, cwd or ROOT, Path(where), True)
     out = open(log, "w") if log is not None else subprocess.DEVNULL  # noqa: SIM115
     try:
         return subprocess.Popen(
@@ -130,7 +131,7 @@ def start_cli(
             stdin=subprocess.DEVNULL,
             stdout=out,
             stderr=subprocess.STDOUT if log is not None else subprocess.DEVNULL,
-            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+            env=env,
         )
     finally:
         if log is not None:
