@@ -102,6 +102,7 @@ def main(names: list[str]) -> None:
     found = sorted(p.stem[: -len("_bench")] for p in Path(__file__).parent.glob("*_bench.py"))
     summary_only = "--summary" in names
     names = [n for n in names if n != "--summary"]
+    sys.argv[1:] = []  # each benchmark parses its own options: it runs on its defaults here
     for name in [] if summary_only else names or found:
         if name not in found:
             raise SystemExit(f"unknown benchmark {name!r}; known: {', '.join(found)}")

@@ -162,8 +162,12 @@ def _profile_status(name: str, kind: str) -> tuple[Any, str | None]:
 #: last VALIDATION_EPISODES of them are held out to pick the fine-tuned weights.
 CALIBRATION_EPISODES = 48
 VALIDATION_EPISODES = 12
-#: Fine-tuning iterations through the target's twin (margin hinge + cross-entropy).
+#: Fine-tuning iterations through the target's twin (margin hinge + cross-entropy), at most.
 FINETUNE_ITERS = 300
+#: Held-out checks in a row (one per 25 iterations) without better weights that end the fine-tune.
+#: Every fine-tune measured (seven objectives, margin-0 and count-margin policies) had its best
+#: held-out score at its start and fell from the first check on (docs/porting.md).
+FINETUNE_PATIENCE = 2
 
 
 def _bind(
@@ -347,19 +351,12 @@ def _finetune(
     tie), so the fit cannot make the port worse on held-out calibration decisions.
 
     nengo-loihi's own users close the same gap by training with the chip's neuron model
-    (``nengo_loihi.neurons.LoihiLIF`` in NengoDL, whose rate rounds the period up to whole
-    steps; nengo-loihi issue #248 on its NengoDL builders); the twin is that model, integer for
-    integer. Measured on the demo's nengo-cpu policy (``bench/port_diagnosis.py``): the
-    refractory choice raises held-out agreement 0.892 -> 0.912; none of seven weight fine-tune
-    objectives (margin hinge, soft-target and MSE distillation of the spike counts, a tie-aware
-    ranking hinge, L2-SP) beat its start on held-out decisions. The optimisation is not what
-    fails (``bench/port_finetune_fit.py``): the port's objective fits its 7200 fit decisions
-    (0.900 -> 0.928 in 400 Adam steps) while held-out agreement falls (0.912 -> 0.868); the
-    same with the discretisation scales frozen (0.900 -> 0.927, 0.912 -> 0.873); on 228
-    calibration episodes instead of 36 the fit decisions fall as well (0.900 -> 0.881, held
-    out 0.905 -> 0.881): a weight step flips more of the policy's thin decisions than it
-    fixes. What makes a Nengo-trained policy port is training it with a spike-count margin
-    (``neuro.count_margin``: 0.967 on the demo's seed 0, README "Porting a trained policy").
+    (``nengo_loihi.neurons.LoihiLIF`` in NengoDL; nengo-loihi issue #248); the twin is that
+    model, integer for integer. Why the refractory choice is the fit's gain and no weight
+    fine-tune measured beat its start on held-out decisions (the early stop,
+    FINETUNE_PATIENCE): docs/results.md, "Why the fine-tune does not help"; what makes a
+    Nengo-trained policy port is training it with a spike-count margin
+    (``neuro.count_margin``).
 
     ``ref``: the bound reference, rewound to its state after binding (:func:`_rewind`), so its
     calibration rollouts are a fresh reference's; ``dynamics``: the target backend's.
@@ -380,6 +377,7 @@ def _finetune(
         seed=seed,
         dynamics=dynamics,
         validation=val,
+        patience=FINETUNE_PATIENCE,
         scores=held_out,
     )
     if progress is not None:
@@ -397,7 +395,9 @@ def _finetune(
         "calibration_seed": seed + 7919,
         "decisions": int(len(fit[0])),
         "validation_decisions": int(len(val[0])),
-        "iterations": FINETUNE_ITERS,
+        "iterations": held_out["iterations"],
+        "max_iterations": FINETUNE_ITERS,
+        "patience_checks": FINETUNE_PATIENCE,
         "refractory": {
             "fit_agreement": {f"{t * 1e3:g} ms": a for t, a in refractory.items()},
             "chosen_ms": float(start.tau_ref * 1e3),
@@ -406,6 +406,42 @@ def _finetune(
         "validation_agreement": scores,
     }
     return replace(bundle, spec=kept), info
+
+
+def _finetune_lines(f: dict[str, Any]) -> list[str]:
+    """The report's paragraph on fitting the network to the target before the port."""
+    va, rf = f["validation_agreement"], f["refractory"]
+    kept = "the fitted" if va["fine_tuned"] > va["untuned"] else "the untuned"
+    tried = ", ".join(f"{k} {v:.3f}" for k, v in rf["fit_agreement"].items())
+    return [
+        f"Before the port the network was fitted to the target's dynamics ({f['through']}, "
+        f"through its twin) on {f['calibration_episodes'] - f['validation_episodes']} "
+        f"separate calibration episodes (environment seeds from {f['calibration_seed']}, "
+        "disjoint from the evaluation episodes above), with the reference network's own "
+        f"decisions as labels: the refractory period the chip executes (agreement on the "
+        f"{f['decisions']} fit decisions: {tried}; {rf['chosen_ms']:g} ms chosen), then "
+        f"{f['iterations']} steps widening the output spike margins"
+        f"{_early_stop(f)}. On "
+        f"{f['validation_episodes']} more held-out calibration episodes the untuned network "
+        f"agreed {va['untuned']:.3f}, at the chosen refractory period "
+        f"{va['refractory_chosen']:.3f}, after the margin steps (their best held-out step, "
+        f"or none) {va['fine_tuned']:.3f}; {kept} network was ported (refractory period "
+        f"{rf['kept_ms']:g} ms). The agreement above is measured on the evaluation "
+        "episodes, which the fit never saw.",
+        "",
+    ]
+
+
+def _early_stop(f: dict[str, Any]) -> str:
+    """The report's note on a fine-tune that stopped before its last iteration."""
+    most = f.get("max_iterations", f["iterations"])
+    if f["iterations"] >= most:
+        return ""
+    checks = f.get("patience_checks")
+    return (
+        f" (of at most {most}: stopped after {checks} held-out checks in a row found no better"
+        " weights)"
+    )
 
 
 def _labelled(ref: PortablePolicy, traces: list[dict]) -> tuple[np.ndarray, np.ndarray]:
@@ -739,26 +775,7 @@ def _markdown(r: dict[str, Any]) -> str:
         "",
     ]
     if r.get("margin_finetuned"):
-        f = r["finetune"]
-        va, rf = f["validation_agreement"], f["refractory"]
-        kept = "the fitted" if va["fine_tuned"] > va["untuned"] else "the untuned"
-        tried = ", ".join(f"{k} {v:.3f}" for k, v in rf["fit_agreement"].items())
-        lines += [
-            f"Before the port the network was fitted to the target's dynamics ({f['through']}, "
-            f"through its twin) on {f['calibration_episodes'] - f['validation_episodes']} "
-            f"separate calibration episodes (environment seeds from {f['calibration_seed']}, "
-            "disjoint from the evaluation episodes above), with the reference network's own "
-            f"decisions as labels: the refractory period the chip executes (agreement on the "
-            f"{f['decisions']} fit decisions: {tried}; {rf['chosen_ms']:g} ms chosen), then "
-            f"{f['iterations']} steps widening the output spike margins. On "
-            f"{f['validation_episodes']} more held-out calibration episodes the untuned network "
-            f"agreed {va['untuned']:.3f}, at the chosen refractory period "
-            f"{va['refractory_chosen']:.3f}, after the margin steps (their best held-out step, "
-            f"or none) {va['fine_tuned']:.3f}; {kept} network was ported (refractory period "
-            f"{rf['kept_ms']:g} ms). The agreement above is measured on the evaluation "
-            "episodes, which the fit never saw.",
-            "",
-        ]
+        lines += _finetune_lines(r["finetune"])
     p = r["plan_agreement"]
     if p:
         lines += [

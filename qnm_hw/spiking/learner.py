@@ -594,6 +594,20 @@ def finetune_loss(
     return hinge + 0.1 * torch.nn.functional.cross_entropy(c, labels)
 
 
+def _finetune_labels(
+    net: SpikingQNetwork, x: torch.Tensor, labels: np.ndarray | None
+) -> torch.Tensor:
+    """:func:`margin_finetune`'s labels: the network's own greedy actions, or checked ones."""
+    if labels is None:
+        with torch.no_grad():
+            return torch.argmax(net(x, surrogate=False)[0], dim=1)
+    out = torch.as_tensor(np.asarray(labels), dtype=torch.int64)
+    n_act = net.spec.n_actions
+    if out.shape != (len(x),) or out.min() < 0 or out.max() >= n_act:
+        raise ValidationError(f"labels must be [{len(x)}] actions in 0..{n_act - 1}")
+    return out
+
+
 def margin_finetune(
     spec: NetworkSpec,
     inputs: np.ndarray,
@@ -607,6 +621,7 @@ def margin_finetune(
     dynamics: Dynamics | None = None,
     validation: tuple[np.ndarray, np.ndarray] | None = None,
     check_every: int = 25,
+    patience: int | None = None,
     scores: dict[str, float] | None = None,
 ) -> NetworkSpec:
     """Hardware-robustness fine-tuning: keep the policy, widen its output spike margins.
@@ -628,9 +643,15 @@ def margin_finetune(
     iterate fitted its own calibration decisions (0.69 -> 0.87) while held-out agreement fell
     (0.74 -> 0.64): without a held-out check the fine-tune can make a port worse.
 
+    ``patience`` (with ``validation``): stop once that many checks in a row found no better
+    weights (early stopping; None runs all ``iters``). The weights returned are the best
+    scored either way, so stopping changes them only if a later check would have beaten
+    every earlier one.
+
     ``scores`` (a dict, with ``validation``): filled with the held-out agreement of the start
     (``start``) and of the returned weights (``returned``), as scored here (a caller need not
-    run the network over the held-out decisions again).
+    run the network over the held-out decisions again), and the iterations run
+    (``iterations``).
 
     Returns:
         The fine-tuned spec (same shapes; guard re-sized).
@@ -639,20 +660,14 @@ def margin_finetune(
     rng = np.random.default_rng(seed)
     net = SpikingQNetwork(spec, dynamics=dynamics)
     x_all = torch.from_numpy(spec.check_inputs(inputs))
-    if labels is None:
-        with torch.no_grad():
-            labels = torch.argmax(net(x_all, surrogate=False)[0], dim=1)
-    else:
-        labels = torch.as_tensor(np.asarray(labels), dtype=torch.int64)
-        n_act = spec.n_actions
-        if labels.shape != (len(x_all),) or labels.min() < 0 or labels.max() >= n_act:
-            raise ValidationError(f"labels must be [{len(x_all)}] actions in 0..{n_act - 1}")
+    labels = _finetune_labels(net, x_all, labels)
     opt = torch.optim.Adam([net.w_h, net.b_h, net.w_o, net.b_o], lr=lr)
-    best, start_score = None, 0.0
+    best, start_score, stale, it = None, 0.0, 0, 0
     if validation is not None:
         start_score = greedy_agreement(net, *validation)
         best = (start_score, net.to_spec())
-    for it in range(1, iters + 1):
+    while it < iters and (patience is None or stale < patience):
+        it += 1
         idx = torch.from_numpy(rng.integers(0, len(x_all), min(batch, len(x_all))))
         loss = finetune_loss(net, x_all[idx], labels[idx], margin)
         opt.zero_grad()
@@ -660,12 +675,13 @@ def margin_finetune(
         opt.step()
         if best is not None and it % check_every == 0:
             score = greedy_agreement(net, *validation)
+            stale = 0 if score > best[0] else stale + 1
             if score > best[0]:
                 best = (score, net.to_spec())
     if best is None:
         return net.to_spec()
     if scores is not None:
-        scores.update(start=start_score, returned=best[0])
+        scores.update(start=start_score, returned=best[0], iterations=it)
     return best[1]
 
 

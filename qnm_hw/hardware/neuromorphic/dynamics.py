@@ -47,9 +47,24 @@ class FastSigmoidSpike(torch.autograd.Function):
         return grad / (1.0 + ctx.alpha * x.abs()) ** 2, None
 
 
+@dataclass(frozen=True)
+class SurrogateSpike:
+    """The training spike function: hard spikes, fast-sigmoid surrogate gradient.
+
+    A value, not a closure, so :func:`run_window` can recognise it and run the window as one
+    autograd node (:class:`FusedLIFWindow`) to the same bits.
+    """
+
+    alpha: float = 10.0
+
+    def __call__(self, x: torch.Tensor) -> torch.Tensor:
+        """``FastSigmoidSpike.apply(x, alpha)``."""
+        return FastSigmoidSpike.apply(x, self.alpha)
+
+
 def surrogate_spike(alpha: float = 10.0) -> SpikeFn:
     """The training spike function: hard spikes, fast-sigmoid surrogate gradient."""
-    return lambda x: FastSigmoidSpike.apply(x, alpha)
+    return SurrogateSpike(float(alpha))
 
 
 def soft_spike(alpha: float = 10.0) -> SpikeFn:
@@ -152,7 +167,77 @@ def run_window(
     Stacked networks (:func:`stack_params`: S networks' weights on a leading axis, ``x [S, B,
     I]``) run as one window of batched matmuls; each network's counts are bit for bit those of
     its own window (the same operations on each slice; tests/algorithms/test_seed_batch.py).
+
+    A training window (``spike_fn`` a :class:`SurrogateSpike`, gradients on, no raster) runs as
+    one autograd node, :class:`FusedLIFWindow`: the same forward without a graph and a written
+    backward, to the same bits as autograd through the step-by-step window
+    (tests/hardware/neuromorphic/test_fused_window.py).
     """
+    lanes = _lanes(p, x, dt=dt, tau_syn=tau_syn)
+    consts = dict(dt=dt, tau_rc=tau_rc, tau_ref=tau_ref, min_voltage=min_voltage)
+    if isinstance(spike_fn, SurrogateSpike) and not record and lanes.wants_grad():
+        counts = FusedLIFWindow.apply(
+            lanes.u, lanes.bias, lanes.gain, lanes.M, lanes.a, steps, spike_fn.alpha, consts
+        )
+        return lanes.result(counts, None)
+    return _stepped_window(lanes, steps, consts, spike_fn, record)
+
+
+def run_window_stepped(
+    p: WindowParams,
+    x: torch.Tensor,
+    *,
+    steps: int,
+    dt: float,
+    tau_rc: float,
+    tau_ref: float,
+    tau_syn: float,
+    min_voltage: float,
+    spike_fn: SpikeFn | None = None,
+    record: bool = False,
+) -> WindowResult:
+    """:func:`run_window` without the fused node: autograd records every step (the reference).
+
+    The same counts and, in a training window, the same gradients bit for bit; kept as the
+    reference the fused node is tested and benchmarked against, and for spike functions other
+    than :class:`SurrogateSpike` (:func:`soft_spike`), which :func:`run_window` runs this way.
+    """
+    lanes = _lanes(p, x, dt=dt, tau_syn=tau_syn)
+    consts = dict(dt=dt, tau_rc=tau_rc, tau_ref=tau_ref, min_voltage=min_voltage)
+    return _stepped_window(lanes, steps, consts, spike_fn, record)
+
+
+@dataclass
+class _Lanes:
+    """The fused state's inputs (:func:`run_window`): drive, bias, gain, synaptic matrix."""
+
+    u: torch.Tensor
+    bias: torch.Tensor
+    gain: torch.Tensor
+    M: torch.Tensor
+    a: float
+    hs: slice
+    os_: slice
+    gs: slice
+
+    def wants_grad(self) -> bool:
+        """Whether autograd would record a window of these lanes."""
+        tensors = (self.u, self.bias, self.gain, self.M)
+        return torch.is_grad_enabled() and any(t.requires_grad for t in tensors)
+
+    def result(self, counts: torch.Tensor, raster: list[torch.Tensor] | None) -> WindowResult:
+        """The window's counts split by population (the raster stacked on the step axis)."""
+        n_g = self.gs.stop - self.gs.start
+        return WindowResult(
+            out_counts=counts[..., self.os_],
+            hidden_counts=counts[..., self.hs],
+            guard_counts=counts[..., self.gs] if n_g else None,
+            hidden_raster=torch.stack(raster, dim=-2) if raster is not None else None,
+        )
+
+
+def _lanes(p: WindowParams, x: torch.Tensor, *, dt: float, tau_syn: float) -> _Lanes:
+    """Hidden, output and guard lanes of ``p`` fused into one state (:func:`run_window`)."""
     lead = x.shape[:-1]  # (B,) or, stacked, (S, B)
     dtype, device = x.dtype, x.device
     a = float(torch.exp(torch.tensor(-dt / tau_syn, dtype=torch.float64)))
@@ -171,25 +256,142 @@ def run_window(
         u = torch.cat([u, torch.zeros(*lead, n_g, dtype=dtype, device=device)], dim=-1)
         gain = torch.cat([gain, gain.new_zeros(*gain.shape[:-1], n_g)], dim=-1)
         bias = torch.cat([bias, p.gain_g * (x @ p.w_gi.mT) + p.bias_g], dim=-1)
-    kw = dict(dt=dt, tau_rc=tau_rc, tau_ref=tau_ref, min_voltage=min_voltage, spike_fn=spike_fn)
-    v = torch.zeros(*lead, N, dtype=dtype, device=device)
+    return _Lanes(u=u, bias=bias, gain=gain, M=M, a=a, hs=hs, os_=os_, gs=gs)
+
+
+def _stepped_window(
+    lanes: _Lanes, steps: int, consts: dict, spike_fn: SpikeFn | None, record: bool
+) -> WindowResult:
+    """The window step by step (autograd records every operation of a training window)."""
+    v = torch.zeros_like(lanes.u)
     ref = torch.zeros_like(v)
     cur = torch.zeros_like(v)
     counts = torch.zeros_like(v)
-    synapse = torch.addmm if x.dim() == 2 else torch.baddbmm
+    synapse = torch.addmm if v.dim() == 2 else torch.baddbmm
     raster = [] if record else None
     for _ in range(steps):
-        s, v, ref = lif_step(torch.addcmul(bias, gain, cur), v, ref, **kw)
-        cur = synapse(torch.add(u, cur, alpha=a), s, M)
+        s, v, ref = lif_step(
+            torch.addcmul(lanes.bias, lanes.gain, cur), v, ref, **consts, spike_fn=spike_fn
+        )
+        cur = synapse(torch.add(lanes.u, cur, alpha=lanes.a), s, lanes.M)
         counts = counts + s
         if record:
-            raster.append(s[..., hs].detach() > 0.5)
-    return WindowResult(
-        out_counts=counts[..., os_],
-        hidden_counts=counts[..., hs],
-        guard_counts=counts[..., gs] if n_g else None,
-        hidden_raster=torch.stack(raster, dim=-2) if record else None,
-    )
+            raster.append(s[..., lanes.hs].detach() > 0.5)
+    return lanes.result(counts, raster)
+
+
+class FusedLIFWindow(torch.autograd.Function):
+    """A training window as one autograd node: forward without a graph, BPTT written out.
+
+    ``apply(u, bias, gain, M, a, steps, alpha, consts)`` -> the window's spike counts ``[..., N]``
+    (:func:`run_window`'s fused lanes). The forward is :func:`lif_step`'s operations in its
+    order, with the fast-sigmoid surrogate's hard spikes; it keeps, per step, ``v - 1``, the
+    leak factor, the spike mask, the current entering the step and the voltage floor's mask.
+    The backward runs the steps in reverse with the operations autograd would run for the
+    stepped window, in its order of accumulation (a sum of two terms is the same in either
+    order, three or more are summed as the engine does: latest step first), so every gradient
+    equals autograd's bit for bit, while the ~30 graph nodes per step and their saved tensors
+    are gone. Reset and refractory carry no gradient, as in :func:`lif_step`.
+    """
+
+    @staticmethod
+    def forward(ctx, u, bias, gain, M, a, steps, alpha, consts):  # noqa: D102
+        dt, tau_rc, tau_ref = consts["dt"], consts["tau_rc"], consts["tau_ref"]
+        floor = consts["min_voltage"] > float("-inf")
+        v, ref, cur, counts = (torch.zeros_like(u) for _ in range(4))
+        synapse = torch.addmm if u.dim() == 2 else torch.baddbmm
+        saved: dict[str, list[torch.Tensor]] = {k: [] for k in ("x", "E", "spk", "cur", "keep")}
+        for _ in range(steps):
+            J = torch.addcmul(bias, gain, cur)
+            ref = ref - dt
+            E = torch.expm1(torch.clamp(dt - ref, 0.0, dt) / -tau_rc)
+            v = v - (J - v) * E
+            x = v - 1.0
+            spiked = v > 1.0
+            s = (x > 0).to(x.dtype)
+            t_spike = dt + tau_rc * torch.log1p((1.0 - v) / (J - 1.0))
+            ref = torch.where(spiked, tau_ref + t_spike, ref)
+            if floor:
+                saved["keep"].append(v >= consts["min_voltage"])
+                v = torch.clamp(v, min=consts["min_voltage"])
+            v = v.masked_fill(spiked, 0.0)
+            saved["cur"].append(cur)
+            cur = synapse(torch.add(u, cur, alpha=a), s, M)
+            counts = counts + s
+            saved["x"].append(x)
+            saved["E"].append(E)
+            saved["spk"].append(spiked)
+        ctx.save_for_backward(M, gain, *(t for k in saved for t in saved[k]))
+        ctx.steps, ctx.a, ctx.alpha, ctx.floor = steps, a, alpha, floor
+        return counts
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, g_counts):  # noqa: D102
+        M, gain, *rest = ctx.saved_tensors
+        T = ctx.steps
+        x, E, spk, cur = (rest[k * T : (k + 1) * T] for k in range(4))
+        keep = rest[4 * T :] if ctx.floor else None
+        grads = _WindowGrads(ctx.needs_input_grad[:4], M, gain)
+        g_cur = g_v = None  # gradients of the step's outputs: current and voltage
+        for t in range(T - 1, -1, -1):
+            g_s, carry = g_counts, None
+            if g_cur is not None:  # the step's current reached a later step
+                g_s = g_counts + grads.synapse(x[t], g_cur)
+                carry = g_cur * ctx.a
+            g_vt = g_s / (1.0 + ctx.alpha * x[t].abs()) ** 2
+            if g_v is not None:  # the step's voltage reached a later step
+                g_kept = g_v.masked_fill(spk[t], 0.0)
+                if keep is not None:
+                    g_kept = torch.where(keep[t], g_kept, 0.0)
+                g_vt = g_vt + g_kept
+            g_J = -g_vt * E[t]
+            grads.drive(g_J, cur[t])
+            if t == 0:
+                break
+            g_v = g_vt + (-g_J)
+            g_cur = g_J * gain if carry is None else carry + g_J * gain
+        return (*grads.result(), None, None, None, None)
+
+
+class _WindowGrads:
+    """The gradient sums of :class:`FusedLIFWindow`'s inputs, accumulated as autograd does."""
+
+    def __init__(self, needs: tuple[bool, ...], M: torch.Tensor, gain: torch.Tensor) -> None:
+        self.need_u, self.need_bias, self.need_gain, self.need_M = needs
+        self.M, self.gain = M, gain
+        self.stacked = M.dim() == 3
+        self.u = self.bias = self.gain_grad = self.M_grad = None
+
+    @staticmethod
+    def _add(total: torch.Tensor | None, term: torch.Tensor) -> torch.Tensor:
+        return term if total is None else total + term
+
+    def synapse(self, x: torch.Tensor, g_cur: torch.Tensor) -> torch.Tensor:
+        """Through ``cur = u + a cur' + s M`` (addmm / baddbmm): the spikes' gradient."""
+        s = (x > 0).to(x.dtype)
+        if self.stacked:
+            if self.need_M:
+                self.M_grad = self._add(self.M_grad, s.transpose(1, 2).bmm(g_cur))
+            g_s = g_cur.bmm(self.M.transpose(1, 2))
+        else:
+            if self.need_M:
+                self.M_grad = self._add(self.M_grad, s.t().mm(g_cur))
+            g_s = g_cur.mm(self.M.t())
+        if self.need_u:
+            self.u = self._add(self.u, g_cur)
+        return g_s
+
+    def drive(self, g_J: torch.Tensor, cur: torch.Tensor) -> None:
+        """Through ``J = bias + gain cur`` (addcmul): bias and gain."""
+        if self.need_bias:
+            self.bias = self._add(self.bias, g_J)
+        if self.need_gain:
+            self.gain_grad = self._add(self.gain_grad, (g_J * cur).sum_to_size(self.gain.shape))
+
+    def result(self) -> tuple[torch.Tensor | None, ...]:
+        """Gradients of ``u, bias, gain, M``."""
+        return self.u, self.bias, self.gain_grad, self.M_grad
 
 
 def stack_params(params: list[WindowParams]) -> WindowParams:

@@ -267,8 +267,20 @@ def test_finetune_keeps_the_weights_that_agree_best_on_held_out_decisions():
     assert np.mean(actions(drifted, held) == own) < 0.9
     assert np.mean(actions(kept, held) == own) == 1.0
     # The held-out scores it reports are those of the start and of the weights it returned.
-    assert scores == {"start": 1.0, "returned": 1.0}
+    assert scores == {"start": 1.0, "returned": 1.0, "iterations": 40}
     tuned: dict[str, float] = {}
     back = margin_finetune(spec, fit, noise, validation=(held, noise[:48]), scores=tuned, **kw)
     assert tuned["start"] == np.mean(actions(spec, held) == noise[:48])
     assert tuned["returned"] == np.mean(actions(back, held) == noise[:48]) > tuned["start"]
+    # Early stopping: the untuned weights already agree fully, so no check can find better
+    # ones and two checks in a row end the fine-tune, with the same weights as the full run.
+    stopped: dict[str, float] = {}
+    early = margin_finetune(
+        spec, fit, noise, validation=(held, own), check_every=10, patience=2, scores=stopped, **kw
+    )
+    assert stopped == {"start": 1.0, "returned": 1.0, "iterations": 20}
+    assert np.array_equal(early.w_out, kept.w_out) and np.array_equal(early.w_hidden, kept.w_hidden)
+    # While checks keep finding better weights, patience does not stop the fine-tune early.
+    going: dict[str, float] = {}
+    margin_finetune(spec, fit, noise, validation=(held, noise[:48]), patience=1, scores=going, **kw)
+    assert going["returned"] > going["start"] and going["iterations"] == 40
