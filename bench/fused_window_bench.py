@@ -107,24 +107,15 @@ def update_costs(algo: str, root: Path, repeats: int) -> dict[str, Any]:
     }
 
 
-def _training_config(algo: str, out: Path, episodes: int) -> Any:
-    """The paper preset, ``episodes`` long; the hybrid's demonstrations cut to one episode and
-    100 pre-training updates (the paper's 10 and 1,000 would leave a short run without RL)."""
-    config = paper_config(algo, 0, out, episodes)
-    if algo == "hybrid":
-        config = config.updated({"neuro": {"demo_episodes": 1, "pretrain_updates": 100}})
-    return config
-
-
 def training(algo: str, episodes: int, rounds: int, root: Path) -> dict[str, Any]:
     """``episodes`` paper-preset training episodes per side per round, alternating."""
     times: dict[str, list[dict[str, float]]] = {"fused": [], "stepped": []}
     identical = True
-    train(_training_config(algo, root / f"{algo}-warm-up", 1))  # a process's first run pays
+    train(paper_config(algo, 99, root / f"{algo}-warm-up", 1))  # a process's first run pays
     try:  # its lazy imports and caches: not a side's cost
         for r in range(rounds):
             order = ("fused", "stepped") if r % 2 == 0 else ("stepped", "fused")
-            configs = {s: _training_config(algo, root / f"{algo}-{r}-{s}", episodes) for s in order}
+            configs = {s: paper_config(algo, 0, root / f"{algo}-{r}-{s}", episodes) for s in order}
             for s in order:
                 _side(s == "fused")
                 w, c = time.perf_counter(), time.process_time()

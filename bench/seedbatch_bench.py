@@ -25,8 +25,13 @@ Where a step's time goes for one seed (``--parts``, default on for vdn-snn): the
 CPU ms of one decision on the nengo-cpu runner (one Nengo simulator per seed: a seed batch does
 not stack it), one learning update and one environment step, after a warm-up episode.
 
+``--algos hybrid``: the hybrid's spiking DQN (:meth:`~qnm_hw.spiking.learner.SpikingDQN.
+stacked_update`), its runs with one demonstration episode and 100 pre-training updates (the
+paper's 10 and 1,000 would leave a short run without RL).
+
 Usage: ``python -m bench.seedbatch_bench [--algos vdn-snn,vdn-dqn] [--sizes 1,4]
-[--episodes 3] [--rounds 1]``; prints the table and writes ``bench/results/seedbatch.json``.
+[--episodes 3] [--rounds 1] [--result NAME]``; prints the table and writes
+``bench/results/seedbatch.json`` (or ``NAME.json``).
 ``--updates-only --update-repeats 199``: the update alone over 200 updates per side, every
 tensor compared at the end (``bench/results/seedbatch_updates.json``).
 """
@@ -40,6 +45,7 @@ import statistics
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from functools import partial
 from pathlib import Path
 from typing import Any
@@ -51,15 +57,23 @@ from bench.common import interleaved_ms, save_result
 from qnm_hw.algorithms.base import Transition
 from qnm_hw.core.config import RunConfig, load_config
 from qnm_hw.core.lockstep import Lockstep, Member
+from qnm_hw.hybrid.algorithm import HybridCTDE
 from qnm_hw.runs.driver import env_spec, episode_seed, make_algorithm, make_env, run_episode, train
+from qnm_hw.spiking.learner import SpikingDQN
 
 WALL = ("_time_s", "_latency_ms")
 
 
 def paper_config(algo: str, seed: int, out: Path, episodes: int) -> RunConfig:
-    """The paper preset for ``algo`` and ``seed``, ``episodes`` long, one evaluation episode."""
+    """The paper preset for ``algo`` and ``seed``, ``episodes`` long, one evaluation episode.
+
+    The hybrid's demonstrations are cut to one episode and 100 pre-training updates (the
+    paper's 10 and 1,000 would leave a short run without RL).
+    """
     train_over = {"episodes": episodes, "eval_every": episodes, "eval_episodes": 1}
-    over = {"algo": algo, "seed": seed, "out": str(out), "train": train_over}
+    over: dict[str, Any] = {"algo": algo, "seed": seed, "out": str(out), "train": train_over}
+    if algo == "hybrid":
+        over["neuro"] = {"demo_episodes": 1, "pretrain_updates": 100}
     return load_config("paper", overrides=over)
 
 
@@ -154,6 +168,13 @@ def _random_transitions(learner: Any, seed: int, rows: int) -> None:
     """Fill ``learner``'s replay with ``rows`` random joint steps of the right shapes."""
     r, sp = np.random.default_rng(seed), learner.spec
     n = sp.n_agents
+    if isinstance(learner, HybridCTDE):  # the hybrid's replay is its spiking DQN's
+        dqn, width = learner.dqn, learner.dqn.config.n_in
+        for _ in range(rows):
+            obs, nxt = r.random((n, width), np.float32), r.random((n, width), np.float32)
+            rewards = r.standard_normal(n).astype(np.float32)
+            dqn.observe(obs, r.integers(0, sp.n_actions, n), rewards, nxt, np.zeros(n, np.float32))
+        return
     for _ in range(rows):
         learner.replay.add(
             Transition(
@@ -169,6 +190,27 @@ def _random_transitions(learner: Any, seed: int, rows: int) -> None:
                 alive=np.ones(n, bool),
             )
         )
+
+
+def _update(learner: Any) -> Any:
+    """One learning update alone (the hybrid's is its spiking DQN's)."""
+    return learner.dqn.update() if isinstance(learner, HybridCTDE) else learner.update()
+
+
+def _stacked(sides: dict[str, list[Any]]) -> Callable[[], Any]:
+    """One stacked update of the stacked side's learners (each drawing its own minibatch)."""
+    learners = sides["stacked"]
+    if isinstance(learners[0], HybridCTDE):
+        dqns = [a.dqn for a in learners]
+        return lambda: SpikingDQN.stacked_update([(d, d._minibatch(False)) for d in dqns])
+    return lambda: type(learners[0]).stacked_update(learners)
+
+
+def _tensors(learner: Any) -> dict[str, torch.Tensor]:
+    """Every tensor of a learner's state (the hybrid's: its spiking DQN's)."""
+    if isinstance(learner, HybridCTDE):
+        return learner.dqn.state_dict()[0]
+    return learner._torch_state().tensors()
 
 
 def update_costs(algo: str, size: int, root: Path, repeats: int) -> dict[str, Any]:
@@ -188,17 +230,12 @@ def update_costs(algo: str, size: int, root: Path, repeats: int) -> dict[str, An
             env.close()
             _random_transitions(learners[-1], k, 200)
         sides[side] = learners
-    cls = type(sides["stacked"][0])
-    fns = {
-        "solo": lambda: [a.update() for a in sides["solo"]],
-        "stacked": lambda: cls.stacked_update(sides["stacked"]),
-    }
+    fns = {"solo": lambda: [_update(a) for a in sides["solo"]], "stacked": _stacked(sides)}
     ms = interleaved_ms(fns, repeats)
     identical = all(  # as many updates on each side: every tensor of every seed equal
         all(torch.equal(t[k], u[k]) for k in t)
         for t, u in (
-            (a._torch_state().tensors(), b._torch_state().tensors())
-            for a, b in zip(sides["solo"], sides["stacked"], strict=True)
+            (_tensors(a), _tensors(b)) for a, b in zip(sides["solo"], sides["stacked"], strict=True)
         )
     )
     for learners in sides.values():
@@ -268,6 +305,9 @@ def main(argv: list[str] | None = None) -> None:
         action="store_true",
         help="only the update alone (writes bench/results/seedbatch_updates.json)",
     )
+    ap.add_argument(
+        "--result", default=None, help="results file name (default: seedbatch or seedbatch_updates)"
+    )
     args = ap.parse_args(argv)
     algos = [a for a in args.algos.split(",") if a]
     sizes = [int(s) for s in args.sizes.split(",") if s]
@@ -303,7 +343,7 @@ def main(argv: list[str] | None = None) -> None:
                 )
     command = " ".join(["python -m bench.seedbatch_bench", *(argv or sys.argv[1:])])
     load = {"start": load_start, "end": round(os.getloadavg()[0], 2)}
-    name = "seedbatch_updates" if args.updates_only else "seedbatch"
+    name = args.result or ("seedbatch_updates" if args.updates_only else "seedbatch")
     rows = summary_rows(runs, updates)
     path = save_result(
         name, rows, runs=runs, updates=updates, parts=parts, command=command, load_1min=load

@@ -40,16 +40,10 @@ from qnm_hw.algorithms.vdn import VDN
 from qnm_hw.core.config import PosInt, Section
 from qnm_hw.core.registry import Backend
 from qnm_hw.hardware import neuromorphic
-from qnm_hw.hardware.neuromorphic.dynamics import (
-    NengoLIF,
-    WindowResult,
-    stack_params,
-    surrogate_spike,
-)
 from qnm_hw.hardware.neuromorphic.energy import energy_per_decision
 from qnm_hw.hardware.neuromorphic.spec import NetworkSpec
 from qnm_hw.spiking.guard import guard_for, safe_speed_threshold
-from qnm_hw.spiking.learner import SpikingQNetwork
+from qnm_hw.spiking.learner import SpikingQNetwork, stacked_forward, stacks
 from qnm_hw.spiking.readout import readout_settings
 
 
@@ -222,18 +216,12 @@ class VDNSNN(VDN):
         solo window); each seed's counts are decoded by its own readout, and its window kept
         for its :meth:`extra_loss`.
         """
-        net0 = nets[0]
-        if not isinstance(net0.dynamics, NengoLIF):  # only Nengo's LIF window runs stacked
+        if not stacks(nets[0]):
             return [a.agent_q(n, x, train=train) for a, n, x in zip(algos, nets, xs, strict=True)]
-        spike_fn = surrogate_spike(net0.alpha) if train else None
-        p = stack_params([n.params() for n in nets])
-        r = net0.dynamics.window(p, torch.stack(xs), net0.spec, spike_fn=spike_fn)
         qs = []
-        for i, (a, net) in enumerate(zip(algos, nets, strict=True)):
-            guard = None if r.guard_counts is None else r.guard_counts[i]
-            window = WindowResult(r.out_counts[i], r.hidden_counts[i], guard, None)
+        for a, (q, window) in zip(algos, stacked_forward(nets, xs, surrogate=train), strict=True):
             a._windows[train] = window
-            qs.append(net.decode(window.out_counts))
+            qs.append(q)
         return qs
 
     def seed_batch_key(self) -> tuple[Any, ...]:

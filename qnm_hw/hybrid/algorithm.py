@@ -81,8 +81,9 @@ from typing import Any
 
 import numpy as np
 
-from qnm_hw.algorithms.base import ActResult, Algorithm, EnvSpec, Transition
+from qnm_hw.algorithms.base import ActResult, Algorithm, EnvSpec, SeedBatched, Transition
 from qnm_hw.core.checkpoint import Checkpoint
+from qnm_hw.core.lockstep import Member
 from qnm_hw.env.layout import N_ACTIONS
 from qnm_hw.hardware import neuromorphic
 from qnm_hw.hardware.neuromorphic import Runner
@@ -181,7 +182,7 @@ def learner_config(config: Any, spec: EnvSpec) -> DQNConfig:
     )
 
 
-class HybridCTDE(Algorithm, PortablePolicy):
+class HybridCTDE(Algorithm, PortablePolicy, SeedBatched):
     """The hybrid's learner: a :class:`HybridPolicy` plus what training it needs.
 
     The policy (planner, network, fusion, smoothing, shield) decides; this class adds
@@ -313,6 +314,15 @@ class HybridCTDE(Algorithm, PortablePolicy):
         )
 
     # -- learning (centralised) --------------------------------------------------------------
+    def join_seed_batch(self, member: Member) -> None:
+        """Take the spiking DQN's updates together with ``member``'s other seeds.
+
+        Only the DQN's updates are shared (:meth:`SpikingDQN.stacked_update
+        <qnm_hw.spiking.learner.SpikingDQN.stacked_update>`: one stacked window per update for
+        all seeds); decisions, plans and the planner's steps stay each seed's own.
+        """
+        self.dqn.join_seed_batch(member)
+
     def observe(self, tr: Transition) -> dict[str, float]:
         """Store the step (Lagrangian-shaped reward) as replay or demonstration; DQN updates.
 

@@ -41,7 +41,15 @@ import numpy as np
 import torch
 
 from qnm_hw.core.errors import FileFormatError, ValidationError
-from qnm_hw.hardware.neuromorphic.dynamics import Dynamics, NengoLIF, WindowParams, surrogate_spike
+from qnm_hw.core.lockstep import Member
+from qnm_hw.hardware.neuromorphic.dynamics import (
+    Dynamics,
+    NengoLIF,
+    WindowParams,
+    WindowResult,
+    stack_params,
+    surrogate_spike,
+)
 from qnm_hw.hardware.neuromorphic.spec import NetworkSpec, guard_inhibition
 from qnm_hw.spiking.guard import guard_for
 from qnm_hw.spiking.readout import PopulationReadout, readout_settings
@@ -173,6 +181,35 @@ class SpikingQNetwork(PopulationReadout):
             guard=None,
         )
         return spec.with_guard(self.spec.guard, self.guard_margin)
+
+
+def stacks(net: SpikingQNetwork) -> bool:
+    """Whether seeds of ``net``'s kind run as one stacked window (:func:`stacked_forward`)."""
+    return isinstance(net.dynamics, NengoLIF)  # only Nengo's LIF window runs stacked
+
+
+def stacked_forward(
+    nets: list[SpikingQNetwork], xs: list[torch.Tensor], *, surrogate: bool = True
+) -> list[tuple[torch.Tensor, WindowResult]]:
+    """Each network's forward on its own inputs, as one window stacked over the networks.
+
+    The window's matmuls run batched (:func:`stack_params`; each slice the same operations as
+    a network's own window, so the same counts and gradients bit for bit); each network
+    decodes its own counts. ``nets`` share their dynamics and window constants (:func:`stacks`).
+
+    Returns:
+        ``(q, window)`` per network, as :meth:`SpikingQNetwork.forward` gives them.
+    """
+    net0 = nets[0]
+    spike_fn = surrogate_spike(net0.alpha) if surrogate else None
+    p = stack_params([n.params() for n in nets])
+    r = net0.dynamics.window(p, torch.stack(xs), net0.spec, spike_fn=spike_fn)
+    out = []
+    for i, net in enumerate(nets):
+        guard = None if r.guard_counts is None else r.guard_counts[i]
+        window = WindowResult(r.out_counts[i], r.hidden_counts[i], guard, None)
+        out.append((net.decode(window.out_counts), window))
+    return out
 
 
 @dataclass
@@ -360,6 +397,9 @@ class SpikingDQN:
         self.config = c = config
         torch.manual_seed(c.seed)
         self.rng = np.random.default_rng(c.seed)
+        # The learner's own torch stream, saved in its state. Not the process-wide one: seeds
+        # trained in one process (a seed batch) share that, so it is no seed's own.
+        self.torch_rng = torch.Generator().manual_seed(c.seed)
         if spec is None:
             spec = initial_network(c)
         self.q = SpikingQNetwork(spec, alpha=c.alpha, dynamics=dynamics)
@@ -370,6 +410,7 @@ class SpikingDQN:
         self.demos = ReplayBuffer(c.demo_size, spec.n_in)
         self.n_observed = 0
         self.n_updates = 0
+        self._seed_batch: Member | None = None
 
     @property
     def epsilon(self) -> float:
@@ -483,29 +524,53 @@ class SpikingDQN:
     def update(self, *, demo_only: bool = False) -> dict[str, float]:
         """One gradient step on a replay minibatch; {} until there is a batch to learn from.
 
+        In a seed batch (:meth:`join_seed_batch`) the step is taken together with the other
+        seeds' (:meth:`stacked_update`), to the same bits.
+
         Args:
             demo_only: Sample demonstrations only (pre-training).
         """
-        c = self.config
         drawn = self._minibatch(demo_only)
         if drawn is None:
             return {}
+        if self._seed_batch is not None:
+            key = self.seed_batch_key()
+            return self._seed_batch.call(key, SpikingDQN.stacked_update, (self, drawn))
+        return self._update_on(drawn)
+
+    def _update_on(self, drawn: tuple[dict[str, np.ndarray], int]) -> dict[str, float]:
+        """The gradient step of :meth:`update` on the minibatch this learner drew."""
         b, n_demo = drawn
-        obs, nxt = torch.from_numpy(b["obs"]), torch.from_numpy(b["next_obs"])
-        # inference_mode, not no_grad: no version counters or view tracking, the same values,
-        # the target window 7-9% faster (bench/results/levers.json). The TD target it gives is
-        # only read by the loss (a subtraction, which saves nothing for backward).
         with torch.inference_mode():
-            q_next, _ = self.target(nxt, surrogate=False)
-            target = (
-                torch.from_numpy(b["reward"])
-                + c.gamma * (1.0 - torch.from_numpy(b["done"])) * q_next.max(dim=1).values
-            )
-        q, r = self.q(obs)
+            # inference_mode, not no_grad: no version counters or view tracking, the same
+            # values, the target window 7-9% faster (bench/results/levers.json).
+            q_next, _ = self.target(torch.from_numpy(b["next_obs"]), surrogate=False)
+            target = self._td_target(b, q_next)
+        q, r = self.q(torch.from_numpy(b["obs"]))
+        loss, stats = self._loss(b, n_demo, target, q, r)
+        self.opt.zero_grad()
+        loss.backward()
+        return self._step(loss, stats)
+
+    def _td_target(self, b: dict[str, np.ndarray], q_next: torch.Tensor) -> torch.Tensor:
+        """``r + gamma (1 - done) max_a' Q(o', a'; theta^-)`` (read only by the loss)."""
+        done = torch.from_numpy(b["done"])
+        best = q_next.max(dim=1).values
+        return torch.from_numpy(b["reward"]) + self.config.gamma * (1.0 - done) * best
+
+    def _loss(
+        self,
+        b: dict[str, np.ndarray],
+        n_demo: int,
+        target: torch.Tensor,
+        q: torch.Tensor,
+        r: WindowResult,
+    ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """The module's loss on one minibatch (its first ``n_demo`` rows demonstrations)."""
+        c, spec = self.config, self.q.spec
         act = torch.from_numpy(b["action"])
         q_a = q.gather(1, act[:, None])[:, 0]
         td = torch.mean((target - q_a) ** 2)
-        spec = self.q.spec
         n_neurons = spec.n_hidden + spec.n_out
         energy = (r.hidden_counts.sum(1) + r.out_counts.sum(1)).mean() / (n_neurons * spec.steps)
         loss = td + c.beta * energy
@@ -513,20 +578,59 @@ class SpikingDQN:
         loss = loss + c.demo_weight * margin
         lead = self.count_margin_loss(r.out_counts, q) if c.count_margin else torch.zeros(())
         loss = loss + c.count_margin_weight * lead
-        self.opt.zero_grad()
-        loss.backward()
+        stats = {"td_loss": td, "energy": energy, "margin_loss": margin, "count_margin_loss": lead}
+        return loss, {**stats, "q_mean": q.mean()}
+
+    def _step(self, loss: torch.Tensor, stats: dict[str, torch.Tensor]) -> dict[str, float]:
+        """The optimiser step after the backward pass; the target copy; the step's losses."""
         self.opt.step()
         self.n_updates += 1
-        if self.n_updates % c.target_every == 0:
+        if self.n_updates % self.config.target_every == 0:
             self.target.load_state_dict(self.q.state_dict())
-        return {
-            "loss": float(loss.detach()),
-            "td_loss": float(td.detach()),
-            "energy": float(energy.detach()),
-            "margin_loss": float(margin.detach()),
-            "count_margin_loss": float(lead.detach()),
-            "q_mean": float(q.detach().mean()),
-        }
+        return {"loss": float(loss.detach()), **{k: float(v.detach()) for k, v in stats.items()}}
+
+    def join_seed_batch(self, member: Member) -> None:
+        """From now on, take the learning updates together with ``member``'s other seeds."""
+        self._seed_batch = member
+
+    def seed_batch_key(self) -> tuple[Any, ...]:
+        """What seeds must share to update in one stacked window: shapes, dynamics, constants."""
+        s, c = self.q.spec, self.config
+        guard = None if s.guard is None else tuple(s.guard.w_in.shape)
+        window = (s.steps, s.dt, s.tau_rc, s.tau_ref, s.tau_syn, s.min_voltage, s.threshold)
+        shapes = (c.batch_size, s.n_in, s.n_hidden, s.n_out, guard)
+        return (SpikingDQN, self.q.dynamics.name, shapes, window, self.q.alpha)
+
+    @staticmethod
+    def stacked_update(
+        items: list[tuple[SpikingDQN, tuple[dict[str, np.ndarray], int]]],
+    ) -> list[dict[str, float]]:
+        """:meth:`update` of several seeds at once, each to the bits of its own.
+
+        ``items``: each seed's learner and the minibatch it drew (from its own generator). The
+        target and online windows run once for all seeds (:func:`stacked_forward`); losses and
+        optimiser steps are each seed's own; one backward pass reaches every seed's weights.
+        A group of one seed, or dynamics that do not stack, take the solo step.
+        """
+        dqns = [d for d, _ in items]
+        if len(items) == 1 or not stacks(dqns[0].q):
+            return [d._update_on(drawn) for d, drawn in items]
+        batches = [b for _, (b, _) in items]
+        with torch.inference_mode():
+            nxt = [torch.from_numpy(b["next_obs"]) for b in batches]
+            ahead = stacked_forward([d.target for d in dqns], nxt, surrogate=False)
+            targets = [
+                d._td_target(b, q) for d, b, (q, _) in zip(dqns, batches, ahead, strict=True)
+            ]
+        now = stacked_forward([d.q for d in dqns], [torch.from_numpy(b["obs"]) for b in batches])
+        parts = [
+            d._loss(b, n_demo, target, q, r)
+            for (d, (b, n_demo)), target, (q, r) in zip(items, targets, now, strict=True)
+        ]
+        for d in dqns:
+            d.opt.zero_grad()
+        torch.autograd.backward([loss for loss, _ in parts])
+        return [d._step(loss, stats) for d, (loss, stats) in zip(dqns, parts, strict=True)]
 
     def to_spec(self) -> NetworkSpec:
         """The online network as a :class:`NetworkSpec` (for runners and NIR export)."""
@@ -544,7 +648,7 @@ class SpikingDQN:
             for p in group["params"]:
                 for k, v in self.opt.state.get(p, {}).items():
                     tensors[f"opt.{names[id(p)]}.{k}"] = torch.as_tensor(v).detach().clone()
-        tensors["torch_rng"] = torch.get_rng_state()
+        tensors["torch_rng"] = self.torch_rng.get_state()
         meta = {
             "format_version": STATE_FORMAT_VERSION,
             "config": asdict(self.config),
@@ -570,7 +674,7 @@ class SpikingDQN:
                 st = {k.split(".")[-1]: v for k, v in tensors.items() if k.startswith(f"opt.{n}.")}
                 if st:
                     self.opt.state[p] = {k: v.clone() for k, v in st.items()}
-            torch.set_rng_state(tensors["torch_rng"])
+            self.torch_rng.set_state(tensors["torch_rng"])
             self.rng.bit_generator.state = meta["numpy_rng"]
         except (KeyError, RuntimeError, ValueError, TypeError) as err:
             raise FileFormatError(f"learner state does not fit this learner ({err})") from None

@@ -20,10 +20,11 @@ from qnm_hw.evaluation.compare.runner import (
 )
 from qnm_hw.evaluation.compare.tasks import SeedBatchTask, run_seed_batch, run_task
 from qnm_hw.runs.directory import RunDirectory
+from qnm_hw.spiking.learner import SpikingDQN
 from tests.conftest import ROOT, assert_clean_user_error, kill_when, run_cli
 
-#: The rows whose learners batch their updates across seeds (the VDN family).
-BATCHED = ("vdn-snn", "vdn-dqn", "vdn", "qmix")
+#: The rows whose learners batch their updates across seeds (the VDN family and the hybrid).
+BATCHED = ("vdn-snn", "vdn-dqn", "vdn", "qmix", "hybrid")
 
 
 def _settings(tiny: dict) -> dict:
@@ -80,20 +81,27 @@ def assert_same_run(a: Path, b: Path) -> None:
 
 
 @pytest.mark.parametrize("algo", BATCHED)
-def test_a_seed_batch_writes_each_seed_as_its_solo_run(tmp_path, tiny, algo):
+def test_a_seed_batch_writes_each_seed_as_its_solo_run(tmp_path, tiny, algo, monkeypatch):
     solo = _plan(algo, tmp_path / "solo", tiny)
     batch = _plan(algo, tmp_path / "batch", tiny)
     for task in solo:
         assert run_task(task)["status"] == "trained"
+    groups = []  # the hybrid's stacked DQN updates: how many seeds each took together
+    real = SpikingDQN.stacked_update
+    batched = staticmethod(lambda items: groups.append(len(items)) or real(items))
+    monkeypatch.setattr(SpikingDQN, "stacked_update", batched)
     ends = run_seed_batch(SeedBatchTask(tuple(batch)))["runs"]
+    assert algo != "hybrid" or max(groups) == 3, groups
     assert [e["result"]["status"] for e in ends] == ["trained"] * 3, ends
     for s, b in zip(solo, batch, strict=True):
         assert_same_run(Path(s.out), Path(b.out))
     # Updates were taken (else the test compares nothing), and the seeds stayed apart.
     ckpts = [RunDirectory(t.out).load_latest()[1] for t in batch]
-    assert all(c.state["n_updates"] > 0 for c in ckpts)
+    learner = "dqn" if algo == "hybrid" else None  # the hybrid's DQN keeps its own counts
+    assert all((c.state[learner] if learner else c.state)["n_updates"] > 0 for c in ckpts)
     w0, w1 = (c.tensors for c in ckpts[:2])
-    assert any(not torch.equal(w0[k], w1[k]) for k in w0 if k.startswith("agent."))
+    weights = "q." if algo == "hybrid" else "agent."
+    assert any(not torch.equal(w0[k], w1[k]) for k in w0 if k.startswith(weights))
 
 
 def test_rows_that_cannot_batch_run_one_seed_per_task(tmp_path, tiny):
