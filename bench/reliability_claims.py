@@ -1,8 +1,9 @@
 """Issue 34's reliability claims judged by the fair-instrument protocol (revision 5).
 
 Reads ``[reliability]`` and the families that name this script (``judged_by``) in
-``bench/results/protocol/fair-instrument.toml``, and a comparison folder made by ``qnm-hw
-compare ... --first-seed 1000 --seeds 24 --out DIR``. Every reported run of a row a family
+``bench/results/protocol/fair-instrument.toml``, and one or more comparison folders made by
+``qnm-hw compare ... --first-seed 1000 --seeds 24 --out DIR`` (each row read from the first
+folder holding it, as :mod:`bench.fair_analysis` reads them). Every reported run of a row a family
 needs is evaluated by ``qnm-hw robustness`` at the protocol's conditions on its final
 checkpoint (``--evaluate``; into ``RUN/evaluations/reliability/``, resumable: an evaluation of
 the same conditions, episodes and ablation is kept), the control ``hybrid@no-fusion`` as the
@@ -27,8 +28,8 @@ a time:
 
 Writes ``bench/results/fair/reliability.{json,md}`` with the protocol's sha256.
 
-Usage: ``python -m bench.reliability_claims DIR [--evaluate] [--out OUT] [--first-seed K --seeds
-N]`` (default seeds: the protocol's reported ones).
+Usage: ``python -m bench.reliability_claims DIR [DIR ...] [--evaluate] [--out OUT] [--first-seed
+K --seeds N]`` (default seeds: the protocol's reported ones).
 """
 
 from __future__ import annotations
@@ -76,6 +77,19 @@ def source(row: str) -> tuple[str, tuple[str, ...]]:
     return CONTROLS.get(row, (row, ()))
 
 
+def _folders(folders: str | Path | list[str | Path]) -> list[Path]:
+    """One comparison folder or several, as paths."""
+    return [Path(folders)] if isinstance(folders, str | Path) else [Path(f) for f in folders]
+
+
+def run_dir(folders: str | Path | list[str | Path], row: str, seed: int) -> Path:
+    """Where ``row``'s run of ``seed`` lies: in the first folder holding the row's runs (as
+    :mod:`bench.fair_analysis` reads them), else where the first folder would hold it."""
+    paths = _folders(folders)
+    holder = next((f for f in paths if (f / "runs" / row).is_dir()), paths[0])
+    return holder / "runs" / row / f"seed-{seed}"
+
+
 def evaluation_dir(run_dir: Path, ablate: tuple[str, ...]) -> Path:
     """The folder of a run's reliability evaluation (one per ablation)."""
     return run_dir / (EVAL_DIR + "".join(f"-no-{a}" for a in ablate))
@@ -107,23 +121,27 @@ def needed_rows(families: list[dict[str, Any]]) -> list[str]:
 
 
 def evaluate_missing(
-    folder: Path, rows: list[str], seeds: list[int], conditions: list[str], episodes: int
+    folders: Path | list[Path],
+    rows: list[str],
+    seeds: list[int],
+    conditions: list[str],
+    episodes: int,
 ) -> list[str]:
     """Evaluate every finished run of ``rows`` lacking its evaluation; the folders written."""
     done = []
     for row in rows:
         trained, ablate = source(row)
         for k in seeds:
-            run_dir = folder / "runs" / trained / f"seed-{k}"
-            if not run_dir.is_dir():
+            run = run_dir(folders, trained, k)
+            if not run.is_dir():
                 continue
-            total = load_run_config(run_dir).train.episodes
-            target = evaluation_dir(run_dir, ablate)
-            if not is_finished(run_dir, total) or saved_evaluation(
+            total = load_run_config(run).train.episodes
+            target = evaluation_dir(run, ablate)
+            if not is_finished(run, total) or saved_evaluation(
                 target, conditions, episodes, ablate
             ):
                 continue
-            robustness(run_dir, conditions, episodes=episodes, out=target, ablate=ablate)
+            robustness(run, conditions, episodes=episodes, out=target, ablate=ablate)
             done.append(str(target))
     return done
 
@@ -152,7 +170,11 @@ def seed_values(saved: dict[str, Any]) -> dict[str, float]:
 
 
 def read_values(
-    folder: Path, rows: list[str], seeds: list[int], conditions: list[str], episodes: int
+    folders: Path | list[Path],
+    rows: list[str],
+    seeds: list[int],
+    conditions: list[str],
+    episodes: int,
 ) -> dict[str, dict[str, np.ndarray]]:
     """``{row: {value: [per seed]}}`` (NaN for a seed without its evaluation); rows with none
     are left out."""
@@ -161,7 +183,7 @@ def read_values(
         trained, ablate = source(row)
         per_seed = []
         for k in seeds:
-            target = evaluation_dir(folder / "runs" / trained / f"seed-{k}", ablate)
+            target = evaluation_dir(run_dir(folders, trained, k), ablate)
             saved = saved_evaluation(target, conditions, episodes, ablate)
             per_seed.append(seed_values(saved) if saved else {})
         keys = sorted({key for s in per_seed for key in s})
@@ -170,7 +192,7 @@ def read_values(
     return values
 
 
-def curve_values(folder: Path, rows: list[str], seeds: list[int]) -> dict[str, Any]:
+def curve_values(folders: Path | list[Path], rows: list[str], seeds: list[int]) -> dict[str, Any]:
     """``{row: {"speed": [per seed], "stability": [per seed]}}`` from the runs' curves (NaN for
     a seed whose run is missing or unfinished, or whose final return is not positive)."""
     values: dict[str, Any] = {}
@@ -178,7 +200,7 @@ def curve_values(folder: Path, rows: list[str], seeds: list[int]) -> dict[str, A
         got = []
         for k in seeds:
             try:
-                v = learning_curves.seed_values(folder / "runs" / row / f"seed-{k}", FRACTION, LAST)
+                v = learning_curves.seed_values(run_dir(folders, row, k), FRACTION, LAST)
             except UserError:
                 v = {"convergence_episode": math.nan, "stability_variance": math.nan}
             got.append((v["convergence_episode"], v["stability_variance"]))
@@ -280,14 +302,17 @@ def judge(fam: dict[str, Any], values: dict[str, Any], margin: float) -> dict[st
 
 
 def analyse(
-    folder: str | Path,
+    folder: str | Path | list[str | Path],
     *,
     protocol_path: str | Path = PROTOCOL,
     out: str | Path = OUT,
     seeds: list[int] | None = None,
     evaluate: bool = False,
 ) -> dict[str, Any]:
-    """The reliability families on one comparison folder; writes ``reliability.{json,md}``."""
+    """The reliability families on comparison folders; writes ``reliability.{json,md}``.
+
+    ``folder``: one comparison folder or several (each row read from the first holding it).
+    """
     protocol, sha = load_protocol(protocol_path)
     wanted = reported_seeds(protocol)
     seeds = wanted if seeds is None else list(seeds)
@@ -295,18 +320,18 @@ def analyse(
     episodes = protocol["eval_episodes"]
     mine = [f for f in protocol["family"] if "reliability_claims" in f.get("judged_by", "")]
     rows = needed_rows(mine)
-    folder = Path(folder)
-    written = evaluate_missing(folder, rows, seeds, conditions, episodes) if evaluate else []
-    values = read_values(folder, rows, seeds, conditions, episodes)
+    folders = _folders(folder)
+    written = evaluate_missing(folders, rows, seeds, conditions, episodes) if evaluate else []
+    values = read_values(folders, rows, seeds, conditions, episodes)
     curved = [r for f in mine if f["id"] == "learning-curves" for r in f["comparisons"][0]]
-    curves = curve_values(folder, curved, seeds)
+    curves = curve_values(folders, curved, seeds)
     margin = next(f for f in protocol["family"] if f["id"] == "planner")["margin"]["return"]
     result = {
         "protocol": str(protocol_path),
         "protocol_sha256": sha,
         "seeds": seeds,
         "seeds_are_the_protocols": seeds == wanted,
-        "folder": str(folder),
+        "folder": ", ".join(str(f) for f in folders),
         "conditions": conditions,
         "episodes": episodes,
         "evaluated_now": written,
@@ -371,12 +396,13 @@ def markdown(result: dict[str, Any]) -> str:
 
 
 def main(argv: list[str] | None = None) -> None:
-    """``python -m bench.reliability_claims DIR``."""
-    ap = protocol_arguments(__doc__.splitlines()[0])
+    """``python -m bench.reliability_claims DIR [DIR ...]``."""
+    ap = protocol_arguments(__doc__.splitlines()[0], nargs="+")
     ap.add_argument("--evaluate", action="store_true", help="evaluate the runs that lack it")
     args = ap.parse_args(argv)
-    if not (args.folders / "runs").is_dir():
-        ap.error(f"{args.folders} is not a comparison folder (no runs/): give compare's --out")
+    for folder in args.folders:
+        if not (folder / "runs").is_dir():
+            ap.error(f"{folder} is not a comparison folder (no runs/): give compare's --out")
     seeds = seeds_of_arguments(args.protocol, args.first_seed, args.seeds)
     res = analyse(
         args.folders, protocol_path=args.protocol, out=args.out, seeds=seeds,

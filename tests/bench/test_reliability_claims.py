@@ -94,6 +94,28 @@ def test_known_differences_give_the_rules_verdicts(tmp_path):
     assert t["mean_a"] == pytest.approx(5.0 + 0.035) and t["mean_diff"] == pytest.approx(-7.0)
 
 
+def test_rows_split_over_comparison_folders_read_as_one_folder(tmp_path):
+    # The protocol's reported runs come in several compare folders (one per family of rows):
+    # each row is read from the first folder that holds it, as fair_analysis reads them.
+    drops = dict.fromkeys(ROWS, 5.0) | {"vdn-dqn": 9.0, "hybrid@no-fusion": 12.0}
+    vios = dict.fromkeys(ROWS, 0.05) | {"hybrid": 0.01, "mappo+shield": 0.01}
+    one = _verdicts(tmp_path / "one", _folder(tmp_path / "cmp", drops, vios))
+    moved = {"mappo": "b", "mappo+shield": "b", "vdn-snn": "c", "vdn-dqn": "c"}
+    for row, name in moved.items():
+        (tmp_path / name / "runs").mkdir(parents=True, exist_ok=True)
+        (tmp_path / "cmp" / "runs" / row).rename(tmp_path / name / "runs" / row)
+    folders = [tmp_path / "cmp", tmp_path / "b", tmp_path / "c"]
+    res = rc.analyse(folders, out=tmp_path / "split", seeds=SEEDS)
+    split = {f["id"]: f for f in res["families"]}
+    assert {k: f["verdict"] for k, f in split.items()} == {k: f["verdict"] for k, f in one.items()}
+    assert split["reliability-safety"]["tests"] == one["reliability-safety"]["tests"]
+    assert rc.run_dir(folders, "vdn-dqn", 0) == tmp_path / "c" / "runs" / "vdn-dqn" / "seed-0"
+    # A missing row leaves its family without values, as with one folder.
+    gone = rc.analyse([tmp_path / "cmp", tmp_path / "b"], out=tmp_path / "gone", seeds=SEEDS)
+    verdicts = {f["id"]: f["verdict"] for f in gone["families"]}
+    assert verdicts["reliability-snn-vs-dqn"] != one["reliability-snn-vs-dqn"]["verdict"]
+
+
 def test_reversed_differences_refute_and_the_shield_control_credits_the_hybrid(tmp_path):
     drops = dict.fromkeys(ROWS, 5.0) | {"vdn-snn": 9.0, "hybrid": 12.0}
     vios = dict.fromkeys(ROWS, 0.05) | {"hybrid": 0.01}
