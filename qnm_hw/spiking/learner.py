@@ -566,7 +566,7 @@ class SpikingDQN:
         q: torch.Tensor,
         r: WindowResult,
     ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-        """The module's loss on one minibatch (its first ``n_demo`` rows demonstrations)."""
+        """The learner's loss on one minibatch (its first ``n_demo`` rows demonstrations)."""
         c, spec = self.config, self.q.spec
         act = torch.from_numpy(b["action"])
         q_a = q.gather(1, act[:, None])[:, 0]
