@@ -9,6 +9,11 @@ the end, as :data:`bench.speedup_bench.PIN`), in a fresh folder, so start-up, se
 evaluation and the comparison's analysis all count. Figures: wall seconds and CPU seconds
 (user + system of the whole process tree: ``RUSAGE_CHILDREN``).
 
+The hybrid's demonstrations are cut to one episode and 100 pre-training updates on both
+sides (:func:`_pin`), so that its episodes past the first learn, as 190 of the paper's 200 do;
+the model's fixed part then holds one demonstration episode and 100 pre-training updates where
+the paper has 10 and 1,000 (about 15 s of CPU more per hybrid run, not modelled).
+
 Each side runs at two training lengths, ``--episodes`` E1 and E2, so its cost splits into a
 per-episode part and a fixed part (set-up, final evaluation, analysis): per episode =
 (C(E2) - C(E1)) / (E2 - E1), fixed = C(E1) - E1 x per episode. The modelled full-size sweep is
@@ -44,7 +49,13 @@ FULL_EPISODES, FULL_SEEDS = 200, 10
 
 
 def _pin(preset: str) -> str:
-    return f'preset = "{preset}"\n\n[train]\neval_every = 10\neval_episodes = 1\n'
+    """The sweep's run config: the evaluation schedule pinned, and the hybrid's demonstrations
+    cut to one episode and 100 pre-training updates, so that its training episodes past the
+    first are learning episodes (at the paper's 10, a short sweep would time demonstrations
+    only, where the prior acts and nothing is updated)."""
+    train = "[train]\neval_every = 10\neval_episodes = 1\n"
+    demos = "[neuro]\ndemo_episodes = 1\npretrain_updates = 100\n"
+    return f'preset = "{preset}"\n\n{train}\n{demos}'
 
 
 def sweep(

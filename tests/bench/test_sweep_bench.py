@@ -22,3 +22,16 @@ def test_each_rows_training_episode_time_is_the_mean_over_its_seeds_episodes(tmp
         lines = ["episode,return,episode_time_s", *(f"{i},0,{t}" for i, t in enumerate(times))]
         (folder / "metrics.csv").write_text("\n".join(lines) + "\n")
     assert episode_seconds(tmp_path) == {"hybrid": pytest.approx(2.0), "vdn": pytest.approx(0.5)}
+
+
+def test_the_sweeps_config_makes_the_hybrid_learn_from_its_second_episode(tmp_path):
+    from bench.sweep_bench import _pin
+    from qnm_hw.core.config import load_config
+    from qnm_hw.hybrid.config import neuro_of
+
+    pin = tmp_path / "pin.toml"
+    pin.write_text(_pin("paper"))
+    config = load_config(config_file=pin, overrides={"algo": "hybrid"})
+    assert config.preset == "paper" and config.train.eval_every == 10
+    neuro = neuro_of(config)
+    assert (neuro.demo_episodes, neuro.pretrain_updates) == (1, 100)  # the paper: 10 and 1,000
