@@ -92,23 +92,45 @@ def lif_step(
     ``spike_fn`` (None = hard threshold without gradient) maps ``v - 1`` to the spike value
     passed downstream; reset and refractory use the hard mask either way.
     """
+    v_mid, spiked, _, v, ref = lif_update(
+        J, v, ref, dt=dt, tau_rc=tau_rc, tau_ref=tau_ref, min_voltage=min_voltage
+    )
+    spikes = spiked.to(v.dtype) if spike_fn is None else spike_fn(v_mid - 1.0)
+    return spikes, v, ref
+
+
+def lif_update(
+    J: torch.Tensor,
+    v: torch.Tensor,
+    ref: torch.Tensor,
+    *,
+    dt: float,
+    tau_rc: float,
+    tau_ref: float,
+    min_voltage: float,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """:func:`lif_step`'s state update, without the spike value.
+
+    Returns ``(v_mid, spiked, leak, v, ref)``: the voltage after the leaky integration and
+    before the floor and the reset, its spike mask (``v_mid > 1``), the step's leak factor
+    ``expm1(-delta_t / tau_rc)`` (``v_mid = v - (J - v) leak``), and the next voltage and
+    refractory timer. :class:`FusedLIFWindow` keeps the first three for its backward.
+    """
     ref = ref - dt
     delta_t = torch.clamp(dt - ref, 0.0, dt)
     # x / (-tau) is -x / tau exactly (negation is exact in IEEE arithmetic): one op fewer.
-    v = v - (J - v) * torch.expm1(delta_t / -tau_rc)
-    spiked = v > 1.0
-    spikes = spiked.to(v.dtype) if spike_fn is None else spike_fn(v - 1.0)
+    leak = torch.expm1(delta_t / -tau_rc)
+    v_mid = v - (J - v) * leak
+    spiked = v_mid > 1.0
     # Spike time within the step (Nengo: dt + tau_rc * log1p(-(v - 1) / (J - 1))), kept only
     # where a spike happened (J > 1 there). The other lanes' values are discarded by the
     # final where, so they need no safe denominator; and 1 - v is -(v - 1) exactly. Each op
     # saved counts: the learner runs this 40 times per update, dispatch is its cost.
     with torch.no_grad():
-        t_spike = dt + tau_rc * torch.log1p((1.0 - v) / (J - 1.0))
+        t_spike = dt + tau_rc * torch.log1p((1.0 - v_mid) / (J - 1.0))
         ref = torch.where(spiked, tau_ref + t_spike, ref)
-    if min_voltage > float("-inf"):
-        v = torch.clamp(v, min=min_voltage)
-    v = v.masked_fill(spiked, 0.0)
-    return spikes, v, ref
+    v = torch.clamp(v_mid, min=min_voltage) if min_voltage > float("-inf") else v_mid
+    return v_mid, spiked, leak, v.masked_fill(spiked, 0.0), ref
 
 
 @dataclass
@@ -296,30 +318,22 @@ class FusedLIFWindow(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, u, bias, gain, M, a, steps, alpha, consts):  # noqa: D102
-        dt, tau_rc, tau_ref = consts["dt"], consts["tau_rc"], consts["tau_ref"]
         floor = consts["min_voltage"] > float("-inf")
         v, ref, cur, counts = (torch.zeros_like(u) for _ in range(4))
         synapse = torch.addmm if u.dim() == 2 else torch.baddbmm
         saved: dict[str, list[torch.Tensor]] = {k: [] for k in ("x", "E", "spk", "cur", "keep")}
         for _ in range(steps):
-            J = torch.addcmul(bias, gain, cur)
-            ref = ref - dt
-            E = torch.expm1(torch.clamp(dt - ref, 0.0, dt) / -tau_rc)
-            v = v - (J - v) * E
-            x = v - 1.0
-            spiked = v > 1.0
-            s = (x > 0).to(x.dtype)
-            t_spike = dt + tau_rc * torch.log1p((1.0 - v) / (J - 1.0))
-            ref = torch.where(spiked, tau_ref + t_spike, ref)
+            v_mid, spiked, leak, v, ref = lif_update(
+                torch.addcmul(bias, gain, cur), v, ref, **consts
+            )
+            s = spiked.to(v.dtype)
             if floor:
-                saved["keep"].append(v >= consts["min_voltage"])
-                v = torch.clamp(v, min=consts["min_voltage"])
-            v = v.masked_fill(spiked, 0.0)
+                saved["keep"].append(v_mid >= consts["min_voltage"])
             saved["cur"].append(cur)
             cur = synapse(torch.add(u, cur, alpha=a), s, M)
             counts = counts + s
-            saved["x"].append(x)
-            saved["E"].append(E)
+            saved["x"].append(v_mid - 1.0)
+            saved["E"].append(leak)
             saved["spk"].append(spiked)
         ctx.save_for_backward(M, gain, *(t for k in saved for t in saved[k]))
         ctx.steps, ctx.a, ctx.alpha, ctx.floor = steps, a, alpha, floor
