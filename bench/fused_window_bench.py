@@ -37,13 +37,12 @@ from functools import partial
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 
 from bench.common import interleaved_ms, save_result
-from bench.seedbatch_bench import _random_transitions, paper_config, same_runs
+from bench.seedbatch_bench import paper_config, same_runs, tensors, update, update_learner
 from qnm_hw.hardware.neuromorphic import dynamics as dyn
-from qnm_hw.runs.driver import env_spec, make_algorithm, make_env, train
+from qnm_hw.runs.driver import train
 
 FUSED = dyn.run_window
 
@@ -55,31 +54,8 @@ def _side(fused: bool) -> None:
 
 def _learner(algo: str, root: Path) -> tuple[Any, Callable[[], Any], Callable[[], dict]]:
     """A paper-preset learner with 200 random steps of replay: (learner, update, tensors)."""
-    config = paper_config(algo, 0, root / f"{algo}-updates", 1)
-    config = config.updated({"neuro": {"backend": "torch-lif"}})
-    env = make_env(config)
-    learner = make_algorithm(config, env_spec(env))
-    env.close()
-    if algo == "hybrid":
-        dqn, r = learner.dqn, np.random.default_rng(0)
-        n, width = learner.n, dqn.config.n_in
-        for _ in range(200):
-            obs, nxt = r.random((n, width), np.float32), r.random((n, width), np.float32)
-            rewards = r.standard_normal(n).astype(np.float32)
-            dqn.observe(obs, r.integers(0, 9, n), rewards, nxt, np.zeros(n, np.float32))
-        state = lambda: {**dqn.q.state_dict(), **_moments(dqn.opt)}  # noqa: E731
-        return learner, dqn.update, state
-    _random_transitions(learner, 0, 200)
-    return learner, learner.update, lambda: learner._torch_state().tensors()
-
-
-def _moments(opt: torch.optim.Optimizer) -> dict[str, torch.Tensor]:
-    return {
-        f"opt{i}.{k}": v
-        for i, st in enumerate(opt.state.values())
-        for k, v in st.items()
-        if torch.is_tensor(v)
-    }
+    learner = update_learner(algo, 0, root / f"{algo}-updates")
+    return learner, partial(update, learner), partial(tensors, learner)
 
 
 def update_costs(algo: str, root: Path, repeats: int) -> dict[str, Any]:

@@ -192,7 +192,18 @@ def _random_transitions(learner: Any, seed: int, rows: int) -> None:
         )
 
 
-def _update(learner: Any) -> Any:
+def update_learner(algo: str, seed: int, out: Path) -> Any:
+    """A paper-preset learner of ``algo`` (torch-lif runner: an update never touches it) with
+    200 random joint steps in its replay, for timing its updates alone."""
+    config = paper_config(algo, seed, out, 1).updated({"neuro": {"backend": "torch-lif"}})
+    env = make_env(config)
+    learner = make_algorithm(config, env_spec(env))
+    env.close()
+    _random_transitions(learner, seed, 200)
+    return learner
+
+
+def update(learner: Any) -> Any:
     """One learning update alone (the hybrid's is its spiking DQN's)."""
     return learner.dqn.update() if isinstance(learner, HybridCTDE) else learner.update()
 
@@ -206,7 +217,7 @@ def _stacked(sides: dict[str, list[Any]]) -> Callable[[], Any]:
     return lambda: type(learners[0]).stacked_update(learners)
 
 
-def _tensors(learner: Any) -> dict[str, torch.Tensor]:
+def tensors(learner: Any) -> dict[str, torch.Tensor]:
     """Every tensor of a learner's state (the hybrid's: its spiking DQN's)."""
     if isinstance(learner, HybridCTDE):
         return learner.dqn.state_dict()[0]
@@ -219,23 +230,16 @@ def update_costs(algo: str, size: int, root: Path, repeats: int) -> dict[str, An
     Paper-preset learners (torch-lif runners: the update never touches them) with 200 random
     joint steps in each replay; median CPU and wall ms per seed, in alternating rounds.
     """
-    sides = {}
-    for side in ("solo", "stacked"):
-        learners = []
-        for k in range(size):
-            config = paper_config(algo, k, root / f"{algo}-updates", 1)
-            config = config.updated({"neuro": {"backend": "torch-lif"}})
-            env = make_env(config)
-            learners.append(make_algorithm(config, env_spec(env)))
-            env.close()
-            _random_transitions(learners[-1], k, 200)
-        sides[side] = learners
-    fns = {"solo": lambda: [_update(a) for a in sides["solo"]], "stacked": _stacked(sides)}
+    sides = {
+        side: [update_learner(algo, k, root / f"{algo}-updates") for k in range(size)]
+        for side in ("solo", "stacked")
+    }
+    fns = {"solo": lambda: [update(a) for a in sides["solo"]], "stacked": _stacked(sides)}
     ms = interleaved_ms(fns, repeats)
     identical = all(  # as many updates on each side: every tensor of every seed equal
         all(torch.equal(t[k], u[k]) for k in t)
         for t, u in (
-            (_tensors(a), _tensors(b)) for a, b in zip(sides["solo"], sides["stacked"], strict=True)
+            (tensors(a), tensors(b)) for a, b in zip(sides["solo"], sides["stacked"], strict=True)
         )
     )
     for learners in sides.values():
