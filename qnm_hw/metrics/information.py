@@ -6,7 +6,7 @@ All functions take probability rows (last axis sums to 1) or integer samples and
 from __future__ import annotations
 
 import numpy as np
-from scipy import stats
+from scipy import special
 
 from qnm_hw.env.layout import OBS_LAYOUT
 
@@ -44,7 +44,10 @@ def uniform_fit_p(probs: np.ndarray, support: np.ndarray, shots: int) -> np.ndar
     k = support.sum(axis=-1)
     uniform = support / np.maximum(k, 1)[..., None]
     g = 2.0 * shots * kl_divergence(np.where(support, probs, 0.0), uniform)
-    return np.where(k > 1, stats.chi2.sf(g, np.maximum(k - 1, 1)), 0.0)
+    # chi2.sf(g, df) is chdtrc(df, g), which scipy.stats calls, without importing scipy.stats
+    # (0.4 s of every command's start-up); below 0 chi2.sf is 1 and chdtrc NaN: round-off of a
+    # KL of 0 is clipped to the support.
+    return np.where(k > 1, special.chdtrc(np.maximum(k - 1, 1), np.maximum(g, 0.0)), 0.0)
 
 
 def js_divergence(dists: np.ndarray) -> float:

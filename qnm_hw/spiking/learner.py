@@ -829,7 +829,7 @@ def greedy_agreement(net: SpikingQNetwork, inputs: np.ndarray, labels: np.ndarra
     call: each row's window is computed on its own).
     """
     x = torch.from_numpy(net.spec.check_inputs(inputs))
-    with torch.no_grad():
+    with torch.inference_mode():  # as the target window of an update: the same values, faster
         actions = [
             net(x[i : i + AGREEMENT_CHUNK_ROWS], surrogate=False)[0].argmax(dim=1)
             for i in range(0, max(len(x), 1), AGREEMENT_CHUNK_ROWS)

@@ -84,7 +84,7 @@ class TorchLIFRunner(Runner):
         old = torch.get_num_threads()
         torch.set_num_threads(self._threads)
         try:
-            with torch.no_grad():
+            with torch.inference_mode():  # the same values as no_grad, 1.09x (docs/performance.md)
                 parts = [
                     self._window(x[i : i + DECIDE_CHUNK_ROWS], raster)
                     for i in range(0, max(len(x), 1), DECIDE_CHUNK_ROWS)
