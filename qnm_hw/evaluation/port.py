@@ -162,11 +162,15 @@ def _profile_status(name: str, kind: str) -> tuple[Any, str | None]:
 #: last VALIDATION_EPISODES of them are held out to pick the fine-tuned weights.
 CALIBRATION_EPISODES = 48
 VALIDATION_EPISODES = 12
-#: Fine-tuning iterations through the target's twin (margin hinge + cross-entropy), at most.
-FINETUNE_ITERS = 300
-#: Held-out checks in a row (one per 25 iterations) without better weights that end the fine-tune.
-#: Every fine-tune measured (seven objectives, margin-0 and count-margin policies) had its best
-#: held-out score at its start and fell from the first check on (docs/porting.md).
+#: Weight steps of the fit through the target's twin (margin hinge + cross-entropy) a port runs
+#: unless told otherwise (``port --finetune-steps N``): none. Every fine-tune measured (eight
+#: objectives, margin-0 and count-margin policies, 36 to 228 calibration episodes) had its best
+#: held-out score at its start and fell from the first check on, so the fit keeps the
+#: refractory choice, its whole measured gain (docs/decisions/port-finetune-default.md).
+DEFAULT_FINETUNE_STEPS = 0
+#: The most weight steps a port may be asked for (``port --finetune-steps``).
+MAX_FINETUNE_STEPS = 100_000
+#: Held-out checks in a row (one per 25 steps) without better weights that end a fine-tune.
 FINETUNE_PATIENCE = 2
 
 
@@ -336,6 +340,7 @@ def _finetune(
     env: Any,
     dynamics: Any,
     seed: int,
+    steps: int,
     progress: ProgressFn | None,
 ) -> tuple[Any, dict[str, Any]]:
     """Fit the network to the target's dynamics on separate calibration episodes.
@@ -345,8 +350,9 @@ def _finetune(
     is measured (and from training's) — and its greedy decisions on those states are the labels.
     On the first episodes (the fit decisions): the refractory period, of those the target can
     execute (:func:`choose_refractory`: Loihi rounds it to whole steps), that keeps most
-    decisions; then the spike-count margins, trained from there on the target's own integer
-    dynamics (:func:`margin_finetune`). The last VALIDATION_EPISODES are held out: the network
+    decisions; then, with ``steps`` > 0, the spike-count margins, trained from there on the
+    target's own integer dynamics for at most ``steps`` steps (:func:`margin_finetune`). The
+    last VALIDATION_EPISODES are held out: the network
     that agrees best with the reference there is kept, the untuned one included (it wins a
     tie), so the fit cannot make the port worse on held-out calibration decisions.
 
@@ -369,17 +375,7 @@ def _finetune(
     if progress is not None:
         progress("fine-tune through the target's twin", 0, 1, {})
     start, refractory = choose_refractory(bundle.spec, *fit, dynamics)
-    held_out: dict[str, float] = {}
-    tuned = margin_finetune(
-        start,
-        *fit,
-        iters=FINETUNE_ITERS,
-        seed=seed,
-        dynamics=dynamics,
-        validation=val,
-        patience=FINETUNE_PATIENCE,
-        scores=held_out,
-    )
+    tuned, held_out = _margin_steps(start, fit, val, dynamics, seed, steps)
     if progress is not None:
         progress("fine-tune through the target's twin", 1, 1, {})
     scores = {
@@ -396,7 +392,7 @@ def _finetune(
         "decisions": int(len(fit[0])),
         "validation_decisions": int(len(val[0])),
         "iterations": held_out["iterations"],
-        "max_iterations": FINETUNE_ITERS,
+        "max_iterations": steps,
         "patience_checks": FINETUNE_PATIENCE,
         "refractory": {
             "fit_agreement": {f"{t * 1e3:g} ms": a for t, a in refractory.items()},
@@ -406,6 +402,31 @@ def _finetune(
         "validation_agreement": scores,
     }
     return replace(bundle, spec=kept), info
+
+
+def _margin_steps(
+    start: Any, fit: tuple, val: tuple, dynamics: Any, seed: int, steps: int
+) -> tuple[Any, dict[str, float]]:
+    """The fit's weight steps: the spec kept and its held-out scores.
+
+    :func:`margin_finetune` from ``start`` for at most ``steps`` steps; with ``steps`` 0,
+    ``start`` itself, scored on the held-out decisions.
+    """
+    if steps == 0:
+        score = _twin_agreement(start, dynamics, *val)
+        return start, {"start": score, "returned": score, "iterations": 0}
+    held_out: dict[str, float] = {}
+    tuned = margin_finetune(
+        start,
+        *fit,
+        iters=steps,
+        seed=seed,
+        dynamics=dynamics,
+        validation=val,
+        patience=FINETUNE_PATIENCE,
+        scores=held_out,
+    )
+    return tuned, held_out
 
 
 def _finetune_lines(f: dict[str, Any]) -> list[str]:
@@ -419,17 +440,33 @@ def _finetune_lines(f: dict[str, Any]) -> list[str]:
         f"separate calibration episodes (environment seeds from {f['calibration_seed']}, "
         "disjoint from the evaluation episodes above), with the reference network's own "
         f"decisions as labels: the refractory period the chip executes (agreement on the "
-        f"{f['decisions']} fit decisions: {tried}; {rf['chosen_ms']:g} ms chosen), then "
-        f"{f['iterations']} steps widening the output spike margins"
-        f"{_early_stop(f)}. On "
+        f"{f['decisions']} fit decisions: {tried}; {rf['chosen_ms']:g} ms chosen)"
+        f"{_margin_clause(f)}. On "
         f"{f['validation_episodes']} more held-out calibration episodes the untuned network "
         f"agreed {va['untuned']:.3f}, at the chosen refractory period "
-        f"{va['refractory_chosen']:.3f}, after the margin steps (their best held-out step, "
-        f"or none) {va['fine_tuned']:.3f}; {kept} network was ported (refractory period "
-        f"{rf['kept_ms']:g} ms). The agreement above is measured on the evaluation "
-        "episodes, which the fit never saw.",
+        f"{va['refractory_chosen']:.3f}{_after_steps(f)}; {kept} network was ported "
+        f"(refractory period {rf['kept_ms']:g} ms). The agreement above is measured on the "
+        "evaluation episodes, which the fit never saw.",
         "",
     ]
+
+
+def _margin_clause(f: dict[str, Any]) -> str:
+    """The report's words on the fit's weight steps: how many ran, or why none did."""
+    if f.get("max_iterations", f["iterations"]) == 0:
+        return (
+            ", and no weight steps (`--finetune-steps 0`, the default: no fine-tune measured "
+            "beat the untuned weights on held-out decisions)"
+        )
+    return f", then {f['iterations']} steps widening the output spike margins{_early_stop(f)}"
+
+
+def _after_steps(f: dict[str, Any]) -> str:
+    """The report's held-out score after the weight steps, when any ran."""
+    if f.get("max_iterations", f["iterations"]) == 0:
+        return ""
+    va = f["validation_agreement"]
+    return f", after the margin steps (their best held-out step, or none) {va['fine_tuned']:.3f}"
 
 
 def _early_stop(f: dict[str, Any]) -> str:
@@ -569,7 +606,7 @@ def _compare(
     missing: tuple[Any, Any],
     episodes: int,
     seed: int,
-    quantize: bool,
+    fit_steps: int | None,
     progress: ProgressFn | None,
 ) -> dict[str, Any]:
     """Run the bundle on the reference and the target backends: what the report compares.
@@ -594,11 +631,13 @@ def _compare(
         neuro_target = _reference_profile(bundle) if n_missing else neuromorphic.load_backend(neuro)
         finetune, tgt_bundle = None, bundle
         ref_actions = _recorded_actions(ref, traces)
-        if not n_missing and quantize:
+        if not n_missing and fit_steps is not None:
             dynamics = neuro_target.dynamics()
             if dynamics.name != bundle.spec.dynamics:
                 fresh()
-                tgt_bundle, finetune = _finetune(bundle, ref, env, dynamics, seed, progress)
+                tgt_bundle, finetune = _finetune(
+                    bundle, ref, env, dynamics, seed, fit_steps, progress
+                )
         q_target = REFERENCE[0] if q_missing else quantum
         tgt, mitigation_note = _bind(tgt_bundle, q_target, neuro_target, base.quantum.mitigation)
         tgt_rows, _ = _evaluate(tgt, env, seed, episodes, progress, "target episodes")
@@ -646,6 +685,7 @@ def port_check(
     out: str | Path | None = None,
     thresholds: PortThresholds = PortThresholds(),
     quantize: bool = True,
+    finetune_steps: int | None = None,
     progress: ProgressFn | None = None,
 ) -> PortResult:
     """Port a bundle onto ``quantum`` + ``neuro`` and compare with the reference backends.
@@ -660,7 +700,9 @@ def port_check(
             directory; never inside the bundle).
         thresholds: The verdict's thresholds.
         quantize: When the target executes other dynamics than the bundle's network was
-            trained for, fine-tune it through the target's twin first (see :func:`_finetune`).
+            trained for, fit it through the target's twin first (see :func:`_finetune`).
+        finetune_steps: The fit's weight steps at most (default
+            :data:`DEFAULT_FINETUNE_STEPS`, 0: the refractory choice alone).
         progress: Called at the start and after each step of each phase (:data:`ProgressFn`).
 
     What could not be measured reads None (``n/a``), never the reference's figure: with the
@@ -671,14 +713,18 @@ def port_check(
     """
     bundle = load_bundle(bundle_path)
     digest = manifest_digest(bundle_path)
-    episodes = 3 if episodes is None else int(episodes)
-    if episodes < 1:
-        raise UserError("--episodes must be >= 1")
+    episodes, steps = _counts(episodes, finetune_steps)
     seed = bundle.config.seed if seed is None else int(seed)
     q_profile, q_missing, n_profile, n_missing, out = _port_folder(bundle_path, quantum, neuro, out)
     unavailable = [m for m in (q_missing, n_missing) if m]
     found = _compare(
-        bundle, (quantum, neuro), (q_missing, n_missing), episodes, seed, quantize, progress
+        bundle,
+        (quantum, neuro),
+        (q_missing, n_missing),
+        episodes,
+        seed,
+        steps if quantize else None,
+        progress,
     )
     checks, max_viol = _checks(
         thresholds,
@@ -708,6 +754,17 @@ def port_check(
         "verdict": verdict,
     }
     return _write_report(out, report, digest)
+
+
+def _counts(episodes: int | None, finetune_steps: int | None) -> tuple[int, int]:
+    """:func:`port_check`'s episodes and fit steps, defaults filled in and checked."""
+    episodes = 3 if episodes is None else int(episodes)
+    if episodes < 1:
+        raise UserError("--episodes must be >= 1")
+    steps = DEFAULT_FINETUNE_STEPS if finetune_steps is None else int(finetune_steps)
+    if not 0 <= steps <= MAX_FINETUNE_STEPS:
+        raise UserError(f"--finetune-steps must be in 0..{MAX_FINETUNE_STEPS}")
+    return episodes, steps
 
 
 _PERFORMANCE = (

@@ -73,6 +73,14 @@ def port(
     max_plan_tvd: Annotated[
         float | None, typer.Option("--max-plan-tvd", help="Enforce a plan TVD limit.", min=0, max=1)
     ] = None,
+    finetune_steps: Annotated[
+        int | None,
+        typer.Option(
+            "--finetune-steps",
+            help="Weight steps of the fit to other dynamics, at most (default 0: the refractory "
+            "choice alone; none measured helped, docs/porting.md).",
+        ),
+    ] = None,
 ) -> None:
     """Port a bundle onto target backends and check it still behaves the same.
 
@@ -101,6 +109,7 @@ def port(
             seed=seed,
             out=out,
             thresholds=PortThresholds(min_agreement, max_violation_increase, max_plan_tvd),
+            finetune_steps=finetune_steps,
             progress=progress,
         )
     finally:

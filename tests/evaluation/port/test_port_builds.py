@@ -46,8 +46,14 @@ def built(monkeypatch):
 def test_a_port_builds_each_backend_once_and_no_learner(bundle_copy, tmp_path, monkeypatch, built):
     monkeypatch.setattr(port, "CALIBRATION_EPISODES", 3)
     monkeypatch.setattr(port, "VALIDATION_EPISODES", 1)
-    monkeypatch.setattr(port, "FINETUNE_ITERS", 2)
-    r = port.port_check(bundle_copy, "aer-statevector", "loihi-emu", episodes=1, out=tmp_path / "p")
+    r = port.port_check(
+        bundle_copy,
+        "aer-statevector",
+        "loihi-emu",
+        episodes=1,
+        out=tmp_path / "p",
+        finetune_steps=2,
+    )
     assert r.report["margin_finetuned"]  # the fit path ran (torch-lif -> loihi dynamics)
     assert r.report["calibration_episodes"] == 3
     # Reference: aer-statevector + the twin of torch-lif (which builds torch-lif inside it);
