@@ -19,8 +19,9 @@ the targets, and compares them on the *same* evaluation episodes
 
 On the target, the circuit is compiled for the target's Target (noise-adaptive, by the backend)
 and, when the target executes other dynamics than the network was trained for (a Nengo-trained
-policy ported to the Loihi emulator), the network is fine-tuned through the target's twin first,
-on calibration episodes separate from the evaluation ones (:func:`_finetune`). A target that cannot
+policy ported to the Loihi emulator), the network is fitted through the target's twin first,
+on calibration episodes separate from the evaluation ones (:func:`_finetune`: the refractory
+period the chip executes, and weight steps only when asked, ``finetune_steps``). A target that cannot
 run here (``loihi`` without Intel NxSDK) is replaced by the reference for that half; everything else
 of the report is still measured, and the verdict is ``incomplete``.
 
