@@ -194,6 +194,7 @@ def _value(option: str, value: str, argv: list[str], fx: dict) -> str:
         "--ablate": lambda: "fusion" if value == "LAYER" else value,
         "--flavour": lambda: "standard" if value == "NAME" else value,
         "--seed-batch": lambda: "1" if value == "S" else value,
+        "--finetune-steps": lambda: "2" if value == "N" else value,
     }
     if option in SMALLEST:
         return SMALLEST[option]
