@@ -374,11 +374,11 @@ def _finetune(
     n_fit = CALIBRATION_EPISODES - VALIDATION_EPISODES
     fit, val = _labelled(ref, cal_traces[:n_fit]), _labelled(ref, cal_traces[n_fit:])
     if progress is not None:
-        progress("fine-tune through the target's twin", 0, 1, {})
+        progress("fit through the target's twin", 0, 1, {})
     start, refractory = choose_refractory(bundle.spec, *fit, dynamics)
     tuned, held_out = _margin_steps(start, fit, val, dynamics, seed, steps)
     if progress is not None:
-        progress("fine-tune through the target's twin", 1, 1, {})
+        progress("fit through the target's twin", 1, 1, {})
     scores = {
         "untuned": _twin_agreement(bundle.spec, dynamics, *val),
         "refractory_chosen": held_out["start"],
