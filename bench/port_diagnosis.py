@@ -58,6 +58,9 @@ from qnm_hw.runs.driver import make_env
 from qnm_hw.spiking.learner import SpikingQNetwork, choose_refractory, margin_finetune
 
 OUT = Path(__file__).parent / "results" / "ports" / "nengo_to_loihi_diagnosis.json"
+#: The weight steps of the last-iterate fine-tune measured: the port's maximum when it ran them
+#: by default (300; ``port --finetune-steps`` now, docs/decisions/port-finetune-default.md).
+LAST_ITERATE_STEPS = 300
 
 
 def _actions(spec, dynamics, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -204,7 +207,7 @@ def main(bundle_dir: str) -> dict:
     _, counts = _actions(spec, NengoLIF(), x_val)
     top = np.sort(counts, axis=1)
     margin = (top[:, -1] - top[:, -2]).astype(int)
-    tuned = margin_finetune(spec, x_fit, y_fit, iters=port.FINETUNE_ITERS, seed=0, dynamics=twin)
+    tuned = margin_finetune(spec, x_fit, y_fit, iters=LAST_ITERATE_STEPS, seed=0, dynamics=twin)
     fit, val = (x_fit, y_fit), (x_val, y_val)
     chosen, refractory = _refractory(spec, twin, fit, val)
     objectives = {}
@@ -236,7 +239,7 @@ def main(bundle_dir: str) -> dict:
         },
         "reference_margin_fraction": {str(m): float(np.mean(margin == m)) for m in range(4)},
         "finetune_last_iterate": {
-            "iterations": port.FINETUNE_ITERS,
+            "iterations": LAST_ITERATE_STEPS,
             "fit_before": agree(spec, twin, x_fit, y_fit),
             "fit_after": agree(tuned, twin, x_fit, y_fit),
             "held_out_before": agree(spec, twin, x_val, y_val),
