@@ -60,6 +60,16 @@ def test_uniform_fit_p_is_the_g_test():
     assert info.uniform_fit_p(np.eye(64)[[3]], one, shots=500)[0] == 0.0
 
 
+def test_uniform_fit_p_of_a_flat_row_is_one_even_below_zero(monkeypatch):
+    """A KL of a flat row that round-off puts just below 0 is a p-value of 1, not NaN (chi2.sf
+    is 1 below its support, the chdtrc it calls is NaN there)."""
+    support = np.ones((2, 8), dtype=bool)
+    probs = np.full((2, 8), 1 / 8)
+    monkeypatch.setattr(info, "kl_divergence", lambda p, q: np.array([-1e-17, 0.0]))
+    assert info.uniform_fit_p(probs, support, shots=500).tolist() == [1.0, 1.0]
+    assert stats.chi2.sf(2 * 500 * -1e-17, 7) == 1.0  # the value scipy.stats gives
+
+
 def test_conditional_mutual_information_known_answers():
     """I(agent; action | situation): 0 for one shared state-conditioned policy, log k for
     agents each keeping their own action, and the shuffle correction removes the plug-in bias."""
