@@ -45,8 +45,8 @@ def uniform_fit_p(probs: np.ndarray, support: np.ndarray, shots: int) -> np.ndar
     uniform = support / np.maximum(k, 1)[..., None]
     g = 2.0 * shots * kl_divergence(np.where(support, probs, 0.0), uniform)
     # chi2.sf(g, df) is chdtrc(df, g), which scipy.stats calls, without importing scipy.stats
-    # (0.4 s of every command's start-up); below 0 chi2.sf is 1 and chdtrc NaN: round-off of a
-    # KL of 0 is clipped to the support.
+    # (0.4 s of the CLI's start-up and a port's); below 0 chi2.sf is 1 and chdtrc NaN:
+    # round-off of a KL of 0 is clipped to the support.
     return np.where(k > 1, special.chdtrc(np.maximum(k - 1, 1), np.maximum(g, 0.0)), 0.0)
 
 
