@@ -21,9 +21,9 @@ On the target, the circuit is compiled for the target's Target (noise-adaptive, 
 and, when the target executes other dynamics than the network was trained for (a Nengo-trained
 policy ported to the Loihi emulator), the network is fitted through the target's twin first,
 on calibration episodes separate from the evaluation ones (:func:`_finetune`: the refractory
-period the chip executes, and weight steps only when asked, ``finetune_steps``). A target that cannot
-run here (``loihi`` without Intel NxSDK) is replaced by the reference for that half; everything else
-of the report is still measured, and the verdict is ``incomplete``.
+period the chip executes, and weight steps only when asked, ``finetune_steps``). A target that
+cannot run here (``loihi`` without Intel NxSDK) is replaced by the reference for that half;
+everything else of the report is still measured, and the verdict is ``incomplete``.
 
 Verdict (thresholds configurable, :class:`PortThresholds`): ``pass`` if action agreement
 >= 0.9 and the mean violation-rate increase <= the policy's safety delta (and the plan TVD
