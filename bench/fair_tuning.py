@@ -29,13 +29,17 @@ choice, ``bench/results/fair/chosen.toml``, all choices in one run config for th
 comparison (:func:`chosen_config`; derived rows take their parent's).
 
 Usage: ``python -m bench.fair_tuning [--rows hybrid,qmix] [--root runs/fair-tuning]
-[--executor local --jobs 2]`` (resumable: rerun the same command).
+[--executor local --jobs 2]`` (resumable: rerun the same command). Rows tuned by separate
+processes (``--rows``) are joined with ``python -m bench.fair_tuning --union A.json B.json
+[--out DIR]`` (:func:`union`: the same ``tuning.json`` and ``chosen.toml``, nothing trained).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import math
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -45,7 +49,8 @@ import tomli_w
 from bench.fair_analysis import OUT, PROTOCOL, load_protocol
 from qnm_hw.algorithms.base import SHIELD_SUFFIX
 from qnm_hw.algorithms.registry import load_algorithm
-from qnm_hw.core.atomic import write_bytes_atomic, write_json_atomic
+from qnm_hw.core.atomic import read_text_regular, write_bytes_atomic, write_json_atomic
+from qnm_hw.core.errors import UserError
 from qnm_hw.core.provenance import library_versions, source_commit
 from qnm_hw.evaluation.compare.executors import make_executor
 from qnm_hw.evaluation.compare.runner import (
@@ -299,6 +304,76 @@ def chosen_config(result: dict[str, Any], run_rows: list[str]) -> dict[str, Any]
     return merged
 
 
+#: The largest tuning record :func:`main` reads for ``--union`` (a record is tens of kB).
+MAX_RECORD_BYTES = 16 << 20
+#: What every tuning record joined by :func:`union` must agree on, with each other and with
+#: the protocol.
+_SHARED = ("select_by", "validation_seeds", "preset", "test_overrides")
+
+
+def _check_record(record: dict[str, Any], protocol: dict[str, Any]) -> None:
+    """A tuning record :func:`union` may join: the protocol's rule, seeds and preset, and for
+    each of its rows the protocol's configurations (records of earlier protocol revisions
+    qualify where those are unchanged)."""
+    tuning = protocol["tuning"]
+    first, count = validation_seeds(protocol)
+    wanted = {
+        "select_by": tuning["select_by"],
+        "validation_seeds": list(range(first, first + count)),
+        "preset": protocol["preset"],
+        "test_overrides": None,
+    }
+    for key, value in wanted.items():
+        if record.get(key) != value:
+            raise ValueError(
+                f"a tuning record has {key} {record.get(key)!r}, the protocol {value!r}"
+            )
+    for row, r in record["rows"].items():
+        tried = [c["overrides"] for c in r["configurations"]]
+        if tried != tuning["configurations"].get(row):
+            raise ValueError(f"{row} was tuned with other configurations than the protocol's")
+
+
+def union(
+    results: list[dict[str, Any]], out: str | Path = OUT, protocol_path: str | Path = PROTOCOL
+) -> dict[str, Any]:
+    """One ``tuning.json`` and ``chosen.toml`` from the records of processes that tuned
+    disjoint rows (``--rows``), as if one process had tuned them all.
+
+    Each record is a :func:`tune` result checked against the protocol (:func:`_check_record`);
+    its provenance and protocol hash become one entry under ``sources``.
+
+    Raises:
+        ValueError: a record does not match the protocol; a row is in two records; a row has
+            no choice yet (from :func:`chosen_config`).
+    """
+    protocol, sha = load_protocol(protocol_path)
+    if not results:
+        raise ValueError("no tuning records to join")
+    rows: dict[str, Any] = {}
+    for r in results:
+        _check_record(r, protocol)
+        twice = sorted(set(rows) & set(r["rows"]))
+        if twice:
+            raise ValueError(f"rows tuned in two records: {twice}")
+        rows.update(r["rows"])
+    joined: dict[str, Any] = {"protocol_sha256": sha, **{k: results[0][k] for k in _SHARED}}
+    joined["sources"] = [
+        {
+            "rows": list(r["rows"]),
+            "protocol_sha256": r["protocol_sha256"],
+            "provenance": r["provenance"],
+        }
+        for r in results
+    ]
+    joined["rows"] = rows
+    chosen = chosen_config(joined, protocol["rows"]["run"])
+    write_bytes_atomic(Path(out) / CHOSEN_FILE, tomli_w.dumps(chosen).encode("utf-8"))
+    joined["chosen_config"] = str(Path(out) / CHOSEN_FILE)
+    write_json_atomic(Path(out) / "tuning.json", joined)
+    return joined
+
+
 def main(argv: list[str] | None = None) -> None:
     """``python -m bench.fair_tuning``."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -307,7 +382,24 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--out", type=Path, default=OUT)
     ap.add_argument("--executor", default="local")
     ap.add_argument("--jobs", type=int, default=None)
+    ap.add_argument(
+        "--union", nargs="+", type=Path, default=None, metavar="TUNING_JSON",
+        help="join these tuning records (of disjoint --rows) into --out's tuning.json and "
+        "chosen.toml, training nothing",
+    )  # fmt: skip
     args = ap.parse_args(argv)
+    if args.union:
+        try:
+            records = [
+                json.loads(read_text_regular(f, MAX_RECORD_BYTES, "tuning record"))
+                for f in args.union
+            ]
+            res = union(records, out=args.out)
+        except (UserError, ValueError, KeyError) as err:
+            print(f"fair_tuning --union: {err}", file=sys.stderr)
+            raise SystemExit(2) from None
+        print(f"{len(res['rows'])} rows joined into {args.out}/tuning.json and {CHOSEN_FILE}")
+        return
     rows = [r.strip() for r in args.rows.split(",")] if args.rows else None
     res = tune(rows=rows, root=args.root, out=args.out, executor=args.executor, jobs=args.jobs)
     for row, r in res["rows"].items():

@@ -118,3 +118,56 @@ def test_a_tiny_tuning_run_records_every_configuration_chooses_by_the_rule_and_r
     assert again["rows"]["vdn"]["configurations"] == res["rows"]["vdn"]["configurations"]
     statuses = [r["status"] for r in ResultsLog(cfg1 / RESULTS_FILE).read()]
     assert statuses == ["trained", "trained", "reused", "reused"]
+
+
+def _record(rows: dict, sha: str, commit: str) -> dict:
+    """A tuning record as :func:`fair_tuning.tune` writes it, for the given rows' choices."""
+    protocol = fair_analysis.load_protocol()[0]
+    for row, r in rows.items():
+        r["configurations"] = [{"overrides": o} for o in protocol["tuning"]["configurations"][row]]
+    return {
+        "protocol_sha256": sha,
+        "select_by": protocol["tuning"]["select_by"],
+        "validation_seeds": [100, 101, 102, 103, 104],
+        "preset": "paper",
+        "test_overrides": None,
+        "provenance": {"commit": commit},
+        "rows": rows,
+    }
+
+
+def test_records_of_disjoint_rows_join_into_one_tuning_and_chosen_config(tmp_path):
+    sha = fair_analysis.load_protocol()[1]
+    hybrid = {"hybrid": {"chosen": 2, "overrides": {"neuro": {"lr": 0.003}}}}
+    mappo = {"mappo": {"chosen": 2, "overrides": {"algorithms": {"mappo": {"lr": 0.0014}}}}}
+    # The second record is of an earlier protocol revision whose mappo configurations are these.
+    first, second = _record(hybrid, sha, "aaa"), _record(mappo, "0" * 64, "bbb")
+    joined = fair_tuning.union([first, second], out=tmp_path)
+    assert set(joined["rows"]) == {"hybrid", "mappo"} and joined["protocol_sha256"] == sha
+    assert [s["provenance"]["commit"] for s in joined["sources"]] == ["aaa", "bbb"]
+    assert joined["sources"][1]["protocol_sha256"] == "0" * 64
+    chosen = tomllib.loads((tmp_path / fair_tuning.CHOSEN_FILE).read_text())
+    run_rows = fair_analysis.load_protocol()[0]["rows"]["run"]
+    assert chosen == fair_tuning.chosen_config({"rows": {**hybrid, **mappo}}, run_rows)
+    assert chosen["algorithms"]["mappo-lag"] == {"lr": 0.0014}  # the derived row, as tune gives
+    assert json.loads((tmp_path / "tuning.json").read_text())["rows"] == joined["rows"]
+    with pytest.raises(ValueError, match="two records"):
+        fair_tuning.union([first, first], out=tmp_path / "x")
+    other = _record({"mappo": {"chosen": 0, "overrides": {}}}, sha, "ccc")
+    other["rows"]["mappo"]["configurations"] = [{"overrides": {}}]  # tuned another way
+    with pytest.raises(ValueError, match="other configurations"):
+        fair_tuning.union([first, other], out=tmp_path / "x")
+    with pytest.raises(ValueError, match="has preset"):
+        fair_tuning.union([first, {**second, "preset": "demo"}], out=tmp_path / "x")
+    assert not (tmp_path / "x").exists()
+
+
+def test_the_union_command_refuses_a_bad_record_in_one_line(tmp_path, capsys):
+    bad = tmp_path / "bad.json"
+    bad.write_text("{not json")
+    with pytest.raises(SystemExit) as stop:
+        fair_tuning.main(["--union", str(bad), "--out", str(tmp_path / "out")])
+    assert stop.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("fair_tuning --union:")
+    assert not (tmp_path / "out").exists()
