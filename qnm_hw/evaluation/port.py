@@ -452,9 +452,14 @@ def _finetune_lines(f: dict[str, Any]) -> list[str]:
     ]
 
 
+def _most_steps(f: dict[str, Any]) -> int:
+    """The fit's weight steps at most (a report written before the cap was recorded: those run)."""
+    return f.get("max_iterations", f["iterations"])
+
+
 def _margin_clause(f: dict[str, Any]) -> str:
     """The report's words on the fit's weight steps: how many ran, or why none did."""
-    if f.get("max_iterations", f["iterations"]) == 0:
+    if _most_steps(f) == 0:
         return (
             ", and no weight steps (`--finetune-steps 0`, the default: no fine-tune measured "
             "beat the untuned weights on held-out decisions)"
@@ -464,7 +469,7 @@ def _margin_clause(f: dict[str, Any]) -> str:
 
 def _after_steps(f: dict[str, Any]) -> str:
     """The report's held-out score after the weight steps, when any ran."""
-    if f.get("max_iterations", f["iterations"]) == 0:
+    if _most_steps(f) == 0:
         return ""
     va = f["validation_agreement"]
     return f", after the margin steps (their best held-out step, or none) {va['fine_tuned']:.3f}"
@@ -472,7 +477,7 @@ def _after_steps(f: dict[str, Any]) -> str:
 
 def _early_stop(f: dict[str, Any]) -> str:
     """The report's note on a fine-tune that stopped before its last iteration."""
-    most = f.get("max_iterations", f["iterations"])
+    most = _most_steps(f)
     if f["iterations"] >= most:
         return ""
     checks = f.get("patience_checks")
